@@ -1,0 +1,31 @@
+# Two entry points for a fresh machine with Python 3.11: `make demo` and `make test`.
+# Both create .venv on first use from the pinned constraints.txt.
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
+export PYTHONDONTWRITEBYTECODE := 1
+
+.PHONY: demo test lint venv clean
+
+$(STAMP): setup.py constraints.txt package.xml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade 'pip>=24'
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[ros,train,dev]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/edgefbg demo --seconds 10 -o runs/demo
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q test
+
+clean:
+	rm -rf $(VENV) build install log *.egg-info

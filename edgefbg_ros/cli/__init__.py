@@ -1,0 +1,68 @@
+"""The offline command line ``edgefbg`` (DESIGN §8).
+
+Each verb lives in its own module ``edgefbg_ros.cli.<module>`` exposing
+``add_parser(subparsers)``, which registers the verb's sub-parser and sets ``func`` to a
+callable ``func(args) -> int``. Modules are imported lazily so that ``edgefbg evaluate`` does
+not pay for torch, and a verb whose optional dependencies are missing fails with a clear
+message instead of breaking the whole CLI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+VERBS: dict[str, tuple[str, str]] = {
+    'simulate': ('simulate', 'simulate sessions of the digital twin to a data set or bag'),
+    'figures': ('figures', 'render figures of the twin: spectra and shapes'),
+    'dataset': ('dataset', 'data set tools: build a data set from bags'),
+    'bag': ('bag', 'bag tools: info, repair'),
+    'baseline': ('baseline', 'fit a classical or ridge baseline'),
+    'evaluate': ('evaluate', 'evaluate a model or baseline on a data set or bags'),
+    'train': ('train', 'train a CNN / Siamese model'),
+    'export': ('export', 'export a trained run to ONNX'),
+    'tune': ('tune', 'Hyperband search on Optuna'),
+    'compare': ('compare', "reproduce the paper's study on a data set"),
+    'demo': ('demo', 'live demo: sim driver -> inference node'),
+}
+
+
+def _build_parser(verb: str | None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='edgefbg', description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest='verb', metavar='VERB')
+    for name, (module, help_text) in VERBS.items():
+        if verb is not None and name != verb:
+            sub.add_parser(name, help=help_text)
+            continue
+        try:
+            mod = importlib.import_module(f'{__name__}.{module}')
+        except ModuleNotFoundError as exc:
+            if exc.name and exc.name.startswith(f'{__name__}.{module}'):
+                sub.add_parser(name, help=f'{help_text} (not available in this build)')
+                continue
+            raise
+        mod.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``edgefbg`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    verb = argv[0] if argv and argv[0] in VERBS else None
+    parser = _build_parser(verb)
+    args = parser.parse_args(argv)
+    if not getattr(args, 'func', None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except (FileNotFoundError, ValueError, OSError) as exc:
+        print(f'edgefbg {args.verb}: error: {exc}', file=sys.stderr)
+        return 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,65 @@
+"""Constants fixed by the design contracts (../shared/DESIGN.md §2–§6).
+
+Everything that two parts of the project must agree on lives here, so that the simulator,
+the data set and bag I/O, the model export and the nodes cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+BINS = 125
+"""Wavelength bins per spectrum (DESIGN §1)."""
+WAVELENGTH_MIN_NM = 812.0
+WAVELENGTH_MAX_NM = 871.0
+SPECTRA_PER_SAMPLE = 3
+"""Consecutive spectra per sample, oldest first (DESIGN §3, `/fbg/spectra` height)."""
+POINTS = 21
+"""Markers / predicted points along the fiber, base first."""
+FRAME_ID = 'fbg_base'
+"""Sensor base frame: origin at the clamped base, x along the base tangent, z up (DESIGN §2)."""
+
+TOPIC_SPECTRA = '/fbg/spectra'
+TOPIC_WAVELENGTHS = '/fbg/wavelengths'
+TOPIC_SHAPE = '/fbg/shape'
+TOPIC_PATH = '/fbg/path'
+TOPIC_MOCAP = '/mocap/markers'
+TOPIC_DIAGNOSTICS = '/diagnostics'
+
+TYPE_SPECTRA = 'sensor_msgs/msg/Image'
+TYPE_WAVELENGTHS = 'std_msgs/msg/Float32MultiArray'
+TYPE_SHAPE = 'geometry_msgs/msg/PoseArray'
+TYPE_PATH = 'nav_msgs/msg/Path'
+TYPE_MOCAP = 'geometry_msgs/msg/PoseArray'
+TYPE_DIAGNOSTICS = 'diagnostic_msgs/msg/DiagnosticArray'
+
+TOPIC_TYPES = {
+    TOPIC_SPECTRA: TYPE_SPECTRA,
+    TOPIC_WAVELENGTHS: TYPE_WAVELENGTHS,
+    TOPIC_SHAPE: TYPE_SHAPE,
+    TOPIC_PATH: TYPE_PATH,
+    TOPIC_MOCAP: TYPE_MOCAP,
+    TOPIC_DIAGNOSTICS: TYPE_DIAGNOSTICS,
+}
+
+SPECTRA_ENCODING = '32FC1'
+SPECTRA_STEP = BINS * 4
+
+MODEL_INPUT = 'spectra'
+MODEL_OUTPUT = 'points'
+MODEL_FORMAT_VERSION = '1'
+MODEL_METADATA_KEYS = (
+    'format_version', 'wavelength_min_nm', 'wavelength_max_nm', 'bins', 'spectra_per_sample',
+    'points', 'input_scaling', 'target_scaling', 'architecture', 'trained_on', 'metrics',
+)
+"""Keys of the ONNX ``metadata_props``, each prefixed with ``edgefbg.`` (DESIGN §4)."""
+METADATA_PREFIX = 'edgefbg.'
+
+DATASET_KEYS = ('spectra', 'wavelengths', 'points', 'stamp_ns', 'session', 'setup', 'meta')
+TRUTH_PREFIX = 'truth_'
+"""Simulator-only extras; no tool downstream of the simulator may read them (DESIGN §5)."""
+
+
+def wavelength_grid() -> np.ndarray:
+    """The 125 bin centres in nm: ``np.linspace(812, 871, 125)`` as float32."""
+    return np.linspace(WAVELENGTH_MIN_NM, WAVELENGTH_MAX_NM, BINS).astype(np.float32)

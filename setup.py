@@ -1,0 +1,61 @@
+"""ament_python package edgefbg_ros; also installs with pip into a plain venv.
+
+colcon: `colcon build --packages-select edgefbg_ros` puts the executables under
+`install/edgefbg_ros/lib/edgefbg_ros` (setup.cfg), where `ros2 run` looks for them.
+pip:    `pip install -c constraints.txt -e '.[ros,train,dev]'` (see README.md).
+"""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'edgefbg_ros'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*', 'benchmarks']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/models', glob('models/*.onnx') + glob('models/*.md')),
+    ],
+    python_requires='>=3.10',
+    install_requires=[
+        'setuptools',
+        'numpy>=1.26',
+        'scipy>=1.11',
+        'pyyaml>=6',
+        'matplotlib>=3.8',
+        'scikit-learn>=1.4',
+        'tqdm>=4.66',
+        'onnx>=1.16',
+        'onnxruntime>=1.18',
+        'rosbags>=0.10.9',
+        'mcap>=1.2',
+        'mcap-ros2-support>=0.5',
+        'optuna>=4.0',
+    ],
+    extras_require={
+        'ros': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],
+        'train': ['torch==2.13.0'],
+        'seabreeze': ['seabreeze>=2.9'],
+        'dev': ['pytest>=8', 'pytest-timeout>=2.3', 'hypothesis>=6.100', 'ruff>=0.6',
+                'seabreeze>=2.9'],
+    },
+    zip_safe=True,
+    maintainer='edgefbg_ros developers',
+    maintainer_email='edgefbg@example.org',
+    description='Edge-FBG fiber shape sensing for ROS 2 Jazzy',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'driver = edgefbg_ros.nodes.driver:main',
+            'infer = edgefbg_ros.nodes.infer:main',
+            'recorder = edgefbg_ros.nodes.recorder:main',
+            'player = edgefbg_ros.nodes.player:main',
+            'edgefbg = edgefbg_ros.cli:main',
+        ],
+    },
+)

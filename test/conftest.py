@@ -1,0 +1,18 @@
+"""Session-wide test environment.
+
+Every test run gets its own ROS_DOMAIN_ID (so parallel CI jobs on one host never meet) and
+localhost-only discovery; subprocesses inherit both. AMENT_PREFIX_PATH points at the venv so
+``get_package_share_directory('edgefbg_ros')`` works in a pip install.
+"""
+
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+os.environ.setdefault('MPLBACKEND', 'Agg')
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / 'shared'
