@@ -13,6 +13,11 @@ $(STAMP): setup.py constraints.txt package.xml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade 'pip>=24'
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[ros,train,dev]'
+	# An editable install skips setup.py's data_files: lay out the ament share directory
+	# as `colcon build --symlink-install` would, so get_package_share_directory() works.
+	mkdir -p $(VENV)/share/ament_index/resource_index/packages $(VENV)/share/edgefbg_ros
+	touch $(VENV)/share/ament_index/resource_index/packages/edgefbg_ros
+	ln -sfn $(CURDIR)/package.xml $(CURDIR)/config $(CURDIR)/models $(VENV)/share/edgefbg_ros/
 	touch $(STAMP)
 
 venv: $(STAMP)
