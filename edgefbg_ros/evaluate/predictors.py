@@ -1,0 +1,79 @@
+"""Load anything ``edgefbg evaluate --model`` accepts as one kind of predictor.
+
+A predictor is any object with ``predict(spectra float32 [N, 3, 125] counts) -> float32
+[N, 21, 3] m``. Three kinds exist, chosen by what the path is:
+
+- ``*.onnx`` — the shipped model format, run by :class:`edgefbg_ros.runtime.ShapeModel`
+  (onnxruntime; validates DESIGN §4 at load);
+- ``*.json`` — a fitted baseline (:func:`edgefbg_ros.baselines.load_predictor`);
+- a directory — a training run, loaded by ``edgefbg_ros.learn.predictor.load_run_predictor``.
+  It is imported only here and only then, so evaluating ONNX files and baselines never pulls
+  in torch (brief: only ``learn/`` imports torch).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from edgefbg_ros.contract import POINTS
+
+DEFAULT_BATCH = 2048
+"""Samples per ``predict`` call: bounds memory on large test sets, keeps calls vectorised."""
+
+
+class Predictor(Protocol):
+    """Maps raw spectra triplets to marker positions."""
+
+    def predict(self, spectra: np.ndarray) -> np.ndarray:
+        """``[N, 3, 125]`` counts → ``[N, 21, 3]`` m."""
+        ...
+
+
+def model_kind(path: str | Path) -> str:
+    """``'onnx'``, ``'baseline'`` or ``'run'`` for a model path; ValueError otherwise."""
+    p = Path(path)
+    if p.is_dir():
+        return 'run'
+    if not p.exists():
+        raise FileNotFoundError(f'model {p} does not exist')
+    suffix = p.suffix.lower()
+    if suffix == '.onnx':
+        return 'onnx'
+    if suffix == '.json':
+        return 'baseline'
+    raise ValueError(f'model {p}: expected a .onnx file, a baseline .json or a training run '
+                     'directory')
+
+
+def load_model(path: str | Path) -> Predictor:
+    """Load an ONNX model, a baseline JSON or a training run directory (see module doc)."""
+    kind = model_kind(path)
+    if kind == 'onnx':
+        from edgefbg_ros.runtime import ShapeModel
+        return ShapeModel(str(path))
+    if kind == 'baseline':
+        from edgefbg_ros.baselines import load_predictor
+        return load_predictor(path)
+    try:
+        from edgefbg_ros.learn.predictor import load_run_predictor
+    except ImportError as exc:
+        raise ValueError(f'model {path} is a training run directory, but the training code '
+                         f'cannot be imported ({exc}); install the [train] extra or export the '
+                         'run to ONNX first') from exc
+    return load_run_predictor(path)
+
+
+def predict(model: Predictor, spectra: np.ndarray, batch: int = DEFAULT_BATCH) -> np.ndarray:
+    """Run ``model`` on ``spectra`` in batches; float32 ``[N, 21, 3]`` m."""
+    spectra = np.asarray(spectra, dtype=np.float32)
+    parts = [np.asarray(model.predict(spectra[i:i + batch]), dtype=np.float32)
+             for i in range(0, len(spectra), batch)]
+    if not parts:
+        return np.empty((0, POINTS, 3), np.float32)
+    out = np.concatenate(parts)
+    if out.shape[0] != spectra.shape[0]:
+        raise ValueError(f'model returned {out.shape[0]} shapes for {spectra.shape[0]} inputs')
+    return out
