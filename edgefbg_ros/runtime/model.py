@@ -1,0 +1,230 @@
+"""The shape model: one ONNX file, validated against DESIGN §4 when it is loaded.
+
+A model that does not match what the inference node will feed it (input name, dtype, the
+``[N, 3, 125]`` layout, a dynamic batch, the ``[N, 21, 3]`` output, the ``edgefbg.*`` metadata)
+is refused with a :class:`ModelContractError` that names the mismatch, instead of failing at
+the first message or, worse, publishing shapes from misread spectra. Lessons from Isaac ROS
+users with custom models (research note §2.1): check names, shapes and dtypes at load.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+from edgefbg_ros.contract import (
+    BINS,
+    METADATA_PREFIX,
+    MODEL_FORMAT_VERSION,
+    MODEL_INPUT,
+    MODEL_METADATA_KEYS,
+    MODEL_OUTPUT,
+    POINTS,
+    SPECTRA_PER_SAMPLE,
+    WAVELENGTH_MAX_NM,
+    WAVELENGTH_MIN_NM,
+)
+
+log = logging.getLogger(__name__)
+
+INPUT_SCALINGS = ('zscore1d', 'zscore_multi')
+TARGET_SCALINGS = ('M1', 'M2', 'M3', 'M4')
+WAVELENGTH_TOL_NM = 0.01
+"""Tolerance on the wavelength axis: far below the 0.47 nm bin spacing, above float32 noise."""
+
+PROVIDER_ALIASES = {
+    'cpu': 'CPUExecutionProvider',
+    'cuda': 'CUDAExecutionProvider',
+    'tensorrt': 'TensorrtExecutionProvider',
+    'trt': 'TensorrtExecutionProvider',
+}
+
+
+class ModelContractError(ValueError):
+    """The ONNX file does not follow DESIGN §4, or does not match the data it is given."""
+
+
+def resolve_providers(requested: list[str] | tuple[str, ...] | str | None) -> list[str]:
+    """Execution providers to use: the requested ones that are available, then CPU.
+
+    ``None`` or empty means CPU only. Names may be aliases (``cpu``, ``cuda``, ``tensorrt``) or
+    full onnxruntime names. Unavailable providers are skipped with a warning so that one
+    parameter file serves machines with and without a GPU; CPU is always the last fallback.
+    """
+    if isinstance(requested, str):
+        requested = [p for p in requested.replace(',', ' ').split() if p]
+    available = ort.get_available_providers()
+    chosen: list[str] = []
+    for name in requested or []:
+        full = PROVIDER_ALIASES.get(name.lower(), name)
+        if full not in available:
+            log.warning('execution provider %s is not available here (have %s); skipped',
+                        full, ', '.join(available))
+        elif full not in chosen:
+            chosen.append(full)
+    if 'CPUExecutionProvider' not in chosen:
+        chosen.append('CPUExecutionProvider')
+    return chosen
+
+
+def _is_dynamic(dim) -> bool:
+    return dim is None or isinstance(dim, str)
+
+
+class ShapeModel:
+    """An ONNX shape model: ``predict(spectra [N,3,125] counts) -> points [N,21,3] m``.
+
+    ``providers``: execution providers (see :func:`resolve_providers`); ``intra_op_threads``:
+    onnxruntime intra-op threads, 0 = its default (one per core); ``spin``: let idle
+    onnxruntime threads spin (lower latency, but burns CPU that a small shared machine needs).
+    """
+
+    def __init__(self, path: str | Path, *, providers=None, intra_op_threads: int = 0,
+                 spin: bool = False) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FileNotFoundError(f'model file not found: {self.path}')
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = int(intra_op_threads)
+        opts.inter_op_num_threads = 1
+        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        opts.add_session_config_entry('session.intra_op.allow_spinning', '1' if spin else '0')
+        self.providers = resolve_providers(providers)
+        try:
+            self.session = ort.InferenceSession(str(self.path), sess_options=opts,
+                                                providers=self.providers)
+        except Exception as exc:  # onnxruntime raises its own exception types
+            raise ModelContractError(f'{self.path}: not a loadable ONNX model: {exc}') from exc
+        self.metadata = self._read_metadata()
+        self._validate_io()
+        self._validate_metadata()
+        digest = hashlib.sha256(self.path.read_bytes()).hexdigest()
+        self.sha256 = digest
+        self.model_id = f'{self.path.stem}@{digest[:12]}'
+        self._output_names = [MODEL_OUTPUT]
+
+    def _fail(self, what: str) -> ModelContractError:
+        return ModelContractError(f'{self.path.name}: {what} (DESIGN §4)')
+
+    def _read_metadata(self) -> dict[str, str]:
+        raw = self.session.get_modelmeta().custom_metadata_map
+        return {k[len(METADATA_PREFIX):]: v for k, v in raw.items()
+                if k.startswith(METADATA_PREFIX)}
+
+    def _validate_io(self) -> None:
+        inputs, outputs = self.session.get_inputs(), self.session.get_outputs()
+        names = [i.name for i in inputs]
+        if len(inputs) != 1 or inputs[0].name != MODEL_INPUT:
+            raise self._fail(f"expected one input named '{MODEL_INPUT}', found {names}")
+        inp = inputs[0]
+        if inp.type != 'tensor(float)':
+            raise self._fail(f"input '{MODEL_INPUT}' must be tensor(float) (float32), "
+                             f'found {inp.type}')
+        shape = list(inp.shape)
+        want = [SPECTRA_PER_SAMPLE, BINS]
+        if len(shape) != 3 or list(shape[1:]) != want:
+            raise self._fail(f"input '{MODEL_INPUT}' must be [N, {want[0]}, {want[1]}], "
+                             f'found {shape}')
+        if not _is_dynamic(shape[0]):
+            raise self._fail(f"input '{MODEL_INPUT}' must have a dynamic batch dimension, "
+                             f'found fixed {shape[0]}')
+        onames = [o.name for o in outputs]
+        if not outputs or outputs[0].name != MODEL_OUTPUT:
+            raise self._fail(f"expected the first output named '{MODEL_OUTPUT}', found {onames}")
+        out = outputs[0]
+        if out.type != 'tensor(float)':
+            raise self._fail(f"output '{MODEL_OUTPUT}' must be tensor(float), found {out.type}")
+        oshape = list(out.shape)
+        if len(oshape) != 3 or list(oshape[1:]) != [POINTS, 3]:
+            raise self._fail(f"output '{MODEL_OUTPUT}' must be [N, {POINTS}, 3], "
+                             f'found {oshape}')
+
+    def _validate_metadata(self) -> None:
+        md = self.metadata
+        missing = [k for k in MODEL_METADATA_KEYS if k not in md]
+        if missing:
+            raise self._fail('metadata_props lack '
+                             + ', '.join(f"'{METADATA_PREFIX}{k}'" for k in missing))
+        if md['format_version'] != MODEL_FORMAT_VERSION:
+            raise self._fail(f"edgefbg.format_version is '{md['format_version']}', this "
+                             f"runtime reads '{MODEL_FORMAT_VERSION}'")
+        for key, want in (('bins', BINS), ('spectra_per_sample', SPECTRA_PER_SAMPLE),
+                          ('points', POINTS)):
+            try:
+                got = int(md[key])
+            except ValueError:
+                raise self._fail(f"edgefbg.{key} '{md[key]}' is not an integer") from None
+            if got != want:
+                raise self._fail(f'edgefbg.{key} is {got}, the node feeds/expects {want}')
+        for key, want in (('wavelength_min_nm', WAVELENGTH_MIN_NM),
+                          ('wavelength_max_nm', WAVELENGTH_MAX_NM)):
+            try:
+                got = float(md[key])
+            except ValueError:
+                raise self._fail(f"edgefbg.{key} '{md[key]}' is not a number") from None
+            if abs(got - want) > WAVELENGTH_TOL_NM:
+                raise self._fail(f'edgefbg.{key} is {got} nm, the wavelength grid has {want} nm')
+        if md['input_scaling'] not in INPUT_SCALINGS:
+            raise self._fail(f"edgefbg.input_scaling '{md['input_scaling']}' is not one of "
+                             f'{INPUT_SCALINGS}')
+        if md['target_scaling'] not in TARGET_SCALINGS:
+            raise self._fail(f"edgefbg.target_scaling '{md['target_scaling']}' is not one of "
+                             f'{TARGET_SCALINGS}')
+        for key in ('architecture', 'metrics'):
+            try:
+                json.loads(md[key])
+            except json.JSONDecodeError as exc:
+                raise self._fail(f'edgefbg.{key} is not JSON: {exc}') from None
+
+    @property
+    def wavelength_axis(self) -> np.ndarray:
+        """The bin centres (nm) the model was trained on, from its metadata."""
+        return np.linspace(float(self.metadata['wavelength_min_nm']),
+                           float(self.metadata['wavelength_max_nm']),
+                           int(self.metadata['bins']))
+
+    def check_wavelengths(self, wavelengths) -> str | None:
+        """Compare a received wavelength axis with the model's; the mismatch in words, or None."""
+        wl = np.asarray(wavelengths, dtype=np.float64).ravel()
+        want = self.wavelength_axis
+        if wl.shape != want.shape:
+            return f'wavelength axis has {wl.size} bins, the model expects {want.size}'
+        if not np.isfinite(wl).all():
+            return 'wavelength axis has non-finite values'
+        err = np.abs(wl - want)
+        if err.max() > WAVELENGTH_TOL_NM:
+            k = int(err.argmax())
+            return (f'wavelength bin {k} is {wl[k]:.3f} nm, the model expects {want[k]:.3f} nm '
+                    f'({want[0]:.1f}..{want[-1]:.1f} nm, {want.size} bins)')
+        return None
+
+    def predict(self, spectra: np.ndarray) -> np.ndarray:
+        """Run the model: float32 ``[N, 3, 125]`` raw counts -> float32 ``[N, 21, 3]`` m."""
+        x = np.ascontiguousarray(spectra, dtype=np.float32)
+        if x.ndim == 2:
+            x = x[None]
+        if x.ndim != 3 or x.shape[1:] != (SPECTRA_PER_SAMPLE, BINS):
+            raise ValueError(f'spectra must be [N, {SPECTRA_PER_SAMPLE}, {BINS}], '
+                             f'got {list(x.shape)}')
+        y = self.session.run(self._output_names, {MODEL_INPUT: x})[0]
+        if y.shape != (x.shape[0], POINTS, 3):
+            n = x.shape[0]
+            raise ModelContractError(f'{self.path.name}: output shape {list(y.shape)} for a '
+                                     f'batch of {n}, expected [{n}, {POINTS}, 3]')
+        return y
+
+    def warmup(self, batch_sizes=(1, 2, 4, 8, 16), value: float = 1000.0) -> None:
+        """Run each batch size once so that the first real frames see no allocation stalls."""
+        for n in batch_sizes:
+            self.predict(np.full((n, SPECTRA_PER_SAMPLE, BINS), value, np.float32))
+
+    def describe(self) -> dict[str, str]:
+        """Key facts for logs and diagnostics: id, providers and the metadata strings."""
+        return {'model_id': self.model_id, 'providers': ','.join(self.providers),
+                'path': str(self.path), **self.metadata}
