@@ -8,13 +8,19 @@ import numpy as np
 def tangents(points: np.ndarray) -> np.ndarray:
     """Unit tangents ``[..., K, 3]`` by central differences (one-sided at the ends).
 
-    A zero-length difference (coincident points) gives a zero vector; NaN points give NaN.
+    Same as ``np.gradient(points, axis=-2)`` normalised (the spacing cancels), written out
+    because ``np.gradient`` costs ~5x more on one 21-point shape. A zero-length difference
+    (coincident points) gives a zero vector; NaN points give NaN.
     """
     p = np.asarray(points, dtype=np.float64)
-    t = np.gradient(p, axis=-2)
-    norm = np.linalg.norm(t, axis=-1, keepdims=True)
-    with np.errstate(invalid='ignore', divide='ignore'):
-        return np.where(norm > 0, t / norm, 0.0)
+    t = np.empty_like(p)
+    t[..., 1:-1, :] = p[..., 2:, :] - p[..., :-2, :]
+    t[..., 0, :] = p[..., 1, :] - p[..., 0, :]
+    t[..., -1, :] = p[..., -1, :] - p[..., -2, :]
+    norm = np.sqrt(np.einsum('...i,...i->...', t, t))[..., None]
+    np.divide(t, norm, out=t, where=norm > 0)
+    t[(norm == 0)[..., 0]] = 0.0
+    return t
 
 
 def tangent_quaternions(points: np.ndarray) -> np.ndarray:
@@ -31,10 +37,12 @@ def tangent_quaternions(points: np.ndarray) -> np.ndarray:
     q[..., 1] = -t[..., 2]
     q[..., 2] = t[..., 1]
     q[..., 3] = 1.0 + t[..., 0]
-    zero = np.all(t == 0.0, axis=-1)
+    zero = ~t.any(axis=-1)
     q[zero] = (0.0, 0.0, 0.0, 1.0)
-    norm = np.linalg.norm(q, axis=-1, keepdims=True)
-    flipped = (norm[..., 0] < 1e-9) & ~zero
-    q[flipped] = (0.0, 0.0, 1.0, 0.0)
-    norm[flipped] = 1.0
-    return q / norm
+    norm = np.sqrt(np.einsum('...i,...i->...', q, q))
+    flipped = norm < 1e-9
+    if flipped.any():
+        q[flipped] = (0.0, 0.0, 1.0, 0.0)
+        norm[flipped] = 1.0
+    q /= norm[..., None]
+    return q

@@ -1,0 +1,22 @@
+# Parameters of the inference node (edgefbg_ros.nodes.infer.InferConfig documents each).
+# ros2 run edgefbg_ros infer --ros-args --params-file config/infer.yaml
+/**:
+  ros__parameters:
+    model_path: ""            # "" = the shipped models/edgefbg_siamese.onnx
+    providers: "cpu"          # e.g. "tensorrt,cuda,cpu"; unavailable ones are skipped
+    intra_op_threads: 1       # onnxruntime threads; 0 = one per core
+    frame_id: "fbg_base"      # PoseArray, Path and every pose in it
+    overload_policy: "batch"  # batch: all pending frames in one call; latest: newest only
+    max_batch: 64
+    max_pending: 64
+    warmup: true
+    negative_floor: -1000.0   # counts; lower = broken dark correction
+    saturation_counts: 62000.0
+    max_saturated_bins: 0
+    min_peak_counts: 0.0      # 0 = off
+    diagnostics_period: 1.0
+    log_throttle_s: 2.0
+    # QoS of the topics can be overridden, e.g.:
+    # qos_overrides:
+    #   /fbg/spectra:
+    #     subscription: {reliability: reliable, depth: 10}

@@ -1,0 +1,243 @@
+"""Inference node: ``/fbg/spectra`` triplets -> ``/fbg/shape`` (PoseArray) + ``/fbg/path``.
+
+``ros2 run edgefbg_ros infer --ros-args --params-file config/infer.yaml`` (or ``infer``).
+The model (DESIGN §4) is validated at start; a mismatch exits non-zero naming it. Each frame
+is checked (:func:`edgefbg_ros.runtime.frames.check_image`); a bad one is counted, logged with
+throttling and never produces a shape. Validated frames go to a
+:class:`~edgefbg_ros.runtime.batching.BatchRunner` whose worker thread runs the model (one
+batch over everything pending, or only the newest) and publishes serialized shapes
+(:class:`~edgefbg_ros.nodes.shape_cdr.ShapeCdr`) with the spectra's stamp copied.
+"""
+
+from __future__ import annotations
+
+import collections
+import sys
+from dataclasses import dataclass, field
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray
+from nav_msgs.msg import Path
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos_overriding_options import QoSOverridingOptions
+from sensor_msgs.msg import Image
+from std_msgs.msg import Float32MultiArray
+
+from edgefbg_ros.contract import (
+    FRAME_ID,
+    TOPIC_DIAGNOSTICS,
+    TOPIC_PATH,
+    TOPIC_SHAPE,
+    TOPIC_SPECTRA,
+    TOPIC_WAVELENGTHS,
+)
+from edgefbg_ros.nodes.common import (
+    DIAGNOSTICS_QOS,
+    SHAPE_QOS,
+    SPECTRA_SUB_QOS,
+    WAVELENGTHS_QOS,
+    declare_config,
+    find_share_file,
+    stamp_to_ns,
+)
+from edgefbg_ros.nodes.diagnostics import diagnostic_array
+from edgefbg_ros.nodes.shape_cdr import ShapeCdr
+from edgefbg_ros.runtime.batching import BatchConfig, BatchRunner
+from edgefbg_ros.runtime.frames import FrameLimits, RejectReason, check_image
+from edgefbg_ros.runtime.model import ModelContractError, ShapeModel
+from edgefbg_ros.runtime.poses import tangent_quaternions
+from edgefbg_ros.runtime.stats import LatencyStats, RateMeter
+
+DEFAULT_MODEL = 'models/edgefbg_siamese.onnx'
+WAVELENGTH_MISMATCH = 'wavelength_mismatch'
+
+
+def _doc(text: str) -> dict:
+    return {'doc': text}
+
+
+@dataclass
+class InferConfig:
+    """Parameters of the inference node (``config/infer.yaml`` holds the same defaults)."""
+
+    model_path: str = field(default='', metadata=_doc(
+        "ONNX model; '' = the shipped models/edgefbg_siamese.onnx (share dir or source tree)"))
+    providers: str = field(default='cpu', metadata=_doc(
+        'execution providers in order, comma separated: cpu, cuda, tensorrt (CPU fallback)'))
+    intra_op_threads: int = field(default=1, metadata=_doc(
+        'onnxruntime intra-op threads; 0 = one per core'))
+    frame_id: str = field(default=FRAME_ID, metadata=_doc(
+        'frame_id of the PoseArray, the Path and every pose in it'))
+    overload_policy: str = field(default='batch', metadata=_doc(
+        'batch: run all pending frames in one call; latest: run the newest, drop the rest'))
+    max_batch: int = field(default=64, metadata=_doc('most frames per model call'))
+    max_pending: int = field(default=64, metadata=_doc(
+        'frames held while the model is busy; older ones beyond this are dropped'))
+    warmup: bool = field(default=True, metadata=_doc('run the model on dummy batches first'))
+    negative_floor: float = field(default=FrameLimits.negative_floor, metadata=_doc(
+        'counts below this reject a frame (broken dark correction)'))
+    saturation_counts: float = field(default=FrameLimits.saturation_counts, metadata=_doc(
+        'counts at or above this are a clipped bin'))
+    max_saturated_bins: int = field(default=FrameLimits.max_saturated_bins, metadata=_doc(
+        'clipped bins tolerated per frame'))
+    min_peak_counts: float = field(default=FrameLimits.min_peak_counts, metadata=_doc(
+        'reject a frame whose spectrum peak is below this (no light); 0 = off'))
+    diagnostics_period: float = field(default=1.0, metadata=_doc('seconds between /diagnostics'))
+    log_throttle_s: float = field(default=2.0, metadata=_doc('seconds between repeated warnings'))
+
+
+class InferNode(Node):
+    """The inference node; ``config`` overrides the ROS parameters (used by the demo)."""
+
+    def __init__(self, *, node_name: str = 'infer', config: InferConfig | None = None,
+                 **node_kwargs) -> None:
+        super().__init__(node_name, **node_kwargs)
+        self.config = config or declare_config(self, InferConfig)
+        cfg = self.config
+        path = cfg.model_path or str(find_share_file(DEFAULT_MODEL))
+        self.model = ShapeModel(path, providers=cfg.providers,
+                                intra_op_threads=cfg.intra_op_threads)
+        self.limits = FrameLimits(cfg.negative_floor, cfg.saturation_counts,
+                                  cfg.max_saturated_bins, cfg.min_peak_counts)
+        batch_cfg = BatchConfig(cfg.overload_policy, cfg.max_batch, cfg.max_pending)
+        if cfg.warmup:
+            self.model.warmup(tuple(sorted({1, 2, 4, 8, 16, cfg.max_batch})))
+        self.get_logger().info(f'model {self.model.model_id} ({path}) on '
+                               f'{",".join(self.model.providers)}; policy {cfg.overload_policy}')
+        self.cdr = ShapeCdr(cfg.frame_id)
+        self.latency = LatencyStats()
+        self.input_rate = RateMeter()
+        self.output_rate = RateMeter()
+        self.rejected: collections.Counter = collections.Counter()
+        self.published = 0
+        self.wavelength_error: str | None = None
+        self.wavelengths_seen = False
+        overrides = QoSOverridingOptions.with_default_policies()
+        self.pub_shape = self.create_publisher(PoseArray, TOPIC_SHAPE, SHAPE_QOS,
+                                               qos_overriding_options=overrides)
+        self.pub_path = self.create_publisher(Path, TOPIC_PATH, SHAPE_QOS,
+                                              qos_overriding_options=overrides)
+        self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS,
+                                              DIAGNOSTICS_QOS)
+        self.runner = BatchRunner(self.model.predict, self._publish, batch_cfg).start()
+        self.create_subscription(Image, TOPIC_SPECTRA, self._on_spectra, SPECTRA_SUB_QOS,
+                                 qos_overriding_options=overrides)
+        self.create_subscription(Float32MultiArray, TOPIC_WAVELENGTHS, self._on_wavelengths,
+                                 WAVELENGTHS_QOS)
+        self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
+
+    def _reject(self, reason: str, detail: str) -> None:
+        self.rejected[reason] += 1
+        self.get_logger().warning(f'rejected frame ({reason}): {detail}; '
+                                  f'{sum(self.rejected.values())} rejected so far',
+                                  throttle_duration_sec=self.config.log_throttle_s)
+
+    def _on_spectra(self, msg: Image) -> None:
+        self.input_rate.tick()
+        if self.wavelength_error:
+            self._reject(WAVELENGTH_MISMATCH, self.wavelength_error)
+            return
+        check = check_image(msg, self.limits)
+        if not check.ok:
+            self._reject(check.reason.value, check.detail)
+            return
+        self.runner.submit(check.spectra, stamp_to_ns(msg.header.stamp))
+
+    def _on_wavelengths(self, msg: Float32MultiArray) -> None:
+        self.wavelengths_seen = True
+        self.wavelength_error = self.model.check_wavelengths(np.asarray(msg.data))
+        if self.wavelength_error:
+            self.get_logger().error(f'/fbg/wavelengths does not match the model: '
+                                    f'{self.wavelength_error}; frames are refused until it does')
+        else:
+            self.get_logger().info('/fbg/wavelengths matches the model')
+
+    def _publish(self, points: np.ndarray, stamps: np.ndarray, valid: np.ndarray) -> None:
+        if not valid.all():
+            self._reject('nonfinite_output', f'{int((~valid).sum())} non-finite predictions')
+            points, stamps = points[valid], stamps[valid]
+        if len(points) == 0:
+            return
+        quats = tangent_quaternions(points)
+        clock = self.get_clock()
+        for k in range(len(points)):
+            shape, path = self.cdr.fill(points[k], quats[k], stamps[k])
+            self.pub_shape.publish(shape)
+            self.pub_path.publish(path)
+            self.latency.add((clock.now().nanoseconds - int(stamps[k])) * 1e-9)
+        self.published += len(points)
+        self.output_rate.tick(len(points))
+
+    def diagnostics_values(self) -> dict:
+        """What ``/diagnostics`` reports (also read by the demo)."""
+        lat = self.latency.summary_ms()
+        model = self.runner.model_latency.summary_ms()
+        r = self.runner
+        values = {
+            'input_rate_hz': self.input_rate.rate(),
+            'output_rate_hz': self.output_rate.rate(),
+            'latency_p50_ms': lat['p50'], 'latency_p99_ms': lat['p99'],
+            'model_call_p50_ms': model['p50'], 'model_call_p99_ms': model['p99'],
+            'published': self.published,
+            'rejected': sum(self.rejected.values()),
+            'dropped': r.dropped,
+            'pending': r.pending,
+            'model_calls': r.calls,
+            'mean_batch': r.processed / r.calls if r.calls else 0.0,
+            'model_errors': r.errors,
+            'overload_policy': self.config.overload_policy,
+            'model_id': self.model.model_id,
+            'trained_on': self.model.metadata.get('trained_on', ''),
+            'providers': ','.join(self.model.providers),
+            'wavelengths': ('mismatch' if self.wavelength_error else
+                            'ok' if self.wavelengths_seen else 'not received'),
+        }
+        for reason in [*(x.value for x in RejectReason), WAVELENGTH_MISMATCH, 'nonfinite_output']:
+            values[f'rejected_{reason}'] = self.rejected.get(reason, 0)
+        return values
+
+    def _publish_diagnostics(self) -> None:
+        values = self.diagnostics_values()
+        if self.wavelength_error or self.runner.errors:
+            level = 'error'
+            text = self.wavelength_error or self.runner.last_error
+        elif values['rejected'] or values['dropped']:
+            level, text = 'warn', f"{values['rejected']} rejected, {values['dropped']} dropped"
+        else:
+            level, text = 'ok', f"{values['output_rate_hz']:.0f} Hz"
+        self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(),
+                                               f'{self.get_name()}: shape inference', level,
+                                               text, self.model.model_id, values))
+
+    def destroy_node(self) -> None:
+        """Stop the worker thread before the publishers go away."""
+        runner = getattr(self, 'runner', None)
+        if runner is not None:
+            runner.stop()
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    """Console script ``infer`` (Jazzy demo pattern); exit 2 when the model is refused."""
+    rclpy.init(args=args)
+    try:
+        node = InferNode()
+    except (ModelContractError, FileNotFoundError, ValueError) as exc:
+        print(f'infer: cannot start: {exc}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,100 @@
+"""Serialized PoseArray/Path for the shape topics, filled from numpy without per-pose Python.
+
+Why not fill reused Python messages and ``publish(msg)``: rclpy converts every nested Python
+message to C on publish. Measured here (21 poses): ``serialize_message`` of a PoseArray costs
+~95 µs and of a Path ~180 µs even when the messages are reused, a third of a model call.
+``Publisher.publish`` also accepts serialized bytes (rclpy ``publish_raw``). So the node keeps
+one CDR buffer per message type, made by rclpy's own ``serialize_message`` from a message with
+sentinel values (so rclpy, not this module, decides the layout), finds where each stamp and
+pose lives, and overwrites those bytes through strided numpy views: a few µs per shape.
+The tests deserialize the result with rclpy and compare field by field.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped
+from nav_msgs.msg import Path
+from rclpy.serialization import serialize_message
+
+from edgefbg_ros.contract import FRAME_ID, POINTS
+
+_SEC0, _NSEC0 = 0x3A000000, 0x1B000000
+
+
+def _sentinel_pose(i: int) -> Pose:
+    p = Pose()
+    vals = [1.0e6 + 16.0 * i + j for j in range(7)]
+    p.position.x, p.position.y, p.position.z = vals[:3]
+    p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = vals[3:]
+    return p
+
+
+def _find_all(buf: bytes, needles: list[bytes]) -> np.ndarray:
+    offs = []
+    for needle in needles:
+        at = buf.find(needle)
+        if at < 0 or buf.find(needle, at + 1) >= 0:
+            raise RuntimeError('sentinel not found exactly once in the serialized template')
+        offs.append(at)
+    return np.asarray(offs)
+
+
+def _byte_index(offsets: np.ndarray, nbytes: int) -> np.ndarray:
+    """Byte indices ``[len(offsets) * nbytes]`` of fields of ``nbytes`` starting at ``offsets``.
+
+    Fields are not evenly spaced in general (CDR pads each PoseStamped to its own alignment),
+    so they are written by fancy indexing instead of a strided view.
+    """
+    return (offsets[:, None] + np.arange(nbytes)[None, :]).ravel()
+
+
+class ShapeCdr:
+    """Reusable CDR buffers of ``/fbg/shape`` (PoseArray) and ``/fbg/path`` (Path).
+
+    ``fill(points [K,3] m, quats [K,4] xyzw, stamp_ns)`` returns ``(posearray_bytes,
+    path_bytes)`` ready for ``Publisher.publish``; every pose of the Path carries the same
+    stamp and ``frame_id`` as the Path itself (Foxglove refuses mixed frames, research §0.2).
+    """
+
+    def __init__(self, frame_id: str = FRAME_ID, points: int = POINTS) -> None:
+        self.frame_id = frame_id
+        self.points = points
+        pa, path = PoseArray(), Path()
+        pa.header.frame_id = path.header.frame_id = frame_id
+        pa.header.stamp.sec = path.header.stamp.sec = _SEC0
+        pa.header.stamp.nanosec = path.header.stamp.nanosec = _NSEC0
+        for i in range(points):
+            pa.poses.append(_sentinel_pose(i))
+            ps = PoseStamped()
+            ps.header.frame_id = frame_id
+            ps.header.stamp.sec, ps.header.stamp.nanosec = _SEC0 + 1 + i, _NSEC0 + 1 + i
+            ps.pose = _sentinel_pose(i)
+            path.poses.append(ps)
+        pose_needles = [struct.pack('<d', 1.0e6 + 16.0 * i) for i in range(points)]
+        head = [struct.pack('<iI', _SEC0, _NSEC0)]
+        stamps = [struct.pack('<iI', _SEC0 + 1 + i, _NSEC0 + 1 + i) for i in range(points)]
+        self._pa = np.frombuffer(bytearray(serialize_message(pa)), np.uint8)
+        self._path = np.frombuffer(bytearray(serialize_message(path)), np.uint8)
+        pa_b, path_b = self._pa.tobytes(), self._path.tobytes()
+        self._pa_stamp = _byte_index(_find_all(pa_b, head), 8)
+        self._pa_poses = _byte_index(_find_all(pa_b, pose_needles), 56)
+        self._path_stamp = _byte_index(_find_all(path_b, head + stamps), 8)
+        self._path_poses = _byte_index(_find_all(path_b, pose_needles), 56)
+        self._pose7 = np.zeros((points, 7), '<f8')
+        self._stamps = np.zeros((points + 1, 2), '<i4')
+
+    def fill(self, points: np.ndarray, quats: np.ndarray, stamp_ns: int) -> tuple[bytes, bytes]:
+        """Write one shape into both buffers; return immutable copies for publishing."""
+        self._stamps[:] = divmod(int(stamp_ns), 1_000_000_000)
+        self._pose7[:, :3] = points
+        self._pose7[:, 3:] = quats
+        pose_bytes = self._pose7.view(np.uint8).ravel()
+        stamp_bytes = self._stamps.view(np.uint8).ravel()
+        self._pa[self._pa_stamp] = stamp_bytes[:8]
+        self._pa[self._pa_poses] = pose_bytes
+        self._path[self._path_stamp] = stamp_bytes
+        self._path[self._path_poses] = pose_bytes
+        return self._pa.tobytes(), self._path.tobytes()

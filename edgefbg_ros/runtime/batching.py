@@ -1,0 +1,156 @@
+"""Overload-safe model scheduling: pending frames run as one batch, or only the newest.
+
+The subscription callback only validates a frame and calls :meth:`BatchRunner.submit`; one
+worker thread runs the model. While a call is in flight, new frames pile up in a bounded
+queue; the next call takes them all (policy ``batch``: onnxruntime serves ~1.1–1.5k samples/s
+batched against ~900/s one by one on this machine, so a backlog shrinks instead of growing) or
+only the newest (policy ``latest``: the others are counted as dropped). Either way latency
+cannot queue up without bound (issue "Under overload it must not queue up latency").
+onnxruntime releases the GIL while it runs, so the executor keeps taking messages meanwhile.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from edgefbg_ros.contract import BINS, SPECTRA_PER_SAMPLE
+from edgefbg_ros.runtime.stats import LatencyStats
+
+log = logging.getLogger(__name__)
+
+POLICIES = ('batch', 'latest')
+
+
+@dataclass(frozen=True)
+class BatchConfig:
+    """Scheduling parameters.
+
+    ``policy``: ``batch`` (run every pending frame, oldest first, in one call) or ``latest``
+    (run only the newest pending frame, drop the rest). ``max_batch``: most frames per model
+    call; a larger backlog is served in several calls. ``max_pending``: frames held at most;
+    beyond it the oldest are dropped (counted), which bounds latency under any overload.
+    """
+
+    policy: str = 'batch'
+    max_batch: int = 64
+    max_pending: int = 256
+
+    def __post_init__(self) -> None:
+        if self.policy not in POLICIES:
+            raise ValueError(f"overload policy '{self.policy}' is not one of {POLICIES}")
+        if self.max_batch < 1 or self.max_pending < 1:
+            raise ValueError('max_batch and max_pending must be >= 1')
+
+
+ResultSink = Callable[[np.ndarray, np.ndarray, np.ndarray], None]
+"""``sink(points [n,21,3] m, stamps_ns int64 [n], valid bool [n])`` called from the worker."""
+
+
+class BatchRunner:
+    """Runs ``predict`` over submitted frames on a worker thread and hands results to a sink.
+
+    ``predict``: ``[n,3,125] float32 -> [n,21,3] float32`` (e.g. ``ShapeModel.predict``).
+    A sample whose prediction is not finite is passed with ``valid=False`` and counted in
+    ``nonfinite``; the sink must not publish it.
+    """
+
+    def __init__(self, predict: Callable[[np.ndarray], np.ndarray], sink: ResultSink,
+                 config: BatchConfig = BatchConfig()) -> None:
+        self.predict = predict
+        self.sink = sink
+        self.config = config
+        self._pending: collections.deque = collections.deque()
+        self._cond = threading.Condition()
+        self._stop = False
+        self._thread: threading.Thread | None = None
+        self._batch = np.empty((config.max_batch, SPECTRA_PER_SAMPLE, BINS), np.float32)
+        self.model_latency = LatencyStats()
+        self.submitted = 0
+        self.processed = 0
+        self.dropped = 0
+        self.nonfinite = 0
+        self.calls = 0
+        self.errors = 0
+        self.last_error = ''
+
+    def start(self) -> BatchRunner:
+        """Start the worker thread (idempotent)."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name='edgefbg-infer',
+                                            daemon=True)
+            self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Stop the worker after the call in flight; pending frames are discarded."""
+        with self._cond:
+            self._stop = True
+            self._cond.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    def submit(self, spectra: np.ndarray, stamp_ns: int) -> None:
+        """Queue one validated frame ``[3, 125]`` float32 with its header stamp (ns)."""
+        with self._cond:
+            self._pending.append((spectra, int(stamp_ns)))
+            self.submitted += 1
+            while len(self._pending) > self.config.max_pending:
+                self._pending.popleft()
+                self.dropped += 1
+            self._cond.notify()
+
+    @property
+    def pending(self) -> int:
+        """Frames waiting for the worker."""
+        return len(self._pending)
+
+    def _take(self) -> list | None:
+        with self._cond:
+            while not self._pending and not self._stop:
+                self._cond.wait(0.5)
+            if self._stop:
+                return None
+            if self.config.policy == 'latest':
+                newest = self._pending.pop()
+                self.dropped += len(self._pending)
+                self._pending.clear()
+                return [newest]
+            n = min(len(self._pending), self.config.max_batch)
+            return [self._pending.popleft() for _ in range(n)]
+
+    def run_once(self, frames: list) -> None:
+        """Run one model call over ``frames`` (list of ``(spectra, stamp_ns)``) and sink it."""
+        n = len(frames)
+        x = self._batch[:n]
+        for k, (spectra, _) in enumerate(frames):
+            x[k] = spectra
+        stamps = np.fromiter((s for _, s in frames), dtype=np.int64, count=n)
+        t0 = time.perf_counter()
+        try:
+            y = self.predict(x)
+        except Exception as exc:  # a failing call must not kill the worker
+            self.errors += 1
+            self.last_error = f'{type(exc).__name__}: {exc}'
+            log.error('model call failed on a batch of %d: %s', n, self.last_error)
+            return
+        self.model_latency.add(time.perf_counter() - t0)
+        self.calls += 1
+        valid = np.isfinite(y).all(axis=(1, 2))
+        self.nonfinite += int(n - valid.sum())
+        self.processed += n
+        self.sink(y, stamps, valid)
+
+    def _run(self) -> None:
+        while True:
+            frames = self._take()
+            if frames is None:
+                return
+            self.run_once(frames)

@@ -1,0 +1,117 @@
+"""Test helpers for the rclpy nodes: contexts, message builders, a collecting node, spinning.
+
+Each test gets its own rclpy Context (and helper nodes ignore process-wide ``--ros-args``);
+the ROS_DOMAIN_ID is per test session (conftest.py). Waits are on conditions, never fixed
+sleeps.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray
+from nav_msgs.msg import Path
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image
+from std_msgs.msg import Float32MultiArray
+
+from edgefbg_ros.contract import wavelength_grid
+from edgefbg_ros.nodes.common import SPECTRA_PUB_QOS, WAVELENGTHS_QOS
+
+
+@contextlib.contextmanager
+def ros_context():
+    ctx = rclpy.Context()
+    rclpy.init(args=[], context=ctx)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def spectra(seed: int = 0, n: int | None = None) -> np.ndarray:
+    """Plausible raw counts: three Gaussian FBG-like peaks on a 1000-count floor, [3,125]."""
+    rng = np.random.default_rng(seed)
+    x = np.linspace(0.0, 1.0, 125)
+    shape = (3, 125) if n is None else (n, 3, 125)
+    out = np.full(shape, 1000.0)
+    for c in (0.25, 0.5, 0.75):
+        amp = rng.uniform(15000, 30000, shape[:-1])[..., None]
+        out += amp * np.exp(-((x - c + rng.uniform(-0.02, 0.02)) / 0.04) ** 2)
+    return out.astype(np.float32)
+
+
+def image_msg(counts: np.ndarray | None, stamp_ns: int, **over) -> Image:
+    msg = Image()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    msg.header.frame_id = 'fbg_base'
+    msg.height, msg.width, msg.step, msg.encoding, msg.is_bigendian = 3, 125, 500, '32FC1', 0
+    if counts is not None:
+        msg.data = np.asarray(counts, '<f4').tobytes()
+    for key, value in over.items():
+        setattr(msg, key, value)
+    return msg
+
+
+def wavelengths_msg(values=None) -> Float32MultiArray:
+    msg = Float32MultiArray()
+    msg.data = np.asarray(wavelength_grid() if values is None else values, np.float32)
+    return msg
+
+
+class Feeder(Node):
+    """Publishes spectra and wavelengths as a driver would, and collects the node's output."""
+
+    def __init__(self, context, name: str = 'feeder') -> None:
+        super().__init__(name, context=context, use_global_arguments=False)
+        self.pub = self.create_publisher(Image, '/fbg/spectra', SPECTRA_PUB_QOS)
+        self.pub_wl = self.create_publisher(Float32MultiArray, '/fbg/wavelengths',
+                                            WAVELENGTHS_QOS)
+        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.shapes: list[PoseArray] = []
+        self.paths: list[Path] = []
+        self.diags: list[DiagnosticArray] = []
+        self.sub_shape = self.create_subscription(PoseArray, '/fbg/shape', self.shapes.append,
+                                                  reliable)
+        self.sub_path = self.create_subscription(Path, '/fbg/path', self.paths.append, reliable)
+        self.create_subscription(DiagnosticArray, '/diagnostics', self.diags.append, reliable)
+
+    def connected(self) -> bool:
+        return (self.pub.get_subscription_count() > 0
+                and self.sub_shape.get_publisher_count() > 0
+                and self.sub_path.get_publisher_count() > 0)
+
+
+def spin_until(executor, cond, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        executor.spin_once(timeout_sec=0.02)
+    return bool(cond())
+
+
+def make_executor(context, *nodes) -> SingleThreadedExecutor:
+    ex = SingleThreadedExecutor(context=context)
+    for n in nodes:
+        ex.add_node(n)
+    return ex
+
+
+def stamp_ns(header) -> int:
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+def positions(poses) -> np.ndarray:
+    return np.array([[p.position.x, p.position.y, p.position.z] for p in poses])
+
+
+def quaternions(poses) -> np.ndarray:
+    return np.array([[p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w]
+                     for p in poses])

@@ -1,0 +1,143 @@
+import numpy as np
+import pytest
+from helpers_nodes import (
+    Feeder,
+    image_msg,
+    make_executor,
+    positions,
+    quaternions,
+    ros_context,
+    spectra,
+    spin_until,
+    stamp_ns,
+    wavelengths_msg,
+)
+from helpers_onnx import build_dummy_model, dummy_points
+from rclpy.parameter import Parameter
+
+from edgefbg_ros.nodes.infer import InferNode
+from edgefbg_ros.runtime.poses import tangent_quaternions
+
+T0 = 1_700_000_000_000_000_000
+
+
+@pytest.fixture(scope='module')
+def model(tmp_path_factory):
+    return build_dummy_model(tmp_path_factory.mktemp('infer') / 'dummy.onnx')
+
+
+@pytest.fixture
+def running(model):
+    with ros_context() as ctx:
+        node = InferNode(context=ctx, parameter_overrides=[
+            Parameter('model_path', value=str(model)),
+            Parameter('diagnostics_period', value=0.2)])
+        feeder = Feeder(ctx)
+        ex = make_executor(ctx, node, feeder)
+        assert spin_until(ex, feeder.connected)
+        try:
+            yield node, feeder, ex
+        finally:
+            ex.shutdown()
+            node.destroy_node()
+            feeder.destroy_node()
+
+
+def send_and_wait(node, feeder, ex, msg):
+    before = (len(feeder.shapes), sum(node.rejected.values()))
+    feeder.pub.publish(msg)
+    ok = spin_until(ex, lambda: (len(feeder.shapes), sum(node.rejected.values())) != before
+                    and len(feeder.paths) == len(feeder.shapes))
+    assert ok, 'neither a shape nor a rejection came back'
+
+
+def test_shape_arrives_with_stamp_frame_meters_and_tangents(running):
+    node, feeder, ex = running
+    x = spectra(1)
+    stamp = T0 + 123_456_789
+    send_and_wait(node, feeder, ex, image_msg(x, stamp))
+    shape, path = feeder.shapes[-1], feeder.paths[-1]
+    assert stamp_ns(shape.header) == stamp and stamp_ns(path.header) == stamp
+    assert shape.header.frame_id == 'fbg_base' and path.header.frame_id == 'fbg_base'
+    assert len(shape.poses) == 21 and len(path.poses) == 21
+    assert all(p.header.frame_id == 'fbg_base' and stamp_ns(p.header) == stamp
+               for p in path.poses)
+    want = dummy_points(x[None])[0]
+    np.testing.assert_allclose(positions(shape.poses), want, atol=1e-6)
+    np.testing.assert_allclose(positions([p.pose for p in path.poses]), want, atol=1e-6)
+    assert 0.25 < positions(shape.poses)[-1, 0] < 0.35
+    np.testing.assert_allclose(quaternions(shape.poses), tangent_quaternions(want), atol=1e-6)
+
+
+def test_every_malformed_frame_class_is_rejected_and_good_ones_served(running):
+    node, feeder, ex = running
+    good = spectra(2)
+    nan, neg, sat = good.copy(), good.copy(), good.copy()
+    nan[0, 5] = np.nan
+    neg[1, 7] = -20000
+    sat[2, 60] = 65535
+    bad = {
+        'encoding': image_msg(good, 0, encoding='mono16'),
+        'height': image_msg(np.concatenate([good, good[:1]]), 0, height=4),
+        'width': image_msg(good[:, :124], 0, width=124, step=496),
+        'step': image_msg(good, 0, step=512),
+        'data_size': image_msg(good[:, :100], 0),
+        'nonfinite': image_msg(nan, 0),
+        'negative': image_msg(neg, 0),
+        'saturated': image_msg(sat, 0),
+    }
+    sent_good = []
+    for k, (reason, msg) in enumerate(bad.items()):
+        stamp = T0 + k * 10_000_000
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp + 1, 1_000_000_000)
+        send_and_wait(node, feeder, ex, msg)
+        assert node.rejected[reason] == 1, reason
+        send_and_wait(node, feeder, ex, image_msg(good, stamp))
+        sent_good.append(stamp)
+    got = [stamp_ns(s.header) for s in feeder.shapes]
+    assert got == sent_good
+    assert spin_until(ex, lambda: feeder.diags and feeder.diags[-1].status[0].values and int(
+        {kv.key: kv.value for kv in feeder.diags[-1].status[0].values}['rejected']) == 8)
+    values = {kv.key: kv.value for kv in feeder.diags[-1].status[0].values}
+    assert values['rejected_saturated'] == '1' and values['published'] == str(len(sent_good))
+    assert values['model_id'] == node.model.model_id
+    assert feeder.diags[-1].status[0].level == b'\x01'
+
+
+def test_wavelength_axis_is_checked(running):
+    node, feeder, ex = running
+    feeder.pub_wl.publish(wavelengths_msg(np.linspace(800, 860, 125)))
+    assert spin_until(ex, lambda: node.wavelength_error is not None)
+    send_and_wait(node, feeder, ex, image_msg(spectra(3), T0))
+    assert node.rejected['wavelength_mismatch'] == 1 and not feeder.shapes
+    feeder.pub_wl.publish(wavelengths_msg())
+    assert spin_until(ex, lambda: node.wavelength_error is None)
+    send_and_wait(node, feeder, ex, image_msg(spectra(3), T0 + 1))
+    assert [stamp_ns(s.header) for s in feeder.shapes] == [T0 + 1]
+
+
+def test_parameters_from_yaml_apply(model, tmp_path):
+    yaml = tmp_path / 'infer.yaml'
+    yaml.write_text('/**:\n  ros__parameters:\n'
+                    f'    model_path: "{model}"\n    frame_id: "fiber_root"\n'
+                    '    overload_policy: "latest"\n    saturation_counts: 40000\n')
+    with ros_context() as ctx:
+        node = InferNode(context=ctx, cli_args=['--ros-args', '--params-file', str(yaml)])
+        feeder = Feeder(ctx)
+        ex = make_executor(ctx, node, feeder)
+        try:
+            assert node.config.overload_policy == 'latest'
+            assert node.runner.config.policy == 'latest'
+            assert node.limits.saturation_counts == 40000.0
+            assert spin_until(ex, feeder.connected)
+            x = spectra(4)
+            x[0, 3] = 45000
+            send_and_wait(node, feeder, ex, image_msg(x, T0))
+            assert node.rejected['saturated'] == 1
+            send_and_wait(node, feeder, ex, image_msg(spectra(4), T0 + 5))
+            assert feeder.shapes[-1].header.frame_id == 'fiber_root'
+            assert {p.header.frame_id for p in feeder.paths[-1].poses} == {'fiber_root'}
+        finally:
+            ex.shutdown()
+            node.destroy_node()
+            feeder.destroy_node()

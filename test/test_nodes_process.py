@@ -1,0 +1,86 @@
+"""The console scripts as separate processes: refusal of bad models, a shape across processes."""
+
+import dataclasses
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from helpers_nodes import Feeder, image_msg, make_executor, ros_context, spectra, spin_until
+from helpers_onnx import build_dummy_model, dummy_points
+
+from edgefbg_ros.nodes.infer import InferConfig
+
+REPO = Path(__file__).resolve().parents[1]
+T0 = 1_700_000_000_000_000_000
+
+
+def script(name):
+    path = Path(sys.executable).with_name(name)
+    if not path.exists():
+        found = shutil.which(name)
+        if not found:
+            pytest.skip(f'console script {name} not installed')
+        path = Path(found)
+    return str(path)
+
+
+def test_shipped_infer_yaml_has_the_config_defaults():
+    params = yaml.safe_load((REPO / 'config' / 'infer.yaml').read_text())['/**']['ros__parameters']
+    fields = {f.name: f.default for f in dataclasses.fields(InferConfig)}
+    assert set(params) == set(fields)
+    for key, default in fields.items():
+        assert params[key] == default, key
+
+
+@pytest.mark.parametrize('kwargs, message', [
+    ({'output_name': 'xyz'}, "output named 'points'"),
+    ({'metrics': None}, 'edgefbg.metrics'),
+    ({'bins': 100}, r'[N, 3, 125]'),
+])
+def test_infer_refuses_a_bad_model_at_start(tmp_path, kwargs, message):
+    bad = build_dummy_model(tmp_path / 'bad.onnx', **kwargs)
+    r = subprocess.run([script('infer'), '--ros-args', '-p', f'model_path:={bad}'],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode != 0
+    assert message in r.stderr and 'bad.onnx' in r.stderr
+
+
+def test_infer_refuses_a_missing_model(tmp_path):
+    r = subprocess.run([script('infer'), '--ros-args', '-p',
+                        f'model_path:={tmp_path / "none.onnx"}'],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode != 0 and 'not found' in r.stderr
+
+
+def test_shape_across_processes(tmp_path):
+    model = build_dummy_model(tmp_path / 'dummy.onnx')
+    proc = subprocess.Popen([script('infer'), '--ros-args', '-p', f'model_path:={model}'],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=dict(os.environ))
+    try:
+        with ros_context() as ctx:
+            feeder = Feeder(ctx)
+            ex = make_executor(ctx, feeder)
+            assert spin_until(ex, lambda: feeder.connected() or proc.poll() is not None, 30)
+            assert proc.poll() is None, proc.stdout.read()
+            x = spectra(7)
+            stamps = [T0 + k * 10_000_000 for k in range(5)]
+            for s in stamps:
+                feeder.pub.publish(image_msg(x, s))
+                assert spin_until(ex, lambda s=s: feeder.shapes and
+                                  feeder.shapes[-1].header.stamp.nanosec == s % 10**9, 10)
+            got = feeder.shapes[-1]
+            assert got.header.frame_id == 'fbg_base' and len(got.poses) == 21
+            pos = np.array([[p.position.x, p.position.y, p.position.z] for p in got.poses])
+            np.testing.assert_allclose(pos, dummy_points(x[None])[0], atol=1e-6)
+            ex.shutdown()
+            feeder.destroy_node()
+    finally:
+        proc.terminate()
+        out, _ = proc.communicate(timeout=20)
+    assert proc.returncode == 0, out

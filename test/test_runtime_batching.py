@@ -1,0 +1,136 @@
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from edgefbg_ros.runtime.batching import BatchConfig, BatchRunner
+
+
+class SlowModel:
+    """Takes `delay` per call regardless of batch size; output encodes the input's first bin."""
+
+    def __init__(self, delay):
+        self.delay = delay
+        self.batches = []
+        self.gate = threading.Event()
+        self.gate.set()
+        self.entered = threading.Event()
+
+    def __call__(self, x):
+        self.entered.set()
+        self.gate.wait()
+        self.batches.append(len(x))
+        time.sleep(self.delay)
+        y = np.zeros((len(x), 21, 3), np.float32)
+        y[:, :, 0] = x[:, 0, :1]
+        return y
+
+
+class Sink:
+    def __init__(self):
+        self.stamps, self.firsts, self.valid = [], [], []
+        self.cond = threading.Condition()
+
+    def __call__(self, points, stamps, valid):
+        with self.cond:
+            self.stamps += stamps.tolist()
+            self.firsts += points[:, 0, 0].tolist()
+            self.valid += valid.tolist()
+            self.cond.notify_all()
+
+    def wait(self, n, timeout=5.0):
+        with self.cond:
+            return self.cond.wait_for(lambda: len(self.stamps) >= n, timeout)
+
+
+def frame(v):
+    return np.full((3, 125), float(v), np.float32)
+
+
+def burst(runner, model, n):
+    model.gate.clear()
+    runner.submit(frame(0), 0)
+    assert model.entered.wait(5)
+    for k in range(1, n):
+        runner.submit(frame(k), k)
+    model.gate.set()
+
+
+def test_batch_policy_serves_a_backlog_in_one_call_without_loss():
+    model, sink = SlowModel(0.01), Sink()
+    runner = BatchRunner(model, sink, BatchConfig('batch', max_batch=64)).start()
+    try:
+        burst(runner, model, 30)
+        assert sink.wait(30)
+        assert sink.stamps == list(range(30))
+        assert sink.firsts == list(range(30))
+        assert runner.dropped == 0 and max(model.batches) == 29 and runner.calls == 2
+    finally:
+        runner.stop()
+
+
+def test_batch_policy_chunks_by_max_batch():
+    model, sink = SlowModel(0.001), Sink()
+    runner = BatchRunner(model, sink, BatchConfig('batch', max_batch=8)).start()
+    try:
+        burst(runner, model, 21)
+        assert sink.wait(21)
+        assert sink.stamps == list(range(21)) and max(model.batches) == 8
+    finally:
+        runner.stop()
+
+
+def test_latest_policy_skips_to_the_newest_and_counts_drops():
+    model, sink = SlowModel(0.001), Sink()
+    runner = BatchRunner(model, sink, BatchConfig('latest')).start()
+    try:
+        burst(runner, model, 10)
+        assert sink.wait(2)
+        time.sleep(0.05)
+        assert sink.stamps == [0, 9] and runner.dropped == 8
+    finally:
+        runner.stop()
+
+
+def test_pending_is_bounded():
+    model, sink = SlowModel(0.001), Sink()
+    runner = BatchRunner(model, sink, BatchConfig('batch', max_batch=64, max_pending=5)).start()
+    try:
+        burst(runner, model, 20)
+        assert sink.wait(6)
+        time.sleep(0.05)
+        assert sink.stamps == [0, 15, 16, 17, 18, 19] and runner.dropped == 14
+    finally:
+        runner.stop()
+
+
+def test_nonfinite_predictions_are_flagged_and_errors_survive():
+    calls = []
+
+    def predict(x):
+        calls.append(len(x))
+        if len(calls) == 1:
+            raise RuntimeError('boom')
+        y = np.zeros((len(x), 21, 3), np.float32)
+        y[0, 3, 1] = np.nan
+        return y
+
+    sink = Sink()
+    runner = BatchRunner(predict, sink).start()
+    try:
+        runner.submit(frame(1), 1)
+        deadline = time.monotonic() + 5
+        while runner.errors == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        runner.submit(frame(2), 2)
+        assert sink.wait(1)
+        assert runner.errors == 1 and 'boom' in runner.last_error
+        assert sink.valid == [False] and runner.nonfinite == 1
+    finally:
+        runner.stop()
+
+
+def test_bad_config():
+    with pytest.raises(ValueError, match='overload policy'):
+        BatchConfig('fifo')
