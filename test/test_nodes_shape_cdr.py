@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped
 from nav_msgs.msg import Path
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 
 from edgefbg_ros.nodes.shape_cdr import ShapeCdr
 from edgefbg_ros.runtime.poses import tangent_quaternions
@@ -26,7 +26,9 @@ def reference(points, quats, stamp_ns, frame_id):
 
 
 @pytest.mark.parametrize('frame_id', ['fbg_base', 'a', 'fiber_root', 'world/tool0/fbg'])
-def test_bytes_equal_rclpy_serialization(frame_id):
+def test_fields_equal_rclpy_serialization(frame_id):
+    # CDR padding bytes are unspecified (rclpy leaves them uninitialised), so the buffers are
+    # compared as messages: every field, and the byte length.
     rng = np.random.default_rng(0)
     cdr = ShapeCdr(frame_id)
     for k in range(3):
@@ -34,4 +36,7 @@ def test_bytes_equal_rclpy_serialization(frame_id):
         q = tangent_quaternions(pts)
         stamp = 1_700_000_000_000_000_000 + k * 999_999_937
         got = cdr.fill(pts, q, stamp)
-        assert got == reference(pts, q, stamp, frame_id)
+        want = reference(pts, q, stamp, frame_id)
+        assert [len(b) for b in got] == [len(b) for b in want]
+        assert deserialize_message(got[0], PoseArray) == deserialize_message(want[0], PoseArray)
+        assert deserialize_message(got[1], Path) == deserialize_message(want[1], Path)
