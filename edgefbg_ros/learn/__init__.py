@@ -1,0 +1,54 @@
+"""The learning pipeline of the paper (§2–§3): scaling, CNN, Siamese, training, ONNX export.
+
+The only package of the project that imports torch. Its stable API (used by ``edgefbg tune``,
+``edgefbg train/export/compare`` and ``edgefbg evaluate --model RUN_DIR``)::
+
+    from edgefbg_ros.learn import (TrainConfig, ArchSpec, ConvLayer, OptimConfig, LossConfig,
+                                   SiameseConfig, preset, load_config, save_config,
+                                   fit, FitResult, export_onnx, load_run_predictor)
+
+    cfg = preset('paper')                       # or 'paper_siamese', 'tiny', 'tiny_siamese'
+    cfg.arch.validate()                         # ValueError if pooling/conv shrink below 1
+    res = fit(cfg, train_ds, val_ds, run_dir='runs/x', device='cpu',
+              on_epoch=lambda epoch, val_rmse_mm: False, max_minutes=None)
+    res.best_val_rmse_mm, res.best_epoch, res.history, res.run_dir   # + res.model (torch)
+    export_onnx(res, 'model.onnx', metadata_extra=None)   # or export_onnx('runs/x', ...)
+    load_run_predictor('runs/x').predict(spectra)          # [N,3,125] counts -> [N,21,3] m
+
+- ``fit(config, train, val, *, run_dir=None, device='cpu', on_epoch=None, max_minutes=None,
+  resume=True, progress=True)``: ``train``/``val`` are ``edgefbg_ros.data.dataset.Dataset``
+  (anything with ``spectra`` and ``points``). ``on_epoch(epoch, val_rmse_mm)`` runs after each
+  epoch; returning True stops training; its exceptions (``optuna.TrialPruned``) propagate.
+  The score is the validation RMSE in mm over markers 1..20 (after inverse target scaling).
+- ``save_config(config, path)`` / ``load_config(path_or_preset)``: YAML round trip;
+  ``TrainConfig.to_dict()/from_dict()`` for plain dicts; unknown keys raise ValueError.
+- ``ArchSpec``: ``conv`` (list of ``ConvLayer(channels, kernel, pool)``, pool 0 = none),
+  ``dropout``, ``head_hidden`` (0 plain; 1344 Siamese arm), ``conv_padding``/``pool_padding``
+  (``same`` default, ``valid``); ``validate()``, ``feature_dim()``.
+- ``OptimConfig(name, lr, weight_decay, momentum, rho)`` with names ``sgdw adamw rmsprop
+  adadelta adamax``; ``LossConfig(name, delta)`` with ``mae mse msle huber mape cosine``;
+  ``SiameseConfig(margin, alpha, delta, ...)`` (Eq. 2); ``TrainConfig.model`` ``cnn|siamese``,
+  ``input_scaling`` ``zscore1d|zscore_multi``, ``target_scaling`` ``M1..M4``.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    'TrainConfig': 'config', 'ArchSpec': 'config', 'ConvLayer': 'config',
+    'OptimConfig': 'config', 'LossConfig': 'config', 'SiameseConfig': 'config',
+    'preset': 'config', 'load_config': 'config', 'save_config': 'config', 'PRESETS': 'config',
+    'fit': 'trainer', 'FitResult': 'trainer',
+    'export_onnx': 'export',
+    'load_run_predictor': 'predictor',
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    """Import the API lazily, so reading a config does not pay for torch."""
+    if name not in _EXPORTS:
+        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+    return getattr(importlib.import_module(f'{__name__}.{_EXPORTS[name]}'), name)

@@ -1,0 +1,323 @@
+"""Training configuration: dataclasses with documented defaults, YAML/dict round trip, presets.
+
+One ``TrainConfig`` describes a whole run (architecture, optimizer, loss, Siamese settings,
+scaling, budget). The tuner (``edgefbg tune``) samples the same objects and writes them as YAML
+that ``edgefbg train --config`` reads unchanged.
+
+Where the paper (seed §2–§3, Tables A1–A3) is silent, the defaults follow what its authors
+evidently did with Keras:
+
+- Conv1D ``padding='same'`` and max pooling ``padding='same'`` (ceil mode). With Keras' default
+  ``'valid'`` convolutions the paper's seven kernel-10 layers and four poolings cannot fit in
+  125 bins; with ``'same'`` everywhere the flattened feature vector of the paper CNN is
+  224 x 6 = 1344, exactly the width of the Siamese Dense(1344) layer of §2.4.
+- Batch size 128 (not stated; the issue's bare-loop measurement used 64–256).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from edgefbg_ros.contract import BINS, POINTS, SPECTRA_PER_SAMPLE
+
+INPUT_SCALINGS = ('zscore1d', 'zscore_multi')
+TARGET_SCALINGS = ('M1', 'M2', 'M3', 'M4')
+OPTIMIZERS = ('sgdw', 'adamw', 'rmsprop', 'adadelta', 'adamax')
+LOSSES = ('mae', 'mse', 'msle', 'huber', 'mape', 'cosine')
+PADDINGS = ('same', 'valid')
+MODELS = ('cnn', 'siamese')
+
+
+@dataclass
+class ConvLayer:
+    """One Conv1D block: Conv1D(channels, kernel) -> Sigmoid -> BatchNorm [-> MaxPool(pool)].
+
+    ``pool`` 0 or 1 means no pooling after this layer (Table A1's per-layer "choice of max
+    pooling").
+    """
+
+    channels: int
+    kernel: int = 10
+    pool: int = 0
+
+
+def _paper_layers() -> list[ConvLayer]:
+    channels = (176, 120, 48, 96, 48, 232, 224)
+    pools = (0, 2, 2, 0, 2, 0, 3)
+    return [ConvLayer(c, 10, p) for c, p in zip(channels, pools)]
+
+
+@dataclass
+class ArchSpec:
+    """The configurable CNN of the paper's Fig. 3 / Table A1.
+
+    Defaults are the paper's best configuration: 7 Conv1D layers, kernel 10, channels
+    176, 120, 48, 96, 48, 232, 224, max pooling 2, 2, 2, 3 after conv 2, 3, 5, 7, each conv
+    followed by Sigmoid then BatchNorm, dropout, then a linear layer to 21 x 3.
+    ``head_hidden`` > 0 inserts Dense(head_hidden) + Sigmoid before the output layer (the
+    Siamese regression arm of Fig. 5 uses 1344).
+    """
+
+    conv: list[ConvLayer] = field(default_factory=_paper_layers)
+    dropout: float = 0.1
+    """Dropout before the output layer (Table A1 range 0–0.3; the paper does not report its
+    chosen value; 0.1 is used here)."""
+    head_hidden: int = 0
+    conv_padding: str = 'same'
+    pool_padding: str = 'same'
+    in_channels: int = SPECTRA_PER_SAMPLE
+    length: int = BINS
+    outputs: int = POINTS * 3
+
+    def lengths(self) -> list[int]:
+        """Sequence length after each conv block (after its pooling), without validating."""
+        out, n = [], self.length
+        for layer in self.conv:
+            if self.conv_padding == 'valid':
+                n = n - layer.kernel + 1
+            if layer.pool > 1:
+                n = -(-n // layer.pool) if self.pool_padding == 'same' else n // layer.pool
+            out.append(n)
+        return out
+
+    def feature_dim(self) -> int:
+        """Length of the flattened feature vector (channels of the last conv x its length)."""
+        return self.conv[-1].channels * self.lengths()[-1]
+
+    def validate(self) -> ArchSpec:
+        """Raise ValueError naming the problem if this architecture cannot be built.
+
+        Rejects (up front, as Table A1's search needs) any configuration whose convolutions or
+        poolings would shrink the sequence below one element.
+        """
+        if not self.conv:
+            raise ValueError('architecture needs at least one conv layer')
+        if self.conv_padding not in PADDINGS or self.pool_padding not in PADDINGS:
+            raise ValueError(f'padding must be one of {PADDINGS}, got conv '
+                             f'{self.conv_padding!r}, pool {self.pool_padding!r}')
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f'dropout must be in [0, 1), got {self.dropout}')
+        if self.head_hidden < 0:
+            raise ValueError(f'head_hidden must be >= 0, got {self.head_hidden}')
+        n = self.length
+        for i, layer in enumerate(self.conv, 1):
+            if layer.channels < 1 or layer.kernel < 1 or layer.pool < 0:
+                raise ValueError(f'conv layer {i}: channels, kernel must be >= 1 and pool >= 0, '
+                                 f'got {layer}')
+            if self.conv_padding == 'valid':
+                n = n - layer.kernel + 1
+                if n < 1:
+                    raise ValueError(f'conv layer {i} (kernel {layer.kernel}, valid padding) '
+                                     f'shrinks the sequence below 1')
+            if layer.pool > 1:
+                if layer.pool > n and self.pool_padding == 'valid':
+                    raise ValueError(f'pooling {layer.pool} after conv layer {i} shrinks the '
+                                     f'sequence of length {n} below 1')
+                n = -(-n // layer.pool) if self.pool_padding == 'same' else n // layer.pool
+        return self
+
+
+@dataclass
+class OptimConfig:
+    """Optimizer of Tables A1–A2. Weight decay is decoupled for every optimizer (see optim.py).
+
+    ``momentum`` is used by SGDW and RMSprop, ``rho`` by RMSprop (Keras' name for torch's
+    ``alpha``) and Adadelta. Defaults are the paper's §3 Siamese settings.
+    """
+
+    name: str = 'rmsprop'
+    lr: float = 1e-4
+    weight_decay: float = 0.0
+    momentum: float = 0.9
+    rho: float = 0.7
+
+
+@dataclass
+class LossConfig:
+    """Regression loss of Table A2 (used by the plain CNN; the Siamese uses ``SiameseConfig``).
+
+    ``delta`` is the Huber threshold (Keras default 1.0).
+    """
+
+    name: str = 'huber'
+    delta: float = 1.0
+
+
+@dataclass
+class SiameseConfig:
+    """Siamese loss (Eq. 2) and pair labelling (§2.4). Defaults from §3: M 0.5, α 0.7, δ 2.2.
+
+    The Siamese regression arm's Dense(1344) is ``ArchSpec.head_hidden``.
+
+    Pairs whose shape RMSE is below the ``low_pct`` percentile are genuine (label 0); pairs
+    within ±``band`` (relative) of the ``high_pct`` percentile are imposters (label 1).
+    """
+
+    margin: float = 0.5
+    alpha: float = 0.7
+    delta: float = 2.2
+    low_pct: float = 1.0
+    high_pct: float = 25.0
+    band: float = 0.01
+    percentile_pairs: int = 200_000
+    """Random pairs used to estimate the percentiles (all N² pairs are ~10^9 for 40k)."""
+    genuine_k: int = 8
+    """Nearest neighbours per sample searched (KD-tree) for genuine partners."""
+    imposter_tries: int = 200
+    """Random partners drawn per sample when searching imposters in the band."""
+
+
+@dataclass
+class TrainConfig:
+    """A whole training run. ``model`` is ``cnn`` (plain regression) or ``siamese`` (Fig. 5)."""
+
+    model: str = 'cnn'
+    arch: ArchSpec = field(default_factory=ArchSpec)
+    optim: OptimConfig = field(default_factory=lambda: OptimConfig('adamw', 1e-3, 1e-4, 0.0))
+    loss: LossConfig = field(default_factory=LossConfig)
+    siamese: SiameseConfig = field(default_factory=SiameseConfig)
+    input_scaling: str = 'zscore1d'
+    target_scaling: str = 'M4'
+    epochs: int = 100
+    batch_size: int = 128
+    patience: int = 10
+    """Early stopping: epochs without a better validation RMSE (mm) before stopping."""
+    seed: int = 0
+    device: str = 'cpu'
+    max_minutes: float | None = None
+    threads: int = 0
+    """torch intra-op threads; 0 leaves torch's default."""
+    init_from: str | None = None
+    """Run directory whose best weights initialise the feature extractor (e.g. Siamese
+    fine-tuning from a plain CNN); matching tensors are copied, the rest stay random."""
+
+    def validate(self) -> TrainConfig:
+        """Raise ValueError naming the first invalid field."""
+        checks = [('model', self.model, MODELS), ('input_scaling', self.input_scaling,
+                  INPUT_SCALINGS), ('target_scaling', self.target_scaling, TARGET_SCALINGS),
+                  ('optim.name', self.optim.name, OPTIMIZERS), ('loss.name', self.loss.name,
+                  LOSSES)]
+        for name, value, allowed in checks:
+            if value not in allowed:
+                raise ValueError(f'{name} must be one of {allowed}, got {value!r}')
+        if self.epochs < 1 or self.batch_size < 1 or self.patience < 1:
+            raise ValueError('epochs, batch_size and patience must be >= 1')
+        if self.optim.lr <= 0:
+            raise ValueError(f'optim.lr must be > 0, got {self.optim.lr}')
+        if not 0.0 <= self.siamese.alpha <= 1.0:
+            raise ValueError(f'siamese.alpha must be in [0, 1], got {self.siamese.alpha}')
+        if self.siamese.delta <= 0:
+            raise ValueError(f'siamese.delta must be > 0, got {self.siamese.delta}')
+        self.arch.validate()
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (YAML/JSON-safe)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """Inverse of ``to_dict``; unknown keys raise ValueError naming them."""
+        return _from_dict(cls, data)
+
+
+def _from_dict(cls, data):
+    if not isinstance(data, dict):
+        raise ValueError(f'{cls.__name__}: expected a mapping, got {type(data).__name__}')
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(f'{cls.__name__}: unknown keys {unknown}')
+    kwargs = {}
+    for name, value in data.items():
+        sub = _NESTED.get((cls, name))
+        if sub is ConvLayer:
+            value = [_from_dict(ConvLayer, v) for v in value]
+        elif sub is not None:
+            value = _from_dict(sub, value)
+        kwargs[name] = value
+    return cls(**kwargs)
+
+
+_NESTED = {(TrainConfig, 'arch'): ArchSpec, (TrainConfig, 'optim'): OptimConfig,
+           (TrainConfig, 'loss'): LossConfig, (TrainConfig, 'siamese'): SiameseConfig,
+           (ArchSpec, 'conv'): ConvLayer}
+
+
+def arch_to_json(arch: ArchSpec) -> str:
+    """Compact JSON of an architecture (the ONNX ``edgefbg.architecture`` metadata)."""
+    return json.dumps(dataclasses.asdict(arch), separators=(',', ':'))
+
+
+def save_config(config: TrainConfig, path: str | Path) -> Path:
+    """Write ``config`` as YAML."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+    return path
+
+
+def load_config(path_or_preset: str | Path) -> TrainConfig:
+    """Read a YAML written by ``save_config`` (or name a preset: ``paper``, ...)."""
+    name = str(path_or_preset)
+    if name in PRESETS and not Path(name).exists():
+        return preset(name)
+    path = Path(path_or_preset)
+    if not path.is_file():
+        raise FileNotFoundError(f'config {name!r} is neither a file nor a preset '
+                                f'({", ".join(PRESETS)})')
+    data = yaml.safe_load(path.read_text()) or {}
+    return TrainConfig.from_dict(data).validate()
+
+
+def _paper() -> TrainConfig:
+    """Plain CNN, paper architecture, one-dim z-scaling, M4 (the paper's best plain setting).
+
+    The paper does not report the optimizer chosen in step 2 for the plain CNN; AdamW at
+    lr 1e-3 with Huber loss is used (Huber is what the authors' public code trains with).
+    """
+    return TrainConfig()
+
+
+def _paper_siamese() -> TrainConfig:
+    """Siamese network with the paper's §3 settings, one-dim z-scaling and M4.
+
+    RMSprop lr 1e-4, momentum 0.9, rho 0.7; M 0.5, α 0.7, δ 2.2; Dense(1344) regression arm.
+    """
+    return TrainConfig(model='siamese', arch=ArchSpec(dropout=0.0, head_hidden=1344),
+                       optim=OptimConfig('rmsprop', 1e-4, 0.0, 0.9, 0.7))
+
+
+def _tiny() -> TrainConfig:
+    """A narrow CNN for CI smoke runs: same layer pattern, 8–16 channels, kernel 5."""
+    layers = [ConvLayer(c, 5, p) for c, p in zip((8, 8, 8, 16, 8, 16, 16),
+                                                 (0, 2, 2, 0, 2, 0, 3))]
+    return TrainConfig(arch=ArchSpec(conv=layers, dropout=0.1), epochs=2, batch_size=64,
+                       patience=2, siamese=SiameseConfig(percentile_pairs=20_000))
+
+
+def _tiny_siamese() -> TrainConfig:
+    """The ``tiny`` CNN as a Siamese network with the §3 loss settings (CI smoke runs)."""
+    cfg = _tiny()
+    cfg.model = 'siamese'
+    cfg.arch.dropout = 0.0
+    cfg.arch.head_hidden = 64
+    cfg.optim = OptimConfig('rmsprop', 1e-3, 0.0, 0.9, 0.7)
+    return cfg
+
+
+PRESETS = {'paper': _paper, 'paper_siamese': _paper_siamese, 'tiny': _tiny,
+           'tiny_siamese': _tiny_siamese}
+
+
+def preset(name: str) -> TrainConfig:
+    """A named configuration: ``paper`` (plain CNN), ``paper_siamese``, ``tiny[_siamese]``."""
+    if name not in PRESETS:
+        raise ValueError(f'unknown preset {name!r}; choose one of {", ".join(PRESETS)}')
+    return PRESETS[name]().validate()

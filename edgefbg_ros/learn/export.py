@@ -1,0 +1,118 @@
+"""ONNX export of one Siamese/CNN regression arm with the scalers inside (DESIGN §4).
+
+The graph is ``ShapeModel``: input scaling (1-D or Eq. 1 multi-dim z-scaling) -> conv features
+-> regression head -> inverse target scaling (M1–M4, with the cumulative sum of M4). Input
+``spectra`` float32 ``[N, 3, 125]`` raw counts, output ``points`` float32 ``[N, 21, 3]`` m,
+dynamic batch N, and every ``edgefbg.*`` metadata key of DESIGN §4.
+
+torch's default exporter in 2.9+ (``dynamo=True``) needs ``onnxscript``, which this project
+does not pin; the TorchScript exporter (``dynamo=False``) handles this static graph fully.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnx
+import torch
+
+from edgefbg_ros.contract import (
+    BINS,
+    METADATA_PREFIX,
+    MODEL_FORMAT_VERSION,
+    MODEL_INPUT,
+    MODEL_METADATA_KEYS,
+    MODEL_OUTPUT,
+    POINTS,
+    SPECTRA_PER_SAMPLE,
+    WAVELENGTH_MAX_NM,
+    WAVELENGTH_MIN_NM,
+)
+
+from .config import TrainConfig
+from .model import ShapeModel, predict_points
+from .predictor import load_shape_model
+
+OPSET = 17
+
+
+def _run_metrics(run: Path | None, result_info: dict[str, Any]) -> dict[str, Any]:
+    """Test metrics of a run, else its validation score, labelled with their split.
+
+    ``test_metrics.json`` is written by ``edgefbg train`` when it holds out a test split.
+    """
+    if run is not None and (run / 'test_metrics.json').exists():
+        return json.loads((run / 'test_metrics.json').read_text())
+    if run is not None and (run / 'result.json').exists():
+        result_info = json.loads((run / 'result.json').read_text())
+    return {'split': 'validation', 'rmse_mm': {'global': result_info.get('best_val_rmse_mm')}}
+
+
+def model_metadata(config: TrainConfig, trained_on: Any, metrics: dict[str, Any],
+                   extra: dict[str, Any] | None = None) -> dict[str, str]:
+    """The DESIGN §4 ``metadata_props`` (prefixed keys, string values)."""
+    arch = {'model': config.model, 'exported': 'regression arm',
+            **dataclasses.asdict(config.arch)}
+    meta = {'format_version': MODEL_FORMAT_VERSION, 'wavelength_min_nm': str(WAVELENGTH_MIN_NM),
+            'wavelength_max_nm': str(WAVELENGTH_MAX_NM), 'bins': str(BINS),
+            'spectra_per_sample': str(SPECTRA_PER_SAMPLE), 'points': str(POINTS),
+            'input_scaling': config.input_scaling, 'target_scaling': config.target_scaling,
+            'architecture': json.dumps(arch, separators=(',', ':')),
+            'trained_on': trained_on if isinstance(trained_on, str) else json.dumps(trained_on),
+            'metrics': json.dumps(metrics, separators=(',', ':'))}
+    for key, value in (extra or {}).items():
+        key = key.removeprefix(METADATA_PREFIX)
+        meta[key] = value if isinstance(value, str) else json.dumps(value)
+    missing = [k for k in MODEL_METADATA_KEYS if k not in meta]
+    if missing:
+        raise ValueError(f'model metadata lacks {missing}')
+    return {METADATA_PREFIX + k: v for k, v in meta.items()}
+
+
+def export_onnx(run_dir_or_result, out_path: str | Path,
+                metadata_extra: dict[str, Any] | None = None) -> Path:
+    """Write the ONNX file for a run directory or a ``FitResult``; returns ``out_path``."""
+    if hasattr(run_dir_or_result, 'model') and run_dir_or_result.model is not None:
+        model, config = run_dir_or_result.model, run_dir_or_result.config
+        run, info = run_dir_or_result.run_dir, run_dir_or_result.info
+        info = {**info, 'best_val_rmse_mm': run_dir_or_result.best_val_rmse_mm}
+    else:
+        run = Path(run_dir_or_result)
+        model, config = load_shape_model(run)
+        info = json.loads((run / 'result.json').read_text()) if (
+            run / 'result.json').exists() else {}
+    out = Path(out_path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    model = model.cpu().eval()
+    dummy = torch.full((2, SPECTRA_PER_SAMPLE, BINS), 1000.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore')
+        torch.onnx.export(model, (dummy,), str(out), input_names=[MODEL_INPUT],
+                          output_names=[MODEL_OUTPUT], opset_version=OPSET, dynamo=False,
+                          dynamic_axes={MODEL_INPUT: {0: 'N'}, MODEL_OUTPUT: {0: 'N'}},
+                          do_constant_folding=True)
+    proto = onnx.load(str(out))
+    trained_on = {'train': info.get('train'), 'val': info.get('val')}
+    meta = model_metadata(config, trained_on, _run_metrics(run, info), metadata_extra)
+    del proto.metadata_props[:]
+    for key, value in meta.items():
+        proto.metadata_props.add(key=key, value=value)
+    proto.producer_name = 'edgefbg_ros.learn'
+    onnx.checker.check_model(proto)
+    onnx.save(proto, str(out))
+    return out
+
+
+def parity_mm(model: ShapeModel, onnx_path: str | Path, spectra: np.ndarray) -> float:
+    """Max |onnxruntime - torch| over ``spectra``'s predicted coordinates, in mm."""
+    import onnxruntime as ort
+    sess = ort.InferenceSession(str(onnx_path), providers=['CPUExecutionProvider'])
+    x = np.asarray(spectra, np.float32)
+    got = sess.run([MODEL_OUTPUT], {MODEL_INPUT: x})[0]
+    want = predict_points(model, x)
+    return float(1e3 * np.abs(got.astype(np.float64) - want).max())

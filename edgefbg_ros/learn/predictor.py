@@ -1,0 +1,67 @@
+"""Load a training run directory as a predictor (``edgefbg evaluate --model RUN_DIR``).
+
+A run directory (written by ``trainer.fit``) holds ``config.yaml``, ``scalers.npz`` and
+``model.pt`` (the best regressor's ``state_dict``, read with ``weights_only=True``). The
+predictor runs the same ``ShapeModel`` graph that ``export.py`` writes to ONNX.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from edgefbg_ros.contract import BINS, SPECTRA_PER_SAMPLE
+
+from .config import TrainConfig, load_config
+from .model import ShapeModel, ShapeRegressor, predict_points
+from .scaling import InputScaling, TargetScaling
+
+
+def load_shape_model(run_dir: str | Path) -> tuple[ShapeModel, TrainConfig]:
+    """(``ShapeModel`` in eval mode on CPU, its ``TrainConfig``) from a run directory."""
+    run = Path(run_dir)
+    missing = [n for n in ('config.yaml', 'scalers.npz', 'model.pt') if not (run / n).exists()]
+    if missing:
+        raise FileNotFoundError(f'{run} is not a training run directory (missing '
+                                f'{", ".join(missing)})')
+    config = load_config(run / 'config.yaml')
+    with np.load(run / 'scalers.npz', allow_pickle=False) as z:
+        state = {k: z[k] for k in z.files}
+    regressor = ShapeRegressor(config.arch)
+    regressor.load_state_dict(torch.load(run / 'model.pt', map_location='cpu',
+                                         weights_only=True))
+    model = ShapeModel(regressor, InputScaling.from_state(config.input_scaling, state),
+                       TargetScaling.from_state(config.target_scaling, state))
+    return model.eval(), config
+
+
+class RunPredictor:
+    """``.predict(spectra [N,3,125] counts) -> points [N,21,3] m`` for a run directory."""
+
+    def __init__(self, run_dir: str | Path, batch: int = 1024):
+        self.run_dir = Path(run_dir)
+        self.model, self.config = load_shape_model(run_dir)
+        self.batch = batch
+        result = self.run_dir / 'result.json'
+        self.info = json.loads(result.read_text()) if result.exists() else {}
+        self.name = f'{self.config.model}:{self.run_dir.name}'
+
+    def predict(self, spectra: np.ndarray) -> np.ndarray:
+        """Predict absolute marker positions in metres (float32)."""
+        x = np.asarray(spectra, np.float32)
+        if x.ndim == 2:
+            x = x[None]
+        if x.ndim != 3 or x.shape[1:] != (SPECTRA_PER_SAMPLE, BINS):
+            raise ValueError(f'spectra must be [N, {SPECTRA_PER_SAMPLE}, {BINS}], '
+                             f'got {list(x.shape)}')
+        if not np.isfinite(x).all():
+            raise ValueError('spectra contain NaN or inf')
+        return predict_points(self.model, x, self.batch)
+
+
+def load_run_predictor(run_dir: str | Path) -> RunPredictor:
+    """The predictor of a training run directory."""
+    return RunPredictor(run_dir)
