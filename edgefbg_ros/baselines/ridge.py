@@ -1,0 +1,132 @@
+"""Ridge regression from the full spectra to the 63 marker coordinates.
+
+The simple learned method a user would try first (issue 2 §4): features are the three spectra
+(375 values, log counts by default — intensity *ratios* are what carries the bend, physics
+notes §1b — or raw counts), standardised per feature, then ``sklearn.linear_model.Ridge`` to
+the flattened 21 x 3 positions. The penalty ``alpha`` is chosen by cross-validation on the
+training set with ``GridSearchCV``; folds are whole sessions when the training set holds at
+least three (neighbouring samples of one recording are near-duplicates, so a shuffled fold
+would pick too small a penalty), otherwise contiguous blocks in time.
+
+The fitted model is stored as plain arrays in JSON and applied with numpy, so the fitted and
+the reloaded predictor compute exactly the same thing (no pickle).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from sklearn.linear_model import Ridge
+from sklearn.model_selection import GridSearchCV, GroupKFold
+from sklearn.preprocessing import StandardScaler
+
+from edgefbg_ros.contract import BINS, POINTS, SPECTRA_PER_SAMPLE
+
+KIND = 'ridge'
+MIN_COUNTS = 1.0
+"""Counts floor before the logarithm (dark-subtracted spectra can touch zero)."""
+
+
+@dataclass
+class RidgeConfig:
+    """Settings of :class:`RidgeBaseline`."""
+
+    features: str = 'log'
+    """``'log'`` (log of counts) or ``'scaled'`` (raw counts), standardised either way."""
+    alphas: tuple[float, ...] = tuple(float(a) for a in np.logspace(-3, 4, 15))
+    """Penalties searched by cross-validation."""
+    folds: int = 5
+    """Cross-validation folds (sessions or time blocks, see module doc)."""
+
+
+def _features(spectra: np.ndarray, kind: str) -> np.ndarray:
+    x = np.asarray(spectra, dtype=np.float64)
+    if x.ndim != 3 or x.shape[1:] != (SPECTRA_PER_SAMPLE, BINS):
+        raise ValueError(f'spectra must be [N, {SPECTRA_PER_SAMPLE}, {BINS}], got '
+                         f'{list(x.shape)}')
+    if not np.isfinite(x).all():
+        raise ValueError('spectra contain NaN or inf')
+    x = x.reshape(len(x), -1)
+    if kind == 'log':
+        return np.log(np.maximum(x, MIN_COUNTS))
+    if kind == 'scaled':
+        return x
+    raise ValueError(f"features must be 'log' or 'scaled', got {kind!r}")
+
+
+def cv_groups(session: np.ndarray, stamp_ns: np.ndarray, folds: int) -> np.ndarray:
+    """Fold groups: session ids if there are at least three sessions, else time blocks."""
+    session = np.asarray(session)
+    if len(np.unique(session)) >= 3:
+        return session
+    order = np.argsort(np.asarray(stamp_ns), kind='stable')
+    groups = np.empty(len(order), dtype=np.int64)
+    groups[order] = np.arange(len(order)) * folds // max(len(order), 1)
+    return groups
+
+
+@dataclass
+class RidgeBaseline:
+    """Fitted ridge model: ``points = ((f(spectra) − mean) / scale) @ coef.T + intercept``."""
+
+    config: RidgeConfig
+    mean: np.ndarray
+    scale: np.ndarray
+    coef: np.ndarray
+    intercept: np.ndarray
+    alpha: float
+    fit_info: dict = field(default_factory=dict)
+
+    @classmethod
+    def fit(cls, ds, config: RidgeConfig | None = None) -> RidgeBaseline:
+        """Fit on a data set; samples with a lost marker are left out (63 targets each)."""
+        cfg = config or RidgeConfig()
+        y = np.asarray(ds.points, dtype=np.float64).reshape(len(ds), -1)
+        ok = np.isfinite(y).all(axis=1)
+        if ok.sum() < 2 * cfg.folds:
+            raise ValueError(f'only {int(ok.sum())} samples with every marker tracked; ridge '
+                             f'needs at least {2 * cfg.folds}')
+        x = _features(ds.spectra, cfg.features)[ok]
+        y = y[ok]
+        scaler = StandardScaler().fit(x)
+        xs = scaler.transform(x)
+        groups = cv_groups(np.asarray(ds.session)[ok], np.asarray(ds.stamp_ns)[ok], cfg.folds)
+        folds = min(cfg.folds, len(np.unique(groups)))
+        search = GridSearchCV(Ridge(), {'alpha': list(cfg.alphas)}, cv=GroupKFold(folds),
+                              scoring='neg_mean_squared_error')
+        search.fit(xs, y, groups=groups)
+        best = search.best_estimator_
+        scale = np.where(scaler.scale_ > 0, scaler.scale_, 1.0)
+        info = {'samples': int(ok.sum()), 'cv_folds': int(folds),
+                'cv_rmse_mm_per_coordinate': float(np.sqrt(-search.best_score_) * 1000.0)}
+        return cls(config=cfg, mean=scaler.mean_, scale=scale, coef=best.coef_,
+                   intercept=best.intercept_, alpha=float(search.best_params_['alpha']),
+                   fit_info=info)
+
+    def predict(self, spectra: np.ndarray) -> np.ndarray:
+        """Raw spectra ``[N, 3, 125]`` counts → marker positions ``[N, 21, 3]`` float32 m."""
+        x = (_features(spectra, self.config.features) - self.mean) / self.scale
+        y = x @ self.coef.T + self.intercept
+        return y.reshape(len(y), POINTS, 3).astype(np.float32)
+
+    def to_dict(self) -> dict:
+        """JSON-ready dictionary."""
+        return {'kind': KIND, 'config': asdict(self.config), 'mean': self.mean.tolist(),
+                'scale': self.scale.tolist(), 'coef': self.coef.tolist(),
+                'intercept': self.intercept.tolist(), 'alpha': self.alpha,
+                'fit_info': self.fit_info}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> RidgeBaseline:
+        """Inverse of :meth:`to_dict`."""
+        cfg = dict(d['config'])
+        cfg['alphas'] = tuple(cfg['alphas'])
+        coef = np.asarray(d['coef'], dtype=np.float64)
+        if coef.shape != (POINTS * 3, SPECTRA_PER_SAMPLE * BINS):
+            raise ValueError(f'ridge coefficients have shape {list(coef.shape)}, expected '
+                             f'[{POINTS * 3}, {SPECTRA_PER_SAMPLE * BINS}]')
+        return cls(config=RidgeConfig(**cfg), mean=np.asarray(d['mean']),
+                   scale=np.asarray(d['scale']), coef=coef,
+                   intercept=np.asarray(d['intercept']), alpha=float(d['alpha']),
+                   fit_info=dict(d.get('fit_info', {})))
