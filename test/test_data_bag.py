@@ -334,3 +334,21 @@ def test_corrupted_chunk(tmp_path, arrays, chunk, compression):
     f.write_bytes(bytes(data))
     with pytest.raises(BagError, match='calib_0.mcap.*corrupt'):
         list(read_messages(bag))
+
+
+def test_reads_unchunked_mcap_like_rosbag2_fastwrite(tmp_path):
+    """rosbag2's `fastwrite` preset writes no chunks (and no chunk index)."""
+    from mcap.writer import Writer
+
+    path = tmp_path / 'fast.mcap'
+    text, rihs = m.message_definition(TYPE_SPECTRA)
+    with open(path, 'wb') as f:
+        w = Writer(f, use_chunking=False, enable_crcs=False)
+        w.start(profile='ros2', library='rosbag2-like')
+        sid = w.register_schema(TYPE_SPECTRA, 'ros2msg', text.encode())
+        cid = w.register_channel(TOPIC_SPECTRA, 'cdr', sid,
+                                 {'offered_qos_profiles': '', 'topic_type_hash': rihs})
+        for t in (30, 10, 20):
+            w.add_message(cid, t, m.spectra_to_cdr(np.full((3, 125), t), t), t)
+        w.finish()
+    assert [x.log_time_ns for x in read_messages(path)] == [10, 20, 30]
