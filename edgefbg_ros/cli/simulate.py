@@ -1,0 +1,68 @@
+"""``edgefbg simulate``: simulate recordings of the digital twin (DESIGN §8).
+
+OUT ending in ``.npz`` is one data set (DESIGN §5); anything else is a directory of rosbag2
+MCAP calibration bags, one per session (DESIGN §6).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+
+def _override(text: str) -> tuple[str, object]:
+    if '=' not in text:
+        raise argparse.ArgumentTypeError(f'expected SECTION.FIELD=VALUE, got {text!r}')
+    key, value = text.split('=', 1)
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
+
+
+def add_parser(subparsers) -> None:
+    """Register ``simulate``."""
+    p = subparsers.add_parser('simulate', help='simulate sessions of the digital twin',
+                              description=__doc__.splitlines()[0])
+    p.add_argument('--preset', default='paper', help='ideal | paper | harsh (default paper)')
+    p.add_argument('--sessions', type=int, default=2, help='sessions per setup (default 2)')
+    p.add_argument('--seconds', type=float, default=10.0, help='seconds per session')
+    p.add_argument('--rate', type=float, default=100.0, help='frame rate in Hz (default 100)')
+    p.add_argument('--setups', type=int, default=1, help='number of setups (default 1)')
+    p.add_argument('--first-setup', type=int, default=0, help='id of the first setup')
+    p.add_argument('--seed', type=int, default=0, help='session seed (default 0)')
+    p.add_argument('--real-shapes', metavar='DIR', default=None,
+                   help='drive the twin with real recorded shapes (label.txt[.gz] files)')
+    p.add_argument('--set', dest='overrides', action='append', type=_override, default=[],
+                   metavar='SECTION.FIELD=VALUE', help='override a simulator constant')
+    p.add_argument('-o', '--output', required=True, help='OUT.npz or a bag directory')
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    """Simulate and write the data set or bags."""
+    from edgefbg_ros.sim import simulate_dataset
+
+    t0 = time.perf_counter()
+    data = simulate_dataset(args.preset, sessions=args.sessions, seconds=args.seconds,
+                            rate_hz=args.rate, seed=args.seed, setups=args.setups,
+                            first_setup=args.first_setup, real_shapes=args.real_shapes,
+                            **dict(args.overrides))
+    sim_s = time.perf_counter() - t0
+    out = Path(args.output)
+    if out.suffix == '.npz':
+        from edgefbg_ros.data.dataset import save_dataset
+
+        save_dataset(out, data)
+        what = str(out)
+    else:
+        from edgefbg_ros.data.bag import write_calibration_bags
+
+        paths = write_calibration_bags(out, data)
+        what = f'{len(paths)} bag(s) under {out}'
+    n = len(data['spectra'])
+    print(f'simulated {n} samples ({args.preset}, {len(set(data["session"].tolist()))} '
+          f'sessions) in {sim_s:.1f} s ({n / max(sim_s, 1e-9):.0f} samples/s) -> {what}')
+    return 0

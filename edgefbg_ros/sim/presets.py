@@ -1,0 +1,60 @@
+"""Named simulator presets: ``ideal``, ``paper`` (default) and ``harsh`` (issue 2 §2).
+
+``paper`` is the central values of the physics notes (`config.py` defaults). ``ideal``
+switches every nuisance off and lowers the noise: what a perfectly repeatable lab would
+record, used to separate the method's own limits from the nuisances'. ``harsh`` widens the
+nuisances toward the pessimistic end of the notes' ranges.
+"""
+
+from __future__ import annotations
+
+from .config import SimConfig, with_overrides
+
+_IDEAL = {
+    'fiber__azimuth_spread_deg': 0.0, 'fiber__bragg_spread_nm': 0.0,
+    'fiber__reflectivity_spread': 0.0, 'fiber__sensitivity_spread': 0.0,
+    'fiber__grating_pdr': 0.0,
+    'optics__extra_loss_db_per_m': 0.0, 'optics__bend_birefringence_coeff': 0.0,
+    'source__ripple_db': 0.0, 'source__degree_of_polarization': 0.0,
+    'source__power_drift': 0.0, 'source__center_drift_nm': 0.0,
+    'spectrometer__prnu': 0.0, 'spectrometer__read_noise_e': 5.0,
+    'spectrometer__electrons_per_count': 20.0, 'spectrometer__wavelength_jitter_nm': 0.0,
+    'spectrometer__pdl': 0.0, 'spectrometer__pdl_slope_per_nm': 0.0,
+    'spectrometer__dark_pattern': 0.0,
+    'mocap__noise': 0.05e-3, 'mocap__dropout': 0.0,
+    'nuisance__analyser_angle_deg': 0.0, 'nuisance__input_polarization_deg': 0.0,
+    'nuisance__lead_retardance_rad': 0.0, 'nuisance__connector_loss_db': 0.0,
+    'nuisance__base_twist_deg': 0.0, 'nuisance__twist_rate_deg_per_m': 0.0,
+    'nuisance__back_reflection': 0.0, 'nuisance__session_polarization_deg': 0.0,
+    'nuisance__session_twist_deg': 0.0, 'nuisance__session_temperature_k': 0.0,
+    'nuisance__temperature_drift_k': 0.0, 'nuisance__twist_drift_deg': 0.0,
+    'nuisance__session_gain': 0.0,
+}
+
+_HARSH = {
+    'fiber__azimuth_spread_deg': 10.0, 'fiber__sensitivity_spread': 0.35,
+    'optics__extra_loss_db_per_m': 2.0, 'source__ripple_db': 0.3,
+    'source__power_drift': 0.01, 'source__center_drift_nm': 0.4,
+    'spectrometer__prnu': 0.01, 'spectrometer__read_noise_e': 50.0,
+    'spectrometer__wavelength_jitter_nm': 0.05, 'spectrometer__pdl': 0.4,
+    'mocap__noise': 0.3e-3, 'mocap__dropout': 0.01,
+    'nuisance__base_twist_deg': 30.0, 'nuisance__session_polarization_deg': 6.0,
+    'nuisance__session_twist_deg': 3.0, 'nuisance__session_temperature_k': 3.0,
+    'nuisance__temperature_drift_k': 1.0, 'nuisance__twist_drift_deg': 1.5,
+    'nuisance__session_gain': 0.05,
+}
+
+PRESETS = ('ideal', 'paper', 'harsh')
+
+
+def get_preset(name: str = 'paper', **overrides) -> SimConfig:
+    """The configuration of preset ``name`` with optional ``section__field`` overrides."""
+    if name == 'paper':
+        cfg = SimConfig()
+    elif name == 'ideal':
+        cfg = with_overrides(SimConfig(name='ideal'), **_IDEAL)
+    elif name == 'harsh':
+        cfg = with_overrides(SimConfig(name='harsh'), **_HARSH)
+    else:
+        raise ValueError(f'unknown simulator preset {name!r}; choose one of {", ".join(PRESETS)}')
+    return with_overrides(cfg, **overrides) if overrides else cfg

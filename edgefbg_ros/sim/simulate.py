@@ -1,0 +1,114 @@
+"""Simulated data sets in the DESIGN §5 layout (issue 2 §2).
+
+Every sample is three consecutive spectra at the frame rate, oldest first, with the markers
+at the time of the newest one (DESIGN §3: the driver publishes a sliding window). Setups
+nest sessions; ids are unique across setups (see `sessions.draw_session`).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from ..contract import SPECTRA_PER_SAMPLE, wavelength_grid
+from .config import SimConfig, to_dict
+from .presets import get_preset
+from .shapes import kappa_from_markers, load_real_labels, resample_in_time
+from .twin import SessionStream, Twin
+
+CHUNK_FRAMES = 4096
+REAL_ROWS_HZ = 100.0 / 3.0
+"""Row rate of the real recordings: each row pairs one mocap frame with 3 spectra at ~100 Hz
+(physics §0: 5,812 rows in 3 min)."""
+
+
+def _session_arrays(stream: SessionStream, n_frames: int, rate_hz: float, start_ns: int):
+    chunks = []
+    left = n_frames
+    while left > 0:
+        n = min(CHUNK_FRAMES, left)
+        chunks.append(stream.next(n))
+        left -= n
+    spectra = np.concatenate([c.spectra for c in chunks])
+    k = SPECTRA_PER_SAMPLE
+    windows = np.lib.stride_tricks.sliding_window_view(spectra, k, axis=0)
+    newest = slice(k - 1, None)
+    frame_idx = np.arange(k - 1, n_frames)
+    return {
+        'spectra': np.ascontiguousarray(np.swapaxes(windows, 1, 2)),
+        'points': np.concatenate([c.markers for c in chunks])[newest],
+        'stamp_ns': start_ns + np.rint(frame_idx * 1e9 / rate_hz).astype(np.int64),
+        'truth_points': np.concatenate([c.truth_markers for c in chunks])[newest],
+        'truth_kappa': np.concatenate([c.truth_kappa for c in chunks])[newest],
+        'truth_temperature': np.concatenate([c.truth_temperature for c in chunks])[newest],
+    }
+
+
+def simulate_dataset(preset: str | SimConfig = 'paper', sessions: int = 2, seconds: float = 10.0,
+                     rate_hz: float = 100.0, seed: int = 0, setups: int | None = None, *,
+                     first_setup: int = 0, real_shapes=None, **overrides) -> dict:
+    """Simulate ``setups`` x ``sessions`` recordings of ``seconds`` each as a data set dict.
+
+    Args:
+        preset: name of a preset (`presets.PRESETS`) or a `SimConfig`.
+        sessions: recordings per setup.
+        seconds: samples per session = seconds x rate_hz (real shapes: at most that long).
+        rate_hz: frame rate (Hz); consecutive samples overlap by two spectra.
+        seed: seeds the sessions (shapes, drifts, noise); setups and the sensor itself are
+            seeded by ``hardware_seed``, so another ``seed`` gives new sessions of the same
+            setups.
+        setups: number of setups (lab days), ids ``first_setup ..``; None means 1.
+        first_setup: id of the first setup.
+        real_shapes: a path (see `shapes.load_real_labels`) or a list of ``[T, K, 3]`` marker
+            arrays (m); each recording drives one session per setup instead of random shapes.
+        **overrides: ``section__field=value`` settings on top of the preset.
+
+    Returns the DESIGN §5 keys plus ``truth_points`` (noise-free markers), ``truth_kappa``
+    (Bishop curvature at the planes, 1/m) and ``truth_temperature`` (K).
+    """
+    cfg = preset if isinstance(preset, SimConfig) else get_preset(preset, **overrides)
+    if isinstance(preset, SimConfig) and overrides:
+        raise ValueError('pass overrides with a preset name, not with a SimConfig')
+    n_setups = 1 if setups is None else int(setups)
+    if n_setups < 1 or sessions < 1:
+        raise ValueError(f'need at least one setup and one session, got {n_setups}, {sessions}')
+    if not seconds > 0 or not rate_hz > 0:
+        raise ValueError(f'seconds and rate_hz must be positive, got {seconds}, {rate_hz}')
+    n_frames = int(round(seconds * rate_hz)) + SPECTRA_PER_SAMPLE - 1
+    sources = None
+    if real_shapes is not None:
+        labels = (load_real_labels(real_shapes) if not isinstance(real_shapes, list)
+                  else real_shapes)
+        sources = [resample_in_time(kappa_from_markers(lab, cfg.fiber), REAL_ROWS_HZ, rate_hz)
+                   for lab in labels]
+    twin = Twin(cfg)
+    parts, sess_ids, setup_ids = [], [], []
+    for j in range(n_setups):
+        setup_id = first_setup + j
+        runs = range(sessions) if sources is None else range(len(sources))
+        for k in runs:
+            src = None if sources is None else sources[k]
+            stream = SessionStream(twin, setup_id, seed, k, rate_hz, kappa_source=src)
+            frames = n_frames if src is None else min(n_frames, len(src))
+            if frames < SPECTRA_PER_SAMPLE:
+                raise ValueError(f'session {k} too short: {frames} frames')
+            start = cfg.start_ns + stream.session.session_id * 3600 * 10**9
+            part = _session_arrays(stream, frames, rate_hz, start)
+            parts.append(part)
+            sess_ids.append(np.full(len(part['stamp_ns']), stream.session.session_id, np.int32))
+            setup_ids.append(np.full(len(part['stamp_ns']), setup_id, np.int32))
+    out = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+    out['spectra'] = out['spectra'].astype(np.float32)
+    out['points'] = out['points'].astype(np.float32)
+    out['wavelengths'] = wavelength_grid()
+    out['session'] = np.concatenate(sess_ids)
+    out['setup'] = np.concatenate(setup_ids)
+    out['meta'] = json.dumps({
+        'source': 'edgefbg_ros.sim', 'preset': cfg.name, 'seed': int(seed),
+        'sessions_per_setup': int(sessions), 'setups': n_setups, 'first_setup': first_setup,
+        'seconds': float(seconds), 'rate_hz': float(rate_hz),
+        'real_shapes': None if real_shapes is None else str(real_shapes)[:200],
+        'config': to_dict(cfg)}, sort_keys=True)
+    order = ['spectra', 'wavelengths', 'points', 'stamp_ns', 'session', 'setup', 'meta']
+    return {k: out[k] for k in order} | {k: v for k, v in out.items() if k not in order}

@@ -1,0 +1,119 @@
+"""The forward model of one sensor, and a streamable recording session (physics §5).
+
+`Twin` holds everything fixed for one physical sensor (gratings, spectrometer, bend-loss
+table) and turns curvature fields into spectra. `SessionStream` produces consecutive frames
+of one recording: shapes, drifts, spectra and mocap markers, chunk after chunk, so the data
+set writer and the live driver share one code path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import SimConfig
+from .optics import (
+    BendLossTable,
+    draw_gratings,
+    fiber_jones,
+    grating_response,
+    plane_curvature,
+    polarization_factor,
+    round_trip_loss,
+)
+from .sessions import Drifts, Session, draw_session, draw_setup
+from .shapes import ShapeGenerator, markers_from_kappa, mocap_observe
+from .spectrometer import Spectrometer
+
+
+@dataclass
+class Frames:
+    """A chunk of consecutive frames of one session."""
+
+    spectra: np.ndarray
+    """float32 [T, 125] counts, dark-subtracted."""
+    markers: np.ndarray
+    """float32 [T, 21, 3] mocap markers (m), NaN where lost."""
+    truth_markers: np.ndarray
+    """float32 [T, 21, 3] noise-free marker centres (m)."""
+    truth_kappa: np.ndarray
+    """float32 [T, 5, 2] Bishop curvature at the planes (1/m)."""
+    truth_temperature: np.ndarray
+    """float32 [T] temperature offset (K)."""
+
+
+class Twin:
+    """Fixed constants of one physical sensor, drawn from ``cfg.hardware_seed``."""
+
+    def __init__(self, cfg: SimConfig):
+        self.cfg = cfg
+        rng = np.random.default_rng([cfg.hardware_seed, 15485863])
+        self.gratings = draw_gratings(cfg.fiber, rng)
+        self.spectrometer = Spectrometer(cfg, self.gratings, rng)
+        self.loss = BendLossTable(cfg.optics, self.gratings.bragg_nm)
+
+    def expected_spectra(self, kappa: np.ndarray, session: Session, drift: np.ndarray,
+                         wl_jitter: np.ndarray | None = None) -> np.ndarray:
+        """Noise-free counts ``[T, 125]`` for Bishop curvature ``kappa [T, M, 2]``.
+
+        ``drift [T, 4]``: temperature (K), twist (rad), relative power, SLED shift (nm).
+        """
+        cfg, gr = self.cfg, self.gratings
+        s = np.asarray(cfg.fiber.plane_s)
+        twist = (session.twist_offset + drift[:, 1:2]
+                 + session.setup.twist_rate * s[None, :])
+        k_mat = plane_curvature(kappa, gr, twist)
+        power, shift = grating_response(cfg, gr, k_mat, drift[:, 0])
+        mag = np.linalg.norm(kappa, axis=-1)
+        power = power * round_trip_loss(mag, cfg.fiber, gr, self.loss)
+        fa, fb = fiber_jones(cfg, gr, kappa, session.setup.twist_rate)
+        power = power * polarization_factor(cfg, gr, fa, fb, session.lead,
+                                            session.setup.analyser_angle, twist[:, gr.plane])
+        if wl_jitter is not None:
+            shift = shift + wl_jitter[:, None]
+        return self.spectrometer.expected_counts(power, shift, drift, session.gain,
+                                                 session.setup.back_reflection)
+
+
+class SessionStream:
+    """Consecutive frames of one recording of ``setup_id``; `next(n)` continues it."""
+
+    def __init__(self, twin: Twin, setup_id: int, seed: int, index: int, rate_hz: float,
+                 kappa_source=None):
+        cfg = twin.cfg
+        self.twin = twin
+        self.session = draw_session(cfg, draw_setup(cfg, setup_id), twin.gratings, seed, index)
+        self.rng = np.random.default_rng([seed, 1299709, setup_id, index])
+        self.rate_hz = rate_hz
+        self.shapes = (ShapeGenerator(cfg.shape, cfg.fiber, rate_hz, self.rng)
+                       if kappa_source is None else None)
+        self.kappa_source = kappa_source
+        self.pos = 0
+        self.drifts = Drifts(cfg, rate_hz, self.rng)
+        self.dark_ref = twin.spectrometer.dark_reference(self.rng)
+
+    def remaining(self) -> int | None:
+        """Frames left when driven by a finite (real) shape sequence, else None."""
+        return None if self.kappa_source is None else len(self.kappa_source) - self.pos
+
+    def next(self, n: int) -> Frames:
+        """The next ``n`` frames."""
+        cfg = self.twin.cfg
+        if self.shapes is not None:
+            kappa = self.shapes.next(n)
+        else:
+            kappa = self.kappa_source[self.pos:self.pos + n]
+            if len(kappa) < n:
+                raise ValueError(f'real shape sequence exhausted ({self.remaining()} left)')
+            self.pos += n
+        drift = self.drifts.next(n)
+        jitter = self.rng.normal(0, cfg.spectrometer.wavelength_jitter_nm, n)
+        expected = self.twin.expected_spectra(kappa, self.session, drift, jitter)
+        spectra = self.twin.spectrometer.read_out(expected, self.rng, self.dark_ref)
+        markers, _ = markers_from_kappa(kappa, cfg.fiber, cfg.mocap)
+        observed = mocap_observe(markers, cfg.mocap, self.rng)
+        seg = self.twin.gratings.plane_segment
+        k_planes = 0.5 * (kappa[:, seg] + kappa[:, np.maximum(seg - 1, 0)])
+        return Frames(spectra, observed.astype(np.float32), markers.astype(np.float32),
+                      k_planes.astype(np.float32), drift[:, 0].astype(np.float32))
