@@ -152,8 +152,9 @@ class BagWriter:
         self._file: _File | None = None
         self._chunk_bytes = 0
         self._chunk_start: int | None = None
-        self._closed = False
+        self._closed = True
         self._open_file()
+        self._closed = False
 
     # -- files ---------------------------------------------------------------------------
     @property
@@ -251,9 +252,13 @@ class BagWriter:
             self._close_file()
             self._open_file()
             f = self._file
-        f.writer.add_message(channel_id=f.channel_ids[topic], log_time=log_time_ns, data=rawdata,
-                             publish_time=log_time_ns if publish_time_ns is None
-                             else int(publish_time_ns), sequence=t.count)
+        try:
+            f.writer.add_message(channel_id=f.channel_ids[topic], log_time=log_time_ns,
+                                 data=rawdata, sequence=t.count,
+                                 publish_time=log_time_ns if publish_time_ns is None
+                                 else int(publish_time_ns))
+        except OSError as exc:
+            raise BagError(f'{f.path}: write failed ({exc})') from None
         t.count += 1
         f.count += 1
         f.start = log_time_ns if f.start is None else min(f.start, log_time_ns)
@@ -269,7 +274,10 @@ class BagWriter:
     def flush(self) -> None:
         """Close the chunk being filled and push it to the OS (no fsync)."""
         if self._file is not None and self._chunk_bytes:
-            self._file.writer.flush()
+            try:
+                self._file.writer.flush()
+            except OSError as exc:
+                raise BagError(f'{self._file.path}: write failed ({exc})') from None
             self._chunk_bytes, self._chunk_start = 0, None
 
     def _update_file_entry(self) -> None:
