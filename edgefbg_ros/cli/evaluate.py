@@ -1,0 +1,147 @@
+"""``edgefbg evaluate``: score a model, a baseline or a recorded live session (DESIGN §8).
+
+::
+
+    edgefbg evaluate --model model.onnx|baseline.json|RUN_DIR --data test.npz|BAG... -o REPORT
+    edgefbg evaluate --model M --data all.npz --split sessions --part test -o REPORT
+    edgefbg evaluate --data BAG --recorded -o REPORT        # score /fbg/shape as recorded live
+    edgefbg evaluate --data test.npz --compare cnn=model.onnx classical=modefield.json -o REPORT
+
+With ``--model`` the report (metrics.json, report.md, figures) goes to REPORT itself; every
+``--compare NAME=MODEL`` gets its own report in ``REPORT/NAME`` and the comparison (Fig. A3,
+Tukey HSD, Tables 1/2) is written to REPORT. ``NAME=DIR`` may also name an earlier report
+directory, whose saved per-sample errors are reused (they must be on the same data).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+SPLIT_KINDS = ('random', 'sessions', 'setups')
+PARTS = ('train', 'val', 'test')
+
+
+def add_parser(subparsers) -> None:
+    """Register the ``evaluate`` verb."""
+    p = subparsers.add_parser('evaluate', help='evaluate a model or baseline on a data set or '
+                              'bags', description=__doc__.split('\n\n')[0])
+    p.add_argument('--model', help='.onnx model, baseline .json or training run directory')
+    p.add_argument('--data', nargs='+', required=True, metavar='PATH',
+                   help='.npz data set(s), directories of them, or bag directories')
+    p.add_argument('-o', '--output', required=True, metavar='REPORT_DIR')
+    p.add_argument('--name', help='method name in the report (default: the model file name)')
+    p.add_argument('--recorded', action='store_true',
+                   help='score the /fbg/shape messages recorded in the bag(s) instead of a model')
+    p.add_argument('--split', choices=SPLIT_KINDS,
+                   help='evaluate on one part of a split of the data (edgefbg_ros.data.splits)')
+    p.add_argument('--part', choices=PARTS, default='test', help='split part (default: test)')
+    p.add_argument('--seed', type=int, default=0, help='split seed (default: 0)')
+    p.add_argument('--compare', nargs='+', default=[], metavar='NAME=MODEL',
+                   help='more models (or earlier report directories) to compare on the same data')
+    p.add_argument('--tolerance-ms', type=float, default=None,
+                   help='stamp pairing tolerance for bags (default: the pairing module\'s)')
+    p.add_argument('--batch', type=int, default=2048, help='samples per predict call')
+    p.set_defaults(func=run)
+
+
+def _parse_compare(items: list[str]) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for item in items:
+        name, sep, path = item.partition('=')
+        if not sep or not name or not path:
+            raise ValueError(f'--compare expects NAME=MODEL, got {item!r}')
+        if name in out:
+            raise ValueError(f'--compare name {name!r} given twice')
+        out[name] = path
+    return out
+
+
+def _load_data(args):
+    from edgefbg_ros.data.dataset import load_dataset
+
+    ds = load_dataset(args.data, tolerance_ms=args.tolerance_ms)
+    desc = ', '.join(args.data)
+    if args.split:
+        from edgefbg_ros.data.splits import split_indices
+
+        idx = getattr(split_indices(ds, args.split, seed=args.seed), args.part)
+        if len(idx) == 0:
+            raise ValueError(f'the {args.split} split leaves no samples in part {args.part!r}')
+        ds = ds.subset(idx)
+        desc += f' (split {args.split}, seed {args.seed}, part {args.part})'
+    return ds, desc
+
+
+def _evaluate_model(path: str, name: str, ds, desc: str, out: Path, batch: int) -> dict:
+    from edgefbg_ros.evaluate.predictors import load_model, model_kind, predict
+    from edgefbg_ros.evaluate.report import write_report
+
+    model = load_model(path)
+    pred = predict(model, ds.spectra, batch=batch)
+    info = {'model': f'{path} ({model_kind(path)})', 'data': desc}
+    write_report(out, name, pred, ds.points, info=info)
+    return _errors_of(out)
+
+
+def _errors_of(report_dir: Path) -> dict:
+    from edgefbg_ros.evaluate.report import load_errors
+
+    return load_errors(report_dir)
+
+
+def _run_recorded(args, out: Path) -> int:
+    from edgefbg_ros.evaluate.recorded import recorded_shapes
+    from edgefbg_ros.evaluate.report import write_report
+
+    if args.model or args.compare or args.split:
+        raise ValueError('--recorded scores the shapes recorded in the bag; it takes no '
+                         '--model, --compare or --split')
+    kwargs = {} if args.tolerance_ms is None else {'tolerance_ms': args.tolerance_ms}
+    pred, truth, summary = recorded_shapes(args.data, **kwargs)
+    info = {'model': 'recorded /fbg/shape messages', 'data': ', '.join(args.data),
+            'pairing': summary}
+    m = write_report(out, args.name or 'recorded', pred, truth, info=info)
+    print(json.dumps(m['tip_mm']))
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    """Evaluate and write the report(s); print the tip statistics."""
+    out = Path(args.output)
+    if args.recorded:
+        return _run_recorded(args, out)
+    others = _parse_compare(args.compare)
+    if not args.model and not others:
+        raise ValueError('give --model, --compare NAME=MODEL ... or --recorded')
+    ds, desc = _load_data(args)
+    errors: dict[str, dict] = {}
+    if args.model:
+        name = args.name or Path(args.model.rstrip('/')).name
+        errors[name] = _evaluate_model(args.model, name, ds, desc, out, args.batch)
+    for name, path in others.items():
+        if name in errors:
+            raise ValueError(f'--compare name {name!r} is already the --model name')
+        p = Path(path)
+        if p.is_dir() and (p / 'errors.npz').is_file():
+            errors[name] = _errors_of(p)
+            if len(errors[name]['tip_mm']) != len(ds):
+                raise ValueError(f'report {p} holds {len(errors[name]["tip_mm"])} samples, '
+                                 f'the data {len(ds)}: not the same test set')
+        else:
+            errors[name] = _evaluate_model(path, name, ds, desc, out / name, args.batch)
+    for name, e in errors.items():
+        tip = e['tip_mm']
+        print(f'{name}: median tip {np.nanmedian(tip):.2f} mm, median RMSE '
+              f'{np.nanmedian(e["rmse_mm"]):.2f} mm (n={len(tip)})')
+    if len(errors) > 1:
+        from edgefbg_ros.evaluate.compare import compare_methods
+
+        compare_methods({k: e['tip_mm'] for k, e in errors.items()}, out,
+                        rmse={k: e['rmse_mm'] for k, e in errors.items()},
+                        title=f'Comparison on {desc}')
+        print(f'comparison written to {out / "comparison.md"}')
+    return 0
