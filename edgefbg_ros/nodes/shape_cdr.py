@@ -86,6 +86,15 @@ class ShapeCdr:
         self._pose7 = np.zeros((points, 7), '<f8')
         self._stamps = np.zeros((points + 1, 2), '<i4')
 
+    def fill_posearray(self, points: np.ndarray, quats: np.ndarray, stamp_ns: int) -> bytes:
+        """Only the PoseArray (``/mocap/markers``: identity orientations, NaN where lost)."""
+        self._stamps[0] = divmod(int(stamp_ns), 1_000_000_000)
+        self._pose7[:, :3] = points
+        self._pose7[:, 3:] = quats
+        self._pa[self._pa_stamp] = self._stamps[0].view(np.uint8)
+        self._pa[self._pa_poses] = self._pose7.view(np.uint8).ravel()
+        return self._pa.tobytes()
+
     def fill(self, points: np.ndarray, quats: np.ndarray, stamp_ns: int) -> tuple[bytes, bytes]:
         """Write one shape into both buffers; return immutable copies for publishing."""
         self._stamps[:] = divmod(int(stamp_ns), 1_000_000_000)

@@ -1,0 +1,58 @@
+"""``sim`` backend: the digital twin (``edgefbg_ros.sim.live.LiveTwin``) running live.
+
+One ``twin.step()`` per period of ``rate_hz`` gives the next spectrum and the ground-truth
+markers of the same instant; the driver publishes the markers on ``/mocap/markers`` with the
+triplet's stamp, so the whole pipeline can be checked live.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from edgefbg_ros.drivers.acquisition import now_ns
+from edgefbg_ros.drivers.base import Backend, Pacer, Sample
+
+
+def _live_twin_factory():
+    try:
+        from edgefbg_ros.sim.live import LiveTwin
+    except ImportError as exc:
+        raise RuntimeError('the sim backend needs edgefbg_ros.sim.live.LiveTwin, which is not '
+                           f'importable in this build: {exc}') from exc
+    return LiveTwin
+
+
+class SimBackend(Backend):
+    """The twin at ``rate_hz`` with a named preset and seed; ``twin_factory`` for tests."""
+
+    name = 'sim'
+
+    def __init__(self, preset: str = 'paper', seed: int = 0, rate_hz: float = 100.0, *,
+                 clock: Callable[[], int] = now_ns, twin_factory=None) -> None:
+        self.preset, self.seed, self.rate_hz = preset, int(seed), float(rate_hz)
+        self.clock = clock
+        self._factory = twin_factory or _live_twin_factory()
+        self.pacer = Pacer(self.rate_hz)
+        self.twin = None
+        self.hardware_id = f'sim:{preset}:seed{seed}'
+
+    def open(self) -> None:
+        """Create the twin once (its shape state survives a reconnect)."""
+        if self.twin is None:
+            self.twin = self._factory(preset=self.preset, seed=self.seed, rate_hz=self.rate_hz)
+            self.wavelengths = np.asarray(self.twin.wavelengths, np.float32)
+        self.pacer.reset()
+
+    def acquire(self) -> Sample:
+        """Wait for the next period, step the twin, stamp at the end of the step."""
+        self.pacer.wait()
+        spectrum, markers = self.twin.step()
+        return Sample(np.asarray(spectrum, np.float32), self.clock(),
+                      np.asarray(markers, np.float32))
+
+    def info(self) -> dict:
+        """Preset, seed, rate and how often the loop fell behind."""
+        return {'preset': self.preset, 'seed': self.seed, 'rate_hz': self.rate_hz,
+                'overruns': self.pacer.overruns}

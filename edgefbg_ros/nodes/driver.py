@@ -1,0 +1,218 @@
+"""Driver node: a spectrometer backend -> ``/fbg/spectra`` triplets (+ ``/mocap/markers``).
+
+``ros2 run edgefbg_ros driver --ros-args --params-file config/driver.yaml`` (or ``driver``).
+The backend (``sim``, ``replay`` or ``seabreeze``, :mod:`edgefbg_ros.drivers`) runs in its own
+thread; every new spectrum publishes the window of the last three (DESIGN §3) stamped with
+the newest one's acquisition time. ``/fbg/wavelengths`` is published once, transient local.
+Ground truth (the twin's markers, a replayed set's mocap) goes to ``/mocap/markers`` with the
+same stamp as its triplet.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos_overriding_options import QoSOverridingOptions
+from sensor_msgs.msg import Image
+from std_msgs.msg import Float32MultiArray, MultiArrayDimension
+
+from edgefbg_ros.contract import (
+    BINS,
+    FRAME_ID,
+    POINTS,
+    SPECTRA_ENCODING,
+    SPECTRA_PER_SAMPLE,
+    SPECTRA_STEP,
+    TOPIC_DIAGNOSTICS,
+    TOPIC_MOCAP,
+    TOPIC_SPECTRA,
+    TOPIC_WAVELENGTHS,
+)
+from edgefbg_ros.drivers import make_backend
+from edgefbg_ros.drivers.acquisition import Acquisition, AcquisitionConfig
+from edgefbg_ros.nodes.common import (
+    DIAGNOSTICS_QOS,
+    SHAPE_QOS,
+    SPECTRA_PUB_QOS,
+    WAVELENGTHS_QOS,
+    declare_config,
+)
+from edgefbg_ros.nodes.diagnostics import diagnostic_array
+from edgefbg_ros.nodes.shape_cdr import ShapeCdr
+
+
+def _doc(text: str) -> dict:
+    return {'doc': text}
+
+
+@dataclass
+class DriverConfig:
+    """Parameters of the driver node (``config/driver.yaml`` holds the same defaults)."""
+
+    backend: str = field(default='sim', metadata=_doc('sim | replay | seabreeze'))
+    frame_id: str = field(default=FRAME_ID, metadata=_doc('frame_id of spectra and markers'))
+    rate_hz: float = field(default=100.0, metadata=_doc('sim: spectra per second'))
+    preset: str = field(default='paper', metadata=_doc('sim: twin preset (ideal/paper/harsh)'))
+    seed: int = field(default=0, metadata=_doc('sim: twin seed'))
+    publish_mocap: bool = field(default=True, metadata=_doc(
+        'publish ground truth (sim twin / replayed mocap) on /mocap/markers'))
+    source: str = field(default='', metadata=_doc('replay: .npz, directory of .npz, or bag'))
+    replay_rate_hz: float = field(default=0.0, metadata=_doc(
+        'replay: triplets per second; 0 = the recorded timing'))
+    loop: bool = field(default=True, metadata=_doc('replay: start over at the end'))
+    restamp: bool = field(default=True, metadata=_doc(
+        'replay: stamp with the send time (live); false = the recorded stamps'))
+    serial: str = field(default='', metadata=_doc('seabreeze: serial number; "" = first found'))
+    integration_time_us: int = field(default=10000, metadata=_doc(
+        'seabreeze: integration time (µs)'))
+    correct_dark_counts: bool = field(default=False, metadata=_doc(
+        "seabreeze: the device's electric-dark correction"))
+    correct_nonlinearity: bool = field(default=False, metadata=_doc(
+        "seabreeze: the device's nonlinearity correction"))
+    dark_file: str = field(default='', metadata=_doc(
+        'seabreeze: .npy dark spectrum on the 125-bin grid, subtracted; "" = none'))
+    reconnect_min_s: float = field(default=0.5, metadata=_doc('first reconnect delay'))
+    reconnect_max_s: float = field(default=10.0, metadata=_doc('longest reconnect delay'))
+    saturation_counts: float = field(default=62000.0, metadata=_doc(
+        'counts at which a spectrum counts as saturated (when the device cannot tell)'))
+    diagnostics_period: float = field(default=1.0, metadata=_doc('seconds between /diagnostics'))
+
+
+def backend_options(cfg: DriverConfig, clock) -> dict:
+    """Keyword options of the configured backend."""
+    if cfg.backend == 'sim':
+        return {'preset': cfg.preset, 'seed': cfg.seed, 'rate_hz': cfg.rate_hz, 'clock': clock}
+    if cfg.backend == 'replay':
+        if not cfg.source:
+            raise ValueError("backend 'replay' needs the parameter 'source' (a data set or bag)")
+        return {'source': cfg.source, 'rate_hz': cfg.replay_rate_hz, 'loop': cfg.loop,
+                'restamp': cfg.restamp, 'clock': clock}
+    if cfg.backend == 'seabreeze':
+        return {'serial': cfg.serial, 'integration_time_us': cfg.integration_time_us,
+                'correct_dark_counts': cfg.correct_dark_counts,
+                'correct_nonlinearity': cfg.correct_nonlinearity,
+                'dark': cfg.dark_file or None, 'clock': clock}
+    return {}
+
+
+class DriverNode(Node):
+    """The driver; ``backend`` (an object) and ``config`` override the parameters (tests, demo)."""
+
+    def __init__(self, *, node_name: str = 'driver', config: DriverConfig | None = None,
+                 backend=None, **node_kwargs) -> None:
+        super().__init__(node_name, **node_kwargs)
+        self.config = cfg = config or declare_config(self, DriverConfig)
+        clock = self._now_ns
+        self.backend = backend or make_backend(cfg.backend, **backend_options(cfg, clock))
+        overrides = QoSOverridingOptions.with_default_policies()
+        self.pub_spectra = self.create_publisher(Image, TOPIC_SPECTRA, SPECTRA_PUB_QOS,
+                                                 qos_overriding_options=overrides)
+        self.pub_wl = self.create_publisher(Float32MultiArray, TOPIC_WAVELENGTHS,
+                                            WAVELENGTHS_QOS)
+        self.pub_mocap = (self.create_publisher(PoseArray, TOPIC_MOCAP, SHAPE_QOS)
+                          if cfg.publish_mocap else None)
+        self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS,
+                                              DIAGNOSTICS_QOS)
+        self._image = Image()
+        self._image.header.frame_id = cfg.frame_id
+        self._image.height, self._image.width = SPECTRA_PER_SAMPLE, BINS
+        self._image.encoding, self._image.is_bigendian = SPECTRA_ENCODING, 0
+        self._image.step = SPECTRA_STEP
+        self._mocap = ShapeCdr(cfg.frame_id, POINTS)
+        self._identity = np.tile([0.0, 0.0, 0.0, 1.0], (POINTS, 1))
+        self.wavelengths_published = False
+        self.acquisition = Acquisition(
+            self.backend, self._publish_triplet,
+            AcquisitionConfig(cfg.reconnect_min_s, cfg.reconnect_max_s, cfg.saturation_counts),
+            on_state=self._on_state)
+        self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
+        self.acquisition.start()
+
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _on_state(self, state: str, detail: str) -> None:
+        log = self.get_logger()
+        if state == 'connected':
+            log.info(f'{self.backend.name}: connected ({self.backend.hardware_id})')
+            self._publish_wavelengths()
+        elif state == 'disconnected':
+            log.warning(f'{self.backend.name}: disconnected: {detail}',
+                        throttle_duration_sec=5.0)
+        elif state == 'done':
+            log.info(f'{self.backend.name}: source exhausted')
+
+    def _publish_wavelengths(self) -> None:
+        if self.wavelengths_published:
+            return
+        msg = Float32MultiArray()
+        wl = np.asarray(self.backend.wavelengths, np.float32)
+        msg.layout.dim = [MultiArrayDimension(label='wavelength_nm', size=wl.size,
+                                              stride=wl.size)]
+        msg.data = wl
+        self.pub_wl.publish(msg)
+        self.wavelengths_published = True
+
+    def _publish_triplet(self, triplet: np.ndarray, stamp_ns: int, markers) -> None:
+        msg = self._image
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        msg.data = np.ascontiguousarray(triplet, '<f4').tobytes()
+        self.pub_spectra.publish(msg)
+        if self.pub_mocap is not None and markers is not None:
+            self.pub_mocap.publish(self._mocap.fill_posearray(markers, self._identity, stamp_ns))
+
+    def diagnostics_values(self) -> dict:
+        """What ``/diagnostics`` reports."""
+        a = self.acquisition
+        return {'backend': self.backend.name, 'state': a.state, 'rate_hz': a.rate.rate(),
+                'triplets': a.triplets, 'spectra': a.spectra, 'saturated': a.saturated,
+                'reconnects': a.reconnects, 'last_error': a.last_error,
+                **self.backend.info()}
+
+    def _publish_diagnostics(self) -> None:
+        values = self.diagnostics_values()
+        state = values['state']
+        level = {'connected': 'ok', 'done': 'ok', 'connecting': 'warn'}.get(state, 'error')
+        if level == 'ok' and values['saturated']:
+            level = 'warn'
+        text = f"{state}, {values['rate_hz']:.0f} Hz, {values['saturated']} saturated"
+        self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(),
+                                               f'{self.get_name()}: spectrometer', level, text,
+                                               self.backend.hardware_id, values))
+
+    def destroy_node(self) -> None:
+        """Stop acquisition before the publishers go away."""
+        acq = getattr(self, 'acquisition', None)
+        if acq is not None:
+            acq.stop()
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    """Console script ``driver`` (Jazzy demo pattern); exit 2 on a configuration error."""
+    rclpy.init(args=args)
+    try:
+        node = DriverNode()
+    except (ValueError, RuntimeError, FileNotFoundError) as exc:
+        print(f'driver: cannot start: {exc}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
