@@ -29,7 +29,13 @@ class ConvFeatures(nn.Module):
         layers: list[nn.Module] = []
         channels = arch.in_channels
         for spec in arch.conv:
-            layers += [nn.Conv1d(channels, spec.channels, spec.kernel, padding=arch.conv_padding),
+            padding = arch.conv_padding
+            if padding == 'same' and spec.kernel % 2 == 0:
+                # what torch's padding='same' does with an extra copy (and a warning), and what
+                # Keras does: the odd extra zero goes to the right
+                layers.append(nn.ConstantPad1d(((spec.kernel - 1) // 2, spec.kernel // 2), 0.0))
+                padding = 0
+            layers += [nn.Conv1d(channels, spec.channels, spec.kernel, padding=padding),
                        nn.Sigmoid(), nn.BatchNorm1d(spec.channels)]
             if spec.pool > 1:
                 layers.append(nn.MaxPool1d(spec.pool, ceil_mode=arch.pool_padding == 'same'))

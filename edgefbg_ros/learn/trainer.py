@@ -372,7 +372,7 @@ def fit(config: TrainConfig, train, val, *, run_dir: str | Path | None = None,
 
     regressor = task.regressor()
     regressor.load_state_dict(best_state)
-    shape_model = ShapeModel(regressor, in_scale, out_scale).eval()
+    shape_model = ShapeModel(regressor, in_scale, out_scale).cpu().eval()
     info['wall_s'] = time.monotonic() - t_start
     result = FitResult(best_val, best_epoch, history, run, shape_model, config, stopped, info)
     if run is not None:

@@ -1,0 +1,45 @@
+"""``edgefbg export``: write a training run as the self-contained ONNX model (DESIGN §4).
+
+::
+
+    edgefbg export RUN_DIR -o model.onnx [--check DATA.npz]
+
+The graph holds input scaling, the regression arm and inverse target scaling (with M4's
+cumulative sum); ``--check`` compares onnxruntime with torch on the data and prints the
+largest deviation in mm.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_parser(subparsers) -> None:
+    """Register the ``export`` verb."""
+    p = subparsers.add_parser('export', help='export a trained run to ONNX',
+                              description=__doc__.split('\n\n')[0])
+    p.add_argument('run_dir', metavar='RUN_DIR')
+    p.add_argument('-o', '--output', required=True, metavar='MODEL_ONNX')
+    p.add_argument('--check', nargs='+', metavar='DATA', help='parity check on these data')
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Export; optionally check parity; print the file and its size."""
+    from pathlib import Path
+
+    from edgefbg_ros.learn.export import export_onnx, parity_mm
+    from edgefbg_ros.learn.predictor import load_shape_model
+
+    out = export_onnx(args.run_dir, args.output)
+    print(f'wrote {out} ({Path(out).stat().st_size / 1e6:.2f} MB)')
+    if args.check:
+        from edgefbg_ros.data.dataset import load_dataset
+
+        ds = load_dataset(args.check)
+        model, _ = load_shape_model(args.run_dir)
+        dev = parity_mm(model, out, ds.spectra[:2048])
+        print(f'parity onnxruntime vs torch on {min(len(ds), 2048)} samples: max {dev:.2e} mm')
+        if dev > 1e-3:
+            raise ValueError(f'ONNX parity {dev:.2e} mm exceeds 1e-3 mm')
+    return 0

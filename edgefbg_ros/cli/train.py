@@ -1,0 +1,77 @@
+"""``edgefbg train``: train the paper's CNN or Siamese network on a data set (DESIGN §8).
+
+::
+
+    edgefbg train --data train.npz --val val.npz --config CONFIG.yaml -o RUN_DIR
+    edgefbg train --data all.npz --config paper_siamese --split sessions -o RUN_DIR
+    edgefbg train --data BAG... --config tiny -o RUN_DIR --max-minutes 5 --device cuda
+
+``--config`` is a YAML written by ``edgefbg tune`` / ``save_config`` or a preset name
+(``paper``, ``paper_siamese``, ``tiny``, ``tiny_siamese``). With a single ``--data`` and no
+``--val`` the data are split by ``--split`` (default ``sessions``: whole recordings held out for
+validation and test) and the test part is scored into ``RUN_DIR/test_metrics.json``. Running
+the same command again on the same RUN_DIR resumes an interrupted run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+SPLIT_KINDS = ('random', 'sessions', 'setups')
+
+
+def add_parser(subparsers) -> None:
+    """Register the ``train`` verb."""
+    p = subparsers.add_parser('train', help='train a CNN / Siamese model',
+                              description=__doc__.split('\n\n')[0])
+    p.add_argument('--data', nargs='+', required=True, metavar='PATH',
+                   help='.npz data set(s), directories of them, or bag directories')
+    p.add_argument('--val', nargs='+', metavar='PATH', help='validation data (no split then)')
+    p.add_argument('--config', required=True, help='CONFIG.yaml or a preset name')
+    p.add_argument('-o', '--output', required=True, metavar='RUN_DIR')
+    p.add_argument('--max-minutes', type=float, default=None, help='wall-time budget')
+    p.add_argument('--device', default=None, help='cpu | cuda (default: the config\'s)')
+    p.add_argument('--split', choices=SPLIT_KINDS, default='sessions',
+                   help='split of a single --data (default: sessions)')
+    p.add_argument('--seed', type=int, default=0, help='split seed (default: 0)')
+    p.add_argument('--epochs', type=int, default=None, help='override the config\'s epochs')
+    p.add_argument('--init-from', metavar='RUN_DIR', default=None,
+                   help='initialise matching weights from another run (e.g. Siamese from CNN)')
+    p.add_argument('--threads', type=int, default=None, help='torch intra-op threads')
+    p.add_argument('--no-progress', action='store_true', help='no progress bar')
+    p.add_argument('--tolerance-ms', type=float, default=None,
+                   help='stamp pairing tolerance for bags')
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Train, print the best validation score (and the test metrics of a split)."""
+    from edgefbg_ros.data.dataset import load_dataset
+    from edgefbg_ros.learn.config import load_config
+    from edgefbg_ros.learn.experiment import train_on_split
+    from edgefbg_ros.learn.trainer import fit
+
+    config = load_config(args.config)
+    for name in ('epochs', 'init_from', 'threads', 'device'):
+        value = getattr(args, name)
+        if value is not None:
+            setattr(config, name, value)
+    config.validate()
+    kwargs = {} if args.tolerance_ms is None else {'tolerance_ms': args.tolerance_ms}
+    ds = load_dataset(args.data, **kwargs)
+    common = {'run_dir': args.output, 'device': config.device,
+              'max_minutes': args.max_minutes, 'progress': not args.no_progress}
+    if args.val:
+        res = fit(config, ds, load_dataset(args.val, **kwargs), **common)
+        metrics = None
+    else:
+        exp = train_on_split(config, ds, args.split, seed=args.seed, **common)
+        res, metrics = exp.result, exp.metrics
+    print(f'best validation RMSE {res.best_val_rmse_mm:.3f} mm at epoch {res.best_epoch} '
+          f'({len(res.history)} epochs, stopped: {res.stopped}, '
+          f'{res.info["wall_s"] / 60:.1f} min) -> {args.output}')
+    if metrics is not None:
+        print(f'test ({args.split} split): tip {json.dumps(metrics["tip_mm"])}; '
+              f'RMSE {json.dumps(metrics["rmse_mm"])}')
+    return 0
