@@ -1,0 +1,120 @@
+"""A stand-in ONNX shape model that follows DESIGN §4, built with ``onnx.helper``.
+
+NOT a trained model: its output is a fixed linear map of the spectra onto a straight 30 cm
+fiber along +x (21 markers, 15 mm apart, in meters) bent by a few millimeters. Tests use it
+wherever the contract matters and the physics does not (``test/helpers_onnx.py`` re-exports
+it), and ``edgefbg demo`` falls back to it, with a warning, when no trained model is shipped.
+:func:`dummy_points` computes the same function in numpy.
+
+Keyword arguments change the graph (wrong names, shapes, dtypes, fixed batch) or the metadata
+(``trained_on='x'`` sets a key, ``metrics=None`` drops it) so that contract checks can be
+exercised.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from edgefbg_ros.contract import BINS, POINTS
+from edgefbg_ros.contract import SPECTRA_PER_SAMPLE as SPECTRA
+
+LENGTH_M = 0.30
+COUNTS_SCALE = 1.0e4
+"""Input scaling of the dummy graph: counts / 1e4, so 0..65535 counts map to 0..6.5."""
+
+DEFAULT_METADATA = {
+    'format_version': '1',
+    'wavelength_min_nm': '812.0',
+    'wavelength_max_nm': '871.0',
+    'bins': str(BINS),
+    'spectra_per_sample': str(SPECTRA),
+    'points': str(POINTS),
+    'input_scaling': 'zscore1d',
+    'target_scaling': 'M1',
+    'architecture': json.dumps({'name': 'dummy_linear', 'layers': []}),
+    'trained_on': 'dummy:untrained-linear-stand-in',
+    'metrics': json.dumps({'tip_mm': {'median': 0.0, 'iqr': 0.0},
+                           'rmse_mm': {'median': 0.0, 'iqr': 0.0}}),
+}
+
+
+def dummy_weights(bins: int = BINS, spectra: int = SPECTRA,
+                  points: int = POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """The fixed weights ``W [spectra*bins, points*3]`` and bias ``b [points*3]`` (seed 0)."""
+    rng = np.random.default_rng(0)
+    w = rng.normal(0.0, 1.0e-4, size=(spectra * bins, points * 3)).astype(np.float32)
+    base = np.zeros((points, 3), np.float32)
+    base[:, 0] = np.linspace(0.0, LENGTH_M, points)
+    ramp = np.linspace(0.0, 1.0, points, dtype=np.float32)[:, None]
+    w = (w.reshape(spectra * bins, points, 3) * ramp).reshape(spectra * bins, points * 3)
+    return w.astype(np.float32), base.reshape(-1)
+
+
+def dummy_points(spectra: np.ndarray) -> np.ndarray:
+    """What the default dummy model computes, in numpy: ``[N,3,125] -> [N,21,3]`` meters."""
+    x = np.asarray(spectra, np.float32).reshape(len(spectra), -1) / np.float32(COUNTS_SCALE)
+    w, b = dummy_weights()
+    return (x @ w + b).reshape(len(spectra), POINTS, 3).astype(np.float32)
+
+
+def build_dummy_model(path: str | Path, *, input_name: str = 'spectra',
+                      output_name: str = 'points', bins: int = BINS, spectra: int = SPECTRA,
+                      points: int = POINTS, batch: int | str = 'N',
+                      input_dtype: int = 1, extra_output: bool = False,
+                      opset: int = 17, **metadata_overrides: str | None) -> Path:
+    """Write a dummy model to ``path`` and return the path.
+
+    ``metadata_overrides`` are keys without the ``edgefbg.`` prefix; ``None`` removes a key.
+    ``input_dtype=onnx.TensorProto.DOUBLE`` makes a float64 input (default 1 = FLOAT);
+    ``batch=1`` fixes the batch.
+    """
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    path = Path(path)
+    w, b = dummy_weights(bins, spectra, points)
+    nodes = []
+    inp = input_name
+    if input_dtype != TensorProto.FLOAT:
+        nodes.append(helper.make_node('Cast', [input_name], ['x_f'], to=TensorProto.FLOAT))
+        inp = 'x_f'
+    nodes += [
+        helper.make_node('Reshape', [inp, 'flat_shape'], ['flat']),
+        helper.make_node('Div', ['flat', 'scale'], ['scaled']),
+        helper.make_node('MatMul', ['scaled', 'W'], ['lin']),
+        helper.make_node('Add', ['lin', 'b'], ['lin_b']),
+        helper.make_node('Reshape', ['lin_b', 'out_shape'], [output_name]),
+    ]
+    inits = [
+        numpy_helper.from_array(np.array([-1, spectra * bins], np.int64), 'flat_shape'),
+        numpy_helper.from_array(np.array(COUNTS_SCALE, np.float32), 'scale'),
+        numpy_helper.from_array(w, 'W'),
+        numpy_helper.from_array(b.astype(np.float32), 'b'),
+        numpy_helper.from_array(np.array([-1, points, 3], np.int64), 'out_shape'),
+    ]
+    outputs = [helper.make_tensor_value_info(output_name, TensorProto.FLOAT, [batch, points, 3])]
+    if extra_output:
+        nodes.append(helper.make_node('Identity', ['lin_b'], ['features']))
+        outputs.append(helper.make_tensor_value_info('features', TensorProto.FLOAT,
+                                                     [batch, points * 3]))
+    graph = helper.make_graph(
+        nodes, 'edgefbg_dummy',
+        [helper.make_tensor_value_info(input_name, input_dtype, [batch, spectra, bins])],
+        outputs, initializer=inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid('', opset)],
+                              producer_name='edgefbg_ros.runtime.dummy')
+    model.ir_version = 8
+    meta = dict(DEFAULT_METADATA)
+    for key, value in metadata_overrides.items():
+        if value is None:
+            meta.pop(key, None)
+        else:
+            meta[key] = str(value)
+    helper.set_model_props(model, {f'edgefbg.{k}': v for k, v in meta.items()})
+    onnx.checker.check_model(model)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    onnx.save(model, str(path))
+    return path
