@@ -51,8 +51,8 @@ class PlayerConfig:
 
     def __post_init__(self) -> None:
         """Reject settings that cannot work, naming the parameter."""
-        self.topics = [str(t) for t in self.topics or []]
-        self.remap = [str(t) for t in self.remap or []]
+        self.topics = [str(t) for t in self.topics or [] if t]
+        self.remap = [str(t) for t in self.remap or [] if t]
         if not self.bag:
             raise ValueError('parameter bag is required (a bag directory or .mcap file)')
         if not self.rate > 0:
@@ -83,6 +83,8 @@ class Timed:
     topic: str
     log_time_ns: int
     data: bytes
+    clock_ns: int
+    """Bag time at which it is due (the offset start for latched messages held before it)."""
 
 
 def schedule(messages: Iterable[tuple[str, str, int, bytes]], *, rate: float = 1.0,
@@ -108,8 +110,9 @@ def schedule(messages: Iterable[tuple[str, str, int, bytes]], *, rate: float = 1
                 continue
             start = log_time
             for t, (lt, d) in held.items():
-                yield Timed(0.0, t, lt, d)
-        yield Timed(max(0.0, (log_time - start) / 1e9 / rate), topic, log_time, data)
+                yield Timed(0.0, t, lt, d, start)
+        yield Timed(max(0.0, (log_time - start) / 1e9 / rate), topic, log_time, data,
+                    max(log_time, start))
 
 
 def main(args=None) -> int:
@@ -218,7 +221,7 @@ def _make_node_class():
             bag0 = None
             for item in plan:
                 if bag0 is None:
-                    bag0 = item.log_time_ns
+                    bag0 = item.clock_ns
                 while True:
                     if not rclpy.ok():
                         raise KeyboardInterrupt

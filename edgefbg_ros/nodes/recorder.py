@@ -53,8 +53,8 @@ class RecorderConfig:
     """Split to a new ``.mcap`` file after this many seconds of log time (0 = never)."""
     rescan_period: float = 0.5
     """Seconds between graph scans for new topics and their types."""
-    flush_period: float = 1.0
-    """Seconds between chunk flushes: the most a ``kill -9`` can lose."""
+    flush_period: float = 0.25
+    """Seconds between chunk flushes: about the most a ``kill -9`` can lose."""
     diagnostics_period: float = 1.0
     """Seconds between ``/diagnostics`` messages."""
     min_free_mb: float = 64.0
@@ -64,7 +64,7 @@ class RecorderConfig:
 
     def __post_init__(self) -> None:
         """Reject settings that cannot work, naming the parameter."""
-        self.topics = [str(t) for t in self.topics or []]
+        self.topics = [str(t) for t in self.topics or [] if t]
         if self.compression not in COMPRESSIONS:
             raise ValueError(f'compression must be one of {COMPRESSIONS}, got '
                              f'{self.compression!r}')
@@ -114,7 +114,7 @@ class BagSink:
 
     _STOP = object()
 
-    def __init__(self, writer, *, flush_period: float = 1.0, on_error=None) -> None:
+    def __init__(self, writer, *, flush_period: float = 0.25, on_error=None) -> None:
         self._writer = writer
         self._flush_period = flush_period
         self._on_error = on_error
@@ -190,7 +190,7 @@ class BagSink:
                 return
             topic, raw, log_time_ns = item
             self._writer.write(topic, raw, log_time_ns)
-        except OSError as exc:
+        except (OSError, ValueError) as exc:  # BagError is a ValueError
             self._fail(f'writing {self.current_file()}', exc)
             return
         with self._lock:
@@ -203,7 +203,7 @@ class BagSink:
         written = self.written
         try:
             self._writer.flush()
-        except OSError as exc:
+        except (OSError, ValueError) as exc:
             self._fail(f'flushing {self.current_file()}', exc)
             return
         with self._lock:
@@ -212,7 +212,7 @@ class BagSink:
     def _finish(self) -> None:
         try:
             self._writer.close()
-        except OSError as exc:
+        except (OSError, ValueError) as exc:
             self._fail(f'closing the bag (run `edgefbg bag repair` on it) {self.current_file()}',
                        exc)
             return

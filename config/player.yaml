@@ -1,0 +1,14 @@
+# Parameters of the player node (edgefbg_ros.nodes.player.PlayerConfig documents each).
+# ros2 run edgefbg_ros player --ros-args --params-file config/player.yaml -p bag:=BAG
+/**:
+  ros__parameters:
+    bag: ""                   # bag directory or bare .mcap (required)
+    rate: 1.0                 # playback speed factor
+    loop: false
+    start_offset: 0.0         # seconds of the bag to skip (latched topics still sent)
+    topics: [""]              # topics to play; [""] or [] = all
+    remap: [""]               # e.g. ["/fbg/spectra:=/replay/spectra"]
+    clock: 0.0                # Hz of /clock (rosgraph_msgs/Clock); 0 = off
+    wait_for_subscribers: 0   # wait until every publisher has this many subscribers
+    wait_timeout: 30.0
+    qos_depth: 100            # history of volatile publishers
