@@ -44,8 +44,9 @@ def find_share_file(relative: str) -> Path:
     """A file of the package: the installed share directory first, then the source tree.
 
     ``get_package_share_directory`` needs ``AMENT_PREFIX_PATH`` (colcon sets it; the Makefile
-    and test/conftest.py point it at the venv). The source-tree fallback serves a plain
-    checkout. Returns the share path (even if missing) when neither has the file.
+    and test/conftest.py point it at the venv; unset, it raises OSError). The source-tree
+    fallback serves a plain checkout. Returns the share path (even if missing) when neither
+    has the file.
     """
     candidates = []
     try:
@@ -55,7 +56,7 @@ def find_share_file(relative: str) -> Path:
         )
         try:
             candidates.append(Path(get_package_share_directory(PACKAGE)) / relative)
-        except PackageNotFoundError:
+        except (PackageNotFoundError, OSError):
             pass
     except ImportError:
         pass

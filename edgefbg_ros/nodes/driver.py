@@ -103,10 +103,14 @@ def backend_options(cfg: DriverConfig, clock) -> dict:
 
 
 class DriverNode(Node):
-    """The driver; ``backend`` (an object) and ``config`` override the parameters (tests, demo)."""
+    """The driver; ``backend`` (an object) and ``config`` override the parameters (tests, demo).
+
+    ``autostart=False`` leaves ``self.acquisition.start()`` to the caller (the demo starts it
+    once its subscribers are matched, so the session's bag misses nothing).
+    """
 
     def __init__(self, *, node_name: str = 'driver', config: DriverConfig | None = None,
-                 backend=None, **node_kwargs) -> None:
+                 backend=None, autostart: bool = True, **node_kwargs) -> None:
         super().__init__(node_name, **node_kwargs)
         self.config = cfg = config or declare_config(self, DriverConfig)
         clock = self._now_ns
@@ -133,7 +137,8 @@ class DriverNode(Node):
             AcquisitionConfig(cfg.reconnect_min_s, cfg.reconnect_max_s, cfg.saturation_counts),
             on_state=self._on_state)
         self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
-        self.acquisition.start()
+        if autostart:
+            self.acquisition.start()
 
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds

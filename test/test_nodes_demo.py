@@ -1,0 +1,44 @@
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from helpers_onnx import build_dummy_model
+
+from edgefbg_ros.cli import demo
+from edgefbg_ros.data.bag import read_messages
+from edgefbg_ros.data.messages import posearray_cdr_to_points
+
+CONTRACT = Path(__file__).resolve().parents[1].parent / 'shared' / 'checks' / 'contract.py'
+
+
+def test_demo_runs_and_writes_bag_png_summary(tmp_path):
+    pytest.importorskip('edgefbg_ros.sim.live')
+    model = build_dummy_model(tmp_path / 'm.onnx')
+    args = argparse.Namespace(seconds=1.5, out=str(tmp_path / 'out'), model=str(model),
+                              preset='paper', seed=0, rate=100.0, policy='batch')
+    assert demo.run(args) == 0
+    out = tmp_path / 'out'
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['shapes'] > 50 and summary['dummy_model'] is False
+    assert summary['shapes'] + summary['rejected'] + summary['dropped'] >= \
+        summary['triplets_sent'] - 5
+    assert (out / 'last_shape.png').stat().st_size > 10_000
+    shapes, mocap = {}, {}
+    for topic, _, _, raw in read_messages(out / 'bag', ['/fbg/shape', '/mocap/markers']):
+        pts, stamp = posearray_cdr_to_points(raw)
+        (shapes if topic == '/fbg/shape' else mocap)[stamp] = pts
+    assert len(shapes) == summary['shapes'] and set(shapes) <= set(mocap)
+    if CONTRACT.exists():
+        r = subprocess.run([sys.executable, str(CONTRACT), 'bag', str(out / 'bag')],
+                           capture_output=True, text=True)
+        assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_demo_falls_back_to_a_labelled_dummy(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(demo, 'SHIPPED_MODEL', 'models/not_there.onnx')
+    path, dummy = demo.resolve_model('', tmp_path)
+    assert dummy and path.is_file()
+    assert 'UNTRAINED' in capsys.readouterr().err
