@@ -56,7 +56,7 @@ class ShapeGenerator:
     def __init__(self, shape: ShapeConfig, fiber: FiberConfig, rate_hz: float,
                  rng: np.random.Generator):
         self.cfg = shape
-        self.rng = rng
+        self.rng_weights, self.rng_envelope = rng.spawn(2)
         dt = 1.0 / rate_hz
         n = shape.n_control
         centres = np.linspace(0.0, fiber.length, n)
@@ -72,9 +72,10 @@ class ShapeGenerator:
         """Curvature ``[n_frames, M, 2]`` (1/m) of the next frames."""
         c = self.cfg
         n = c.n_control
-        w = self.weights(self.rng.standard_normal((n_frames, 2 * n))).reshape(n_frames, n, 2)
-        env = np.exp(c.envelope_sigma * self.envelope(self.rng.standard_normal((n_frames, n)))
-                     - c.envelope_sigma**2)
+        w = self.weights(self.rng_weights.standard_normal((n_frames, 2 * n)))
+        w = w.reshape(n_frames, n, 2)
+        h = self.envelope(self.rng_envelope.standard_normal((n_frames, n)))
+        env = np.exp(c.envelope_sigma * h - c.envelope_sigma**2)
         coeff = w * env[..., None] * c.curvature_rms
         kappa = np.einsum('tcd,cm->tmd', coeff, self.basis)
         mag = np.linalg.norm(kappa, axis=-1, keepdims=True)
@@ -104,10 +105,11 @@ def markers_from_kappa(kappa: np.ndarray, fiber: FiberConfig, mocap: MocapConfig
     return points[..., idx, :] + offset, frames
 
 
-def mocap_observe(markers: np.ndarray, mocap: MocapConfig, rng: np.random.Generator):
+def mocap_observe(markers: np.ndarray, mocap: MocapConfig, rng_noise: np.random.Generator,
+                  rng_dropout: np.random.Generator):
     """Markers as the cameras report them: Gaussian noise and random dropouts (NaN)."""
-    noisy = markers + rng.normal(0.0, mocap.noise, size=markers.shape)
-    lost = rng.random(markers.shape[:-1]) < mocap.dropout
+    noisy = markers + rng_noise.normal(0.0, mocap.noise, size=markers.shape)
+    lost = rng_dropout.random(markers.shape[:-1]) < mocap.dropout
     lost[..., 0] = False
     noisy[lost] = np.nan
     return noisy

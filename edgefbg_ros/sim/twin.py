@@ -8,6 +8,7 @@ set writer and the live driver share one code path.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,6 +54,33 @@ class Twin:
         self.spectrometer = Spectrometer(cfg, self.gratings, rng)
         self.loss = BendLossTable(cfg.optics, self.gratings.bragg_nm)
 
+    def neutral_session(self) -> Session:
+        """A session with no polarization transform, twist, loss or gain (for figures/tests)."""
+        n = len(self.gratings.bragg_nm)
+        setup = dataclasses.replace(draw_setup(self.cfg, 0), twist_rate=0.0, base_twist=0.0,
+                                    analyser_angle=0.0)
+        return Session(setup, 0, (np.ones(n, complex), np.zeros(n, complex)), 0.0, 1.0)
+
+    def static_spectrum(self, kappa: np.ndarray, session: Session | None = None,
+                        temperature_k: float = 0.0) -> np.ndarray:
+        """Noise-free counts ``[..., 125]`` for fixed shapes ``kappa [..., M, 2]``."""
+        kappa = np.asarray(kappa, float)
+        flat = kappa.reshape((-1,) + kappa.shape[-2:])
+        drift = np.zeros((len(flat), 4))
+        drift[:, 0] = temperature_k
+        out = self.expected_spectra(flat, session or self.neutral_session(), drift)
+        return out.reshape(kappa.shape[:-2] + (out.shape[-1],))
+
+    def line_areas(self, spectra: np.ndarray, half_bins: int = 3) -> np.ndarray:
+        """Counts summed over the ``2 half_bins + 1`` bins around each Bragg line ``[..., 15]``.
+
+        Unlike the highest bin, the sum hardly depends on where the line falls between bins.
+        """
+        wl = self.spectrometer.wl
+        centre = np.argmin(np.abs(wl[None, :] - self.gratings.bragg_nm[:, None]), axis=1)
+        near = np.abs(np.arange(len(wl))[None, :] - centre[:, None]) <= half_bins
+        return np.asarray(spectra) @ near.T.astype(float)
+
     def expected_spectra(self, kappa: np.ndarray, session: Session, drift: np.ndarray,
                          wl_jitter: np.ndarray | None = None) -> np.ndarray:
         """Noise-free counts ``[T, 125]`` for Bishop curvature ``kappa [T, M, 2]``.
@@ -84,14 +112,17 @@ class SessionStream:
         cfg = twin.cfg
         self.twin = twin
         self.session = draw_session(cfg, draw_setup(cfg, setup_id), twin.gratings, seed, index)
-        self.rng = np.random.default_rng([seed, 1299709, setup_id, index])
+        # one generator per process, so the frames do not depend on the block sizes asked for
+        rngs = np.random.default_rng([seed, 1299709, setup_id, index]).spawn(7)
+        (shape_rng, drift_rng, dark_rng, self.rng_jitter, self.rng_noise, self.rng_mocap,
+         self.rng_dropout) = rngs
         self.rate_hz = rate_hz
-        self.shapes = (ShapeGenerator(cfg.shape, cfg.fiber, rate_hz, self.rng)
+        self.shapes = (ShapeGenerator(cfg.shape, cfg.fiber, rate_hz, shape_rng)
                        if kappa_source is None else None)
         self.kappa_source = kappa_source
         self.pos = 0
-        self.drifts = Drifts(cfg, rate_hz, self.rng)
-        self.dark_ref = twin.spectrometer.dark_reference(self.rng)
+        self.drifts = Drifts(cfg, rate_hz, drift_rng)
+        self.dark_ref = twin.spectrometer.dark_reference(dark_rng)
 
     def remaining(self) -> int | None:
         """Frames left when driven by a finite (real) shape sequence, else None."""
@@ -108,11 +139,11 @@ class SessionStream:
                 raise ValueError(f'real shape sequence exhausted ({self.remaining()} left)')
             self.pos += n
         drift = self.drifts.next(n)
-        jitter = self.rng.normal(0, cfg.spectrometer.wavelength_jitter_nm, n)
+        jitter = self.rng_jitter.normal(0, cfg.spectrometer.wavelength_jitter_nm, n)
         expected = self.twin.expected_spectra(kappa, self.session, drift, jitter)
-        spectra = self.twin.spectrometer.read_out(expected, self.rng, self.dark_ref)
+        spectra = self.twin.spectrometer.read_out(expected, self.rng_noise, self.dark_ref)
         markers, _ = markers_from_kappa(kappa, cfg.fiber, cfg.mocap)
-        observed = mocap_observe(markers, cfg.mocap, self.rng)
+        observed = mocap_observe(markers, cfg.mocap, self.rng_mocap, self.rng_dropout)
         seg = self.twin.gratings.plane_segment
         k_planes = 0.5 * (kappa[:, seg] + kappa[:, np.maximum(seg - 1, 0)])
         return Frames(spectra, observed.astype(np.float32), markers.astype(np.float32),

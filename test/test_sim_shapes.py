@@ -1,0 +1,118 @@
+"""Shapes of the twin: inextensible, smooth, clamped, and statistically like real fibers."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from edgefbg_ros.geometry import arclength, discrete_curvature, integrate_bishop, tip_motion
+from edgefbg_ros.sim.config import FiberConfig, MocapConfig, ShapeConfig
+from edgefbg_ros.sim.shapes import (
+    ShapeGenerator,
+    kappa_from_markers,
+    load_real_labels,
+    markers_from_kappa,
+    mocap_observe,
+    resample_in_time,
+)
+from edgefbg_ros.sim.simulate import REAL_ROWS_HZ, simulate_dataset
+
+REAL = Path(__file__).resolve().parents[1].parent / 'shared' / 'data' / 'real_shapes'
+RECORDING = REAL / '1606_3min_first' / 'label.txt.gz'
+needs_real = pytest.mark.skipif(not RECORDING.exists(), reason='real shapes not available')
+
+
+@pytest.fixture(scope='module')
+def generated():
+    fib, mc = FiberConfig(), MocapConfig()
+    rng = np.random.default_rng(11)
+    sessions = []
+    for _ in range(3):
+        kappa = ShapeGenerator(ShapeConfig(), fib, 100.0, rng).next(4000)
+        markers, _ = markers_from_kappa(kappa, fib, mc)
+        sessions.append((kappa, markers, mocap_observe(markers, mc, rng, rng)))
+    return sessions
+
+
+@pytest.fixture(scope='module')
+def real():
+    return load_real_labels(RECORDING)[0]
+
+
+def test_arc_length_preserved_and_base_clamped(generated):
+    fib = FiberConfig()
+    kappa = generated[0][0][::200]
+    fine = integrate_bishop(np.repeat(kappa, 10, axis=-2), fib.length / fib.n_segments / 10)
+    assert np.all(np.abs(arclength(fine)[:, -1] / fib.length - 1) < 1e-3)
+    markers = generated[0][1]
+    np.testing.assert_allclose(markers[:, 0], 0.0, atol=1e-12)
+    # markers 15 mm apart along the arc (plus up to 2 x 2 mm offset from the axis)
+    gaps = np.linalg.norm(np.diff(markers, axis=1), axis=-1)
+    assert gaps.max() < 0.016 and np.median(gaps) > 0.0145
+
+
+def test_curvature_bounded_and_smooth_in_time(generated):
+    kappa = generated[0][0]
+    mag = np.linalg.norm(kappa, axis=-1)
+    assert mag.max() <= ShapeConfig().max_curvature + 1e-9
+    # a hand, not noise: frame-to-frame change is a small fraction of the curvature itself
+    d1 = np.abs(np.diff(kappa, axis=0)).mean()
+    d2 = np.abs(np.diff(kappa, 2, axis=0)).mean()
+    assert d1 < 0.03 * np.abs(kappa).mean() and d2 < 0.1 * d1
+
+
+def _stats(markers_seq, stride):
+    k = np.concatenate([discrete_curvature(m).ravel() for m in markers_seq])
+    tip = np.concatenate([tip_motion(m[::stride]) for m in markers_seq])
+    return np.nanpercentile(k, [50, 90, 99]), np.nanmedian(tip)
+
+
+@needs_real
+def test_shape_statistics_match_the_real_recording(generated, real):
+    sim_k, sim_tip = _stats([g[2] for g in generated], stride=3)
+    real_k, real_tip = _stats([real], stride=1)
+    # issue 2: median ~5.8, p90 ~17, p99 ~32 1/m; tip motion ~2.6 mm per real row (30 ms)
+    np.testing.assert_allclose(sim_k, real_k, rtol=0.25)
+    assert abs(sim_tip / real_tip - 1) < 0.3
+    # the fiber is moved around widely: the mean shape is far from most samples
+    tips = np.concatenate([g[1][:, -1] for g in generated])
+    assert np.median(np.linalg.norm(tips - tips.mean(0), axis=-1)) > 0.08
+
+
+@needs_real
+def test_fitted_real_shapes_reproduce_the_recording(real):
+    labels = real[::15]
+    fib = FiberConfig()
+    kappa = kappa_from_markers(labels, fib)
+    pts = integrate_bishop(kappa, fib.length / fib.n_segments)
+    # compare rotation-free quantities: distance of every marker from the base
+    s_real = np.linalg.norm(labels - labels[:, :1], axis=-1)
+    s_mark = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(labels, axis=1), axis=-1).mean(0))]
+    s_mark *= fib.length / s_mark[-1]
+    pts_at = np.stack([np.stack([np.interp(s_mark, np.linspace(0, fib.length, 61), p[:, d])
+                                 for d in range(3)], -1) for p in pts])
+    s_sim = np.linalg.norm(pts_at, axis=-1)
+    assert np.median(np.abs(s_sim - s_real)) < 2e-3
+    real_k = np.nanpercentile(discrete_curvature(labels), [50, 90, 99])
+    sim_k = np.nanpercentile(discrete_curvature(pts_at), [50, 90, 99])
+    np.testing.assert_allclose(sim_k, real_k, rtol=0.15)
+
+
+@needs_real
+def test_real_shape_mode_drives_the_simulator(real):
+    labels = real[:200]
+    d = simulate_dataset('paper', sessions=1, seconds=2.0, seed=0, real_shapes=[labels])
+    frames = resample_in_time(kappa_from_markers(labels, FiberConfig()), REAL_ROWS_HZ, 100.0)
+    assert len(d['spectra']) == min(200, len(frames) - 2)
+    tip = np.linalg.norm(d['truth_points'][:, -1], axis=-1)
+    assert 0.1 < np.median(tip) < 0.3
+
+
+def test_real_loader_refuses_shuffled_rows(tmp_path):
+    rng = np.random.default_rng(0)
+    rows = rng.normal(0, 100, size=(50, 60))
+    np.savetxt(tmp_path / 'label.txt', rows)
+    with pytest.raises(ValueError, match='time-ordered'):
+        load_real_labels(tmp_path)
+    with pytest.raises(FileNotFoundError):
+        load_real_labels(tmp_path / 'nothing_here')
