@@ -56,8 +56,9 @@ def shape_figure(path: Path, pred: np.ndarray, truth: np.ndarray, title: str) ->
     lo, hi = both.min(axis=0), both.max(axis=0)
     pad = 0.05 * max(float((hi - lo).max()), 1.0)
     lo, hi = lo - pad, hi + pad
-    fig = Figure(figsize=(11.0, 4.2), layout='constrained')
-    ax = fig.add_subplot(1, 4, 1, projection='3d')
+    fig = Figure(figsize=(13.0, 4.2), layout='constrained')
+    grid = fig.add_gridspec(1, 4, width_ratios=(1.6, 1.0, 1.0, 1.0))
+    ax = fig.add_subplot(grid[0, 0], projection='3d')
     styles = (('true', t, 'tab:blue', 'o'), ('predicted', p, 'tab:orange', '^'))
     for label, xyz, color, mk in styles:
         ax.plot(*xyz.T, color=color, marker=mk, markersize=3, label=label)
@@ -68,9 +69,10 @@ def shape_figure(path: Path, pred: np.ndarray, truth: np.ndarray, title: str) ->
                     markerfacecolor='none')
     ax.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), zlim=(lo[2], hi[2]),
            xlabel='x [mm]', ylabel='y [mm]', zlabel='z [mm]')
+    ax.set_box_aspect(None, zoom=0.85)
     ax.legend(loc='upper left', fontsize=7)
     for k, (i, j, name) in enumerate(((0, 1, 'XY'), (0, 2, 'XZ'), (1, 2, 'YZ'))):
-        a2 = fig.add_subplot(1, 4, k + 2)
+        a2 = fig.add_subplot(grid[0, k + 1])
         for label, xyz, color, mk in styles:
             a2.plot(xyz[:, i], xyz[:, j], color=color, marker=mk, markersize=3, label=label)
         a2.set_xlabel(f'{"xyz"[i]} [mm]')
