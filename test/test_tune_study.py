@@ -1,0 +1,160 @@
+"""A tiny Hyperband study on LEARN's real training loop: pruning, rejection, reports, the
+best configuration into ``edgefbg train``, and stages 2 and 3."""
+
+import csv
+import dataclasses
+import subprocess
+import sys
+import zlib
+from pathlib import Path
+
+import optuna
+import pytest
+import yaml
+from helpers_tune import edgefbg, tiny_inputs
+
+from edgefbg_ros.learn import search_space as ss
+from edgefbg_ros.learn.config import load_config
+from edgefbg_ros.learn.tune import TuneOptions, trial_config, tune
+
+CONTRACT = Path(__file__).resolve().parents[1].parent / 'shared' / 'checks' / 'contract.py'
+SPACE = {'kernel': [2, 5], 'channels': [8, 16, 8], 'lr': [0.01, 0.0001],
+         'layer_optimizers': ['sgdw', 'adamw']}
+
+
+def _layers(kernel, pool_sizes, channels=8):
+    p = {'kernel': kernel}
+    for i, size in enumerate(pool_sizes, 1):
+        p[f'channels_{i}'] = channels
+        p[f'pool_{i}'] = size > 1
+        if size > 1:
+            p[f'pool_size_{i}'] = size
+    return p
+
+
+def _first_bracket_name(n_trials):
+    """A study name whose first trials share Hyperband's first bracket (rungs at 1 and 3).
+
+    Optuna assigns brackets by crc32(f'{study}_{number}') % 5 for epochs 1..3 (budgets 3, 2).
+    """
+    for i in range(10_000):
+        name = f'tiny-{i}'
+        if all(zlib.crc32(f'{name}_{n}'.encode()) % 5 < 3 for n in range(n_trials)):
+            return name
+    raise AssertionError('no name found')
+
+
+@pytest.fixture(scope='module')
+def tiny_study(tmp_path_factory):
+    root = tmp_path_factory.mktemp('tune')
+    paths = tiny_inputs(root, padding='valid', batch_size=8)
+    (root / 'space.yaml').write_text(yaml.safe_dump(SPACE))
+    opts = TuneOptions(stage='layers', data=[str(paths['data'])], run_dir=root / 'run',
+                       study=_first_bracket_name(2), trials=4, max_epochs=3, threads=1,
+                       from_config=str(paths['base']), space=str(root / 'space.yaml'),
+                       reference=False, progress=False)
+    (root / 'run').mkdir()
+    storage = f'sqlite:///{root / "run" / "study.db"}'
+    study = optuna.create_study(storage=storage, study_name=opts.study)
+    pools = [0, 2, 0, 2, 0, 0, 2]
+    good = {**_layers(5, pools), 'dropout': 0.0, 'optimizer': 'adamw', 'lr': 0.01,
+            'weight_decay': 0.0001}
+    bad = {**good, 'optimizer': 'sgdw', 'lr': 0.0001, 'momentum': 0.0}
+    rejected = {**good, **_layers(5, [3] * 7)}
+    for params in (good, bad, rejected):
+        study.enqueue_trial(params)
+    result = tune(opts)
+    study = optuna.load_study(study_name=opts.study, storage=storage)
+    return {'root': root, 'paths': paths, 'opts': opts, 'study': study, 'result': result}
+
+
+def test_study_prunes_rejects_and_counts_trained_trials(tiny_study):
+    study = tiny_study['study']
+    counts = tiny_study['result']['studies'][study.study_name]
+    trials = study.trials
+    assert counts['trained'] == 4 and counts['complete'] + counts['pruned'] == 4
+    good, bad, rejected = trials[0], trials[1], trials[2]
+    assert good.state == optuna.trial.TrialState.COMPLETE
+    assert sorted(good.intermediate_values) == [1, 2, 3]
+    assert good.value == pytest.approx(min(good.intermediate_values.values()))
+    assert bad.state == optuna.trial.TrialState.PRUNED                    # Hyperband, rung 1
+    assert sorted(bad.intermediate_values) == [1]
+    assert bad.intermediate_values[1] > good.intermediate_values[1]
+    assert rejected.state == optuna.trial.TrialState.PRUNED
+    assert 'below 1' in rejected.user_attrs['rejected'] and not rejected.intermediate_values
+    assert counts['rejected'] >= 1 and len(trials) == 4 + counts['rejected']
+    assert not list(Path(bad.user_attrs['run_dir']).glob('*.pt'))
+
+
+def test_completed_trials_carry_their_inference_cost(tiny_study):
+    good = tiny_study['study'].trials[0]
+    cfg = trial_config(good)
+    assert good.user_attrs['macs'] == ss.arch_macs(cfg.arch, cfg.input_scaling)
+    assert good.user_attrs['ort_ms'] > 0
+    onnx = Path(good.user_attrs['onnx'])
+    check = subprocess.run([sys.executable, str(CONTRACT), 'model', str(onnx)],
+                           capture_output=True, text=True)
+    assert check.returncode == 0, check.stdout + check.stderr
+
+
+def test_reports_summary_pareto_figures_and_best_config(tiny_study):
+    run, study = tiny_study['opts'].run_dir, tiny_study['study']
+    rows = list(csv.DictReader(open(run / 'trials.csv')))
+    assert len(rows) == len(study.trials)
+    assert {r['state'] for r in rows} >= {'COMPLETE', 'PRUNED', 'REJECTED'}
+    summary = (run / 'summary.md').read_text()
+    assert 'Pareto' in summary and 'rejected' in summary and 'budget used' in summary
+    front = list(csv.DictReader(open(run / 'pareto.csv')))
+    assert front and all(r['state'] == 'COMPLETE' for r in front)
+    ms = [float(r['ort_ms']) for r in front]
+    rmse = [float(r['value_mm']) for r in front]
+    assert ms == sorted(ms) and rmse == sorted(rmse, reverse=True)
+    for name in ('history', 'intermediate'):
+        assert (run / 'figures' / f'{study.study_name}_{name}.png').stat().st_size > 1000
+    best = min((t for t in study.trials if t.value is not None and t.state.name == 'COMPLETE'),
+               key=lambda t: t.value)
+    assert load_config(run / 'best_config.yaml') == trial_config(best)
+
+
+def test_best_config_trains_unchanged_with_edgefbg_train(tiny_study):
+    run, paths = tiny_study['opts'].run_dir, tiny_study['paths']
+    out = tiny_study['root'] / 'retrain'
+    proc = subprocess.run(edgefbg('train', '--data', paths['data'], '--config',
+                                  run / 'best_config.yaml', '-o', out),
+                          capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert load_config(out / 'config.yaml').arch == load_config(run / 'best_config.yaml').arch
+
+
+def test_resume_refuses_a_study_set_up_differently(tiny_study):
+    opts = tiny_study['opts']
+    other = dataclasses.replace(opts, max_epochs=9)
+    with pytest.raises(ValueError, match='max_epochs'):
+        tune(other)
+
+
+def test_training_and_siamese_stages_run_from_the_cli(tiny_study, tmp_path):
+    paths, best = tiny_study['paths'], tiny_study['opts'].run_dir / 'best_config.yaml'
+    out = tmp_path / 'stage2'
+    proc = subprocess.run(edgefbg('tune', '--stage', 'training', '--data', paths['data'],
+                                  '--from-config', best, '-o', out, '--trials', '2',
+                                  '--max-epochs', '1', '--preprocessing',
+                                  'zscore1d:M4,zscore_multi:M1', '--repeats', '1',
+                                  '--threads', '1', '--no-progress'),
+                          capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    summary = (out / 'summary.md').read_text()
+    assert 'edgefbg-training-zscore1d-M4-r0' in summary and 'per preprocessing' in summary
+    stage2 = load_config(out / 'best_config.yaml')
+    assert stage2.arch.conv == load_config(best).arch.conv
+    assert (stage2.input_scaling, stage2.target_scaling) in (('zscore1d', 'M4'),
+                                                             ('zscore_multi', 'M1'))
+    out3 = tmp_path / 'stage3'
+    proc = subprocess.run(edgefbg('tune', '--stage', 'siamese', '--data', paths['data'],
+                                  '--from-config', out / 'best_config.yaml', '-o', out3,
+                                  '--trials', '1', '--max-epochs', '1', '--threads', '1',
+                                  '--no-progress'),
+                          capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    stage3 = load_config(out3 / 'best_config.yaml')
+    assert stage3.model == 'siamese' and stage3.arch.conv == stage2.arch.conv

@@ -1,0 +1,94 @@
+"""Several ``edgefbg tune`` processes on one study; killing one and starting it again."""
+
+import json
+import signal
+import subprocess
+import time
+
+import optuna
+import pytest
+from helpers_tune import popen, tiny_inputs, tune_cmd
+from optuna.storages import RetryHeartbeatStaleTrialCallback
+from optuna.storages.journal import JournalFileBackend, JournalStorage
+from optuna.trial import TrialState
+
+from edgefbg_ros.learn.tune import is_trained
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope='module')
+def inputs(tmp_path_factory):
+    return tiny_inputs(tmp_path_factory.mktemp('workers'), batch_size=8)
+
+
+def _params_key(t):
+    return json.dumps(t.params, sort_keys=True)
+
+
+def test_two_workers_share_one_journal_study_without_running_a_trial_twice(inputs, tmp_path):
+    journal = tmp_path / 'study.journal'
+    procs = [popen(tune_cmd(inputs, tmp_path / f'w{i}', '--storage', f'journal:{journal}',
+                            '--study', 'shared', '--trials', '6'), tmp_path / f'w{i}.log')
+             for i in range(2)]
+    for i, p in enumerate(procs):
+        assert p.wait(timeout=280) == 0, (tmp_path / f'w{i}.log').read_text()[-3000:]
+    study = optuna.load_study(study_name='shared',
+                              storage=JournalStorage(JournalFileBackend(str(journal))))
+    trials = study.trials
+    trained = [t for t in trials if is_trained(t)]
+    assert 6 <= len(trained) <= 7                       # N + (workers - 1) in a rare race
+    assert not [t for t in trials if t.state in (TrialState.RUNNING, TrialState.WAITING,
+                                                 TrialState.FAIL)]
+    assert len({_params_key(t) for t in trials}) == len(trials)   # no configuration twice
+    run_dirs = [t.user_attrs['run_dir'] for t in trained]
+    assert len(set(run_dirs)) == len(run_dirs)
+    workers = {t.user_attrs['worker'] for t in trained}
+    assert len(workers) == 2                            # both processes did work
+    for t in trained:                                   # each trial trained exactly once
+        assert sorted(t.intermediate_values) == list(range(1, t.user_attrs['epochs'] + 1))
+
+
+def _wait_mid_trial(db, study_name, proc, timeout=200):
+    """The number of a RUNNING trial that has reported an epoch, after one trained trial."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and proc.poll() is None:
+        try:
+            study = optuna.load_study(study_name=study_name, storage=f'sqlite:///{db}')
+            trials = study.get_trials(deepcopy=False)
+        except (KeyError, ValueError, optuna.exceptions.StorageInternalError):
+            trials = []
+        if any(is_trained(t) for t in trials):
+            running = [t for t in trials
+                       if t.state == TrialState.RUNNING and t.intermediate_values]
+            if running:
+                return running[0].number
+        time.sleep(0.05)
+    raise AssertionError('the worker never got to the middle of a second trial')
+
+
+def test_killed_tune_resumes_and_reaches_the_trial_count(inputs, tmp_path):
+    out = tmp_path / 'run'
+    cmd = tune_cmd(inputs, out, '--study', 'resume', '--trials', '5', '--max-epochs', '9')
+    proc = popen(cmd, tmp_path / 'first.log')
+    try:
+        killed = _wait_mid_trial(out / 'study.db', 'resume', proc)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    second = subprocess.run(cmd, capture_output=True, text=True, timeout=280)
+    assert second.returncode == 0, second.stdout[-2000:] + second.stderr[-3000:]
+    study = optuna.load_study(study_name='resume', storage=f'sqlite:///{out / "study.db"}')
+    trials = study.trials
+    assert sum(is_trained(t) for t in trials) == 5
+    assert trials[killed].state == TrialState.FAIL
+    retries = [t for t in trials
+               if RetryHeartbeatStaleTrialCallback.retried_trial_number(t) == killed]
+    assert len(retries) == 1 and is_trained(retries[0])
+    retry = retries[0]
+    assert retry.params == trials[killed].params
+    assert retry.user_attrs['run_dir'] == trials[killed].user_attrs['run_dir']
+    assert set(trials[killed].intermediate_values) <= set(retry.intermediate_values)
+    others = [_params_key(t) for t in trials if t.number not in (killed, retry.number)]
+    assert len(set(others)) == len(others)
+    assert not [t for t in trials if t.state in (TrialState.RUNNING, TrialState.WAITING)]
