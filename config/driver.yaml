@@ -24,3 +24,4 @@
     reconnect_max_s: 10.0
     saturation_counts: 62000.0
     diagnostics_period: 1.0
+    wait_for_subscribers: 0     # start once /fbg/spectra has this many subscribers

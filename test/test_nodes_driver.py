@@ -80,11 +80,14 @@ def test_replay_yaml_driver_feeds_infer_every_triplet(tmp_path):
     model = build_dummy_model(tmp_path / 'm.onnx')
     params = tmp_path / 'driver.yaml'
     params.write_text('/**:\n  ros__parameters:\n    backend: replay\n'
-                      f'    source: "{data}"\n    replay_rate_hz: 100\n    loop: false\n')
+                      f'    source: "{data}"\n    replay_rate_hz: 100\n    loop: false\n'
+                      '    wait_for_subscribers: 2\n')
     with ros_context() as ctx:
         listener = Listener(ctx)
         infer = InferNode(context=ctx, parameter_overrides=[
-            Parameter('model_path', value=str(model))])
+            Parameter('model_path', value=str(model)),
+            Parameter('qos_overrides./fbg/spectra.subscription.reliability', value='reliable'),
+            Parameter('qos_overrides./fbg/spectra.subscription.depth', value=100)])
         ex = make_executor(ctx, listener, infer)
         assert spin_until(ex, lambda: infer.count_publishers('/fbg/shape') == 1
                           and listener.count_subscribers('/fbg/spectra') >= 1)
@@ -92,6 +95,11 @@ def test_replay_yaml_driver_feeds_infer_every_triplet(tmp_path):
         ex.add_node(driver)
         try:
             assert driver.config.backend == 'replay' and driver.config.loop is False
+            assert driver.config.wait_for_subscribers == 2
+            infer_sub = [i.qos_profile for i in listener.get_subscriptions_info_by_topic(
+                '/fbg/spectra') if i.node_name == 'infer']
+            assert infer_sub and infer_sub[0].reliability == ReliabilityPolicy.RELIABLE
+            assert infer_sub[0].depth == 100
             assert spin_until(ex, lambda: driver.acquisition.state == 'done'
                               and len(listener.shapes) == 20, 20)
             sent = [stamp_ns(m.header) for m in listener.spectra]

@@ -32,7 +32,8 @@ class Sink:
         self.stamps, self.firsts, self.valid = [], [], []
         self.cond = threading.Condition()
 
-    def __call__(self, points, stamps, valid):
+    def __call__(self, points, stamps, valid, received):
+        assert len(received) == len(stamps) and (np.diff(received) >= 0).all()
         with self.cond:
             self.stamps += stamps.tolist()
             self.firsts += points[:, 0, 0].tolist()

@@ -83,6 +83,8 @@ class DriverConfig:
     saturation_counts: float = field(default=62000.0, metadata=_doc(
         'counts at which a spectrum counts as saturated (when the device cannot tell)'))
     diagnostics_period: float = field(default=1.0, metadata=_doc('seconds between /diagnostics'))
+    wait_for_subscribers: int = field(default=0, metadata=_doc(
+        'start acquiring once /fbg/spectra has this many subscribers (0 = at once)'))
 
 
 def backend_options(cfg: DriverConfig, clock) -> dict:
@@ -137,7 +139,17 @@ class DriverNode(Node):
             AcquisitionConfig(cfg.reconnect_min_s, cfg.reconnect_max_s, cfg.saturation_counts),
             on_state=self._on_state)
         self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
-        if autostart:
+        self._start_timer = None
+        if autostart and cfg.wait_for_subscribers > 0:
+            self._start_timer = self.create_timer(0.02, self._start_when_subscribed)
+        elif autostart:
+            self.acquisition.start()
+
+    def _start_when_subscribed(self) -> None:
+        if self.pub_spectra.get_subscription_count() >= self.config.wait_for_subscribers:
+            self.destroy_timer(self._start_timer)
+            self.get_logger().info(f'{self.config.wait_for_subscribers} subscriber(s) on '
+                                   f'{TOPIC_SPECTRA}; starting')
             self.acquisition.start()
 
     def _now_ns(self) -> int:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import collections
 import sys
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -109,6 +110,7 @@ class InferNode(Node):
                                f'{",".join(self.model.providers)}; policy {cfg.overload_policy}')
         self.cdr = ShapeCdr(cfg.frame_id)
         self.latency = LatencyStats()
+        self.processing = LatencyStats()
         self.input_rate = RateMeter()
         self.output_rate = RateMeter()
         self.rejected: collections.Counter = collections.Counter()
@@ -136,6 +138,7 @@ class InferNode(Node):
                                   throttle_duration_sec=self.config.log_throttle_s)
 
     def _on_spectra(self, msg: Image) -> None:
+        received = time.perf_counter()
         self.input_rate.tick()
         if self.wavelength_error:
             self._reject(WAVELENGTH_MISMATCH, self.wavelength_error)
@@ -144,7 +147,7 @@ class InferNode(Node):
         if not check.ok:
             self._reject(check.reason.value, check.detail)
             return
-        self.runner.submit(check.spectra, stamp_to_ns(msg.header.stamp))
+        self.runner.submit(check.spectra, stamp_to_ns(msg.header.stamp), received)
 
     def _on_wavelengths(self, msg: Float32MultiArray) -> None:
         self.wavelengths_seen = True
@@ -155,10 +158,11 @@ class InferNode(Node):
         else:
             self.get_logger().info('/fbg/wavelengths matches the model')
 
-    def _publish(self, points: np.ndarray, stamps: np.ndarray, valid: np.ndarray) -> None:
+    def _publish(self, points: np.ndarray, stamps: np.ndarray, valid: np.ndarray,
+                 received: np.ndarray) -> None:
         if not valid.all():
             self._reject('nonfinite_output', f'{int((~valid).sum())} non-finite predictions')
-            points, stamps = points[valid], stamps[valid]
+            points, stamps, received = points[valid], stamps[valid], received[valid]
         if len(points) == 0:
             return
         quats = tangent_quaternions(points)
@@ -168,18 +172,21 @@ class InferNode(Node):
             self.pub_shape.publish(shape)
             self.pub_path.publish(path)
             self.latency.add((clock.now().nanoseconds - int(stamps[k])) * 1e-9)
+            self.processing.add(time.perf_counter() - received[k])
         self.published += len(points)
         self.output_rate.tick(len(points))
 
     def diagnostics_values(self) -> dict:
         """What ``/diagnostics`` reports (also read by the demo)."""
         lat = self.latency.summary_ms()
+        proc = self.processing.summary_ms()
         model = self.runner.model_latency.summary_ms()
         r = self.runner
         values = {
             'input_rate_hz': self.input_rate.rate(),
             'output_rate_hz': self.output_rate.rate(),
             'latency_p50_ms': lat['p50'], 'latency_p99_ms': lat['p99'],
+            'processing_p50_ms': proc['p50'], 'processing_p99_ms': proc['p99'],
             'model_call_p50_ms': model['p50'], 'model_call_p99_ms': model['p99'],
             'published': self.published,
             'rejected': sum(self.rejected.values()),

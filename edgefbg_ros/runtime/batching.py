@@ -49,8 +49,9 @@ class BatchConfig:
             raise ValueError('max_batch and max_pending must be >= 1')
 
 
-ResultSink = Callable[[np.ndarray, np.ndarray, np.ndarray], None]
-"""``sink(points [n,21,3] m, stamps_ns int64 [n], valid bool [n])`` called from the worker."""
+ResultSink = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
+"""``sink(points [n,21,3] m, stamps_ns int64 [n], valid bool [n], received [n])`` called from
+the worker; ``received`` are the ``time.perf_counter()`` values given to ``submit``."""
 
 
 class BatchRunner:
@@ -97,10 +98,15 @@ class BatchRunner:
             self._thread.join(timeout)
             self._thread = None
 
-    def submit(self, spectra: np.ndarray, stamp_ns: int) -> None:
-        """Queue one validated frame ``[3, 125]`` float32 with its header stamp (ns)."""
+    def submit(self, spectra: np.ndarray, stamp_ns: int, received: float | None = None) -> None:
+        """Queue one validated frame ``[3, 125]`` float32 with its header stamp (ns).
+
+        ``received``: when the message arrived (``time.perf_counter()``; default now), so the
+        sink can measure the node's own processing time.
+        """
+        t = time.perf_counter() if received is None else received
         with self._cond:
-            self._pending.append((spectra, int(stamp_ns)))
+            self._pending.append((spectra, int(stamp_ns), t))
             self.submitted += 1
             while len(self._pending) > self.config.max_pending:
                 self._pending.popleft()
@@ -127,12 +133,13 @@ class BatchRunner:
             return [self._pending.popleft() for _ in range(n)]
 
     def run_once(self, frames: list) -> None:
-        """Run one model call over ``frames`` (list of ``(spectra, stamp_ns)``) and sink it."""
+        """Run one model call over ``frames`` (``(spectra, stamp_ns, received)``) and sink it."""
         n = len(frames)
         x = self._batch[:n]
-        for k, (spectra, _) in enumerate(frames):
-            x[k] = spectra
-        stamps = np.fromiter((s for _, s in frames), dtype=np.int64, count=n)
+        for k, frame in enumerate(frames):
+            x[k] = frame[0]
+        stamps = np.fromiter((f[1] for f in frames), dtype=np.int64, count=n)
+        received = np.fromiter((f[2] for f in frames), dtype=np.float64, count=n)
         t0 = time.perf_counter()
         try:
             y = self.predict(x)
@@ -146,7 +153,7 @@ class BatchRunner:
         valid = np.isfinite(y).all(axis=(1, 2))
         self.nonfinite += int(n - valid.sum())
         self.processed += n
-        self.sink(y, stamps, valid)
+        self.sink(y, stamps, valid, received)
 
     def _run(self) -> None:
         while True:
