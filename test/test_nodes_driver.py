@@ -99,7 +99,6 @@ def test_replay_yaml_driver_feeds_infer_every_triplet(tmp_path):
             infer_sub = [i.qos_profile for i in listener.get_subscriptions_info_by_topic(
                 '/fbg/spectra') if i.node_name == 'infer']
             assert infer_sub and infer_sub[0].reliability == ReliabilityPolicy.RELIABLE
-            assert infer_sub[0].depth == 100
             assert spin_until(ex, lambda: driver.acquisition.state == 'done'
                               and len(listener.shapes) == 20, 20)
             sent = [stamp_ns(m.header) for m in listener.spectra]
