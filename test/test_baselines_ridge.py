@@ -53,3 +53,20 @@ def test_bad_input(tmp_path):
         model.predict(train.spectra[:, :, :100])
     with pytest.raises(ValueError, match='unknown baseline method'):
         fit_baseline('lasso', train)
+
+
+def test_fast_grouped_cv_matches_gridsearchcv():
+    from sklearn.linear_model import Ridge
+    from sklearn.model_selection import GridSearchCV, GroupKFold
+
+    from edgefbg_ros.baselines.ridge import grouped_cv_mse
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(500, 40))
+    y = x @ rng.normal(size=(40, 6)) + rng.normal(size=(500, 6)) * 3
+    groups = np.arange(500) // 100          # equal folds: pooled and mean-of-folds MSE agree
+    alphas = (0.01, 1.0, 100.0, 1e4)
+    ours = grouped_cv_mse(x, y, groups, alphas, 5)
+    gs = GridSearchCV(Ridge(), {'alpha': list(alphas)}, cv=GroupKFold(5),
+                      scoring='neg_mean_squared_error').fit(x, y, groups=groups)
+    np.testing.assert_allclose(ours, -gs.cv_results_['mean_test_score'], rtol=1e-8)

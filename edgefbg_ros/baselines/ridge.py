@@ -4,9 +4,13 @@ The simple learned method a user would try first (issue 2 §4): features are the
 (375 values, log counts by default — intensity *ratios* are what carries the bend, physics
 notes §1b — or raw counts), standardised per feature, then ``sklearn.linear_model.Ridge`` to
 the flattened 21 x 3 positions. The penalty ``alpha`` is chosen by cross-validation on the
-training set with ``GridSearchCV``; folds are whole sessions when the training set holds at
-least three (neighbouring samples of one recording are near-duplicates, so a shuffled fold
-would pick too small a penalty), otherwise contiguous blocks in time.
+training set; folds are whole sessions when the training set holds at least three
+(neighbouring samples of one recording are near-duplicates, so a shuffled or leave-one-out
+fold would pick too small a penalty), otherwise contiguous blocks in time. The search is
+:func:`grouped_cv_mse`, not ``GridSearchCV``: one eigendecomposition of each fold's Gram
+matrix serves every ``alpha`` (``GridSearchCV`` refits per alpha, ~10x slower on 40k samples;
+``RidgeCV``'s fast path is leave-one-out only). The final model is fitted by scikit-learn's
+``Ridge`` with the chosen ``alpha``.
 
 The fitted model is stored as plain arrays in JSON and applied with numpy, so the fitted and
 the reloaded predictor compute exactly the same thing (no pickle).
@@ -17,8 +21,9 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+import scipy.linalg
 from sklearn.linear_model import Ridge
-from sklearn.model_selection import GridSearchCV, GroupKFold
+from sklearn.model_selection import GroupKFold
 from sklearn.preprocessing import StandardScaler
 
 from edgefbg_ros.contract import BINS, POINTS, SPECTRA_PER_SAMPLE
@@ -66,6 +71,30 @@ def cv_groups(session: np.ndarray, stamp_ns: np.ndarray, folds: int) -> np.ndarr
     return groups
 
 
+def grouped_cv_mse(x: np.ndarray, y: np.ndarray, groups: np.ndarray, alphas, folds: int
+                   ) -> np.ndarray:
+    """Mean squared validation error of ridge (with intercept) for every alpha, ``[A]``.
+
+    ``GroupKFold(folds)`` over ``groups``; per fold the centred Gram matrix is diagonalised
+    once, so each alpha costs only a matrix product: ``w(α) = V (Λ + α)^-1 Vᵀ Xᵀy``.
+    """
+    alphas = np.asarray(alphas, dtype=np.float64)
+    sse = np.zeros(len(alphas))
+    count = 0
+    for train, val in GroupKFold(folds).split(x, y, groups):
+        xm, ym = x[train].mean(axis=0), y[train].mean(axis=0)
+        xt = x[train] - xm
+        lam, vec = scipy.linalg.eigh(xt.T @ xt, driver='evd')
+        proj = vec.T @ (xt.T @ (y[train] - ym))
+        xv = (x[val] - xm) @ vec
+        yv = y[val] - ym
+        for i, a in enumerate(alphas):
+            resid = xv @ (proj / (np.maximum(lam, 0.0) + a)[:, None]) - yv
+            sse[i] += float(np.sum(resid ** 2))
+        count += yv.size
+    return sse / count
+
+
 @dataclass
 class RidgeBaseline:
     """Fitted ridge model: ``points = ((f(spectra) − mean) / scale) @ coef.T + intercept``."""
@@ -93,16 +122,14 @@ class RidgeBaseline:
         xs = scaler.transform(x)
         groups = cv_groups(np.asarray(ds.session)[ok], np.asarray(ds.stamp_ns)[ok], cfg.folds)
         folds = min(cfg.folds, len(np.unique(groups)))
-        search = GridSearchCV(Ridge(), {'alpha': list(cfg.alphas)}, cv=GroupKFold(folds),
-                              scoring='neg_mean_squared_error')
-        search.fit(xs, y, groups=groups)
-        best = search.best_estimator_
+        mse = grouped_cv_mse(xs, y, groups, cfg.alphas, folds)
+        alpha = float(cfg.alphas[int(np.argmin(mse))])
+        best = Ridge(alpha=alpha).fit(xs, y)
         scale = np.where(scaler.scale_ > 0, scaler.scale_, 1.0)
         info = {'samples': int(ok.sum()), 'cv_folds': int(folds),
-                'cv_rmse_mm_per_coordinate': float(np.sqrt(-search.best_score_) * 1000.0)}
+                'cv_rmse_mm_per_coordinate': float(np.sqrt(mse.min()) * 1000.0)}
         return cls(config=cfg, mean=scaler.mean_, scale=scale, coef=best.coef_,
-                   intercept=best.intercept_, alpha=float(search.best_params_['alpha']),
-                   fit_info=info)
+                   intercept=best.intercept_, alpha=alpha, fit_info=info)
 
     def predict(self, spectra: np.ndarray) -> np.ndarray:
         """Raw spectra ``[N, 3, 125]`` counts → marker positions ``[N, 21, 3]`` float32 m."""
