@@ -21,34 +21,33 @@ def _segment_transforms(kappa: np.ndarray, ds: float) -> tuple[np.ndarray, np.nd
     The body-frame angular velocity of the Bishop frame is ``w = (0, -k2, k1)``; a segment of
     length ``ds`` is an exact circular arc, rotating by ``exp([w]x ds)`` (Rodrigues) with chord
     ``V e1 ds`` where ``V`` is the SO(3) left Jacobian. Arc length is therefore preserved
-    exactly, whatever the curvature.
+    exactly, whatever the curvature. With ``w1 = 0`` both have closed forms, written out
+    entry by entry to avoid building and multiplying 3x3 matrices.
     """
-    k1 = kappa[..., 0]
-    k2 = kappa[..., 1]
-    zero = np.zeros_like(k1)
-    w = np.stack([zero, -k2, k1], axis=-1) * ds
-    theta = np.linalg.norm(w, axis=-1)
-    small = theta < 1e-6
+    w2 = -kappa[..., 1] * ds
+    w3 = kappa[..., 0] * ds
+    t2 = w2 * w2 + w3 * w3
+    theta = np.sqrt(t2)
+    small = theta < 1e-4
     th = np.where(small, 1.0, theta)
-    a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(th) / th)
-    b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(th)) / th**2)
-    c = np.where(small, 1.0 / 6.0 - theta**2 / 120.0, (th - np.sin(th)) / th**3)
-    wx = np.zeros(w.shape + (3,), dtype=float)
-    wx[..., 0, 1] = -w[..., 2]
-    wx[..., 0, 2] = w[..., 1]
-    wx[..., 1, 0] = w[..., 2]
-    wx[..., 1, 2] = -w[..., 0]
-    wx[..., 2, 0] = -w[..., 1]
-    wx[..., 2, 1] = w[..., 0]
-    wx2 = wx @ wx
-    eye = np.eye(3)
-    rot = eye + a[..., None, None] * wx + b[..., None, None] * wx2
-    jac = eye + b[..., None, None] * wx + c[..., None, None] * wx2
-    chord = jac[..., :, 0] * ds
+    a = np.where(small, 1.0 - t2 / 6.0, np.sin(th) / th)
+    b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(th)) / th**2)
+    c = np.where(small, 1.0 / 6.0 - t2 / 120.0, (th - np.sin(th)) / th**3)
+    rot = np.empty(kappa.shape[:-1] + (3, 3))
+    rot[..., 0, 0] = 1.0 - b * t2
+    rot[..., 0, 1] = -a * w3
+    rot[..., 0, 2] = a * w2
+    rot[..., 1, 0] = a * w3
+    rot[..., 1, 1] = 1.0 - b * w3 * w3
+    rot[..., 1, 2] = b * w2 * w3
+    rot[..., 2, 0] = -a * w2
+    rot[..., 2, 1] = b * w2 * w3
+    rot[..., 2, 2] = 1.0 - b * w2 * w2
+    chord = np.stack([1.0 - c * t2, b * w3, -b * w2], axis=-1) * ds
     return rot, chord
 
 
-def integrate_bishop_frames(kappa, ds: float) -> tuple[np.ndarray, np.ndarray]:
+def integrate_bishop_frames(kappa, ds: float, keep=None) -> tuple[np.ndarray, np.ndarray]:
     """Integrate Bishop-frame curvature into positions and frames.
 
     Parameters
@@ -57,29 +56,41 @@ def integrate_bishop_frames(kappa, ds: float) -> tuple[np.ndarray, np.ndarray]:
         Curvature components (1/m) of M constant-curvature segments along N1 and N2.
     ds : float
         Segment length (m).
+    keep : sequence of int, optional
+        Point indices in ``0..M`` to return (default: all M+1).
 
     Returns
     -------
-    points : ``[..., M+1, 3]`` positions (m), the first at the origin.
-    frames : ``[..., M+1, 3, 3]`` rotation matrices whose columns are ``(T, N1, N2)``.
+    points : ``[..., K, 3]`` positions (m), point 0 at the origin.
+    frames : ``[..., K, 3, 3]`` rotation matrices whose columns are ``(T, N1, N2)``.
     """
     kappa = np.asarray(kappa, dtype=float)
     if kappa.ndim < 2 or kappa.shape[-1] != 2:
         raise ValueError(f'kappa must have shape [..., M, 2], got {kappa.shape}')
     if not ds > 0:
         raise ValueError(f'ds must be positive, got {ds}')
-    rot, chord = _segment_transforms(kappa, float(ds))
-    batch = kappa.shape[:-2]
     m = kappa.shape[-2]
-    frames = np.empty(batch + (m + 1, 3, 3))
-    points = np.empty(batch + (m + 1, 3))
-    frames[..., 0, :, :] = np.eye(3)
-    points[..., 0, :] = 0.0
-    for i in range(m):
-        r = frames[..., i, :, :]
-        step = np.einsum('...ij,...j->...i', r, chord[..., i, :])
-        points[..., i + 1, :] = points[..., i, :] + step
-        frames[..., i + 1, :, :] = r @ rot[..., i, :, :]
+    keep = np.arange(m + 1) if keep is None else np.asarray(keep, dtype=int)
+    if keep.ndim != 1 or (len(keep) and (keep.min() < 0 or keep.max() > m)):
+        raise ValueError(f'keep must be indices in 0..{m}')
+    rot, chord = _segment_transforms(kappa, float(ds))
+    rot = np.ascontiguousarray(np.moveaxis(rot, -3, 0))
+    chord = np.ascontiguousarray(np.moveaxis(chord, -2, 0))
+    batch = kappa.shape[:-2]
+    slot = {int(k): j for j, k in enumerate(keep)}
+    frames = np.empty(batch + (len(keep), 3, 3))
+    points = np.empty(batch + (len(keep), 3))
+    r = np.broadcast_to(np.eye(3), batch + (3, 3)).copy()
+    p = np.zeros(batch + (3,))
+    for i in range(m + 1):
+        j = slot.get(i)
+        if j is not None:
+            frames[..., j, :, :] = r
+            points[..., j, :] = p
+        if i == m:
+            break
+        p = p + np.einsum('...ij,...j->...i', r, chord[i])
+        r = r @ rot[i]
     return points, frames
 
 

@@ -92,3 +92,14 @@ def test_bad_shapes_raise():
         integrate_bishop(np.zeros((4, 3)), 0.01)
     with pytest.raises(ValueError, match='points'):
         resample_arclength(np.zeros((4, 2)), 5)
+
+
+def test_keep_selects_points_and_frames():
+    rng = np.random.default_rng(2)
+    kappa = rng.normal(0, 10, size=(3, 12, 2))
+    pts, frames = integrate_bishop_frames(kappa, 0.01)
+    sub_p, sub_f = integrate_bishop_frames(kappa, 0.01, keep=[0, 4, 12])
+    np.testing.assert_allclose(sub_p, pts[:, [0, 4, 12]])
+    np.testing.assert_allclose(sub_f, frames[:, [0, 4, 12]])
+    with pytest.raises(ValueError, match='keep'):
+        integrate_bishop_frames(kappa, 0.01, keep=[13])

@@ -95,17 +95,27 @@ def bend_alpha(opt: OpticsConfig, lam_nm, kappa):
 
 
 class BendLossTable:
-    """Bend attenuation tabulated per grating wavelength on a curvature grid (for speed)."""
+    """Bend attenuation per grating wavelength, split for speed into its two terms.
 
-    def __init__(self, opt: OpticsConfig, bragg_nm: np.ndarray, kappa_max: float = 100.0,
-                 step: float = 0.25):
+    The extra loss is separable, alpha = c kappa^2 g(lambda), so its integral is one cumulative
+    sum of kappa^2. The Marcuse term is tabulated on a curvature grid and evaluated only for
+    the rare segments where it is not negligible (R below ~2.5 cm, physics §1c table).
+    """
+
+    def __init__(self, opt: OpticsConfig, bragg_nm: np.ndarray, kappa_max: float = 150.0,
+                 step: float = 0.25, negligible: float = 1e-6):
         self.step = step
         grid = np.arange(0.0, kappa_max + step, step)
-        self.table = bend_alpha(opt, bragg_nm[:, None], grid[None, :]).T
+        self.table = (opt.macrobend_scale * marcuse_alpha(opt, bragg_nm[:, None],
+                                                          grid[None, :])).T
         self.n = len(grid)
+        above = np.flatnonzero(self.table.max(axis=1) > negligible)
+        self.kappa_floor = grid[above[0]] if len(above) else np.inf
+        self.extra = (opt.extra_loss_db_per_m / DB / opt.extra_loss_ref_curv**2
+                      * np.exp((bragg_nm - 840.0) / opt.extra_loss_lambda_nm))
 
-    def __call__(self, kappa: np.ndarray) -> np.ndarray:
-        """Attenuation ``[..., 15]`` (1/m) for curvature magnitudes ``kappa [...]``."""
+    def marcuse(self, kappa: np.ndarray) -> np.ndarray:
+        """Marcuse attenuation ``[..., 15]`` (1/m) for curvature magnitudes ``kappa [...]``."""
         pos = np.clip(kappa / self.step, 0, self.n - 1.001)
         i = pos.astype(np.int64)
         f = (pos - i)[..., None]
@@ -119,12 +129,15 @@ def round_trip_loss(kappa_mag: np.ndarray, fiber: FiberConfig, gr: Gratings,
     Only segments between the source and a grating attenuate it (physics §5 step 5).
     """
     ds = fiber.length / fiber.n_segments
-    alpha = table(kappa_mag[:, : gr.plane_segment.max() + 1])
-    cum = np.cumsum(alpha, axis=1) * ds
-    cum = np.concatenate([np.zeros_like(cum[:, :1]), cum], axis=1)
     seg = gr.plane_segment[gr.plane]
-    own = cum[:, seg, np.arange(len(seg))]
-    return np.exp(-2.0 * own)
+    k = kappa_mag[:, : seg.max()]
+    cum2 = np.concatenate([np.zeros_like(k[:, :1]), np.cumsum(k * k, axis=1)], axis=1)
+    integral = cum2[:, seg] * table.extra * ds
+    t, m = np.nonzero(k >= table.kappa_floor)
+    if len(t):
+        vals = table.marcuse(k[t, m]) * (m[:, None] < seg[None, :]) * ds
+        np.add.at(integral, t, vals)
+    return np.exp(-2.0 * integral)
 
 
 def plane_curvature(kappa: np.ndarray, gr: Gratings, twist_rad: np.ndarray) -> np.ndarray:
@@ -206,11 +219,13 @@ def fiber_jones(cfg: SimConfig, gr: Gratings, kappa: np.ndarray, twist_rate: flo
     k = kappa[:, : n_steps * stride].reshape(t, n_steps, stride, 2).mean(axis=2)
     mag2 = np.sum(k * k, axis=-1)
     axis = np.arctan2(k[..., 1], k[..., 0])
-    dn = opt.bend_birefringence_coeff * mag2 * (opt.fiber_radius_um * 1e-6) ** 2
-    inv_lam = 2 * np.pi / (gr.bragg_nm * 1e-9)
+    dn = (opt.bend_birefringence_coeff * mag2 * (opt.fiber_radius_um * 1e-6) ** 2
+          ).astype(np.float32)
+    axis = axis.astype(np.float32)
+    inv_lam = (2 * np.pi / (gr.bragg_nm * 1e-9)).astype(np.float32)
     rot = 0.5 * opt.twist_rotation_g * twist_rate * ds
-    ra, rb = np.cos(rot), np.sin(rot)
-    a = np.ones((t, len(gr.bragg_nm)), np.complex128)
+    ra, rb = np.complex64(np.cos(rot)), np.complex64(np.sin(rot))
+    a = np.ones((t, len(gr.bragg_nm)), np.complex64)
     b = np.zeros_like(a)
     out_a, out_b = np.empty_like(a), np.empty_like(b)
     step_of_grating = gr.plane_segment[gr.plane] // stride
@@ -219,7 +234,7 @@ def fiber_jones(cfg: SimConfig, gr: Gratings, kappa: np.ndarray, twist_rate: flo
         out_a[:, hit], out_b[:, hit] = a[:, hit], b[:, hit]
         if i == n_steps:
             break
-        sa, sb = _su2_retarder((dn[:, i] * ds)[:, None] * inv_lam, axis[:, i, None])
+        sa, sb = _su2_retarder((dn[:, i] * np.float32(ds))[:, None] * inv_lam, axis[:, i, None])
         sa, sb = _su2_mul(sa, sb, ra, rb)
         a, b = _su2_mul(sa, sb, a, b)
     return out_a, out_b

@@ -91,18 +91,17 @@ def marker_indices(fiber: FiberConfig, mocap: MocapConfig) -> np.ndarray:
 
 
 def markers_from_kappa(kappa: np.ndarray, fiber: FiberConfig, mocap: MocapConfig):
-    """Noise-free marker centres ``[..., markers, 3]`` (m) and the full centreline frames.
+    """Noise-free marker centres ``[..., markers, 3]`` (m) and the frames at the markers.
 
     Markers sit on the protective tube at ``marker_offset`` from the axis along the Bishop
     normal N2 (the tube does not twist with the fiber inside it); the frame origin is marker 0
     (DESIGN §2), so the base marker is exactly at the origin.
     """
     ds = fiber.length / fiber.n_segments
-    points, frames = integrate_bishop_frames(kappa, ds)
     idx = marker_indices(fiber, mocap)
+    points, frames = integrate_bishop_frames(kappa, ds, keep=idx)
     n2 = frames[..., :, 2]
-    offset = mocap.marker_offset * (n2[..., idx, :] - n2[..., :1, :])
-    return points[..., idx, :] + offset, frames
+    return points + mocap.marker_offset * (n2 - n2[..., :1, :]), frames
 
 
 def mocap_observe(markers: np.ndarray, mocap: MocapConfig, rng_noise: np.random.Generator,
