@@ -69,6 +69,13 @@ def test_shape_across_processes(tmp_path):
             assert spin_until(ex, lambda: feeder.connected() or proc.poll() is not None, 30)
             assert proc.poll() is None, proc.stdout.read()
             x = spectra(7)
+            # best effort: frames sent before the reader has matched the writer are lost, so
+            # knock until the first shape comes back
+            for k in range(120):
+                feeder.pub.publish(image_msg(x, T0 - 1000 + k))
+                if spin_until(ex, lambda: bool(feeder.shapes), 0.25):
+                    break
+            assert feeder.shapes, 'no shape from the infer process'
             stamps = [T0 + k * 10_000_000 for k in range(5)]
             for s in stamps:
                 feeder.pub.publish(image_msg(x, s))

@@ -125,8 +125,9 @@ class InferNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS,
                                               DIAGNOSTICS_QOS)
         self.runner = BatchRunner(self.model.predict, self._publish, batch_cfg).start()
-        self.create_subscription(Image, TOPIC_SPECTRA, self._on_spectra, SPECTRA_SUB_QOS,
-                                 qos_overriding_options=overrides)
+        self.sub_spectra = self.create_subscription(Image, TOPIC_SPECTRA, self._on_spectra,
+                                                    SPECTRA_SUB_QOS,
+                                                    qos_overriding_options=overrides)
         self.create_subscription(Float32MultiArray, TOPIC_WAVELENGTHS, self._on_wavelengths,
                                  WAVELENGTHS_QOS)
         self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
@@ -138,6 +139,26 @@ class InferNode(Node):
                                   throttle_duration_sec=self.config.log_throttle_s)
 
     def _on_spectra(self, msg: Image) -> None:
+        self._handle_spectra(msg)
+        self._drain()
+
+    def _drain(self) -> None:
+        """Take the messages already waiting in the reader, without an executor round each.
+
+        rclpy's executor costs a wait-set rebuild and a coroutine per message; after a stall
+        (GIL, scheduling) that overhead alone can outlast the 5-deep best-effort reader queue
+        at 1 kHz. This takes what is pending with the same call the executor uses
+        (``handle.take_message``), so a backlog reaches the batch runner at once.
+        """
+        sub = self.sub_spectra
+        for _ in range(self.config.max_pending):
+            with sub.handle:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            if taken is None:
+                return
+            self._handle_spectra(taken[0])
+
+    def _handle_spectra(self, msg: Image) -> None:
         received = time.perf_counter()
         self.input_rate.tick()
         if self.wavelength_error:

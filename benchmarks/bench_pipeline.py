@@ -1,0 +1,203 @@
+"""Pipeline latency benchmark: driver (replay) -> infer -> a separate subscriber process.
+
+    .venv/bin/python benchmarks/bench_pipeline.py                 # 100/200/500/1000 Hz, 30 s
+    .venv/bin/python benchmarks/bench_pipeline.py --seconds 5     # shorter
+    .venv/bin/python benchmarks/bench_pipeline.py --policy latest --rates 1000
+
+Three processes per rate: the ``driver`` console script replaying a fixed set (``loop:=false``,
+exactly rate x seconds triplets, started once infer and this script subscribe), the ``infer``
+console script (fresh per rate so its statistics cover only that rate), and this script as
+the subscriber. Latency = subscriber receive time - header.stamp (the driver stamps at send
+time; one clock, one machine). The raw model call p50/p99 and the node's own processing time
+(message received -> shape published) come from the infer node's /diagnostics in the same
+run. Prints a table and writes JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from edgefbg_ros.contract import POINTS, wavelength_grid
+from edgefbg_ros.data.dataset import save_dataset
+
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED = REPO / 'models' / 'edgefbg_siamese.onnx'
+
+
+def fixed_set(n: int, distinct: int = 200, seed: int = 0) -> dict:
+    """``n`` triplets tiled from ``distinct`` deterministic ones (three Gaussian peaks each)."""
+    rng = np.random.default_rng(seed)
+    x = np.linspace(0.0, 1.0, 125)
+    base = np.full((distinct, 3, 125), 1000.0)
+    for c in (0.25, 0.5, 0.75):
+        amp = rng.uniform(15000, 30000, (distinct, 3, 1))
+        shift = rng.uniform(-0.02, 0.02, (distinct, 3, 1))
+        base += amp * np.exp(-((x - c + shift) / 0.04) ** 2)
+    spectra = base[np.arange(n) % distinct].astype(np.float32)
+    points = np.zeros((n, POINTS, 3), np.float32)
+    points[..., 0] = np.linspace(0.0, 0.3, POINTS)
+    return {'spectra': spectra, 'wavelengths': wavelength_grid(), 'points': points,
+            'stamp_ns': (np.arange(n) * 1_000_000).astype(np.int64),
+            'session': np.zeros(n, np.int32), 'setup': np.zeros(n, np.int32),
+            'meta': json.dumps({'source': 'benchmarks/bench_pipeline.fixed_set', 'seed': seed})}
+
+
+class Subscriber(Node):
+    """Receives shapes raw (stamp read from the CDR header) and the infer diagnostics."""
+
+    def __init__(self, context) -> None:
+        super().__init__('bench_subscriber', context=context, use_global_arguments=False)
+        q = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.lat: list[int] = []
+        self.diag: dict[str, str] = {}
+        self.sub = self.create_subscription(PoseArray, '/fbg/shape', self._on_shape, q,
+                                            raw=True)
+        self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, q)
+
+    def _on_shape(self, raw: bytes) -> None:
+        now = time.time_ns()
+        sec, nsec = struct.unpack_from('<iI', raw, 4)
+        self.lat.append(now - (sec * 1_000_000_000 + nsec))
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if 'shape inference' in st.name:
+                self.diag = {kv.key: kv.value for kv in st.values}
+
+
+def exe(name: str) -> str:
+    return str(Path(sys.executable).with_name(name))
+
+
+def run_rate(rate: float, seconds: float, model: Path, policy: str, tmp: Path,
+             ctx, sub: Subscriber) -> dict:
+    n = int(round(rate * seconds))
+    data = save_dataset(tmp / f'set_{int(rate)}.npz', fixed_set(n))
+    sub.lat.clear()
+    sub.diag = {}
+    env = dict(os.environ)
+    infer = subprocess.Popen([exe('infer'), '--ros-args', '-p', f'model_path:={model}',
+                              '-p', f'overload_policy:={policy}', '-p', 'diagnostics_period:=0.5',
+                              '--log-level', 'warn'], env=env)
+    driver = None
+    try:
+        deadline = time.monotonic() + 60
+        while sub.sub.get_publisher_count() < 1 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        driver = subprocess.Popen([exe('driver'), '--ros-args', '-p', 'backend:=replay',
+                                   '-p', f'source:={data}', '-p', f'replay_rate_hz:={rate}',
+                                   '-p', 'loop:=false', '-p', 'publish_mocap:=false',
+                                   '-p', 'wait_for_subscribers:=1', '--log-level', 'warn'],
+                                  env=env)
+        deadline = time.monotonic() + seconds + 30
+        last_n, last_change = 0, time.monotonic()
+        while time.monotonic() < deadline:
+            time.sleep(0.1)
+            if len(sub.lat) != last_n:
+                last_n, last_change = len(sub.lat), time.monotonic()
+            if last_n >= n or (last_n and time.monotonic() - last_change > 3.0):
+                break
+        time.sleep(1.2)
+        diag = dict(sub.diag)
+    finally:
+        for p in (driver, infer):
+            if p is not None:
+                p.terminate()
+        for p in (driver, infer):
+            if p is not None:
+                p.wait(20)
+    lat = np.asarray(sub.lat, np.float64) * 1e-6
+    model_p50 = float(diag.get('model_call_p50_ms', 'nan'))
+    model_p99 = float(diag.get('model_call_p99_ms', 'nan'))
+    proc_p99 = float(diag.get('processing_p99_ms', 'nan'))
+    p50, p99 = np.percentile(lat, (50, 99)) if lat.size else (np.nan, np.nan)
+    return {'rate_hz': rate, 'seconds': seconds, 'sent': n, 'received': int(lat.size),
+            'p50_ms': float(p50), 'p99_ms': float(p99),
+            'max_ms': float(lat.max()) if lat.size else float('nan'),
+            'model_p50_ms': model_p50, 'model_p99_ms': model_p99,
+            'node_processing_p50_ms': float(diag.get('processing_p50_ms', 'nan')),
+            'node_processing_p99_ms': proc_p99,
+            'ratio_e2e_p99_model_p99': float(p99) / model_p99,
+            'ratio_node_p99_model_p99': proc_p99 / model_p99,
+            'infer_dropped': int(diag.get('dropped', -1)),
+            'infer_rejected': int(diag.get('rejected', -1)),
+            'mean_batch': float(diag.get('mean_batch', 'nan')),
+            'model_id': diag.get('model_id', '')}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--rates', type=float, nargs='+', default=[100, 200, 500, 1000])
+    ap.add_argument('--seconds', type=float, default=30.0)
+    ap.add_argument('--policy', default='batch', choices=('batch', 'latest'))
+    ap.add_argument('--model', default='', help='ONNX model (default: shipped, else dummy)')
+    ap.add_argument('-o', '--out', default='runs/bench_pipeline.json')
+    args = ap.parse_args(argv)
+    os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 50))
+    tmp = Path(tempfile.mkdtemp(prefix='bench_pipeline_'))
+    if args.model:
+        model = Path(args.model)
+    elif SHIPPED.is_file():
+        model = SHIPPED
+    else:
+        from edgefbg_ros.runtime.dummy import build_dummy_model
+        model = build_dummy_model(tmp / 'dummy.onnx')
+        print('WARNING: no shipped model; benchmarking the untrained linear stand-in',
+              file=sys.stderr)
+    ctx = rclpy.Context()
+    rclpy.init(args=[], context=ctx)
+    sub = Subscriber(ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(sub)
+    spinner = threading.Thread(target=ex.spin, daemon=True)
+    spinner.start()
+    rows = []
+    try:
+        for rate in args.rates:
+            row = run_rate(rate, args.seconds, model, args.policy, tmp, ctx, sub)
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    finally:
+        ex.shutdown()
+        sub.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    print(f'\nmodel {model} ({rows[0]["model_id"] if rows else "?"}), policy {args.policy}, '
+          f'{args.seconds:g} s per rate, {os.cpu_count()} CPUs')
+    head = ('| rate Hz | received/sent | p50 ms | p99 ms | max ms | model p50 ms | model p99 ms '
+            '| node p99 ms | node p99/model p99 | e2e p99/model p99 | dropped | mean batch |')
+    print(head)
+    print('|' + '---|' * (head.count('|') - 1))
+    for r in rows:
+        print(f"| {r['rate_hz']:g} | {r['received']}/{r['sent']} | {r['p50_ms']:.2f} | "
+              f"{r['p99_ms']:.2f} | {r['max_ms']:.2f} | {r['model_p50_ms']:.3f} | "
+              f"{r['model_p99_ms']:.3f} | {r['node_processing_p99_ms']:.3f} | "
+              f"{r['ratio_node_p99_model_p99']:.2f} | {r['ratio_e2e_p99_model_p99']:.2f} | "
+              f"{r['infer_dropped']} | {r['mean_batch']:.2f} |")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({'model': str(model), 'policy': args.policy, 'rows': rows},
+                              indent=1))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
