@@ -39,7 +39,7 @@ class RidgeConfig:
 
     features: str = 'log'
     """``'log'`` (log of counts) or ``'scaled'`` (raw counts), standardised either way."""
-    alphas: tuple[float, ...] = tuple(float(a) for a in np.logspace(-3, 4, 15))
+    alphas: tuple[float, ...] = tuple(float(a) for a in np.logspace(-3, 6, 10))
     """Penalties searched by cross-validation."""
     folds: int = 5
     """Cross-validation folds (sessions or time blocks, see module doc)."""
