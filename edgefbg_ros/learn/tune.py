@@ -446,6 +446,7 @@ class _Stopper:
         self.rejected = self.rejected + 1 if 'rejected' in trial.user_attrs else 0
         c = trial_counts(study)
         if self.bar is not None:
+            self.bar.write(_trial_line(trial))
             self.bar.n = min(c['trained'], self.n_trials)
             best = _best_value(study)
             self.bar.set_postfix(best_mm=f'{best:.3f}' if best is not None else '-',
@@ -458,6 +459,17 @@ class _Stopper:
             self.error = f'{self.rejected} configurations in a row could not be built'
         if self.error or c['trained'] + c['running'] >= self.n_trials:
             study.stop()
+
+
+def _trial_line(t: optuna.trial.FrozenTrial) -> str:
+    ua = t.user_attrs
+    state = ('rejected' if 'rejected' in ua else 'diverged' if 'diverged' in ua
+             else t.state.name.lower())
+    value = f' {t.value:.3f} mm' if t.value is not None else ''
+    cost = f", {ua['macs'] / 1e6:.1f} MMACs" if 'macs' in ua else ''
+    ms = f", {ua['ort_ms']:.3f} ms" if 'ort_ms' in ua else ''
+    return (f"trial {t.number}: {state}{value} after {ua.get('epochs', 0)} epochs "
+            f"({ua.get('train_s', 0):.0f} s{cost}{ms})")
 
 
 def _best_value(study: optuna.Study) -> float | None:
