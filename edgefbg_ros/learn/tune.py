@@ -36,8 +36,6 @@ a validation sample. One thread keeps timings comparable on a shared machine.
 from __future__ import annotations
 
 import copy
-import dataclasses
-import json
 import os
 import socket
 import time
@@ -556,9 +554,3 @@ def trial_config(t: optuna.trial.FrozenTrial) -> TrainConfig:
     """The full configuration a trial trained (stored with the trial)."""
     return TrainConfig.from_dict(copy.deepcopy(t.user_attrs['config']))
 
-
-def options_dict(opts: TuneOptions) -> dict:
-    """JSON-safe view of the options (for reports)."""
-    d = dataclasses.asdict(opts)
-    d['run_dir'] = str(opts.run_dir)
-    return json.loads(json.dumps(d, default=str))

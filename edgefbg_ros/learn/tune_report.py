@@ -23,6 +23,7 @@ import csv
 import io
 import json
 import os
+import warnings
 from pathlib import Path
 
 import optuna
@@ -190,7 +191,9 @@ def write_figures(study: optuna.Study, out_dir: Path) -> dict[str, str]:
     for name, plot in plots.items():
         path = out_dir / f'{study.study_name}_{name}.png'
         try:
-            ax = plot(study)
+            with warnings.catch_warnings():
+                warnings.simplefilter('ignore')
+                ax = plot(study)
             fig = (ax.flat[0] if hasattr(ax, 'flat') else ax).figure
             fig.set_size_inches(9, 5)
             fig.tight_layout()
