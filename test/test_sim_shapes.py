@@ -113,6 +113,8 @@ def test_real_loader_refuses_shuffled_rows(tmp_path):
     rows = rng.normal(0, 100, size=(50, 60))
     np.savetxt(tmp_path / 'label.txt', rows)
     with pytest.raises(ValueError, match='time-ordered'):
+        load_real_labels(tmp_path / 'label.txt')
+    with pytest.warns(UserWarning, match='skipped'), pytest.raises(ValueError, match='no time'):
         load_real_labels(tmp_path)
     with pytest.raises(FileNotFoundError):
         load_real_labels(tmp_path / 'nothing_here')

@@ -7,6 +7,7 @@ inextensible with the clamped base at the origin, tangent +x (DESIGN §2).
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -119,7 +120,7 @@ def load_real_labels(path) -> list[np.ndarray]:
 
     A directory is searched recursively; each file is one recording. Rows must be in time
     order: a file whose median consecutive tip motion exceeds 20 mm (e.g. a shuffled test set)
-    is refused.
+    is refused when named, and skipped with a warning inside a directory.
     """
     path = Path(path)
     files = [path] if path.is_file() else sorted(
@@ -133,8 +134,14 @@ def load_real_labels(path) -> list[np.ndarray]:
             raise ValueError(f'{f}: expected rows of K x 3 marker coordinates in mm')
         labels = rows.reshape(len(rows), -1, 3) / 1000.0
         if np.nanmedian(tip_motion(labels)) > 0.02:
-            raise ValueError(f'{f}: rows are not a time-ordered recording (tip jumps > 20 mm)')
+            msg = f'{f}: rows are not a time-ordered recording (tip jumps > 20 mm)'
+            if path.is_file():
+                raise ValueError(msg)
+            warnings.warn(msg + '; skipped', stacklevel=2)
+            continue
         out.append(labels)
+    if not out:
+        raise ValueError(f'no time-ordered recording under {path}')
     return out
 
 

@@ -80,8 +80,9 @@ def simulate_dataset(preset: str | SimConfig = 'paper', sessions: int = 2, secon
     if real_shapes is not None:
         labels = (load_real_labels(real_shapes) if not isinstance(real_shapes, list)
                   else real_shapes)
-        sources = [resample_in_time(kappa_from_markers(lab, cfg.fiber), REAL_ROWS_HZ, rate_hz)
-                   for lab in labels]
+        rows = int(np.ceil(n_frames * REAL_ROWS_HZ / rate_hz)) + 1
+        sources = [resample_in_time(kappa_from_markers(lab[:rows], cfg.fiber), REAL_ROWS_HZ,
+                                    rate_hz) for lab in labels]
     twin = Twin(cfg)
     parts, sess_ids, setup_ids = [], [], []
     for j in range(n_setups):
