@@ -72,6 +72,16 @@ class Subscriber(Node):
         self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, q)
 
     def _on_shape(self, raw: bytes) -> None:
+        self._record(raw)
+        sub = self.sub
+        for _ in range(256):
+            with sub.handle:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            if taken is None:
+                return
+            self._record(taken[0])
+
+    def _record(self, raw: bytes) -> None:
         now = time.time_ns()
         sec, nsec = struct.unpack_from('<iI', raw, 4)
         self.lat.append(now - (sec * 1_000_000_000 + nsec))
@@ -87,15 +97,16 @@ def exe(name: str) -> str:
 
 
 def run_rate(rate: float, seconds: float, model: Path, policy: str, tmp: Path,
-             ctx, sub: Subscriber) -> dict:
+             ctx, sub: Subscriber, depth: int = 0) -> dict:
     n = int(round(rate * seconds))
     data = save_dataset(tmp / f'set_{int(rate)}.npz', fixed_set(n))
     sub.lat.clear()
     sub.diag = {}
     env = dict(os.environ)
+    extra = (['-p', f'qos_overrides./fbg/spectra.subscription.depth:={depth}'] if depth else [])
     infer = subprocess.Popen([exe('infer'), '--ros-args', '-p', f'model_path:={model}',
                               '-p', f'overload_policy:={policy}', '-p', 'diagnostics_period:=0.5',
-                              '--log-level', 'warn'], env=env)
+                              *extra, '--log-level', 'warn'], env=env)
     driver = None
     try:
         deadline = time.monotonic() + 60
@@ -136,6 +147,8 @@ def run_rate(rate: float, seconds: float, model: Path, policy: str, tmp: Path,
             'node_processing_p99_ms': proc_p99,
             'ratio_e2e_p99_model_p99': float(p99) / model_p99,
             'ratio_node_p99_model_p99': proc_p99 / model_p99,
+            'infer_received': int(diag.get('received', -1)),
+            'infer_published': int(diag.get('published', -1)),
             'infer_dropped': int(diag.get('dropped', -1)),
             'infer_rejected': int(diag.get('rejected', -1)),
             'mean_batch': float(diag.get('mean_batch', 'nan')),
@@ -148,6 +161,8 @@ def main(argv=None) -> int:
     ap.add_argument('--seconds', type=float, default=30.0)
     ap.add_argument('--policy', default='batch', choices=('batch', 'latest'))
     ap.add_argument('--model', default='', help='ONNX model (default: shipped, else dummy)')
+    ap.add_argument('--depth', type=int, default=0,
+                    help='override the depth of infer\'s /fbg/spectra subscription (0 = default)')
     ap.add_argument('-o', '--out', default='runs/bench_pipeline.json')
     args = ap.parse_args(argv)
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
@@ -173,7 +188,7 @@ def main(argv=None) -> int:
     rows = []
     try:
         for rate in args.rates:
-            row = run_rate(rate, args.seconds, model, args.policy, tmp, ctx, sub)
+            row = run_rate(rate, args.seconds, model, args.policy, tmp, ctx, sub, args.depth)
             rows.append(row)
             print(json.dumps(row), flush=True)
     finally:
@@ -181,9 +196,11 @@ def main(argv=None) -> int:
         sub.destroy_node()
         rclpy.try_shutdown(context=ctx)
     print(f'\nmodel {model} ({rows[0]["model_id"] if rows else "?"}), policy {args.policy}, '
-          f'{args.seconds:g} s per rate, {os.cpu_count()} CPUs')
+          f'spectra depth {args.depth or "default"}, {args.seconds:g} s per rate, '
+          f'{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}')
     head = ('| rate Hz | received/sent | p50 ms | p99 ms | max ms | model p50 ms | model p99 ms '
-            '| node p99 ms | node p99/model p99 | e2e p99/model p99 | dropped | mean batch |')
+            '| node p99 ms | node p99/model p99 | e2e p99/model p99 | infer got | dropped '
+            '| mean batch |')
     print(head)
     print('|' + '---|' * (head.count('|') - 1))
     for r in rows:
@@ -191,7 +208,7 @@ def main(argv=None) -> int:
               f"{r['p99_ms']:.2f} | {r['max_ms']:.2f} | {r['model_p50_ms']:.3f} | "
               f"{r['model_p99_ms']:.3f} | {r['node_processing_p99_ms']:.3f} | "
               f"{r['ratio_node_p99_model_p99']:.2f} | {r['ratio_e2e_p99_model_p99']:.2f} | "
-              f"{r['infer_dropped']} | {r['mean_batch']:.2f} |")
+              f"{r['infer_received']} | {r['infer_dropped']} | {r['mean_batch']:.2f} |")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({'model': str(model), 'policy': args.policy, 'rows': rows},

@@ -209,6 +209,7 @@ class InferNode(Node):
             'latency_p50_ms': lat['p50'], 'latency_p99_ms': lat['p99'],
             'processing_p50_ms': proc['p50'], 'processing_p99_ms': proc['p99'],
             'model_call_p50_ms': model['p50'], 'model_call_p99_ms': model['p99'],
+            'received': self.input_rate.total,
             'published': self.published,
             'rejected': sum(self.rejected.values()),
             'dropped': r.dropped,
