@@ -10,5 +10,6 @@
     remap: [""]               # e.g. ["/fbg/spectra:=/replay/spectra"]
     clock: 0.0                # Hz of /clock (rosgraph_msgs/Clock); 0 = off
     wait_for_subscribers: 0   # wait until every publisher has this many subscribers
+    wait_for_topics: [""]     # per topic, e.g. ["/fbg/spectra:=2"] (inference node + recorder)
     wait_timeout: 30.0
     qos_depth: 100            # history of volatile publishers

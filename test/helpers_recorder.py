@@ -158,9 +158,12 @@ def env() -> dict:
     return e
 
 
-def start(script: str, *params: str, **popen) -> subprocess.Popen:
+def start(script: str, *params: str, params_file: Path | None = None,
+          **popen) -> subprocess.Popen:
     """A console script of the package with ``-p`` parameters ``name:=value``."""
     args = [str(BIN / script), '--ros-args']
+    if params_file is not None:
+        args += ['--params-file', str(params_file)]
     for p in params:
         args += ['-p', p]
     return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

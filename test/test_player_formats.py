@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from helpers_nodes import make_executor, ros_context
 from helpers_recorder import (
+    REPO,
     T0,
     TYPES,
     Collector,
@@ -119,7 +120,8 @@ def test_loop_repeats_until_stopped(tmp_path):
         col = Collector(ctx, {TOPIC_SPECTRA: TYPES[TOPIC_SPECTRA]})
         ex = make_executor(ctx, col)
         proc = start('player', f'bag:={bag}', 'wait_for_subscribers:=1', 'loop:=true',
-                     'rate:=5.0', "topics:=['/fbg/spectra']")
+                     'rate:=5.0', "topics:=['/fbg/spectra']",
+                     params_file=REPO / 'config' / 'player.yaml')
         try:
             wait_for(lambda: col.count(TOPIC_SPECTRA) >= 25 or proc.poll() is not None,
                      what='three passes', executor=ex)
@@ -144,6 +146,7 @@ def test_schedule_follows_log_time_rate_and_offset():
     ({}, 'bag is required'),
     ({'bag': '/x', 'rate': 0.0}, 'rate'),
     ({'bag': '/x', 'remap': ['/a=/b']}, 'FROM:=TO'),
+    ({'bag': '/x', 'wait_for_topics': ['/a:=x']}, 'integer'),
 ])
 def test_config_errors_name_the_parameter(params, words):
     with pytest.raises(ValueError, match=words):

@@ -15,7 +15,7 @@ import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from helpers_nodes import make_executor, ros_context, spectra
-from helpers_recorder import CONTRACT, markers, reliable, start, stop, wait_for
+from helpers_recorder import CONTRACT, REPO, markers, reliable, start, stop, wait_for
 from rclpy.node import Node
 
 from edgefbg_ros.cli import main as cli
@@ -58,7 +58,8 @@ TYPES = {TOPIC_WAVELENGTHS: TYPE_WAVELENGTHS, TOPIC_SPECTRA: TYPE_SPECTRA,
          TOPIC_MOCAP: TYPE_MOCAP, TOPIC_SHAPE: TYPE_SHAPE, TOPIC_PATH: TYPE_PATH}
 
 
-def _record(out, sig, *params, recorded=(TOPIC_SPECTRA, TOPIC_MOCAP, TOPIC_SHAPE, TOPIC_PATH)):
+def _record(out, sig, *params, recorded=(TOPIC_SPECTRA, TOPIC_MOCAP, TOPIC_SHAPE, TOPIC_PATH),
+            params_file=None):
     """Publish every payload to a recorder process, stop it with ``sig``; return the facts."""
     payloads = _payloads()
     diags = []
@@ -70,7 +71,7 @@ def _record(out, sig, *params, recorded=(TOPIC_SPECTRA, TOPIC_MOCAP, TOPIC_SHAPE
         pubs[TOPIC_WAVELENGTHS].publish(payloads[TOPIC_WAVELENGTHS][0])
         node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, reliable())
         ex = make_executor(ctx, node)
-        proc = start('recorder', f'output:={out}', *params)
+        proc = start('recorder', f'output:={out}', *params, params_file=params_file)
         try:
             wait_for(lambda: all(pubs[t].get_subscription_count() for t in recorded)
                      or proc.poll() is not None,
@@ -185,7 +186,8 @@ def test_sigterm_closes_the_bag_too_and_splits_by_size(tmp_path):
     payloads, _, rc, err = _record(out, signal.SIGTERM, 'max_bag_size:=20000',
                                    'compression:=none', "topics:=['/fbg/spectra']",
                                    'regex:=/fbg/(shape|path)',
-                                   recorded=(TOPIC_SPECTRA, TOPIC_SHAPE, TOPIC_PATH))
+                                   recorded=(TOPIC_SPECTRA, TOPIC_SHAPE, TOPIC_PATH),
+                                   params_file=REPO / 'config' / 'recorder.yaml')
     assert rc == 0, err
     meta = yaml.safe_load((out / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     counts = {t['topic_metadata']['name']: t['message_count']

@@ -44,6 +44,9 @@ class PlayerConfig:
     """Publish ``/clock`` at this rate in Hz (0 = off)."""
     wait_for_subscribers: int = 0
     """Before playing, wait until every publisher has this many subscribers."""
+    wait_for_topics: list[str] = field(default_factory=list)
+    """``TOPIC:=N`` per-topic subscriber counts to wait for (bag topic names), e.g.
+    ``/fbg/spectra:=2`` for an inference node and a recorder."""
     wait_timeout: float = 30.0
     """Seconds to wait for subscribers before giving up with an error."""
     qos_depth: int = 100
@@ -53,6 +56,7 @@ class PlayerConfig:
         """Reject settings that cannot work, naming the parameter."""
         self.topics = [str(t) for t in self.topics or [] if t]
         self.remap = [str(t) for t in self.remap or [] if t]
+        self.wait_for_topics = [str(t) for t in self.wait_for_topics or [] if t]
         if not self.bag:
             raise ValueError('parameter bag is required (a bag directory or .mcap file)')
         if not self.rate > 0:
@@ -63,16 +67,31 @@ class PlayerConfig:
         if self.qos_depth < 1:
             raise ValueError(f'qos_depth must be >= 1, got {self.qos_depth}')
         self.remaps()
+        self.waits()
 
     def remaps(self) -> dict[str, str]:
         """``remap`` as a dict; a malformed entry is an error."""
+        return dict(_pairs(self.remap, 'remap', 'FROM:=TO'))
+
+    def waits(self) -> dict[str, int]:
+        """Subscribers to wait for per bag topic: ``wait_for_topics`` over the common count."""
         out = {}
-        for item in self.remap:
-            src, sep, dst = item.partition(':=')
-            if not sep or not src or not dst:
-                raise ValueError(f'remap entry {item!r} is not FROM:=TO')
-            out[src] = dst
+        for topic, count in _pairs(self.wait_for_topics, 'wait_for_topics', 'TOPIC:=N'):
+            if not count.isdigit():
+                raise ValueError(f'wait_for_topics entry {topic}:={count}: N must be an '
+                                 'integer >= 0')
+            out[topic] = int(count)
         return out
+
+
+def _pairs(items: list[str], name: str, form: str) -> list[tuple[str, str]]:
+    out = []
+    for item in items:
+        left, sep, right = item.partition(':=')
+        if not sep or not left or not right:
+            raise ValueError(f'{name} entry {item!r} is not {form}')
+        out.append((left, right))
+    return out
 
 
 @dataclass(frozen=True)
@@ -192,17 +211,23 @@ def _make_node_class():
             self.played = 0
 
         def wait_for_subscribers(self) -> None:
-            """Block until every publisher is matched ``wait_for_subscribers`` times."""
-            need = self.config.wait_for_subscribers
+            """Block until every publisher has the subscribers asked for."""
+            need = {t: self.config.wait_for_subscribers for t in self.pubs}
+            need.update(self.config.waits())
+            unknown = set(need) - set(self.pubs)
+            if unknown:
+                raise ValueError(f'wait_for_topics names {sorted(unknown)}, which are not '
+                                 f'played (playing {sorted(self.pubs)})')
             deadline = time.monotonic() + self.config.wait_timeout
-            while need:
-                short = [p.topic_name for p in self.pubs.values()
-                         if p.get_subscription_count() < need]
+            while True:
+                short = [self.pubs[t].topic_name for t, n in need.items()
+                         if self.pubs[t].get_subscription_count() < n]
                 if not short:
                     return
                 if time.monotonic() > deadline:
-                    raise ValueError(f'no subscriber on {short} after {self.config.wait_timeout}'
-                                     ' s (wait_for_subscribers)')
+                    raise ValueError(f'too few subscribers on {short} after '
+                                     f'{self.config.wait_timeout} s (wait_for_subscribers, '
+                                     'wait_for_topics)')
                 time.sleep(0.01)
 
         def publish_clock(self, bag_ns: int) -> None:

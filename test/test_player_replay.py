@@ -1,0 +1,179 @@
+"""CI replay: every bag in bags/ → player → the real inference node → a subscriber.
+
+For each bag: every ``/fbg/spectra`` message yields exactly one ``/fbg/shape`` with the same
+stamp; the median tip error against the replayed ``/mocap/markers`` is below the threshold
+derived from the shipped model's card (see :func:`tip_threshold_mm`); ``edgefbg evaluate``
+run offline on the same bag gives the same metrics; and a live bag recorded with the same
+model holds the shapes the replay reproduces.
+
+Until ``models/edgefbg_siamese.onnx`` exists the dummy model of ``helpers_onnx`` stands in:
+counts, stamps and offline/live agreement are checked, the accuracy test is skipped.
+"""
+
+import collections
+import json
+import signal
+
+import numpy as np
+import pytest
+from helpers_nodes import make_executor, ros_context
+from helpers_onnx import build_dummy_model
+from helpers_recorder import REPO, Collector, start, stop, wait_for
+
+from edgefbg_ros.cli import main as cli
+from edgefbg_ros.contract import (
+    TOPIC_DIAGNOSTICS,
+    TOPIC_MOCAP,
+    TOPIC_SHAPE,
+    TOPIC_SPECTRA,
+    TYPE_DIAGNOSTICS,
+    TYPE_MOCAP,
+    TYPE_SHAPE,
+)
+from edgefbg_ros.data import messages as m
+from edgefbg_ros.data.bag import bag_topics, read_messages
+from edgefbg_ros.evaluate.metrics import shape_metrics
+from edgefbg_ros.runtime.model import ShapeModel
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+SHIPPED = REPO / 'models' / 'edgefbg_siamese.onnx'
+BAGS = sorted(p.parent for p in (REPO / 'bags').rglob('metadata.yaml'))
+RATE = 2.0
+"""Player rate factor: twice real time keeps the set short and still loads the node."""
+
+
+def tip_threshold_mm(card_metrics: dict) -> float:
+    """Replay accuracy bound from the model card: twice the card's test median tip error.
+
+    The card's median is over the held-out test split; one short bag is a few hundred
+    correlated samples of one session, whose median scatters around the card's value (and
+    the seen sessions lie below it). A factor of 2 tolerates that scatter, yet fails a model
+    whose replay is broken (wrong scaling, misordered spectra, dropped frames paired with the
+    wrong markers give errors many times larger).
+    """
+    return 2.0 * float(card_metrics['tip_mm']['median'])
+
+
+@pytest.fixture(scope='module')
+def model(tmp_path_factory):
+    if SHIPPED.exists():
+        return SHIPPED
+    path = tmp_path_factory.mktemp('model') / 'dummy.onnx'
+    build_dummy_model(path)
+    return path
+
+
+@pytest.fixture(scope='module')
+def replays(model, tmp_path_factory):
+    """Replay every bag through one inference process; per bag: shapes, markers, n spectra."""
+    if not BAGS:
+        pytest.fail('bags/ holds no bag')
+    out = {}
+    topics = {TOPIC_SHAPE: TYPE_SHAPE, TOPIC_MOCAP: TYPE_MOCAP}
+    with ros_context() as ctx:
+        col = Collector(ctx, topics, name='replay_collector')
+        ex = make_executor(ctx, col)
+        infer = start('infer', f'model_path:={model}', 'warmup:=true',
+                      'qos_overrides./fbg/spectra.subscription.reliability:=reliable',
+                      'qos_overrides./fbg/spectra.subscription.depth:=200')
+        try:
+            wait_for(lambda: col.subs[TOPIC_SHAPE].get_publisher_count() > 0
+                     or infer.poll() is not None, 60, 'the inference node', ex)
+            for bag in BAGS:
+                out[bag] = _replay_one(bag, col, ex, infer)
+        finally:
+            rc_infer, err_infer = stop(infer, signal.SIGINT)
+        col.destroy_node()
+    assert rc_infer == 0, err_infer
+    return out
+
+
+def _replay_one(bag, col, ex, infer):
+    n = bag_topics(bag)[TOPIC_SPECTRA].message_count
+    for got in col.got.values():
+        got.clear()
+    player = start('player', f'bag:={bag}', f'rate:={RATE}',
+                   "topics:=['/fbg/spectra', '/fbg/wavelengths', '/mocap/markers']",
+                   "wait_for_topics:=['/fbg/spectra:=1', '/fbg/wavelengths:=1', "
+                   "'/mocap/markers:=1']")
+    try:
+        wait_for(lambda: (col.count(TOPIC_SHAPE) >= n and col.count(TOPIC_MOCAP) >= n)
+                 or player.poll() not in (None, 0) or infer.poll() is not None,
+                 120, f'{n} shapes from {bag.name}', ex)
+        rc, err = stop(player, sig=None)
+    finally:
+        if player.poll() is None:
+            stop(player, signal.SIGKILL)
+    assert rc == 0, err
+    # Anything extra (a second shape for a frame) would arrive right behind.
+    for _ in range(25):
+        ex.spin_once(timeout_sec=0.01)
+    return {t: list(v) for t, v in col.got.items()} | {'n': n}
+
+
+def _by_stamp(raws):
+    return {stamp: pts for pts, stamp in map(m.posearray_cdr_to_points, raws)}
+
+
+def _live_pairs(rep):
+    shapes, marks = _by_stamp(rep[TOPIC_SHAPE]), _by_stamp(rep[TOPIC_MOCAP])
+    stamps = sorted(shapes.keys() & marks.keys())
+    return stamps, np.stack([shapes[s] for s in stamps]), np.stack([marks[s] for s in stamps])
+
+
+@pytest.mark.parametrize('bag', BAGS, ids=[p.relative_to(REPO / 'bags').as_posix() for p in BAGS])
+def test_every_spectrum_gives_exactly_one_shape_with_its_stamp(replays, bag):
+    rep = replays[bag]
+    spectra = [m.cdr_to_spectra(r.rawdata)[1] for r in read_messages(bag, [TOPIC_SPECTRA])]
+    shapes = [m.posearray_cdr_to_points(r)[1] for r in rep[TOPIC_SHAPE]]
+    assert len(shapes) == rep['n'] == len(spectra)
+    assert collections.Counter(shapes) == collections.Counter(spectra)
+
+
+@pytest.mark.parametrize('bag', BAGS, ids=[p.relative_to(REPO / 'bags').as_posix() for p in BAGS])
+def test_offline_evaluate_agrees_with_the_live_replay(replays, bag, model, tmp_path):
+    stamps, pred, truth = _live_pairs(replays[bag])
+    live = shape_metrics(pred, truth)
+    assert cli(['evaluate', '--model', str(model), '--data', str(bag), '-o',
+                str(tmp_path / 'report')]) == 0
+    offline = json.loads((tmp_path / 'report' / 'metrics.json').read_text())
+    assert offline['n'] == live['n'] == len(stamps)
+    for key in ('tip_mm', 'rmse_mm'):
+        for stat in ('median', 'mean', 'p95'):
+            assert offline[key][stat] == pytest.approx(live[key][stat], abs=0.01), (key, stat)
+
+
+def _recorded_model_id(bag):
+    for r in read_messages(bag, [TOPIC_DIAGNOSTICS]):
+        for status in m.deserialize(r.rawdata, TYPE_DIAGNOSTICS).status:
+            if status.name.endswith('shape inference'):
+                return status.hardware_id
+    return None
+
+
+LIVE = [b for b in BAGS if TOPIC_SHAPE in bag_topics(b)]
+
+
+@pytest.mark.parametrize('bag', LIVE, ids=[p.relative_to(REPO / 'bags').as_posix() for p in LIVE])
+def test_live_bag_shapes_are_what_the_replay_computes(replays, bag, model):
+    recorded_id = _recorded_model_id(bag)
+    if recorded_id != ShapeModel(model).model_id:
+        pytest.skip(f'{bag.name} was recorded with model {recorded_id}, not {model.name}')
+    recorded = _by_stamp(r.rawdata for r in read_messages(bag, [TOPIC_SHAPE]))
+    replayed = _by_stamp(replays[bag][TOPIC_SHAPE])
+    assert recorded.keys() == replayed.keys()
+    np.testing.assert_allclose(np.stack([replayed[s] for s in sorted(recorded)]),
+                               np.stack([recorded[s] for s in sorted(recorded)]), atol=1e-5)
+
+
+@pytest.mark.parametrize('bag', BAGS, ids=[p.relative_to(REPO / 'bags').as_posix() for p in BAGS])
+def test_replay_accuracy_is_within_the_model_card(replays, bag, model):
+    if model != SHIPPED:
+        pytest.skip('no shipped model yet (models/edgefbg_siamese.onnx)')
+    card = json.loads(ShapeModel(model).metadata['metrics'])
+    _, pred, truth = _live_pairs(replays[bag])
+    median = shape_metrics(pred, truth)['tip_mm']['median']
+    limit = tip_threshold_mm(card)
+    print(f'{bag.name}: replay median tip {median:.2f} mm, card {card["tip_mm"]["median"]:.2f}'
+          f' mm, limit {limit:.2f} mm')
+    assert median < limit
