@@ -2,11 +2,17 @@
 
 The digital twin (``sim`` backend) publishes spectra triplets and its ground-truth markers;
 the inference node turns each triplet into a shape with the shipped model; a monitor node in
-the same MultiThreadedExecutor prints rate, latency (stamp -> shape received), the tip
+the same process prints rate, latency (stamp -> shape received), the tip
 position and the tip error against the twin's ``/mocap/markers`` (paired by stamp, which the
 driver gives both). At the end it writes ``OUT/bag`` (a rosbag2 MCAP bag of every topic of the
 session, through DATA's BagWriter), ``OUT/last_shape.png`` (the last shape against the ground
 truth, in mm) and ``OUT/summary.json``.
+
+Each node spins its own SingleThreadedExecutor on its own thread. Measured here (5 s runs,
+back to back, same load): one rclpy MultiThreadedExecutor for the three nodes gave latency
+p50 11–28 ms / p99 290–460 ms, one executor per node p50 4 ms / p99 34–39 ms; rclpy's
+multi-threaded executor rebuilds one wait set for all entities and dispatches through
+futures, which costs more than the work here.
 
 Without a shipped model (``models/edgefbg_siamese.onnx``) the demo warns and uses the
 untrained linear stand-in of :mod:`edgefbg_ros.runtime.dummy`; its shapes are not predictions.
@@ -132,9 +138,13 @@ def _monitor_class():
 
 
 def write_bag(path: Path, messages: list[tuple[str, bytes, int]]) -> Path:
-    """The session as a rosbag2 MCAP bag (DATA's BagWriter), in log-time order."""
+    """The session as a rosbag2 MCAP bag (DATA's BagWriter), in log-time order.
+
+    A previous demo bag at ``path`` (only ``*.mcap`` and ``metadata.yaml``) is replaced.
+    """
     from edgefbg_ros.data.bag import QOS_RELIABLE, QOS_TRANSIENT_LOCAL, BagWriter
-    if path.exists() and (path / 'metadata.yaml').exists():
+    if path.is_dir() and all(p.suffix == '.mcap' or p.name == 'metadata.yaml'
+                             for p in path.iterdir()):
         shutil.rmtree(path)
     with BagWriter(path, custom_data={'source': 'edgefbg demo'}) as bag:
         for topic in TOPIC_TYPES:
@@ -184,7 +194,7 @@ def _line(elapsed: float, driver, infer, mon) -> str:
 def run(args) -> int:
     """Run the demo; 0 when shapes came out for the session."""
     import rclpy
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
 
     from edgefbg_ros.nodes.driver import DriverConfig, DriverNode
     from edgefbg_ros.nodes.infer import InferConfig, InferNode
@@ -203,17 +213,18 @@ def run(args) -> int:
                             config=DriverConfig(backend='sim', preset=args.preset,
                                                 seed=args.seed, rate_hz=args.rate))
         nodes = [mon, infer, driver]
-        executor = MultiThreadedExecutor(num_threads=3, context=ctx)
+        executors = []
         for n in nodes:
-            executor.add_node(n)
+            ex = SingleThreadedExecutor(context=ctx)
+            ex.add_node(n)
+            executors.append(ex)
+            threading.Thread(target=ex.spin, name=f'spin-{n.get_name()}', daemon=True).start()
         deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline and not (
                 mon.connected() and driver.pub_spectra.get_subscription_count() >= 2):
-            executor.spin_once(timeout_sec=0.05)
+            time.sleep(0.02)
         print(f'edgefbg demo: model {infer.model.model_id}{" (DUMMY)" if dummy else ""}, '
               f'twin preset {args.preset}, {args.rate:g} Hz, {args.seconds:g} s')
-        spinner = threading.Thread(target=executor.spin, daemon=True)
-        spinner.start()
         driver.acquisition.start()
         t0 = time.monotonic()
         for k in range(1, int(np.ceil(args.seconds)) + 1):
@@ -224,8 +235,8 @@ def run(args) -> int:
         drain = time.monotonic() + 2.0
         while time.monotonic() < drain and mon.shapes + sum(infer.rejected.values()) < sent:
             time.sleep(0.02)
-        executor.shutdown()
-        spinner.join(2.0)
+        for ex in executors:
+            ex.shutdown()
         summary = _finish(out, args, mon, infer, driver, sent, model_path, dummy)
     finally:
         for n in reversed(nodes):
