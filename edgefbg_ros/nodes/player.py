@@ -22,35 +22,36 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
 from edgefbg_ros.contract import TOPIC_WAVELENGTHS
+from edgefbg_ros.nodes.recorder import _doc
 
 
 @dataclass
 class PlayerConfig:
     """Parameters of the player node (``config/player.yaml`` holds the same defaults)."""
 
-    bag: str = ''
-    """Bag directory (rosbag2 layout) or a bare ``.mcap`` file."""
-    rate: float = 1.0
-    """Playback speed factor: 2.0 plays twice as fast."""
-    loop: bool = False
-    """Start over at the end, until stopped."""
-    start_offset: float = 0.0
-    """Seconds of the bag to skip at the start."""
-    topics: list[str] = field(default_factory=list)
-    """Topics to play; empty = all."""
-    remap: list[str] = field(default_factory=list)
-    """``FROM:=TO`` topic renamings, e.g. ``/fbg/spectra:=/replay/spectra``."""
-    clock: float = 0.0
-    """Publish ``/clock`` at this rate in Hz (0 = off)."""
-    wait_for_subscribers: int = 0
-    """Before playing, wait until every publisher has this many subscribers."""
-    wait_for_topics: list[str] = field(default_factory=list)
-    """``TOPIC:=N`` per-topic subscriber counts to wait for (bag topic names), e.g.
-    ``/fbg/spectra:=2`` for an inference node and a recorder."""
-    wait_timeout: float = 30.0
-    """Seconds to wait for subscribers before giving up with an error."""
-    qos_depth: int = 100
-    """History depth of volatile publishers (reliable readers that lag get this much slack)."""
+    bag: str = field(default='', metadata=_doc(
+        'Bag directory (rosbag2 layout) or a bare ``.mcap`` file.'))
+    rate: float = field(default=1.0, metadata=_doc(
+        'Playback speed factor: 2.0 plays twice as fast.'))
+    loop: bool = field(default=False, metadata=_doc(
+        'Start over at the end, until stopped.'))
+    start_offset: float = field(default=0.0, metadata=_doc(
+        'Seconds of the bag to skip at the start.'))
+    topics: list[str] = field(default_factory=list, metadata=_doc(
+        'Topics to play; empty = all.'))
+    remap: list[str] = field(default_factory=list, metadata=_doc(
+        '``FROM:=TO`` topic renamings, e.g. ``/fbg/spectra:=/replay/spectra``.'))
+    clock: float = field(default=0.0, metadata=_doc(
+        'Publish ``/clock`` at this rate in Hz (0 = off).'))
+    wait_for_subscribers: int = field(default=0, metadata=_doc(
+        'Before playing, wait until every publisher has this many subscribers.'))
+    wait_for_topics: list[str] = field(default_factory=list, metadata=_doc(
+        '``TOPIC:=N`` subscriber counts to wait for per (bag) topic, e.g. ``/fbg/spectra:=2`` '
+        'for an inference node and a recorder.'))
+    wait_timeout: float = field(default=30.0, metadata=_doc(
+        'Seconds to wait for subscribers before giving up with an error.'))
+    qos_depth: int = field(default=100, metadata=_doc(
+        'History depth of volatile publishers (reliable readers that lag get this much slack).'))
 
     def __post_init__(self) -> None:
         """Reject settings that cannot work, naming the parameter."""

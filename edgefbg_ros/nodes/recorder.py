@@ -35,32 +35,37 @@ DEFAULT_TOPICS = tuple(TOPIC_TYPES)
 COMPRESSIONS = ('zstd', 'lz4', 'none')
 
 
+def _doc(text: str) -> dict:
+    """Field metadata whose ``doc`` becomes the ROS parameter's description."""
+    return {'doc': text}
+
+
 @dataclass
 class RecorderConfig:
     """Parameters of the recorder node (``config/recorder.yaml`` holds the same defaults)."""
 
-    output: str = ''
-    """Bag directory to create; '' = ``edgefbg_YYYY_MM_DD-HH_MM_SS`` in the working directory."""
-    topics: list[str] = field(default_factory=lambda: list(DEFAULT_TOPICS))
-    """Topics recorded by exact name."""
-    regex: str = ''
-    """Also record every topic whose full name matches this regular expression."""
-    compression: str = 'zstd'
-    """MCAP chunk compression: zstd, lz4 or none."""
-    max_bag_size: int = 0
-    """Split to a new ``.mcap`` file after this many bytes (0 = never)."""
-    max_bag_duration: float = 0.0
-    """Split to a new ``.mcap`` file after this many seconds of log time (0 = never)."""
-    rescan_period: float = 0.5
-    """Seconds between graph scans for new topics and their types."""
-    flush_period: float = 0.25
-    """Seconds between chunk flushes: about the most a ``kill -9`` can lose."""
-    diagnostics_period: float = 1.0
-    """Seconds between ``/diagnostics`` messages."""
-    min_free_mb: float = 64.0
-    """Stop cleanly (bag closed) when free disk space falls below this many MiB."""
-    qos_depth: int = 1000
-    """Reader history depth per subscription: room for bursts while the executor is busy."""
+    output: str = field(default='', metadata=_doc(
+        "Bag directory to create; '' = ``edgefbg_YYYY_MM_DD-HH_MM_SS`` in the working directory."))
+    topics: list[str] = field(default_factory=lambda: list(DEFAULT_TOPICS), metadata=_doc(
+        'Topics recorded by exact name.'))
+    regex: str = field(default='', metadata=_doc(
+        'Also record every topic whose full name matches this regular expression.'))
+    compression: str = field(default='zstd', metadata=_doc(
+        'MCAP chunk compression: zstd, lz4 or none.'))
+    max_bag_size: int = field(default=0, metadata=_doc(
+        'Split to a new ``.mcap`` file after this many bytes (0 = never).'))
+    max_bag_duration: float = field(default=0.0, metadata=_doc(
+        'Split to a new ``.mcap`` file after this many seconds of log time (0 = never).'))
+    rescan_period: float = field(default=0.5, metadata=_doc(
+        'Seconds between graph scans for new topics and their types.'))
+    flush_period: float = field(default=0.25, metadata=_doc(
+        'Seconds between chunk flushes: about the most a ``kill -9`` can lose.'))
+    diagnostics_period: float = field(default=1.0, metadata=_doc(
+        'Seconds between ``/diagnostics`` messages.'))
+    min_free_mb: float = field(default=64.0, metadata=_doc(
+        'Stop cleanly (bag closed) when free disk space falls below this many MiB.'))
+    qos_depth: int = field(default=1000, metadata=_doc(
+        'Reader history depth per subscription: room for bursts while the executor is busy.'))
 
     def __post_init__(self) -> None:
         """Reject settings that cannot work, naming the parameter."""
