@@ -121,3 +121,19 @@ def test_clear_errors(data, tmp_path, capsys):
     assert main(['baseline', 'fit', '--method', 'ridge', '--data', str(path), '-o',
                  str(tmp_path / 'b.json'), '--set', 'bogus=1']) == 1
     assert 'bogus' in capsys.readouterr().err
+
+
+def test_onnx_model_is_scored_like_its_numpy_twin(data, tmp_path):
+    from helpers_onnx import build_dummy_model, dummy_points
+
+    from edgefbg_ros.evaluate.metrics import shape_metrics
+
+    _, path, ds = data
+    model = tmp_path / 'dummy.onnx'
+    build_dummy_model(model)
+    rep = tmp_path / 'rep'
+    assert main(['evaluate', '--model', str(model), '--data', str(path), '-o', str(rep)]) == 0
+    expected = shape_metrics(dummy_points(ds.spectra), ds.points)
+    got = _metrics(rep)
+    assert got['n'] == len(ds)
+    assert got['tip_mm']['median'] == pytest.approx(expected['tip_mm']['median'], rel=1e-4)
