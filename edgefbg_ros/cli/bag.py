@@ -44,10 +44,15 @@ def bag_info(bag: str | Path, *, verify: bool = False) -> dict:
     ``verify`` reads every message (decompression and CRCs) and adds ``verified_messages``.
     """
     bag = Path(bag)
-    files = [_file_summary(p) for p in bag_files(bag)]
+    meta = read_metadata(bag) if bag.is_dir() else None
+    if meta is not None and meta['storage_identifier'] != 'mcap':
+        counts = {f.get('path'): f.get('message_count', 0) for f in meta.get('files') or []}
+        files = [{'path': p.name, 'size_bytes': p.stat().st_size,
+                  'message_count': int(counts.get(p.name, 0))} for p in bag_files(bag)]
+    else:
+        files = [_file_summary(p) for p in bag_files(bag)]
     topics = bag_topics(bag)
-    if bag.is_dir():
-        meta = read_metadata(bag)
+    if meta is not None:
         try:
             start = int(meta['starting_time']['nanoseconds_since_epoch'])
             duration = int(meta['duration']['nanoseconds'])

@@ -194,19 +194,25 @@ def _make_node_class():
             if missing:
                 raise ValueError(f'topics {sorted(missing)} are not in {self.config.bag} '
                                  f'(it has {sorted(topics)})')
-            self.topics = sorted(wanted)
             self.latched: set[str] = set()
             self.pubs = {}
-            for topic in self.topics:
+            for topic in sorted(wanted):
                 info = topics[topic]
                 cls = message_class(info.msgtype)
-                if cls is None:
+                if cls is None and self.config.topics:
                     raise ValueError(f'cannot play {topic}: message type {info.msgtype} is not '
                                      'installed')
+                if cls is None:
+                    self.get_logger().warning(f'skipping {topic}: message type {info.msgtype} '
+                                              'is not installed')
+                    continue
                 qos = publisher_qos(topic, info.offered_qos, self.config.qos_depth)
                 if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL:
                     self.latched.add(topic)
                 self.pubs[topic] = self.create_publisher(cls, remaps.get(topic, topic), qos)
+            self.topics = sorted(self.pubs)
+            if not self.topics:
+                raise ValueError(f'{self.config.bag} has no topic that can be played')
             self.clock_pub = self.create_publisher(Clock, '/clock', 10) \
                 if self.config.clock > 0 else None
             self.played = 0
