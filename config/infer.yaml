@@ -16,7 +16,10 @@
     min_peak_counts: 0.0      # 0 = off
     diagnostics_period: 1.0
     log_throttle_s: 2.0
-    # QoS of the topics can be overridden, e.g.:
+    # /fbg/spectra is taken best effort, depth 5 (sensor data, DESIGN §3). At ~1 kHz on a
+    # busy machine a scheduling stall longer than 5 frames loses frames in DDS before the
+    # node sees them (benchmarks/bench_pipeline.py --depth); a deeper reader queue costs no
+    # latency in normal operation, because pending frames are drained and batched:
     # qos_overrides:
     #   /fbg/spectra:
-    #     subscription: {reliability: reliable, depth: 10}
+    #     subscription: {reliability: best_effort, depth: 50}
