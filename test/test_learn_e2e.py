@@ -1,0 +1,156 @@
+"""End-to-end smoke run on a tiny twin set: train (CNN and Siamese) -> export -> parity ->
+evaluate (ONNX equals run dir) -> contract check; plus resume, determinism, callbacks."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from edgefbg_ros.cli import main as edgefbg
+from edgefbg_ros.data.dataset import load_dataset, save_dataset
+from edgefbg_ros.data.splits import split_indices
+from edgefbg_ros.learn import export_onnx, fit, load_run_predictor, preset
+from edgefbg_ros.learn.export import parity_mm
+from edgefbg_ros.learn.predictor import load_shape_model
+from edgefbg_ros.sim import simulate_dataset
+
+CONTRACT = Path(__file__).resolve().parents[1].parent / 'shared' / 'checks' / 'contract.py'
+
+
+@pytest.fixture(scope='module')
+def data_path(tmp_path_factory):
+    arrays = simulate_dataset('paper', sessions=3, seconds=1.5, seed=3)
+    return save_dataset(tmp_path_factory.mktemp('data') / 'tiny.npz', arrays)
+
+
+@pytest.fixture(scope='module')
+def parts(data_path):
+    ds = load_dataset(data_path)
+    s = split_indices(ds, 'sessions', seed=0)
+    return ds.subset(s.train), ds.subset(s.val), ds.subset(s.test)
+
+
+@pytest.mark.parametrize('config', ['tiny', 'tiny_siamese'])
+def test_train_export_evaluate(tmp_path, data_path, parts, config):
+    run = tmp_path / 'run'
+    assert edgefbg(['train', '--data', str(data_path), '--config', config, '-o', str(run),
+                    '--epochs', '1', '--no-progress']) == 0
+    for name in ('config.yaml', 'scalers.npz', 'model.pt', 'checkpoint.pt', 'history.csv',
+                 'history.png', 'result.json', 'split.json', 'test_metrics.json'):
+        assert (run / name).is_file(), name
+    ck = torch.load(run / 'checkpoint.pt', weights_only=True)
+    assert ck['epoch'] == 1 and len(ck['history']) == 1
+    test_metrics = json.loads((run / 'test_metrics.json').read_text())
+    assert test_metrics['split'] == 'sessions' and test_metrics['n'] == len(parts[2])
+
+    onnx_path = tmp_path / 'model.onnx'
+    assert edgefbg(['export', str(run), '-o', str(onnx_path)]) == 0
+    model, cfg = load_shape_model(run)
+    assert cfg.model == {'tiny': 'cnn', 'tiny_siamese': 'siamese'}[config]
+    test = parts[2]
+    assert parity_mm(model, onnx_path, test.spectra) <= 1e-3
+
+    import onnx
+    meta = {p.key: p.value for p in onnx.load(str(onnx_path)).metadata_props}
+    assert meta['edgefbg.target_scaling'] == 'M4'
+    assert json.loads(meta['edgefbg.metrics'])['tip_mm'] == test_metrics['tip_mm']
+    assert json.loads(meta['edgefbg.architecture'])['model'] == cfg.model
+
+    reports = {}
+    for kind, model_path in (('run', run), ('onnx', onnx_path)):
+        out = tmp_path / f'eval_{kind}'
+        assert edgefbg(['evaluate', '--model', str(model_path), '--data', str(data_path),
+                        '--split', 'sessions', '-o', str(out)]) == 0
+        reports[kind] = json.loads((out / 'metrics.json').read_text())
+    for key in ('tip_mm', 'rmse_mm'):
+        for stat in ('median', 'iqr', 'mean', 'p95'):
+            assert reports['onnx'][key][stat] == pytest.approx(reports['run'][key][stat],
+                                                               abs=1e-3)
+    assert reports['run']['tip_mm'] == pytest.approx(test_metrics['tip_mm'], abs=1e-3)
+
+    check = subprocess.run([sys.executable, str(CONTRACT), 'model', str(onnx_path),
+                            str(data_path)], capture_output=True, text=True)
+    assert check.returncode == 0, check.stdout + check.stderr
+
+
+def test_resume_continues_exactly_and_is_deterministic(tmp_path, parts):
+    train, val, _ = parts
+    cfg = preset('tiny')
+    cfg.epochs, cfg.patience = 2, 5
+    full = fit(cfg, train, val, run_dir=tmp_path / 'full', progress=False)
+    cfg.epochs = 1
+    fit(cfg, train, val, run_dir=tmp_path / 'resumed', progress=False)
+    cfg.epochs = 2
+    resumed = fit(cfg, train, val, run_dir=tmp_path / 'resumed', progress=False)
+    assert resumed.info['resumed_at_epoch'] == 2
+    assert [h['epoch'] for h in resumed.history] == [1, 2]
+    for a, b in zip(full.history, resumed.history):
+        assert a['train_loss'] == pytest.approx(b['train_loss'], rel=1e-5)
+        assert a['val_rmse_mm'] == pytest.approx(b['val_rmse_mm'], rel=1e-5)
+    x = torch.as_tensor(val.spectra[:8])
+    torch.testing.assert_close(full.model(x), resumed.model(x))
+    other = preset('tiny')
+    other.optim.lr = 0.5
+    with pytest.raises(ValueError, match='different configuration'):
+        fit(other, train, val, run_dir=tmp_path / 'full', progress=False)
+
+
+def test_callback_stops_or_raises_and_budget(parts):
+    train, val, _ = parts
+    cfg = preset('tiny')
+    cfg.epochs, cfg.patience = 5, 5
+    seen = []
+    res = fit(cfg, train, val, on_epoch=lambda e, v: seen.append((e, v)) or e >= 2,
+              progress=False)
+    assert res.stopped == 'callback' and [e for e, _ in seen] == [1, 2]
+    assert seen[res.best_epoch - 1][1] == res.best_val_rmse_mm
+
+    class Pruned(Exception):
+        pass
+
+    def prune(epoch, value):
+        raise Pruned
+
+    with pytest.raises(Pruned):
+        fit(cfg, train, val, on_epoch=prune, progress=False)
+    res = fit(cfg, train, val, max_minutes=1e-6, progress=False)
+    assert res.stopped == 'max_minutes' and len(res.history) == 1
+
+
+def test_best_checkpoint_is_restored(tmp_path, parts):
+    train, val, _ = parts
+    cfg = preset('tiny')
+    cfg.epochs, cfg.patience = 3, 3
+    cfg.optim.lr = 0.3           # noisy on purpose: later epochs are often worse
+    res = fit(cfg, train, val, run_dir=tmp_path / 'r', progress=False)
+    pred = load_run_predictor(tmp_path / 'r').predict(val.spectra)
+    d2 = ((pred - val.points) ** 2).sum(-1)[:, 1:]
+    rmse = 1e3 * np.sqrt(np.nanmean(d2))
+    assert rmse == pytest.approx(res.best_val_rmse_mm, rel=1e-4)
+    out = export_onnx(res, tmp_path / 'm.onnx', metadata_extra={'trained_on': 'tiny set'})
+    import onnx
+    meta = {p.key: p.value for p in onnx.load(str(out)).metadata_props}
+    assert meta['edgefbg.trained_on'] == 'tiny set'
+
+
+def test_bad_inputs_are_refused(tmp_path, parts):
+    train, val, _ = parts
+    with pytest.raises(FileNotFoundError, match='not a training run'):
+        load_run_predictor(tmp_path)
+    cfg = preset('tiny')
+    cfg.target_scaling = 'M7'
+    with pytest.raises(ValueError, match='target_scaling'):
+        fit(cfg, train, val, progress=False)
+    (tmp_path / 'r').mkdir()
+    cfg = preset('tiny')
+    cfg.epochs = 1
+    fit(cfg, train, val, run_dir=tmp_path / 'r', progress=False)
+    pred = load_run_predictor(tmp_path / 'r')
+    with pytest.raises(ValueError, match='spectra must be'):
+        pred.predict(np.zeros((2, 3, 100), np.float32))
+    with pytest.raises(ValueError, match='NaN'):
+        pred.predict(np.full((2, 3, 125), np.nan, np.float32))
