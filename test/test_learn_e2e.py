@@ -154,3 +154,14 @@ def test_bad_inputs_are_refused(tmp_path, parts):
         pred.predict(np.zeros((2, 3, 100), np.float32))
     with pytest.raises(ValueError, match='NaN'):
         pred.predict(np.full((2, 3, 125), np.nan, np.float32))
+
+
+def test_bf16_training_is_close_to_fp32(parts):
+    train, val, _ = parts
+    scores = {}
+    for precision in ('fp32', 'bf16'):
+        cfg = preset('tiny')
+        cfg.epochs, cfg.precision = 1, precision
+        scores[precision] = fit(cfg, train, val, progress=False).best_val_rmse_mm
+    assert np.isfinite(scores['bf16'])
+    assert scores['bf16'] == pytest.approx(scores['fp32'], rel=0.05)

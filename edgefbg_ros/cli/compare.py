@@ -60,6 +60,8 @@ def add_parser(subparsers) -> None:
     p.add_argument('--max-minutes', type=float, default=None,
                    help='wall-time budget per trained model')
     p.add_argument('--epochs', type=int, default=None, help='override the epochs of the scale')
+    p.add_argument('--precision', choices=('fp32', 'bf16'), default='fp32',
+                   help='training precision of the networks')
     p.add_argument('--device', default='cpu')
     p.add_argument('--threads', type=int, default=0, help='torch threads (0: default)')
     p.set_defaults(func=run)
@@ -115,6 +117,7 @@ def _fit_method(method, train, val, run_dir, args):
     cfg = method_config(method, args.scale)
     if args.epochs:
         cfg.epochs = args.epochs
+    cfg.precision = args.precision
     res = fit(cfg, train, val, run_dir=run_dir,
               device=args.device, max_minutes=args.max_minutes, progress=False)
     print(f'    best val RMSE {res.best_val_rmse_mm:.2f} mm at epoch {res.best_epoch} '

@@ -39,6 +39,8 @@ def add_parser(subparsers) -> None:
     p.add_argument('--init-from', metavar='RUN_DIR', default=None,
                    help='initialise matching weights from another run (e.g. Siamese from CNN)')
     p.add_argument('--threads', type=int, default=None, help='torch intra-op threads')
+    p.add_argument('--precision', choices=('fp32', 'bf16'), default=None,
+                   help='training precision (default: the config\'s)')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     p.add_argument('--tolerance-ms', type=float, default=None,
                    help='stamp pairing tolerance for bags')
@@ -53,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     from edgefbg_ros.learn.trainer import fit
 
     config = load_config(args.config)
-    for name in ('epochs', 'init_from', 'threads', 'device'):
+    for name in ('epochs', 'init_from', 'threads', 'device', 'precision'):
         value = getattr(args, name)
         if value is not None:
             setattr(config, name, value)

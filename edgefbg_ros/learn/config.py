@@ -193,6 +193,9 @@ class TrainConfig:
     max_minutes: float | None = None
     threads: int = 0
     """torch intra-op threads; 0 leaves torch's default."""
+    precision: str = 'fp32'
+    """``bf16``: mixed-precision training (``torch.autocast``, fp32 weights and losses);
+    about 2.5x faster on CPUs with AMX/AVX512-BF16. Validation and export stay fp32."""
     init_from: str | None = None
     """Run directory whose best weights initialise the feature extractor (e.g. Siamese
     fine-tuning from a plain CNN); matching tensors are copied, the rest stay random."""
@@ -206,6 +209,8 @@ class TrainConfig:
         for name, value, allowed in checks:
             if value not in allowed:
                 raise ValueError(f'{name} must be one of {allowed}, got {value!r}')
+        if self.precision not in ('fp32', 'bf16'):
+            raise ValueError(f"precision must be 'fp32' or 'bf16', got {self.precision!r}")
         if self.epochs < 1 or self.batch_size < 1 or self.patience < 1:
             raise ValueError('epochs, batch_size and patience must be >= 1')
         if self.optim.lr <= 0:

@@ -39,7 +39,7 @@ from .pairs import PairPool, build_pairs
 from .scaling import InputScaling, TargetScaling
 from .siamese import SiameseNet
 
-RESUME_IGNORED = ('epochs', 'max_minutes', 'device', 'threads', 'patience')
+RESUME_IGNORED = ('epochs', 'max_minutes', 'device', 'threads', 'patience', 'precision')
 """Config fields that may change between an interrupted run and its resumption."""
 
 
@@ -102,7 +102,7 @@ class _PlainTask:
                 yield (idx,)
 
     def loss(self, idx) -> torch.Tensor:
-        return self.loss_fn(self.model(self.x[idx]), self.y[idx])
+        return self.loss_fn(self.model(self.x[idx]).float(), self.y[idx])
 
     def val_loss(self, pred_val: torch.Tensor) -> float:
         return float(self.loss_fn(pred_val, self.yv))
@@ -145,7 +145,7 @@ class _SiameseTask:
                 yield a[k:k + bs], b[k:k + bs], t[k:k + bs]
 
     def _pair_loss(self, x, y, a, b, t) -> torch.Tensor:
-        ya, yb, s = self.model(x[a], x[b])
+        ya, yb, s = (v.float() for v in self.model(x[a], x[b]))
         return siamese_loss(s, t, ya, y[a], yb, y[b], **self.kw)
 
     def loss(self, a, b, t) -> torch.Tensor:
@@ -302,6 +302,8 @@ def fit(config: TrainConfig, train, val, *, run_dir: str | Path | None = None,
         save_config(config, run / 'config.yaml')
         np.savez(run / 'scalers.npz', **in_scale.state(), **out_scale.state())
 
+    autocast = torch.autocast(dev.type, dtype=torch.bfloat16,
+                              enabled=config.precision == 'bf16')
     stopped = 'epochs'
     if history and (bad >= config.patience or not math.isfinite(history[-1]['val_rmse_mm'])):
         stopped = 'early_stopping'
@@ -315,7 +317,8 @@ def fit(config: TrainConfig, train, val, *, run_dir: str | Path | None = None,
         total, count, out_of_time = 0.0, 0, False
         for batch in task.batches(epoch):
             optimizer.zero_grad(set_to_none=True)
-            loss = task.loss(*batch)
+            with autocast:
+                loss = task.loss(*batch)
             loss.backward()
             optimizer.step()
             total += float(loss.detach()) * len(batch[0])
