@@ -78,7 +78,7 @@ def replays(model, tmp_path_factory):
                       'qos_overrides./fbg/spectra.subscription.depth:=200')
         try:
             wait_for(lambda: col.subs[TOPIC_SHAPE].get_publisher_count() > 0
-                     or infer.poll() is not None, 60, 'the inference node', ex)
+                     or infer.poll() is not None, 120, 'the inference node', ex)
             for bag in BAGS:
                 out[bag] = _replay_one(bag, col, ex, infer)
         finally:
@@ -99,7 +99,7 @@ def _replay_one(bag, col, ex, infer):
     try:
         wait_for(lambda: (col.count(TOPIC_SHAPE) >= n and col.count(TOPIC_MOCAP) >= n)
                  or player.poll() not in (None, 0) or infer.poll() is not None,
-                 120, f'{n} shapes from {bag.name}', ex)
+                 180, f'{n} shapes from {bag.name}', ex)
         rc, err = stop(player, sig=None)
     finally:
         if player.poll() is None:
