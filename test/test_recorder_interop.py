@@ -197,3 +197,37 @@ def test_sigterm_closes_the_bag_too_and_splits_by_size(tmp_path):
     from edgefbg_ros.data.bag import read_messages
     got = [r.rawdata for r in read_messages(out, [TOPIC_SPECTRA])]
     assert got == payloads[TOPIC_SPECTRA]
+
+
+def test_topics_that_appear_later_are_found_by_the_rescan(tmp_path):
+    from std_msgs.msg import String
+    out = tmp_path / 'late'
+    with ros_context() as ctx:
+        node = Node('late_feeder', context=ctx, use_global_arguments=False)
+        ex = make_executor(ctx, node)
+        proc = start('recorder', f'output:={out}', "topics:=['']", 'regex:=/late/.*',
+                     'rescan_period:=0.1')
+        try:
+            diags = []
+            node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, reliable())
+            wait_for(lambda: _values(diags) or proc.poll() is not None, what='recorder up',
+                     executor=ex)
+            pub = node.create_publisher(String, '/late/text', SHAPE_QOS)
+            ignored = node.create_publisher(String, '/other/text', SHAPE_QOS)
+            wait_for(lambda: pub.get_subscription_count() or proc.poll() is not None,
+                     what='subscription to a topic created after start', executor=ex)
+            for i in range(5):
+                pub.publish(String(data=f'msg {i}'))
+                ignored.publish(String(data='not recorded'))
+            wait_for(lambda: _values(diags).get('/late/text messages') == '5'
+                     or proc.poll() is not None, what='5 written', executor=ex)
+            rc, err = stop(proc, signal.SIGINT)
+        finally:
+            if proc.poll() is None:
+                stop(proc, signal.SIGKILL)
+        node.destroy_node()
+    assert rc == 0, err
+    from edgefbg_ros.data.bag import bag_topics, read_messages
+    assert set(bag_topics(out)) == {'/late/text'}
+    texts = [m.deserialize(r.rawdata, 'std_msgs/msg/String').data for r in read_messages(out)]
+    assert texts == [f'msg {i}' for i in range(5)]
