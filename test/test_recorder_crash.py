@@ -129,6 +129,7 @@ def test_full_disk_mid_recording_stops_with_a_clear_error_and_keeps_the_data(tmp
             if proc.poll() is None:
                 stop(proc, signal.SIGKILL)
         feeder.destroy_node()
+    print(err.splitlines()[-1])
     assert rc == 1, err
     assert 'recorder: error:' in err and 'File too large' in err and 'Traceback' not in err
     assert 'edgefbg bag repair' in err

@@ -159,9 +159,14 @@ class BagSink:
         self._queue.put(self._STOP)
         self._thread.join(timeout)
 
-    def _fail(self, what: str, exc: BaseException) -> None:
+    def _fail(self, what: str, exc: BaseException, hint: str = '') -> None:
+        """Keep the first error; a later one (closing after it) is appended.
+
+        A :class:`BagError` already names the file, an ``OSError`` gets ``what`` in front.
+        """
         with self._lock:
-            self.error = f'{what}: {exc}'
+            text = (str(exc) if isinstance(exc, ValueError) else f'{what}: {exc}') + hint
+            self.error = text if self.error is None else f'{self.error}; then {text}'
         if self._on_error is not None:
             self._on_error(self.error)
 
@@ -215,11 +220,13 @@ class BagSink:
             self.flushed = written
 
     def _finish(self) -> None:
+        path = self.current_file()
         try:
             self._writer.close()
         except (OSError, ValueError) as exc:
-            self._fail(f'closing the bag (run `edgefbg bag repair` on it) {self.current_file()}',
-                       exc)
+            bag = getattr(self._writer, 'path', '')
+            self._fail(f'closing {path}', exc, f'; the bag has no valid index: `edgefbg bag '
+                       f'repair {bag}` recovers its complete chunks')
             return
         with self._lock:
             if self.error is None:
