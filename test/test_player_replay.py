@@ -6,6 +6,10 @@ derived from the shipped model's card (see :func:`tip_threshold_mm`); ``edgefbg 
 run offline on the same bag gives the same metrics; and a live bag recorded with the same
 model holds the shapes the replay reproduces.
 
+The node takes ``/fbg/spectra`` reliable (its default is best effort, sensor data) and may hold
+2000 pending frames, so that "one shape per spectrum" tests the pipeline, not the machine's
+load; the player waits for the node's and the collector's subscriptions (graph counts).
+
 Until ``models/edgefbg_siamese.onnx`` exists the dummy model of ``helpers_onnx`` stands in:
 counts, stamps and offline/live agreement are checked, the accuracy test is skipped.
 """
@@ -73,7 +77,7 @@ def replays(model, tmp_path_factory):
     with ros_context() as ctx:
         col = Collector(ctx, topics, name='replay_collector')
         ex = make_executor(ctx, col)
-        infer = start('infer', f'model_path:={model}', 'warmup:=true',
+        infer = start('infer', f'model_path:={model}', 'warmup:=true', 'max_pending:=2000',
                       'qos_overrides./fbg/spectra.subscription.reliability:=reliable',
                       'qos_overrides./fbg/spectra.subscription.depth:=200')
         try:
