@@ -1,6 +1,7 @@
 """Bag I/O: round trips on temporary files, interoperability with rosbags and mcap readers."""
 
 import shutil
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -334,6 +335,29 @@ def test_corrupted_chunk(tmp_path, arrays, chunk, compression):
     f.write_bytes(bytes(data))
     with pytest.raises(BagError, match='calib_0.mcap.*corrupt'):
         list(read_messages(bag))
+
+
+@pytest.mark.parametrize('footer_crc', [True, False])
+def test_corrupted_summary_statistics(tmp_path, calib_bag, footer_crc):
+    """A flipped byte in the summary's message count is an error, not 2**40 more messages."""
+    bag = _copy(calib_bag, tmp_path)
+    f = bag / 'calib_0.mcap'
+    with open(f, 'rb') as fh:
+        stats = make_reader(fh).get_summary().statistics
+    data = bytearray(f.read_bytes())
+    at = data.rindex(struct.pack('<QHI', stats.message_count, stats.schema_count,
+                                 stats.channel_count))
+    data[at + 5] ^= 0x01
+    if not footer_crc:
+        data[-12:-8] = bytes(4)
+    f.write_bytes(bytes(data))
+    match = r'summary \(summary CRC' if footer_crc else \
+        rf'statistics \({stats.message_count + 2**40} messages, the channels count ' \
+        rf'{stats.message_count}\)'
+    with pytest.raises(BagError, match=f'calib_0.mcap: corrupt MCAP {match}'):
+        list(read_messages(bag))
+    with pytest.raises(BagError, match='corrupt MCAP'):
+        bag_topics(f)
 
 
 def test_reads_unchunked_mcap_like_rosbag2_fastwrite(tmp_path):

@@ -23,6 +23,8 @@ import heapq
 import io
 import json
 import os
+import struct
+import zlib
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +36,7 @@ from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.summary import Summary
 from mcap.writer import CompressionType, Writer
 from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
 
@@ -58,6 +61,9 @@ _COMPRESSION = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
                 'none': CompressionType.NONE, '': CompressionType.NONE}
 _RECORD_OVERHEAD = 31
 """Bytes an MCAP Message record adds to its payload (opcode, length, header fields)."""
+_FOOTER = struct.Struct('<BQQQI')
+"""MCAP Footer record: opcode, length, summary_start, summary_offset_start, summary_crc."""
+_MAGIC_BYTES = 8
 
 
 class BagError(ValueError):
@@ -406,20 +412,51 @@ def read_metadata(bag: str | Path) -> dict:
     return info
 
 
+def open_mcap(handle, path: Path) -> tuple[SeekingReader, Summary | None]:
+    """A CRC-validating reader of an open ``.mcap`` and its summary, checked before it is trusted.
+
+    ``mcap``'s reader takes the summary section at its word, so one flipped byte in the
+    Statistics record would be reported as, say, 2**40 more messages. The Footer's
+    ``summary_crc`` (MCAP spec, Footer: CRC-32 of the summary section and the footer fields
+    before it; 0 = not computed) is checked, and the statistics must agree with their own
+    per-channel counts and time span. Raises :class:`BagError` naming the damage.
+    """
+    size = os.fstat(handle.fileno()).st_size
+    reader = SeekingReader(handle, validate_crcs=True, record_size_limit=size + 1)
+    repair = f'`edgefbg bag repair {path.parent}` recovers its complete chunks'
+    try:
+        summary = reader.get_summary()
+        footer_at = size - _MAGIC_BYTES - _FOOTER.size
+        handle.seek(footer_at)
+        _, _, summary_start, _, crc = _FOOTER.unpack(handle.read(_FOOTER.size))
+        if crc:
+            begin = summary_start or footer_at
+            handle.seek(begin)
+            covered = handle.read(footer_at + _FOOTER.size - 4 - begin)
+    except Exception as exc:  # mcap raises McapError, struct.error, EOF errors alike
+        raise BagError(f'{path}: truncated or corrupt MCAP, no valid footer/summary '
+                       f'({type(exc).__name__}: {exc}); {repair}') from None
+    if crc and zlib.crc32(covered) != crc:
+        raise BagError(f'{path}: corrupt MCAP summary (summary CRC {zlib.crc32(covered):#010x} '
+                       f'!= footer {crc:#010x}); {repair}')
+    stats = summary.statistics if summary is not None else None
+    if stats is not None:
+        per_channel = sum(stats.channel_message_counts.values())
+        if stats.channel_message_counts and per_channel != stats.message_count:
+            raise BagError(f'{path}: corrupt MCAP statistics ({stats.message_count} messages, '
+                           f'the channels count {per_channel}); {repair}')
+        if stats.message_count and stats.message_start_time > stats.message_end_time:
+            raise BagError(f'{path}: corrupt MCAP statistics (start after end); {repair}')
+    return reader, summary
+
+
 def _mcap_file_messages(path: Path, topics: set[str] | None) -> Iterator[BagMessage]:
     try:
         handle = open(path, 'rb')  # noqa: SIM115 - closed below
     except OSError as exc:
         raise BagError(f'{path}: cannot open ({exc})') from None
     try:
-        size = os.fstat(handle.fileno()).st_size
-        reader = SeekingReader(handle, validate_crcs=True, record_size_limit=size + 1)
-        try:
-            reader.get_summary()
-        except Exception as exc:
-            raise BagError(f'{path}: truncated or corrupt MCAP, no valid footer/summary '
-                           f'({type(exc).__name__}: {exc}); `edgefbg bag repair` recovers '
-                           'complete chunks') from None
+        reader, _ = open_mcap(handle, path)
         for schema, channel, message in reader.iter_messages(
                 topics=None if topics is None else list(topics), log_time_order=True):
             if channel.message_encoding != 'cdr':
@@ -502,10 +539,9 @@ def bag_topics(bag: str | Path) -> dict[str, TopicInfo]:
         return out
     try:
         with open(bag, 'rb') as handle:
-            summary = SeekingReader(handle).get_summary()
-    except Exception as exc:
-        raise BagError(f'{bag}: truncated or corrupt MCAP ({type(exc).__name__}: {exc})') \
-            from None
+            _, summary = open_mcap(handle, bag)
+    except OSError as exc:
+        raise BagError(f'{bag}: cannot read ({exc})') from None
     if summary is None:
         raise BagError(f'{bag}: MCAP without a summary section')
     counts = summary.statistics.channel_message_counts if summary.statistics else {}
