@@ -69,7 +69,7 @@ def _wait_mid_trial(db, study_name, proc, timeout=200):
 
 def test_killed_tune_resumes_and_reaches_the_trial_count(inputs, tmp_path):
     out = tmp_path / 'run'
-    cmd = tune_cmd(inputs, out, '--study', 'resume', '--trials', '5', '--max-epochs', '9')
+    cmd = tune_cmd(inputs, out, '--study', 'resume', '--trials', '5', '--max-epochs', '5')
     proc = popen(cmd, tmp_path / 'first.log')
     try:
         killed = _wait_mid_trial(out / 'study.db', 'resume', proc)

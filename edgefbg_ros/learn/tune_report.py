@@ -173,6 +173,17 @@ def _save_trial_config(study_by_name: dict, row: dict, path: Path, what: str) ->
     _atomic_write(path, header + yaml.safe_dump(trial_config(t).to_dict(), sort_keys=False))
 
 
+def _readable(ax) -> None:
+    """Log scale when scores span a decade (diverging trials), no per-trial legend."""
+    values = [y for line in ax.get_lines() for y in line.get_ydata() if y > 0]
+    values += [y for coll in ax.collections for _, y in coll.get_offsets() if y > 0]
+    if values and max(values) > 10 * min(values):
+        ax.set_yscale('log')
+    legend = ax.get_legend()
+    if legend is not None and len(legend.get_texts()) > 8:
+        legend.remove()
+
+
 def write_figures(study: optuna.Study, out_dir: Path) -> dict[str, str]:
     """Optimization history, parameter importances and intermediate values of a study.
 
@@ -194,7 +205,10 @@ def write_figures(study: optuna.Study, out_dir: Path) -> dict[str, str]:
             with warnings.catch_warnings():
                 warnings.simplefilter('ignore')
                 ax = plot(study)
-            fig = (ax.flat[0] if hasattr(ax, 'flat') else ax).figure
+            first = ax.flat[0] if hasattr(ax, 'flat') else ax
+            if name != 'importances':
+                _readable(first)
+            fig = first.figure
             fig.set_size_inches(9, 5)
             fig.tight_layout()
             fig.savefig(path, dpi=100)
