@@ -23,8 +23,11 @@ def test_demo_runs_and_writes_bag_png_summary(tmp_path):
     out = tmp_path / 'out'
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['shapes'] > 50 and summary['dummy_model'] is False
-    assert summary['shapes'] + summary['rejected'] + summary['dropped'] >= \
-        summary['triplets_sent'] - 5
+    # best-effort spectra may be lost on the way under load (counted); nothing after that is
+    assert summary['lost_in_transport'] == summary['triplets_sent'] - summary['received'] >= 0
+    assert summary['published'] + summary['rejected'] + summary['dropped'] + \
+        summary['model_call_failed'] == summary['received']
+    assert summary['shapes'] == summary['published']
     assert (out / 'last_shape.png').stat().st_size > 10_000
     shapes, mocap = {}, {}
     for topic, _, _, raw in read_messages(out / 'bag', ['/fbg/shape', '/mocap/markers']):

@@ -191,6 +191,40 @@ def _line(elapsed: float, driver, infer, mon) -> str:
             f'{err_text} | rejected {sum(infer.rejected.values())} dropped {infer.runner.dropped}')
 
 
+def _wait(cond, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while not cond() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return cond()
+
+
+def _drain(executors: list, infer, mon, sent: int, *, timeout_s: float = 30.0,
+           quiet_s: float = 2.0) -> None:
+    """Stop the executors of (monitor, inference, driver) once what was sent has gone through.
+
+    Spectra travel best effort (sensor-data QoS), so on a loaded machine some never reach
+    the inference node: it is done once every triplet is accounted for, or once it has
+    handled all it received and nothing new has come for ``quiet_s``. Each executor stops
+    only after the one upstream, so no shape is left half-way.
+    """
+    mon_ex, infer_ex, driver_ex = executors
+    deadline = time.monotonic() + timeout_s
+    last, moved = -1, time.monotonic()
+    while time.monotonic() < deadline:
+        received = infer.input_rate.total
+        if received != last:
+            last, moved = received, time.monotonic()
+        if infer.idle() and mon.shapes >= infer.published and (
+                received >= sent or time.monotonic() - moved > quiet_s):
+            break
+        time.sleep(0.02)
+    driver_ex.shutdown()
+    infer_ex.shutdown()
+    _wait(infer.idle, max(1.0, deadline - time.monotonic()))
+    _wait(lambda: mon.shapes >= infer.published, max(1.0, deadline - time.monotonic()))
+    mon_ex.shutdown()
+
+
 def run(args) -> int:
     """Run the demo; 0 when shapes came out for the session."""
     import rclpy
@@ -232,11 +266,7 @@ def run(args) -> int:
             print(_line(time.monotonic() - t0, driver, infer, mon), flush=True)
         driver.acquisition.stop()
         sent = driver.acquisition.triplets
-        drain = time.monotonic() + 2.0
-        while time.monotonic() < drain and mon.shapes + sum(infer.rejected.values()) < sent:
-            time.sleep(0.02)
-        for ex in executors:
-            ex.shutdown()
+        _drain(executors, infer, mon, sent)
         summary = _finish(out, args, mon, infer, driver, sent, model_path, dummy)
     finally:
         for n in reversed(nodes):
@@ -259,8 +289,10 @@ def _finish(out: Path, args, mon, infer, driver, sent: int, model_path: Path,
     summary = {
         'seconds': args.seconds, 'preset': args.preset, 'rate_hz': args.rate,
         'model': str(model_path), 'model_id': infer.model.model_id, 'dummy_model': dummy,
-        'triplets_sent': sent, 'shapes': mon.shapes,
-        'rejected': sum(infer.rejected.values()), 'dropped': infer.runner.dropped,
+        'triplets_sent': sent, 'received': infer.input_rate.total,
+        'lost_in_transport': sent - infer.input_rate.total, 'published': infer.published,
+        'shapes': mon.shapes, 'rejected': sum(infer.rejected.values()),
+        'dropped': infer.runner.dropped, 'model_call_failed': infer.runner.failed,
         'latency_ms': lat,
         'tip_error_mm': ({'median': float(np.median(err)), 'p95': float(np.percentile(err, 95)),
                           'n': int(err.size)} if err.size else None),

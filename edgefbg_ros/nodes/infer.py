@@ -132,8 +132,8 @@ class InferNode(Node):
                                  WAVELENGTHS_QOS)
         self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
 
-    def _reject(self, reason: str, detail: str) -> None:
-        self.rejected[reason] += 1
+    def _reject(self, reason: str, detail: str, frames: int = 1) -> None:
+        self.rejected[reason] += frames
         self.get_logger().warning(f'rejected frame ({reason}): {detail}; '
                                   f'{sum(self.rejected.values())} rejected so far',
                                   throttle_duration_sec=self.config.log_throttle_s)
@@ -182,7 +182,8 @@ class InferNode(Node):
     def _publish(self, points: np.ndarray, stamps: np.ndarray, valid: np.ndarray,
                  received: np.ndarray) -> None:
         if not valid.all():
-            self._reject('nonfinite_output', f'{int((~valid).sum())} non-finite predictions')
+            bad = int((~valid).sum())
+            self._reject('nonfinite_output', f'{bad} non-finite predictions', bad)
             points, stamps, received = points[valid], stamps[valid], received[valid]
         if len(points) == 0:
             return
@@ -196,6 +197,12 @@ class InferNode(Node):
             self.processing.add(time.perf_counter() - received[k])
         self.published += len(points)
         self.output_rate.tick(len(points))
+
+    def idle(self) -> bool:
+        """Every frame received so far is published, rejected, dropped or lost to a failed call."""
+        r = self.runner
+        refused = sum(self.rejected.values()) - self.rejected['nonfinite_output']
+        return self.input_rate.total == refused + r.submitted and r.idle
 
     def diagnostics_values(self) -> dict:
         """What ``/diagnostics`` reports (also read by the demo)."""

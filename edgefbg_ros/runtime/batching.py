@@ -77,6 +77,7 @@ class BatchRunner:
         self.processed = 0
         self.dropped = 0
         self.nonfinite = 0
+        self.failed = 0
         self.calls = 0
         self.errors = 0
         self.last_error = ''
@@ -118,6 +119,11 @@ class BatchRunner:
         """Frames waiting for the worker."""
         return len(self._pending)
 
+    @property
+    def idle(self) -> bool:
+        """Every frame submitted so far was dropped, lost to a failed call or sunk."""
+        return self.submitted == self.processed + self.dropped + self.failed
+
     def _take(self) -> list | None:
         with self._cond:
             while not self._pending and not self._stop:
@@ -145,6 +151,7 @@ class BatchRunner:
             y = self.predict(x)
         except Exception as exc:  # a failing call must not kill the worker
             self.errors += 1
+            self.failed += n
             self.last_error = f'{type(exc).__name__}: {exc}'
             log.error('model call failed on a batch of %d: %s', n, self.last_error)
             return
@@ -152,8 +159,8 @@ class BatchRunner:
         self.calls += 1
         valid = np.isfinite(y).all(axis=(1, 2))
         self.nonfinite += int(n - valid.sum())
-        self.processed += n
         self.sink(y, stamps, valid, received)
+        self.processed += n
 
     def _run(self) -> None:
         while True:
