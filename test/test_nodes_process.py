@@ -5,12 +5,21 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
-from helpers_nodes import Feeder, image_msg, make_executor, ros_context, spectra, spin_until
+from helpers_nodes import (
+    Feeder,
+    image_msg,
+    make_executor,
+    ros_context,
+    spectra,
+    spin_until,
+    stamp_ns,
+)
 from helpers_onnx import build_dummy_model, dummy_points
 
 from edgefbg_ros.nodes.infer import InferConfig
@@ -66,21 +75,23 @@ def test_shape_across_processes(tmp_path):
         with ros_context() as ctx:
             feeder = Feeder(ctx)
             ex = make_executor(ctx, feeder)
-            assert spin_until(ex, lambda: feeder.connected() or proc.poll() is not None, 30)
+            assert spin_until(ex, lambda: feeder.connected() or proc.poll() is not None, 60)
             assert proc.poll() is None, proc.stdout.read()
             x = spectra(7)
-            # best effort: frames sent before the reader has matched the writer are lost, so
-            # knock until the first shape comes back
-            for k in range(120):
-                feeder.pub.publish(image_msg(x, T0 - 1000 + k))
-                if spin_until(ex, lambda: bool(feeder.shapes), 0.25):
-                    break
-            assert feeder.shapes, 'no shape from the infer process'
-            stamps = [T0 + k * 10_000_000 for k in range(5)]
-            for s in stamps:
-                feeder.pub.publish(image_msg(x, s))
-                assert spin_until(ex, lambda s=s: feeder.shapes and
-                                  feeder.shapes[-1].header.stamp.nanosec == s % 10**9, 10)
+            # best effort: frames sent before the reader has matched the writer, or while a
+            # loaded machine starves the reader, are lost, so knock until the shape comes back
+            def knock(stamp, timeout=60.0):
+                deadline = time.monotonic() + timeout
+                while time.monotonic() < deadline:
+                    feeder.pub.publish(image_msg(x, stamp))
+                    if spin_until(ex, lambda: any(stamp_ns(m.header) == stamp
+                                                  for m in feeder.shapes), 0.5):
+                        return True
+                return False
+            assert knock(T0 - 1000), 'no shape from the infer process'
+            for k in range(5):
+                assert knock(T0 + k * 10_000_000), f'no shape for frame {k}'
+            assert stamp_ns(feeder.shapes[-1].header) == T0 + 4 * 10_000_000
             got = feeder.shapes[-1]
             assert got.header.frame_id == 'fbg_base' and len(got.poses) == 21
             pos = np.array([[p.position.x, p.position.y, p.position.z] for p in got.poses])
