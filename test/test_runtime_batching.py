@@ -128,6 +128,10 @@ def test_nonfinite_predictions_are_flagged_and_errors_survive():
         assert sink.wait(1)
         assert runner.errors == 1 and 'boom' in runner.last_error
         assert sink.valid == [False] and runner.nonfinite == 1
+        deadline = time.monotonic() + 5
+        while not runner.idle and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert runner.failed == 1 and runner.processed == 1 and runner.submitted == 2
     finally:
         runner.stop()
 
