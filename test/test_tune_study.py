@@ -56,10 +56,14 @@ def tiny_study(tmp_path_factory):
     (root / 'run').mkdir()
     storage = f'sqlite:///{root / "run" / "study.db"}'
     study = optuna.create_study(storage=storage, study_name=opts.study)
+    # Deterministic (seeded, one thread): 'good' is at the mean-shape level after epoch 1 and
+    # learns later; 'bad' overshoots to ~1.5x that error after epoch 1, so Hyperband's first
+    # rung (epoch 1) prunes it.
     pools = [0, 2, 0, 2, 0, 0, 2]
-    good = {**_layers(5, pools), 'dropout': 0.0, 'optimizer': 'adamw', 'lr': 0.01,
-            'weight_decay': 0.0001}
-    bad = {**good, 'optimizer': 'sgdw', 'lr': 0.0001, 'momentum': 0.0}
+    good = {**_layers(5, pools, 16), 'dropout': 0.0, 'optimizer': 'sgdw', 'lr': 0.01,
+            'momentum': 0.9, 'weight_decay': 0.0001}
+    bad = {**_layers(5, pools, 8), 'dropout': 0.0, 'optimizer': 'adamw', 'lr': 0.01,
+           'weight_decay': 0.0001}
     rejected = {**good, **_layers(5, [3] * 7)}
     for params in (good, bad, rejected):
         study.enqueue_trial(params)

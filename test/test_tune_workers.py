@@ -7,6 +7,7 @@ import time
 
 import optuna
 import pytest
+import sqlalchemy
 from helpers_tune import popen, tiny_inputs, tune_cmd
 from optuna.storages import RetryHeartbeatStaleTrialCallback
 from optuna.storages.journal import JournalFileBackend, JournalStorage
@@ -49,15 +50,21 @@ def test_two_workers_share_one_journal_study_without_running_a_trial_twice(input
         assert sorted(t.intermediate_values) == list(range(1, t.user_attrs['epochs'] + 1))
 
 
+def _sqlite(db):
+    return optuna.storages.RDBStorage(f'sqlite:///{db}',
+                                      engine_kwargs={'connect_args': {'timeout': 60}})
+
+
 def _wait_mid_trial(db, study_name, proc, timeout=200):
     """The number of a RUNNING trial that has reported an epoch, after one trained trial."""
     end = time.monotonic() + timeout
     while time.monotonic() < end and proc.poll() is None:
         try:
-            study = optuna.load_study(study_name=study_name, storage=f'sqlite:///{db}')
+            study = optuna.load_study(study_name=study_name, storage=_sqlite(db))
             trials = study.get_trials(deepcopy=False)
-        except (KeyError, ValueError, optuna.exceptions.StorageInternalError):
-            trials = []
+        except (KeyError, ValueError, optuna.exceptions.StorageInternalError,
+                sqlalchemy.exc.OperationalError):
+            trials = []                 # not created yet, or the worker holds the write lock
         if any(is_trained(t) for t in trials):
             running = [t for t in trials
                        if t.state == TrialState.RUNNING and t.intermediate_values]
@@ -78,7 +85,7 @@ def test_killed_tune_resumes_and_reaches_the_trial_count(inputs, tmp_path):
         proc.wait(timeout=30)
     second = subprocess.run(cmd, capture_output=True, text=True, timeout=280)
     assert second.returncode == 0, second.stdout[-2000:] + second.stderr[-3000:]
-    study = optuna.load_study(study_name='resume', storage=f'sqlite:///{out / "study.db"}')
+    study = optuna.load_study(study_name='resume', storage=_sqlite(out / 'study.db'))
     trials = study.trials
     assert sum(is_trained(t) for t in trials) == 5
     assert trials[killed].state == TrialState.FAIL
