@@ -1,4 +1,4 @@
-"""Node plumbing shared by the driver and the inference node: QoS, parameters, file look-up.
+"""Node plumbing shared by the driver and the inference node: QoS, parameters, entry point.
 
 QoS profiles are exactly DESIGN §3: every publisher offers reliable (a best-effort publisher
 would starve reliable subscribers such as a recorder); only consumers of ``/fbg/spectra`` may
@@ -8,9 +8,13 @@ choose best effort (REP 2003, research note §0.4 and §1.7).
 from __future__ import annotations
 
 import dataclasses
+import sys
+from collections.abc import Callable
 from pathlib import Path
 
+import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
 from rclpy.qos import (
     DurabilityPolicy,
     HistoryPolicy,
@@ -67,6 +71,11 @@ def find_share_file(relative: str) -> Path:
     return candidates[0]
 
 
+def param_doc(text: str) -> dict:
+    """Dataclass field metadata whose ``doc`` becomes the ROS parameter's description."""
+    return {'doc': text}
+
+
 def declare_config(node, cls, prefix: str = ''):
     """Declare one ROS parameter per field of the dataclass ``cls``; return the filled config.
 
@@ -95,3 +104,27 @@ def declare_config(node, cls, prefix: str = ''):
 def stamp_to_ns(stamp) -> int:
     """``builtin_interfaces/Time`` -> int ns."""
     return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def spin_node(name: str, make_node: Callable[[], object],
+              refused: tuple[type[Exception], ...], args=None) -> int:
+    """Console script of one node (Jazzy demo pattern): spin until Ctrl-C or SIGTERM.
+
+    An exception of a ``refused`` type while the node is built (a bad configuration or
+    model) is printed as ``NAME: cannot start: ...`` and gives exit code 2.
+    """
+    rclpy.init(args=args)
+    try:
+        node = make_node()
+    except refused as exc:
+        print(f'{name}: cannot start: {exc}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

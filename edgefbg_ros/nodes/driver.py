@@ -14,10 +14,8 @@ import sys
 from dataclasses import dataclass, field
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import Image
@@ -43,13 +41,11 @@ from edgefbg_ros.nodes.common import (
     SPECTRA_PUB_QOS,
     WAVELENGTHS_QOS,
     declare_config,
+    spin_node,
 )
+from edgefbg_ros.nodes.common import param_doc as _doc
 from edgefbg_ros.nodes.diagnostics import diagnostic_array
 from edgefbg_ros.nodes.shape_cdr import ShapeCdr
-
-
-def _doc(text: str) -> dict:
-    return {'doc': text}
 
 
 @dataclass
@@ -213,22 +209,8 @@ class DriverNode(Node):
 
 
 def main(args=None) -> int:
-    """Console script ``driver`` (Jazzy demo pattern); exit 2 on a configuration error."""
-    rclpy.init(args=args)
-    try:
-        node = DriverNode()
-    except (ValueError, RuntimeError, FileNotFoundError) as exc:
-        print(f'driver: cannot start: {exc}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Console script ``driver``; exit 2 on a configuration error."""
+    return spin_node('driver', DriverNode, (ValueError, RuntimeError, FileNotFoundError), args)
 
 
 if __name__ == '__main__':

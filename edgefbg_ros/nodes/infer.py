@@ -17,11 +17,9 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Path
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import Image
@@ -42,8 +40,10 @@ from edgefbg_ros.nodes.common import (
     WAVELENGTHS_QOS,
     declare_config,
     find_share_file,
+    spin_node,
     stamp_to_ns,
 )
+from edgefbg_ros.nodes.common import param_doc as _doc
 from edgefbg_ros.nodes.diagnostics import diagnostic_array
 from edgefbg_ros.nodes.shape_cdr import ShapeCdr
 from edgefbg_ros.runtime.batching import BatchConfig, BatchRunner
@@ -55,9 +55,6 @@ from edgefbg_ros.runtime.stats import LatencyStats, RateMeter
 DEFAULT_MODEL = 'models/edgefbg_siamese.onnx'
 WAVELENGTH_MISMATCH = 'wavelength_mismatch'
 
-
-def _doc(text: str) -> dict:
-    return {'doc': text}
 
 
 @dataclass
@@ -257,22 +254,8 @@ class InferNode(Node):
 
 
 def main(args=None) -> int:
-    """Console script ``infer`` (Jazzy demo pattern); exit 2 when the model is refused."""
-    rclpy.init(args=args)
-    try:
-        node = InferNode()
-    except (ModelContractError, FileNotFoundError, ValueError) as exc:
-        print(f'infer: cannot start: {exc}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Console script ``infer``; exit 2 when the model is refused."""
+    return spin_node('infer', InferNode, (ModelContractError, FileNotFoundError, ValueError), args)
 
 
 if __name__ == '__main__':
