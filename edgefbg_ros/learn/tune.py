@@ -370,7 +370,10 @@ class Objective:
     A trial re-queued after its worker died inherits the dead trial's user attributes, its
     intermediate values and its run directory, so ``fit`` resumes from the last epoch's
     checkpoint instead of starting over. A run that diverges before its first finite score
-    ends PRUNED (``diverged`` attribute): a bad configuration, not a broken worker.
+    ends PRUNED (``diverged`` attribute): a bad configuration, not a broken worker. Optuna's
+    Hyperband also prunes at the last rung (= ``max_epochs``) a trial that trained the whole
+    budget but ranks below its bracket's top third; such a trial keeps its full-budget score
+    (``full_budget_mm``) and gets its inference cost measured too, for the Pareto table.
     """
 
     def __init__(self, opts: TuneOptions, plan: StudyPlan, train, val, *,
@@ -396,10 +399,16 @@ class Objective:
         reference = 'reference' in trial.user_attrs
         t0 = time.monotonic()
 
+        scores: list[float] = []
+
         def on_epoch(epoch: int, val_rmse_mm: float) -> bool:
             trial.report(float(val_rmse_mm), epoch)
             trial.set_user_attr('epochs', epoch)
+            scores.append(float(val_rmse_mm))
             if not reference and trial.should_prune():
+                if epoch >= cfg.epochs:
+                    self._measure(trial, run_dir, run_dir)
+                    trial.set_user_attr('full_budget_mm', min(scores))
                 raise optuna.TrialPruned(f'pruned by Hyperband after epoch {epoch}')
             return False
 
@@ -418,12 +427,16 @@ class Objective:
             trial.set_user_attr('diverged', f'validation RMSE {value} ({result.stopped})')
             raise optuna.TrialPruned(f'trial {trial.number} diverged')
         trial.set_user_attr('best_epoch', int(result.best_epoch))
-        onnx_path = run_dir / 'model.onnx'
-        self.exporter(result, onnx_path)
-        trial.set_user_attr('onnx', str(onnx_path))
-        trial.set_user_attr('ort_ms', round(onnx_latency_ms(onnx_path, self.val.spectra), 4))
+        self._measure(trial, result, run_dir)
         self._drop_checkpoints(run_dir)
         return value
+
+    def _measure(self, trial: optuna.Trial, source, run_dir: Path) -> None:
+        """Export ``source`` (a FitResult or run directory) to ONNX and time it."""
+        onnx_path = run_dir / 'model.onnx'
+        self.exporter(source, onnx_path)
+        trial.set_user_attr('onnx', str(onnx_path))
+        trial.set_user_attr('ort_ms', round(onnx_latency_ms(onnx_path, self.val.spectra), 4))
 
     def _drop_checkpoints(self, run_dir: Path) -> None:
         if not self.opts.keep_checkpoints:

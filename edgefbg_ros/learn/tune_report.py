@@ -69,7 +69,8 @@ def trial_rows(studies) -> list[dict]:
             last = t.intermediate_values[t.last_step] if t.last_step is not None else None
             rows.append({
                 'study': study.study_name, 'number': t.number, 'state': _state(t),
-                'value_mm': t.value, 'last_reported_mm': last, 'epochs': ua.get('epochs', 0),
+                'value_mm': ua.get('full_budget_mm', t.value),
+                'last_reported_mm': last, 'epochs': ua.get('epochs', 0),
                 'best_epoch': ua.get('best_epoch'), 'train_s': ua.get('train_s'),
                 'macs': ua.get('macs'), 'ort_ms': ua.get('ort_ms'),
                 'reference': ua.get('reference', ''), 'arch': arch_str(arch) if arch else '',
@@ -84,10 +85,14 @@ def trial_rows(studies) -> list[dict]:
     return rows
 
 
+def _full_budget(rows: list[dict]) -> list[dict]:
+    """Trials with a full-budget score and a latency: COMPLETE, or pruned at the last rung."""
+    return [r for r in rows if r['ort_ms'] is not None and r['value_mm'] is not None]
+
+
 def pareto(rows: list[dict]) -> list[dict]:
-    """Completed trials not beaten by another in both RMSE and latency, fastest first."""
-    done = sorted((r for r in rows if r['state'] == 'COMPLETE' and r['ort_ms'] is not None),
-                  key=lambda r: (r['ort_ms'], r['value_mm']))
+    """Full-budget trials not beaten by another in both RMSE and latency, fastest first."""
+    done = sorted(_full_budget(rows), key=lambda r: (r['ort_ms'], r['value_mm']))
     front, best = [], float('inf')
     for r in done:
         if r['value_mm'] < best:
@@ -109,8 +114,7 @@ def pick_fast(rows: list[dict], ref: dict | None) -> dict | None:
     """
     if ref is None:
         return None
-    ok = [r for r in rows if r['state'] == 'COMPLETE' and r['ort_ms']
-          and ref['ort_ms'] / r['ort_ms'] >= FAST_SPEEDUP
+    ok = [r for r in _full_budget(rows) if ref['ort_ms'] / r['ort_ms'] >= FAST_SPEEDUP
           and r['value_mm'] <= (1 + FAST_TOLERANCE) * ref['value_mm']]
     return min(ok, key=lambda r: r['value_mm']) if ok else None
 
@@ -146,7 +150,8 @@ def _pareto_md(front: list[dict], ref: dict | None, fast: dict | None) -> str:
         acc = _fmt(r['value_mm'] / ref['value_mm'], '.2f') if ref else '-'
         lines.append([f"{r['study']}#{r['number']}", _fmt(r['value_mm']), _fmt(r['ort_ms']),
                       _fmt(r['macs'] / 1e6, '.2f'), speed, acc, r['epochs'],
-                      r['arch'] + (' (paper)' if r['reference'] else '')])
+                      r['arch'] + (' (paper)' if r['reference'] else '')
+                      + (' (pruned at the last rung)' if r['state'] == 'PRUNED' else '')])
     text = _md_table(['trial', 'val RMSE mm', 'ORT ms (batch 1)', 'MMACs', 'speed-up vs paper',
                       'RMSE / paper', 'epochs', 'architecture'], lines)
     if ref is None:
@@ -290,7 +295,7 @@ def write_reports(studies, opts, storage: str) -> dict[str, str]:
          for r in done[:TOP]]))
     if opts.stage == 'training':
         text += ['', '## Best score per preprocessing choice', '', _preprocessing_md(rows)]
-    text += ['', '## Accuracy vs latency (Pareto front of completed trials)', '',
+    text += ['', '## Accuracy vs latency (Pareto front of full-budget trials)', '',
              _pareto_md(front, ref, fast)]
     _atomic_write(run / 'summary.md', '\n'.join(text) + '\n')
     out['summary'] = str(run / 'summary.md')
