@@ -109,7 +109,8 @@ def test_reports_summary_pareto_figures_and_best_config(tiny_study):
     summary = (run / 'summary.md').read_text()
     assert 'Pareto' in summary and 'rejected' in summary and 'budget used' in summary
     front = list(csv.DictReader(open(run / 'pareto.csv')))
-    assert front and all(r['state'] == 'COMPLETE' for r in front)
+    full_budget = {('COMPLETE', '3'), ('PRUNED', '3')}     # pruned at the last rung
+    assert front and all((r['state'], r['epochs']) in full_budget for r in front)
     ms = [float(r['ort_ms']) for r in front]
     rmse = [float(r['value_mm']) for r in front]
     assert ms == sorted(ms) and rmse == sorted(rmse, reverse=True)
