@@ -11,6 +11,8 @@ Tables 1 and 2 and scores them on the same test part:
 - ``1d-M1`` / ``multi-M1``: one-dim vs multi-dim (Eq. 1) input z-scaling (Table 1);
 - ``1d-M1`` .. ``1d-M4``: target scalings M1–M4 (Table 2);
 - ``siamese-1d-M4``: the Siamese network (Fig. 5, Eq. 2) with 1-D scaling and M4;
+- ``1d-M4-cont`` (small scale only): the ``1d-M4`` run continued for as many epochs as the
+  Siamese fine-tuning gets, so that the Siamese is compared at equal training time;
 - ``classical`` (mode-field dislocation) and ``ridge`` baselines (``edgefbg_ros.baselines``).
 
 It writes, per split, ``DIR/<split>/`` with the tip-error box plot (Fig. A3), Tukey's HSD and
@@ -21,24 +23,29 @@ Training runs live in ``DIR/runs/<split>/<method>`` and resume when the command 
 Scales: ``full`` is the paper's CNN (and §3 Siamese settings) with up to 100 epochs
 (patience 10) on all samples — GPU-sized. ``small`` (the default, for a 2-core CPU) keeps the
 layer pattern but divides every conv width by 4, trains at most ``--max-train`` samples for at
-most 8 epochs (patience 3), and trains the Siamese with the CNNs' optimizer (AdamW 1e-3)
-instead of §3's RMSprop 1e-4, which needs far more epochs than this budget.
+most 8 epochs (patience 3), and fine-tunes the Siamese (with the §3 loss settings and the
+CNNs' optimizer, AdamW 1e-3) from the split's ``1d-M4`` run: from scratch, Eq. 2 weights the
+regression by (1 - α) / δ ≈ 0.14 of the plain CNN's Huber gradient and the Siamese does not
+get anywhere in 8 epochs. ``1d-M4-cont`` is its equal-time control.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import time
 from pathlib import Path
 
 import numpy as np
 
-METHODS = ('1d-M1', 'multi-M1', '1d-M2', '1d-M3', '1d-M4', 'siamese-1d-M4')
+METHODS = ('1d-M1', 'multi-M1', '1d-M2', '1d-M3', '1d-M4', 'siamese-1d-M4', '1d-M4-cont')
 BASELINES = ('classical', 'ridge')
 TABLES = {'Table 1: input scaling (target M1)': ['1d-M1', 'multi-M1'],
           'Table 2: target scaling and Siamese (input one-dim)':
               ['1d-M1', '1d-M2', '1d-M3', '1d-M4', 'siamese-1d-M4'],
+          'Siamese vs the CNN trained as long (small scale)': ['1d-M4', 'siamese-1d-M4',
+                                                               '1d-M4-cont'],
           'All methods and baselines': [*METHODS, *BASELINES]}
 
 
@@ -73,7 +80,7 @@ def method_config(method: str, scale: str):
 
     siamese = method.startswith('siamese')
     cfg = preset('paper_siamese' if siamese else 'paper')
-    inp, target = method.removeprefix('siamese-').split('-')
+    inp, target = method.removeprefix('siamese-').split('-')[:2]
     cfg.input_scaling = {'1d': 'zscore1d', 'multi': 'zscore_multi'}[inp]
     cfg.target_scaling = target
     if scale == 'small':
@@ -118,6 +125,14 @@ def _fit_method(method, train, val, run_dir, args):
     if args.epochs:
         cfg.epochs = args.epochs
     cfg.precision = args.precision
+    base = run_dir.parent / '1d-M4'
+    if method == 'siamese-1d-M4' and args.scale == 'small':
+        cfg.init_from = str(base)
+    elif method == '1d-M4-cont':
+        if not (run_dir / 'checkpoint.pt').exists():
+            shutil.copytree(base, run_dir, dirs_exist_ok=True)
+        cfg.patience += cfg.epochs
+        cfg.epochs *= 2
     res = fit(cfg, train, val, run_dir=run_dir,
               device=args.device, max_minutes=args.max_minutes, progress=False)
     print(f'    best val RMSE {res.best_val_rmse_mm:.2f} mm at epoch {res.best_epoch} '
@@ -146,6 +161,12 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     ds = load_dataset(args.data)
     methods = list(args.methods or (*METHODS, *BASELINES))
+    if args.scale == 'full' and not args.methods:
+        methods.remove('1d-M4-cont')
+    for needs_base in ('siamese-1d-M4', '1d-M4-cont'):
+        if needs_base in methods and '1d-M4' not in methods and (
+                needs_base != 'siamese-1d-M4' or args.scale == 'small'):
+            raise ValueError(f'{needs_base} needs 1d-M4 among --methods')
     results: dict[str, dict] = {}
     for kind in _split_kinds(ds, args.splits):
         train, val, test = _train_parts(ds, kind, args.seed, args.scale, args.max_train)
