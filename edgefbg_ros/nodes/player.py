@@ -22,7 +22,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
 from edgefbg_ros.contract import TOPIC_WAVELENGTHS
-from edgefbg_ros.nodes.recorder import _doc
+from edgefbg_ros.nodes.common import param_doc as _doc
 
 
 @dataclass

@@ -29,15 +29,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from edgefbg_ros.contract import TOPIC_TYPES
+from edgefbg_ros.nodes.common import param_doc as _doc
 
 DEFAULT_TOPICS = tuple(TOPIC_TYPES)
 """DESIGN §3: spectra, wavelengths, shape, path, mocap markers, diagnostics."""
 COMPRESSIONS = ('zstd', 'lz4', 'none')
-
-
-def _doc(text: str) -> dict:
-    """Field metadata whose ``doc`` becomes the ROS parameter's description."""
-    return {'doc': text}
 
 
 @dataclass
