@@ -81,9 +81,10 @@ def test_study_prunes_rejects_and_counts_trained_trials(tiny_study):
     assert good.state == optuna.trial.TrialState.COMPLETE
     assert sorted(good.intermediate_values) == [1, 2, 3]
     assert good.value == pytest.approx(min(good.intermediate_values.values()))
-    assert bad.state == optuna.trial.TrialState.PRUNED                    # Hyperband, rung 1
-    assert sorted(bad.intermediate_values) == [1]
-    assert bad.intermediate_values[1] > good.intermediate_values[1]
+    assert bad.state == optuna.trial.TrialState.PRUNED
+    stop = max(bad.intermediate_values)            # Hyperband rungs at 1 and 3 epochs (eta 3)
+    assert stop in (1, 3) and sorted(bad.intermediate_values) == list(range(1, stop + 1))
+    assert bad.intermediate_values[stop] > good.intermediate_values[stop]
     assert rejected.state == optuna.trial.TrialState.PRUNED
     assert 'below 1' in rejected.user_attrs['rejected'] and not rejected.intermediate_values
     assert counts['rejected'] >= 1 and len(trials) == 4 + counts['rejected']

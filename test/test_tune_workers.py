@@ -82,6 +82,7 @@ def test_killed_tune_resumes_and_reaches_the_trial_count(inputs, tmp_path):
         killed = _wait_mid_trial(out / 'study.db', 'resume', proc)
         proc.send_signal(signal.SIGKILL)
     finally:
+        proc.kill()
         proc.wait(timeout=30)
     second = subprocess.run(cmd, capture_output=True, text=True, timeout=280)
     assert second.returncode == 0, second.stdout[-2000:] + second.stderr[-3000:]
