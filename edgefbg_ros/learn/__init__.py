@@ -28,7 +28,14 @@ The only package of the project that imports torch. Its stable API (used by ``ed
 - ``OptimConfig(name, lr, weight_decay, momentum, rho)`` with names ``sgdw adamw rmsprop
   adadelta adamax``; ``LossConfig(name, delta)`` with ``mae mse msle huber mape cosine``;
   ``SiameseConfig(margin, alpha, delta, ...)`` (Eq. 2); ``TrainConfig.model`` ``cnn|siamese``,
-  ``input_scaling`` ``zscore1d|zscore_multi``, ``target_scaling`` ``M1..M4``.
+  ``input_scaling`` ``zscore1d|zscore_multi``, ``target_scaling`` ``M1..M4``,
+  ``precision`` ``fp32|bf16`` (bf16 autocast: ~2.5x faster training on AMX CPUs),
+  ``init_from`` (a run directory whose matching weights initialise the model).
+- ``FitResult.stopped``: ``early_stopping | epochs | max_minutes | callback | diverged``;
+  ``FitResult.info``: data ids/hashes, parameter count, pair statistics, wall time.
+- Run directory: ``config.yaml``, ``scalers.npz``, ``model.pt`` (best weights),
+  ``checkpoint.pt`` (resume), ``history.csv``/``history.png``, ``result.json``; with a split
+  (``learn.experiment.train_on_split``) also ``split.json`` and ``test_metrics.json``.
 """
 
 from __future__ import annotations

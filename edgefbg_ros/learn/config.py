@@ -17,7 +17,6 @@ evidently did with Keras:
 from __future__ import annotations
 
 import dataclasses
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -253,11 +252,6 @@ def _from_dict(cls, data):
 _NESTED = {(TrainConfig, 'arch'): ArchSpec, (TrainConfig, 'optim'): OptimConfig,
            (TrainConfig, 'loss'): LossConfig, (TrainConfig, 'siamese'): SiameseConfig,
            (ArchSpec, 'conv'): ConvLayer}
-
-
-def arch_to_json(arch: ArchSpec) -> str:
-    """Compact JSON of an architecture (the ONNX ``edgefbg.architecture`` metadata)."""
-    return json.dumps(dataclasses.asdict(arch), separators=(',', ':'))
 
 
 def save_config(config: TrainConfig, path: str | Path) -> Path:
