@@ -10,19 +10,21 @@ The node takes ``/fbg/spectra`` reliable (its default is best effort, sensor dat
 2000 pending frames, so that "one shape per spectrum" tests the pipeline, not the machine's
 load; the player waits for the node's and the collector's subscriptions (graph counts).
 
-Until ``models/edgefbg_siamese.onnx`` exists the dummy model of ``helpers_onnx`` stands in:
-counts, stamps and offline/live agreement are checked, the accuracy test is skipped.
+In a checkout without ``models/edgefbg_siamese.onnx`` the dummy model of ``helpers_onnx``
+stands in: counts, stamps and offline/live agreement are checked, accuracy is skipped.
 """
 
 import collections
 import json
 import signal
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 from helpers_nodes import make_executor, ros_context
 from helpers_onnx import build_dummy_model
-from helpers_recorder import REPO, Collector, start, stop, wait_for
+from helpers_recorder import CONTRACT, REPO, Collector, start, stop, wait_for
 
 from edgefbg_ros.cli import main as cli
 from edgefbg_ros.contract import (
@@ -47,15 +49,18 @@ RATE = 2.0
 
 
 def tip_threshold_mm(card_metrics: dict) -> float:
-    """Replay accuracy bound from the model card: twice the card's test median tip error.
+    """Replay accuracy bound from the model card: its test median tip error (``edgefbg.metrics``).
 
-    The card's median is over the held-out test split; one short bag is a few hundred
-    correlated samples of one session, whose median scatters around the card's value (and
-    the seen sessions lie below it). A factor of 2 tolerates that scatter, yet fails a model
-    whose replay is broken (wrong scaling, misordered spectra, dropped frames paired with the
-    wrong markers give errors many times larger).
+    The bags are sessions of the card's own split (bags/README.md): 700 from its training
+    part, 795 and 10708 from its test part (never seen in training), so the card claims this
+    accuracy for them; the replay, which runs the same graph, must not be worse than the card's
+    median over its 20 test sessions. Being deterministic (same model, same bytes), the replay
+    of a bag gives the same number every run, so the bound does not need slack for noise.
+    The bound alone would not catch a model that ignores its input (a constant mean shape
+    scores 37–53 mm on these bags, near the card's median), hence the second assertion:
+    the replay must beat the bag's own mean shape, an oracle constant predictor.
     """
-    return 2.0 * float(card_metrics['tip_mm']['median'])
+    return float(card_metrics['tip_mm']['median'])
 
 
 @pytest.fixture(scope='module')
@@ -177,7 +182,17 @@ def test_replay_accuracy_is_within_the_model_card(replays, bag, model):
     card = json.loads(ShapeModel(model).metadata['metrics'])
     _, pred, truth = _live_pairs(replays[bag])
     median = shape_metrics(pred, truth)['tip_mm']['median']
+    constant = np.repeat(np.nanmean(truth, axis=0, keepdims=True), len(truth), axis=0)
+    baseline = shape_metrics(constant, truth)['tip_mm']['median']
     limit = tip_threshold_mm(card)
-    print(f'{bag.name}: replay median tip {median:.2f} mm, card {card["tip_mm"]["median"]:.2f}'
-          f' mm, limit {limit:.2f} mm')
+    print(f'{bag.name}: replay median tip {median:.2f} mm (n={len(pred)}), card test median '
+          f'{limit:.2f} mm, bag mean shape {baseline:.2f} mm')
     assert median < limit
+    assert median < baseline
+
+
+@pytest.mark.parametrize('bag', BAGS, ids=[p.relative_to(REPO / 'bags').as_posix() for p in BAGS])
+def test_shipped_bags_honour_the_contract(bag):
+    result = subprocess.run([sys.executable, str(CONTRACT), 'bag', str(bag)],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout
