@@ -6,7 +6,12 @@ waits until DDS acknowledged every message, stops the recorder with SIGINT and r
 back. Prints published / received by the recorder / written to the bag, and which stamps are
 missing, if any.
 
+With ``--kill`` the recorder gets SIGKILL instead at the end of publishing; the script then
+runs ``edgefbg bag repair`` and prints recovered vs acknowledged (the recorder's last
+``/diagnostics`` ``flushed`` count before the kill) vs published.
+
     .venv/bin/python benchmarks/bench_recorder.py [--seconds 60] [--rate 1000] [--compression zstd]
+    .venv/bin/python benchmarks/bench_recorder.py --seconds 20 --kill
 """
 
 import argparse
@@ -21,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import Image
@@ -38,6 +44,7 @@ def main():
     ap.add_argument('--rate', type=float, default=1000.0, help='spectra per second')
     ap.add_argument('--compression', default='zstd', choices=('zstd', 'lz4', 'none'))
     ap.add_argument('--out', help='bag directory (default: a temporary one)')
+    ap.add_argument('--kill', action='store_true', help='kill -9 the recorder, then repair')
     args = ap.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
@@ -53,6 +60,13 @@ def main():
     pub_wl = node.create_publisher(Float32MultiArray, TOPIC_WAVELENGTHS, WAVELENGTHS_QOS)
     pub = node.create_publisher(Image, TOPIC_SPECTRA, SPECTRA_PUB_QOS)
     pub_wl.publish(m.wavelengths_to_cdr(wavelength_grid()))
+    flushed = []
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name == 'recorder':
+                flushed.extend(int(kv.value) for kv in st.values if kv.key == 'flushed')
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 100)
     rec = subprocess.Popen(
         [str(Path(sys.prefix) / 'bin' / 'recorder'), '--ros-args', '-p', f'output:={out}',
          '-p', f'compression:={args.compression}', '-p', "topics:=['/fbg/spectra', "
@@ -66,12 +80,32 @@ def main():
     start = time.monotonic()
     for i, raw in enumerate(payloads):
         wait = start + i / args.rate - time.monotonic()
+        if i % 50 == 0:
+            rclpy.spin_once(node, timeout_sec=0)
         if wait > 0:
             time.sleep(wait)
         elif wait < -0.01:
             late += 1
         pub.publish(raw)
     took = time.monotonic() - start
+    if args.kill:
+        for _ in range(20):
+            rclpy.spin_once(node, timeout_sec=0)
+        acked = flushed[-1] if flushed else 0
+        rec.kill()
+        rec.communicate(timeout=30)
+        from edgefbg_ros.cli import main as cli
+        cli(['bag', 'repair', str(out)])
+        stamps = [m.cdr_to_spectra(r.rawdata)[1] for r in read_messages(out, [TOPIC_SPECTRA])]
+        total = sum(1 for _ in read_messages(out))
+        prefix = stamps == [t0_ns + i * 1_000_000 for i in range(len(stamps))]
+        print(f'published {n} spectra in {took:.2f} s, then kill -9 of the recorder')
+        print(f'acknowledged (last diagnostics "flushed") {acked} messages; recovered by repair '
+              f'{total} messages = {len(stamps)} spectra, a gap-free prefix: {prefix}; lost '
+              f'{n - len(stamps)} spectra that were not flushed yet')
+        node.destroy_node()
+        rclpy.try_shutdown()
+        return 0 if total >= acked and prefix else 1
     acked = pub.wait_for_all_acked(Duration(seconds=30))
     rec.send_signal(signal.SIGINT)
     _, err = rec.communicate(timeout=120)
