@@ -358,6 +358,9 @@ def test_corrupted_summary_statistics(tmp_path, calib_bag, footer_crc):
         list(read_messages(bag))
     with pytest.raises(BagError, match='corrupt MCAP'):
         bag_topics(f)
+    from edgefbg_ros.cli.bag import bag_info
+    with pytest.raises(BagError, match=f'calib_0.mcap: corrupt MCAP {match}'):
+        bag_info(bag)
 
 
 def test_reads_unchunked_mcap_like_rosbag2_fastwrite(tmp_path):

@@ -13,23 +13,28 @@ import json
 import os
 from pathlib import Path
 
-from edgefbg_ros.data.bag import BagError, bag_files, bag_topics, read_messages, read_metadata
+from edgefbg_ros.data.bag import (
+    BagError,
+    bag_files,
+    bag_topics,
+    open_mcap,
+    read_messages,
+    read_metadata,
+)
 
 
 def _file_summary(path: Path) -> dict:
-    """Message count and time span from one file's MCAP summary; BagError if it is torn."""
-    from mcap.reader import SeekingReader
+    """Message count and time span from one file's MCAP summary; BagError if it is torn.
 
+    The summary is read through :func:`edgefbg_ros.data.bag.open_mcap`, which checks the
+    footer's summary CRC and the statistics' consistency before they are reported.
+    """
     try:
         with open(path, 'rb') as handle:
             size = os.fstat(handle.fileno()).st_size
-            summary = SeekingReader(handle, record_size_limit=size + 1).get_summary()
+            _, summary = open_mcap(handle, path)
     except OSError as exc:
         raise BagError(f'{path}: cannot read ({exc})') from None
-    except Exception as exc:  # mcap raises McapError, struct.error, EOF errors alike
-        raise BagError(f'{path}: truncated or corrupt MCAP ({type(exc).__name__}: {exc}); '
-                       f'`edgefbg bag repair {path.parent}` recovers its complete chunks') \
-            from None
     if summary is None or summary.statistics is None:
         raise BagError(f'{path}: MCAP without summary statistics')
     stats = summary.statistics
