@@ -23,10 +23,10 @@ from edgefbg_ros.data.bag import (
     bag_files,
     bag_topics,
     read_messages,
-    salvage_mcap,
     write_calibration_bag,
     write_calibration_bags,
 )
+from edgefbg_ros.data.repair import scan_mcap
 
 CONTRACT = Path(__file__).resolve().parents[1].parent / 'shared' / 'checks' / 'contract.py'
 IMAGE_RIHS01 = 'RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47'
@@ -182,9 +182,9 @@ def test_chunks_on_disk_before_close(tmp_path):
     snapshot = tmp_path / 'snapshot.mcap'
     shutil.copy(w.current_file, snapshot)
     assert not (tmp_path / 'live' / 'metadata.yaml').exists()
-    salvaged = list(salvage_mcap(snapshot))
-    assert [msg.log_time for _, _, msg in salvaged] == list(range(20))
-    assert all(ch.topic == TOPIC_SPECTRA and s.name == TYPE_SPECTRA for s, ch, _ in salvaged)
+    salvaged = list(scan_mcap(snapshot))
+    assert [msg.log_time_ns for msg in salvaged] == list(range(20))
+    assert all(msg.topic == TOPIC_SPECTRA and msg.msgtype == TYPE_SPECTRA for msg in salvaged)
     with pytest.raises(BagError, match='truncated'):
         list(read_messages(snapshot))
     w.close()
@@ -198,7 +198,7 @@ def test_automatic_chunk_flush_by_time(tmp_path):
     raw = m.spectra_to_cdr(np.zeros((3, 125)), 0)
     for i in range(100):
         w.write(TOPIC_SPECTRA, raw, i * 10_000_000)   # 100 Hz for 1 s
-    assert len(list(salvage_mcap(w.current_file))) >= 75
+    assert len(list(scan_mcap(w.current_file))) >= 75
     w.close()
 
 
@@ -319,7 +319,7 @@ def test_truncated_mcap(tmp_path, calib_bag, keep):
     f.write_bytes(data[:int(len(data) * keep)])
     with pytest.raises(BagError, match='calib_0.mcap'):
         list(read_messages(bag))
-    assert len(list(salvage_mcap(f))) <= 81
+    assert len(list(scan_mcap(f))) <= 81
 
 
 @pytest.mark.parametrize('chunk', [0, -1])

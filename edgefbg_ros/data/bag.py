@@ -10,7 +10,7 @@ It is built on the ``mcap`` library's writer rather than on ``rosbags.rosbag2.Wr
 the latter has no file splitting, no lz4 and no control of when chunks reach the disk. Chunks
 are closed and flushed every ``chunk_bytes`` or ``chunk_duration_s`` of log time, so after a
 ``kill -9`` every chunk but the one being filled is complete on disk (``edgefbg bag repair``
-recovers them; see :func:`salvage_mcap`).
+recovers them; see :func:`edgefbg_ros.data.repair.scan_mcap`).
 
 :func:`read_messages` reads bags written here, by ``ros2 bag record`` and by rosbags, and bare
 ``.mcap`` files (e.g. from ``mcap-ros2-support``); anything it cannot read raises
@@ -32,10 +32,8 @@ from typing import NamedTuple
 
 import numpy as np
 import yaml
-from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, Message, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import Channel
 from mcap.summary import Summary
 from mcap.writer import CompressionType, Writer
 from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
@@ -549,40 +547,6 @@ def bag_topics(bag: str | Path) -> dict[str, TopicInfo]:
                                else '', int(counts.get(c.id, 0)), _qos_from_channel(c),
                                c.metadata.get('topic_type_hash', ''))
             for c in summary.channels.values()}
-
-
-def salvage_mcap(path: str | Path) -> Iterator[tuple[Schema | None, Channel, Message]]:
-    """Every message of an MCAP file up to the first damaged or incomplete record.
-
-    For files without a footer (a recorder killed with ``kill -9``): reads records linearly
-    and stops quietly where the file is cut off or corrupt, so a repair tool can rewrite all
-    complete chunks. Chunks are CRC-checked; a chunk that fails ends the salvage.
-    """
-    path = Path(path)
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    with open(path, 'rb') as handle:
-        size = os.fstat(handle.fileno()).st_size
-        records = StreamReader(handle, skip_magic=False, emit_chunks=True,
-                               record_size_limit=size + 1).records
-        while True:
-            try:
-                record = next(records)
-                inner = breakup_chunk(record, validate_crc=True) if isinstance(
-                    record, Chunk) else [record]
-            except (StopIteration, McapError, ValueError, EOFError, OSError, RuntimeError,
-                    IndexError, KeyError):
-                return
-            except Exception:  # zstd/lz4 decompression errors have no common base class
-                return
-            for rec in inner:
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Message) and rec.channel_id in channels:
-                    ch = channels[rec.channel_id]
-                    yield schemas.get(ch.schema_id), ch, rec
 
 
 # ---------------------------------------------------------------------------------------
