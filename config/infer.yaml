@@ -13,7 +13,7 @@
     negative_floor: -1000.0   # counts; lower = broken dark correction
     saturation_counts: 62000.0
     max_saturated_bins: 0
-    min_peak_counts: 0.0      # 0 = off
+    min_peak_counts: 2000.0   # a spectrum peaking below this has no light; 0 = off
     diagnostics_period: 1.0
     log_throttle_s: 2.0
     # /fbg/spectra is taken best effort, depth 5 (sensor data, DESIGN §3). At ~1 kHz on a

@@ -85,6 +85,7 @@ def test_every_malformed_frame_class_is_rejected_and_good_ones_served(running):
         'nonfinite': image_msg(nan, 0),
         'negative': image_msg(neg, 0),
         'saturated': image_msg(sat, 0),
+        'low_signal': image_msg(np.full_like(good, 40.0), 0),     # no light: read noise only
     }
     sent_good = []
     for k, (reason, msg) in enumerate(bad.items()):
@@ -97,7 +98,7 @@ def test_every_malformed_frame_class_is_rejected_and_good_ones_served(running):
     got = [stamp_ns(s.header) for s in feeder.shapes]
     assert got == sent_good
     assert spin_until(ex, lambda: feeder.diags and feeder.diags[-1].status[0].values and int(
-        {kv.key: kv.value for kv in feeder.diags[-1].status[0].values}['rejected']) == 8)
+        {kv.key: kv.value for kv in feeder.diags[-1].status[0].values}['rejected']) == len(bad))
     values = {kv.key: kv.value for kv in feeder.diags[-1].status[0].values}
     assert values['rejected_saturated'] == '1' and values['published'] == str(len(sent_good))
     assert values['model_id'] == node.model.model_id

@@ -66,9 +66,10 @@ def test_limits_are_configurable():
     assert check_counts(x, FrameLimits(negative_floor=-100)).reason is RejectReason.NEGATIVE
     x[0, 10] = 63000
     assert check_counts(x, FrameLimits(max_saturated_bins=1)).ok
-    dark = np.full((3, 125), 50.0, np.float32)
-    assert check_counts(dark).ok
-    assert check_counts(dark, FrameLimits(min_peak_counts=500)).reason is RejectReason.LOW_SIGNAL
+    dark = np.full((3, 125), 50.0, np.float32)          # no light: read noise only
+    assert check_counts(dark).reason is RejectReason.LOW_SIGNAL
+    assert check_counts(dark, FrameLimits(min_peak_counts=0)).ok
+    assert check_counts(dark, FrameLimits(min_peak_counts=40)).ok
 
 
 def rot_x_axis(q):

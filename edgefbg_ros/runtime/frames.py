@@ -40,13 +40,16 @@ class FrameLimits:
     ``saturation_counts``: at or above this a bin counts as clipped (65535 full scale less a
     dark offset). ``max_saturated_bins``: clipped bins tolerated per frame.
     ``min_peak_counts``: a spectrum whose maximum stays below this has no light (source off,
-    fiber unplugged); 0 disables the check.
+    fiber unplugged, connector open) and would give a shape computed from noise; 0 disables the
+    check. The default, 2000 counts, is ten times below the weakest grating peak of the twin's
+    `paper` preset (~20,000 counts) and far above a dark-subtracted dark frame (read noise);
+    set it from a real sensor's recordings (``edgefbg dataset info``).
     """
 
     negative_floor: float = -1000.0
     saturation_counts: float = 62000.0
     max_saturated_bins: int = 0
-    min_peak_counts: float = 0.0
+    min_peak_counts: float = 2000.0
 
 
 @dataclass(frozen=True)
