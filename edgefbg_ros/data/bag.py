@@ -420,9 +420,9 @@ def open_mcap(handle, path: Path) -> tuple[SeekingReader, Summary | None]:
     per-channel counts and time span. Raises :class:`BagError` naming the damage.
     """
     size = os.fstat(handle.fileno()).st_size
-    reader = SeekingReader(handle, validate_crcs=True, record_size_limit=size + 1)
     repair = f'`edgefbg bag repair {path.parent}` recovers its complete chunks'
     try:
+        reader = SeekingReader(handle, validate_crcs=True, record_size_limit=size + 1)
         summary = reader.get_summary()
         footer_at = size - _MAGIC_BYTES - _FOOTER.size
         handle.seek(footer_at)
