@@ -125,6 +125,7 @@ def _fit_method(method, train, val, run_dir, args):
     if args.epochs:
         cfg.epochs = args.epochs
     cfg.precision = args.precision
+    cfg.threads = args.threads or cfg.threads
     base = run_dir.parent / '1d-M4'
     if method == 'siamese-1d-M4' and args.scale == 'small':
         cfg.init_from = str(base)
@@ -154,9 +155,6 @@ def run(args: argparse.Namespace) -> int:
     from edgefbg_ros.evaluate.compare import compare_methods
     from edgefbg_ros.evaluate.metrics import per_sample_errors
 
-    if args.threads:
-        import torch
-        torch.set_num_threads(args.threads)
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     ds = load_dataset(args.data)
