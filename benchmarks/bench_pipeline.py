@@ -36,6 +36,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from edgefbg_ros.contract import POINTS, wavelength_grid
 from edgefbg_ros.data.dataset import save_dataset
+from edgefbg_ros.nodes.common import take_pending
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = REPO / 'models' / 'edgefbg_siamese.onnx'
@@ -73,13 +74,8 @@ class Subscriber(Node):
 
     def _on_shape(self, raw: bytes) -> None:
         self._record(raw)
-        sub = self.sub
-        for _ in range(256):
-            with sub.handle:
-                taken = sub.handle.take_message(sub.msg_type, sub.raw)
-            if taken is None:
-                return
-            self._record(taken[0])
+        for pending in take_pending(self.sub, 256):
+            self._record(pending)
 
     def _record(self, raw: bytes) -> None:
         now = time.time_ns()

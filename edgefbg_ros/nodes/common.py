@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import rclpy
@@ -99,6 +99,22 @@ def declare_config(node, cls, prefix: str = ''):
             value = str(value)
         values[f.name] = value
     return cls(**values)
+
+
+def take_pending(sub, limit: int) -> Iterator:
+    """Messages already waiting in ``sub``'s reader, at most ``limit``, without executor rounds.
+
+    rclpy's executor costs a wait-set rebuild and a coroutine per message; after a stall (GIL,
+    scheduling) that overhead alone can outlast a 5-deep best-effort reader queue at 1 kHz.
+    This takes what is pending with the call the executor itself uses
+    (``handle.take_message``), so a backlog is handled at once.
+    """
+    for _ in range(limit):
+        with sub.handle:
+            taken = sub.handle.take_message(sub.msg_type, sub.raw)
+        if taken is None:
+            return
+        yield taken[0]
 
 
 def stamp_to_ns(stamp) -> int:

@@ -42,6 +42,7 @@ from edgefbg_ros.nodes.common import (
     find_share_file,
     spin_node,
     stamp_to_ns,
+    take_pending,
 )
 from edgefbg_ros.nodes.common import param_doc as _doc
 from edgefbg_ros.nodes.diagnostics import diagnostic_array
@@ -140,20 +141,9 @@ class InferNode(Node):
         self._drain()
 
     def _drain(self) -> None:
-        """Take the messages already waiting in the reader, without an executor round each.
-
-        rclpy's executor costs a wait-set rebuild and a coroutine per message; after a stall
-        (GIL, scheduling) that overhead alone can outlast the 5-deep best-effort reader queue
-        at 1 kHz. This takes what is pending with the same call the executor uses
-        (``handle.take_message``), so a backlog reaches the batch runner at once.
-        """
-        sub = self.sub_spectra
-        for _ in range(self.config.max_pending):
-            with sub.handle:
-                taken = sub.handle.take_message(sub.msg_type, sub.raw)
-            if taken is None:
-                return
-            self._handle_spectra(taken[0])
+        """Hand the spectra already waiting in the reader to the batch runner at once."""
+        for msg in take_pending(self.sub_spectra, self.config.max_pending):
+            self._handle_spectra(msg)
 
     def _handle_spectra(self, msg: Image) -> None:
         received = time.perf_counter()
