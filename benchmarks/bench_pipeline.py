@@ -34,7 +34,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from edgefbg_ros.contract import POINTS, wavelength_grid
+from edgefbg_ros.contract import POINTS, TOPIC_DIAGNOSTICS, TOPIC_SHAPE, wavelength_grid
 from edgefbg_ros.data.dataset import save_dataset
 from edgefbg_ros.nodes.common import take_pending
 
@@ -68,9 +68,9 @@ class Subscriber(Node):
         q = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.lat: list[int] = []
         self.diag: dict[str, str] = {}
-        self.sub = self.create_subscription(PoseArray, '/fbg/shape', self._on_shape, q,
+        self.sub = self.create_subscription(PoseArray, TOPIC_SHAPE, self._on_shape, q,
                                             raw=True)
-        self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, q)
+        self.create_subscription(DiagnosticArray, TOPIC_DIAGNOSTICS, self._on_diag, q)
 
     def _on_shape(self, raw: bytes) -> None:
         self._record(raw)
