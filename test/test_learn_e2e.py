@@ -165,3 +165,23 @@ def test_bf16_training_is_close_to_fp32(parts):
         scores[precision] = fit(cfg, train, val, progress=False).best_val_rmse_mm
     assert np.isfinite(scores['bf16'])
     assert scores['bf16'] == pytest.approx(scores['fp32'], rel=0.05)
+
+
+def test_plateau_schedule_halves_the_rate_after_a_plateau(parts):
+    train, val, _ = parts
+    cfg = preset('tiny')
+    cfg.epochs, cfg.patience = 5, 10
+    cfg.optim.lr = 0.3           # noisy on purpose: some epochs do not improve
+    cfg.lr_schedule, cfg.lr_factor, cfg.lr_patience = 'plateau', 0.5, 0
+    hist = fit(cfg, train, val, progress=False).history
+    best, lr = float('inf'), cfg.optim.lr
+    for row in hist:
+        assert row['lr'] == pytest.approx(lr)
+        if row['val_rmse_mm'] < best:
+            best = row['val_rmse_mm']
+        else:
+            lr *= cfg.lr_factor
+    assert lr < cfg.optim.lr, 'no plateau happened: the test did not exercise the schedule'
+    cfg.lr_schedule = 'cosine'
+    with pytest.raises(ValueError, match='lr_schedule'):
+        cfg.validate()

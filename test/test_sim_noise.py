@@ -77,5 +77,5 @@ def test_session_drifts_follow_their_scales():
     sd = ends.std(axis=0)
     nz, src = cfg.nuisance, cfg.source
     want = [nz.temperature_drift_k, np.deg2rad(
-        nz.twist_drift_deg), src.power_drift, src.center_drift_nm]
+        nz.twist_drift_deg), src.power_drift, src.center_drift_nm, nz.wavelength_drift_nm]
     np.testing.assert_allclose(sd, want, rtol=0.2)

@@ -159,3 +159,34 @@ def test_temperature_shifts_all_lines_together(flat_ideal):
         c0 = np.sum(wl[sel] * cold[sel]) / cold[sel].sum()
         c1 = np.sum(wl[sel] * warm[sel]) / warm[sel].sum()
         assert 0.04 < c1 - c0 < 0.08
+
+
+def test_wavelength_calibration_offset_moves_every_line(flat_ideal):
+    import dataclasses
+
+    m = flat_ideal.cfg.fiber.n_segments
+    k = np.zeros((1, m, 2))
+    wl = flat_ideal.spectrometer.wl.astype(float)
+    neutral = flat_ideal.neutral_session()
+    shifted = dataclasses.replace(neutral, wavelength_offset=0.05)
+    a = flat_ideal.static_spectrum(k)[0]
+    b = flat_ideal.static_spectrum(k, session=shifted)[0]
+    for lam in flat_ideal.gratings.bragg_nm[[0, 7, 14]]:
+        sel = np.abs(wl - lam) < 1.2
+        c0 = np.sum(wl[sel] * a[sel]) / a[sel].sum()
+        c1 = np.sum(wl[sel] * b[sel]) / b[sel].sum()
+        assert 0.035 < c1 - c0 < 0.065
+
+
+def test_sessions_of_a_setup_differ_in_wavelength_calibration():
+    from edgefbg_ros.sim.sessions import draw_session, draw_setup
+
+    cfg = get_preset('paper')
+    twin = Twin(cfg)
+    setup = draw_setup(cfg, 0)
+    offs = np.array([draw_session(cfg, setup, twin.gratings, 0, i).wavelength_offset
+                     for i in range(400)])
+    np.testing.assert_allclose(offs.mean(), setup.wavelength_offset, atol=0.004)
+    np.testing.assert_allclose(offs.std(), cfg.nuisance.session_wavelength_offset_nm, rtol=0.15)
+    ideal = get_preset('ideal')
+    assert draw_session(ideal, draw_setup(ideal, 0), twin.gratings, 0, 1).wavelength_offset == 0

@@ -172,6 +172,9 @@ class SiameseConfig:
     """Random partners drawn per sample when searching imposters in the band."""
 
 
+LR_SCHEDULES = ('constant', 'plateau')
+
+
 @dataclass
 class TrainConfig:
     """A whole training run. ``model`` is ``cnn`` (plain regression) or ``siamese`` (Fig. 5)."""
@@ -187,6 +190,13 @@ class TrainConfig:
     batch_size: int = 128
     patience: int = 10
     """Early stopping: epochs without a better validation RMSE (mm) before stopping."""
+    lr_schedule: str = 'constant'
+    """``constant`` or ``plateau``: multiply the learning rate by ``lr_factor`` after
+    ``lr_patience`` epochs without a better validation RMSE (Keras' ReduceLROnPlateau, the
+    usual companion of EarlyStopping; the paper does not name a schedule)."""
+    lr_factor: float = 0.5
+    lr_patience: int = 3
+    min_lr: float = 1e-6
     seed: int = 0
     device: str = 'cpu'
     max_minutes: float | None = None
@@ -208,6 +218,11 @@ class TrainConfig:
         for name, value, allowed in checks:
             if value not in allowed:
                 raise ValueError(f'{name} must be one of {allowed}, got {value!r}')
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f'lr_schedule must be one of {LR_SCHEDULES}, '
+                             f'got {self.lr_schedule!r}')
+        if not 0.0 < self.lr_factor < 1.0 or self.lr_patience < 0:
+            raise ValueError('lr_factor must be in (0, 1) and lr_patience >= 0')
         if self.precision not in ('fp32', 'bf16'):
             raise ValueError(f"precision must be 'fp32' or 'bf16', got {self.precision!r}")
         if self.epochs < 1 or self.batch_size < 1 or self.patience < 1:
@@ -279,18 +294,20 @@ def _paper() -> TrainConfig:
     """Plain CNN, paper architecture, one-dim z-scaling, M4 (the paper's best plain setting).
 
     The paper does not report the optimizer chosen in step 2 for the plain CNN; AdamW at
-    lr 1e-3 with Huber loss is used (Huber is what the authors' public code trains with).
+    lr 1e-3 with Huber loss is used (Huber is what the authors' public code trains with),
+    halved on a validation plateau of 3 epochs (Keras' ReduceLROnPlateau).
     """
-    return TrainConfig()
+    return TrainConfig(lr_schedule='plateau')
 
 
 def _paper_siamese() -> TrainConfig:
     """Siamese network with the paper's §3 settings, one-dim z-scaling and M4.
 
-    RMSprop lr 1e-4, momentum 0.9, rho 0.7; M 0.5, α 0.7, δ 2.2; Dense(1344) regression arm.
+    RMSprop lr 1e-4, momentum 0.9, rho 0.7; M 0.5, α 0.7, δ 2.2; Dense(1344) regression arm;
+    the learning rate halved on a validation plateau as for ``paper``.
     """
     return TrainConfig(model='siamese', arch=ArchSpec(dropout=0.0, head_hidden=1344),
-                       optim=OptimConfig('rmsprop', 1e-4, 0.0, 0.9, 0.7))
+                       optim=OptimConfig('rmsprop', 1e-4, 0.0, 0.9, 0.7), lr_schedule='plateau')
 
 
 def _tiny() -> TrainConfig:

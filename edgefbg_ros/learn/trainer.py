@@ -165,6 +165,17 @@ def _epoch_seed(seed: int, epoch: int) -> int:
     return (seed * 1_000_003 + epoch * 7919) % (2 ** 63)
 
 
+def _make_scheduler(config: TrainConfig, optimizer):
+    """The learning-rate schedule of ``config.lr_schedule`` (None for ``constant``)."""
+    if config.lr_schedule == 'constant':
+        return None
+    if config.lr_schedule == 'plateau':
+        return torch.optim.lr_scheduler.ReduceLROnPlateau(
+            optimizer, mode='min', factor=config.lr_factor, patience=config.lr_patience,
+            min_lr=config.min_lr)
+    raise ValueError(f"lr_schedule must be 'constant' or 'plateau', got {config.lr_schedule!r}")
+
+
 def _init_output_bias(regressor: ShapeRegressor, y: torch.Tensor) -> None:
     """Start the output layer at the mean scaled target.
 
@@ -282,6 +293,7 @@ def fit(config: TrainConfig, train, val, *, run_dir: str | Path | None = None,
     model.to(dev)
     inverse = TargetInverse(out_scale).to(dev)
     optimizer = make_optimizer(config.optim, model.parameters())
+    scheduler = _make_scheduler(config, optimizer)
 
     run = Path(run_dir) if run_dir is not None else None
     history: list[dict[str, float]] = []
@@ -295,6 +307,8 @@ def fit(config: TrainConfig, train, val, *, run_dir: str | Path | None = None,
             ck = torch.load(ckpt_path, map_location=dev, weights_only=True)
             model.load_state_dict(ck['model'])
             optimizer.load_state_dict(ck['optimizer'])
+            if scheduler is not None and 'scheduler' in ck:
+                scheduler.load_state_dict(ck['scheduler'])
             best_state = ck['best_state']
             best_val, best_epoch, bad = ck['best_val'], ck['best_epoch'], ck['bad_epochs']
             history, start_epoch = ck['history'], ck['epoch'] + 1
@@ -347,8 +361,11 @@ def fit(config: TrainConfig, train, val, *, run_dir: str | Path | None = None,
                 torch.save(best_state, run / 'model.pt')
         else:
             bad += 1
+        if scheduler is not None and math.isfinite(val_rmse):
+            scheduler.step(val_rmse)
         if run is not None:
             torch.save({'model': model.state_dict(), 'optimizer': optimizer.state_dict(),
+                        'scheduler': scheduler.state_dict() if scheduler is not None else {},
                         'best_state': best_state, 'best_val': best_val,
                         'best_epoch': best_epoch, 'bad_epochs': bad, 'history': history,
                         'epoch': epoch}, run / 'checkpoint.pt')

@@ -133,8 +133,12 @@ class SpectrometerConfig:
     dark_reference_frames: int = 50
     """Frames averaged into the session's dark reference (sets its residual error)."""
     adc_bits: int = 16
-    wavelength_jitter_nm: float = 0.01
-    """Frame-to-frame wavelength-calibration jitter (s.d., nm) (physics §1f: 0.01–0.05)."""
+    wavelength_jitter_nm: float = 0.002
+    """Residual frame-to-frame wavelength jitter (s.d., nm). A fixed-grating CCD spectrometer
+    has no moving parts, so its wavelength axis moves with the bench temperature: the
+    0.01–0.05 nm calibration jitter of physics §1f is modelled as slow offsets and drift
+    (``NuisanceConfig.setup_wavelength_offset_nm`` and the two after it); only this small
+    white part changes from frame to frame."""
     pdl: float = 0.2
     """Spectrometer grating s/p efficiency difference at 840 nm (physics §1d: 10–40 %)."""
     pdl_slope_per_nm: float = 0.002
@@ -209,6 +213,13 @@ class NuisanceConfig:
     """S.d. of the twist random walk over 60 s within a session."""
     session_gain: float = 0.02
     """S.d. of the session's relative source power."""
+    setup_wavelength_offset_nm: float = 0.03
+    """S.d. of the spectrometer's wavelength-calibration offset per setup (nm): bench
+    temperature of the lab day (physics §1f: calibration jitter 0.01–0.05 nm)."""
+    session_wavelength_offset_nm: float = 0.015
+    """S.d. of the session's change of that offset (nm): the bench has warmed or cooled."""
+    wavelength_drift_nm: float = 0.01
+    """S.d. of the wavelength-calibration random walk over 60 s within a session (nm)."""
 
 
 @dataclass(frozen=True)

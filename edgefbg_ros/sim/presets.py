@@ -28,7 +28,8 @@ _IDEAL = {
     'nuisance__back_reflection': 0.0, 'nuisance__session_polarization_deg': 0.0,
     'nuisance__session_twist_deg': 0.0, 'nuisance__session_temperature_k': 0.0,
     'nuisance__temperature_drift_k': 0.0, 'nuisance__twist_drift_deg': 0.0,
-    'nuisance__session_gain': 0.0,
+    'nuisance__session_gain': 0.0, 'nuisance__setup_wavelength_offset_nm': 0.0,
+    'nuisance__session_wavelength_offset_nm': 0.0, 'nuisance__wavelength_drift_nm': 0.0,
 }
 
 _HARSH = {
@@ -36,12 +37,13 @@ _HARSH = {
     'optics__extra_loss_db_per_m': 2.0, 'source__ripple_db': 0.3,
     'source__power_drift': 0.01, 'source__center_drift_nm': 0.4,
     'spectrometer__prnu': 0.01, 'spectrometer__read_noise_e': 50.0,
-    'spectrometer__wavelength_jitter_nm': 0.05, 'spectrometer__pdl': 0.4,
+    'spectrometer__wavelength_jitter_nm': 0.005, 'spectrometer__pdl': 0.4,
     'mocap__noise': 0.3e-3, 'mocap__dropout': 0.01,
     'nuisance__base_twist_deg': 30.0, 'nuisance__session_polarization_deg': 6.0,
     'nuisance__session_twist_deg': 3.0, 'nuisance__session_temperature_k': 3.0,
     'nuisance__temperature_drift_k': 1.0, 'nuisance__twist_drift_deg': 1.5,
-    'nuisance__session_gain': 0.05,
+    'nuisance__session_gain': 0.05, 'nuisance__setup_wavelength_offset_nm': 0.05,
+    'nuisance__session_wavelength_offset_nm': 0.03, 'nuisance__wavelength_drift_nm': 0.03,
 }
 
 PRESETS = ('ideal', 'paper', 'harsh')

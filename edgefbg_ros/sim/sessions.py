@@ -31,6 +31,8 @@ class Setup:
     base_twist: float
     twist_rate: float
     back_reflection: float
+    wavelength_offset: float
+    """Spectrometer wavelength-calibration offset of the lab day (nm)."""
 
 
 @dataclass(frozen=True)
@@ -43,6 +45,8 @@ class Session:
     """SU(2) (a, b) of the lead/connector at each grating's wavelength, perturbed."""
     twist_offset: float
     gain: float
+    wavelength_offset: float
+    """Wavelength-calibration offset at the session's start (nm): the setup's plus a change."""
 
 
 def draw_setup(cfg: SimConfig, setup_id: int) -> Setup:
@@ -59,6 +63,7 @@ def draw_setup(cfg: SimConfig, setup_id: int) -> Setup:
         base_twist=np.deg2rad(rng.normal(0, nz.base_twist_deg)),
         twist_rate=np.deg2rad(rng.normal(0, nz.twist_rate_deg_per_m)),
         back_reflection=rng.lognormal(0, nz.back_reflection),
+        wavelength_offset=rng.normal(0, nz.setup_wavelength_offset_nm),
     )
 
 
@@ -86,22 +91,27 @@ def draw_session(cfg: SimConfig, setup: Setup, gr: Gratings, seed: int, index: i
         lead=(la, lb),
         twist_offset=setup.base_twist + np.deg2rad(rng.normal(0, nz.session_twist_deg)),
         gain=setup.connector_gain * (1 + rng.normal(0, nz.session_gain)),
+        wavelength_offset=setup.wavelength_offset + rng.normal(0, nz.session_wavelength_offset_nm),
     )
 
 
 class Drifts:
-    """Slow within-session random walks, streamable (temperature, twist, source)."""
+    """Slow within-session random walks, streamable.
+
+    Temperature, twist, source power and centre, wavelength calibration.
+    """
 
     def __init__(self, cfg: SimConfig, rate_hz: float, rng: np.random.Generator):
         self.rng = rng
         scale = np.sqrt(1.0 / (rate_hz * 60.0))
         nz, src = cfg.nuisance, cfg.source
         self.step = scale * np.array([nz.temperature_drift_k, np.deg2rad(nz.twist_drift_deg),
-                                      src.power_drift, src.center_drift_nm])
-        self.state = np.array([rng.normal(0, nz.session_temperature_k), 0.0, 0.0, 0.0])
+                                      src.power_drift, src.center_drift_nm,
+                                      nz.wavelength_drift_nm])
+        self.state = np.array([rng.normal(0, nz.session_temperature_k), 0.0, 0.0, 0.0, 0.0])
 
     def next(self, n: int) -> np.ndarray:
-        """``[n, 4]``: temperature offset (K), twist (rad), relative power, SLED shift (nm)."""
-        walk = np.cumsum(self.rng.standard_normal((n, 4)) * self.step, axis=0) + self.state
+        """``[n, 5]``: temperature (K), twist (rad), power, SLED shift, calibration drift (nm)."""
+        walk = np.cumsum(self.rng.standard_normal((n, 5)) * self.step, axis=0) + self.state
         self.state = walk[-1]
         return walk

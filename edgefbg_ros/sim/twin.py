@@ -58,15 +58,15 @@ class Twin:
         """A session with no polarization transform, twist, loss or gain (for figures/tests)."""
         n = len(self.gratings.bragg_nm)
         setup = dataclasses.replace(draw_setup(self.cfg, 0), twist_rate=0.0, base_twist=0.0,
-                                    analyser_angle=0.0)
-        return Session(setup, 0, (np.ones(n, complex), np.zeros(n, complex)), 0.0, 1.0)
+                                    analyser_angle=0.0, wavelength_offset=0.0)
+        return Session(setup, 0, (np.ones(n, complex), np.zeros(n, complex)), 0.0, 1.0, 0.0)
 
     def static_spectrum(self, kappa: np.ndarray, session: Session | None = None,
                         temperature_k: float = 0.0) -> np.ndarray:
         """Noise-free counts ``[..., 125]`` for fixed shapes ``kappa [..., M, 2]``."""
         kappa = np.asarray(kappa, float)
         flat = kappa.reshape((-1,) + kappa.shape[-2:])
-        drift = np.zeros((len(flat), 4))
+        drift = np.zeros((len(flat), 5))
         drift[:, 0] = temperature_k
         out = self.expected_spectra(flat, session or self.neutral_session(), drift)
         return out.reshape(kappa.shape[:-2] + (out.shape[-1],))
@@ -85,7 +85,9 @@ class Twin:
                          wl_jitter: np.ndarray | None = None) -> np.ndarray:
         """Noise-free counts ``[T, 125]`` for Bishop curvature ``kappa [T, M, 2]``.
 
-        ``drift [T, 4]``: temperature (K), twist (rad), relative power, SLED shift (nm).
+        ``drift [T, 5]``: temperature (K), twist (rad), relative power, SLED shift (nm),
+        wavelength-calibration drift (nm); the session's calibration offset is added to the
+        last, and ``wl_jitter [T]`` (nm) per frame.
         """
         cfg, gr = self.cfg, self.gratings
         s = np.asarray(cfg.fiber.plane_s)
@@ -98,8 +100,10 @@ class Twin:
         fa, fb = fiber_jones(cfg, gr, kappa, session.setup.twist_rate)
         power = power * polarization_factor(cfg, gr, fa, fb, session.lead,
                                             session.setup.analyser_angle, twist[:, gr.plane])
+        calib = session.wavelength_offset + drift[:, 4]
         if wl_jitter is not None:
-            shift = shift + wl_jitter[:, None]
+            calib = calib + wl_jitter
+        shift = shift + calib[:, None]
         return self.spectrometer.expected_counts(power, shift, drift, session.gain,
                                                  session.setup.back_reflection)
 
