@@ -68,3 +68,19 @@ def test_refuses_bad_input(sensor, tmp_path):
     bad.write_text('{"format": "something else"}')
     with pytest.raises(ValueError, match='not an edgefbg baseline'):
         load_predictor(bad)
+
+
+def test_plane_assignment_survives_recording_offsets():
+    from edgefbg_ros.baselines.modefield import _assign
+
+    rng = np.random.default_rng(5)
+    n, groups = 2000, np.repeat(np.arange(8), 250)
+    # few long recordings: each holds its own mean bend, the shape moves around it
+    kappa = rng.normal(0, 6.0, (8, 5, 2))[groups] + rng.normal(0, 2.0, (n, 5, 2))
+    truth = np.repeat(np.arange(5), 3)
+    ang = np.deg2rad(np.tile([180.0, 90.0, 0.0], 5))
+    gain = 0.01 * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    s = np.einsum('njc,jc->nj', kappa[:, truth], gain) + rng.normal(0, 0.01, (n, 15))
+    s += rng.normal(0, 0.3, (8, 15))[groups]             # each recording's own offsets
+    np.testing.assert_array_equal(_assign(s, kappa, 3, groups), truth)
+    assert not np.array_equal(_assign(s, kappa, 3), truth)

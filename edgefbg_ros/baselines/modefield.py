@@ -9,7 +9,10 @@ no simulator constants, no ``truth_*`` keys):
    centreline fitted through each training shape's markers (:mod:`.centerline`);
 3. which grating belongs to which plane: the assignment (``scipy.optimize.linear_sum_assignment``,
    three gratings per plane) that maximises how well each grating's signal is explained by its
-   plane's curvature;
+   plane's curvature, both centred within each recording (``session``) first: a recording's
+   own offsets (connector, polarization state, source power) otherwise dominate the signals'
+   variance in a set of few long recordings and mislead the assignment (on a 2-setup twin set
+   of 24 × 10-s sessions the uncentred assignment mixed the planes: tip median 105 mm);
 4. per plane, a least-squares calibration. ``'affine'`` (default): regress ``κ`` directly on
    ``(s_L, s_T, s_R, 1)``, a 2x3 matrix plus offset, which also learns to cancel the common
    mode that the training data shows; ``'forward'`` (physics notes §2): fit
@@ -112,7 +115,7 @@ class ModeFieldBaseline:
         curve = centerline.fit_centerlines(pts[ok], s_m, cfg.knot_spacing_m)
         target = centerline.bishop_curvature(curve, planes)
         kappa = target['kappa']
-        plane_of = _assign(s[ok], kappa, cfg.gratings_per_plane)
+        plane_of = _assign(s[ok], kappa, cfg.gratings_per_plane, np.asarray(ds.session)[ok])
         calib = [_fit_plane(s[ok][:, plane_of == p], kappa[:, p], cfg.calibration)
                  for p in range(len(planes))]
         rot = _nearest_rotation(target['base_frame'].mean(axis=0))
@@ -208,8 +211,14 @@ def _design(kappa: np.ndarray) -> np.ndarray:
     return np.column_stack([kappa, np.sum(kappa ** 2, axis=1), np.ones(len(kappa))])
 
 
-def _assign(s: np.ndarray, kappa: np.ndarray, per_plane: int) -> np.ndarray:
-    """Plane index of every grating: maximise the total R² of ``s_j ~ [κ_p, |κ_p|², 1]``."""
+def _assign(s: np.ndarray, kappa: np.ndarray, per_plane: int,
+            groups: np.ndarray | None = None) -> np.ndarray:
+    """Plane index of every grating: maximise the total R² of ``s_j ~ [κ_p, |κ_p|², 1]``.
+
+    ``groups`` (recording ids): ``s`` and ``κ`` are centred within each group first.
+    """
+    if groups is not None:
+        s, kappa = _centre_within(s, groups), _centre_within(kappa, groups)
     n_planes = kappa.shape[1]
     var = np.maximum(s.var(axis=0), 1e-30)
     r2 = np.empty((s.shape[1], n_planes))
@@ -221,6 +230,14 @@ def _assign(s: np.ndarray, kappa: np.ndarray, per_plane: int) -> np.ndarray:
     plane_of = np.empty(s.shape[1], dtype=np.int64)
     plane_of[rows] = cols // per_plane
     return plane_of
+
+
+def _centre_within(x: np.ndarray, groups: np.ndarray) -> np.ndarray:
+    """``x`` minus the mean of its group, per group (first axis)."""
+    _, inv, counts = np.unique(groups, return_inverse=True, return_counts=True)
+    sums = np.zeros((len(counts),) + x.shape[1:])
+    np.add.at(sums, inv, x)
+    return x - (sums / counts.reshape((-1,) + (1,) * (x.ndim - 1)))[inv]
 
 
 def _fit_plane(s: np.ndarray, kappa: np.ndarray, kind: str) -> dict:
