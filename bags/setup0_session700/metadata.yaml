@@ -97,8 +97,9 @@ rosbag2_bagfile_information:
       0.0002}, "name": "paper", "nuisance": {"analyser_angle_deg": 180.0, "back_reflection":
       0.5, "base_twist_deg": 15.0, "connector_loss_db": 1.0, "input_polarization_deg":
       180.0, "lead_retardance_rad": 3.0, "session_gain": 0.02, "session_polarization_deg":
-      3.0, "session_temperature_k": 1.5, "session_twist_deg": 1.5, "temperature_drift_k":
-      0.3, "twist_drift_deg": 0.5, "twist_rate_deg_per_m": 30.0}, "optics": {"bend_birefringence_coeff":
+      3.0, "session_temperature_k": 1.5, "session_twist_deg": 1.5, "session_wavelength_offset_nm":
+      0.015, "setup_wavelength_offset_nm": 0.03, "temperature_drift_k": 0.3, "twist_drift_deg":
+      0.5, "twist_rate_deg_per_m": 30.0, "wavelength_drift_nm": 0.01}, "optics": {"bend_birefringence_coeff":
       0.134, "cladding_index": 1.4525, "core_radius_um": 2.3, "dc_index": 0.0002,
       "extra_loss_db_per_m": 0.8, "extra_loss_lambda_nm": 40.0, "extra_loss_ref_curv":
       20.0, "fiber_radius_um": 62.5, "jones_segment_stride": 2, "macrobend_scale":
@@ -112,7 +113,7 @@ rosbag2_bagfile_information:
       16, "background_fraction": 0.03, "dark_counts": 300.0, "dark_pattern": 20.0,
       "dark_reference_frames": 50, "electrons_per_count": 2.0, "instrument_fwhm_nm":
       0.8, "pdl": 0.2, "pdl_slope_per_nm": 0.002, "peak_counts": 30000.0, "prnu":
-      0.007, "read_noise_e": 30.0, "wavelength_jitter_nm": 0.01}, "start_ns": 1700000000000000000},
+      0.007, "read_noise_e": 30.0, "wavelength_jitter_nm": 0.002}, "start_ns": 1700000000000000000},
       "first_setup": 0, "preset": "paper", "rate_hz": 100.0, "real_shapes": null,
       "seconds": 4.0, "seed": 7, "session": 700, "sessions_per_setup": 96, "setup":
       0, "setups": 2, "source": "edgefbg_ros.sim"}'
