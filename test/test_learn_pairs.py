@@ -77,3 +77,26 @@ def test_fixed_thresholds_label_another_set(pts):
     partners, labels = pool.sample(np.arange(30), np.random.default_rng(0))
     genuine = labels == 0
     assert (partners[genuine] == np.arange(30)[genuine]).all()   # self as RMSE-0 fallback
+
+
+def test_genuine_partners_from_other_sessions_only(pts):
+    n = len(pts)
+    sessions = np.arange(n) % 7
+    cfg = SiameseConfig(genuine_k=5, genuine_from='other_sessions')
+    pool = build_pairs(pts, cfg, np.random.default_rng(1), sessions=sessions)
+    full = _rmse_matrix(pts)
+    for i in range(n):
+        g = pool.genuine[i, :pool.genuine_count[i]]
+        assert (sessions[g] != sessions[i]).all()
+        pool_i = np.flatnonzero((full[i] < pool.low * (1 - 1e-9)) & (sessions != sessions[i]))
+        # the nearest ones: no closer partner from another session was left out
+        assert min(cfg.genuine_k, len(pool_i)) <= len(g)
+        if len(g):
+            rest = np.setdiff1d(pool_i, g)
+            assert not len(rest) or full[i, rest].min() >= full[i, g].max() - 1e-12
+    assert pool.genuine_count.sum() > n
+    same = build_pairs(pts, SiameseConfig(genuine_k=5), np.random.default_rng(1))
+    assert any((sessions[same.genuine[i, :same.genuine_count[i]]] == sessions[i]).any()
+               for i in range(n))
+    with pytest.raises(ValueError, match='session id'):
+        build_pairs(pts, cfg, np.random.default_rng(1))

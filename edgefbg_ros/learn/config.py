@@ -168,11 +168,18 @@ class SiameseConfig:
     """Random pairs used to estimate the percentiles (all N² pairs are ~10^9 for 40k)."""
     genuine_k: int = 8
     """Nearest neighbours per sample searched (KD-tree) for genuine partners."""
+    genuine_from: str = 'any'
+    """Where a genuine partner may come from: ``any`` sample (the paper), or only
+    ``other_sessions`` (recordings other than the anchor's). Below the 1st percentile, the
+    nearest shapes of a sample are its own recording's neighbours 10 ms away, so with ``any``
+    the contrastive term learns what is constant within a recording; ``other_sessions`` asks
+    the encoder to map one shape to one feature whatever the recording's nuisances."""
     imposter_tries: int = 200
     """Random partners drawn per sample when searching imposters in the band."""
 
 
 LR_SCHEDULES = ('constant', 'plateau')
+GENUINE_FROM = ('any', 'other_sessions')
 
 
 @dataclass
@@ -231,6 +238,9 @@ class TrainConfig:
             raise ValueError(f'optim.lr must be > 0, got {self.optim.lr}')
         if not 0.0 <= self.siamese.alpha <= 1.0:
             raise ValueError(f'siamese.alpha must be in [0, 1], got {self.siamese.alpha}')
+        if self.siamese.genuine_from not in GENUINE_FROM:
+            raise ValueError(f'siamese.genuine_from must be one of {GENUINE_FROM}, '
+                             f'got {self.siamese.genuine_from!r}')
         if self.siamese.delta <= 0:
             raise ValueError(f'siamese.delta must be > 0, got {self.siamese.delta}')
         self.arch.validate()

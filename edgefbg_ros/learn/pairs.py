@@ -10,7 +10,8 @@ finds genuine pairs without the N² matrix.
   distribution, estimated from a large random sample of distinct pairs of the training set
   (all N² pairs of ~40k samples would be ~10^9).
 - Genuine (label 0): RMSE below the lower threshold; up to ``genuine_k`` nearest neighbours per
-  sample.
+  sample; with ``genuine_from='other_sessions'`` only neighbours from other recordings (one
+  KD-tree per recording over the rest of the set).
 - Imposter (label 1): RMSE within ±``band`` (relative, i.e. ±1 %) of the upper threshold,
   found by drawing ``imposter_tries`` random partners per sample.
 
@@ -95,20 +96,24 @@ class PairPool:
 
 
 def build_pairs(points: np.ndarray, cfg: SiameseConfig, rng: np.random.Generator,
-                thresholds: tuple[float, float] | None = None) -> PairPool:
+                thresholds: tuple[float, float] | None = None,
+                sessions: np.ndarray | None = None) -> PairPool:
     """Label pairs within ``points``.
 
     The thresholds are estimated here unless given (e.g. the training set's, when labelling
-    the validation set).
+    the validation set). ``sessions`` (recording id per sample) is needed when
+    ``cfg.genuine_from`` is ``other_sessions``.
     """
     v = shape_vectors(points)
     n = len(v)
     low, high = thresholds if thresholds is not None else estimate_thresholds(v, cfg, rng)
-    k = min(cfg.genuine_k + 1, n)
-    dist, idx = cKDTree(v).query(v, k=k, distance_upper_bound=low)
-    dist, idx = dist.reshape(n, k), idx.reshape(n, k)
-    ok = np.isfinite(dist) & (idx != np.arange(n)[:, None]) & (dist < low)
-    genuine, genuine_count = _pack(np.where(ok, idx, -1), ok)
+    if cfg.genuine_from == 'other_sessions':
+        if sessions is None or len(sessions) != n:
+            raise ValueError('genuine_from=other_sessions needs a session id per sample')
+        genuine, genuine_count = _genuine_across(v, np.asarray(sessions), cfg.genuine_k, low)
+    else:
+        genuine, genuine_count = _genuine(v, np.arange(n), v, cfg.genuine_k + 1, low,
+                                          np.arange(n))
     tries = max(1, cfg.imposter_tries)
     chunk = max(1, 200_000 // tries)
     parts = []
@@ -121,6 +126,37 @@ def build_pairs(points: np.ndarray, cfg: SiameseConfig, rng: np.random.Generator
     candidates = np.concatenate(parts)
     imposter, imposter_count = _pack(candidates, candidates >= 0)
     return PairPool(genuine, genuine_count, imposter, imposter_count, low, high)
+
+
+def _genuine(v: np.ndarray, candidates: np.ndarray, queries: np.ndarray, k: int,
+             low: float, query_ids: np.ndarray | None = None):
+    """Up to ``k`` neighbours (indices into the full set) of ``queries`` among
+    ``v[candidates]`` closer than ``low``, itself excluded; packed as in :class:`PairPool`."""
+    n = len(queries)
+    k = min(k, len(candidates))
+    if k == 0:
+        return np.full((n, 1), -1, np.int64), np.zeros(n, np.int64)
+    dist, idx = cKDTree(v[candidates]).query(queries, k=k, distance_upper_bound=low)
+    dist, idx = dist.reshape(n, k), idx.reshape(n, k)
+    found = np.isfinite(dist) & (dist < low)
+    glob = np.where(found, candidates[np.minimum(idx, len(candidates) - 1)], -1)
+    if query_ids is not None:
+        found &= glob != query_ids[:, None]
+    return _pack(np.where(found, glob, -1), found)
+
+
+def _genuine_across(v: np.ndarray, sessions: np.ndarray, k: int, low: float):
+    """Genuine partners of every sample from recordings other than its own."""
+    n = len(v)
+    genuine = np.full((n, k), -1, np.int64)
+    count = np.zeros(n, np.int64)
+    for s in np.unique(sessions):
+        inside = np.flatnonzero(sessions == s)
+        g, c = _genuine(v, np.flatnonzero(sessions != s), v[inside], k, low)
+        genuine[inside, :g.shape[1]] = g
+        count[inside] = c
+    width = max(1, int(count.max()))
+    return genuine[:, :width], count
 
 
 def _pack(candidates: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

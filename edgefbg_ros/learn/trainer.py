@@ -114,11 +114,14 @@ class _SiameseTask:
     Validation pairs are labelled with the training thresholds and drawn once.
     """
 
-    def __init__(self, cfg: TrainConfig, x, y, xv, yv, points, points_val):
+    def __init__(self, cfg: TrainConfig, x, y, xv, yv, train, val):
         self.cfg, self.x, self.y, self.xv, self.yv = cfg, x, y, xv, yv
         rng = np.random.default_rng([cfg.seed, 1])
-        self.pool: PairPool = build_pairs(points, cfg.siamese, rng)
-        val_pool = build_pairs(points_val, cfg.siamese, rng, (self.pool.low, self.pool.high))
+        self.pool: PairPool = build_pairs(train.points, cfg.siamese, rng,
+                                          sessions=train.session)
+        val_pool = build_pairs(val.points, cfg.siamese, rng, (self.pool.low, self.pool.high),
+                               sessions=val.session)
+        points_val = val.points
         anchors = np.arange(len(points_val))
         partners, labels = val_pool.sample(anchors, rng)
         dev = x.device
@@ -278,7 +281,7 @@ def fit(config: TrainConfig, train, val, *, run_dir: str | Path | None = None,
 
     torch.manual_seed(config.seed)
     if config.model == 'siamese':
-        task = _SiameseTask(config, x, y, xv, yv, train.points, val.points)
+        task = _SiameseTask(config, x, y, xv, yv, train, val)
     else:
         task = _PlainTask(config, x, y, xv, yv)
     model = task.model
