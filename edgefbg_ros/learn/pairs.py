@@ -130,8 +130,11 @@ def build_pairs(points: np.ndarray, cfg: SiameseConfig, rng: np.random.Generator
 
 def _genuine(v: np.ndarray, candidates: np.ndarray, queries: np.ndarray, k: int,
              low: float, query_ids: np.ndarray | None = None):
-    """Up to ``k`` neighbours (indices into the full set) of ``queries`` among
-    ``v[candidates]`` closer than ``low``, itself excluded; packed as in :class:`PairPool`."""
+    """Up to ``k`` neighbours of ``queries`` among ``v[candidates]`` closer than ``low``.
+
+    Indices into the full set, ``query_ids`` (the queries' own indices) excluded, packed as
+    in :class:`PairPool`.
+    """
     n = len(queries)
     k = min(k, len(candidates))
     if k == 0:
