@@ -185,3 +185,12 @@ def test_plateau_schedule_halves_the_rate_after_a_plateau(parts):
     cfg.lr_schedule = 'cosine'
     with pytest.raises(ValueError, match='lr_schedule'):
         cfg.validate()
+
+
+def test_siamese_with_genuine_partners_from_other_sessions(parts):
+    train, val, _ = parts
+    cfg = preset('tiny_siamese')
+    cfg.epochs, cfg.siamese.genuine_from = 1, 'other_sessions'
+    res = fit(cfg, train, val, progress=False)
+    assert len(res.history) == 1 and np.isfinite(res.best_val_rmse_mm)
+    assert preset('paper_siamese_xsess').siamese.genuine_from == 'other_sessions'

@@ -320,6 +320,17 @@ def _paper_siamese() -> TrainConfig:
                        optim=OptimConfig('rmsprop', 1e-4, 0.0, 0.9, 0.7), lr_schedule='plateau')
 
 
+def _paper_siamese_xsess() -> TrainConfig:
+    """``paper_siamese`` with genuine partners from other recordings only (not in the paper).
+
+    See ``SiameseConfig.genuine_from``: the contrastive term then rewards features that one
+    shape keeps across recordings, the invariance a never-seen session needs.
+    """
+    cfg = _paper_siamese()
+    cfg.siamese.genuine_from = 'other_sessions'
+    return cfg
+
+
 def _tiny() -> TrainConfig:
     """A narrow CNN for CI smoke runs: same layer pattern, 8–16 channels, kernel 5."""
     layers = [ConvLayer(c, 5, p) for c, p in zip((8, 8, 8, 16, 8, 16, 16),
@@ -338,7 +349,8 @@ def _tiny_siamese() -> TrainConfig:
     return cfg
 
 
-PRESETS = {'paper': _paper, 'paper_siamese': _paper_siamese, 'tiny': _tiny,
+PRESETS = {'paper': _paper, 'paper_siamese': _paper_siamese,
+           'paper_siamese_xsess': _paper_siamese_xsess, 'tiny': _tiny,
            'tiny_siamese': _tiny_siamese}
 
 
