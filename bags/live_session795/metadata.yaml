@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 7399942575
+    nanoseconds: 6999702281
   starting_time:
-    nanoseconds_since_epoch: 1797227893703918702
-  message_count: 1646
+    nanoseconds_since_epoch: 1797229881526490838
+  message_count: 1644
   topics_with_message_count:
   - topic_metadata:
       name: /diagnostics
@@ -28,7 +28,7 @@ rosbag2_bagfile_information:
           nsec: 854775807
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
-    message_count: 45
+    message_count: 43
   - topic_metadata:
       name: /fbg/path
       type: nav_msgs/msg/Path
@@ -146,9 +146,9 @@ rosbag2_bagfile_information:
   files:
   - path: live_session795_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797227893703918702
+      nanoseconds_since_epoch: 1797229881526490838
     duration:
-      nanoseconds: 7399942575
-    message_count: 1646
+      nanoseconds: 6999702281
+    message_count: 1644
   custom_data: null
   ros_distro: jazzy
