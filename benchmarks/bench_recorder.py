@@ -96,8 +96,9 @@ def main():
         rec.communicate(timeout=30)
         from edgefbg_ros.cli import main as cli
         cli(['bag', 'repair', str(out)])
-        stamps = [m.cdr_to_spectra(r.rawdata)[1] for r in read_messages(out, [TOPIC_SPECTRA])]
-        total = sum(1 for _ in read_messages(out))
+        recovered = list(read_messages(out))
+        stamps = [m.cdr_to_spectra(r.rawdata)[1] for r in recovered if r.topic == TOPIC_SPECTRA]
+        total = len(recovered)
         prefix = stamps == [t0_ns + i * 1_000_000 for i in range(len(stamps))]
         print(f'published {n} spectra in {took:.2f} s, then kill -9 of the recorder')
         print(f'acknowledged (last diagnostics "flushed") {acked} messages; recovered by repair '

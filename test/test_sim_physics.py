@@ -32,6 +32,18 @@ def _areas(twin, kappa):
     return twin.line_areas(twin.static_spectrum(kappa)).reshape(len(kappa), 5, 3)
 
 
+def _line_shifts(twin, before, after, lines=(0, 7, 14)):
+    """Centroid shift (nm) of Bragg lines ``lines`` from spectrum ``before`` to ``after``."""
+    wl = twin.spectrometer.wl.astype(float)
+    out = []
+    for lam in twin.gratings.bragg_nm[list(lines)]:
+        sel = np.abs(wl - lam) < 1.2
+        c0 = np.sum(wl[sel] * before[sel]) / before[sel].sum()
+        c1 = np.sum(wl[sel] * after[sel]) / after[sel].sum()
+        out.append(c1 - c0)
+    return np.array(out)
+
+
 def _bends(twin, curv=20.0):
     """Straight; centre of curvature to the left (-N1), to the bottom (-N2), to the right."""
     m = twin.cfg.fiber.n_segments
@@ -150,15 +162,11 @@ def test_bend_birefringence_changes_polarization_only_when_bent(paper):
 def test_temperature_shifts_all_lines_together(flat_ideal):
     m = flat_ideal.cfg.fiber.n_segments
     k = np.zeros((1, m, 2))
-    wl = flat_ideal.spectrometer.wl.astype(float)
     cold = flat_ideal.static_spectrum(k)[0]
     warm = flat_ideal.static_spectrum(k, temperature_k=10.0)[0]
     # ~6 pm/K (physics §1e): 10 K moves each line's centroid by ~ +60 pm
-    for lam in flat_ideal.gratings.bragg_nm[[0, 7, 14]]:
-        sel = np.abs(wl - lam) < 1.2
-        c0 = np.sum(wl[sel] * cold[sel]) / cold[sel].sum()
-        c1 = np.sum(wl[sel] * warm[sel]) / warm[sel].sum()
-        assert 0.04 < c1 - c0 < 0.08
+    shift = _line_shifts(flat_ideal, cold, warm)
+    assert np.all((0.04 < shift) & (shift < 0.08))
 
 
 def test_wavelength_calibration_offset_moves_every_line(flat_ideal):
@@ -166,16 +174,11 @@ def test_wavelength_calibration_offset_moves_every_line(flat_ideal):
 
     m = flat_ideal.cfg.fiber.n_segments
     k = np.zeros((1, m, 2))
-    wl = flat_ideal.spectrometer.wl.astype(float)
-    neutral = flat_ideal.neutral_session()
-    shifted = dataclasses.replace(neutral, wavelength_offset=0.05)
+    shifted = dataclasses.replace(flat_ideal.neutral_session(), wavelength_offset=0.05)
     a = flat_ideal.static_spectrum(k)[0]
     b = flat_ideal.static_spectrum(k, session=shifted)[0]
-    for lam in flat_ideal.gratings.bragg_nm[[0, 7, 14]]:
-        sel = np.abs(wl - lam) < 1.2
-        c0 = np.sum(wl[sel] * a[sel]) / a[sel].sum()
-        c1 = np.sum(wl[sel] * b[sel]) / b[sel].sum()
-        assert 0.035 < c1 - c0 < 0.065
+    shift = _line_shifts(flat_ideal, a, b)
+    assert np.all((0.035 < shift) & (shift < 0.065))
 
 
 def test_sessions_of_a_setup_differ_in_wavelength_calibration():

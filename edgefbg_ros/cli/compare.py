@@ -161,10 +161,10 @@ def run(args: argparse.Namespace) -> int:
     methods = list(args.methods or (*METHODS, *BASELINES))
     if args.scale == 'full' and not args.methods:
         methods.remove('1d-M4-cont')
-    for needs_base in ('siamese-1d-M4', '1d-M4-cont'):
-        if needs_base in methods and '1d-M4' not in methods and (
-                needs_base != 'siamese-1d-M4' or args.scale == 'small'):
-            raise ValueError(f'{needs_base} needs 1d-M4 among --methods')
+    needs_base = ['1d-M4-cont'] + (['siamese-1d-M4'] if args.scale == 'small' else [])
+    for method in needs_base:
+        if method in methods and '1d-M4' not in methods:
+            raise ValueError(f'{method} needs 1d-M4 among --methods')
     results: dict[str, dict] = {}
     for kind in _split_kinds(ds, args.splits):
         train, val, test = _train_parts(ds, kind, args.seed, args.scale, args.max_train)

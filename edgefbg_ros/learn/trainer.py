@@ -121,8 +121,7 @@ class _SiameseTask:
                                           sessions=train.session)
         val_pool = build_pairs(val.points, cfg.siamese, rng, (self.pool.low, self.pool.high),
                                sessions=val.session)
-        points_val = val.points
-        anchors = np.arange(len(points_val))
+        anchors = np.arange(len(val.points))
         partners, labels = val_pool.sample(anchors, rng)
         dev = x.device
         self.val_pairs = (torch.as_tensor(anchors, device=dev),
@@ -169,14 +168,12 @@ def _epoch_seed(seed: int, epoch: int) -> int:
 
 
 def _make_scheduler(config: TrainConfig, optimizer):
-    """The learning-rate schedule of ``config.lr_schedule`` (None for ``constant``)."""
-    if config.lr_schedule == 'constant':
+    """The learning-rate schedule of ``config.lr_schedule`` (validated), None for ``constant``."""
+    if config.lr_schedule != 'plateau':
         return None
-    if config.lr_schedule == 'plateau':
-        return torch.optim.lr_scheduler.ReduceLROnPlateau(
-            optimizer, mode='min', factor=config.lr_factor, patience=config.lr_patience,
-            min_lr=config.min_lr)
-    raise ValueError(f"lr_schedule must be 'constant' or 'plateau', got {config.lr_schedule!r}")
+    return torch.optim.lr_scheduler.ReduceLROnPlateau(
+        optimizer, mode='min', factor=config.lr_factor, patience=config.lr_patience,
+        min_lr=config.min_lr)
 
 
 def _init_output_bias(regressor: ShapeRegressor, y: torch.Tensor) -> None:

@@ -57,7 +57,6 @@ DEFAULT_MODEL = 'models/edgefbg_siamese.onnx'
 WAVELENGTH_MISMATCH = 'wavelength_mismatch'
 
 
-
 @dataclass
 class InferConfig:
     """Parameters of the inference node (``config/infer.yaml`` holds the same defaults)."""
