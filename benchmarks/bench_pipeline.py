@@ -88,12 +88,22 @@ class Subscriber(Node):
                 self.diag = {kv.key: kv.value for kv in st.values}
 
 
+def cpu_seconds(pid: int | None = None) -> float:
+    """User + system CPU time of a process so far (Linux ``/proc``; this process by default)."""
+    if pid is None:
+        t = os.times()
+        return t.user + t.system
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
 def exe(name: str) -> str:
     return str(Path(sys.executable).with_name(name))
 
 
 def run_rate(rate: float, seconds: float, model: Path, policy: str, tmp: Path,
-             ctx, sub: Subscriber, depth: int = 0) -> dict:
+             ctx, sub: Subscriber, depth: int = 0, threads: int = 1,
+             params: tuple[str, ...] = ()) -> dict:
     n = int(round(rate * seconds))
     data = save_dataset(tmp / f'set_{int(rate)}.npz', fixed_set(n))
     sub.lat.clear()
@@ -102,7 +112,9 @@ def run_rate(rate: float, seconds: float, model: Path, policy: str, tmp: Path,
     extra = (['-p', f'qos_overrides./fbg/spectra.subscription.depth:={depth}'] if depth else [])
     infer = subprocess.Popen([exe('infer'), '--ros-args', '-p', f'model_path:={model}',
                               '-p', f'overload_policy:={policy}', '-p', 'diagnostics_period:=0.5',
-                              *extra, '--log-level', 'warn'], env=env)
+                              '-p', f'intra_op_threads:={threads}', *extra,
+                              *(a for p in params for a in ('-p', p)), '--log-level', 'warn'],
+                             env=env)
     driver = None
     try:
         deadline = time.monotonic() + 60
@@ -113,6 +125,9 @@ def run_rate(rate: float, seconds: float, model: Path, policy: str, tmp: Path,
                                    '-p', 'loop:=false', '-p', 'publish_mocap:=false',
                                    '-p', 'wait_for_subscribers:=1', '--log-level', 'warn'],
                                   env=env)
+        cpu0 = {'infer': cpu_seconds(infer.pid), 'driver': cpu_seconds(driver.pid),
+                'subscriber': cpu_seconds()}
+        wall0 = time.monotonic()
         deadline = time.monotonic() + seconds + 30
         last_n, last_change = 0, time.monotonic()
         while time.monotonic() < deadline:
@@ -121,6 +136,10 @@ def run_rate(rate: float, seconds: float, model: Path, policy: str, tmp: Path,
                 last_n, last_change = len(sub.lat), time.monotonic()
             if last_n >= n or (last_n and time.monotonic() - last_change > 3.0):
                 break
+        wall = time.monotonic() - wall0
+        cores = {'infer': cpu_seconds(infer.pid), 'driver': cpu_seconds(driver.pid),
+                 'subscriber': cpu_seconds()}
+        cores = {k: (v - cpu0[k]) / wall for k, v in cores.items()}
         time.sleep(1.2)
         diag = dict(sub.diag)
     finally:
@@ -148,7 +167,8 @@ def run_rate(rate: float, seconds: float, model: Path, policy: str, tmp: Path,
             'infer_dropped': int(diag.get('dropped', -1)),
             'infer_rejected': int(diag.get('rejected', -1)),
             'mean_batch': float(diag.get('mean_batch', 'nan')),
-            'model_id': diag.get('model_id', '')}
+            'model_id': diag.get('model_id', ''),
+            'cores_used': {k: round(v, 3) for k, v in cores.items()}}
 
 
 def main(argv=None) -> int:
@@ -159,6 +179,10 @@ def main(argv=None) -> int:
     ap.add_argument('--model', default='', help='ONNX model (default: shipped, else dummy)')
     ap.add_argument('--depth', type=int, default=0,
                     help='override the depth of infer\'s /fbg/spectra subscription (0 = default)')
+    ap.add_argument('--threads', type=int, default=1,
+                    help="infer's intra_op_threads (0 = one per core)")
+    ap.add_argument('--param', action='append', default=[], metavar='NAME:=VALUE',
+                    help='extra infer parameter, repeatable (e.g. inline:=false)')
     ap.add_argument('-o', '--out', default='runs/bench_pipeline.json')
     args = ap.parse_args(argv)
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
@@ -184,7 +208,8 @@ def main(argv=None) -> int:
     rows = []
     try:
         for rate in args.rates:
-            row = run_rate(rate, args.seconds, model, args.policy, tmp, ctx, sub, args.depth)
+            row = run_rate(rate, args.seconds, model, args.policy, tmp, ctx, sub, args.depth,
+                           args.threads, tuple(args.param))
             rows.append(row)
             print(json.dumps(row), flush=True)
     finally:
@@ -192,11 +217,13 @@ def main(argv=None) -> int:
         sub.destroy_node()
         rclpy.try_shutdown(context=ctx)
     print(f'\nmodel {model} ({rows[0]["model_id"] if rows else "?"}), policy {args.policy}, '
-          f'spectra depth {args.depth or "default"}, {args.seconds:g} s per rate, '
+          f'spectra depth {args.depth or "default"}, intra-op threads {args.threads}, '
+          f'infer parameters {" ".join(args.param) or "default"}, '
+          f'{args.seconds:g} s per rate, '
           f'{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}')
     head = ('| rate Hz | received/sent | p50 ms | p99 ms | max ms | model p50 ms | model p99 ms '
             '| node p99 ms | node p99/model p99 | e2e p99/model p99 | infer got | dropped '
-            '| mean batch |')
+            '| mean batch | cores infer/driver/sub |')
     print(head)
     print('|' + '---|' * (head.count('|') - 1))
     for r in rows:
@@ -204,7 +231,8 @@ def main(argv=None) -> int:
               f"{r['p99_ms']:.2f} | {r['max_ms']:.2f} | {r['model_p50_ms']:.3f} | "
               f"{r['model_p99_ms']:.3f} | {r['node_processing_p99_ms']:.3f} | "
               f"{r['ratio_node_p99_model_p99']:.2f} | {r['ratio_e2e_p99_model_p99']:.2f} | "
-              f"{r['infer_received']} | {r['infer_dropped']} | {r['mean_batch']:.2f} |")
+              f"{r['infer_received']} | {r['infer_dropped']} | {r['mean_batch']:.2f} | "
+              + '/'.join(f'{v:.2f}' for v in r['cores_used'].values()) + ' |')
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({'model': str(model), 'policy': args.policy, 'rows': rows},

@@ -9,6 +9,7 @@
     overload_policy: "batch"  # batch: all pending frames in one call; latest: newest only
     max_batch: 64
     max_pending: 64
+    inline: true              # a lone frame runs on the executor thread (no hand-over)
     warmup: true
     negative_floor: -1000.0   # counts; lower = broken dark correction
     saturation_counts: 62000.0

@@ -139,3 +139,59 @@ def test_nonfinite_predictions_are_flagged_and_errors_survive():
 def test_bad_config():
     with pytest.raises(ValueError, match='overload policy'):
         BatchConfig('fifo')
+
+
+class ThreadSink(Sink):
+    """Also records which thread delivered each batch."""
+
+    def __init__(self):
+        super().__init__()
+        self.threads = []
+
+    def __call__(self, points, stamps, valid, received):
+        self.threads.append(threading.get_ident())
+        super().__call__(points, stamps, valid, received)
+
+
+def test_inline_runs_a_lone_frame_on_the_callers_thread():
+    model, sink = SlowModel(0.0), ThreadSink()
+    runner = BatchRunner(model, sink, BatchConfig('batch', inline=True)).start()
+    try:
+        for k in range(3):
+            runner.submit(frame(k), k)
+            assert runner.flush()
+        assert sink.stamps == [0, 1, 2] and sink.threads == [threading.get_ident()] * 3
+        assert runner.idle and runner.calls == 3 and not runner.flush()
+    finally:
+        runner.stop()
+
+
+def test_inline_leaves_a_backlog_and_a_busy_model_to_the_worker():
+    model, sink = SlowModel(0.0), ThreadSink()
+    runner = BatchRunner(model, sink, BatchConfig('batch', inline=True)).start()
+    try:
+        model.gate.clear()
+        runner.submit(frame(0), 0)
+        runner.submit(frame(1), 1)
+        assert not runner.flush()
+        assert model.entered.wait(5)
+        runner.submit(frame(2), 2)
+        assert not runner.flush()
+        model.gate.set()
+        assert sink.wait(3)
+        assert sink.stamps == [0, 1, 2] and model.batches == [2, 1]
+        assert threading.get_ident() not in sink.threads
+    finally:
+        runner.stop()
+
+
+def test_flush_without_inline_only_wakes_the_worker():
+    model, sink = SlowModel(0.0), ThreadSink()
+    runner = BatchRunner(model, sink, BatchConfig('batch')).start()
+    try:
+        runner.submit(frame(0), 0)
+        assert not runner.flush()
+        assert sink.wait(1)
+        assert sink.threads[0] != threading.get_ident()
+    finally:
+        runner.stop()

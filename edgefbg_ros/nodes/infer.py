@@ -74,6 +74,9 @@ class InferConfig:
     max_batch: int = field(default=64, metadata=_doc('most frames per model call'))
     max_pending: int = field(default=64, metadata=_doc(
         'frames held while the model is busy; older ones beyond this are dropped'))
+    inline: bool = field(default=True, metadata=_doc(
+        'run a lone frame on the executor thread when the model is idle (skips a thread '
+        'hand-over); a backlog always goes to the batching worker'))
     warmup: bool = field(default=True, metadata=_doc('run the model on dummy batches first'))
     negative_floor: float = field(default=FrameLimits.negative_floor, metadata=_doc(
         'counts below this reject a frame (broken dark correction)'))
@@ -100,7 +103,7 @@ class InferNode(Node):
                                 intra_op_threads=cfg.intra_op_threads)
         self.limits = FrameLimits(cfg.negative_floor, cfg.saturation_counts,
                                   cfg.max_saturated_bins, cfg.min_peak_counts)
-        batch_cfg = BatchConfig(cfg.overload_policy, cfg.max_batch, cfg.max_pending)
+        batch_cfg = BatchConfig(cfg.overload_policy, cfg.max_batch, cfg.max_pending, cfg.inline)
         if cfg.warmup:
             self.model.warmup(tuple(sorted({1, 2, 4, 8, 16, cfg.max_batch})))
         self.get_logger().info(f'model {self.model.model_id} ({path}) on '
@@ -138,6 +141,7 @@ class InferNode(Node):
     def _on_spectra(self, msg: Image) -> None:
         self._handle_spectra(msg)
         self._drain()
+        self.runner.flush()
 
     def _drain(self) -> None:
         """Hand the spectra already waiting in the reader to the batch runner at once."""

@@ -7,6 +7,13 @@ batched against ~900/s one by one on this machine, so a backlog shrinks instead 
 only the newest (policy ``latest``: the others are counted as dropped). Either way latency
 cannot queue up without bound (issue "Under overload it must not queue up latency").
 onnxruntime releases the GIL while it runs, so the executor keeps taking messages meanwhile.
+
+With ``inline``, a lone frame that finds the model idle runs on the submitting thread (the
+executor's) in :meth:`BatchRunner.flush`: at a normal rate it then skips the hand-over to the
+worker (a futex wake plus a GIL hand-off while the executor rebuilds its wait set), which cut
+the node's own p99 from 1.6-1.7x to 1.2-1.3x the model call's at 200 Hz here
+(``benchmarks/bench_pipeline.py --param inline:=false``). A backlog still goes to the worker.
+Calls never overlap, so shapes leave in stamp order.
 """
 
 from __future__ import annotations
@@ -36,11 +43,14 @@ class BatchConfig:
     (run only the newest pending frame, drop the rest). ``max_batch``: most frames per model
     call; a larger backlog is served in several calls. ``max_pending``: frames held at most;
     beyond it the oldest are dropped (counted), which bounds latency under any overload.
+    ``inline``: :meth:`BatchRunner.flush` runs a lone frame on the caller's thread when the
+    model is idle; the caller must call ``flush`` after its ``submit`` calls.
     """
 
     policy: str = 'batch'
     max_batch: int = 64
     max_pending: int = 256
+    inline: bool = False
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
@@ -70,6 +80,7 @@ class BatchRunner:
         self._pending: collections.deque = collections.deque()
         self._cond = threading.Condition()
         self._stop = False
+        self._busy = False
         self._thread: threading.Thread | None = None
         self._batch = np.empty((config.max_batch, SPECTRA_PER_SAMPLE, BINS), np.float32)
         self.model_latency = LatencyStats()
@@ -112,7 +123,8 @@ class BatchRunner:
             while len(self._pending) > self.config.max_pending:
                 self._pending.popleft()
                 self.dropped += 1
-            self._cond.notify()
+            if self._busy or not self.config.inline:
+                self._cond.notify()
 
     @property
     def pending(self) -> int:
@@ -124,12 +136,38 @@ class BatchRunner:
         """Every frame submitted so far was dropped, lost to a failed call or sunk."""
         return self.submitted == self.processed + self.dropped + self.failed
 
+    def flush(self) -> bool:
+        """After ``submit`` calls: with ``inline``, run a lone frame here if the model is idle.
+
+        Returns True if it ran here. A backlog, or a call in flight, is left to the worker
+        (woken here), which batches it.
+        """
+        with self._cond:
+            if self._busy or self._stop or not self._pending:
+                return False
+            if not self.config.inline or len(self._pending) > 1:
+                self._cond.notify()
+                return False
+            frames = [self._pending.popleft()]
+            self._busy = True
+        self._run_and_release(frames)
+        return True
+
+    def _run_and_release(self, frames: list) -> None:
+        try:
+            self.run_once(frames)
+        finally:
+            with self._cond:
+                self._busy = False
+                self._cond.notify()
+
     def _take(self) -> list | None:
         with self._cond:
-            while not self._pending and not self._stop:
+            while (not self._pending or self._busy) and not self._stop:
                 self._cond.wait(0.5)
             if self._stop:
                 return None
+            self._busy = True
             if self.config.policy == 'latest':
                 newest = self._pending.pop()
                 self.dropped += len(self._pending)
@@ -167,4 +205,4 @@ class BatchRunner:
             frames = self._take()
             if frames is None:
                 return
-            self.run_once(frames)
+            self._run_and_release(frames)
