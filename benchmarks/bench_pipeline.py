@@ -3,6 +3,8 @@
     .venv/bin/python benchmarks/bench_pipeline.py                 # 100/200/500/1000 Hz, 30 s
     .venv/bin/python benchmarks/bench_pipeline.py --seconds 5     # shorter
     .venv/bin/python benchmarks/bench_pipeline.py --policy latest --rates 1000
+    .venv/bin/python benchmarks/bench_pipeline.py --rates 200 --param inline:=false  # A/B
+    .venv/bin/python benchmarks/bench_pipeline.py --rates 1000 --model dummy         # plumbing
 
 Three processes per rate: the ``driver`` console script replaying a fixed set (``loop:=false``,
 exactly rate x seconds triplets, started once infer and this script subscribe), the ``infer``
@@ -10,7 +12,9 @@ console script (fresh per rate so its statistics cover only that rate), and this
 the subscriber. Latency = subscriber receive time - header.stamp (the driver stamps at send
 time; one clock, one machine). The raw model call p50/p99 and the node's own processing time
 (message received -> shape published) come from the infer node's /diagnostics in the same
-run. Prints a table and writes JSON.
+run. ``cores infer/driver/sub`` is each process's CPU time over the run's wall time: with a
+near-free model (``edgefbg_ros.runtime.dummy``) it is what the ROS plumbing alone costs.
+Prints a table and writes JSON.
 """
 
 from __future__ import annotations
@@ -176,7 +180,8 @@ def main(argv=None) -> int:
     ap.add_argument('--rates', type=float, nargs='+', default=[100, 200, 500, 1000])
     ap.add_argument('--seconds', type=float, default=30.0)
     ap.add_argument('--policy', default='batch', choices=('batch', 'latest'))
-    ap.add_argument('--model', default='', help='ONNX model (default: shipped, else dummy)')
+    ap.add_argument('--model', default='',
+                    help="ONNX model; 'dummy' = the near-free linear stand-in (default: shipped)")
     ap.add_argument('--depth', type=int, default=0,
                     help='override the depth of infer\'s /fbg/spectra subscription (0 = default)')
     ap.add_argument('--threads', type=int, default=1,
@@ -189,14 +194,14 @@ def main(argv=None) -> int:
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 50))
     tmp = Path(tempfile.mkdtemp(prefix='bench_pipeline_'))
-    if args.model:
+    if args.model and args.model != 'dummy':
         model = Path(args.model)
-    elif SHIPPED.is_file():
+    elif SHIPPED.is_file() and not args.model:
         model = SHIPPED
     else:
         from edgefbg_ros.runtime.dummy import build_dummy_model
         model = build_dummy_model(tmp / 'dummy.onnx')
-        print('WARNING: no shipped model; benchmarking the untrained linear stand-in',
+        print('WARNING: benchmarking the untrained linear stand-in, not the shipped model',
               file=sys.stderr)
     ctx = rclpy.Context()
     rclpy.init(args=[], context=ctx)
