@@ -52,12 +52,12 @@ def tip_threshold_mm(card_metrics: dict) -> float:
     """Replay accuracy bound from the model card: its test median tip error (``edgefbg.metrics``).
 
     The bags are sessions of the card's own split (bags/README.md): 700 from its training
-    part, 795 and 10708 from its test part (never seen in training), so the card claims this
+    part, 703 and 10707 from its test part (never seen in training), so the card claims this
     accuracy for them; the replay, which runs the same graph, must not be worse than the card's
-    median over its 20 test sessions. Being deterministic (same model, same bytes), the replay
+    median over its 96 test sessions. Being deterministic (same model, same bytes), the replay
     of a bag gives the same number every run, so the bound does not need slack for noise.
     The bound alone would not catch a model that ignores its input (a constant mean shape
-    scores 37–53 mm on these bags, near the card's median), hence the second assertion:
+    scores 32–142 mm on these bags, 31.5 mm on session 703), hence the second assertion:
     the replay must beat the bag's own mean shape, an oracle constant predictor.
     """
     return float(card_metrics['tip_mm']['median'])

@@ -115,6 +115,6 @@ rosbag2_bagfile_information:
       0.8, "pdl": 0.2, "pdl_slope_per_nm": 0.002, "peak_counts": 30000.0, "prnu":
       0.007, "read_noise_e": 30.0, "wavelength_jitter_nm": 0.002}, "start_ns": 1700000000000000000},
       "first_setup": 0, "preset": "paper", "rate_hz": 100.0, "real_shapes": null,
-      "seconds": 4.0, "seed": 7, "session": 700, "sessions_per_setup": 96, "setup":
+      "seconds": 4.0, "seed": 7, "session": 700, "sessions_per_setup": 100, "setup":
       0, "setups": 2, "source": "edgefbg_ros.sim"}'
   ros_distro: jazzy

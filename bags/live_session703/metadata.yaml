@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 6999702281
+    nanoseconds: 9400181859
   starting_time:
-    nanoseconds_since_epoch: 1797229881526490838
-  message_count: 1644
+    nanoseconds_since_epoch: 1797295977138014292
+  message_count: 1658
   topics_with_message_count:
   - topic_metadata:
       name: /diagnostics
@@ -28,7 +28,7 @@ rosbag2_bagfile_information:
           nsec: 854775807
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
-    message_count: 43
+    message_count: 57
   - topic_metadata:
       name: /fbg/path
       type: nav_msgs/msg/Path
@@ -142,13 +142,13 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   relative_file_paths:
-  - live_session795_0.mcap
+  - live_session703_0.mcap
   files:
-  - path: live_session795_0.mcap
+  - path: live_session703_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797229881526490838
+      nanoseconds_since_epoch: 1797295977138014292
     duration:
-      nanoseconds: 6999702281
-    message_count: 1644
+      nanoseconds: 9400181859
+    message_count: 1658
   custom_data: null
   ros_distro: jazzy

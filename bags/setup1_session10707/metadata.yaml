@@ -4,7 +4,7 @@ rosbag2_bagfile_information:
   duration:
     nanoseconds: 3990000000
   starting_time:
-    nanoseconds_since_epoch: 1702862000020000000
+    nanoseconds_since_epoch: 1738545200020000000
   message_count: 801
   topics_with_message_count:
   - topic_metadata:
@@ -76,17 +76,17 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   relative_file_paths:
-  - setup0_session795_0.mcap
+  - setup1_session10707_0.mcap
   files:
-  - path: setup0_session795_0.mcap
+  - path: setup1_session10707_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1702862000020000000
+      nanoseconds_since_epoch: 1738545200020000000
     duration:
       nanoseconds: 3990000000
     message_count: 801
   custom_data:
-    edgefbg.setup: '0'
-    edgefbg.session: '795'
+    edgefbg.setup: '1'
+    edgefbg.session: '10707'
     edgefbg.meta: '{"config": {"fiber": {"azimuth_spread_deg": 5.0, "bragg_first_nm":
       815.0, "bragg_last_nm": 868.0, "bragg_spread_nm": 0.15, "grating_azimuth_deg":
       [180.0, 90.0, 0.0], "grating_birefringence": 0.0001, "grating_length": 0.001,
@@ -115,6 +115,6 @@ rosbag2_bagfile_information:
       0.8, "pdl": 0.2, "pdl_slope_per_nm": 0.002, "peak_counts": 30000.0, "prnu":
       0.007, "read_noise_e": 30.0, "wavelength_jitter_nm": 0.002}, "start_ns": 1700000000000000000},
       "first_setup": 0, "preset": "paper", "rate_hz": 100.0, "real_shapes": null,
-      "seconds": 4.0, "seed": 7, "session": 795, "sessions_per_setup": 96, "setup":
-      0, "setups": 2, "source": "edgefbg_ros.sim"}'
+      "seconds": 4.0, "seed": 7, "session": 10707, "sessions_per_setup": 100, "setup":
+      1, "setups": 2, "source": "edgefbg_ros.sim"}'
   ros_distro: jazzy
