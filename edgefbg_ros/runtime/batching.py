@@ -11,9 +11,9 @@ onnxruntime releases the GIL while it runs, so the executor keeps taking message
 With ``inline``, a lone frame that finds the model idle runs on the submitting thread (the
 executor's) in :meth:`BatchRunner.flush`: at a normal rate it then skips the hand-over to the
 worker (a futex wake plus a GIL hand-off while the executor rebuilds its wait set), which cut
-the node's own p99 from 1.6-1.7x to 1.2-1.3x the model call's at 200 Hz here
-(``benchmarks/bench_pipeline.py --param inline:=false``). A backlog still goes to the worker.
-Calls never overlap, so shapes leave in stamp order.
+the node's own p99 from 1.6-1.8x to 1.2-1.45x the model call's at 200 Hz here (0.4-0.6 ms
+above it instead of 1.1-1.3 ms; ``benchmarks/bench_pipeline.py --param inline:=false``).
+A backlog still goes to the worker. Calls never overlap, so shapes leave in stamp order.
 """
 
 from __future__ import annotations
