@@ -106,8 +106,7 @@ def exe(name: str) -> str:
 
 
 def run_rate(rate: float, seconds: float, model: Path, policy: str, tmp: Path,
-             ctx, sub: Subscriber, depth: int = 0, threads: int = 1,
-             params: tuple[str, ...] = ()) -> dict:
+             ctx, sub: Subscriber, depth: int = 0, params: tuple[str, ...] = ()) -> dict:
     n = int(round(rate * seconds))
     data = save_dataset(tmp / f'set_{int(rate)}.npz', fixed_set(n))
     sub.lat.clear()
@@ -116,9 +115,8 @@ def run_rate(rate: float, seconds: float, model: Path, policy: str, tmp: Path,
     extra = (['-p', f'qos_overrides./fbg/spectra.subscription.depth:={depth}'] if depth else [])
     infer = subprocess.Popen([exe('infer'), '--ros-args', '-p', f'model_path:={model}',
                               '-p', f'overload_policy:={policy}', '-p', 'diagnostics_period:=0.5',
-                              '-p', f'intra_op_threads:={threads}', *extra,
-                              *(a for p in params for a in ('-p', p)), '--log-level', 'warn'],
-                             env=env)
+                              *extra, *(a for p in params for a in ('-p', p)),
+                              '--log-level', 'warn'], env=env)
     driver = None
     try:
         deadline = time.monotonic() + 60
@@ -129,9 +127,11 @@ def run_rate(rate: float, seconds: float, model: Path, policy: str, tmp: Path,
                                    '-p', 'loop:=false', '-p', 'publish_mocap:=false',
                                    '-p', 'wait_for_subscribers:=1', '--log-level', 'warn'],
                                   env=env)
-        cpu0 = {'infer': cpu_seconds(infer.pid), 'driver': cpu_seconds(driver.pid),
-                'subscriber': cpu_seconds()}
-        wall0 = time.monotonic()
+        def cpu() -> dict[str, float]:
+            return {'infer': cpu_seconds(infer.pid), 'driver': cpu_seconds(driver.pid),
+                    'subscriber': cpu_seconds()}
+
+        cpu0, wall0 = cpu(), time.monotonic()
         deadline = time.monotonic() + seconds + 30
         last_n, last_change = 0, time.monotonic()
         while time.monotonic() < deadline:
@@ -141,9 +141,7 @@ def run_rate(rate: float, seconds: float, model: Path, policy: str, tmp: Path,
             if last_n >= n or (last_n and time.monotonic() - last_change > 3.0):
                 break
         wall = time.monotonic() - wall0
-        cores = {'infer': cpu_seconds(infer.pid), 'driver': cpu_seconds(driver.pid),
-                 'subscriber': cpu_seconds()}
-        cores = {k: (v - cpu0[k]) / wall for k, v in cores.items()}
+        cores = {k: (v - cpu0[k]) / wall for k, v in cpu().items()}
         time.sleep(1.2)
         diag = dict(sub.diag)
     finally:
@@ -184,25 +182,21 @@ def main(argv=None) -> int:
                     help="ONNX model; 'dummy' = the near-free linear stand-in (default: shipped)")
     ap.add_argument('--depth', type=int, default=0,
                     help='override the depth of infer\'s /fbg/spectra subscription (0 = default)')
-    ap.add_argument('--threads', type=int, default=1,
-                    help="infer's intra_op_threads (0 = one per core)")
     ap.add_argument('--param', action='append', default=[], metavar='NAME:=VALUE',
-                    help='extra infer parameter, repeatable (e.g. inline:=false)')
+                    help='infer parameter, repeatable (e.g. inline:=false, intra_op_threads:=2)')
     ap.add_argument('-o', '--out', default='runs/bench_pipeline.json')
     args = ap.parse_args(argv)
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 50))
     tmp = Path(tempfile.mkdtemp(prefix='bench_pipeline_'))
-    if args.model and args.model != 'dummy':
-        model = Path(args.model)
-    elif SHIPPED.is_file() and not args.model:
-        model = SHIPPED
-    else:
+    if args.model == 'dummy' or not (args.model or SHIPPED.is_file()):
         from edgefbg_ros.runtime.dummy import build_dummy_model
         model = build_dummy_model(tmp / 'dummy.onnx')
         print('WARNING: benchmarking the untrained linear stand-in, not the shipped model',
               file=sys.stderr)
+    else:
+        model = Path(args.model or SHIPPED)
     ctx = rclpy.Context()
     rclpy.init(args=[], context=ctx)
     sub = Subscriber(ctx)
@@ -214,7 +208,7 @@ def main(argv=None) -> int:
     try:
         for rate in args.rates:
             row = run_rate(rate, args.seconds, model, args.policy, tmp, ctx, sub, args.depth,
-                           args.threads, tuple(args.param))
+                           tuple(args.param))
             rows.append(row)
             print(json.dumps(row), flush=True)
     finally:
@@ -222,7 +216,7 @@ def main(argv=None) -> int:
         sub.destroy_node()
         rclpy.try_shutdown(context=ctx)
     print(f'\nmodel {model} ({rows[0]["model_id"] if rows else "?"}), policy {args.policy}, '
-          f'spectra depth {args.depth or "default"}, intra-op threads {args.threads}, '
+          f'spectra depth {args.depth or "default"}, '
           f'infer parameters {" ".join(args.param) or "default"}, '
           f'{args.seconds:g} s per rate, '
           f'{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}')

@@ -1,3 +1,4 @@
+import contextlib
 import threading
 import time
 
@@ -28,13 +29,16 @@ class SlowModel:
 
 
 class Sink:
+    """Collects what the runner delivers, and on which thread each batch came."""
+
     def __init__(self):
-        self.stamps, self.firsts, self.valid = [], [], []
+        self.stamps, self.firsts, self.valid, self.threads = [], [], [], []
         self.cond = threading.Condition()
 
     def __call__(self, points, stamps, valid, received):
         assert len(received) == len(stamps) and (np.diff(received) >= 0).all()
         with self.cond:
+            self.threads.append(threading.get_ident())
             self.stamps += stamps.tolist()
             self.firsts += points[:, 0, 0].tolist()
             self.valid += valid.tolist()
@@ -43,6 +47,16 @@ class Sink:
     def wait(self, n, timeout=5.0):
         with self.cond:
             return self.cond.wait_for(lambda: len(self.stamps) >= n, timeout)
+
+
+@contextlib.contextmanager
+def running(model, sink, config=None):
+    """A started runner, stopped on the way out whatever the test did."""
+    runner = BatchRunner(model, sink, config or BatchConfig()).start()
+    try:
+        yield runner
+    finally:
+        runner.stop()
 
 
 def frame(v):
@@ -60,50 +74,38 @@ def burst(runner, model, n):
 
 def test_batch_policy_serves_a_backlog_in_one_call_without_loss():
     model, sink = SlowModel(0.01), Sink()
-    runner = BatchRunner(model, sink, BatchConfig('batch', max_batch=64)).start()
-    try:
+    with running(model, sink, BatchConfig('batch', max_batch=64)) as runner:
         burst(runner, model, 30)
         assert sink.wait(30)
         assert sink.stamps == list(range(30))
         assert sink.firsts == list(range(30))
         assert runner.dropped == 0 and max(model.batches) == 29 and runner.calls == 2
-    finally:
-        runner.stop()
 
 
 def test_batch_policy_chunks_by_max_batch():
     model, sink = SlowModel(0.001), Sink()
-    runner = BatchRunner(model, sink, BatchConfig('batch', max_batch=8)).start()
-    try:
+    with running(model, sink, BatchConfig('batch', max_batch=8)) as runner:
         burst(runner, model, 21)
         assert sink.wait(21)
         assert sink.stamps == list(range(21)) and max(model.batches) == 8
-    finally:
-        runner.stop()
 
 
 def test_latest_policy_skips_to_the_newest_and_counts_drops():
     model, sink = SlowModel(0.001), Sink()
-    runner = BatchRunner(model, sink, BatchConfig('latest')).start()
-    try:
+    with running(model, sink, BatchConfig('latest')) as runner:
         burst(runner, model, 10)
         assert sink.wait(2)
         time.sleep(0.05)
         assert sink.stamps == [0, 9] and runner.dropped == 8
-    finally:
-        runner.stop()
 
 
 def test_pending_is_bounded():
     model, sink = SlowModel(0.001), Sink()
-    runner = BatchRunner(model, sink, BatchConfig('batch', max_batch=64, max_pending=5)).start()
-    try:
+    with running(model, sink, BatchConfig('batch', max_batch=64, max_pending=5)) as runner:
         burst(runner, model, 20)
         assert sink.wait(6)
         time.sleep(0.05)
         assert sink.stamps == [0, 15, 16, 17, 18, 19] and runner.dropped == 14
-    finally:
-        runner.stop()
 
 
 def test_nonfinite_predictions_are_flagged_and_errors_survive():
@@ -118,8 +120,7 @@ def test_nonfinite_predictions_are_flagged_and_errors_survive():
         return y
 
     sink = Sink()
-    runner = BatchRunner(predict, sink).start()
-    try:
+    with running(predict, sink) as runner:
         runner.submit(frame(1), 1)
         deadline = time.monotonic() + 5
         while runner.errors == 0 and time.monotonic() < deadline:
@@ -132,8 +133,6 @@ def test_nonfinite_predictions_are_flagged_and_errors_survive():
         while not runner.idle and time.monotonic() < deadline:
             time.sleep(0.01)
         assert runner.failed == 1 and runner.processed == 1 and runner.submitted == 2
-    finally:
-        runner.stop()
 
 
 def test_bad_config():
@@ -141,35 +140,19 @@ def test_bad_config():
         BatchConfig('fifo')
 
 
-class ThreadSink(Sink):
-    """Also records which thread delivered each batch."""
-
-    def __init__(self):
-        super().__init__()
-        self.threads = []
-
-    def __call__(self, points, stamps, valid, received):
-        self.threads.append(threading.get_ident())
-        super().__call__(points, stamps, valid, received)
-
-
 def test_inline_runs_a_lone_frame_on_the_callers_thread():
-    model, sink = SlowModel(0.0), ThreadSink()
-    runner = BatchRunner(model, sink, BatchConfig('batch', inline=True)).start()
-    try:
+    model, sink = SlowModel(0.0), Sink()
+    with running(model, sink, BatchConfig('batch', inline=True)) as runner:
         for k in range(3):
             runner.submit(frame(k), k)
             assert runner.flush()
         assert sink.stamps == [0, 1, 2] and sink.threads == [threading.get_ident()] * 3
         assert runner.idle and runner.calls == 3 and not runner.flush()
-    finally:
-        runner.stop()
 
 
 def test_inline_leaves_a_backlog_and_a_busy_model_to_the_worker():
-    model, sink = SlowModel(0.0), ThreadSink()
-    runner = BatchRunner(model, sink, BatchConfig('batch', inline=True)).start()
-    try:
+    model, sink = SlowModel(0.0), Sink()
+    with running(model, sink, BatchConfig('batch', inline=True)) as runner:
         model.gate.clear()
         runner.submit(frame(0), 0)
         runner.submit(frame(1), 1)
@@ -181,17 +164,12 @@ def test_inline_leaves_a_backlog_and_a_busy_model_to_the_worker():
         assert sink.wait(3)
         assert sink.stamps == [0, 1, 2] and model.batches == [2, 1]
         assert threading.get_ident() not in sink.threads
-    finally:
-        runner.stop()
 
 
-def test_flush_without_inline_only_wakes_the_worker():
-    model, sink = SlowModel(0.0), ThreadSink()
-    runner = BatchRunner(model, sink, BatchConfig('batch')).start()
-    try:
+def test_flush_without_inline_leaves_the_frame_to_the_worker():
+    model, sink = SlowModel(0.0), Sink()
+    with running(model, sink, BatchConfig('batch')) as runner:
         runner.submit(frame(0), 0)
         assert not runner.flush()
         assert sink.wait(1)
         assert sink.threads[0] != threading.get_ident()
-    finally:
-        runner.stop()

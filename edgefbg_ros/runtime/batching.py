@@ -139,13 +139,15 @@ class BatchRunner:
     def flush(self) -> bool:
         """After ``submit`` calls: with ``inline``, run a lone frame here if the model is idle.
 
-        Returns True if it ran here. A backlog, or a call in flight, is left to the worker
-        (woken here), which batches it.
+        Returns True if it ran here. A backlog, or a call in flight, is left to the worker,
+        which batches it (``submit`` did not wake an idle worker under ``inline``; this does).
         """
+        if not self.config.inline:
+            return False
         with self._cond:
             if self._busy or self._stop or not self._pending:
                 return False
-            if not self.config.inline or len(self._pending) > 1:
+            if len(self._pending) > 1:
                 self._cond.notify()
                 return False
             frames = [self._pending.popleft()]
