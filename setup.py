@@ -14,6 +14,7 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*', 'benchmarks']),
+    package_data={'edgefbg_ros.sim.real_shapes': ['*/label.txt.gz', 'LICENSE', 'README.md']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),

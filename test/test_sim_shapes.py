@@ -1,12 +1,12 @@
 """Shapes of the twin: inextensible, smooth, clamped, and statistically like real fibers."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from edgefbg_ros.geometry import arclength, discrete_curvature, integrate_bishop, tip_motion
 from edgefbg_ros.sim.config import FiberConfig, MocapConfig, ShapeConfig
+from edgefbg_ros.sim.real_shapes import recording_path
 from edgefbg_ros.sim.shapes import (
     ShapeGenerator,
     kappa_from_markers,
@@ -17,9 +17,7 @@ from edgefbg_ros.sim.shapes import (
 )
 from edgefbg_ros.sim.simulate import REAL_ROWS_HZ, simulate_dataset
 
-REAL = Path(__file__).resolve().parents[1].parent / 'shared' / 'data' / 'real_shapes'
-RECORDING = REAL / '1606_3min_first' / 'label.txt.gz'
-needs_real = pytest.mark.skipif(not RECORDING.exists(), reason='real shapes not available')
+RECORDING = recording_path('1606_3min_first')
 
 
 @pytest.fixture(scope='module')
@@ -67,7 +65,6 @@ def _stats(markers_seq, stride):
     return np.nanpercentile(k, [50, 90, 99]), np.nanmedian(tip)
 
 
-@needs_real
 def test_shape_statistics_match_the_real_recording(generated, real):
     sim_k, sim_tip = _stats([g[2] for g in generated], stride=3)
     real_k, real_tip = _stats([real], stride=1)
@@ -79,7 +76,6 @@ def test_shape_statistics_match_the_real_recording(generated, real):
     assert np.median(np.linalg.norm(tips - tips.mean(0), axis=-1)) > 0.08
 
 
-@needs_real
 def test_fitted_real_shapes_reproduce_the_recording(real):
     labels = real[::15]
     fib = FiberConfig()
@@ -98,7 +94,6 @@ def test_fitted_real_shapes_reproduce_the_recording(real):
     np.testing.assert_allclose(sim_k, real_k, rtol=0.15)
 
 
-@needs_real
 def test_real_shape_mode_drives_the_simulator(real):
     labels = real[:200]
     d = simulate_dataset('paper', sessions=1, seconds=2.0, seed=0, real_shapes=[labels])

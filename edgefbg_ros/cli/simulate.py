@@ -33,8 +33,9 @@ def add_parser(subparsers) -> None:
     p.add_argument('--setups', type=int, default=1, help='number of setups (default 1)')
     p.add_argument('--first-setup', type=int, default=0, help='id of the first setup')
     p.add_argument('--seed', type=int, default=0, help='session seed (default 0)')
-    p.add_argument('--real-shapes', metavar='DIR', default=None,
-                   help='drive the twin with real recorded shapes (label.txt[.gz] files)')
+    p.add_argument('--real-shapes', metavar='DIR|NAME', default=None,
+                   help='drive the twin with real recorded shapes: label.txt[.gz] files, or a '
+                        'recording shipped with the package (1606_3min_first, 1606_3min_second)')
     p.add_argument('--set', dest='overrides', action='append', type=_override, default=[],
                    metavar='SECTION.FIELD=VALUE', help='override a simulator constant')
     p.add_argument('-o', '--output', required=True, help='OUT.npz or a bag directory')

@@ -16,6 +16,7 @@ from scipy.interpolate import BSpline
 
 from ..geometry import integrate_bishop_frames, tip_motion
 from .config import FiberConfig, MocapConfig, ShapeConfig
+from .real_shapes import RECORDINGS, recording_path
 
 
 class _LowPass:
@@ -118,11 +119,14 @@ def mocap_observe(markers: np.ndarray, mocap: MocapConfig, rng_noise: np.random.
 def load_real_labels(path) -> list[np.ndarray]:
     """Real marker recordings ``[T, K, 3]`` (m) from a ``label.txt(.gz)`` file or a directory.
 
-    A directory is searched recursively; each file is one recording. Rows must be in time
-    order: a file whose median consecutive tip motion exceeds 20 mm (e.g. a shuffled test set)
-    is refused when named, and skipped with a warning inside a directory.
+    ``path`` may also name a recording shipped with the package (`real_shapes.RECORDINGS`,
+    e.g. ``1606_3min_first``). A directory is searched recursively; each file is one recording.
+    Rows must be in time order: a file whose median consecutive tip motion exceeds 20 mm (e.g. a
+    shuffled test set) is refused when named, and skipped with a warning inside a directory.
     """
     path = Path(path)
+    if not path.exists() and str(path) in RECORDINGS:
+        path = recording_path(str(path))
     files = [path] if path.is_file() else sorted(
         list(path.rglob('label.txt.gz')) + list(path.rglob('label.txt')))
     if not files:
