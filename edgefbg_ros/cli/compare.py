@@ -88,7 +88,7 @@ def method_config(method: str, scale: str):
             layer.channels = max(8, layer.channels // 4)
         if siamese:
             cfg.arch.head_hidden = cfg.arch.feature_dim()
-            cfg.optim = OptimConfig('adamw', 1e-3, 1e-4, 0.0)
+            cfg.optim = OptimConfig(name='adamw', lr=1e-3, weight_decay=1e-4, momentum=0.0)
         cfg.epochs, cfg.patience = 8, 3
     return cfg.validate()
 

@@ -25,8 +25,9 @@ The only package of the project that imports torch. Its stable API (used by ``ed
 - ``ArchSpec``: ``conv`` (list of ``ConvLayer(channels, kernel, pool)``, pool 0 = none),
   ``dropout``, ``head_hidden`` (0 plain; 1344 Siamese arm), ``conv_padding``/``pool_padding``
   (``same`` default, ``valid``); ``validate()``, ``feature_dim()``.
-- ``OptimConfig(name, lr, weight_decay, momentum, rho)`` with names ``sgdw adamw rmsprop
-  adadelta adamax``; ``LossConfig(name, delta)`` with ``mae mse msle huber mape cosine``;
+- ``OptimConfig(name=, lr=, weight_decay=, momentum=, rho=)`` (by keyword) with names
+  ``sgdw adamw rmsprop adadelta adamax``; ``LossConfig(name, delta)`` with
+  ``mae mse msle huber mape cosine``;
   ``SiameseConfig(margin, alpha, delta, ...)`` (Eq. 2); ``TrainConfig.model`` ``cnn|siamese``,
   ``input_scaling`` ``zscore1d|zscore_multi``, ``target_scaling`` ``M1..M4``,
   ``precision`` ``fp32|bf16`` (bf16 autocast: ~2.5x faster training on AMX CPUs),

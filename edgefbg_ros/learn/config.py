@@ -188,7 +188,8 @@ class TrainConfig:
 
     model: str = 'cnn'
     arch: ArchSpec = field(default_factory=ArchSpec)
-    optim: OptimConfig = field(default_factory=lambda: OptimConfig('adamw', 1e-3, 1e-4, 0.0))
+    optim: OptimConfig = field(default_factory=lambda: OptimConfig(
+        name='adamw', lr=1e-3, weight_decay=1e-4, momentum=0.0))
     loss: LossConfig = field(default_factory=LossConfig)
     siamese: SiameseConfig = field(default_factory=SiameseConfig)
     input_scaling: str = 'zscore1d'
@@ -317,7 +318,8 @@ def _paper_siamese() -> TrainConfig:
     the learning rate halved on a validation plateau as for ``paper``.
     """
     return TrainConfig(model='siamese', arch=ArchSpec(dropout=0.0, head_hidden=1344),
-                       optim=OptimConfig('rmsprop', 1e-4, 0.0, 0.9, 0.7), lr_schedule='plateau')
+                       optim=OptimConfig(name='rmsprop', lr=1e-4, weight_decay=0.0,
+                                             momentum=0.9, rho=0.7), lr_schedule='plateau')
 
 
 def _paper_siamese_xsess() -> TrainConfig:
@@ -345,7 +347,7 @@ def _tiny_siamese() -> TrainConfig:
     cfg.model = 'siamese'
     cfg.arch.dropout = 0.0
     cfg.arch.head_hidden = 64
-    cfg.optim = OptimConfig('rmsprop', 1e-3, 0.0, 0.9, 0.7)
+    cfg.optim = OptimConfig(name='rmsprop', lr=1e-3, weight_decay=0.0, momentum=0.9, rho=0.7)
     return cfg
 
 

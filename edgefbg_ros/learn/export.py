@@ -1,6 +1,6 @@
 """ONNX export of one Siamese/CNN regression arm with the scalers inside (DESIGN §4).
 
-The graph is ``ShapeModel``: input scaling (1-D or Eq. 1 multi-dim z-scaling) -> conv features
+The graph is ``ShapeNet``: input scaling (1-D or Eq. 1 multi-dim z-scaling) -> conv features
 -> regression head -> inverse target scaling (M1–M4, with the cumulative sum of M4). Input
 ``spectra`` float32 ``[N, 3, 125]`` raw counts, output ``points`` float32 ``[N, 21, 3]`` m,
 dynamic batch N, and every ``edgefbg.*`` metadata key of DESIGN §4.
@@ -35,7 +35,7 @@ from edgefbg_ros.contract import (
 )
 
 from .config import TrainConfig
-from .model import ShapeModel, predict_points
+from .model import ShapeNet, predict_points
 from .predictor import load_shape_model
 
 OPSET = 17
@@ -108,7 +108,7 @@ def export_onnx(run_dir_or_result, out_path: str | Path,
     return out
 
 
-def parity_mm(model: ShapeModel, onnx_path: str | Path, spectra: np.ndarray) -> float:
+def parity_mm(model: ShapeNet, onnx_path: str | Path, spectra: np.ndarray) -> float:
     """Max |onnxruntime - torch| over ``spectra``'s predicted coordinates, in mm."""
     import onnxruntime as ort
     sess = ort.InferenceSession(str(onnx_path), providers=['CPUExecutionProvider'])

@@ -4,7 +4,7 @@
 three spectra as channels, flatten, dropout, optional Dense(head_hidden) + Sigmoid (the Siamese
 arm of Fig. 5), and a linear layer to the 63 scaled target values.
 
-``ShapeModel`` chains ``InputScaler`` -> regressor -> ``TargetInverse``: raw counts in,
+``ShapeNet`` chains ``InputScaler`` -> regressor -> ``TargetInverse``: raw counts in,
 absolute points in metres out — the graph that is exported to ONNX (DESIGN §4).
 """
 
@@ -97,7 +97,7 @@ class TargetInverse(nn.Module):
         return torch.cumsum(p, dim=1) if self.cumulative else p
 
 
-class ShapeModel(nn.Module):
+class ShapeNet(nn.Module):
     """Raw spectra ``[N, 3, 125]`` counts -> points ``[N, 21, 3]`` m (the exported graph)."""
 
     def __init__(self, regressor: ShapeRegressor, input_scaling: InputScaling,
@@ -117,7 +117,7 @@ def count_parameters(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters() if p.requires_grad)
 
 
-def predict_points(model: ShapeModel, spectra: np.ndarray, batch: int = 1024,
+def predict_points(model: ShapeNet, spectra: np.ndarray, batch: int = 1024,
                    device: str = 'cpu') -> np.ndarray:
     """Run ``model`` (eval mode) over ``spectra`` in batches; float32 ``[N, 21, 3]`` m."""
     model.eval()

@@ -2,7 +2,7 @@
 
 A run directory (written by ``trainer.fit``) holds ``config.yaml``, ``scalers.npz`` and
 ``model.pt`` (the best regressor's ``state_dict``, read with ``weights_only=True``). The
-predictor runs the same ``ShapeModel`` graph that ``export.py`` writes to ONNX.
+predictor runs the same ``ShapeNet`` graph that ``export.py`` writes to ONNX.
 """
 
 from __future__ import annotations
@@ -16,12 +16,12 @@ import torch
 from edgefbg_ros.contract import BINS, SPECTRA_PER_SAMPLE
 
 from .config import TrainConfig, load_config
-from .model import ShapeModel, ShapeRegressor, predict_points
+from .model import ShapeNet, ShapeRegressor, predict_points
 from .scaling import InputScaling, TargetScaling
 
 
-def load_shape_model(run_dir: str | Path) -> tuple[ShapeModel, TrainConfig]:
-    """(``ShapeModel`` in eval mode on CPU, its ``TrainConfig``) from a run directory."""
+def load_shape_model(run_dir: str | Path) -> tuple[ShapeNet, TrainConfig]:
+    """(``ShapeNet`` in eval mode on CPU, its ``TrainConfig``) from a run directory."""
     run = Path(run_dir)
     missing = [n for n in ('config.yaml', 'scalers.npz', 'model.pt') if not (run / n).exists()]
     if missing:
@@ -33,7 +33,7 @@ def load_shape_model(run_dir: str | Path) -> tuple[ShapeModel, TrainConfig]:
     regressor = ShapeRegressor(config.arch)
     regressor.load_state_dict(torch.load(run / 'model.pt', map_location='cpu',
                                          weights_only=True))
-    model = ShapeModel(regressor, InputScaling.from_state(config.input_scaling, state),
+    model = ShapeNet(regressor, InputScaling.from_state(config.input_scaling, state),
                        TargetScaling.from_state(config.target_scaling, state))
     return model.eval(), config
 

@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from .config import TrainConfig, save_config
 from .losses import regression_loss, siamese_loss
-from .model import ShapeModel, ShapeRegressor, TargetInverse
+from .model import ShapeNet, ShapeRegressor, TargetInverse
 from .optim import make_optimizer
 from .pairs import PairPool, build_pairs
 from .scaling import InputScaling, TargetScaling
@@ -51,7 +51,7 @@ class FitResult:
     best_epoch: int
     history: list[dict[str, float]]
     run_dir: Path | None
-    model: ShapeModel | None = None
+    model: ShapeNet | None = None
     config: TrainConfig | None = None
     stopped: str = ''
     """Why training ended: ``early_stopping``, ``epochs``, ``max_minutes``, ``callback``,
@@ -392,7 +392,7 @@ def fit(config: TrainConfig, train, val, *, run_dir: str | Path | None = None,
 
     regressor = task.regressor()
     regressor.load_state_dict(best_state)
-    shape_model = ShapeModel(regressor, in_scale, out_scale).cpu().eval()
+    shape_model = ShapeNet(regressor, in_scale, out_scale).cpu().eval()
     info['wall_s'] = time.monotonic() - t_start
     result = FitResult(best_val, best_epoch, history, run, shape_model, config, stopped, info)
     if run is not None:
