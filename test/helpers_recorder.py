@@ -183,13 +183,40 @@ def stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout: float = 30.0) -> tu
     return proc.returncode, err
 
 
-def wait_for(cond, timeout: float = 30.0, what: str = 'condition', executor=None) -> None:
-    """Spin ``executor`` (or poll) until ``cond()``; fail naming ``what``."""
+def wait_for(cond, timeout: float = 30.0, what='condition', executor=None) -> None:
+    """Spin ``executor`` (or poll) until ``cond()``; fail naming ``what``.
+
+    ``what`` may be a callable returning the text, so the failure can say what was seen at
+    the moment of the timeout (counts, process states).
+    """
     deadline = time.monotonic() + timeout
     while not cond():
         if time.monotonic() > deadline:
-            raise AssertionError(f'timed out after {timeout} s waiting for {what}')
+            text = what() if callable(what) else what
+            raise AssertionError(f'timed out after {timeout} s waiting for {text}')
         if executor is not None:
             executor.spin_once(timeout_sec=0.02)
         else:
             time.sleep(0.01)
+
+
+def process_report(procs: dict[str, subprocess.Popen], tail: int = 2000) -> str:
+    """State of each process and its stderr's tail; stops those still alive (SIGINT, then kill).
+
+    For a test that timed out: the stderr of a live process can only be read once it exits.
+    """
+    lines = []
+    for name, proc in procs.items():
+        alive = proc.poll() is None
+        if alive:
+            proc.send_signal(signal.SIGINT)
+        try:
+            _, err = proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            _, err = proc.communicate()
+        except ValueError:  # streams already read by an earlier communicate()
+            err = ''
+        state = 'was alive' if alive else f'had exited with {proc.returncode}'
+        lines.append(f'{name} {state}; stderr tail: {(err or "")[-tail:]!r}')
+    return '\n'.join(lines)

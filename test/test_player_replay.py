@@ -24,7 +24,15 @@ import numpy as np
 import pytest
 from helpers_nodes import make_executor, ros_context
 from helpers_onnx import build_dummy_model
-from helpers_recorder import CONTRACT, REPO, Collector, start, stop, wait_for
+from helpers_recorder import (
+    CONTRACT,
+    REPO,
+    Collector,
+    process_report,
+    start,
+    stop,
+    wait_for,
+)
 
 from edgefbg_ros.cli import main as cli
 from edgefbg_ros.contract import (
@@ -78,7 +86,8 @@ def replays(model, tmp_path_factory):
     if not BAGS:
         pytest.fail('bags/ holds no bag')
     out = {}
-    topics = {TOPIC_SHAPE: TYPE_SHAPE, TOPIC_MOCAP: TYPE_MOCAP}
+    topics = {TOPIC_SHAPE: TYPE_SHAPE, TOPIC_MOCAP: TYPE_MOCAP,
+              TOPIC_DIAGNOSTICS: TYPE_DIAGNOSTICS}
     with ros_context() as ctx:
         col = Collector(ctx, topics, name='replay_collector')
         ex = make_executor(ctx, col)
@@ -87,7 +96,8 @@ def replays(model, tmp_path_factory):
                       'qos_overrides./fbg/spectra.subscription.depth:=200')
         try:
             wait_for(lambda: col.subs[TOPIC_SHAPE].get_publisher_count() > 0
-                     or infer.poll() is not None, 120, 'the inference node', ex)
+                     or infer.poll() is not None, 120,
+                     lambda: f'the inference node\n{process_report({"infer": infer})}', ex)
             for bag in BAGS:
                 out[bag] = _replay_one(bag, col, ex, infer)
         finally:
@@ -108,7 +118,7 @@ def _replay_one(bag, col, ex, infer):
     try:
         wait_for(lambda: (col.count(TOPIC_SHAPE) >= n and col.count(TOPIC_MOCAP) >= n)
                  or player.poll() not in (None, 0) or infer.poll() is not None,
-                 180, f'{n} shapes from {bag.name}', ex)
+                 180, lambda: _seen(col, n, bag, {'player': player, 'infer': infer}), ex)
         rc, err = stop(player, sig=None)
     finally:
         if player.poll() is None:
@@ -118,6 +128,20 @@ def _replay_one(bag, col, ex, infer):
     for _ in range(25):
         ex.spin_once(timeout_sec=0.01)
     return {t: list(v) for t, v in col.got.items()} | {'n': n}
+
+
+def _seen(col, n, bag, procs) -> str:
+    """What a timed-out replay saw: counts per topic, the node's own counters, the processes."""
+    counts = {t: col.count(t) for t in (TOPIC_SHAPE, TOPIC_MOCAP)}
+    node = {}
+    for raw in col.got[TOPIC_DIAGNOSTICS]:
+        for status in m.deserialize(raw, TYPE_DIAGNOSTICS).status:
+            if status.name.endswith('shape inference'):
+                node = {kv.key: kv.value for kv in status.values}
+    keys = ('received', 'published', 'rejected', 'dropped', 'pending', 'model_errors')
+    return (f'{n} shapes and markers from {bag.name}; collected {counts}; the inference '
+            f'node\'s last /diagnostics: {({k: node.get(k) for k in keys})}\n'
+            f'{process_report(procs)}')
 
 
 def _by_stamp(raws):
