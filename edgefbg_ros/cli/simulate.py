@@ -30,8 +30,13 @@ def add_parser(subparsers) -> None:
     p.add_argument('--sessions', type=int, default=2, help='sessions per setup (default 2)')
     p.add_argument('--seconds', type=float, default=10.0, help='seconds per session')
     p.add_argument('--rate', type=float, default=100.0, help='frame rate in Hz (default 100)')
-    p.add_argument('--setups', type=int, default=1, help='number of setups (default 1)')
-    p.add_argument('--first-setup', type=int, default=0, help='id of the first setup')
+    p.add_argument('--setups', type=int, default=1, help='setups per sensor (default 1)')
+    p.add_argument('--first-setup', type=int, default=0,
+                   help='index of the first setup of each sensor')
+    p.add_argument('--sensors', type=int, default=1,
+                   help='number of sensors (physical fibers); setups nest in sensors (default 1)')
+    p.add_argument('--first-sensor', type=int, default=0,
+                   help='id of the first sensor; 0 is the preset\'s reference fiber')
     p.add_argument('--seed', type=int, default=0, help='session seed (default 0)')
     p.add_argument('--real-shapes', metavar='DIR|NAME', default=None,
                    help='drive the twin with real recorded shapes: label.txt[.gz] files, or a '
@@ -49,7 +54,8 @@ def run(args) -> int:
     t0 = time.perf_counter()
     data = simulate_dataset(args.preset, sessions=args.sessions, seconds=args.seconds,
                             rate_hz=args.rate, seed=args.seed, setups=args.setups,
-                            first_setup=args.first_setup, real_shapes=args.real_shapes,
+                            first_setup=args.first_setup, sensors=args.sensors,
+                            first_sensor=args.first_sensor, real_shapes=args.real_shapes,
                             **dict(args.overrides))
     sim_s = time.perf_counter() - t0
     out = Path(args.output)
@@ -65,5 +71,6 @@ def run(args) -> int:
         what = f'{len(paths)} bag(s) under {out}'
     n = len(data['spectra'])
     print(f'simulated {n} samples ({args.preset}, {len(set(data["session"].tolist()))} '
-          f'sessions) in {sim_s:.1f} s ({n / max(sim_s, 1e-9):.0f} samples/s) -> {what}')
+          f'sessions, {args.sensors} sensor(s)) in {sim_s:.1f} s '
+          f'({n / max(sim_s, 1e-9):.0f} samples/s) -> {what}')
     return 0

@@ -1,6 +1,6 @@
 """Every physical constant of the digital twin, named, documented and overridable.
 
-Sections cite ``../shared/research/edge_fbg_physics.md`` as "physics §x". Values are the
+Sections cite the physics note (``edge_fbg_physics.md``) as "physics §x". Values are the
 `paper` preset's central values; `presets.py` derives `ideal` and `harsh` from them.
 Units: SI (m, s, K) unless the name says otherwise (``_nm``, ``_um``, ``_deg``, ``_db``).
 """
@@ -46,6 +46,41 @@ class FiberConfig:
     """Polarization-dependent reflectivity: R_slow/R_fast = 1 - grating_pdr (assumption)."""
     n_eff: float = 1.452
     """Effective index of LP01 near 840 nm (silica core, physics §1a)."""
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """How one physical fiber differs from another (issue 13 item 1; docs/design.md §5 ``sensor``).
+
+    Sensor 0 is the preset's reference fiber: its gratings are drawn from `FiberConfig`'s
+    per-grating spreads alone (the fiber the shipped models were trained on). Every other
+    sensor is another inscription run around the same design: on top of the per-grating
+    spreads it draws the fiber-wide terms below. Setups nest in sensors, sessions in setups.
+    """
+
+    bragg_offset_nm: float = 0.8
+    """S.d. of the whole Bragg comb's shift of another fiber (nm): phase-mask pitch and
+    pre-strain; day-to-day FBG centre changes of 0.5–2 nm are reported (physics §4)."""
+    bragg_spread_nm: float = 0.3
+    """Extra per-grating Bragg error (s.d., nm) of another fiber's inscription."""
+    azimuth_offset_deg: float = 20.0
+    """S.d. of the common azimuth error of another fiber's gratings (deg): where the edge
+    gratings sit relative to the fiber's material frame."""
+    azimuth_spread_deg: float = 5.0
+    """Extra per-grating azimuth error (s.d., deg)."""
+    reflectivity_spread: float = 0.3
+    """Log-normal s.d. of another fiber's overall grating strength."""
+    sensitivity_spread: float = 0.3
+    """Log-normal s.d. of another fiber's overall mode-field sensitivity (grating radius,
+    mode-field diameter; physics §1b: a calibrated parameter with a wide prior)."""
+    plane_spread_m: float = 2e-3
+    """S.d. of each sensing plane's arc position on another fiber (m): inscription tolerance."""
+    bragg_order: str = 'planes'
+    """Order of the Bragg comb on another fiber: ``'planes'`` (plane by plane, like sensor 0)
+    or ``'shuffled'`` (a random permutation: another manufacturer's layout)."""
+    setups_per_sensor: int = 1000
+    """Stride of the global setup ids: sensor k owns setup ids ``k * stride ..``, so setup
+    and session ids stay unique across sensors (`sessions.global_setup_id`)."""
 
 
 @dataclass(frozen=True)
@@ -234,10 +269,11 @@ class SimConfig:
     shape: ShapeConfig = field(default_factory=ShapeConfig)
     mocap: MocapConfig = field(default_factory=MocapConfig)
     nuisance: NuisanceConfig = field(default_factory=NuisanceConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
     hardware_seed: int = 0
-    """Seed of the sensor's own constants (gratings, pixel pattern, SLED ripple): the same
-    physical sensor for every data-set seed, so sets simulated with different seeds can be
-    combined."""
+    """Seed of the hardware's own constants (gratings, pixel pattern, SLED ripple, setups):
+    the same physical sensors for every data-set seed, so sets simulated with different
+    seeds can be combined; sensor k's fiber is drawn from ``(hardware_seed, k)``."""
     start_ns: int = 1_700_000_000_000_000_000
     """ROS time of the first setup's first frame."""
 

@@ -15,10 +15,14 @@ from .twin import SessionStream, Twin
 
 
 class LiveTwin:
-    """Endless recording of one session of setup ``setup`` (brief: `.step()` at 100 Hz)."""
+    """Endless recording of one session of setup ``setup`` of ``sensor`` (`.step()` at 100 Hz).
+
+    ``setup`` is the setup's index within its sensor (`sessions.global_setup_id`).
+    """
 
     def __init__(self, preset: str = 'paper', seed: int = 0, rate_hz: float = 100.0, *,
-                 setup: int = 0, session: int = 0, block: int = 20, **overrides):
+                 setup: int = 0, session: int = 0, block: int = 20, sensor: int = 0,
+                 **overrides):
         if not rate_hz > 0:
             raise ValueError(f'rate_hz must be positive, got {rate_hz}')
         if block < 1:
@@ -26,9 +30,11 @@ class LiveTwin:
         self.cfg = get_preset(preset, **overrides)
         self.rate_hz = float(rate_hz)
         self.wavelengths = wavelength_grid()
-        self._stream = SessionStream(Twin(self.cfg), setup, seed, session, self.rate_hz)
+        twin = Twin(self.cfg, sensor)
+        self.setup_id = twin.setup_id(setup)
+        self.sensor_id = twin.sensor
+        self._stream = SessionStream(twin, self.setup_id, seed, session, self.rate_hz)
         self.session_id = self._stream.session.session_id
-        self.setup_id = setup
         self._block = block
         self._spectra = np.empty((0, len(self.wavelengths)), np.float32)
         self._markers = np.empty((0, self.cfg.mocap.markers, 3), np.float32)

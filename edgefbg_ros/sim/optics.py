@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import special
 
-from .config import FiberConfig, OpticsConfig, SimConfig
+from .config import FiberConfig, OpticsConfig, SensorConfig, SimConfig
 
 DB = 10.0 / np.log(10.0)
 """dB per neper of power."""
@@ -23,7 +23,7 @@ DB = 10.0 / np.log(10.0)
 
 @dataclass(frozen=True)
 class Gratings:
-    """The 15 edge FBGs of one physical sensor (drawn once from ``hardware_seed``)."""
+    """The 15 edge FBGs of one physical sensor (drawn once per sensor, `draw_gratings`)."""
 
     plane: np.ndarray
     """Sensing plane (0..4) of each grating."""
@@ -37,23 +37,49 @@ class Gratings:
     """Per-grating multiplier on the overlap sensitivity."""
     plane_segment: np.ndarray
     """Index of the centreline segment holding each plane (5,)."""
+    plane_s: np.ndarray
+    """Arc position of each sensing plane (m) (5,)."""
 
 
-def draw_gratings(fiber: FiberConfig, rng: np.random.Generator) -> Gratings:
-    """Draw the inscription spread of one sensor (physics §1b: wide per-grating priors)."""
+def _plane_segments(fiber: FiberConfig, plane_s: np.ndarray) -> np.ndarray:
+    ds = fiber.length / fiber.n_segments
+    return np.minimum((plane_s / ds).astype(int), fiber.n_segments - 1)
+
+
+def draw_gratings(fiber: FiberConfig, rng: np.random.Generator,
+                  sensor: SensorConfig | None = None) -> Gratings:
+    """Draw the inscription spread of one sensor (physics §1b: wide per-grating priors).
+
+    ``sensor`` (for every fiber but the reference one) adds the fiber-wide draws of
+    `SensorConfig` after the per-grating ones, from the same generator.
+    """
     planes = len(fiber.plane_s)
     per = len(fiber.grating_azimuth_deg)
     n = planes * per
-    az = np.deg2rad(np.tile(fiber.grating_azimuth_deg, planes)
-                    + rng.normal(0.0, fiber.azimuth_spread_deg, n))
+    az_deg = (np.tile(fiber.grating_azimuth_deg, planes)
+              + rng.normal(0.0, fiber.azimuth_spread_deg, n))
     bragg = (np.linspace(fiber.bragg_first_nm, fiber.bragg_last_nm, n)
              + rng.normal(0.0, fiber.bragg_spread_nm, n))
-    refl = np.clip(fiber.reflectivity * rng.lognormal(0.0, fiber.reflectivity_spread, n),
-                   1e-3, 0.6)
+    refl = fiber.reflectivity * rng.lognormal(0.0, fiber.reflectivity_spread, n)
     sens = rng.lognormal(0.0, fiber.sensitivity_spread, n)
-    ds = fiber.length / fiber.n_segments
-    seg = np.minimum((np.asarray(fiber.plane_s) / ds).astype(int), fiber.n_segments - 1)
-    return Gratings(np.repeat(np.arange(planes), per), az, bragg, refl, sens, seg)
+    plane_s = np.asarray(fiber.plane_s, float)
+    if sensor is not None:
+        if sensor.bragg_order == 'shuffled':
+            bragg = bragg[rng.permutation(n)]
+        elif sensor.bragg_order != 'planes':
+            raise ValueError(f"sensor.bragg_order must be 'planes' or 'shuffled', got "
+                             f'{sensor.bragg_order!r}')
+        bragg = (bragg + rng.normal(0.0, sensor.bragg_offset_nm)
+                 + rng.normal(0.0, sensor.bragg_spread_nm, n))
+        az_deg = (az_deg + rng.normal(0.0, sensor.azimuth_offset_deg)
+                  + rng.normal(0.0, sensor.azimuth_spread_deg, n))
+        refl = refl * rng.lognormal(0.0, sensor.reflectivity_spread)
+        sens = sens * rng.lognormal(0.0, sensor.sensitivity_spread)
+        plane_s = np.sort(plane_s + rng.normal(0.0, sensor.plane_spread_m, planes))
+        plane_s = np.clip(plane_s, 0.02 * fiber.length, 0.98 * fiber.length)
+    refl = np.clip(refl, 1e-3, 0.6)
+    return Gratings(np.repeat(np.arange(planes), per), np.deg2rad(az_deg), bragg, refl, sens,
+                    _plane_segments(fiber, plane_s), plane_s)
 
 
 def mode_field_radius_um(opt: OpticsConfig, lam_nm):

@@ -1,11 +1,12 @@
 """Two-level nuisances: setups (lab days) and sessions (recordings) (issue 2 §2).
 
-A *setup* draws the large constants: spectrometer analyser orientation, the lead fiber and
-connector's polarization transform, connector loss, the fiber's twist in its tube, the
-back-reflection level. A *session* perturbs them mildly (input polarization, twist by a degree
-or two, temperature offset and drift, source power and wavelength drift). The draws are
-seeded by ``(hardware_seed, setup id)`` and ``(seed, setup id, session index)``, so data sets
-simulated with different seeds share the same setups and contain new sessions of them.
+Setups nest in sensors (`global_setup_id`). A *setup* draws the large constants:
+spectrometer analyser orientation, the lead fiber and connector's polarization transform,
+connector loss, the fiber's twist in its tube, the back-reflection level. A *session*
+perturbs them mildly (input polarization, twist by a degree or two, temperature offset and
+drift, source power and wavelength drift). The draws are seeded by ``(hardware_seed, setup
+id)`` and ``(seed, setup id, session index)``, so data sets simulated with different seeds
+share the same setups and contain new sessions of them.
 """
 
 from __future__ import annotations
@@ -47,6 +48,19 @@ class Session:
     gain: float
     wavelength_offset: float
     """Wavelength-calibration offset at the session's start (nm): the setup's plus a change."""
+
+
+def global_setup_id(cfg: SimConfig, sensor: int, index: int) -> int:
+    """Id of setup ``index`` of ``sensor``: ``sensor * setups_per_sensor + index``.
+
+    Ids are global, so a setup's constants (drawn from its id) belong to one sensor only and
+    session ids (`draw_session`) stay unique across sensors; sensor 0's ids are the indices.
+    """
+    stride = cfg.sensor.setups_per_sensor
+    if not 0 <= index < stride:
+        raise ValueError(f'setup index {index} outside 0..{stride - 1} '
+                         '(sensor.setups_per_sensor)')
+    return int(sensor) * stride + int(index)
 
 
 def draw_setup(cfg: SimConfig, setup_id: int) -> Setup:

@@ -1,8 +1,9 @@
 """Simulated data sets in the DESIGN §5 layout (issue 2 §2).
 
 Every sample is three consecutive spectra at the frame rate, oldest first, with the markers
-at the time of the newest one (DESIGN §3: the driver publishes a sliding window). Setups
-nest sessions; ids are unique across setups (see `sessions.draw_session`).
+at the time of the newest one (docs/design.md §3: the driver publishes a sliding window).
+Sessions nest in setups, setups in sensors; ids are unique across setups and sensors (see
+`sessions.draw_session`, `sessions.global_setup_id`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import numpy as np
 from ..contract import SPECTRA_PER_SAMPLE, wavelength_grid
 from .config import SimConfig, to_dict
 from .presets import get_preset
+from .sessions import global_setup_id
 from .shapes import kappa_from_markers, load_real_labels, resample_in_time
 from .twin import SessionStream, Twin
 
@@ -47,32 +49,47 @@ def _session_arrays(stream: SessionStream, n_frames: int, rate_hz: float, start_
 
 def simulate_dataset(preset: str | SimConfig = 'paper', sessions: int = 2, seconds: float = 10.0,
                      rate_hz: float = 100.0, seed: int = 0, setups: int | None = None, *,
-                     first_setup: int = 0, real_shapes=None, **overrides) -> dict:
-    """Simulate ``setups`` x ``sessions`` recordings of ``seconds`` each as a data set dict.
+                     first_setup: int = 0, sensors: int = 1, first_sensor: int = 0,
+                     real_shapes=None, **overrides) -> dict:
+    """Simulate ``sensors`` x ``setups`` x ``sessions`` recordings of ``seconds`` each.
 
     Args:
         preset: name of a preset (`presets.PRESETS`) or a `SimConfig`.
         sessions: recordings per setup.
         seconds: samples per session = seconds x rate_hz (real shapes: at most that long).
         rate_hz: frame rate (Hz); consecutive samples overlap by two spectra.
-        seed: seeds the sessions (shapes, drifts, noise); setups and the sensor itself are
-            seeded by ``hardware_seed``, so another ``seed`` gives new sessions of the same
-            setups.
-        setups: number of setups (lab days), ids ``first_setup ..``; None means 1.
-        first_setup: id of the first setup.
+        seed: seeds the sessions (shapes, drifts, noise); sensors and setups are seeded by
+            ``hardware_seed`` and their ids, so another ``seed`` gives new sessions of the
+            same setups of the same sensors.
+        setups: setups (lab days) per sensor, indices ``first_setup ..``; None means 1.
+        first_setup: index of the first setup of each sensor.
+        sensors: number of sensors (physical fibers), ids ``first_sensor ..``; sensor 0 is
+            the preset's reference fiber (`twin.Twin`).
+        first_sensor: id of the first sensor.
         real_shapes: a path (see `shapes.load_real_labels`) or a list of ``[T, K, 3]`` marker
             arrays (m); each recording drives one session per setup instead of random shapes.
         **overrides: ``section__field=value`` settings on top of the preset.
 
-    Returns the DESIGN §5 keys plus ``truth_points`` (noise-free markers), ``truth_kappa``
-    (Bishop curvature at the planes, 1/m) and ``truth_temperature`` (K).
+    Returns the docs/design.md §5 keys (``sensor`` only when a sensor other than 0 is in the
+    set: absent means all 0) plus ``truth_points`` (noise-free markers), ``truth_kappa``
+    (Bishop curvature at the planes, 1/m) and ``truth_temperature`` (K). Setup ids are global
+    (`sessions.global_setup_id`): sensor k's setups are ``k * setups_per_sensor + index``.
     """
     cfg = preset if isinstance(preset, SimConfig) else get_preset(preset, **overrides)
     if isinstance(preset, SimConfig) and overrides:
         raise ValueError('pass overrides with a preset name, not with a SimConfig')
     n_setups = 1 if setups is None else int(setups)
-    if n_setups < 1 or sessions < 1:
-        raise ValueError(f'need at least one setup and one session, got {n_setups}, {sessions}')
+    if n_setups < 1 or sessions < 1 or sensors < 1:
+        raise ValueError(f'need at least one sensor, setup and session, got {sensors}, '
+                         f'{n_setups}, {sessions}')
+    if first_sensor < 0 or first_setup < 0:
+        raise ValueError(f'first_sensor and first_setup must be >= 0, got {first_sensor}, '
+                         f'{first_setup}')
+    last_session = global_setup_id(cfg, first_sensor + sensors - 1,
+                                   first_setup + n_setups - 1) * 10000 + 9999
+    if last_session > np.iinfo(np.int32).max:
+        raise ValueError(f'sensor ids up to {first_sensor + sensors - 1} overflow the int32 '
+                         'session ids; use fewer sensors or a smaller sensor.setups_per_sensor')
     if not seconds > 0 or not rate_hz > 0:
         raise ValueError(f'seconds and rate_hz must be positive, got {seconds}, {rate_hz}')
     n_frames = int(round(seconds * rate_hz)) + SPECTRA_PER_SAMPLE - 1
@@ -83,33 +100,41 @@ def simulate_dataset(preset: str | SimConfig = 'paper', sessions: int = 2, secon
         rows = int(np.ceil(n_frames * REAL_ROWS_HZ / rate_hz)) + 1
         sources = [resample_in_time(kappa_from_markers(lab[:rows], cfg.fiber), REAL_ROWS_HZ,
                                     rate_hz) for lab in labels]
-    twin = Twin(cfg)
-    parts, sess_ids, setup_ids = [], [], []
-    for j in range(n_setups):
-        setup_id = first_setup + j
-        runs = range(sessions) if sources is None else range(len(sources))
-        for k in runs:
-            src = None if sources is None else sources[k]
-            stream = SessionStream(twin, setup_id, seed, k, rate_hz, kappa_source=src)
-            frames = n_frames if src is None else min(n_frames, len(src))
-            if frames < SPECTRA_PER_SAMPLE:
-                raise ValueError(f'session {k} too short: {frames} frames')
-            start = cfg.start_ns + stream.session.session_id * 3600 * 10**9
-            part = _session_arrays(stream, frames, rate_hz, start)
-            parts.append(part)
-            sess_ids.append(np.full(len(part['stamp_ns']), stream.session.session_id, np.int32))
-            setup_ids.append(np.full(len(part['stamp_ns']), setup_id, np.int32))
+    sensor_slots = cfg.sensor.setups_per_sensor * 10000
+    parts, ids = [], []
+    for sensor in range(first_sensor, first_sensor + sensors):
+        twin = Twin(cfg, sensor)
+        for j in range(first_setup, first_setup + n_setups):
+            setup_id = twin.setup_id(j)
+            runs = range(sessions) if sources is None else range(len(sources))
+            for k in runs:
+                src = None if sources is None else sources[k]
+                stream = SessionStream(twin, setup_id, seed, k, rate_hz, kappa_source=src)
+                frames = n_frames if src is None else min(n_frames, len(src))
+                if frames < SPECTRA_PER_SAMPLE:
+                    raise ValueError(f'session {k} too short: {frames} frames')
+                sid = stream.session.session_id
+                start = cfg.start_ns + ((sid % sensor_slots) * 3600 + sensor * 60) * 10**9
+                part = _session_arrays(stream, frames, rate_hz, start)
+                parts.append(part)
+                ids.append(np.array([[sid, setup_id, sensor]], np.int32).repeat(
+                    len(part['stamp_ns']), axis=0))
     out = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
     out['spectra'] = out['spectra'].astype(np.float32)
     out['points'] = out['points'].astype(np.float32)
     out['wavelengths'] = wavelength_grid()
-    out['session'] = np.concatenate(sess_ids)
-    out['setup'] = np.concatenate(setup_ids)
+    ids = np.concatenate(ids)
+    out['session'], out['setup'] = ids[:, 0].copy(), ids[:, 1].copy()
+    order = ['spectra', 'wavelengths', 'points', 'stamp_ns', 'session', 'setup']
+    if ids[:, 2].any():
+        out['sensor'] = ids[:, 2].copy()
+        order.append('sensor')
+    order.append('meta')
     out['meta'] = json.dumps({
         'source': 'edgefbg_ros.sim', 'preset': cfg.name, 'seed': int(seed),
         'sessions_per_setup': int(sessions), 'setups': n_setups, 'first_setup': first_setup,
+        'sensors': int(sensors), 'first_sensor': int(first_sensor),
         'seconds': float(seconds), 'rate_hz': float(rate_hz),
         'real_shapes': None if real_shapes is None else str(real_shapes)[:200],
         'config': to_dict(cfg)}, sort_keys=True)
-    order = ['spectra', 'wavelengths', 'points', 'stamp_ns', 'session', 'setup', 'meta']
     return {k: out[k] for k in order} | {k: v for k, v in out.items() if k not in order}

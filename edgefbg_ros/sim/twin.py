@@ -23,7 +23,7 @@ from .optics import (
     polarization_factor,
     round_trip_loss,
 )
-from .sessions import Drifts, Session, draw_session, draw_setup
+from .sessions import Drifts, Session, draw_session, draw_setup, global_setup_id
 from .shapes import ShapeGenerator, markers_from_kappa, mocap_observe
 from .spectrometer import Spectrometer
 
@@ -45,14 +45,30 @@ class Frames:
 
 
 class Twin:
-    """Fixed constants of one physical sensor, drawn from ``cfg.hardware_seed``."""
+    """Fixed constants of physical sensor ``sensor``, drawn from ``cfg.hardware_seed``.
 
-    def __init__(self, cfg: SimConfig):
+    Sensor 0 is the preset's reference fiber; sensor k > 0 draws its own fiber from
+    ``(hardware_seed, k)`` alone (`SensorConfig`), so it is the same fiber in every data set
+    and a held-out sensor stays held out. The interrogator (source, spectrometer pixel
+    pattern) is the preset's for every sensor: a new fiber on the same instrument.
+    """
+
+    def __init__(self, cfg: SimConfig, sensor: int = 0):
+        if sensor < 0:
+            raise ValueError(f'sensor id must be >= 0, got {sensor}')
         self.cfg = cfg
+        self.sensor = int(sensor)
         rng = np.random.default_rng([cfg.hardware_seed, 15485863])
         self.gratings = draw_gratings(cfg.fiber, rng)
+        if sensor:
+            fiber_rng = np.random.default_rng([cfg.hardware_seed, 15485863, sensor])
+            self.gratings = draw_gratings(cfg.fiber, fiber_rng, cfg.sensor)
         self.spectrometer = Spectrometer(cfg, self.gratings, rng)
         self.loss = BendLossTable(cfg.optics, self.gratings.bragg_nm)
+
+    def setup_id(self, index: int) -> int:
+        """Global id of this sensor's setup number ``index`` (`sessions.global_setup_id`)."""
+        return global_setup_id(self.cfg, self.sensor, index)
 
     def neutral_session(self) -> Session:
         """A session with no polarization transform, twist, loss or gain (for figures/tests)."""
@@ -90,7 +106,7 @@ class Twin:
         last, and ``wl_jitter [T]`` (nm) per frame.
         """
         cfg, gr = self.cfg, self.gratings
-        s = np.asarray(cfg.fiber.plane_s)
+        s = gr.plane_s
         twist = (session.twist_offset + drift[:, 1:2]
                  + session.setup.twist_rate * s[None, :])
         k_mat = plane_curvature(kappa, gr, twist)
