@@ -54,6 +54,12 @@ MODEL_METADATA_KEYS = (
 )
 """Keys of the ONNX ``metadata_props``, each prefixed with ``edgefbg.`` (DESIGN §4)."""
 METADATA_PREFIX = 'edgefbg.'
+MODEL_CALIBRATION_KEYS = ('calibrated_on', 'base_model')
+"""Extra metadata keys of a model adapted by ``edgefbg calibrate`` (DESIGN §4)."""
+INPUT_SCALINGS = ('zscore1d', 'zscore_multi')
+"""Values of ``edgefbg.input_scaling``."""
+TARGET_SCALINGS = ('M1', 'M2', 'M3', 'M4')
+"""Values of ``edgefbg.target_scaling``: the paper's M1..M4 and the project's own target spaces."""
 
 DATASET_KEYS = ('spectra', 'wavelengths', 'points', 'stamp_ns', 'session', 'setup', 'meta')
 TRUTH_PREFIX = 'truth_'

@@ -9,10 +9,19 @@ import os
 import sys
 from pathlib import Path
 
+from helpers_contract import REFEREE_SKIPPED, referee_available
+
 os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 os.environ.setdefault('MPLBACKEND', 'Agg')
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / 'shared'
+
+
+def pytest_terminal_summary(terminalreporter):
+    """Say how many shared-referee runs were skipped, and why (`helpers_contract`)."""
+    if REFEREE_SKIPPED:
+        terminalreporter.write_line(
+            f'contract: {len(REFEREE_SKIPPED)} extra runs of the shared referee skipped '
+            f'({referee_available()}); the package\'s own `edgefbg check` ran in each')

@@ -30,11 +30,11 @@ from edgefbg_ros.contract import (
     wavelength_grid,
 )
 from edgefbg_ros.data import messages as m
-from edgefbg_ros.data.bag import QOS_RELIABLE, QOS_TRANSIENT_LOCAL, BagWriter
+from edgefbg_ros.data.bag_writer import BagWriter
+from edgefbg_ros.data.qos import QOS_RELIABLE, QOS_TRANSIENT_LOCAL
 from edgefbg_ros.nodes.recorder import message_class
 
 REPO = Path(__file__).resolve().parents[1]
-CONTRACT = REPO.parent / 'shared' / 'checks' / 'contract.py'
 BIN = Path(sys.prefix) / 'bin'
 T0 = 1_700_000_000_000_000_000
 TYPES = {TOPIC_SPECTRA: TYPE_SPECTRA, TOPIC_WAVELENGTHS: TYPE_WAVELENGTHS,

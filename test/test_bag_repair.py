@@ -8,11 +8,10 @@ write a bag that ``rosbags`` and the contract check accept.
 
 import json
 import shutil
-import subprocess
-import sys
 
 import pytest
-from helpers_recorder import CONTRACT, session, write_bag, write_bare_mcap
+from helpers_contract import assert_honours_contract
+from helpers_recorder import session, write_bag, write_bare_mcap
 from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
 from mcap.records import Chunk, Message
@@ -21,7 +20,7 @@ from mcap.stream_reader import breakup_chunk
 from edgefbg_ros.cli import main as cli
 from edgefbg_ros.contract import TOPIC_SPECTRA
 from edgefbg_ros.data import messages as m
-from edgefbg_ros.data.bag import read_messages
+from edgefbg_ros.data.bag_reader import read_messages
 from edgefbg_ros.data.repair import mcap_files, repair_bag, scan_mcap
 
 N = 60
@@ -79,9 +78,7 @@ def test_repair_after_kill_keeps_every_complete_chunk_of_every_file(split_bag, c
     all_spectra = [t for topic, _, t, _ in msgs if topic == TOPIC_SPECTRA]
     assert 0 < len(stamps) < len(all_spectra)
     assert stamps == all_spectra[:len(stamps)]          # a prefix: nothing in between lost
-    result = subprocess.run([sys.executable, str(CONTRACT), 'bag', str(bag)],
-                            capture_output=True, text=True)
-    assert result.returncode == 0, result.stdout
+    assert_honours_contract('bag', bag)
     assert cli(['bag', 'info', str(bag), '--verify']) == 0
     assert {p.name for p in (bag / 'damaged').glob('*.mcap')} == {p.name for p in closed + [last]}
 

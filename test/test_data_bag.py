@@ -2,13 +2,11 @@
 
 import shutil
 import struct
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from helpers_contract import assert_honours_contract
 from helpers_data import fake_arrays
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
@@ -16,19 +14,13 @@ from rosbags.highlevel import AnyReader
 
 from edgefbg_ros.contract import TOPIC_MOCAP, TOPIC_SPECTRA, TOPIC_WAVELENGTHS, TYPE_SPECTRA
 from edgefbg_ros.data import messages as m
-from edgefbg_ros.data.bag import (
-    QOS_TRANSIENT_LOCAL,
-    BagError,
-    BagWriter,
-    bag_files,
-    bag_topics,
-    read_messages,
-    write_calibration_bag,
-    write_calibration_bags,
-)
+from edgefbg_ros.data.bag_format import BagError
+from edgefbg_ros.data.bag_reader import bag_files, bag_topics, read_messages
+from edgefbg_ros.data.bag_writer import BagWriter
+from edgefbg_ros.data.qos import QOS_TRANSIENT_LOCAL
 from edgefbg_ros.data.repair import scan_mcap
+from edgefbg_ros.data.session_bags import write_calibration_bag, write_calibration_bags
 
-CONTRACT = Path(__file__).resolve().parents[1].parent / 'shared' / 'checks' / 'contract.py'
 IMAGE_RIHS01 = 'RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47'
 """sensor_msgs/msg/Image type hash of ROS 2 Jazzy (share/sensor_msgs/msg/Image.json)."""
 pytestmark = pytest.mark.timeout(60)
@@ -45,9 +37,7 @@ def calib_bag(tmp_path_factory, arrays):
 
 
 def test_calibration_bag_passes_contract(calib_bag):
-    r = subprocess.run([sys.executable, str(CONTRACT), 'bag', str(calib_bag)],
-                       capture_output=True, text=True)
-    assert r.returncode == 0, r.stdout + r.stderr
+    assert_honours_contract('bag', calib_bag)
 
 
 def test_metadata_yaml_is_rosbag2_v9(calib_bag):

@@ -1,16 +1,12 @@
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers_contract import assert_honours_contract
 from helpers_data import fake_arrays
 
 from edgefbg_ros.data import DatasetError, load_dataset, save_dataset, validate_arrays
 from edgefbg_ros.data.dataset import dataset_hash
-
-CONTRACT = Path(__file__).resolve().parents[1].parent / 'shared' / 'checks' / 'contract.py'
 
 
 def test_round_trip(tmp_path):
@@ -31,9 +27,7 @@ def test_round_trip(tmp_path):
 
 def test_saved_file_passes_contract(tmp_path):
     path = save_dataset(tmp_path / 'd.npz', fake_arrays(8))
-    r = subprocess.run([sys.executable, str(CONTRACT), 'dataset', str(path)],
-                       capture_output=True, text=True)
-    assert r.returncode == 0, r.stdout + r.stderr
+    assert_honours_contract('dataset', path)
 
 
 def test_subset_and_directory(tmp_path):

@@ -1,11 +1,9 @@
 """Pairing spectra with mocap from bags, and the `edgefbg dataset` verbs."""
 
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers_contract import assert_honours_contract
 from helpers_data import fake_arrays
 
 from edgefbg_ros.cli import main as edgefbg
@@ -20,10 +18,10 @@ from edgefbg_ros.contract import (
 )
 from edgefbg_ros.data import DatasetError, load_dataset, save_dataset
 from edgefbg_ros.data import messages as m
-from edgefbg_ros.data.bag import BagWriter, write_calibration_bag
+from edgefbg_ros.data.bag_writer import BagWriter
 from edgefbg_ros.data.pairing import dataset_from_bags, nearest_by_stamp
+from edgefbg_ros.data.session_bags import write_calibration_bag
 
-CONTRACT = Path(__file__).resolve().parents[1].parent / 'shared' / 'checks' / 'contract.py'
 MS = 1_000_000
 T0 = 1_700_000_000_000_000_000
 
@@ -122,9 +120,7 @@ def test_cli_build_reports_drops_and_passes_contract(tmp_path, capsys):
     assert edgefbg(['dataset', 'build', str(bag), '-o', str(out), '--tolerance-ms', '5']) == 0
     text = capsys.readouterr().out
     assert '47 paired' in text and 'outside_tolerance' in text and 'bad_mocap' in text
-    r = subprocess.run([sys.executable, str(CONTRACT), 'dataset', str(out)],
-                       capture_output=True, text=True)
-    assert r.returncode == 0, r.stdout
+    assert_honours_contract('dataset', out)
     assert load_dataset(out).meta['pairing']['dropped']['all_markers_lost'] == 1
     assert edgefbg(['dataset', 'build', str(tmp_path / 'none'), '-o', str(out)]) == 1
     assert 'no such bag' in capsys.readouterr().err

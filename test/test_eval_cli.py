@@ -1,12 +1,11 @@
 """End to end: ``edgefbg baseline fit`` and ``edgefbg evaluate`` on a tiny data set and bag."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers_contract import assert_honours_contract
 from helpers_eval import linear_sensor, save
 
 from edgefbg_ros.cli import main
@@ -19,9 +18,8 @@ from edgefbg_ros.contract import (
     TYPE_SPECTRA,
 )
 from edgefbg_ros.data import messages as msgs
-from edgefbg_ros.data.bag import BagWriter
+from edgefbg_ros.data.bag_writer import BagWriter
 
-CONTRACT = Path(__file__).resolve().parents[1].parent / 'shared' / 'checks' / 'contract.py'
 KEYS = {'n', 'tip_mm', 'rmse_mm', 'per_marker_median_mm'}
 
 
@@ -31,9 +29,7 @@ def data(tmp_path_factory):
     ds, _ = linear_sensor(400, seed=3)
     ds.points[7, 4] = np.nan
     path = save(ds, root / 'tiny.npz')
-    if CONTRACT.is_file():
-        subprocess.run([sys.executable, str(CONTRACT), 'dataset', str(path)], check=True,
-                       capture_output=True)
+    assert_honours_contract('dataset', path)
     return root, path, ds
 
 

@@ -2,13 +2,11 @@
 evaluate (ONNX equals run dir) -> contract check; plus resume, determinism, callbacks."""
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from helpers_contract import assert_honours_contract
 
 from edgefbg_ros.cli import main as edgefbg
 from edgefbg_ros.data.dataset import load_dataset, save_dataset
@@ -17,8 +15,6 @@ from edgefbg_ros.learn import export_onnx, fit, load_run_predictor, preset
 from edgefbg_ros.learn.export import parity_mm
 from edgefbg_ros.learn.predictor import load_shape_model
 from edgefbg_ros.sim import simulate_dataset
-
-CONTRACT = Path(__file__).resolve().parents[1].parent / 'shared' / 'checks' / 'contract.py'
 
 
 @pytest.fixture(scope='module')
@@ -72,9 +68,7 @@ def test_train_export_evaluate(tmp_path, data_path, parts, config):
                                                                abs=1e-3)
     assert reports['run']['tip_mm'] == pytest.approx(test_metrics['tip_mm'], abs=1e-3)
 
-    check = subprocess.run([sys.executable, str(CONTRACT), 'model', str(onnx_path),
-                            str(data_path)], capture_output=True, text=True)
-    assert check.returncode == 0, check.stdout + check.stderr
+    assert_honours_contract('model', onnx_path, data_path)
 
 
 def test_resume_continues_exactly_and_is_deterministic(tmp_path, parts):

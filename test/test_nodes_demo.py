@@ -1,17 +1,13 @@
 import argparse
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
+from helpers_contract import assert_honours_contract
 from helpers_onnx import build_dummy_model
 
 from edgefbg_ros.cli import demo
-from edgefbg_ros.data.bag import read_messages
+from edgefbg_ros.data.bag_reader import read_messages
 from edgefbg_ros.data.messages import posearray_cdr_to_points
-
-CONTRACT = Path(__file__).resolve().parents[1].parent / 'shared' / 'checks' / 'contract.py'
 
 
 def test_demo_runs_and_writes_bag_png_summary(tmp_path):
@@ -34,10 +30,7 @@ def test_demo_runs_and_writes_bag_png_summary(tmp_path):
         pts, stamp = posearray_cdr_to_points(raw)
         (shapes if topic == '/fbg/shape' else mocap)[stamp] = pts
     assert len(shapes) == summary['shapes'] and set(shapes) <= set(mocap)
-    if CONTRACT.exists():
-        r = subprocess.run([sys.executable, str(CONTRACT), 'bag', str(out / 'bag')],
-                           capture_output=True, text=True)
-        assert r.returncode == 0, r.stdout + r.stderr
+    assert_honours_contract('bag', out / 'bag')
 
 
 def test_demo_falls_back_to_a_labelled_dummy(tmp_path, monkeypatch, capsys):

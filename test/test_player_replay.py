@@ -17,15 +17,13 @@ stands in: counts, stamps and offline/live agreement are checked, accuracy is sk
 import collections
 import json
 import signal
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from helpers_contract import assert_honours_contract
 from helpers_nodes import make_executor, ros_context
 from helpers_onnx import build_dummy_model
 from helpers_recorder import (
-    CONTRACT,
     REPO,
     Collector,
     process_report,
@@ -45,7 +43,7 @@ from edgefbg_ros.contract import (
     TYPE_SHAPE,
 )
 from edgefbg_ros.data import messages as m
-from edgefbg_ros.data.bag import bag_topics, read_messages
+from edgefbg_ros.data.bag_reader import bag_topics, read_messages
 from edgefbg_ros.evaluate.metrics import shape_metrics
 from edgefbg_ros.runtime.model import ShapeModel
 
@@ -217,6 +215,4 @@ def test_replay_accuracy_is_within_the_model_card(replays, bag, model):
 
 @pytest.mark.parametrize('bag', BAGS, ids=[p.relative_to(REPO / 'bags').as_posix() for p in BAGS])
 def test_shipped_bags_honour_the_contract(bag):
-    result = subprocess.run([sys.executable, str(CONTRACT), 'bag', str(bag)],
-                            capture_output=True, text=True)
-    assert result.returncode == 0, result.stdout
+    assert_honours_contract('bag', bag)

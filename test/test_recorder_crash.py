@@ -10,20 +10,19 @@ EFBIG as they would with ENOSPC) makes the disk "full" mid-recording.
 import os
 import resource
 import signal
-import subprocess
-import sys
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
+from helpers_contract import assert_honours_contract
 from helpers_nodes import make_executor, ros_context, spectra
-from helpers_recorder import CONTRACT, T0, markers, reliable, start, stop, wait_for
+from helpers_recorder import T0, markers, reliable, start, stop, wait_for
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 
 from edgefbg_ros.cli import main as cli
 from edgefbg_ros.contract import TOPIC_MOCAP, TOPIC_SPECTRA, TOPIC_WAVELENGTHS, wavelength_grid
 from edgefbg_ros.data import messages as m
-from edgefbg_ros.data.bag import read_messages
+from edgefbg_ros.data.bag_reader import read_messages
 from edgefbg_ros.nodes.common import SHAPE_QOS, SPECTRA_PUB_QOS, WAVELENGTHS_QOS
 
 pytestmark = pytest.mark.ros
@@ -102,9 +101,7 @@ def test_kill_9_then_repair_recovers_everything_acknowledged(tmp_path, capsys):
     assert stamps == [T0 + i * 2_000_000 for i in range(len(stamps))]
     assert len(stamps) <= sent
     assert (out / 'damaged' / 'killed_0.mcap').exists()
-    check = subprocess.run([sys.executable, str(CONTRACT), 'bag', str(out)],
-                           capture_output=True, text=True)
-    assert check.returncode == 0, check.stdout
+    assert_honours_contract('bag', out)
 
 
 def _limit_file_size():

@@ -7,15 +7,14 @@ and with the shared contract check.
 """
 
 import signal
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
+from helpers_contract import assert_honours_contract
 from helpers_nodes import make_executor, ros_context, spectra
-from helpers_recorder import CONTRACT, REPO, markers, reliable, start, stop, wait_for
+from helpers_recorder import REPO, markers, reliable, start, stop, wait_for
 from rclpy.node import Node
 
 from edgefbg_ros.cli import main as cli
@@ -126,9 +125,7 @@ def test_sigint_closes_the_bag_with_metadata_and_counts(recorded):
     assert values[f'{TOPIC_SPECTRA} messages'] == str(N)
     assert int(values[f'{TOPIC_SPECTRA} bytes']) == sum(map(len, payloads[TOPIC_SPECTRA]))
     assert values['current_file'].endswith('session_0.mcap') and float(values['free_mb']) > 0
-    result = subprocess.run([sys.executable, str(CONTRACT), 'bag', str(out)],
-                            capture_output=True, text=True)
-    assert result.returncode == 0, result.stdout
+    assert_honours_contract('bag', out)
 
 
 def test_rosbags_anyreader_reads_every_message_unchanged(recorded):
@@ -194,7 +191,7 @@ def test_sigterm_closes_the_bag_too_and_splits_by_size(tmp_path):
               for t in meta['topics_with_message_count']}
     assert counts == {TOPIC_SPECTRA: N, TOPIC_SHAPE: N, TOPIC_PATH: N}
     assert len(meta['relative_file_paths']) >= 3
-    from edgefbg_ros.data.bag import read_messages
+    from edgefbg_ros.data.bag_reader import read_messages
     got = [r.rawdata for r in read_messages(out, [TOPIC_SPECTRA])]
     assert got == payloads[TOPIC_SPECTRA]
 
@@ -227,7 +224,7 @@ def test_topics_that_appear_later_are_found_by_the_rescan(tmp_path):
                 stop(proc, signal.SIGKILL)
         node.destroy_node()
     assert rc == 0, err
-    from edgefbg_ros.data.bag import bag_topics, read_messages
+    from edgefbg_ros.data.bag_reader import bag_topics, read_messages
     assert set(bag_topics(out)) == {'/late/text'}
     texts = [m.deserialize(r.rawdata, 'std_msgs/msg/String').data for r in read_messages(out)]
     assert texts == [f'msg {i}' for i in range(5)]

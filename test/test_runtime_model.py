@@ -1,16 +1,12 @@
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers_contract import assert_honours_contract
 from helpers_onnx import build_dummy_model, dummy_points
 from onnx import TensorProto
 
 from edgefbg_ros.contract import wavelength_grid
 from edgefbg_ros.runtime.model import ModelContractError, ShapeModel, resolve_providers
-
-CONTRACT = Path(__file__).resolve().parents[1].parent / 'shared' / 'checks' / 'contract.py'
 
 
 @pytest.fixture(scope='module')
@@ -19,11 +15,7 @@ def good(tmp_path_factory):
 
 
 def test_dummy_model_honours_the_contract(good):
-    if not CONTRACT.exists():
-        pytest.skip('../shared/checks/contract.py not beside the checkout')
-    r = subprocess.run([sys.executable, str(CONTRACT), 'model', str(good)],
-                       capture_output=True, text=True)
-    assert r.returncode == 0, r.stdout + r.stderr
+    assert_honours_contract('model', good)
 
 
 def test_predict_matches_reference_and_batches(good):

@@ -1,18 +1,14 @@
 """Simulated data sets: contract, ids, timing, determinism, presets, CLI, live twin."""
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers_contract import assert_honours_contract
 
 from edgefbg_ros.contract import DATASET_KEYS, POINTS, wavelength_grid
 from edgefbg_ros.sim import get_preset, simulate_dataset
 from edgefbg_ros.sim.live import LiveTwin
-
-CONTRACT = Path(__file__).resolve().parents[1].parent / 'shared' / 'checks' / 'contract.py'
 
 
 @pytest.fixture(scope='module')
@@ -94,9 +90,7 @@ def test_saved_set_passes_the_contract(tmp_path):
     from edgefbg_ros.data.dataset import load_dataset, save_dataset
 
     path = save_dataset(tmp_path / 'sim.npz', simulate_dataset(sessions=1, seconds=0.5))
-    res = subprocess.run([sys.executable, str(CONTRACT), 'dataset', str(path)],
-                         capture_output=True, text=True)
-    assert res.returncode == 0, res.stdout + res.stderr
+    assert_honours_contract('dataset', path)
     ds = load_dataset(path)
     assert len(ds) == 50
 

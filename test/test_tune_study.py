@@ -4,20 +4,19 @@ best configuration into ``edgefbg train``, and stages 2 and 3."""
 import csv
 import dataclasses
 import subprocess
-import sys
 import zlib
 from pathlib import Path
 
 import optuna
 import pytest
 import yaml
+from helpers_contract import assert_honours_contract
 from helpers_tune import edgefbg, tiny_inputs
 
 from edgefbg_ros.learn import search_space as ss
 from edgefbg_ros.learn.config import load_config
 from edgefbg_ros.learn.tune import TuneOptions, trial_config, tune
 
-CONTRACT = Path(__file__).resolve().parents[1].parent / 'shared' / 'checks' / 'contract.py'
 SPACE = {'kernel': [2, 5], 'channels': [8, 16, 8], 'lr': [0.01, 0.0001],
          'layer_optimizers': ['sgdw', 'adamw']}
 
@@ -97,9 +96,7 @@ def test_completed_trials_carry_their_inference_cost(tiny_study):
     assert good.user_attrs['macs'] == ss.arch_macs(cfg.arch, cfg.input_scaling)
     assert good.user_attrs['ort_ms'] > 0
     onnx = Path(good.user_attrs['onnx'])
-    check = subprocess.run([sys.executable, str(CONTRACT), 'model', str(onnx)],
-                           capture_output=True, text=True)
-    assert check.returncode == 0, check.stdout + check.stderr
+    assert_honours_contract('model', onnx)
 
 
 def test_reports_summary_pareto_figures_and_best_config(tiny_study):

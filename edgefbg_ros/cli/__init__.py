@@ -17,6 +17,7 @@ VERBS: dict[str, tuple[str, str]] = {
     'simulate': ('simulate', 'simulate sessions of the digital twin to a data set or bag'),
     'figures': ('figures', 'render figures of the twin: spectra and shapes'),
     'dataset': ('dataset', 'data set tools: build a data set from bags'),
+    'check': ('check', 'check a data set, model or bag against its contract'),
     'bag': ('bag', 'bag tools: info, repair'),
     'baseline': ('baseline', 'fit a classical or ridge baseline'),
     'evaluate': ('evaluate', 'evaluate a model or baseline on a data set or bags'),
