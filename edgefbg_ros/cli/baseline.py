@@ -18,7 +18,7 @@ import dataclasses
 import json
 import time
 
-SPLIT_KINDS = ('random', 'sessions', 'setups')
+from edgefbg_ros.data.splits import SPLIT_CHOICES
 
 
 def add_parser(subparsers) -> None:
@@ -31,7 +31,7 @@ def add_parser(subparsers) -> None:
     f.add_argument('--data', nargs='+', required=True, metavar='PATH',
                    help='.npz data set(s), directories of them, or bag directories')
     f.add_argument('-o', '--output', required=True, metavar='BASELINE_JSON')
-    f.add_argument('--split', choices=SPLIT_KINDS, help='fit on one part of a split')
+    f.add_argument('--split', choices=SPLIT_CHOICES, help='fit on one part of a split')
     f.add_argument('--part', choices=('train', 'val', 'test'), default='train')
     f.add_argument('--seed', type=int, default=0, help='split seed (default: 0)')
     f.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',

@@ -15,7 +15,7 @@ from enum import Enum
 
 import numpy as np
 
-from edgefbg_ros.data.dataset import Dataset, DatasetError
+from edgefbg_ros.data.npz import Dataset, DatasetError
 
 
 class SplitKind(str, Enum):
@@ -24,6 +24,10 @@ class SplitKind(str, Enum):
     RANDOM = 'random'
     SESSIONS = 'sessions'
     SETUPS = 'setups'
+
+
+SPLIT_CHOICES = tuple(k.value for k in SplitKind)
+"""The split names a command line offers (``--split``)."""
 
 
 @dataclass(frozen=True)
