@@ -55,6 +55,10 @@ def test_installed_package_finds_its_share_directory(prefix):
     site = next(prefix.glob('lib/python*/site-packages'))
     assert (site / 'edgefbg_ros' / 'nodes' / 'infer.py').is_file()
     assert not (site / 'test').exists() and not (site / 'benchmarks').exists()
+    shapes = site / 'edgefbg_ros' / 'sim' / 'real_shapes'
+    for name in ('1606_3min_first', '1606_3min_second'):
+        assert (shapes / name / 'label.txt.gz').stat().st_size > 1_000_000
+    assert 'MIT License' in (shapes / 'LICENSE').read_text()
     code = ('import edgefbg_ros.nodes.common as c; '
             'print(c.__file__); print(c.find_share_file("config/infer.yaml"))')
     r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60,
