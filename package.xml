@@ -26,6 +26,7 @@
   <exec_depend>python3-onnxruntime-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-usb</exec_depend>
+  <exec_depend>python3-aiohttp</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

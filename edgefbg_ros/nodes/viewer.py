@@ -1,0 +1,83 @@
+"""Viewer node: the live shape in a browser (shape, mocap, spectra, diagnostics topics).
+
+``ros2 run edgefbg_ros viewer --ros-args --params-file config/viewer.yaml`` (or ``viewer``),
+then open the printed URL (``http://127.0.0.1:8765/`` by default; docs/viewer.md). Every
+subscription is best effort (a viewer must never hold back a reliable publisher) and raw: the
+bytes go to :class:`~edgefbg_ros.viewer.state.LiveState` with their arrival time, and the
+pending backlog is drained in one go (:func:`~edgefbg_ros.nodes.common.take_pending`). The web
+server (:class:`~edgefbg_ros.viewer.server.ViewerServer`) runs on its own thread; the viewer
+is its own process, so a page costs the pipeline only this process's share of the CPU.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image
+from std_msgs.msg import Float32MultiArray
+
+from edgefbg_ros.contract import (
+    TOPIC_DIAGNOSTICS,
+    TOPIC_MOCAP,
+    TOPIC_SHAPE,
+    TOPIC_SPECTRA,
+    TOPIC_WAVELENGTHS,
+)
+from edgefbg_ros.nodes.common import WAVELENGTHS_QOS, declare_config, spin_node, take_pending
+from edgefbg_ros.viewer.config import ViewerConfig
+from edgefbg_ros.viewer.server import ViewerServer
+from edgefbg_ros.viewer.state import LiveState
+
+
+class ViewerNode(Node):
+    """Subscribes, keeps the view model and serves the page; ``config`` overrides parameters."""
+
+    def __init__(self, *, node_name: str = 'viewer', config: ViewerConfig | None = None,
+                 **node_kwargs) -> None:
+        super().__init__(node_name, **node_kwargs)
+        self.config = cfg = config or declare_config(self, ViewerConfig)
+        self.state = LiveState(cfg)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=cfg.qos_depth,
+                         reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.subs = {}
+        for topic, cls, handler in ((TOPIC_SHAPE, PoseArray, self.state.on_shape),
+                                    (TOPIC_MOCAP, PoseArray, self.state.on_mocap),
+                                    (TOPIC_SPECTRA, Image, self.state.on_spectra),
+                                    (TOPIC_DIAGNOSTICS, DiagnosticArray,
+                                     self.state.on_diagnostics)):
+            self.subs[topic] = self.create_subscription(
+                cls, topic, lambda raw, t=topic, h=handler: self._on(t, h, raw), qos, raw=True)
+        self.create_subscription(Float32MultiArray, TOPIC_WAVELENGTHS, self.state.on_wavelengths,
+                                 WAVELENGTHS_QOS, raw=True)
+        self.server = ViewerServer(self.state, cfg)
+        self.url = self.server.start()
+        self.get_logger().info(f'live view on {self.url}')
+        print(f'viewer: open {self.url}', flush=True)
+
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _on(self, topic: str, handler, raw: bytes) -> None:
+        handler(raw, self._now_ns())
+        for pending in take_pending(self.subs[topic], self.config.qos_depth):
+            handler(pending, self._now_ns())
+
+    def destroy_node(self) -> None:
+        """Close the pages and the port before the subscriptions go away."""
+        server = getattr(self, 'server', None)
+        if server is not None:
+            server.stop()
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    """Console script ``viewer``; exit 2 on a bad parameter or a port it cannot bind."""
+    return spin_node('viewer', ViewerNode, (ValueError, OSError), args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
