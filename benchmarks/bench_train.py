@@ -6,7 +6,11 @@ same model, batch size and optimizer), and reports inference samples/s of the to
 of the exported ONNX model (onnxruntime). Prints numbers; asserts nothing.
 
     .venv/bin/python benchmarks/bench_train.py [--samples 4096] [--batch 128] [--threads 2]
-        [--model cnn|siamese] [--epochs 2]
+        [--model cnn|siamese] [--epochs 2] [--precision auto|fp32|bf16]
+
+``--precision`` applies to both loops (bf16 autocast where it resolves to bf16; ``auto`` means
+bf16 only on a CPU with native bf16, see ``learn.precision``): run it with ``fp32`` and ``bf16``
+to see what emulated bf16 costs on a CPU without it.
 """
 
 import argparse
@@ -25,10 +29,11 @@ from edgefbg_ros.learn import export_onnx, fit, preset  # noqa: E402
 from edgefbg_ros.learn.losses import regression_loss, siamese_loss  # noqa: E402
 from edgefbg_ros.learn.model import ShapeRegressor, predict_points  # noqa: E402
 from edgefbg_ros.learn.optim import make_optimizer  # noqa: E402
+from edgefbg_ros.learn.precision import resolve_precision  # noqa: E402
 from edgefbg_ros.learn.siamese import SiameseNet  # noqa: E402
 
 
-def bare_loop(cfg, batch, steps):
+def bare_loop(cfg, batch, steps, bf16=False):
     torch.manual_seed(0)
     x = torch.randn(batch, 3, 125)
     y = torch.randn(batch, 63)
@@ -54,7 +59,9 @@ def bare_loop(cfg, batch, steps):
         if k == 2:
             t0 = time.perf_counter()
         opt.zero_grad(set_to_none=True)
-        loss_fn().backward()
+        with torch.autocast('cpu', dtype=torch.bfloat16, enabled=bf16):
+            loss = loss_fn()
+        loss.backward()
         opt.step()
     return steps * batch / (time.perf_counter() - t0)
 
@@ -66,14 +73,17 @@ def main():
     ap.add_argument('--threads', type=int, default=2)
     ap.add_argument('--epochs', type=int, default=2)
     ap.add_argument('--model', choices=('cnn', 'siamese'), default='cnn')
+    ap.add_argument('--precision', choices=('auto', 'fp32', 'bf16'), default='fp32')
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cfg = preset('paper' if args.model == 'cnn' else 'paper_siamese')
     cfg.batch_size, cfg.epochs, cfg.patience = args.batch, args.epochs, args.epochs
+    cfg.precision = args.precision
+    precision, why = resolve_precision(args.precision, 'cpu')
     ds = synthetic_dataset(args.samples + 512, 4, seed=0)
     train, val = ds.subset(np.arange(args.samples)), ds.subset(np.arange(args.samples, len(ds)))
     steps = max(4, args.samples // args.batch // 2)
-    bare = bare_loop(cfg, args.batch, steps)
+    bare = bare_loop(cfg, args.batch, steps, bf16=precision == 'bf16')
     with tempfile.TemporaryDirectory() as tmp:
         res = fit(cfg, train, val, run_dir=tmp, progress=False)
         loop = max(h['samples_per_s'] for h in res.history)
@@ -97,7 +107,7 @@ def main():
         torch_sps = len(x) / (time.perf_counter() - t0)
     unit = 'pairs' if args.model == 'siamese' else 'samples'
     print(f'model {args.model}, batch {args.batch}, threads {args.threads}, '
-          f'{args.samples} training samples')
+          f'{args.samples} training samples, precision {precision} ({why})')
     print(f'bare torch loop (fwd+bwd+step, one batch): {bare:8.1f} {unit}/s')
     print(f'learn.fit epochs (best of {len(res.history)}):       {loop:8.1f} {unit}/s  '
           f'ratio {loop / bare:.2f}x')

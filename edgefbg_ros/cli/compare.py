@@ -39,6 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
+from edgefbg_ros.learn.config import PRECISIONS
+
 METHODS = ('1d-M1', 'multi-M1', '1d-M2', '1d-M3', '1d-M4', 'siamese-1d-M4', '1d-M4-cont')
 BASELINES = ('classical', 'ridge')
 TABLES = {'Table 1: input scaling (target M1)': ['1d-M1', 'multi-M1'],
@@ -67,8 +69,9 @@ def add_parser(subparsers) -> None:
     p.add_argument('--max-minutes', type=float, default=None,
                    help='wall-time budget per trained model')
     p.add_argument('--epochs', type=int, default=None, help='override the epochs of the scale')
-    p.add_argument('--precision', choices=('fp32', 'bf16'), default='fp32',
-                   help='training precision of the networks')
+    p.add_argument('--precision', choices=PRECISIONS, default='auto',
+                   help='training precision of the networks; auto: bf16 only where the '
+                   'hardware has it natively')
     p.add_argument('--device', default='cpu')
     p.add_argument('--threads', type=int, default=0, help='torch threads (0: default)')
     p.set_defaults(func=run)

@@ -18,7 +18,8 @@ from __future__ import annotations
 import argparse
 import json
 
-SPLIT_KINDS = ('random', 'sessions', 'setups')
+from edgefbg_ros.data.splits import SPLIT_CHOICES
+from edgefbg_ros.learn.config import PRECISIONS
 
 
 def add_parser(subparsers) -> None:
@@ -32,15 +33,16 @@ def add_parser(subparsers) -> None:
     p.add_argument('-o', '--output', required=True, metavar='RUN_DIR')
     p.add_argument('--max-minutes', type=float, default=None, help='wall-time budget')
     p.add_argument('--device', default=None, help='cpu | cuda (default: the config\'s)')
-    p.add_argument('--split', choices=SPLIT_KINDS, default='sessions',
+    p.add_argument('--split', choices=SPLIT_CHOICES, default='sessions',
                    help='split of a single --data (default: sessions)')
     p.add_argument('--seed', type=int, default=0, help='split seed (default: 0)')
     p.add_argument('--epochs', type=int, default=None, help='override the config\'s epochs')
     p.add_argument('--init-from', metavar='RUN_DIR', default=None,
                    help='initialise matching weights from another run (e.g. Siamese from CNN)')
     p.add_argument('--threads', type=int, default=None, help='torch intra-op threads')
-    p.add_argument('--precision', choices=('fp32', 'bf16'), default=None,
-                   help='training precision (default: the config\'s)')
+    p.add_argument('--precision', choices=PRECISIONS, default=None,
+                   help='training precision; auto (the presets\' default): bf16 only where the '
+                   'CPU/GPU has it natively (the log says which)')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     p.add_argument('--tolerance-ms', type=float, default=None,
                    help='stamp pairing tolerance for bags')

@@ -31,6 +31,7 @@ OPTIMIZERS = ('sgdw', 'adamw', 'rmsprop', 'adadelta', 'adamax')
 LOSSES = ('mae', 'mse', 'msle', 'huber', 'mape', 'cosine')
 PADDINGS = ('same', 'valid')
 MODELS = ('cnn', 'siamese')
+PRECISIONS = ('auto', 'fp32', 'bf16')
 
 
 @dataclass
@@ -210,9 +211,12 @@ class TrainConfig:
     max_minutes: float | None = None
     threads: int = 0
     """torch intra-op threads; 0 leaves torch's default."""
-    precision: str = 'fp32'
+    precision: str = 'auto'
     """``bf16``: mixed-precision training (``torch.autocast``, fp32 weights and losses);
-    about 2.5x faster on CPUs with AMX/AVX512-BF16. Validation and export stay fp32."""
+    about 2.5x faster on CPUs with AMX/AVX512-BF16, several times slower where emulated.
+    ``auto`` (default): bf16 only where the device has it natively, else fp32
+    (``precision.resolve_precision``; the choice is logged and kept in ``result.json``).
+    Validation and export stay fp32."""
     init_from: str | None = None
     """Run directory whose best weights initialise the feature extractor (e.g. Siamese
     fine-tuning from a plain CNN); matching tensors are copied, the rest stay random."""
@@ -231,8 +235,8 @@ class TrainConfig:
                              f'got {self.lr_schedule!r}')
         if not 0.0 < self.lr_factor < 1.0 or self.lr_patience < 0:
             raise ValueError('lr_factor must be in (0, 1) and lr_patience >= 0')
-        if self.precision not in ('fp32', 'bf16'):
-            raise ValueError(f"precision must be 'fp32' or 'bf16', got {self.precision!r}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f'precision must be one of {PRECISIONS}, got {self.precision!r}')
         if self.epochs < 1 or self.batch_size < 1 or self.patience < 1:
             raise ValueError('epochs, batch_size and patience must be >= 1')
         if self.optim.lr <= 0:

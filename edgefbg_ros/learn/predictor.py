@@ -34,7 +34,7 @@ def load_shape_model(run_dir: str | Path) -> tuple[ShapeNet, TrainConfig]:
     regressor.load_state_dict(torch.load(run / 'model.pt', map_location='cpu',
                                          weights_only=True))
     model = ShapeNet(regressor, InputScaling.from_state(config.input_scaling, state),
-                       TargetScaling.from_state(config.target_scaling, state))
+                     TargetScaling.from_state(config.target_scaling, state))
     return model.eval(), config
 
 

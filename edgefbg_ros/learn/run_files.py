@@ -1,0 +1,140 @@
+"""The files of a run directory: the resumable checkpoint and the run's artefacts.
+
+- ``Checkpoint`` (``checkpoint.pt``): the latest model, optimizer and scheduler state, the best
+  weights so far and the history, so an interrupted run resumes exactly (``weights_only``).
+- ``RunArtefacts``: ``config.yaml``, ``scalers.npz``, ``model.pt`` (best regressor
+  ``state_dict``), ``history.csv``/``history.png`` (like the paper's Fig. 6) and
+  ``result.json`` (best epoch and score, why it stopped, data ids, timings).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .config import TrainConfig, load_config, save_config
+
+RESUME_IGNORED = ('epochs', 'max_minutes', 'device', 'threads', 'patience', 'precision')
+"""Config fields that may change between an interrupted run and its resumption."""
+
+
+def dataset_id(ds) -> dict[str, Any]:
+    """Identity of a data set (its meta id/hash if any, plus a hash of the arrays used)."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(ds.spectra, np.float32).tobytes())
+    h.update(np.ascontiguousarray(ds.points, np.float32).tobytes())
+    meta = getattr(ds, 'meta', None) or {}
+    if isinstance(meta, str):
+        meta = json.loads(meta) if meta.strip().startswith('{') else {}
+    keep = {k: meta[k] for k in ('id', 'hash', 'preset', 'seed', 'source') if k in meta}
+    return {'n': len(ds.spectra), 'sha256': h.hexdigest()[:16], **keep}
+
+
+def plot_history(history: list[dict[str, float]], path: Path) -> None:
+    """Training history like Fig. 6: train/val loss and validation RMSE per epoch."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    epochs = [h['epoch'] for h in history]
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.5))
+    ax1.plot(epochs, [h['train_loss'] for h in history], label='train')
+    ax1.plot(epochs, [h['val_loss'] for h in history], label='validation')
+    ax1.set_xlabel('epoch')
+    ax1.set_ylabel('loss')
+    ax1.legend()
+    ax2.plot(epochs, [h['val_rmse_mm'] for h in history], color='C2')
+    ax2.set_xlabel('epoch')
+    ax2.set_ylabel('validation RMSE [mm]')
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+class Checkpoint:
+    """``run_dir/checkpoint.pt``: save after every epoch, load to resume."""
+
+    def __init__(self, run_dir: Path):
+        self.path = Path(run_dir) / 'checkpoint.pt'
+
+    def exists(self) -> bool:
+        """True when there is a checkpoint to resume."""
+        return self.path.exists()
+
+    def save(self, trainer) -> None:
+        """Write the trainer's state after an epoch."""
+        sched = trainer.scheduler
+        torch.save({'model': trainer.model.state_dict(),
+                    'optimizer': trainer.optimizer.state_dict(),
+                    'scheduler': sched.state_dict() if sched is not None else {},
+                    'best_state': trainer.best_state, 'best_val': trainer.best_val,
+                    'best_epoch': trainer.best_epoch, 'bad_epochs': trainer.bad_epochs,
+                    'history': trainer.history, 'epoch': trainer.epoch}, self.path)
+
+    def load(self, trainer) -> None:
+        """Restore the trainer's state; the next epoch is the one after the saved one."""
+        ck = torch.load(self.path, map_location=trainer.device, weights_only=True)
+        trainer.model.load_state_dict(ck['model'])
+        trainer.optimizer.load_state_dict(ck['optimizer'])
+        if trainer.scheduler is not None and ck.get('scheduler'):
+            trainer.scheduler.load_state_dict(ck['scheduler'])
+        trainer.best_state = ck['best_state']
+        trainer.best_val, trainer.best_epoch = ck['best_val'], ck['best_epoch']
+        trainer.bad_epochs, trainer.history = ck['bad_epochs'], ck['history']
+        trainer.epoch = ck['epoch']
+
+
+class RunArtefacts:
+    """Everything else a run directory holds; see the module docstring."""
+
+    def __init__(self, run_dir: str | Path):
+        self.dir = Path(run_dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.checkpoint = Checkpoint(self.dir)
+
+    def check_resume(self, config: TrainConfig) -> None:
+        """ValueError when the directory holds a run of a different configuration."""
+        saved = self.dir / 'config.yaml'
+        if not saved.exists():
+            return
+        old, new = load_config(saved).to_dict(), config.to_dict()
+        diff = sorted(k for k in set(old) | set(new)
+                      if k not in RESUME_IGNORED and old.get(k) != new.get(k))
+        if diff:
+            raise ValueError(f'{self.dir} holds a checkpoint of a different configuration '
+                             f'(fields {diff} differ); use a new run directory')
+
+    def start(self, config: TrainConfig, scalers: dict[str, np.ndarray]) -> None:
+        """Write the configuration and the fitted scalers."""
+        save_config(config, self.dir / 'config.yaml')
+        np.savez(self.dir / 'scalers.npz', **scalers)
+
+    def save_best(self, state: dict[str, torch.Tensor]) -> None:
+        """The best regressor weights so far (``model.pt``)."""
+        torch.save(state, self.dir / 'model.pt')
+
+    def write_history(self, history: list[dict[str, float]]) -> None:
+        """``history.csv``, one row per epoch."""
+        if not history:
+            return
+        with open(self.dir / 'history.csv', 'w', newline='') as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(history[0]))
+            writer.writeheader()
+            writer.writerows(history)
+
+    def finish(self, result, best_state: dict[str, torch.Tensor]) -> None:
+        """``model.pt`` (if no epoch improved), history, plot and ``result.json``."""
+        if not (self.dir / 'model.pt').exists():
+            self.save_best(best_state)
+        self.write_history(result.history)
+        if result.history:
+            plot_history(result.history, self.dir / 'history.png')
+        (self.dir / 'result.json').write_text(json.dumps(
+            {'best_val_rmse_mm': result.best_val_rmse_mm, 'best_epoch': result.best_epoch,
+             'stopped': result.stopped, 'epochs_run': len(result.history), **result.info},
+            indent=2, default=float))

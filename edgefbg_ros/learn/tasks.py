@@ -1,0 +1,125 @@
+"""What the trainer optimises: batches, loss and validation loss of the plain CNN and the Siamese.
+
+A task owns the model and the tensors it trains on; ``Trainer`` (``trainer.py``) only runs the
+loop. Both tasks draw their randomness from generators seeded by ``(seed, epoch)``, so an epoch
+is the same whether the run was interrupted before it or not.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .config import TrainConfig
+from .losses import regression_loss, siamese_loss
+from .model import ShapeRegressor
+from .pairs import PairPool, build_pairs
+from .siamese import SiameseNet
+
+
+def epoch_seed(seed: int, epoch: int) -> int:
+    """The torch seed of one epoch's shuffling and dropout."""
+    return (seed * 1_000_003 + epoch * 7919) % (2 ** 63)
+
+
+class PlainTask:
+    """Regression on single samples with a Table A2 loss."""
+
+    def __init__(self, cfg: TrainConfig, x, y, xv, yv):
+        self.cfg, self.x, self.y, self.xv, self.yv = cfg, x, y, xv, yv
+        self.loss_fn = regression_loss(cfg.loss.name, cfg.loss.delta)
+        self.model = ShapeRegressor(cfg.arch)
+
+    def regressor(self) -> ShapeRegressor:
+        """The part that is exported (here the whole model)."""
+        return self.model
+
+    def stats(self) -> dict:
+        """Task facts for ``result.json``."""
+        return {}
+
+    def batches(self, epoch: int):
+        """Index batches of one epoch (a batch of one is dropped: BatchNorm needs two)."""
+        g = torch.Generator().manual_seed(epoch_seed(self.cfg.seed, epoch))
+        perm = torch.randperm(len(self.x), generator=g).to(self.x.device)
+        for idx in perm.split(self.cfg.batch_size):
+            if len(idx) > 1:
+                yield (idx,)
+
+    def loss(self, idx) -> torch.Tensor:
+        """Training loss of one batch."""
+        return self.loss_fn(self.model(self.x[idx]).float(), self.y[idx])
+
+    def val_loss(self, pred_val: torch.Tensor) -> float:
+        """Loss of the validation predictions (scaled targets)."""
+        return float(self.loss_fn(pred_val, self.yv))
+
+
+class SiameseTask:
+    """Pairs of samples with the Eq. 2 loss.
+
+    Validation pairs are labelled with the training thresholds and drawn once.
+    """
+
+    def __init__(self, cfg: TrainConfig, x, y, xv, yv, train, val):
+        self.cfg, self.x, self.y, self.xv, self.yv = cfg, x, y, xv, yv
+        rng = np.random.default_rng([cfg.seed, 1])
+        self.pool: PairPool = build_pairs(train.points, cfg.siamese, rng,
+                                          sessions=train.session)
+        val_pool = build_pairs(val.points, cfg.siamese, rng, (self.pool.low, self.pool.high),
+                               sessions=val.session)
+        anchors = np.arange(len(val.points))
+        partners, labels = val_pool.sample(anchors, rng)
+        dev = x.device
+        self.val_pairs = (torch.as_tensor(anchors, device=dev),
+                          torch.as_tensor(partners, device=dev),
+                          torch.as_tensor(labels, device=dev))
+        self.model = SiameseNet(cfg.arch)
+        s = cfg.siamese
+        self.kw = {'alpha': s.alpha, 'delta': s.delta, 'margin': s.margin}
+
+    def regressor(self) -> ShapeRegressor:
+        """The regression arm (what is exported)."""
+        return self.model.arm
+
+    def stats(self) -> dict:
+        """Pair statistics for ``result.json``."""
+        return {'pairs': self.pool.stats()}
+
+    def batches(self, epoch: int):
+        """(anchor, partner, label) batches of one epoch."""
+        rng = np.random.default_rng([self.cfg.seed, 2, epoch])
+        anchors = rng.permutation(len(self.x))
+        partners, labels = self.pool.sample(anchors, rng)
+        dev = self.x.device
+        a, b = torch.as_tensor(anchors, device=dev), torch.as_tensor(partners, device=dev)
+        t = torch.as_tensor(labels, device=dev)
+        bs = self.cfg.batch_size
+        for k in range(0, len(a), bs):
+            if len(a[k:k + bs]) > 1:
+                yield a[k:k + bs], b[k:k + bs], t[k:k + bs]
+
+    def _pair_loss(self, x, y, a, b, t) -> torch.Tensor:
+        ya, yb, s = (v.float() for v in self.model(x[a], x[b]))
+        return siamese_loss(s, t, ya, y[a], yb, y[b], **self.kw)
+
+    def loss(self, a, b, t) -> torch.Tensor:
+        """Eq. 2 loss of one batch of pairs."""
+        return self._pair_loss(self.x, self.y, a, b, t)
+
+    def val_loss(self, pred_val: torch.Tensor) -> float:
+        """Eq. 2 loss over the fixed validation pairs."""
+        a, b, t = self.val_pairs
+        total, n = 0.0, 0
+        for k in range(0, len(a), 512):
+            sl = slice(k, k + 512)
+            total += float(self._pair_loss(self.xv, self.yv, a[sl], b[sl], t[sl])) * len(a[sl])
+            n += len(a[sl])
+        return total / max(n, 1)
+
+
+def make_task(cfg: TrainConfig, x, y, xv, yv, train, val):
+    """The task of ``cfg.model`` on scaled tensors ``x, y`` (train) and ``xv, yv`` (val)."""
+    if cfg.model == 'siamese':
+        return SiameseTask(cfg, x, y, xv, yv, train, val)
+    return PlainTask(cfg, x, y, xv, yv)

@@ -1,0 +1,77 @@
+"""The Trainer object: callbacks decide when to stop, run files are their own classes."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from helpers_learn import synthetic_dataset
+
+from edgefbg_ros.learn import preset
+from edgefbg_ros.learn.callbacks import Callback, EarlyStopping
+from edgefbg_ros.learn.run_files import Checkpoint
+from edgefbg_ros.learn.trainer import Trainer
+
+
+@pytest.fixture(scope='module')
+def data():
+    ds = synthetic_dataset(240, 4, seed=2)
+    return ds.subset(np.arange(180)), ds.subset(np.arange(180, 240))
+
+
+class Recorder(Callback):
+    """Counts hooks; stops after ``stop_after`` batches with its own reason."""
+
+    def __init__(self, stop_after=None):
+        self.batches, self.epochs, self.started, self.ended = 0, [], 0, 0
+        self.stop_after = stop_after
+
+    def on_train_start(self, trainer):
+        self.started += 1
+
+    def on_batch_end(self, trainer):
+        self.batches += 1
+        return 'enough' if self.stop_after and self.batches >= self.stop_after else None
+
+    def on_epoch_end(self, trainer, record):
+        self.epochs.append(record['epoch'])
+
+    def on_train_end(self, trainer):
+        self.ended += 1
+
+
+def test_a_callback_stops_mid_epoch_with_its_reason(data):
+    cfg = preset('tiny')
+    cfg.epochs = 4
+    rec = Recorder(stop_after=2)
+    res = Trainer(cfg, *data, callbacks=[rec]).run()
+    assert res.stopped == 'enough' and rec.batches == 2 and rec.epochs == [1]
+    assert rec.started == rec.ended == 1 and len(res.history) == 1
+    # 2 batches of 64 samples seen, then the epoch is validated as usual
+    assert res.history[0]['samples_per_s'] * res.history[0]['seconds'] == pytest.approx(128)
+
+
+def test_without_callbacks_all_epochs_run_and_best_weights_return(data, tmp_path):
+    cfg = preset('tiny')
+    cfg.epochs, cfg.optim.lr = 3, 0.3
+    trainer = Trainer(cfg, *data, run_dir=tmp_path / 'r', callbacks=[Recorder()])
+    res = trainer.run()
+    assert res.stopped == 'epochs' and [h['epoch'] for h in res.history] == [1, 2, 3]
+    best = min(h['val_rmse_mm'] for h in res.history)
+    assert res.best_val_rmse_mm == best
+    assert res.best_epoch == 1 + int(np.argmin([h['val_rmse_mm'] for h in res.history]))
+    saved = json.loads((tmp_path / 'r' / 'result.json').read_text())
+    assert saved['stopped'] == 'epochs' and saved['best_epoch'] == res.best_epoch
+    ck = torch.load(Checkpoint(tmp_path / 'r').path, weights_only=True)
+    assert ck['epoch'] == 3 and ck['bad_epochs'] == 3 - res.best_epoch
+
+
+def test_a_stopped_run_resumes_as_stopped(data, tmp_path):
+    cfg = preset('tiny')
+    cfg.epochs, cfg.optim.lr = 6, 0.3
+    first = Trainer(cfg, *data, run_dir=tmp_path / 'r', callbacks=[EarlyStopping(1)]).run()
+    assert first.stopped == 'early_stopping' and len(first.history) < 6
+    rec = Recorder()
+    again = Trainer(cfg, *data, run_dir=tmp_path / 'r', callbacks=[EarlyStopping(1), rec]).run()
+    assert again.stopped == 'early_stopping' and rec.epochs == []
+    assert again.history == first.history and again.best_epoch == first.best_epoch
