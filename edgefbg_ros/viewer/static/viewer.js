@@ -3,7 +3,8 @@
 // The state of the page is window.edgefbg (read by tests and benchmarks):
 //   connected, status, nodata, frames, fps (draws/s), msg_hz (frames received/s),
 //   frame (newest view model), spectra (newest triplet), shown (what the last draw showed),
-//   canvasVariance(id) (luminance variance of a canvas, 0 for a blank one).
+//   canvasVariance(id) (luminance variance of a canvas, 0 for a blank one),
+//   colorPixels(id, '#rrggbb') (pixels of about that colour, e.g. colors.shape).
 'use strict';
 
 const S = window.edgefbg = {
@@ -303,6 +304,18 @@ S.canvasVariance = (id) => {
   }
   return sum2 / n - (sum / n) ** 2;
 };
+
+S.colorPixels = (id, hex, tol = 40) => {
+  const cv = document.getElementById(id);
+  const px = cv.getContext('2d').getImageData(0, 0, cv.width, cv.height).data;
+  const rgb = [1, 3, 5].map((k) => parseInt(hex.slice(k, k + 2), 16));
+  let n = 0;
+  for (let k = 0; k < px.length; k += 4) {
+    if (Math.abs(px[k] - rgb[0]) + Math.abs(px[k + 1] - rgb[1]) + Math.abs(px[k + 2] - rgb[2]) <= tol) n++;
+  }
+  return n;
+};
+S.colors = COLORS;
 
 function mouse() {
   const cv = document.getElementById('view3d');
