@@ -112,6 +112,8 @@ class HeadlessPage:
         self._ws = await self._session.ws_connect(pages[0]['webSocketDebuggerUrl'],
                                                   max_msg_size=0)
         await self._call('Page.enable')
+        await self._call('Emulation.setDeviceMetricsOverride', width=self.size[0],
+                         height=self.size[1], deviceScaleFactor=1, mobile=False)
 
     async def _call(self, method: str, **params) -> dict:
         call_id = next(self._ids)

@@ -73,16 +73,22 @@ const fmt = (v, d = 1) => (v === null || v === undefined || !Number.isFinite(v) 
 
 // ---- 3-D view: orbit camera, perspective, z up --------------------------------------------
 
-const HOME = { az: -2.25, el: 0.45, dist: 650, target: [150, 0, -60] };
-const cam = { ...HOME, target: HOME.target.slice() };
+// The camera looks at the centre of everything shown so far (bounds only grow, so the view
+// does not jump with each frame) from a distance that fits it; the mouse orbits and zooms.
+const HOME = { az: -2.25, el: 0.45, zoom: 1.0 };
+const cam = { ...HOME };
 
 function camera(W, H) {
+  const lo = bounds ? bounds.lo : [0, -150, -150], hi = bounds ? bounds.hi : [300, 150, 150];
+  const target = [0, 1, 2].map((k) => (Math.min(lo[k], 0) + Math.max(hi[k], 0)) / 2);
+  const radius = Math.max(150, Math.hypot(...[0, 1, 2].map((k) => Math.max(hi[k], 0) - Math.min(lo[k], 0))) / 2);
+  const dist = 2.6 * radius * cam.zoom;
   const ce = Math.cos(cam.el), se = Math.sin(cam.el);
   const back = [ce * Math.cos(cam.az), ce * Math.sin(cam.az), se];
   const f = back.map((v) => -v);
   const r = unit(cross(f, [0, 0, 1]));
   const u = cross(r, f);
-  const C = cam.target.map((v, k) => v + back[k] * cam.dist);
+  const C = target.map((v, k) => v + back[k] * dist);
   const focal = H / (2 * Math.tan(0.5 * 45 * Math.PI / 180));
   return (p) => {
     const v = sub(p, C);
@@ -330,9 +336,9 @@ function mouse() {
   });
   cv.addEventListener('wheel', (e) => {
     e.preventDefault();
-    cam.dist = Math.max(150, Math.min(4000, cam.dist * Math.exp(0.001 * e.deltaY))); dirty = true;
+    cam.zoom = Math.max(0.2, Math.min(5, cam.zoom * Math.exp(0.001 * e.deltaY))); dirty = true;
   }, { passive: false });
-  cv.addEventListener('dblclick', () => { Object.assign(cam, HOME, { target: HOME.target.slice() }); dirty = true; });
+  cv.addEventListener('dblclick', () => { Object.assign(cam, HOME); dirty = true; });
 }
 
 mouse();
