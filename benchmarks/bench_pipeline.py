@@ -41,6 +41,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from edgefbg_ros.contract import POINTS, TOPIC_DIAGNOSTICS, TOPIC_SHAPE, wavelength_grid
 from edgefbg_ros.data.dataset import save_dataset
 from edgefbg_ros.nodes.common import take_pending
+from edgefbg_ros.nodes.diagnostics import status_values
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = REPO / 'models' / 'edgefbg_siamese.onnx'
@@ -89,7 +90,7 @@ class Subscriber(Node):
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
             if 'shape inference' in st.name:
-                self.diag = {kv.key: kv.value for kv in st.values}
+                self.diag = status_values(st)
 
 
 def cpu_seconds(pid: int | None = None) -> float:

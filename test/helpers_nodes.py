@@ -8,9 +8,13 @@ sleeps.
 from __future__ import annotations
 
 import contextlib
+import shutil
+import sys
 import time
+from pathlib import Path as FilePath
 
 import numpy as np
+import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
@@ -23,6 +27,18 @@ from std_msgs.msg import Float32MultiArray
 
 from edgefbg_ros.contract import wavelength_grid
 from edgefbg_ros.nodes.common import SPECTRA_PUB_QOS, WAVELENGTHS_QOS
+from edgefbg_ros.nodes.diagnostics import status_values
+
+
+def script(name: str) -> str:
+    """Path of a console script of this install (skips the test when it is not installed)."""
+    path = FilePath(sys.executable).with_name(name)
+    if not path.exists():
+        found = shutil.which(name)
+        if not found:
+            pytest.skip(f'console script {name} not installed')
+        path = FilePath(found)
+    return str(path)
 
 
 @contextlib.contextmanager
@@ -81,6 +97,10 @@ class Feeder(Node):
                                                   reliable)
         self.sub_path = self.create_subscription(Path, '/fbg/path', self.paths.append, reliable)
         self.create_subscription(DiagnosticArray, '/diagnostics', self.diags.append, reliable)
+
+    def last_diag(self) -> dict[str, str]:
+        """Key/values of the newest /diagnostics status ({} before the first)."""
+        return status_values(self.diags[-1]) if self.diags else {}
 
     def connected(self) -> bool:
         return (self.pub.get_subscription_count() > 0

@@ -97,9 +97,8 @@ def test_every_malformed_frame_class_is_rejected_and_good_ones_served(running):
         sent_good.append(stamp)
     got = [stamp_ns(s.header) for s in feeder.shapes]
     assert got == sent_good
-    assert spin_until(ex, lambda: feeder.diags and feeder.diags[-1].status[0].values and int(
-        {kv.key: kv.value for kv in feeder.diags[-1].status[0].values}['rejected']) == len(bad))
-    values = {kv.key: kv.value for kv in feeder.diags[-1].status[0].values}
+    assert spin_until(ex, lambda: int(feeder.last_diag().get('rejected', -1)) == len(bad))
+    values = feeder.last_diag()
     assert values['rejected_saturated'] == '1' and values['published'] == str(len(sent_good))
     assert values['model_id'] == node.model.model_id
     assert feeder.diags[-1].status[0].level == b'\x01'

@@ -2,9 +2,7 @@
 
 import dataclasses
 import os
-import shutil
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -16,6 +14,7 @@ from helpers_nodes import (
     image_msg,
     make_executor,
     ros_context,
+    script,
     spectra,
     spin_until,
     stamp_ns,
@@ -26,16 +25,6 @@ from edgefbg_ros.nodes.infer import InferConfig
 
 REPO = Path(__file__).resolve().parents[1]
 T0 = 1_700_000_000_000_000_000
-
-
-def script(name):
-    path = Path(sys.executable).with_name(name)
-    if not path.exists():
-        found = shutil.which(name)
-        if not found:
-            pytest.skip(f'console script {name} not installed')
-        path = Path(found)
-    return str(path)
 
 
 def test_shipped_infer_yaml_has_the_config_defaults():

@@ -240,13 +240,18 @@ def run(args) -> int:
     rclpy.init(args=[], context=ctx)
     nodes = []
     try:
-        mon = _monitor_class()(ctx)
-        infer = InferNode(context=ctx, use_global_arguments=False, config=InferConfig(
-            model_path=str(model_path), overload_policy=args.policy))
-        driver = DriverNode(context=ctx, use_global_arguments=False, autostart=False,
-                            config=DriverConfig(backend='sim', preset=args.preset,
-                                                seed=args.seed, rate_hz=args.rate))
-        nodes = [mon, infer, driver]
+        nodes.append(mon := _monitor_class()(ctx))
+        try:
+            nodes.append(infer := InferNode(context=ctx, use_global_arguments=False,
+                                            config=InferConfig(model_path=str(model_path),
+                                                               overload_policy=args.policy)))
+            nodes.append(driver := DriverNode(
+                context=ctx, use_global_arguments=False, autostart=False,
+                config=DriverConfig(backend='sim', preset=args.preset, seed=args.seed,
+                                    rate_hz=args.rate)))
+        except ValueError as exc:  # a refused model, preset or rate: bad input, exit 2
+            print(f'edgefbg demo: error: {exc}', file=sys.stderr)
+            return 2
         executors = []
         for n in nodes:
             ex = SingleThreadedExecutor(context=ctx)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -110,7 +111,17 @@ def _run_recorded(args, out: Path) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Evaluate and write the report(s); print the tip statistics."""
+    """Evaluate and write the report(s); print the tip statistics; 2 for a refused model."""
+    from edgefbg_ros.runtime.model import ModelContractError
+
+    try:
+        return _run(args)
+    except ModelContractError as exc:
+        print(f'edgefbg evaluate: error: {exc}', file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
     out = Path(args.output)
     if args.recorded:
         return _run_recorded(args, out)

@@ -18,6 +18,7 @@ import numpy as np
 
 from edgefbg_ros.drivers.base import Backend, DeviceError, Sample
 from edgefbg_ros.drivers.window import SlidingWindow
+from edgefbg_ros.runtime.frames import SATURATION_COUNTS
 from edgefbg_ros.runtime.stats import RateMeter
 
 log = logging.getLogger(__name__)
@@ -31,16 +32,21 @@ class AcquisitionConfig:
     """Reconnect back-off (seconds, doubling from min to max) and the saturation threshold.
 
     ``saturation_counts``: a spectrum reaching it counts as saturated when the backend cannot
-    tell from the raw reading (16-bit ADC full scale less a dark offset).
+    tell from the raw reading (:data:`~edgefbg_ros.runtime.frames.SATURATION_COUNTS`).
     """
 
     reconnect_min_s: float = 0.5
     reconnect_max_s: float = 10.0
-    saturation_counts: float = 62000.0
+    saturation_counts: float = SATURATION_COUNTS
 
 
 class Acquisition:
-    """Runs ``backend`` on a thread; ``state`` is connecting / connected / disconnected / done."""
+    """Runs ``backend`` on a thread; ``state`` is connecting / connected / disconnected / done.
+
+    Any other exception (a bug, a backend raising what it should not) ends the thread in state
+    ``failed`` with ``last_error`` set and logged, so diagnostics report it instead of a
+    silent "connecting".
+    """
 
     def __init__(self, backend: Backend, sink: TripletSink,
                  config: AcquisitionConfig = AcquisitionConfig(),
@@ -138,6 +144,10 @@ class Acquisition:
                     self._safe_close()
                     continue
                 self.handle(sample)
+        except Exception as exc:
+            self.last_error = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+            log.error('%s: acquisition stopped: %s', self.backend.name, self.last_error)
+            self._set_state('failed', self.last_error)
         finally:
             self._safe_close()
 

@@ -25,7 +25,11 @@ def _live_twin_factory():
 
 
 class SimBackend(Backend):
-    """The twin at ``rate_hz`` with a named preset and seed; ``twin_factory`` for tests."""
+    """The twin at ``rate_hz`` with a named preset and seed; ``twin_factory`` for tests.
+
+    The twin is built here, not in the acquisition thread, so a bad preset or rate stops the
+    driver at start with the twin's ValueError (exit 2) instead of a thread dying later.
+    """
 
     name = 'sim'
 
@@ -35,14 +39,12 @@ class SimBackend(Backend):
         self.clock = clock
         self._factory = twin_factory or _live_twin_factory()
         self.pacer = Pacer(self.rate_hz)
-        self.twin = None
+        self.twin = self._factory(preset=self.preset, seed=self.seed, rate_hz=self.rate_hz)
+        self.wavelengths = np.asarray(self.twin.wavelengths, np.float32)
         self.hardware_id = f'sim:{preset}:seed{seed}'
 
     def open(self) -> None:
-        """Create the twin once (its shape state survives a reconnect)."""
-        if self.twin is None:
-            self.twin = self._factory(preset=self.preset, seed=self.seed, rate_hz=self.rate_hz)
-            self.wavelengths = np.asarray(self.twin.wavelengths, np.float32)
+        """Restart the schedule (the twin and its shape state survive a reconnect)."""
         self.pacer.reset()
 
     def acquire(self) -> Sample:

@@ -1,20 +1,27 @@
-"""Node plumbing shared by the driver and the inference node: QoS, parameters, entry point.
+"""Node plumbing shared by the nodes: QoS, validated parameters, the entry point.
 
-QoS profiles are exactly DESIGN §3: every publisher offers reliable (a best-effort publisher
-would starve reliable subscribers such as a recorder); only consumers of ``/fbg/spectra`` may
-choose best effort (REP 2003, research note §0.4 and §1.7).
+QoS profiles are exactly docs/design.md §3: every publisher offers reliable (a best-effort
+publisher would starve reliable subscribers such as a recorder); only consumers of
+``/fbg/spectra`` may choose best effort (REP 2003, research note §0.4 and §1.7).
+
+Parameters are dataclass fields (:func:`param_doc` gives each its description and range);
+:func:`declare_config` declares them, converts strictly (``max_batch:=abc`` is an error naming
+``max_batch``, not ``int('abc')``) and :func:`check_fields` enforces the ranges, so a bad value
+stops the node at start with one line instead of a spinning timer or an ``RCLError`` later.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+import signal
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import (
     DurabilityPolicy,
     HistoryPolicy,
@@ -22,6 +29,7 @@ from rclpy.qos import (
     ReliabilityPolicy,
     qos_profile_sensor_data,
 )
+from rclpy.signals import SignalHandlerOptions
 
 PACKAGE = 'edgefbg_ros'
 SOURCE_ROOT = Path(__file__).resolve().parents[2]
@@ -71,16 +79,73 @@ def find_share_file(relative: str) -> Path:
     return candidates[0]
 
 
-def param_doc(text: str) -> dict:
-    """Dataclass field metadata whose ``doc`` becomes the ROS parameter's description."""
-    return {'doc': text}
+class ParameterError(ValueError):
+    """A ROS parameter has the wrong type or lies outside its range; the message names it."""
+
+
+def param_doc(text: str, *, gt: float | None = None, ge: float | None = None,
+              le: float | None = None, choices: tuple | None = None) -> dict:
+    """Dataclass field metadata: ``doc`` (the ROS parameter's description) and its range.
+
+    ``gt``/``ge``/``le``: the value must be >, >= or <= this; ``choices``: one of these.
+    The range is appended to the description so ``ros2 param describe`` shows it.
+    """
+    rules = {k: v for k, v in (('gt', gt), ('ge', ge), ('le', le), ('choices', choices))
+             if v is not None}
+    shown = ', '.join(f'{k} {v}' if k != 'choices' else 'one of ' + '/'.join(map(str, v))
+                      for k, v in rules.items())
+    return {'doc': f'{text} [{shown}]' if shown else text, **rules}
+
+
+def _range_error(name: str, value, meta) -> str | None:
+    if 'choices' in meta and value not in meta['choices']:
+        return f"must be one of {', '.join(map(str, meta['choices']))}, got {value!r}"
+    for key, ok, word in (('gt', lambda v, b: v > b, '>'), ('ge', lambda v, b: v >= b, '>='),
+                          ('le', lambda v, b: v <= b, '<=')):
+        if key in meta and not ok(value, meta[key]):
+            return f'must be {word} {meta[key]}, got {value!r}'
+    return None
+
+
+def check_fields(config) -> None:
+    """Raise :class:`ParameterError` for the first field of ``config`` outside its range."""
+    for f in dataclasses.fields(config):
+        problem = _range_error(f.name, getattr(config, f.name), f.metadata)
+        if problem:
+            raise ParameterError(f"parameter '{f.name}' {problem}")
+
+
+def _convert(name: str, default, value):
+    """``value`` as the type of ``default``; an int is accepted for a float, nothing else."""
+    if isinstance(default, bool):
+        if isinstance(value, bool):
+            return value
+        want = 'true or false'
+    elif isinstance(default, int):
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        want = 'an integer'
+    elif isinstance(default, float):
+        if isinstance(value, (int, float)) and not isinstance(value, bool) \
+                and math.isfinite(value):
+            return float(value)
+        want = 'a finite number'
+    elif isinstance(default, str):
+        if isinstance(value, (str, int, float)):
+            return str(value)
+        want = 'a string'
+    else:
+        return value
+    raise ParameterError(f"parameter '{name}' must be {want}, got {value!r}")
 
 
 def declare_config(node, cls, prefix: str = ''):
     """Declare one ROS parameter per field of the dataclass ``cls``; return the filled config.
 
     Types follow the field defaults; an int given where a float is expected (``rate_hz: 200``
-    in YAML) is accepted and converted, so parameter files need not write ``200.0``.
+    in YAML) is accepted and converted, so parameter files need not write ``200.0``. A value
+    of another type raises :class:`ParameterError` naming the parameter; ranges are checked
+    by the dataclass (``__post_init__`` calling :func:`check_fields`).
     """
     values = {}
     for f in dataclasses.fields(cls):
@@ -88,16 +153,7 @@ def declare_config(node, cls, prefix: str = ''):
         name = prefix + f.name
         node.declare_parameter(name, default, ParameterDescriptor(
             description=f.metadata.get('doc', ''), dynamic_typing=True))
-        value = node.get_parameter(name).value
-        if isinstance(default, bool):
-            value = bool(value)
-        elif isinstance(default, float):
-            value = float(value)
-        elif isinstance(default, int):
-            value = int(value)
-        elif isinstance(default, str):
-            value = str(value)
-        values[f.name] = value
+        values[f.name] = _convert(name, default, node.get_parameter(name).value)
     return cls(**values)
 
 
@@ -117,30 +173,54 @@ def take_pending(sub, limit: int) -> Iterator:
         yield taken[0]
 
 
-def stamp_to_ns(stamp) -> int:
-    """``builtin_interfaces/Time`` -> int ns."""
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
 def spin_node(name: str, make_node: Callable[[], object],
               refused: tuple[type[Exception], ...], args=None) -> int:
-    """Console script of one node (Jazzy demo pattern): spin until Ctrl-C or SIGTERM.
+    """Console script of one node: spin until SIGINT or SIGTERM, then shut down in order.
 
-    An exception of a ``refused`` type while the node is built (a bad configuration or
-    model) is printed as ``NAME: cannot start: ...`` and gives exit code 2.
+    An exception of a ``refused`` type (or :class:`ParameterError`, or a ROS argument rclpy
+    cannot parse) while the node is built is printed as ``NAME: cannot start: ...``: exit 2.
+    rclpy's own signal handlers are off: they shut the context down at once, while the
+    node's threads may still publish (``RCLError: publisher's context is invalid``). Here a
+    signal only sets a flag; the executor finishes its callback, the node's ``stop()`` (if it
+    has one) joins its threads, then the node is destroyed and rclpy shut down: exit 0. A
+    callback that raises ends the node with one line and exit 1.
     """
-    rclpy.init(args=args)
     try:
-        node = make_node()
-    except refused as exc:
-        print(f'{name}: cannot start: {exc}', file=sys.stderr)
-        rclpy.try_shutdown()
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rclpy raises RCLError (not importable as a type) for bad args
+        print(f'{name}: cannot start: {_one_line(exc)}', file=sys.stderr)
         return 2
+    stop: list[int] = []
+    previous = {s: signal.signal(s, lambda signum, _frame: stop.append(signum))
+                for s in (signal.SIGINT, signal.SIGTERM)}
+    node = None
     try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        try:
+            node = make_node()
+        except (ParameterError, *refused) as exc:
+            print(f'{name}: cannot start: {_one_line(exc)}', file=sys.stderr)
+            return 2
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        try:
+            while not stop:
+                executor.spin_once(timeout_sec=0.1)
+        except Exception as exc:
+            print(f'{name}: stopped by an error: {type(exc).__name__}: {_one_line(exc)}',
+                  file=sys.stderr)
+            return 1
+        finally:
+            if hasattr(node, 'stop'):
+                node.stop()
+            executor.shutdown()
+        return 0
     finally:
-        node.destroy_node()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+def _one_line(exc: BaseException) -> str:
+    return ' '.join(str(exc).split())

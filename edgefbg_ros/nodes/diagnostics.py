@@ -33,6 +33,10 @@ def diagnostic_array(stamp, name: str, level: str, message: str, hardware_id: st
     return msg
 
 
-def status_values(array: DiagnosticArray) -> dict[str, str]:
-    """The key/value pairs of the first status (for tests and the demo)."""
-    return {kv.key: kv.value for kv in array.status[0].values}
+def status_values(msg: DiagnosticArray | DiagnosticStatus) -> dict[str, str]:
+    """The key/value pairs of a status, or of an array's first status ({} if it has none)."""
+    if isinstance(msg, DiagnosticArray):
+        if not msg.status:
+            return {}
+        msg = msg.status[0]
+    return {kv.key: kv.value for kv in msg.values}

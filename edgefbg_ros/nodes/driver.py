@@ -33,54 +33,66 @@ from edgefbg_ros.contract import (
     TOPIC_SPECTRA,
     TOPIC_WAVELENGTHS,
 )
-from edgefbg_ros.drivers import make_backend
+from edgefbg_ros.drivers import BACKENDS, make_backend
 from edgefbg_ros.drivers.acquisition import Acquisition, AcquisitionConfig
 from edgefbg_ros.nodes.common import (
     DIAGNOSTICS_QOS,
     SHAPE_QOS,
     SPECTRA_PUB_QOS,
     WAVELENGTHS_QOS,
+    ParameterError,
+    check_fields,
     declare_config,
     spin_node,
 )
 from edgefbg_ros.nodes.common import param_doc as _doc
 from edgefbg_ros.nodes.diagnostics import diagnostic_array
 from edgefbg_ros.nodes.shape_cdr import ShapeCdr
+from edgefbg_ros.runtime.frames import SATURATION_COUNTS
 
 
 @dataclass
 class DriverConfig:
     """Parameters of the driver node (``config/driver.yaml`` holds the same defaults)."""
 
-    backend: str = field(default='sim', metadata=_doc('sim | replay | seabreeze'))
+    backend: str = field(default='sim', metadata=_doc('sim | replay | seabreeze',
+                                                      choices=BACKENDS))
     frame_id: str = field(default=FRAME_ID, metadata=_doc('frame_id of spectra and markers'))
-    rate_hz: float = field(default=100.0, metadata=_doc('sim: spectra per second'))
+    rate_hz: float = field(default=100.0, metadata=_doc('sim: spectra per second', gt=0.0))
     preset: str = field(default='paper', metadata=_doc('sim: twin preset (ideal/paper/harsh)'))
     seed: int = field(default=0, metadata=_doc('sim: twin seed'))
     publish_mocap: bool = field(default=True, metadata=_doc(
         'publish ground truth (sim twin / replayed mocap) on /mocap/markers'))
     source: str = field(default='', metadata=_doc('replay: .npz, directory of .npz, or bag'))
     replay_rate_hz: float = field(default=0.0, metadata=_doc(
-        'replay: triplets per second; 0 = the recorded timing'))
+        'replay: triplets per second; 0 = the recorded timing', ge=0.0))
     loop: bool = field(default=True, metadata=_doc('replay: start over at the end'))
     restamp: bool = field(default=True, metadata=_doc(
         'replay: stamp with the send time (live); false = the recorded stamps'))
     serial: str = field(default='', metadata=_doc('seabreeze: serial number; "" = first found'))
     integration_time_us: int = field(default=10000, metadata=_doc(
-        'seabreeze: integration time (µs)'))
+        'seabreeze: integration time (µs)', gt=0))
     correct_dark_counts: bool = field(default=False, metadata=_doc(
         "seabreeze: the device's electric-dark correction"))
     correct_nonlinearity: bool = field(default=False, metadata=_doc(
         "seabreeze: the device's nonlinearity correction"))
     dark_file: str = field(default='', metadata=_doc(
         'seabreeze: .npy dark spectrum on the 125-bin grid, subtracted; "" = none'))
-    reconnect_min_s: float = field(default=0.5, metadata=_doc('first reconnect delay'))
-    reconnect_max_s: float = field(default=10.0, metadata=_doc('longest reconnect delay'))
-    saturation_counts: float = field(default=62000.0, metadata=_doc(
-        'counts at which a spectrum counts as saturated (when the device cannot tell)'))
-    diagnostics_period: float = field(default=1.0, metadata=_doc('seconds between /diagnostics'))
+    reconnect_min_s: float = field(default=0.5, metadata=_doc('first reconnect delay', gt=0.0))
+    reconnect_max_s: float = field(default=10.0, metadata=_doc('longest reconnect delay',
+                                                               gt=0.0))
+    saturation_counts: float = field(default=SATURATION_COUNTS, metadata=_doc(
+        'counts at which a spectrum counts as saturated (when the device cannot tell)', gt=0.0))
+    diagnostics_period: float = field(default=1.0, metadata=_doc(
+        'seconds between /diagnostics', gt=0.0))
     wait_for_subscribers: int = field(default=0, metadata=_doc(
-        'start acquiring once /fbg/spectra has this many subscribers (0 = at once)'))
+        'start acquiring once /fbg/spectra has this many subscribers (0 = at once)', ge=0))
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if self.reconnect_max_s < self.reconnect_min_s:
+            raise ParameterError(f"parameter 'reconnect_max_s' ({self.reconnect_max_s}) must "
+                                 f"be >= 'reconnect_min_s' ({self.reconnect_min_s})")
 
 
 def backend_options(cfg: DriverConfig, clock) -> dict:
@@ -130,6 +142,7 @@ class DriverNode(Node):
         self._mocap = ShapeCdr(cfg.frame_id, POINTS)
         self._identity = np.tile([0.0, 0.0, 0.0, 1.0], (POINTS, 1))
         self.wavelengths_published = False
+        self.sent = 0
         self.acquisition = Acquisition(
             self.backend, self._publish_triplet,
             AcquisitionConfig(cfg.reconnect_min_s, cfg.reconnect_max_s, cfg.saturation_counts),
@@ -178,6 +191,7 @@ class DriverNode(Node):
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
         msg.data = np.ascontiguousarray(triplet, '<f4').tobytes()
         self.pub_spectra.publish(msg)
+        self.sent += 1
         if self.pub_mocap is not None and markers is not None:
             self.pub_mocap.publish(self._mocap.fill_posearray(markers, self._identity, stamp_ns))
 
@@ -185,26 +199,43 @@ class DriverNode(Node):
         """What ``/diagnostics`` reports."""
         a = self.acquisition
         return {'backend': self.backend.name, 'state': a.state, 'rate_hz': a.rate.rate(),
-                'triplets': a.triplets, 'spectra': a.spectra, 'saturated': a.saturated,
+                'sent': self.sent, 'triplets': a.triplets, 'spectra': a.spectra,
+                'saturated': a.saturated,
                 'reconnects': a.reconnects, 'last_error': a.last_error,
                 **self.backend.info()}
 
-    def _publish_diagnostics(self) -> None:
-        values = self.diagnostics_values()
+    @staticmethod
+    def diagnostics_level(values: dict) -> tuple[str, str]:
+        """``(level, text)``: OK while connected, WARN while connecting, else ERROR.
+
+        Saturated spectra turn OK into WARN; an ERROR (disconnected, or the acquisition thread
+        ``failed``) carries ``last_error`` in its text.
+        """
         state = values['state']
         level = {'connected': 'ok', 'done': 'ok', 'connecting': 'warn'}.get(state, 'error')
         if level == 'ok' and values['saturated']:
             level = 'warn'
         text = f"{state}, {values['rate_hz']:.0f} Hz, {values['saturated']} saturated"
+        if level == 'error' and values['last_error']:
+            text += f": {values['last_error']}"
+        return level, text
+
+    def _publish_diagnostics(self) -> None:
+        values = self.diagnostics_values()
+        level, text = self.diagnostics_level(values)
         self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(),
                                                f'{self.get_name()}: spectrometer', level, text,
                                                self.backend.hardware_id, values))
 
-    def destroy_node(self) -> None:
-        """Stop acquisition before the publishers go away."""
+    def stop(self) -> None:
+        """Stop the acquisition thread and wait for it, while the context is still valid."""
         acq = getattr(self, 'acquisition', None)
         if acq is not None:
             acq.stop()
+
+    def destroy_node(self) -> None:
+        """Stop acquisition before the publishers go away."""
+        self.stop()
         super().destroy_node()
 
 

@@ -1,7 +1,8 @@
 """Inference node: ``/fbg/spectra`` triplets -> ``/fbg/shape`` (PoseArray) + ``/fbg/path``.
 
 ``ros2 run edgefbg_ros infer --ros-args --params-file config/infer.yaml`` (or ``infer``).
-The model (DESIGN §4) is validated at start; a mismatch exits non-zero naming it. Each frame
+The model (docs/design.md §4) is validated and run at start (every batch size it will get);
+a mismatch or a failing call exits 2 naming it, as does a parameter outside its range. Each frame
 is checked (:func:`edgefbg_ros.runtime.frames.check_image`); a bad one is counted, logged with
 throttling and never produces a shape. Validated frames go to a
 :class:`~edgefbg_ros.runtime.batching.BatchRunner` whose worker thread runs the model (one
@@ -33,28 +34,31 @@ from edgefbg_ros.contract import (
     TOPIC_SPECTRA,
     TOPIC_WAVELENGTHS,
 )
+from edgefbg_ros.data.messages import time_to_ns
 from edgefbg_ros.nodes.common import (
     DIAGNOSTICS_QOS,
     SHAPE_QOS,
     SPECTRA_SUB_QOS,
     WAVELENGTHS_QOS,
+    check_fields,
     declare_config,
     find_share_file,
     spin_node,
-    stamp_to_ns,
     take_pending,
 )
 from edgefbg_ros.nodes.common import param_doc as _doc
 from edgefbg_ros.nodes.diagnostics import diagnostic_array
 from edgefbg_ros.nodes.shape_cdr import ShapeCdr
-from edgefbg_ros.runtime.batching import BatchConfig, BatchRunner
+from edgefbg_ros.runtime.batching import POLICIES, BatchConfig, BatchRunner
 from edgefbg_ros.runtime.frames import FrameLimits, RejectReason, check_image
 from edgefbg_ros.runtime.model import ModelContractError, ShapeModel
 from edgefbg_ros.runtime.poses import tangent_quaternions
-from edgefbg_ros.runtime.stats import LatencyStats, RateMeter
+from edgefbg_ros.runtime.stats import LatencyStats, RateMeter, RecentCounts
 
 DEFAULT_MODEL = 'models/edgefbg_siamese.onnx'
 WAVELENGTH_MISMATCH = 'wavelength_mismatch'
+DIAGNOSTICS_WINDOW_PERIODS = 5
+"""/diagnostics judges rejections, drops and model errors over the last this many periods."""
 
 
 @dataclass
@@ -66,28 +70,34 @@ class InferConfig:
     providers: str = field(default='cpu', metadata=_doc(
         'execution providers in order, comma separated: cpu, cuda, tensorrt (CPU fallback)'))
     intra_op_threads: int = field(default=1, metadata=_doc(
-        'onnxruntime intra-op threads; 0 = one per core'))
+        'onnxruntime intra-op threads; 0 = one per core', ge=0))
     frame_id: str = field(default=FRAME_ID, metadata=_doc(
         'frame_id of the PoseArray, the Path and every pose in it'))
     overload_policy: str = field(default='batch', metadata=_doc(
-        'batch: run all pending frames in one call; latest: run the newest, drop the rest'))
-    max_batch: int = field(default=64, metadata=_doc('most frames per model call'))
+        'batch: run all pending frames in one call; latest: run the newest, drop the rest',
+        choices=POLICIES))
+    max_batch: int = field(default=64, metadata=_doc('most frames per model call', ge=1))
     max_pending: int = field(default=64, metadata=_doc(
-        'frames held while the model is busy; older ones beyond this are dropped'))
+        'frames held while the model is busy; older ones beyond this are dropped', ge=1))
     inline: bool = field(default=True, metadata=_doc(
         'run a lone frame on the executor thread when the model is idle (skips a thread '
         'hand-over); a backlog always goes to the batching worker'))
     warmup: bool = field(default=True, metadata=_doc('run the model on dummy batches first'))
     negative_floor: float = field(default=FrameLimits.negative_floor, metadata=_doc(
-        'counts below this reject a frame (broken dark correction)'))
+        'counts below this reject a frame (broken dark correction)', le=0.0))
     saturation_counts: float = field(default=FrameLimits.saturation_counts, metadata=_doc(
-        'counts at or above this are a clipped bin'))
+        'counts at or above this are a clipped bin', gt=0.0))
     max_saturated_bins: int = field(default=FrameLimits.max_saturated_bins, metadata=_doc(
-        'clipped bins tolerated per frame'))
+        'clipped bins tolerated per frame', ge=0))
     min_peak_counts: float = field(default=FrameLimits.min_peak_counts, metadata=_doc(
-        'reject a frame whose spectrum peak is below this (no light); 0 = off'))
-    diagnostics_period: float = field(default=1.0, metadata=_doc('seconds between /diagnostics'))
-    log_throttle_s: float = field(default=2.0, metadata=_doc('seconds between repeated warnings'))
+        'reject a frame whose spectrum peak is below this (no light); 0 = off', ge=0.0))
+    diagnostics_period: float = field(default=1.0, metadata=_doc(
+        'seconds between /diagnostics', gt=0.0))
+    log_throttle_s: float = field(default=2.0, metadata=_doc(
+        'seconds between repeated warnings', ge=0.0))
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 class InferNode(Node):
@@ -106,6 +116,7 @@ class InferNode(Node):
         batch_cfg = BatchConfig(cfg.overload_policy, cfg.max_batch, cfg.max_pending, cfg.inline)
         if cfg.warmup:
             self.model.warmup(tuple(sorted({1, 2, 4, 8, 16, cfg.max_batch})))
+        self.recent = RecentCounts(DIAGNOSTICS_WINDOW_PERIODS * cfg.diagnostics_period)
         self.get_logger().info(f'model {self.model.model_id} ({path}) on '
                                f'{",".join(self.model.providers)}; policy {cfg.overload_policy}')
         self.cdr = ShapeCdr(cfg.frame_id)
@@ -124,7 +135,8 @@ class InferNode(Node):
                                               qos_overriding_options=overrides)
         self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS,
                                               DIAGNOSTICS_QOS)
-        self.runner = BatchRunner(self.model.predict, self._publish, batch_cfg).start()
+        self.runner = BatchRunner(self.model.predict, self._publish, batch_cfg,
+                                  on_error=self._on_model_error).start()
         self.sub_spectra = self.create_subscription(Image, TOPIC_SPECTRA, self._on_spectra,
                                                     SPECTRA_SUB_QOS,
                                                     qos_overriding_options=overrides)
@@ -137,6 +149,9 @@ class InferNode(Node):
         self.get_logger().warning(f'rejected frame ({reason}): {detail}; '
                                   f'{sum(self.rejected.values())} rejected so far',
                                   throttle_duration_sec=self.config.log_throttle_s)
+
+    def _on_model_error(self, text: str) -> None:
+        self.get_logger().error(text, throttle_duration_sec=self.config.log_throttle_s)
 
     def _on_spectra(self, msg: Image) -> None:
         self._handle_spectra(msg)
@@ -158,7 +173,7 @@ class InferNode(Node):
         if not check.ok:
             self._reject(check.reason.value, check.detail)
             return
-        self.runner.submit(check.spectra, stamp_to_ns(msg.header.stamp), received)
+        self.runner.submit(check.spectra, time_to_ns(msg.header.stamp), received)
 
     def _on_wavelengths(self, msg: Float32MultiArray) -> None:
         self.wavelengths_seen = True
@@ -214,6 +229,7 @@ class InferNode(Node):
             'model_calls': r.calls,
             'mean_batch': r.processed / r.calls if r.calls else 0.0,
             'model_errors': r.errors,
+            'model_failed': r.failed,
             'overload_policy': self.config.overload_policy,
             'model_id': self.model.model_id,
             'trained_on': self.model.metadata.get('trained_on', ''),
@@ -225,24 +241,40 @@ class InferNode(Node):
             values[f'rejected_{reason}'] = self.rejected.get(reason, 0)
         return values
 
+    def diagnostics_level(self, values: dict, now: float) -> tuple[str, str]:
+        """``(level, text)`` of /diagnostics from the recent window, not lifetime totals.
+
+        ERROR while the wavelengths mismatch or model calls failed in the window, WARN while
+        frames were rejected or dropped in it, else OK (docs/design.md §3).
+        """
+        recent = self.recent.update(now, {k: values[k] for k in (
+            'rejected', 'dropped', 'model_errors')})
+        if self.wavelength_error:
+            return 'error', self.wavelength_error
+        if recent['model_errors']:
+            return 'error', (f"{recent['model_errors']} model calls failed recently: "
+                             f'{self.runner.last_error}')
+        if recent['rejected'] or recent['dropped']:
+            return 'warn', (f"{recent['rejected']} rejected, {recent['dropped']} dropped in "
+                            f'the last {self.recent.window_s:g} s')
+        return 'ok', f"{values['output_rate_hz']:.0f} Hz"
+
     def _publish_diagnostics(self) -> None:
         values = self.diagnostics_values()
-        if self.wavelength_error or self.runner.errors:
-            level = 'error'
-            text = self.wavelength_error or self.runner.last_error
-        elif values['rejected'] or values['dropped']:
-            level, text = 'warn', f"{values['rejected']} rejected, {values['dropped']} dropped"
-        else:
-            level, text = 'ok', f"{values['output_rate_hz']:.0f} Hz"
+        level, text = self.diagnostics_level(values, time.monotonic())
         self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(),
                                                f'{self.get_name()}: shape inference', level,
                                                text, self.model.model_id, values))
 
-    def destroy_node(self) -> None:
-        """Stop the worker thread before the publishers go away."""
+    def stop(self) -> None:
+        """Stop the worker thread (after its call in flight) while the context is valid."""
         runner = getattr(self, 'runner', None)
         if runner is not None:
             runner.stop()
+
+    def destroy_node(self) -> None:
+        """Stop the worker thread before the publishers go away."""
+        self.stop()
         super().destroy_node()
 
 

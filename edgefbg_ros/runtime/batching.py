@@ -59,6 +59,9 @@ class BatchConfig:
             raise ValueError('max_batch and max_pending must be >= 1')
 
 
+ERROR_LOG_INTERVAL_S = 2.0
+"""Without an ``on_error`` callback, a failing model is logged at most once per this."""
+
 ResultSink = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
 """``sink(points [n,21,3] m, stamps_ns int64 [n], valid bool [n], received [n])`` called from
 the worker; ``received`` are the ``time.perf_counter()`` values given to ``submit``."""
@@ -69,14 +72,20 @@ class BatchRunner:
 
     ``predict``: ``[n,3,125] float32 -> [n,21,3] float32`` (e.g. ``ShapeModel.predict``).
     A sample whose prediction is not finite is passed with ``valid=False`` and counted in
-    ``nonfinite``; the sink must not publish it.
+    ``nonfinite``; the sink must not publish it. A call that raises loses its frames (counted
+    in ``failed``, the call in ``errors``) and is reported to ``on_error(text)`` (the node
+    logs it throttled), or without one to this module's logger at most once per
+    :data:`ERROR_LOG_INTERVAL_S`.
     """
 
     def __init__(self, predict: Callable[[np.ndarray], np.ndarray], sink: ResultSink,
-                 config: BatchConfig = BatchConfig()) -> None:
+                 config: BatchConfig = BatchConfig(),
+                 on_error: Callable[[str], None] | None = None) -> None:
         self.predict = predict
         self.sink = sink
         self.config = config
+        self.on_error = on_error
+        self._last_log = -np.inf
         self._pending: collections.deque = collections.deque()
         self._cond = threading.Condition()
         self._stop = False
@@ -192,8 +201,9 @@ class BatchRunner:
         except Exception as exc:  # a failing call must not kill the worker
             self.errors += 1
             self.failed += n
-            self.last_error = f'{type(exc).__name__}: {exc}'
-            log.error('model call failed on a batch of %d: %s', n, self.last_error)
+            self.last_error = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+            self._report(f'model call failed on a batch of {n} ({self.errors} failed calls so '
+                         f'far): {self.last_error}')
             return
         self.model_latency.add(time.perf_counter() - t0)
         self.calls += 1
@@ -201,6 +211,15 @@ class BatchRunner:
         self.nonfinite += int(n - valid.sum())
         self.sink(y, stamps, valid, received)
         self.processed += n
+
+    def _report(self, text: str) -> None:
+        if self.on_error is not None:
+            self.on_error(text)
+            return
+        now = time.monotonic()
+        if now - self._last_log >= ERROR_LOG_INTERVAL_S:
+            self._last_log = now
+            log.error('%s', text)
 
     def _run(self) -> None:
         while True:

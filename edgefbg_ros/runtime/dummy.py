@@ -8,7 +8,12 @@ it), and ``edgefbg demo`` falls back to it, with a warning, when no trained mode
 
 Keyword arguments change the graph (wrong names, shapes, dtypes, fixed batch) or the metadata
 (``trained_on='x'`` sets a key, ``metrics=None`` drops it) so that contract checks can be
-exercised.
+exercised. Two faults that no static check sees: ``flat_batch=1`` hides a fixed batch of 1 in
+the first Reshape (the file declares a dynamic batch, a batch of 2 fails when run), and
+``work=K`` adds K square MatMuls per sample whose result is multiplied by zero (same output,
+a deliberately slow model: its cost grows with the batch, for the latency-budget tests).
+``fail_above=C`` makes the first Reshape fail whenever a count in the batch exceeds C (the
+load-time probe and warm-up pass; a frame with a bright bin makes the call fail).
 """
 
 from __future__ import annotations
@@ -64,12 +69,15 @@ def build_dummy_model(path: str | Path, *, input_name: str = 'spectra',
                       output_name: str = 'points', bins: int = BINS, spectra: int = SPECTRA,
                       points: int = POINTS, batch: int | str = 'N',
                       input_dtype: int = 1, extra_output: bool = False,
-                      opset: int = 17, **metadata_overrides: str | None) -> Path:
+                      opset: int = 17, flat_batch: int = -1, work: int = 0,
+                      fail_above: float | None = None,
+                      **metadata_overrides: str | None) -> Path:
     """Write a dummy model to ``path`` and return the path.
 
     ``metadata_overrides`` are keys without the ``edgefbg.`` prefix; ``None`` removes a key.
     ``input_dtype=onnx.TensorProto.DOUBLE`` makes a float64 input (default 1 = FLOAT);
-    ``batch=1`` fixes the batch.
+    ``batch=1`` fixes the batch; ``flat_batch``, ``work``, ``fail_above``: see the module
+    docstring.
     """
     import onnx
     from onnx import TensorProto, helper, numpy_helper
@@ -81,23 +89,49 @@ def build_dummy_model(path: str | Path, *, input_name: str = 'spectra',
     if input_dtype != TensorProto.FLOAT:
         nodes.append(helper.make_node('Cast', [input_name], ['x_f'], to=TensorProto.FLOAT))
         inp = 'x_f'
+    flat_shape = 'flat_shape'
+    if fail_above is not None:
+        nodes += [helper.make_node('ReduceMax', [inp], ['peak'], keepdims=0),
+                  helper.make_node('Greater', ['peak', 'fail_above'], ['bright']),
+                  helper.make_node('Cast', ['bright'], ['bright_i'], to=TensorProto.INT64),
+                  helper.make_node('Unsqueeze', ['bright_i', 'axis0'], ['bright_v']),
+                  helper.make_node('Concat', ['batch_dim', 'bright_v'], ['bright_2'], axis=0),
+                  helper.make_node('Add', ['flat_shape', 'bright_2'], ['flat_shape_f'])]
+        flat_shape = 'flat_shape_f'
     nodes += [
-        helper.make_node('Reshape', [inp, 'flat_shape'], ['flat']),
+        helper.make_node('Reshape', [inp, flat_shape], ['flat']),
         helper.make_node('Div', ['flat', 'scale'], ['scaled']),
         helper.make_node('MatMul', ['scaled', 'W'], ['lin']),
         helper.make_node('Add', ['lin', 'b'], ['lin_b']),
-        helper.make_node('Reshape', ['lin_b', 'out_shape'], [output_name]),
     ]
     inits = [
-        numpy_helper.from_array(np.array([-1, spectra * bins], np.int64), 'flat_shape'),
+        numpy_helper.from_array(np.array([flat_batch, spectra * bins], np.int64), 'flat_shape'),
         numpy_helper.from_array(np.array(COUNTS_SCALE, np.float32), 'scale'),
         numpy_helper.from_array(w, 'W'),
         numpy_helper.from_array(b.astype(np.float32), 'b'),
         numpy_helper.from_array(np.array([-1, points, 3], np.int64), 'out_shape'),
     ]
+    if fail_above is not None:
+        inits += [numpy_helper.from_array(np.array(fail_above, np.float32), 'fail_above'),
+                  numpy_helper.from_array(np.array([0], np.int64), 'axis0'),
+                  numpy_helper.from_array(np.array([0], np.int64), 'batch_dim')]
+    out_in = 'lin_b'
+    if work > 0:
+        side = spectra * bins
+        inits += [numpy_helper.from_array(np.eye(side, dtype=np.float32), 'work_W'),
+                  numpy_helper.from_array(np.array(0.0, np.float32), 'zero')]
+        prev = 'scaled'
+        for k in range(int(work)):
+            nodes.append(helper.make_node('MatMul', [prev, 'work_W'], [f'work_{k}']))
+            prev = f'work_{k}'
+        nodes += [helper.make_node('ReduceSum', [prev], ['work_sum'], keepdims=1),
+                  helper.make_node('Mul', ['work_sum', 'zero'], ['work_zero']),
+                  helper.make_node('Add', ['lin_b', 'work_zero'], ['lin_w'])]
+        out_in = 'lin_w'
+    nodes.append(helper.make_node('Reshape', [out_in, 'out_shape'], [output_name]))
     outputs = [helper.make_tensor_value_info(output_name, TensorProto.FLOAT, [batch, points, 3])]
     if extra_output:
-        nodes.append(helper.make_node('Identity', ['lin_b'], ['features']))
+        nodes.append(helper.make_node('Identity', [out_in], ['features']))
         outputs.append(helper.make_tensor_value_info('features', TensorProto.FLOAT,
                                                      [batch, points * 3]))
     graph = helper.make_graph(

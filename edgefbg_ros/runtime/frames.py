@@ -16,6 +16,11 @@ import numpy as np
 
 from edgefbg_ros.contract import BINS, SPECTRA_ENCODING, SPECTRA_PER_SAMPLE, SPECTRA_STEP
 
+SATURATION_COUNTS = 62000.0
+"""Counts at or above which a bin is clipped: the 16-bit ADC's 65535 full scale less a dark
+offset (physics note §4). The inference node's frame check and the driver's saturation count
+both default to it."""
+
 
 class RejectReason(str, enum.Enum):
     """Why a frame was refused; the value is the key used in logs and diagnostics."""
@@ -47,7 +52,7 @@ class FrameLimits:
     """
 
     negative_floor: float = -1000.0
-    saturation_counts: float = 62000.0
+    saturation_counts: float = SATURATION_COUNTS
     max_saturated_bins: int = 0
     min_peak_counts: float = 2000.0
 

@@ -5,6 +5,12 @@ A model that does not match what the inference node will feed it (input name, dt
 is refused with a :class:`ModelContractError` that names the mismatch, instead of failing at
 the first message or, worse, publishing shapes from misread spectra. Lessons from Isaac ROS
 users with custom models (research note §2.1): check names, shapes and dtypes at load.
+
+A graph can pass every static check and still fail when run (a Reshape to a fixed size, an
+operator the provider lacks): the model is therefore also run once on batches of 1 and 2 at
+load (:data:`PROBE_BATCHES`), and :meth:`ShapeModel.warmup` runs every batch size the node
+will use; a failure is a :class:`ModelContractError` naming the file and the batch size, so
+``infer``, ``edgefbg evaluate`` and ``edgefbg demo`` refuse the file at start with one line.
 """
 
 from __future__ import annotations
@@ -12,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import time
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +43,9 @@ INPUT_SCALINGS = ('zscore1d', 'zscore_multi')
 TARGET_SCALINGS = ('M1', 'M2', 'M3', 'M4')
 WAVELENGTH_TOL_NM = 0.01
 """Tolerance on the wavelength axis: far below the 0.47 nm bin spacing, above float32 noise."""
+
+PROBE_BATCHES = (1, 2)
+"""Batch sizes run once at load: one sample, and a batch (a hidden fixed batch fails here)."""
 
 PROVIDER_ALIASES = {
     'cpu': 'CPUExecutionProvider',
@@ -108,6 +118,9 @@ class ShapeModel:
         self.sha256 = digest
         self.model_id = f'{self.path.stem}@{digest[:12]}'
         self._output_names = [MODEL_OUTPUT]
+        self._run_options = ort.RunOptions()
+        self._run_options.log_severity_level = 4  # a failed call raises; callers report it
+        self.warmup(PROBE_BATCHES)
 
     def _fail(self, what: str) -> ModelContractError:
         return ModelContractError(f'{self.path.name}: {what} (DESIGN §4)')
@@ -212,17 +225,38 @@ class ShapeModel:
         if x.ndim != 3 or x.shape[1:] != (SPECTRA_PER_SAMPLE, BINS):
             raise ValueError(f'spectra must be [N, {SPECTRA_PER_SAMPLE}, {BINS}], '
                              f'got {list(x.shape)}')
-        y = self.session.run(self._output_names, {MODEL_INPUT: x})[0]
+        y = self.session.run(self._output_names, {MODEL_INPUT: x}, self._run_options)[0]
         if y.shape != (x.shape[0], POINTS, 3):
             n = x.shape[0]
             raise ModelContractError(f'{self.path.name}: output shape {list(y.shape)} for a '
                                      f'batch of {n}, expected [{n}, {POINTS}, 3]')
         return y
 
-    def warmup(self, batch_sizes=(1, 2, 4, 8, 16), value: float = 1000.0) -> None:
-        """Run each batch size once so that the first real frames see no allocation stalls."""
+    def warmup(self, batch_sizes=(1, 2, 4, 8, 16), value: float = 1000.0,
+               repeats: int = 1) -> dict[int, float]:
+        """Run each batch size so the first real frames see no allocation stalls.
+
+        Returns the seconds of the fastest of ``repeats`` timed calls per batch size (after
+        one untimed call), which seed the node's cost model (:mod:`edgefbg_ros.runtime.cost`).
+        A call that fails raises :class:`ModelContractError` naming the batch size.
+        """
+        costs = {}
         for n in batch_sizes:
-            self.predict(np.full((n, SPECTRA_PER_SAMPLE, BINS), value, np.float32))
+            x = np.full((n, SPECTRA_PER_SAMPLE, BINS), value, np.float32)
+            times = []
+            for _ in range(1 + max(0, int(repeats))):
+                t0 = time.perf_counter()
+                try:
+                    self.predict(x)
+                except ModelContractError:
+                    raise
+                except Exception as exc:  # onnxruntime raises its own exception types
+                    text = ' '.join(str(exc).split())
+                    raise self._fail(f'fails when run on a batch of {n}: '
+                                     f'{type(exc).__name__}: {text}') from None
+                times.append(time.perf_counter() - t0)
+            costs[int(n)] = min(times[1:]) if len(times) > 1 else times[0]
+        return costs
 
     def describe(self) -> dict[str, str]:
         """Key facts for logs and diagnostics: id, providers and the metadata strings."""
