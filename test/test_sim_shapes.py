@@ -8,28 +8,41 @@ from edgefbg_ros.geometry import arclength, discrete_curvature, integrate_bishop
 from edgefbg_ros.sim.config import FiberConfig, MocapConfig, ShapeConfig
 from edgefbg_ros.sim.real_shapes import recording_path
 from edgefbg_ros.sim.shapes import (
+    REAL_LIKE,
     ShapeGenerator,
+    curvature_at,
     kappa_from_markers,
     load_real_labels,
     markers_from_kappa,
     mocap_observe,
+    plane_oracle,
     resample_in_time,
+    spline_curvature,
 )
 from edgefbg_ros.sim.simulate import REAL_ROWS_HZ, simulate_dataset
 
 RECORDING = recording_path('1606_3min_first')
 
 
-@pytest.fixture(scope='module')
-def generated():
+def _generate(prior: ShapeConfig, frames: int = 4000):
     fib, mc = FiberConfig(), MocapConfig()
     rng = np.random.default_rng(11)
     sessions = []
     for _ in range(3):
-        kappa = ShapeGenerator(ShapeConfig(), fib, 100.0, rng).next(4000)
+        kappa = ShapeGenerator(prior, fib, 100.0, rng).next(frames)
         markers, _ = markers_from_kappa(kappa, fib, mc)
         sessions.append((kappa, markers, mocap_observe(markers, mc, rng, rng)))
     return sessions
+
+
+@pytest.fixture(scope='module')
+def generated():
+    return _generate(ShapeConfig())
+
+
+@pytest.fixture(scope='module')
+def real_like():
+    return _generate(REAL_LIKE)
 
 
 @pytest.fixture(scope='module')
@@ -113,3 +126,49 @@ def test_real_loader_refuses_shuffled_rows(tmp_path):
         load_real_labels(tmp_path)
     with pytest.raises(FileNotFoundError):
         load_real_labels(tmp_path / 'nothing_here')
+
+
+def _oracle_tip_mm(kappa):
+    """Median tip error (mm) of the plane-curvature oracle against the noise-free markers."""
+    fib, mc = FiberConfig(), MocapConfig()
+    pred = plane_oracle(curvature_at(kappa, fib, fib.plane_s), fib.plane_s, fib, mc)
+    truth = markers_from_kappa(kappa, fib, mc)[0]
+    return 1e3 * np.median(np.linalg.norm(pred[:, -1] - truth[:, -1], axis=-1))
+
+
+def test_oracle_is_exact_where_a_natural_spline_is():
+    fib, mc = FiberConfig(), MocapConfig()
+    s = (np.arange(fib.n_segments) + 0.5) * fib.length / fib.n_segments
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(0, 8, (4, 1, 2)), rng.normal(0, 40, (4, 1, 2))
+    linear = a + b * s[None, :, None]          # constant and linear fields: splines are exact
+    planes = a + b * np.asarray(fib.plane_s)[None, :, None]
+    np.testing.assert_allclose(spline_curvature(planes, fib.plane_s, fib), linear, atol=1e-9)
+    np.testing.assert_allclose(plane_oracle(planes, fib.plane_s, fib, mc),
+                               markers_from_kappa(linear, fib, mc)[0], atol=1e-12)
+    # curvature_at reads a plane as the twin's truth_kappa does: between two segments
+    step = np.zeros((1, fib.n_segments, 2))
+    step[0, 6:, 0] = 10.0
+    np.testing.assert_allclose(curvature_at(step, fib, [0.03, 0.1])[0, :, 0], [5.0, 10.0])
+
+
+def test_real_like_prior_has_the_real_structure_between_planes():
+    fib = FiberConfig()
+    real = [kappa_from_markers(lab[::4], fib) for name in ('1606_3min_first', '1606_3min_second')
+            for lab in load_real_labels(recording_path(name))]
+    real_mm = _oracle_tip_mm(np.concatenate(real))
+    # 8 sessions of 40 s: one session's oracle error alone ranges 30-65 mm (slow envelope)
+    twin = [ShapeGenerator(REAL_LIKE, fib, 100.0, np.random.default_rng(100 + k)).next(4000)
+            for k in range(8)]
+    twin_mm = _oracle_tip_mm(np.concatenate(twin)[::2])
+    # issue 15 item 1: the twin's plane-curvature oracle within +-25 % of the real shapes'
+    assert 30.0 < real_mm < 80.0
+    assert abs(twin_mm / real_mm - 1) < 0.25, (twin_mm, real_mm)
+
+
+def test_real_like_prior_keeps_the_real_statistics(real_like, real):
+    sim_k, sim_tip = _stats([g[2] for g in real_like], stride=3)
+    real_k, real_tip = _stats([real], stride=1)
+    np.testing.assert_allclose(sim_k, real_k, rtol=0.25)
+    assert abs(sim_tip / real_tip - 1) < 0.3
+    assert np.abs(np.stack([g[0] for g in real_like])).max() <= REAL_LIKE.max_curvature

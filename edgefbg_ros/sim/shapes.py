@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy import signal
-from scipy.interpolate import BSpline
+from scipy.interpolate import BSpline, CubicSpline
 
 from ..geometry import integrate_bishop_frames, tip_motion
 from .config import FiberConfig, MocapConfig, ShapeConfig
@@ -37,6 +37,19 @@ class _LowPass:
     def __call__(self, white: np.ndarray) -> np.ndarray:
         out, self.zi = signal.lfilter(self.b, self.a, white * self.gain, axis=0, zi=self.zi)
         return out
+
+
+REAL_LIKE = ShapeConfig(n_control=31, control_width=0.016, curvature_rms=2.8, time_constant=0.9)
+"""A shape prior with the real recordings' structure between the sensing planes (issue 15).
+
+The default ``ShapeConfig`` (6 bumps 35 mm wide) is much smoother between the planes than the
+real fiber: given the true curvature at the 5 planes, a natural spline (`plane_oracle`)
+reproduces its tip to ~5 mm, against ~50 mm on the two vendored real recordings, although the
+curvature percentiles match. 31 bumps 10 mm apart (a near-stationary field, no aliasing with
+the 60-mm plane grid), 16 mm wide, give the real oracle error, curvature percentiles and tip
+speed (``test_sim_shapes.py``; ``benchmarks/bench_oracle.py``). Select it with
+``edgefbg simulate --set shape__n_control=31 --set shape__control_width=0.016 --set
+shape__curvature_rms=2.8 --set shape__time_constant=0.9``."""
 
 
 def segment_midpoints(fiber: FiberConfig) -> np.ndarray:
@@ -203,3 +216,43 @@ def resample_in_time(kappa: np.ndarray, src_hz: float, dst_hz: float) -> np.ndar
     i0 = np.clip(np.floor(pos).astype(int), 0, len(kappa) - 2)
     f = (pos - i0)[:, None, None]
     return kappa[i0] * (1 - f) + kappa[i0 + 1] * f
+
+
+def curvature_at(kappa: np.ndarray, fiber: FiberConfig, s) -> np.ndarray:
+    """Curvature ``[..., len(s), 2]`` at arc positions ``s`` as the twin reports it at a plane.
+
+    The mean of the two segments that meet at the segment boundary nearest below ``s``
+    (what ``truth_kappa`` holds at the sensing planes).
+    """
+    ds = fiber.length / fiber.n_segments
+    seg = np.minimum((np.asarray(s, float) / ds).astype(int), fiber.n_segments - 1)
+    return 0.5 * (kappa[..., seg, :] + kappa[..., np.maximum(seg - 1, 0), :])
+
+
+def spline_curvature(kappa_planes: np.ndarray, plane_s, fiber: FiberConfig) -> np.ndarray:
+    """Natural cubic spline of plane curvatures ``[..., P, 2]`` at the segment midpoints.
+
+    Beyond the end planes the spline continues linearly (a natural spline's second derivative
+    is zero there), so the base and the tip carry the end planes' trend, not a cubic's swing.
+    """
+    s = segment_midpoints(fiber)
+    plane_s = np.asarray(plane_s, float)
+    spline = CubicSpline(plane_s, kappa_planes, axis=-2, bc_type='natural')
+    lo, hi = plane_s[0], plane_s[-1]
+    inside = np.clip(s, lo, hi)
+    out = spline(inside)
+    slope = spline(inside, 1)
+    return out + slope * (s - inside)[:, None]
+
+
+def plane_oracle(kappa_planes: np.ndarray, plane_s, fiber: FiberConfig,
+                 mocap: MocapConfig) -> np.ndarray:
+    """Markers ``[..., markers, 3]`` (m) from the true curvature at the planes alone.
+
+    The "plane-curvature oracle" of issue 15: natural cubic spline through the planes
+    (`spline_curvature`), exact-arc Bishop integration, markers placed as the twin places them
+    (`markers_from_kappa`). Its error against the twin's markers is what a model that reads the
+    planes perfectly, and knows nothing between them, would make; on real-shape-driven motion
+    it measures how much shape lies between the planes.
+    """
+    return markers_from_kappa(spline_curvature(kappa_planes, plane_s, fiber), fiber, mocap)[0]
