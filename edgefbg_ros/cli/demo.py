@@ -52,6 +52,9 @@ def add_parser(subparsers) -> None:
     p.add_argument('--rate', type=float, default=100.0, help='spectra per second')
     p.add_argument('--policy', default='batch', choices=('batch', 'latest'),
                    help='overload policy of the inference node')
+    p.add_argument('--view', action='store_true',
+                   help='also run the viewer (its own process) and print the URL of the page')
+    p.add_argument('--port', type=int, default=8765, help='--view: port of the page (0 = any)')
     p.set_defaults(func=run)
 
 
@@ -232,10 +235,12 @@ def run(args) -> int:
 
     from edgefbg_ros.nodes.driver import DriverConfig, DriverNode
     from edgefbg_ros.nodes.infer import InferConfig, InferNode
+    from edgefbg_ros.viewer.process import ViewerProcess
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     model_path, dummy = resolve_model(args.model, out)
+    viewer = None
     ctx = rclpy.Context()
     rclpy.init(args=[], context=ctx)
     nodes = []
@@ -264,6 +269,14 @@ def run(args) -> int:
             time.sleep(0.02)
         print(f'edgefbg demo: model {infer.model.model_id}{" (DUMMY)" if dummy else ""}, '
               f'twin preset {args.preset}, {args.rate:g} Hz, {args.seconds:g} s')
+        if args.view:
+            viewer = ViewerProcess(f'port:={args.port}')
+            try:
+                url = viewer.start()
+            except RuntimeError as exc:  # e.g. the port is taken: a bad --port
+                print(f'edgefbg demo: error: {exc}', file=sys.stderr)
+                return 2
+            print(f'edgefbg demo: live view on {url} (open it in a browser)', flush=True)
         driver.acquisition.start()
         t0 = time.monotonic()
         for k in range(1, int(np.ceil(args.seconds)) + 1):
@@ -274,6 +287,8 @@ def run(args) -> int:
         _drain(executors, infer, mon, sent)
         summary = _finish(out, args, mon, infer, driver, sent, model_path, dummy)
     finally:
+        if viewer is not None:
+            viewer.stop()
         for n in reversed(nodes):
             n.destroy_node()
         rclpy.try_shutdown(context=ctx)
