@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: demo test lint venv clean
+.PHONY: demo view test lint venv clean
 
 $(STAMP): setup.py constraints.txt package.xml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -24,6 +24,10 @@ venv: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/edgefbg demo --seconds 10 -o runs/demo
+
+# The demo with the live page (docs/viewer.md): open the URL it prints; ends after 120 s.
+view: $(STAMP)
+	$(BIN)/edgefbg demo --view --seconds 120 -o runs/view
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
