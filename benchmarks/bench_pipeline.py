@@ -5,6 +5,7 @@
     .venv/bin/python benchmarks/bench_pipeline.py --policy latest --rates 1000
     .venv/bin/python benchmarks/bench_pipeline.py --rates 200 --param inline:=false  # A/B
     .venv/bin/python benchmarks/bench_pipeline.py --rates 1000 --model dummy         # plumbing
+    .venv/bin/python benchmarks/bench_pipeline.py --rates 100 200 --viewer  # + viewer, a browser
 
 Three processes per rate: the ``driver`` console script replaying a fixed set (``loop:=false``,
 exactly rate x seconds triplets, started once infer and this script subscribe), the ``infer``
@@ -42,6 +43,8 @@ from edgefbg_ros.contract import POINTS, TOPIC_DIAGNOSTICS, TOPIC_SHAPE, wavelen
 from edgefbg_ros.data.dataset import save_dataset
 from edgefbg_ros.nodes.common import take_pending
 from edgefbg_ros.nodes.diagnostics import status_values
+from edgefbg_ros.viewer.browser import HeadlessPage
+from edgefbg_ros.viewer.process import ViewerProcess
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = REPO / 'models' / 'edgefbg_siamese.onnx'
@@ -91,6 +94,63 @@ class Subscriber(Node):
         for st in msg.status:
             if 'shape inference' in st.name:
                 self.diag = status_values(st)
+
+
+class ViewerAttachment:
+    """``--viewer``: the viewer process and one headless Chromium on its page, for all rates.
+
+    A thread samples the page (``window.edgefbg``: draws and updates per second) while it
+    shows live data; ``stats()`` after each rate gives their medians and the CPU (cores) the
+    viewer and the browser's process tree used since the previous call.
+    """
+
+    def __init__(self) -> None:
+        self.viewer = ViewerProcess('port:=0')
+        self.url = self.viewer.start()
+        self.page = HeadlessPage().__enter__()
+        self.page.open(self.url)
+        self.page.wait_for('window.edgefbg && window.edgefbg.connected', 60.0)
+        self.samples: list[tuple[float, float]] = []
+        self._stop = threading.Event()
+        self._mark = self._cpu()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+        self._thread.start()
+
+    def _sample(self) -> None:
+        while not self._stop.wait(0.5):
+            s = self.page.evaluate('[window.edgefbg.status, window.edgefbg.fps, '
+                                   'window.edgefbg.msg_hz]')
+            if s[0] in ('live', 'rejecting'):
+                self.samples.append((s[1], s[2]))
+
+    def _cpu(self) -> tuple[float, float, float]:
+        browser = 0.0
+        for stat in Path('/proc').glob('[0-9]*/stat'):
+            try:
+                fields = stat.read_text().rsplit(')', 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[3]) == self.page.pid:         # session id: the browser's tree
+                browser += (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+        return time.monotonic(), cpu_seconds(self.viewer.proc.pid), browser
+
+    def stats(self) -> dict:
+        now = self._cpu()
+        wall = now[0] - self._mark[0]
+        fps, hz = (np.median(np.asarray(self.samples), axis=0) if self.samples
+                   else (float('nan'), float('nan')))
+        row = {'page_fps': float(fps), 'page_updates_hz': float(hz),
+               'page_samples': len(self.samples),
+               'viewer_cores': round((now[1] - self._mark[1]) / wall, 3),
+               'browser_cores': round((now[2] - self._mark[2]) / wall, 3)}
+        self._mark, self.samples = now, []
+        return row
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self.page.close()
+        self.viewer.stop()
 
 
 def cpu_seconds(pid: int | None = None) -> float:
@@ -185,6 +245,8 @@ def main(argv=None) -> int:
                     help='override the depth of infer\'s /fbg/spectra subscription (0 = default)')
     ap.add_argument('--param', action='append', default=[], metavar='NAME:=VALUE',
                     help='infer parameter, repeatable (e.g. inline:=false, intra_op_threads:=2)')
+    ap.add_argument('--viewer', action='store_true',
+                    help='attach the viewer and one headless Chromium on its page')
     ap.add_argument('-o', '--out', default='runs/bench_pipeline.json')
     args = ap.parse_args(argv)
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
@@ -206,16 +268,21 @@ def main(argv=None) -> int:
     spinner = threading.Thread(target=ex.spin, daemon=True)
     spinner.start()
     rows = []
+    viewer = ViewerAttachment() if args.viewer else None
     try:
         for rate in args.rates:
             row = run_rate(rate, args.seconds, model, args.policy, tmp, ctx, sub, args.depth,
                            tuple(args.param))
+            if viewer is not None:
+                row['viewer'] = viewer.stats()
             rows.append(row)
             print(json.dumps(row), flush=True)
     finally:
         ex.shutdown()
         sub.destroy_node()
         rclpy.try_shutdown(context=ctx)
+        if viewer is not None:
+            viewer.close()
     print(f'\nmodel {model} ({rows[0]["model_id"] if rows else "?"}), policy {args.policy}, '
           f'spectra depth {args.depth or "default"}, '
           f'infer parameters {" ".join(args.param) or "default"}, '
@@ -233,6 +300,11 @@ def main(argv=None) -> int:
               f"{r['ratio_node_p99_model_p99']:.2f} | {r['ratio_e2e_p99_model_p99']:.2f} | "
               f"{r['infer_received']} | {r['infer_dropped']} | {r['mean_batch']:.2f} | "
               + '/'.join(f'{v:.2f}' for v in r['cores_used'].values()) + ' |')
+    for r in rows if viewer is not None else ():
+        v = r['viewer']
+        print(f"viewer at {r['rate_hz']:g} Hz: page {v['page_fps']:.0f} draws/s, "
+              f"{v['page_updates_hz']:.0f} updates/s ({v['page_samples']} samples), "
+              f"cores viewer {v['viewer_cores']:.2f}, browser {v['browser_cores']:.2f}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({'model': str(model), 'policy': args.policy, 'rows': rows},
