@@ -175,7 +175,9 @@ def check_live_page(page, watcher):
     driver_rate = watcher.driver_rate(5.0)
     assert float(np.median(rates_in)) == pytest.approx(driver_rate, rel=0.10), (
         rates_in, driver_rate)
-    assert 0 < float(np.median(rates_out)) <= 1.1 * driver_rate, (rates_out, driver_rate)
+    # shapes come out in bursts when a starved inference node catches up, so the rate out is
+    # only checked for being there (its arithmetic is test_viewer_state's)
+    assert float(np.median(rates_out)) > 0, rates_out
     s = shown(page)
     assert s['model_id'] == watcher.model_id and s['model_id']
     assert s['tip_error_median_mm'] is not None        # the sim publishes its ground truth

@@ -18,7 +18,9 @@ const trail = [];
 const drawTimes = [];
 const frameTimes = [];
 let dirty = true;
+let spectraDirty = true;
 let bounds = null;
+let backdrop = { key: '', canvas: null };
 
 // ---- connection -------------------------------------------------------------------------
 
@@ -29,7 +31,7 @@ function connect() {
     const m = JSON.parse(ev.data);
     if (m.type === 'hello') S.config = m;
     else if (m.type === 'frame') onFrame(m);
-    else if (m.type === 'spectra') { S.spectra = m; S.spectraFrames++; }
+    else if (m.type === 'spectra') { S.spectra = m; S.spectraFrames++; spectraDirty = true; }
     dirty = true;
   };
   ws.onclose = () => {
@@ -78,8 +80,14 @@ const fmt = (v, d = 1) => (v === null || v === undefined || !Number.isFinite(v) 
 const HOME = { az: -2.25, el: 0.45, zoom: 1.0 };
 const cam = { ...HOME };
 
-function camera(W, H) {
+// Bounds of what was shown, rounded out to 50 mm: the camera and the grid move in steps.
+function box() {
   const lo = bounds ? bounds.lo : [0, -150, -150], hi = bounds ? bounds.hi : [300, 150, 150];
+  return { lo: lo.map((v) => 50 * Math.floor(v / 50)), hi: hi.map((v) => 50 * Math.ceil(v / 50)) };
+}
+
+function camera(W, H) {
+  const { lo, hi } = box();
   const target = [0, 1, 2].map((k) => (Math.min(lo[k], 0) + Math.max(hi[k], 0)) / 2);
   const radius = Math.max(150, Math.hypot(...[0, 1, 2].map((k) => Math.max(hi[k], 0) - Math.min(lo[k], 0))) / 2);
   const dist = 2.6 * radius * cam.zoom;
@@ -118,17 +126,21 @@ function polyline(ctx, proj, pts, color, width, dots) {
 }
 
 function gridRange() {
-  const lo = bounds ? bounds.lo : [0, -150, -150], hi = bounds ? bounds.hi : [300, 150, 150];
-  const r = (v, up) => 50 * (up ? Math.ceil(v / 50) : Math.floor(v / 50));
-  const ext = Math.max(150, r(Math.max(Math.abs(lo[1]), Math.abs(hi[1])) + 25, true));
-  return { x0: Math.min(-50, r(lo[0] - 25, false)), x1: Math.max(350, r(hi[0] + 25, true)), y0: -ext, y1: ext };
+  const { lo, hi } = box();
+  const ext = Math.max(150, Math.abs(lo[1]) + 50, Math.abs(hi[1]) + 50);
+  return { x0: Math.min(-50, lo[0] - 50), x1: Math.max(350, hi[0] + 50), y0: -ext, y1: ext };
 }
 
-function draw3d() {
-  const cv = document.getElementById('view3d'), ctx = cv.getContext('2d');
-  const W = cv.width, H = cv.height, proj = camera(W, H);
-  ctx.fillStyle = '#fbfcfd'; ctx.fillRect(0, 0, W, H);
+// Grid and axes change only with the camera and the bounds: drawn once into an off-screen
+// canvas and copied, so a frame costs the fiber, the trail and the labels only.
+function drawBackdrop(W, H, proj) {
   const g = gridRange();
+  const key = JSON.stringify([cam, box(), W, H]);
+  if (backdrop.key === key) return backdrop.canvas;
+  const cv = backdrop.canvas || document.createElement('canvas');
+  cv.width = W; cv.height = H;
+  const ctx = cv.getContext('2d');
+  ctx.fillStyle = '#fbfcfd'; ctx.fillRect(0, 0, W, H);
   ctx.font = '11px system-ui, sans-serif';
   for (let x = g.x0; x <= g.x1; x += 50) {
     polyline(ctx, proj, [[x, g.y0, 0], [x, g.y1, 0]], x % 100 === 0 ? '#c9d1d8' : '#e3e8ec', 1, 0);
@@ -146,6 +158,14 @@ function draw3d() {
     const q = proj(end.map((v) => v * 1.2));
     if (q) { ctx.fillStyle = COLORS[name]; ctx.font = 'bold 13px system-ui'; ctx.fillText(name, q[0] - 4, q[1] + 4); }
   }
+  backdrop = { key, canvas: cv };
+  return cv;
+}
+
+function draw3d() {
+  const cv = document.getElementById('view3d'), ctx = cv.getContext('2d');
+  const W = cv.width, H = cv.height, proj = camera(W, H);
+  ctx.drawImage(drawBackdrop(W, H, proj), 0, 0);
   const m = S.frame;
   if (m && m.truth) polyline(ctx, proj, m.truth.points_mm, COLORS.truth, 2, 2.5);
   const now = performance.now();
@@ -292,7 +312,7 @@ function render(now) {
     dirty = false;
     draw3d();
     drawProjection('proj-xy', 0, 1); drawProjection('proj-xz', 0, 2); drawProjection('proj-yz', 1, 2);
-    drawSpectra();
+    if (spectraDirty) { spectraDirty = false; drawSpectra(); }
     drawNumbers();
     drawTimes.push(now); prune(drawTimes, now, 1000); S.fps = drawTimes.length;
   }
