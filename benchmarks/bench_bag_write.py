@@ -25,7 +25,8 @@ from edgefbg_ros.contract import (
     TYPE_SPECTRA,
 )
 from edgefbg_ros.data import messages as m
-from edgefbg_ros.data.bag import BagWriter, read_messages
+from edgefbg_ros.data.bag_reader import read_messages
+from edgefbg_ros.data.bag_writer import BagWriter
 
 
 def main():

@@ -61,7 +61,7 @@ def test_conversions_and_default_setup():
     (lambda a: a.update(wavelengths=a['wavelengths'] + 0.5), 'wavelengths are not'),
     (lambda a: a.update(points=a['points'] * 1000), 'meters'),
     (lambda a: a.update(points=a['points'][:, :20]), 'points must be'),
-    (lambda a: a.update(stamp_ns=a['stamp_ns'].astype(np.float64)), "'stamp_ns' must be int64"),
+    (lambda a: a.update(stamp_ns=a['stamp_ns'].astype(np.float64)), 'stamp_ns must be int64'),
     (lambda a: a.update(session=a['session'][:-1]), 'session must be'),
     (lambda a: a.update(meta='{not json'), 'not valid JSON'),
     (lambda a: a['points'].__setitem__((slice(None), slice(1, None)), np.nan), 'finite'),

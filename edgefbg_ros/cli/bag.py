@@ -13,20 +13,21 @@ import json
 import os
 from pathlib import Path
 
-from edgefbg_ros.data.bag import (
-    BagError,
+from edgefbg_ros.data.bag_format import BagError
+from edgefbg_ros.data.bag_reader import (
     bag_files,
     bag_topics,
     open_mcap,
     read_messages,
     read_metadata,
 )
+from edgefbg_ros.data.repair import repair_bag
 
 
 def _file_summary(path: Path) -> dict:
     """Message count and time span from one file's MCAP summary; BagError if it is torn.
 
-    The summary is read through :func:`edgefbg_ros.data.bag.open_mcap`, which checks the
+    The summary is read through :func:`edgefbg_ros.data.bag_reader.open_mcap`, which checks the
     footer's summary CRC and the statistics' consistency before they are reported.
     """
     try:
@@ -139,8 +140,6 @@ def _intact(bag: Path) -> bool:
 
 
 def _repair(args) -> int:
-    from edgefbg_ros.data.repair import repair_bag
-
     bag = Path(args.bag)
     if args.output is None and not args.force and _intact(bag):
         print(f'{bag} is intact (metadata.yaml and every file readable); nothing to repair '

@@ -1,4 +1,4 @@
-"""``edgefbg dataset``: build a data set from bags, split it, describe it (DESIGN §5, §8).
+"""``edgefbg dataset``: build a data set from bags, split it, describe it (docs/design.md §5, §8).
 
 edgefbg dataset build BAG... -o data.npz [--tolerance-ms T]
 edgefbg dataset split DATA --kind random|sessions|setups --seed N -o DIR
@@ -12,11 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
+from edgefbg_ros.data.dataset import load_dataset, save_dataset
+from edgefbg_ros.data.pairing import dataset_from_bags
+from edgefbg_ros.data.splits import split_indices
+
 
 def _build(args) -> int:
-    from edgefbg_ros.data.dataset import save_dataset
-    from edgefbg_ros.data.pairing import dataset_from_bags
-
     arrays, report = dataset_from_bags(args.bags, tolerance_ms=args.tolerance_ms)
     print(report.summary())
     path = save_dataset(args.output, arrays)
@@ -27,9 +28,6 @@ def _build(args) -> int:
 
 
 def _split(args) -> int:
-    from edgefbg_ros.data.dataset import load_dataset, save_dataset
-    from edgefbg_ros.data.splits import split_indices
-
     ds = load_dataset(args.data, with_truth=True)
     split = split_indices(ds, args.kind, seed=args.seed, fractions=tuple(args.fractions))
     out = Path(args.output)
@@ -51,8 +49,6 @@ def _split(args) -> int:
 
 
 def _info(args) -> int:
-    from edgefbg_ros.data.dataset import load_dataset
-
     ds = load_dataset(args.data, with_truth=True)
     n = len(ds)
     finite = np.isfinite(ds.points).all(axis=2)

@@ -145,7 +145,8 @@ def write_bag(path: Path, messages: list[tuple[str, bytes, int]]) -> Path:
 
     A previous demo bag at ``path`` (only ``*.mcap`` and ``metadata.yaml``) is replaced.
     """
-    from edgefbg_ros.data.bag import QOS_RELIABLE, QOS_TRANSIENT_LOCAL, BagWriter
+    from edgefbg_ros.data.bag_writer import BagWriter
+    from edgefbg_ros.data.qos import QOS_RELIABLE, QOS_TRANSIENT_LOCAL
     if path.is_dir() and all(p.suffix == '.mcap' or p.name == 'metadata.yaml'
                              for p in path.iterdir()):
         shutil.rmtree(path)

@@ -11,6 +11,10 @@ import json
 import time
 from pathlib import Path
 
+from edgefbg_ros.data.dataset import save_dataset
+from edgefbg_ros.data.session_bags import write_calibration_bags
+from edgefbg_ros.sim import simulate_dataset
+
 
 def _override(text: str) -> tuple[str, object]:
     if '=' not in text:
@@ -20,6 +24,21 @@ def _override(text: str) -> tuple[str, object]:
         return key, json.loads(value)
     except json.JSONDecodeError:
         return key, value
+
+
+def _output(text: str) -> Path:
+    """``-o``: ``OUT.npz`` or a bag directory name; any other file suffix is refused.
+
+    ``-o sim.txt`` would otherwise become a directory of bags named ``sim.txt``.
+    """
+    out = Path(text)
+    if out.suffix and out.suffix != '.npz':
+        raise argparse.ArgumentTypeError(
+            f'{text}: ends in {out.suffix}; give OUT.npz for a data set or a directory name '
+            'without a suffix for bags')
+    if out.suffix != '.npz' and out.is_file():
+        raise argparse.ArgumentTypeError(f'{text} is a file; bags need a directory')
+    return out
 
 
 def add_parser(subparsers) -> None:
@@ -43,14 +62,13 @@ def add_parser(subparsers) -> None:
                         'recording shipped with the package (1606_3min_first, 1606_3min_second)')
     p.add_argument('--set', dest='overrides', action='append', type=_override, default=[],
                    metavar='SECTION.FIELD=VALUE', help='override a simulator constant')
-    p.add_argument('-o', '--output', required=True, help='OUT.npz or a bag directory')
+    p.add_argument('-o', '--output', required=True, type=_output,
+                   help='OUT.npz (one data set) or a directory name without suffix (bags)')
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     """Simulate and write the data set or bags."""
-    from edgefbg_ros.sim import simulate_dataset
-
     t0 = time.perf_counter()
     data = simulate_dataset(args.preset, sessions=args.sessions, seconds=args.seconds,
                             rate_hz=args.rate, seed=args.seed, setups=args.setups,
@@ -60,13 +78,9 @@ def run(args) -> int:
     sim_s = time.perf_counter() - t0
     out = Path(args.output)
     if out.suffix == '.npz':
-        from edgefbg_ros.data.dataset import save_dataset
-
         save_dataset(out, data)
         what = str(out)
     else:
-        from edgefbg_ros.data.bag import write_calibration_bags
-
         paths = write_calibration_bags(out, data)
         what = f'{len(paths)} bag(s) under {out}'
     n = len(data['spectra'])

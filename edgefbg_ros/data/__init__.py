@@ -1,8 +1,12 @@
-"""Data set and bag I/O, ROS-free (DESIGN §5–§6).
+"""Data set and bag I/O, ROS-free (docs/design.md §5–§6).
 
-``dataset``: the ``.npz`` data set contract; ``splits``: train/val/test splits; ``messages``:
-numpy ↔ CDR for the project's topics; ``bag``: rosbag2 MCAP writer and reader; ``pairing``:
-spectra ↔ mocap pairing that turns bags into data sets.
+Modules in the order they depend on each other (each imports only those before it):
+``messages`` numpy ↔ CDR for the project's topics; ``qos`` offered QoS of bag topics and the
+recorder's and player's rules; ``bag_format`` what the bag modules share; ``bag_writer`` and
+``repair`` writing and recovering rosbag2 MCAP bags; ``bag_reader`` reading them; ``npz`` the
+data set arrays and ``.npz`` files; ``session_bags`` recordings ↔ calibration bags and their
+ids; ``pairing`` bags → data sets; ``dataset`` the loader of any source; ``splits``
+train/val/test splits; ``record`` the recorder's ROS-free core.
 """
 
 from edgefbg_ros.data.dataset import (

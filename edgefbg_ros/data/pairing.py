@@ -1,7 +1,7 @@
 """Bags → data sets: pair each spectra sample with the mocap frame nearest in stamp.
 
-DESIGN §6: a calibration session records ``/fbg/spectra`` and ``/mocap/markers``; a data set
-is built by pairing each spectra triplet with the mocap frame nearest in ``header.stamp``
+docs/design.md §6: a calibration session records ``/fbg/spectra`` and ``/mocap/markers``; a
+data set is built by pairing each spectra triplet with the mocap frame nearest in ``header.stamp``
 within a bounded tolerance. Header stamps, not log (receive) times, are compared, because the
 stamp is the acquisition time of the newest spectrum and of the mocap frame. Everything that
 is not paired is counted by reason in a :class:`PairingReport`. ``edgefbg dataset build``,
@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+import edgefbg_ros.data.messages as msgs
 from edgefbg_ros.contract import (
     POINTS,
     TOPIC_MOCAP,
@@ -25,9 +26,9 @@ from edgefbg_ros.contract import (
     TOPIC_WAVELENGTHS,
     wavelength_grid,
 )
-from edgefbg_ros.data import messages as msgs
-from edgefbg_ros.data.bag import read_messages, read_metadata
-from edgefbg_ros.data.dataset import DatasetError
+from edgefbg_ros.data.bag_reader import read_messages, read_metadata
+from edgefbg_ros.data.npz import DatasetError
+from edgefbg_ros.data.session_bags import BagIds, bag_ids
 
 DEFAULT_TOLERANCE_MS = 5.0
 """Half the frame period at 100 Hz: a mocap frame farther away belongs to another sample."""
@@ -52,6 +53,7 @@ class BagPairing:
     bag: str
     session: int
     setup: int
+    sensor: int = 0
     spectra: int = 0
     mocap: int = 0
     paired: int = 0
@@ -96,7 +98,8 @@ class PairingReport:
             drops = ', '.join(f'{k} {v}' for k, v in sorted(b.dropped.items())) or 'none'
             dt = (f' (|dt| median {b.dt_ms_median:.3g} ms, max {b.dt_ms_max:.3g} ms)'
                   if b.paired else '')
-            lines.append(f'{b.bag}: session {b.session} setup {b.setup}: {b.spectra} spectra, '
+            lines.append(f'{b.bag}: session {b.session} setup {b.setup} sensor {b.sensor}: '
+                         f'{b.spectra} spectra, '
                          f'{b.mocap} mocap -> {b.paired} paired{dt}; dropped: {drops}')
             lines.extend(f'  warning: {w}' for w in b.warnings)
         lines.append(f'total: {self.paired} samples within {self.tolerance_ms:g} ms')
@@ -121,20 +124,6 @@ def nearest_by_stamp(query_ns: np.ndarray, ref_ns: np.ndarray) -> tuple[np.ndarr
     d_left, d_right = np.abs(ref_ns[left] - query_ns), np.abs(ref_ns[right] - query_ns)
     idx = np.where(d_left <= d_right, left, right)
     return idx, ref_ns[idx] - query_ns
-
-
-def _ids_from_custom(custom: dict | None) -> tuple[int | None, int | None, dict]:
-    custom = custom or {}
-    try:
-        session = int(custom['edgefbg.session']) if 'edgefbg.session' in custom else None
-        setup = int(custom['edgefbg.setup']) if 'edgefbg.setup' in custom else None
-    except ValueError:
-        session = setup = None
-    try:
-        meta = json.loads(custom.get('edgefbg.meta', '{}'))
-    except json.JSONDecodeError:
-        meta = {}
-    return session, setup, meta if isinstance(meta, dict) else {}
 
 
 def read_posearray_topic(bag: str | Path, topic: str = TOPIC_MOCAP,
@@ -205,10 +194,10 @@ def _read_spectra(bag: Path, rep: BagPairing) -> tuple[np.ndarray, np.ndarray, n
 
 
 def pair_bag(bag: str | Path, tolerance_ms: float = DEFAULT_TOLERANCE_MS,
-             session: int = 0, setup: int = 0) -> tuple[dict, BagPairing]:
+             session: int = 0, setup: int = 0, sensor: int = 0) -> tuple[dict, BagPairing]:
     """Pair one bag: arrays of its paired samples (no ``meta``) and its statistics."""
     bag = Path(bag)
-    rep = BagPairing(bag=str(bag), session=session, setup=setup)
+    rep = BagPairing(bag=str(bag), session=session, setup=setup, sensor=sensor)
     wavelengths, s_stamps, spectra = _read_spectra(bag, rep)
     m_stamps, markers = read_posearray_topic(bag, TOPIC_MOCAP, rep)
     keep = np.zeros(len(s_stamps), bool)
@@ -235,19 +224,22 @@ def pair_bag(bag: str | Path, tolerance_ms: float = DEFAULT_TOLERANCE_MS,
                                                                          np.float32),
               'stamp_ns': s_stamps[keep],
               'session': np.full(rep.paired, session, np.int32),
-              'setup': np.full(rep.paired, setup, np.int32)}
+              'setup': np.full(rep.paired, setup, np.int32),
+              'sensor': np.full(rep.paired, sensor, np.int32)}
     return arrays, rep
 
 
 def dataset_from_bags(paths, tolerance_ms: float = DEFAULT_TOLERANCE_MS
                       ) -> tuple[dict, PairingReport]:
-    """Build a data set (DESIGN §5 arrays) from calibration bags, and say what was dropped.
+    """Build a data set (docs/design.md §5 arrays) from calibration bags, and say what was dropped.
 
-    Session and setup ids come from the bag's ``custom_data`` (``edgefbg.session``,
-    ``edgefbg.setup``, written by :func:`~edgefbg_ros.data.bag.write_calibration_bag` or the
-    recorder); a bag without them becomes a new session (numbered after the largest known id)
-    of setup 0. Raises :class:`DatasetError` when no sample at all could be paired, naming the
-    reasons; :class:`~edgefbg_ros.data.bag.BagError` when a bag cannot be read.
+    Session, setup and sensor ids come from the bag's ``custom_data``
+    (:func:`~edgefbg_ros.data.session_bags.bag_ids`: written by the recorder from its
+    ``session``/``setup``/``sensor`` parameters and by ``write_calibration_bag``); a bag without
+    a session id becomes a new session (numbered after the largest known id), without a setup
+    or sensor id setup or sensor 0. Raises :class:`DatasetError` when no sample at all could
+    be paired, naming the reasons; :class:`~edgefbg_ros.data.bag_format.BagError` when a bag
+    cannot be read.
     """
     if isinstance(paths, (str, Path)):
         paths = [paths]
@@ -256,17 +248,17 @@ def dataset_from_bags(paths, tolerance_ms: float = DEFAULT_TOLERANCE_MS
         raise DatasetError('no bags given')
     if tolerance_ms < 0:
         raise DatasetError(f'tolerance must be >= 0 ms, got {tolerance_ms}')
-    ids = []
-    for p in paths:
-        custom = read_metadata(p).get('custom_data') if p.is_dir() else None
-        ids.append(_ids_from_custom(custom))
-    next_session = max([s for s, _, _ in ids if s is not None], default=-1) + 1
+    ids = [bag_ids(read_metadata(p).get('custom_data')) if p.is_dir() else BagIds()
+           for p in paths]
+    next_session = max([i.session for i in ids if i.session is not None], default=-1) + 1
     report = PairingReport(tolerance_ms=float(tolerance_ms))
     parts = []
-    for p, (session, setup, _) in zip(paths, ids):
+    for p, bag in zip(paths, ids):
+        session = bag.session
         if session is None:
             session, next_session = next_session, next_session + 1
-        arrays, rep = pair_bag(p, tolerance_ms, session=session, setup=setup or 0)
+        arrays, rep = pair_bag(p, tolerance_ms, session=session, setup=bag.setup or 0,
+                               sensor=bag.sensor or 0)
         report.bags.append(rep)
         parts.append(arrays)
     if report.paired == 0:
@@ -276,9 +268,9 @@ def dataset_from_bags(paths, tolerance_ms: float = DEFAULT_TOLERANCE_MS
     if any(not np.allclose(w, wl[0], atol=1e-3) for w in wl):
         raise DatasetError('the bags have different wavelength axes')
     out = {k: np.concatenate([a[k] for a in parts])
-           for k in ('spectra', 'points', 'stamp_ns', 'session', 'setup')}
+           for k in ('spectra', 'points', 'stamp_ns', 'session', 'setup', 'sensor')}
     out['wavelengths'] = wl[0].astype(np.float32)
     out['meta'] = json.dumps({'source': 'bags', 'bags': [str(p) for p in paths],
-                              'bag_meta': [m for _, _, m in ids],
+                              'bag_meta': [i.meta for i in ids],
                               'pairing': report.to_dict()}, sort_keys=True)
     return out, report

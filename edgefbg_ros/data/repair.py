@@ -6,7 +6,7 @@ and the project's readers refuse it. Every MCAP record is length-prefixed, so th
 section can be walked from the start: each *complete* record is parsed with ``mcap``'s record
 classes and each complete chunk is decompressed and CRC-checked with ``mcap``'s
 ``breakup_chunk``. Channels and schemas give topics, types and offered QoS; the recovered
-messages are rewritten with :class:`edgefbg_ros.data.bag.BagWriter` into a valid bag with
+messages are rewritten with :class:`edgefbg_ros.data.bag_writer.BagWriter` into a valid bag with
 metadata. The framing loop is written here because ``mcap``'s ``StreamReader`` accepts a
 short read at a truncated tail as if it were a whole record.
 
@@ -19,7 +19,6 @@ from __future__ import annotations
 import io
 import os
 import shutil
-import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,8 +28,9 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import breakup_chunk
 
-MAGIC = b'\x89MCAP0\r\n'
-_HEADER = struct.Struct('<BQ')
+from edgefbg_ros.data.bag_format import MAGIC
+from edgefbg_ros.data.bag_format import RECORD_HEADER as _HEADER
+from edgefbg_ros.data.bag_writer import BagWriter
 
 
 class RepairError(ValueError):
@@ -182,8 +182,6 @@ def repair_bag(bag_dir, output=None, *, compression: str = 'zstd') -> RepairRepo
     repaired bag (with ``metadata.yaml``) takes their place. Otherwise ``output`` is a new
     bag directory and ``bag_dir`` is left untouched.
     """
-    from edgefbg_ros.data.bag import BagWriter
-
     bag_dir = Path(bag_dir)
     if not bag_dir.is_dir():
         raise RepairError(f'{bag_dir} is not a bag directory')

@@ -162,7 +162,7 @@ def _make_node_class():
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
 
-    from edgefbg_ros.data.bag import bag_topics, read_messages
+    from edgefbg_ros.data.bag_reader import bag_topics, read_messages
     from edgefbg_ros.nodes.common import declare_config
     from edgefbg_ros.nodes.recorder import message_class
 

@@ -294,7 +294,7 @@ def _make_node_class():
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from rclpy.node import Node
 
-    from edgefbg_ros.data.bag import BagWriter
+    from edgefbg_ros.data.bag_writer import BagWriter
     from edgefbg_ros.nodes.common import declare_config
 
     class RecorderNode(Node):
