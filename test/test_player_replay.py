@@ -6,9 +6,14 @@ derived from the shipped model's card (see :func:`tip_threshold_mm`); ``edgefbg 
 run offline on the same bag gives the same metrics; and a live bag recorded with the same
 model holds the shapes the replay reproduces.
 
-The node takes ``/fbg/spectra`` reliable (its default is best effort, sensor data) and may hold
-2000 pending frames, so that "one shape per spectrum" tests the pipeline, not the machine's
-load; the player waits for the node's and the collector's subscriptions (graph counts).
+The node takes ``/fbg/spectra`` reliable (its default is best effort, sensor data) with a
+reader history and a pending queue that hold a whole bag (:data:`HOLD`), so that "one shape
+per spectrum" tests the pipeline, not the machine's load: reliable delivery only guarantees a
+sample reaches the reader's keep-last history, and a node starved of CPU for longer than that
+history lasts loses the oldest samples there, unseen by the node. With depth 200 this lost
+149 of 400 spectra of the first bag in 1 of 5 runs under two CPU hogs (the node's executor
+took its first message 3 s after the player started). The player waits for the node's and
+the collector's subscriptions (graph counts).
 
 In a checkout without ``models/edgefbg_siamese.onnx`` the dummy model of ``helpers_onnx``
 stands in: counts, stamps and offline/live agreement are checked, accuracy is skipped.
@@ -52,6 +57,8 @@ SHIPPED = REPO / 'models' / 'edgefbg_siamese.onnx'
 BAGS = sorted(p.parent for p in (REPO / 'bags').rglob('metadata.yaml'))
 RATE = 2.0
 """Player rate factor: twice real time keeps the set short and still loads the node."""
+HOLD = max([2000] + [bag_topics(b)[TOPIC_SPECTRA].message_count for b in BAGS])
+"""Spectra the node's reader history and pending queue hold: at least the largest bag."""
 
 
 def tip_threshold_mm(card_metrics: dict) -> float:
@@ -89,9 +96,9 @@ def replays(model, tmp_path_factory):
     with ros_context() as ctx:
         col = Collector(ctx, topics, name='replay_collector')
         ex = make_executor(ctx, col)
-        infer = start('infer', f'model_path:={model}', 'warmup:=true', 'max_pending:=2000',
+        infer = start('infer', f'model_path:={model}', 'warmup:=true', f'max_pending:={HOLD}',
                       'qos_overrides./fbg/spectra.subscription.reliability:=reliable',
-                      'qos_overrides./fbg/spectra.subscription.depth:=200')
+                      f'qos_overrides./fbg/spectra.subscription.depth:={HOLD}')
         try:
             wait_for(lambda: col.subs[TOPIC_SHAPE].get_publisher_count() > 0
                      or infer.poll() is not None, 120,
@@ -137,9 +144,13 @@ def _seen(col, n, bag, procs) -> str:
             if status.name.endswith('shape inference'):
                 node = {kv.key: kv.value for kv in status.values}
     keys = ('received', 'published', 'rejected', 'dropped', 'pending', 'model_errors')
-    return (f'{n} shapes and markers from {bag.name}; collected {counts}; the inference '
-            f'node\'s last /diagnostics: {({k: node.get(k) for k in keys})}\n'
-            f'{process_report(procs)}')
+    sent = [m.cdr_to_spectra(r.rawdata)[1] for r in read_messages(bag, [TOPIC_SPECTRA])]
+    shaped = {m.posearray_cdr_to_points(r)[1] for r in col.got[TOPIC_SHAPE]}
+    missing = [i for i, stamp in enumerate(sent) if stamp not in shaped]
+    where = f'spectra #{missing[0]}..#{missing[-1]} of {len(sent)}' if missing else 'none'
+    return (f'{n} shapes and markers from {bag.name}; collected {counts}; {len(missing)} '
+            f'without a shape ({where}); the inference node\'s last /diagnostics (cumulative): '
+            f'{({k: node.get(k) for k in keys})}\n{process_report(procs)}')
 
 
 def _by_stamp(raws):
