@@ -121,50 +121,46 @@ class LiveState:
             meter.bad += 1
             meter.last_error = str(error)
 
-    def _pair(self, tip: np.ndarray, truth_tip: np.ndarray) -> None:
-        if np.isfinite(tip).all() and np.isfinite(truth_tip).all():
-            self.tip_errors_mm.append(1e3 * float(np.linalg.norm(tip - truth_tip)))
+    def _poses(self, topic: str, raw) -> tuple[np.ndarray, int] | None:
+        try:
+            return posearray_positions(raw)
+        except MessageError as exc:
+            self._refused(topic, exc)
+            return None
 
-    @staticmethod
-    def _remember(book: collections.OrderedDict, stamp: int, tip: np.ndarray) -> None:
-        book[stamp] = tip
-        while len(book) > _PAIR_BACKLOG:
-            book.popitem(last=False)
+    def _match(self, stamp: int, points: np.ndarray, waiting: collections.OrderedDict,
+               book: collections.OrderedDict) -> None:
+        """Pair this tip with the other topic's at the same stamp, or keep it for that one."""
+        if not len(points):
+            return
+        other = waiting.pop(stamp, None)
+        if other is None:
+            book[stamp] = points[-1]
+            while len(book) > _PAIR_BACKLOG:
+                book.popitem(last=False)
+        elif np.isfinite(points[-1]).all() and np.isfinite(other).all():
+            self.tip_errors_mm.append(1e3 * float(np.linalg.norm(points[-1] - other)))
 
     def on_shape(self, raw, now_ns: int) -> None:
         """One ``/fbg/shape`` PoseArray."""
-        try:
-            points, stamp = posearray_positions(raw)
-        except MessageError as exc:
-            self._refused(TOPIC_SHAPE, exc)
+        decoded = self._poses(TOPIC_SHAPE, raw)
+        if decoded is None:
             return
         with self._lock:
             self._arrived(TOPIC_SHAPE, now_ns)
-            self.latency.add((now_ns - stamp) * 1e-9)
-            self.shape = (points, stamp)
-            if len(points):
-                truth_tip = self._mocap_tips.pop(stamp, None)
-                if truth_tip is None:
-                    self._remember(self._shape_tips, stamp, points[-1])
-                else:
-                    self._pair(points[-1], truth_tip)
+            self.latency.add((now_ns - decoded[1]) * 1e-9)
+            self.shape = decoded
+            self._match(decoded[1], decoded[0], self._mocap_tips, self._shape_tips)
 
     def on_mocap(self, raw, now_ns: int) -> None:
         """One ``/mocap/markers`` PoseArray (ground truth; NaN where a marker was lost)."""
-        try:
-            points, stamp = posearray_positions(raw)
-        except MessageError as exc:
-            self._refused(TOPIC_MOCAP, exc)
+        decoded = self._poses(TOPIC_MOCAP, raw)
+        if decoded is None:
             return
         with self._lock:
             self._arrived(TOPIC_MOCAP, now_ns)
-            self.mocap = (points, stamp)
-            if len(points):
-                tip = self._shape_tips.pop(stamp, None)
-                if tip is None:
-                    self._remember(self._mocap_tips, stamp, points[-1])
-                else:
-                    self._pair(tip, points[-1])
+            self.mocap = decoded
+            self._match(decoded[1], decoded[0], self._shape_tips, self._mocap_tips)
 
     def on_spectra(self, raw, now_ns: int) -> None:
         """One ``/fbg/spectra`` Image: counted; only the newest is kept, decoded on demand."""
