@@ -119,9 +119,9 @@ class ViewerAttachment:
     def _sample(self) -> None:
         while not self._stop.wait(0.5):
             s = self.page.evaluate('[window.edgefbg.status, window.edgefbg.fps, '
-                                   'window.edgefbg.msg_hz]')
+                                   'window.edgefbg.msg_hz, window.edgefbg.draw_ms]')
             if s[0] in ('live', 'rejecting'):
-                self.samples.append((s[1], s[2]))
+                self.samples.append((s[1], s[2], s[3]))
 
     def _cpu(self) -> tuple[float, float, float]:
         browser = 0.0
@@ -137,9 +137,10 @@ class ViewerAttachment:
     def stats(self) -> dict:
         now = self._cpu()
         wall = now[0] - self._mark[0]
-        fps, hz = (np.median(np.asarray(self.samples), axis=0) if self.samples
-                   else (float('nan'), float('nan')))
+        fps, hz, draw_ms = (np.median(np.asarray(self.samples), axis=0) if self.samples
+                            else (float('nan'),) * 3)
         row = {'page_fps': float(fps), 'page_updates_hz': float(hz),
+               'page_draw_ms': float(draw_ms),
                'page_samples': len(self.samples),
                'viewer_cores': round((now[1] - self._mark[1]) / wall, 3),
                'browser_cores': round((now[2] - self._mark[2]) / wall, 3)}
@@ -302,7 +303,8 @@ def main(argv=None) -> int:
               + '/'.join(f'{v:.2f}' for v in r['cores_used'].values()) + ' |')
     for r in rows if viewer is not None else ():
         v = r['viewer']
-        print(f"viewer at {r['rate_hz']:g} Hz: page {v['page_fps']:.0f} draws/s, "
+        print(f"viewer at {r['rate_hz']:g} Hz: page {v['page_fps']:.0f} draws/s "
+              f"({v['page_draw_ms']:.1f} ms each), "
               f"{v['page_updates_hz']:.0f} updates/s ({v['page_samples']} samples), "
               f"cores viewer {v['viewer_cores']:.2f}, browser {v['browser_cores']:.2f}")
     out = Path(args.out)

@@ -193,7 +193,8 @@ def main(argv=None) -> int:
             page.open(args.url)
             time.sleep(args.wait)
             state = page.evaluate('JSON.stringify({shown: window.edgefbg.shown, '
-                                  'fps: window.edgefbg.fps, msg_hz: window.edgefbg.msg_hz})')
+                                  'fps: window.edgefbg.fps, draw_ms: window.edgefbg.draw_ms, '
+                                  'msg_hz: window.edgefbg.msg_hz})')
             if args.out:
                 page.screenshot(args.out)
     except BrowserError as exc:

@@ -1,7 +1,8 @@
 // edgefbg live viewer page: draws the newest view model the server pushes on /ws.
 // Plain 2-D canvas, no library, nothing fetched from outside the viewer.
 // The state of the page is window.edgefbg (read by tests and benchmarks):
-//   connected, status, nodata, frames, fps (draws/s), msg_hz (frames received/s),
+//   connected, status, nodata, frames, fps (draws/s), draw_ms (time per draw, smoothed),
+//   msg_hz (frames received/s),
 //   frame (newest view model), spectra (newest triplet), shown (what the last draw showed),
 //   canvasVariance(id) (luminance variance of a canvas, 0 for a blank one),
 //   colorPixels(id, '#rrggbb') (pixels of about that colour, e.g. colors.shape).
@@ -9,7 +10,7 @@
 
 const S = window.edgefbg = {
   connected: false, status: 'connecting', nodata: [], frames: 0, spectraFrames: 0,
-  fps: 0, msg_hz: 0, frame: null, spectra: null, shown: null,
+  fps: 0, draw_ms: 0, msg_hz: 0, frame: null, spectra: null, shown: null,
   config: { trail_s: 2.0, stale_s: 1.0 },
 };
 const COLORS = { shape: '#d1495b', truth: '#6b7780', trail: '#7b2cbf', x: '#d62728', y: '#2ca02c', z: '#1f77b4' };
@@ -20,7 +21,7 @@ const frameTimes = [];
 let dirty = true;
 let spectraDirty = true;
 let bounds = null;
-let backdrop = { key: '', canvas: null };
+const layers = {};
 
 // ---- connection -------------------------------------------------------------------------
 
@@ -131,15 +132,20 @@ function gridRange() {
   return { x0: Math.min(-50, lo[0] - 50), x1: Math.max(350, hi[0] + 50), y0: -ext, y1: ext };
 }
 
-// Grid and axes change only with the camera and the bounds: drawn once into an off-screen
-// canvas and copied, so a frame costs the fiber, the trail and the labels only.
-function drawBackdrop(W, H, proj) {
+// Grids, axes, labels and legends change only with the camera and the (rounded) bounds: each
+// is painted once into an off-screen canvas and copied, so a frame draws only the data.
+function cachedLayer(name, key, W, H, paint) {
+  const layer = layers[name];
+  if (layer && layer.key === key) return layer.canvas;
+  const canvas = (layer && layer.canvas) || document.createElement('canvas');
+  canvas.width = W; canvas.height = H;
+  paint(canvas.getContext('2d'));
+  layers[name] = { key, canvas };
+  return canvas;
+}
+
+function paintBackdrop(ctx, W, H, proj) {
   const g = gridRange();
-  const key = JSON.stringify([cam, box(), W, H]);
-  if (backdrop.key === key) return backdrop.canvas;
-  const cv = backdrop.canvas || document.createElement('canvas');
-  cv.width = W; cv.height = H;
-  const ctx = cv.getContext('2d');
   ctx.fillStyle = '#fbfcfd'; ctx.fillRect(0, 0, W, H);
   ctx.font = '11px system-ui, sans-serif';
   for (let x = g.x0; x <= g.x1; x += 50) {
@@ -158,14 +164,18 @@ function drawBackdrop(W, H, proj) {
     const q = proj(end.map((v) => v * 1.2));
     if (q) { ctx.fillStyle = COLORS[name]; ctx.font = 'bold 13px system-ui'; ctx.fillText(name, q[0] - 4, q[1] + 4); }
   }
-  backdrop = { key, canvas: cv };
-  return cv;
+  ctx.font = '12px system-ui, sans-serif';
+  [['inferred shape (21 points)', COLORS.shape], ['mocap ground truth', COLORS.truth],
+    [`tip trail (${S.config.trail_s} s)`, COLORS.trail]].forEach(([text, color], i) => {
+    ctx.fillStyle = color; ctx.fillRect(10, 12 + 18 * i, 14, 4); ctx.fillText(text, 30, 18 + 18 * i);
+  });
 }
 
 function draw3d() {
   const cv = document.getElementById('view3d'), ctx = cv.getContext('2d');
   const W = cv.width, H = cv.height, proj = camera(W, H);
-  ctx.drawImage(drawBackdrop(W, H, proj), 0, 0);
+  const key = JSON.stringify([cam, box(), W, H, S.config.trail_s]);
+  ctx.drawImage(cachedLayer('view3d', key, W, H, (c) => paintBackdrop(c, W, H, proj)), 0, 0);
   const m = S.frame;
   if (m && m.truth) polyline(ctx, proj, m.truth.points_mm, COLORS.truth, 2, 2.5);
   const now = performance.now();
@@ -176,11 +186,6 @@ function draw3d() {
   }
   ctx.globalAlpha = 1;
   if (m && m.shape) polyline(ctx, proj, m.shape.points_mm, COLORS.shape, 3, 3);
-  ctx.font = '12px system-ui, sans-serif';
-  [['inferred shape (21 points)', COLORS.shape], ['mocap ground truth', COLORS.truth],
-    [`tip trail (${S.config.trail_s} s)`, COLORS.trail]].forEach(([text, color], i) => {
-    ctx.fillStyle = color; ctx.fillRect(10, 12 + 18 * i, 14, 4); ctx.fillText(text, 30, 18 + 18 * i);
-  });
   if (S.status === 'no data' || S.status === 'disconnected') {
     ctx.fillStyle = 'rgba(198, 40, 40, 0.85)'; ctx.font = 'bold 22px system-ui';
     const text = S.status === 'disconnected' ? 'VIEWER DISCONNECTED' : `NO DATA on ${S.nodata.join(', ')}`;
@@ -198,26 +203,28 @@ function axesBox(ctx, W, H, title) {
 function drawProjection(id, i, j) {
   const cv = document.getElementById(id), ctx = cv.getContext('2d');
   const W = cv.width, H = cv.height, pad = 38, names = 'xyz';
-  axesBox(ctx, W, H, `${names[i]}${names[j]}`.toUpperCase() + ' (mm)');
-  const lo = bounds ? bounds.lo : [0, -150, -150], hi = bounds ? bounds.hi : [300, 150, 150];
+  const { lo, hi } = box();
   const ci = (lo[i] + hi[i]) / 2, cj = (lo[j] + hi[j]) / 2;
   const span = Math.max(hi[i] - lo[i], (hi[j] - lo[j]) * (W - pad) / (H - pad), 100) * 1.15;
   const s = (W - pad - 8) / span;
   const X = (v) => pad + (W - pad - 8) / 2 + (v - ci) * s;
   const Y = (v) => (H - pad) / 2 + 8 - (v - cj) * s;
-  ctx.font = '10px system-ui'; ctx.lineWidth = 1;
-  const step = span > 500 ? 100 : 50;
-  for (let v = step * Math.ceil((ci - span / 2) / step); v <= ci + span / 2; v += step) {
-    ctx.strokeStyle = '#e3e8ec'; ctx.beginPath(); ctx.moveTo(X(v), 18); ctx.lineTo(X(v), H - pad); ctx.stroke();
-    ctx.fillStyle = '#6b7780'; ctx.fillText(String(v), X(v) - 8, H - pad + 12);
-  }
-  const spanJ = (H - pad - 18) / s;
-  for (let v = step * Math.ceil((cj - spanJ / 2) / step); v <= cj + spanJ / 2; v += step) {
-    ctx.strokeStyle = '#e3e8ec'; ctx.beginPath(); ctx.moveTo(pad, Y(v)); ctx.lineTo(W - 8, Y(v)); ctx.stroke();
-    ctx.fillStyle = '#6b7780'; ctx.fillText(String(v), pad - 4 - ctx.measureText(String(v)).width, Y(v) + 3);
-  }
-  ctx.fillStyle = '#4a555e'; ctx.fillText(`${names[i]} (mm)`, W / 2, H - 4);
-  ctx.save(); ctx.translate(9, H / 2 + 14); ctx.rotate(-Math.PI / 2); ctx.fillText(`${names[j]} (mm)`, 0, 0); ctx.restore();
+  ctx.drawImage(cachedLayer(id, JSON.stringify([lo, hi]), W, H, (c) => {
+    axesBox(c, W, H, `${names[i]}${names[j]}`.toUpperCase() + ' (mm)');
+    c.font = '10px system-ui'; c.lineWidth = 1;
+    const step = span > 500 ? 100 : 50;
+    for (let v = step * Math.ceil((ci - span / 2) / step); v <= ci + span / 2; v += step) {
+      c.strokeStyle = '#e3e8ec'; c.beginPath(); c.moveTo(X(v), 18); c.lineTo(X(v), H - pad); c.stroke();
+      c.fillStyle = '#6b7780'; c.fillText(String(v), X(v) - 8, H - pad + 12);
+    }
+    const spanJ = (H - pad - 18) / s;
+    for (let v = step * Math.ceil((cj - spanJ / 2) / step); v <= cj + spanJ / 2; v += step) {
+      c.strokeStyle = '#e3e8ec'; c.beginPath(); c.moveTo(pad, Y(v)); c.lineTo(W - 8, Y(v)); c.stroke();
+      c.fillStyle = '#6b7780'; c.fillText(String(v), pad - 4 - c.measureText(String(v)).width, Y(v) + 3);
+    }
+    c.fillStyle = '#4a555e'; c.fillText(`${names[i]} (mm)`, W / 2, H - 4);
+    c.save(); c.translate(9, H / 2 + 14); c.rotate(-Math.PI / 2); c.fillText(`${names[j]} (mm)`, 0, 0); c.restore();
+  }), 0, 0);
   const proj = (p) => [X(p[i]), Y(p[j])];
   const m = S.frame;
   if (m && m.truth) polyline(ctx, proj, m.truth.points_mm, COLORS.truth, 1.5, 2);
@@ -310,11 +317,13 @@ function drawNumbers() {
 function render(now) {
   if (dirty) {
     dirty = false;
+    const t0 = performance.now();
     draw3d();
     drawProjection('proj-xy', 0, 1); drawProjection('proj-xz', 0, 2); drawProjection('proj-yz', 1, 2);
     if (spectraDirty) { spectraDirty = false; drawSpectra(); }
     drawNumbers();
     drawTimes.push(now); prune(drawTimes, now, 1000); S.fps = drawTimes.length;
+    S.draw_ms = 0.9 * (S.draw_ms || 0) + 0.1 * (performance.now() - t0);
   }
   requestAnimationFrame(render);
 }
