@@ -11,7 +11,7 @@ from edgefbg_ros.learn.config import ArchSpec, ConvLayer, preset
 from edgefbg_ros.learn.losses import regression_loss
 from edgefbg_ros.learn.model import ShapeRegressor
 from edgefbg_ros.learn.optim import make_optimizer
-from edgefbg_ros.learn.tune import TrialSeededRandomSampler
+from edgefbg_ros.learn.tune_sampler import TrialSeededRandomSampler
 
 X = torch.randn(2, 3, 125)
 

@@ -15,7 +15,9 @@ from helpers_tune import edgefbg, tiny_inputs
 
 from edgefbg_ros.learn import search_space as ss
 from edgefbg_ros.learn.config import load_config
-from edgefbg_ros.learn.tune import TuneOptions, trial_config, tune
+from edgefbg_ros.learn.trial_state import trial_config
+from edgefbg_ros.learn.tune import tune
+from edgefbg_ros.learn.tune_plan import TuneOptions
 
 SPACE = {'kernel': [2, 5], 'channels': [8, 16, 8], 'lr': [0.01, 0.0001],
          'layer_optimizers': ['sgdw', 'adamw']}

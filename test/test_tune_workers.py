@@ -13,7 +13,7 @@ from optuna.storages import RetryHeartbeatStaleTrialCallback
 from optuna.storages.journal import JournalFileBackend, JournalStorage
 from optuna.trial import TrialState
 
-from edgefbg_ros.learn.tune import is_trained
+from edgefbg_ros.learn.trial_state import is_trained
 
 pytestmark = pytest.mark.slow
 

@@ -10,7 +10,10 @@ import argparse
 import json
 from pathlib import Path
 
-STAGES = ('layers', 'training', 'siamese')
+from edgefbg_ros.learn import search_space
+from edgefbg_ros.learn.tune import tune
+from edgefbg_ros.learn.tune_plan import TuneOptions
+from edgefbg_ros.learn.tune_sampler import SAMPLERS
 
 
 def _preprocessing(text: str) -> list[tuple[str, str]]:
@@ -31,7 +34,7 @@ def add_parser(subparsers) -> None:
         description='Hyperband search (seed §2.1, Tables A1-A3) on Optuna: stage layers '
                     '(Table A1), training (Table A2, one search per preprocessing choice and '
                     'repeat), siamese (Table A3).')
-    p.add_argument('--stage', choices=STAGES, required=True)
+    p.add_argument('--stage', choices=tuple(search_space.STAGES), required=True)
     p.add_argument('--data', nargs='+', required=True, help='.npz data set(s) or bag dirs')
     p.add_argument('-o', '--out', type=Path, required=True, help='run directory')
     p.add_argument('--storage', default=None,
@@ -48,7 +51,7 @@ def add_parser(subparsers) -> None:
     p.add_argument('--split', choices=('sessions', 'random', 'setups'), default='sessions',
                    help='validation split (random reproduces the paper; default sessions)')
     p.add_argument('--split-seed', type=int, default=0)
-    p.add_argument('--sampler', choices=('random', 'tpe'), default='random')
+    p.add_argument('--sampler', choices=SAMPLERS, default='random')
     p.add_argument('--seed', type=int, default=0, help='sampler seed')
     p.add_argument('--device', default='cpu', help='cpu, cuda, cuda:1, ...')
     p.add_argument('--threads', type=int, default=0, help='torch threads per worker (0: default)')
@@ -59,7 +62,8 @@ def add_parser(subparsers) -> None:
                    help='YAML narrowing the search space (keys of search_space.SearchSpace)')
     p.add_argument('--preprocessing', type=_preprocessing, default=None,
                    help='stage training: INPUT:TARGET list (default all 8 combinations)')
-    p.add_argument('--repeats', type=int, default=3, help='stage training: searches per choice')
+    p.add_argument('--repeats', type=int, default=search_space.REPEATS,
+                   help='stage training: searches per choice (default 3)')
     p.add_argument('--no-reference', action='store_true',
                    help='stage layers: do not enqueue the paper CNN as the reference trial')
     p.add_argument('--heartbeat', type=int, default=60,
@@ -74,9 +78,6 @@ def add_parser(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run or join the search, then print where the reports are."""
-    from edgefbg_ros.learn import search_space
-    from edgefbg_ros.learn.tune import TuneOptions, tune
-
     opts = TuneOptions(
         stage=args.stage, data=list(args.data), run_dir=args.out, storage=args.storage,
         study=args.study, trials=args.trials, timeout=args.timeout, max_epochs=args.max_epochs,

@@ -51,6 +51,7 @@ from edgefbg_ros.learn.config import (
     OptimConfig,
     TrainConfig,
 )
+from edgefbg_ros.learn.trial_state import REJECTED_ATTR
 
 
 @dataclass(frozen=True)
@@ -220,7 +221,7 @@ def suggest(stage: str, trial: optuna.Trial, base: TrainConfig,
     try:
         cfg.validate()
     except ValueError as exc:
-        trial.set_user_attr('rejected', str(exc))
+        trial.set_user_attr(REJECTED_ATTR, str(exc))
         raise RejectedConfig(f'configuration rejected before training: {exc}') from exc
     return cfg
 

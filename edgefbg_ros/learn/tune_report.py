@@ -31,6 +31,14 @@ import yaml
 from optuna.trial import TrialState
 
 from edgefbg_ros.learn.config import ArchSpec
+from edgefbg_ros.learn.trial_state import (
+    DIVERGED_ATTR,
+    LABELS,
+    REJECTED_ATTR,
+    TRAINED_LABELS,
+    state_label,
+    trial_config,
+)
 
 FAST_SPEEDUP = 5.0
 FAST_TOLERANCE = 0.10
@@ -48,18 +56,8 @@ def arch_str(arch: ArchSpec) -> str:
     return f'{k} {layers}{head} d{arch.dropout:g}'
 
 
-def _state(t: optuna.trial.FrozenTrial) -> str:
-    if 'rejected' in t.user_attrs:
-        return 'REJECTED'
-    if 'diverged' in t.user_attrs:
-        return 'DIVERGED'
-    return t.state.name
-
-
 def trial_rows(studies) -> list[dict]:
     """One flat dict per trial of every study."""
-    from edgefbg_ros.learn.tune import trial_config
-
     rows = []
     for study in studies:
         label = study.user_attrs.get('edgefbg.label', {})
@@ -68,7 +66,7 @@ def trial_rows(studies) -> list[dict]:
             arch = trial_config(t).arch if 'config' in ua else None
             last = t.intermediate_values[t.last_step] if t.last_step is not None else None
             rows.append({
-                'study': study.study_name, 'number': t.number, 'state': _state(t),
+                'study': study.study_name, 'number': t.number, 'state': state_label(t),
                 'value_mm': ua.get('full_budget_mm', t.value),
                 'last_reported_mm': last, 'epochs': ua.get('epochs', 0),
                 'best_epoch': ua.get('best_epoch'), 'train_s': ua.get('train_s'),
@@ -78,7 +76,7 @@ def trial_rows(studies) -> list[dict]:
                 'target_scaling': label.get('target_scaling', ''),
                 'repeat': label.get('repeat', ''), 'worker': ua.get('worker', ''),
                 'params': json.dumps(t.params, sort_keys=True, default=str),
-                'note': ua.get('rejected') or ua.get('diverged') or '',
+                'note': ua.get(REJECTED_ATTR) or ua.get(DIVERGED_ATTR) or '',
                 'duration_s': t.duration.total_seconds() if t.duration else None,
                 'start': t.datetime_start, 'end': t.datetime_complete,
             })
@@ -169,8 +167,6 @@ def _pareto_md(front: list[dict], ref: dict | None, fast: dict | None) -> str:
 
 
 def _save_trial_config(study_by_name: dict, row: dict, path: Path, what: str) -> None:
-    from edgefbg_ros.learn.tune import trial_config
-
     t = study_by_name[row['study']].trials[row['number']]
     header = (f"# {what}: trial {row['study']}#{row['number']}, validation RMSE "
               f"{row['value_mm']:.4f} mm after {row['epochs']} epochs ({row['arch']}).\n"
@@ -226,7 +222,7 @@ def write_figures(study: optuna.Study, out_dir: Path) -> dict[str, str]:
 
 
 def _budget(rows: list[dict]) -> dict:
-    trained = [r for r in rows if r['state'] in ('COMPLETE', 'PRUNED', 'DIVERGED')]
+    trained = [r for r in rows if r['state'] in TRAINED_LABELS]
     starts = [r['start'] for r in rows if r['start'] is not None]
     ends = [r['end'] for r in rows if r['end'] is not None]
     span = (max(ends) - min(starts)).total_seconds() if starts and ends else 0.0
@@ -274,9 +270,7 @@ def write_reports(studies, opts, storage: str) -> dict[str, str]:
         if any(t.state == TrialState.COMPLETE for t in s.get_trials(deepcopy=False)):
             for k, v in write_figures(s, run / 'figures').items():
                 out[f'figure_{s.study_name}_{k}'] = v
-    counts = {k: sum(r['state'] == k for r in rows)
-              for k in ('COMPLETE', 'PRUNED', 'DIVERGED', 'REJECTED', 'FAIL', 'RUNNING',
-                        'WAITING')}
+    counts = {k: sum(r['state'] == k for r in rows) for k in LABELS}
     b = _budget(rows)
     text = [f'# Hyperband search, stage `{opts.stage}`', '',
             f'- storage: `{storage}`; studies: {", ".join(f"`{n}`" for n in by_name)}',
