@@ -29,8 +29,10 @@ The only package of the project that imports torch. Its stable API (used by ``ed
   ``sgdw adamw rmsprop adadelta adamax``; ``LossConfig(name, delta)`` with
   ``mae mse msle huber mape cosine``;
   ``SiameseConfig(margin, alpha, delta, ...)`` (Eq. 2); ``TrainConfig.model`` ``cnn|siamese``,
-  ``input_scaling`` ``zscore1d|zscore_multi``, ``target_scaling`` ``M1..M4``,
-  ``precision`` ``fp32|bf16`` (bf16 autocast: ~2.5x faster training on AMX CPUs),
+  ``input_scaling`` ``zscore1d|zscore_multi``, ``target_scaling`` ``M1..M4`` or
+  ``curvature_bishop`` (curvature at ``curvature.stations`` integrated in the graph),
+  ``precision`` ``auto|fp32|bf16`` (bf16 autocast: ~2.5x faster training on AMX CPUs,
+  emulated and ~5x slower without; ``auto`` picks bf16 only where it is native),
   ``init_from`` (a run directory whose matching weights initialise the model).
 - ``FitResult.stopped``: ``early_stopping | epochs | max_minutes | callback | diverged``;
   ``FitResult.info``: data ids/hashes, parameter count, pair statistics, wall time.

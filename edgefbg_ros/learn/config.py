@@ -27,6 +27,10 @@ from edgefbg_ros.contract import BINS, POINTS, SPECTRA_PER_SAMPLE
 
 INPUT_SCALINGS = ('zscore1d', 'zscore_multi')
 TARGET_SCALINGS = ('M1', 'M2', 'M3', 'M4')
+"""The paper's target scalings (what ``edgefbg tune`` searches one study per)."""
+CURVATURE_TARGET = 'curvature_bishop'
+"""The project's physics-structured target space (``integrator.CurvatureDecoder``)."""
+TARGET_SPACES = TARGET_SCALINGS + (CURVATURE_TARGET,)
 OPTIMIZERS = ('sgdw', 'adamw', 'rmsprop', 'adadelta', 'adamax')
 LOSSES = ('mae', 'mse', 'msle', 'huber', 'mape', 'cosine')
 PADDINGS = ('same', 'valid')
@@ -179,6 +183,27 @@ class SiameseConfig:
     """Random partners drawn per sample when searching imposters in the band."""
 
 
+@dataclass
+class CurvatureConfig:
+    """The ``curvature_bishop`` target space (issue 15 item 2; ``integrator.py``).
+
+    The head predicts the two Bishop curvature components at ``stations`` points equally
+    spaced from the base to the last marker; a natural cubic spline carries them to
+    ``segments`` exact arcs that are integrated into the markers. 9 stations are 4 per plane
+    gap of the 5 sensing planes: room for what bend loss beyond a plane tells.
+    """
+
+    stations: int = 9
+    segments: int = 60
+
+    def validate(self) -> CurvatureConfig:
+        """ValueError unless there are >= 2 stations and >= 1 segment."""
+        if self.stations < 2 or self.segments < 1:
+            raise ValueError(f'curvature: need stations >= 2 and segments >= 1, got '
+                             f'{self.stations}, {self.segments}')
+        return self
+
+
 LR_SCHEDULES = ('constant', 'plateau')
 GENUINE_FROM = ('any', 'other_sessions')
 
@@ -195,6 +220,9 @@ class TrainConfig:
     siamese: SiameseConfig = field(default_factory=SiameseConfig)
     input_scaling: str = 'zscore1d'
     target_scaling: str = 'M4'
+    """``M1``..``M4`` (the paper's) or ``curvature_bishop`` (curvature integrated in the
+    graph, settings in ``curvature``)."""
+    curvature: CurvatureConfig = field(default_factory=CurvatureConfig)
     epochs: int = 100
     batch_size: int = 128
     patience: int = 10
@@ -224,7 +252,7 @@ class TrainConfig:
     def validate(self) -> TrainConfig:
         """Raise ValueError naming the first invalid field."""
         checks = [('model', self.model, MODELS), ('input_scaling', self.input_scaling,
-                  INPUT_SCALINGS), ('target_scaling', self.target_scaling, TARGET_SCALINGS),
+                  INPUT_SCALINGS), ('target_scaling', self.target_scaling, TARGET_SPACES),
                   ('optim.name', self.optim.name, OPTIMIZERS), ('loss.name', self.loss.name,
                   LOSSES)]
         for name, value, allowed in checks:
@@ -249,6 +277,7 @@ class TrainConfig:
         if self.siamese.delta <= 0:
             raise ValueError(f'siamese.delta must be > 0, got {self.siamese.delta}')
         self.arch.validate()
+        self.curvature.validate()
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -281,7 +310,7 @@ def _from_dict(cls, data):
 
 _NESTED = {(TrainConfig, 'arch'): ArchSpec, (TrainConfig, 'optim'): OptimConfig,
            (TrainConfig, 'loss'): LossConfig, (TrainConfig, 'siamese'): SiameseConfig,
-           (ArchSpec, 'conv'): ConvLayer}
+           (TrainConfig, 'curvature'): CurvatureConfig, (ArchSpec, 'conv'): ConvLayer}
 
 
 def save_config(config: TrainConfig, path: str | Path) -> Path:

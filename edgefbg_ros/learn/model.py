@@ -1,8 +1,10 @@
 """The configurable CNN of the paper's Fig. 3 and the torch twins of the scalers.
 
-``ShapeRegressor(arch)``: Conv1D blocks (Conv -> Sigmoid -> BatchNorm [-> MaxPool]) over the
-three spectra as channels, flatten, dropout, optional Dense(head_hidden) + Sigmoid (the Siamese
-arm of Fig. 5), and a linear layer to the 63 scaled target values.
+``ShapeRegressor(arch, decoder=None)``: Conv1D blocks (Conv -> Sigmoid -> BatchNorm
+[-> MaxPool]) over the three spectra as channels, flatten, dropout, optional Dense(head_hidden)
++ Sigmoid (the Siamese arm of Fig. 5), and a linear layer to the 63 scaled target values; with
+a ``decoder`` (``integrator.CurvatureDecoder``) the linear layer predicts its curvature inputs
+and the decoder integrates them into the 63 values, for any architecture.
 
 ``ShapeNet`` chains ``InputScaler`` -> regressor -> ``TargetInverse``: raw counts in,
 absolute points in metres out — the graph that is exported to ONNX (DESIGN §4).
@@ -49,9 +51,9 @@ class ConvFeatures(nn.Module):
 
 
 class ShapeRegressor(nn.Module):
-    """Feature extractor + regression head -> ``[N, 63]`` scaled targets."""
+    """Feature extractor + regression head [+ decoder] -> ``[N, 63]`` scaled targets."""
 
-    def __init__(self, arch: ArchSpec):
+    def __init__(self, arch: ArchSpec, decoder: nn.Module | None = None):
         super().__init__()
         self.features = ConvFeatures(arch)
         head: list[nn.Module] = [nn.Dropout(arch.dropout)] if arch.dropout > 0 else []
@@ -59,12 +61,18 @@ class ShapeRegressor(nn.Module):
         if arch.head_hidden:
             head += [nn.Linear(width, arch.head_hidden), nn.Sigmoid()]
             width = arch.head_hidden
-        head.append(nn.Linear(width, arch.outputs))
+        head.append(nn.Linear(width, decoder.inputs if decoder is not None else arch.outputs))
         self.head = nn.Sequential(*head)
+        self.decoder = decoder
+
+    def output(self, features: torch.Tensor) -> torch.Tensor:
+        """Flattened features -> ``[N, 63]`` scaled targets (head, then the decoder if any)."""
+        y = self.head(features)
+        return y if self.decoder is None else self.decoder(y)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``[N, 3, 125]`` scaled spectra -> ``[N, 63]``."""
-        return self.head(self.features(x))
+        return self.output(self.features(x))
 
 
 class InputScaler(nn.Module):

@@ -15,7 +15,8 @@ import torch
 
 from edgefbg_ros.contract import BINS, SPECTRA_PER_SAMPLE
 
-from .config import TrainConfig, load_config
+from .config import CURVATURE_TARGET, TrainConfig, load_config
+from .integrator import CurvatureDecoder
 from .model import ShapeNet, ShapeRegressor, predict_points
 from .scaling import InputScaling, TargetScaling
 
@@ -30,7 +31,9 @@ def load_shape_model(run_dir: str | Path) -> tuple[ShapeNet, TrainConfig]:
     config = load_config(run / 'config.yaml')
     with np.load(run / 'scalers.npz', allow_pickle=False) as z:
         state = {k: z[k] for k in z.files}
-    regressor = ShapeRegressor(config.arch)
+    decoder = (CurvatureDecoder(config.curvature) if config.target_scaling == CURVATURE_TARGET
+               else None)
+    regressor = ShapeRegressor(config.arch, decoder)
     regressor.load_state_dict(torch.load(run / 'model.pt', map_location='cpu',
                                          weights_only=True))
     model = ShapeNet(regressor, InputScaling.from_state(config.input_scaling, state),

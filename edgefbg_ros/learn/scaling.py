@@ -24,6 +24,10 @@ Targets (points ``[N, 21, 3]`` m) — appendix "Point Cloud Rescaling":
   The authors' motion capture and public code work in mm, and the Siamese loss' δ = 2.2 (Eq. 2)
   only means something on that scale.
 
+- ``curvature_bishop`` (the project's, not the paper's): absolute positions in millimetres.
+  The network's head predicts curvature and ``integrator.CurvatureDecoder``, the last layer
+  of the regressor, integrates it into these positions, so the loss is on the positions.
+
 Each target scaler is ``y_i = A_i^-1 (x_i - b_i)`` per marker i (after differencing for M4),
 with the exact inverse ``x_i = A_i y_i + b_i`` (then a cumulative sum over markers for M4).
 Spreads below 1 µm (the clamped base marker) are floored at 1 µm so A_i stays invertible.
@@ -35,6 +39,8 @@ from __future__ import annotations
 import numpy as np
 
 from edgefbg_ros.contract import BINS, POINTS
+
+from .config import CURVATURE_TARGET, TARGET_SPACES
 
 
 def _sym_power(cov: np.ndarray, power: float, eig_floor: float) -> np.ndarray:
@@ -100,8 +106,8 @@ class TargetScaling:
     MM_PER_M = 1000.0
 
     def __init__(self, kind: str, radius_floor: float = 1e-6):
-        if kind not in ('M1', 'M2', 'M3', 'M4'):
-            raise ValueError(f'unknown target scaling {kind!r} (M1 | M2 | M3 | M4)')
+        if kind not in TARGET_SPACES:
+            raise ValueError(f'unknown target scaling {kind!r} ({" | ".join(TARGET_SPACES)})')
         self.kind = kind
         self.radius_floor = radius_floor
         self.offset: np.ndarray | None = None
@@ -118,7 +124,7 @@ class TargetScaling:
         if p.ndim != 3 or p.shape[1:] != (POINTS, 3):
             raise ValueError(f'target scaling: points must be [N, {POINTS}, 3], got {p.shape}')
         eye = np.broadcast_to(np.eye(3), (POINTS, 3, 3))
-        if self.kind == 'M4':
+        if self.kind in ('M4', CURVATURE_TARGET):
             self.offset = np.zeros((POINTS, 3))
             self.matrix = eye / self.MM_PER_M
             return self

@@ -1,9 +1,10 @@
 """The Siamese network of §2.4 / Fig. 5.
 
 Two arms share one ``ShapeRegressor`` (the feature extractor and its regression head, Dense
-(1344) + Sigmoid -> Dense(63)). The similarity arm takes the Euclidean distance between the two
-feature vectors -> BatchNorm -> Dense(1) -> Sigmoid: near 0 for close feature vectors (genuine
-pairs), near 1 for distant ones (imposters). Only one regression arm is exported.
+(1344) + Sigmoid -> Dense(63), or a curvature decoder after it). The similarity arm takes the
+Euclidean distance between the two feature vectors -> BatchNorm -> Dense(1) -> Sigmoid: near
+0 for close feature vectors (genuine pairs), near 1 for distant ones (imposters). Only one
+regression arm is exported.
 """
 
 from __future__ import annotations
@@ -18,16 +19,16 @@ from .model import ShapeRegressor
 class SiameseNet(nn.Module):
     """``(x_a, x_b) -> (y_a, y_b, similarity)`` with shared weights."""
 
-    def __init__(self, arch: ArchSpec):
+    def __init__(self, arch: ArchSpec, decoder: nn.Module | None = None):
         super().__init__()
-        self.arm = ShapeRegressor(arch)
+        self.arm = ShapeRegressor(arch, decoder)
         self.similarity = nn.Sequential(nn.BatchNorm1d(1), nn.Linear(1, 1), nn.Sigmoid())
 
     def forward(self, x_a: torch.Tensor, x_b: torch.Tensor):
         """Both arms in one batched pass (one BatchNorm statistic over both inputs' batch)."""
         n = len(x_a)
         features = self.arm.features(torch.cat([x_a, x_b]))
-        y = self.arm.head(features)
+        y = self.arm.output(features)
         f_a, f_b = features[:n], features[n:]
         distance = torch.linalg.vector_norm(f_a - f_b, dim=1, keepdim=True)
         return y[:n], y[n:], self.similarity(distance).squeeze(1)

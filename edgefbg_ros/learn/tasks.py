@@ -25,10 +25,10 @@ def epoch_seed(seed: int, epoch: int) -> int:
 class PlainTask:
     """Regression on single samples with a Table A2 loss."""
 
-    def __init__(self, cfg: TrainConfig, x, y, xv, yv):
+    def __init__(self, cfg: TrainConfig, x, y, xv, yv, decoder=None):
         self.cfg, self.x, self.y, self.xv, self.yv = cfg, x, y, xv, yv
         self.loss_fn = regression_loss(cfg.loss.name, cfg.loss.delta)
-        self.model = ShapeRegressor(cfg.arch)
+        self.model = ShapeRegressor(cfg.arch, decoder)
 
     def regressor(self) -> ShapeRegressor:
         """The part that is exported (here the whole model)."""
@@ -61,7 +61,7 @@ class SiameseTask:
     Validation pairs are labelled with the training thresholds and drawn once.
     """
 
-    def __init__(self, cfg: TrainConfig, x, y, xv, yv, train, val):
+    def __init__(self, cfg: TrainConfig, x, y, xv, yv, train, val, decoder=None):
         self.cfg, self.x, self.y, self.xv, self.yv = cfg, x, y, xv, yv
         rng = np.random.default_rng([cfg.seed, 1])
         self.pool: PairPool = build_pairs(train.points, cfg.siamese, rng,
@@ -74,7 +74,7 @@ class SiameseTask:
         self.val_pairs = (torch.as_tensor(anchors, device=dev),
                           torch.as_tensor(partners, device=dev),
                           torch.as_tensor(labels, device=dev))
-        self.model = SiameseNet(cfg.arch)
+        self.model = SiameseNet(cfg.arch, decoder)
         s = cfg.siamese
         self.kw = {'alpha': s.alpha, 'delta': s.delta, 'margin': s.margin}
 
@@ -118,8 +118,11 @@ class SiameseTask:
         return total / max(n, 1)
 
 
-def make_task(cfg: TrainConfig, x, y, xv, yv, train, val):
-    """The task of ``cfg.model`` on scaled tensors ``x, y`` (train) and ``xv, yv`` (val)."""
+def make_task(cfg: TrainConfig, x, y, xv, yv, train, val, decoder=None):
+    """The task of ``cfg.model`` on scaled tensors ``x, y`` (train) and ``xv, yv`` (val).
+
+    ``decoder`` (``integrator.CurvatureDecoder``) ends the regressor for the curvature target.
+    """
     if cfg.model == 'siamese':
-        return SiameseTask(cfg, x, y, xv, yv, train, val)
-    return PlainTask(cfg, x, y, xv, yv)
+        return SiameseTask(cfg, x, y, xv, yv, train, val, decoder)
+    return PlainTask(cfg, x, y, xv, yv, decoder)

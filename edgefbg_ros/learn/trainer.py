@@ -35,7 +35,8 @@ from .callbacks import (
     StopOnDivergence,
     TimeBudget,
 )
-from .config import TrainConfig
+from .config import CURVATURE_TARGET, TrainConfig
+from .integrator import CurvatureDecoder
 from .model import ShapeNet, ShapeRegressor, TargetInverse
 from .optim import make_optimizer
 from .precision import resolve_precision
@@ -133,9 +134,12 @@ class Trainer:
         self.callbacks = list(callbacks)
         self._fit_scalers(train, val)
         torch.manual_seed(config.seed)
-        self.task = make_task(config, self.x, self.y, self.xv, self.yv, train, val)
+        decoder = (CurvatureDecoder.fitted(train.points, config.curvature)
+                   if config.target_scaling == CURVATURE_TARGET else None)
+        self.task = make_task(config, self.x, self.y, self.xv, self.yv, train, val, decoder)
         self.model = self.task.model
-        _init_output_bias(self.task.regressor(), self.y)
+        if decoder is None:
+            _init_output_bias(self.task.regressor(), self.y)
         self.info: dict[str, Any] = {
             'train': dataset_id(train), 'val': dataset_id(val),
             'parameters': sum(p.numel() for p in self.model.parameters()), **self.task.stats()}
