@@ -73,6 +73,9 @@ const cross = (a, b) => [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a
 const unit = (a) => { const n = Math.hypot(a[0], a[1], a[2]) || 1; return [a[0] / n, a[1] / n, a[2] / n]; };
 const valid = (p) => p && p.every((v) => v !== null && Number.isFinite(v));
 const fmt = (v, d = 1) => (v === null || v === undefined || !Number.isFinite(v) ? '–' : v.toFixed(d));
+// a replayed bag keeps its recorded stamps: its "latency" is the recording's age, shown in s
+const fmtMs = (a, b) => (Math.max(a, b) > 1e4 ? `${fmt(a / 1e3, 0)} / ${fmt(b / 1e3, 0)} s (old stamps?)`
+  : `${fmt(a, 2)} / ${fmt(b, 2)} ms`);
 
 // ---- 3-D view: orbit camera, perspective, z up --------------------------------------------
 
@@ -291,9 +294,9 @@ function drawNumbers() {
   setText('n-tip', tip ? `[${tip.map((v) => fmt(v)).join(', ')}]` : '–');
   setText('n-err', m.tip_error_n ? `${fmt(m.tip_error_mm)} mm (median ${fmt(m.tip_error_median_mm)}, n ${m.tip_error_n})` : 'no ground truth paired');
   setText('n-rate', `${fmt(m.rate_in_hz, 0)} / ${fmt(m.rate_out_hz, 0)} Hz`);
-  setText('n-lat', m.latency_ms ? `${fmt(m.latency_ms.p50, 2)} / ${fmt(m.latency_ms.p99, 2)} ms` : '–');
+  setText('n-lat', m.latency_ms ? fmtMs(m.latency_ms.p50, m.latency_ms.p99) : '–');
   const inf = m.inference[0];
-  setText('n-nodelat', inf ? `${fmt(inf.latency_p50_ms, 2)} / ${fmt(inf.latency_p99_ms, 2)} ms` : 'no /diagnostics from infer');
+  setText('n-nodelat', inf ? fmtMs(inf.latency_p50_ms, inf.latency_p99_ms) : 'no /diagnostics from infer');
   setText('n-rej', inf ? `${fmt(inf.rejected, 0)} / ${fmt(inf.dropped, 0)}` : '–');
   setText('n-model', inf ? inf.model_id : '–');
   const drv = m.drivers[0];
