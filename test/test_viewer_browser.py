@@ -155,6 +155,8 @@ def test_page_shows_the_live_pipeline_and_its_silence():
             watcher.destroy_node()
             for proc in reversed(procs):
                 proc.stop()
+    assert viewer.p.returncode == 0, viewer.output()      # SIGINT: a clean shutdown
+    assert 'Traceback' not in viewer.output(), viewer.output()
 
 
 def check_live_page(page, watcher):
