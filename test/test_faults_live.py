@@ -77,10 +77,13 @@ def models(tmp_path_factory):
 
 
 def knock(ex, feeder, msg, seen, timeout=20.0):
-    """Publish ``msg`` until ``seen()`` (best effort: a frame sent during discovery is lost)."""
+    """Publish ``msg`` until ``seen()`` (best effort: a frame sent during discovery is lost).
+
+    ``msg`` may be a callable making the message anew each time (a fresh stamp).
+    """
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        feeder.pub.publish(msg)
+        feeder.pub.publish(msg() if callable(msg) else msg)
         if spin_until(ex, seen, 0.5):
             return
     raise AssertionError('the node never saw the frame')
@@ -275,3 +278,130 @@ def test_diagnostics_return_to_ok_once_rejections_stop(models):
 def test_sim_backend_refuses_a_bad_preset_when_built():
     with pytest.raises(ValueError, match="unknown simulator preset 'bogus'"):
         SimBackend(preset='bogus')
+
+
+# --- stamps, loss, oversized frames, latency budget ---------------------------------------
+
+@pytest.fixture
+def infer_node(models):
+    """An in-process inference node on the dummy model (diagnostics every 0.1 s)."""
+    with ros_context() as ctx:
+        node = InferNode(context=ctx, parameter_overrides=[
+            Parameter('model_path', value=str(models['ok'])),
+            Parameter('diagnostics_period', value=0.1)])
+        feeder = Feeder(ctx)
+        ex = make_executor(ctx, node, feeder)
+        assert spin_until(ex, feeder.connected)
+        try:
+            yield node, feeder, ex
+        finally:
+            ex.shutdown()
+            node.destroy_node()
+            feeder.destroy_node()
+
+
+def fresh(seed):
+    return lambda: image_msg(spectra(seed), time.time_ns())
+
+
+def test_zero_duplicate_and_backward_stamps_are_rejected_and_counted(infer_node):
+    node, feeder, ex = infer_node
+    knock(ex, feeder, fresh(0), lambda: feeder.shapes)
+    first = stamp_ns(feeder.shapes[0].header)
+    for stamp, reason in ((0, 'zero_stamp'), (first, 'duplicate_stamp'),
+                          (first - 1_000_000, 'stamp_backwards')):
+        knock(ex, feeder, image_msg(spectra(1), stamp), lambda r=reason: node.rejected[r])
+    knock(ex, feeder, fresh(2), lambda: len(feeder.shapes) == 2)
+    stamps = [stamp_ns(s.header) for s in feeder.shapes]
+    assert stamps[0] == first < stamps[1]
+    assert spin_until(ex, lambda: feeder.last_diag().get('published') == '2')
+    d = feeder.last_diag()
+    assert all(d[f'rejected_{r}'] != '0'
+               for r in ('zero_stamp', 'duplicate_stamp', 'stamp_backwards'))
+
+
+def test_a_frame_older_than_the_budget_is_dropped_not_published(infer_node):
+    node, feeder, ex = infer_node
+    knock(ex, feeder, fresh(0), lambda: feeder.shapes)
+    first = stamp_ns(feeder.shapes[0].header)
+    spin_until(ex, lambda: False, 0.6)
+    stale = first + 50_000_000              # in order, but >= 0.55 s old when it arrives
+    knock(ex, feeder, image_msg(spectra(1), stale), lambda: node.runner.dropped_budget)
+    knock(ex, feeder, fresh(2), lambda: len(feeder.shapes) == 2)
+    assert stamp_ns(feeder.shapes[1].header) > stale
+    assert node.runner.dropped_budget == 1 and node.published == 2
+
+
+def test_burst_with_oversized_frames_reconciles(models, tmp_path):
+    """2,000 frames in a burst on a 1 ms stamp grid, three 10-MB frames among them, into a
+    best-effort depth-5 reader: what is not received is counted lost, nothing is unaccounted."""
+    proc = start([script('infer'), '--ros-args', '-p', f"model_path:={models['ok']}",
+                  '-p', 'diagnostics_period:=0.2'], tmp_path, 'policy')
+    big = np.zeros((3, 125 * 7000), np.float32)
+    n, period = 2000, 1_000_000
+    try:
+        with ros_context() as ctx:
+            feeder = Feeder(ctx)
+            ex = make_executor(ctx, feeder)
+            assert spin_until(ex, feeder.connected, 30)
+            t0 = time.time_ns()
+            for k in range(n):
+                if k in (500, 1000, 1500):
+                    msg = image_msg(big, t0 + k * period, width=big.shape[1],
+                                    step=big.shape[1] * 4)
+                else:
+                    msg = image_msg(spectra(k % 50), t0 + k * period)
+                if k >= n - 5:                  # the tail on time, so the last gap is seen
+                    time.sleep(max(0.0, (t0 + k * period - time.time_ns()) * 1e-9))
+                feeder.pub.publish(msg)
+
+            def settled():
+                d = feeder.last_diag()
+                return d and d['pending'] == '0' and int(d['received']) == int(d['published']) + (
+                    int(d['rejected']) + int(d['dropped']) + int(d['model_failed']))
+            spin_until(ex, lambda: False, 1.0)
+            assert spin_until(ex, settled, 20), feeder.last_diag()
+            d = feeder.last_diag()
+            ex.shutdown()
+            feeder.destroy_node()
+    finally:
+        rc, out = stop(proc)
+    assert rc == 0
+    received, lost = int(d['received']), int(d['lost_in_transport'])
+    assert received < n and abs(received + lost - n) <= n // 100, d   # an estimate (stamps.py)
+    assert int(d['rejected']) == int(d['rejected_width']) <= 3
+    assert int(d['published']) > 0
+
+
+def test_a_slow_model_under_a_burst_drops_to_the_budget(models, tmp_path):
+    slow = build_dummy_model(tmp_path / 'slow.onnx', work=40)
+    with ros_context() as ctx:
+        node = InferNode(context=ctx, parameter_overrides=[
+            Parameter('model_path', value=str(slow)), Parameter('latency_budget_ms', value=20.0),
+            Parameter('qos_overrides./fbg/spectra.subscription.reliability', value='reliable'),
+            Parameter('qos_overrides./fbg/spectra.subscription.depth', value=1000)])
+        feeder = Feeder(ctx)
+        ex = make_executor(ctx, node, feeder)
+        try:
+            assert spin_until(ex, feeder.connected)
+            per_sample = node.runner.cost.b
+            assert per_sample > 0
+            n = max(100, int(0.1 / per_sample))    # more frames than one budget can hold
+            for k in range(n):
+                feeder.pub.publish(image_msg(spectra(k % 50), time.time_ns()))
+            assert spin_until(ex, lambda: node.idle() and node.input_rate.total == n, 60)
+            for k in range(5):                          # then a calm stream again
+                feeder.pub.publish(image_msg(spectra(k), time.time_ns()))
+                spin_until(ex, lambda: False, 0.05)
+            n += 5
+            assert spin_until(ex, lambda: node.idle() and node.input_rate.total == n, 60)
+            r = node.runner
+            assert r.dropped_budget > 0
+            assert node.published + r.dropped == n and node.published >= 1
+            stamps = [stamp_ns(s.header) for s in feeder.shapes]
+            assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+            assert max(r.cost.predict(k) for k in range(1, r.config.max_batch + 1)) > 0
+        finally:
+            ex.shutdown()
+            node.destroy_node()
+            feeder.destroy_node()

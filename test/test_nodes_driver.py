@@ -62,8 +62,10 @@ def test_sim_driver_publishes_triplets_mocap_and_latched_wavelengths():
             x = np.frombuffer(bytes(img.data), '<f4').reshape(3, 125)
             assert x[1, 0] == x[0, 0] + 1 and x[2, 0] == x[1, 0] + 1
             stamps = {stamp_ns(m.header): m for m in late.spectra}
-            m = late.mocap[-1]
-            assert stamp_ns(m.header) in stamps and len(m.poses) == 21
+            # topics are not ordered against each other: the newest mocap frame may be ahead
+            assert spin_until(ex, lambda: any(stamp_ns(m.header) in stamps for m in late.mocap))
+            m = next(m for m in reversed(late.mocap) if stamp_ns(m.header) in stamps)
+            assert len(m.poses) == 21
             newest = np.frombuffer(bytes(stamps[stamp_ns(m.header)].data), '<f4')[250]
             k = int(newest) - 1000
             assert m.poses[-1].position.y == np.float32(k * 1e-4)
@@ -86,6 +88,7 @@ def test_replay_yaml_driver_feeds_infer_every_triplet(tmp_path):
         listener = Listener(ctx)
         infer = InferNode(context=ctx, parameter_overrides=[
             Parameter('model_path', value=str(model)),
+            Parameter('latency_budget_ms', value=0.0),      # every triplet, however loaded
             Parameter('qos_overrides./fbg/spectra.subscription.reliability', value='reliable'),
             Parameter('qos_overrides./fbg/spectra.subscription.depth', value=100)])
         ex = make_executor(ctx, listener, infer)
@@ -100,7 +103,7 @@ def test_replay_yaml_driver_feeds_infer_every_triplet(tmp_path):
                 '/fbg/spectra') if i.node_name == 'infer']
             assert infer_sub and infer_sub[0].reliability == ReliabilityPolicy.RELIABLE
             assert spin_until(ex, lambda: driver.acquisition.state == 'done'
-                              and len(listener.shapes) == 20, 20)
+                              and len(listener.shapes) == 20, 20), infer.diagnostics_values()
             sent = [stamp_ns(m.header) for m in listener.spectra]
             assert [stamp_ns(m.header) for m in listener.shapes] == sent
             assert len(listener.mocap) == 20

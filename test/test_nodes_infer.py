@@ -90,11 +90,11 @@ def test_every_malformed_frame_class_is_rejected_and_good_ones_served(running):
     sent_good = []
     for k, (reason, msg) in enumerate(bad.items()):
         stamp = T0 + k * 10_000_000
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp + 1, 1_000_000_000)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
         send_and_wait(node, feeder, ex, msg)
         assert node.rejected[reason] == 1, reason
-        send_and_wait(node, feeder, ex, image_msg(good, stamp))
-        sent_good.append(stamp)
+        send_and_wait(node, feeder, ex, image_msg(good, stamp + 1))
+        sent_good.append(stamp + 1)
     got = [stamp_ns(s.header) for s in feeder.shapes]
     assert got == sent_good
     assert spin_until(ex, lambda: int(feeder.last_diag().get('rejected', -1)) == len(bad))

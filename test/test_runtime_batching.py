@@ -5,7 +5,7 @@ import time
 import numpy as np
 import pytest
 
-from edgefbg_ros.runtime.batching import BatchConfig, BatchRunner
+from edgefbg_ros.runtime.batching import MISS_SLACK_S, BatchConfig, BatchRunner
 
 
 class SlowModel:
@@ -173,3 +173,79 @@ def test_flush_without_inline_leaves_the_frame_to_the_worker():
         assert not runner.flush()
         assert sink.wait(1)
         assert sink.threads[0] != threading.get_ident()
+
+
+class FakeClock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+class CostedModel:
+    """Advances the fake clock by ``a + b n`` per call over n frames (``scale`` multiplies)."""
+
+    def __init__(self, clock, a=0.002, b=0.0005):
+        self.clock, self.a, self.b, self.scale = clock, a, b, 1.0
+
+    def __call__(self, x):
+        self.clock.t += (self.a + self.b * len(x)) * self.scale
+        return np.zeros((len(x), 21, 3), np.float32)
+
+
+def simulate(rate_hz, seconds, budget_s=0.02, slow_down_at=None, **config):
+    """Frames arriving at ``rate_hz`` into a runner driven on a fake clock; per-frame records.
+
+    Returns the runner and ``[(arrival, published_at)]`` of every published frame, in order.
+    """
+    clock = FakeClock()
+    model = CostedModel(clock)
+    published = []
+
+    def sink(points, stamps, valid, received):
+        published.extend((float(r), clock.t) for r in received)
+
+    runner = BatchRunner(model, sink, BatchConfig(budget_s=budget_s, max_pending=10_000,
+                                                  **config), clock=clock)
+    runner.cost.seed({n: model.a + model.b * n for n in (1, 2, 4, 8, 16, 64)})
+    n, k = int(rate_hz * seconds), 0
+    while k < n or runner.pending:
+        if slow_down_at is not None and k >= slow_down_at * n:
+            model.scale = 3.0
+        while k < n and k / rate_hz <= clock.t:
+            runner.submit(frame(k), k, received=k / rate_hz)
+            k += 1
+        if not runner.step() and k < n:
+            clock.t = max(clock.t, k / rate_hz)
+    return runner, published
+
+
+def test_budget_keeps_every_shape_within_budget_under_overload():
+    runner, published = simulate(3000, 2.0)          # capacity at any batch size < 2000/s
+    ages = np.array([done - arrived for arrived, done in published])
+    assert ages.max() <= 0.02 + MISS_SLACK_S and runner.budget_misses == 0
+    assert runner.dropped_budget == runner.dropped > 0
+    assert runner.submitted == runner.processed + runner.dropped
+    assert len(published) > 1500 * 2.0      # batched: one frame per call would give 400/s
+    assert np.all(np.diff([a for a, _ in published]) > 0)                     # stamp order
+    # the same load without a budget queues up latency far beyond it
+    _, unbounded = simulate(3000, 2.0, budget_s=0.0)
+    assert max(done - arrived for arrived, done in unbounded) > 0.2
+
+
+def test_budget_drops_nothing_when_batching_keeps_up():
+    runner, published = simulate(1000, 2.0)
+    assert runner.dropped == 0 and len(published) == 2000
+    assert max(done - arrived for arrived, done in published) <= 0.02 + MISS_SLACK_S
+
+
+def test_cost_model_follows_a_model_that_slows_down():
+    runner, published = simulate(1000, 4.0, slow_down_at=0.5)
+    late = np.array([done > arrived + 0.02 + MISS_SLACK_S for arrived, done in published])
+    assert runner.budget_misses == int(late.sum())
+    arrived = np.array([a for a, _ in published])
+    # one second after the slow-down, and before the drain at the end (where the newest
+    # frame runs even when it cannot make it), no frame is late any more
+    assert not late[(arrived > 3.0) & (arrived < 3.9)].any()
+    assert runner.dropped_budget > 0 and late.sum() < 0.05 * len(published)

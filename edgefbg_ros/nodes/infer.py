@@ -2,12 +2,21 @@
 
 ``ros2 run edgefbg_ros infer --ros-args --params-file config/infer.yaml`` (or ``infer``).
 The model (docs/design.md §4) is validated and run at start (every batch size it will get);
-a mismatch or a failing call exits 2 naming it, as does a parameter outside its range. Each frame
-is checked (:func:`edgefbg_ros.runtime.frames.check_image`); a bad one is counted, logged with
-throttling and never produces a shape. Validated frames go to a
-:class:`~edgefbg_ros.runtime.batching.BatchRunner` whose worker thread runs the model (one
-batch over everything pending, or only the newest) and publishes serialized shapes
-(:class:`~edgefbg_ros.nodes.shape_cdr.ShapeCdr`) with the spectra's stamp copied.
+a mismatch or a failing call exits 2 naming it, as does a parameter outside its range.
+Each frame is checked (:func:`edgefbg_ros.runtime.frames.check_image`); a bad one is counted,
+logged with throttling and never produces a shape. Stamps are checked too
+(:class:`~edgefbg_ros.runtime.stamps.StampTracker`): zero, duplicate and out-of-order stamps
+are rejected, and gaps in them count the frames lost before the node (``lost_in_transport``).
+Validated frames go to a :class:`~edgefbg_ros.runtime.batching.BatchRunner` whose worker
+thread runs the model (one batch over everything pending, or only the newest) and publishes
+serialized shapes (:class:`~edgefbg_ros.nodes.shape_cdr.ShapeCdr`) with the spectra's stamp
+copied. Under overload, batches are sized to ``latency_budget_ms`` from the model's measured
+cost; frames that cannot make it are dropped (newest wins) and counted, so no shape is
+published long after its spectra.
+
+Every frame received is, in the end, published, rejected (per reason), dropped or lost to
+a failed model call: ``received = published + rejected + dropped + model_failed (+ pending)``,
+and with the driver's ``sent``: ``sent ≈ received + lost_in_transport``.
 """
 
 from __future__ import annotations
@@ -53,6 +62,7 @@ from edgefbg_ros.runtime.batching import POLICIES, BatchConfig, BatchRunner
 from edgefbg_ros.runtime.frames import FrameLimits, RejectReason, check_image
 from edgefbg_ros.runtime.model import ModelContractError, ShapeModel
 from edgefbg_ros.runtime.poses import tangent_quaternions
+from edgefbg_ros.runtime.stamps import STAMP_REJECTIONS, StampTracker, StampVerdict
 from edgefbg_ros.runtime.stats import LatencyStats, RateMeter, RecentCounts
 
 DEFAULT_MODEL = 'models/edgefbg_siamese.onnx'
@@ -82,7 +92,11 @@ class InferConfig:
     inline: bool = field(default=True, metadata=_doc(
         'run a lone frame on the executor thread when the model is idle (skips a thread '
         'hand-over); a backlog always goes to the batching worker'))
-    warmup: bool = field(default=True, metadata=_doc('run the model on dummy batches first'))
+    latency_budget_ms: float = field(default=20.0, metadata=_doc(
+        'a shape is published within this of its stamp, or its frame is dropped (counted); '
+        'batches are sized from the measured model cost; 0 = no budget', ge=0.0))
+    warmup: bool = field(default=True, metadata=_doc(
+        'run the model on every batch size first (and time it for the budget)'))
     negative_floor: float = field(default=FrameLimits.negative_floor, metadata=_doc(
         'counts below this reject a frame (broken dark correction)', le=0.0))
     saturation_counts: float = field(default=FrameLimits.saturation_counts, metadata=_doc(
@@ -113,9 +127,10 @@ class InferNode(Node):
                                 intra_op_threads=cfg.intra_op_threads)
         self.limits = FrameLimits(cfg.negative_floor, cfg.saturation_counts,
                                   cfg.max_saturated_bins, cfg.min_peak_counts)
-        batch_cfg = BatchConfig(cfg.overload_policy, cfg.max_batch, cfg.max_pending, cfg.inline)
-        if cfg.warmup:
-            self.model.warmup(tuple(sorted({1, 2, 4, 8, 16, cfg.max_batch})))
+        batch_cfg = BatchConfig(cfg.overload_policy, cfg.max_batch, cfg.max_pending, cfg.inline,
+                                cfg.latency_budget_ms * 1e-3)
+        sizes = tuple(sorted({1, 2, 4, 8, 16, cfg.max_batch}))
+        costs = self.model.warmup(sizes, repeats=2) if cfg.warmup else {}
         self.recent = RecentCounts(DIAGNOSTICS_WINDOW_PERIODS * cfg.diagnostics_period)
         self.get_logger().info(f'model {self.model.model_id} ({path}) on '
                                f'{",".join(self.model.providers)}; policy {cfg.overload_policy}')
@@ -135,8 +150,15 @@ class InferNode(Node):
                                               qos_overriding_options=overrides)
         self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS,
                                               DIAGNOSTICS_QOS)
+        self.stamps = StampTracker()
         self.runner = BatchRunner(self.model.predict, self._publish, batch_cfg,
-                                  on_error=self._on_model_error).start()
+                                  on_error=self._on_model_error)
+        self.runner.cost.seed(costs)
+        if costs and cfg.latency_budget_ms and costs[1] * 1e3 > cfg.latency_budget_ms:
+            self.get_logger().warning(
+                f'one model call takes {costs[1] * 1e3:.1f} ms, more than latency_budget_ms '
+                f'({cfg.latency_budget_ms:g}): shapes will miss the budget (counted)')
+        self.runner.start()
         self.sub_spectra = self.create_subscription(Image, TOPIC_SPECTRA, self._on_spectra,
                                                     SPECTRA_SUB_QOS,
                                                     qos_overriding_options=overrides)
@@ -165,7 +187,13 @@ class InferNode(Node):
 
     def _handle_spectra(self, msg: Image) -> None:
         received = time.perf_counter()
+        arrival_ns = self.get_clock().now().nanoseconds
         self.input_rate.tick()
+        stamp = time_to_ns(msg.header.stamp)
+        verdict = self.stamps.check(stamp)
+        if verdict is not StampVerdict.OK:
+            self._reject(verdict.value, f'stamp {stamp} ns after {self.stamps.newest} ns')
+            return
         if self.wavelength_error:
             self._reject(WAVELENGTH_MISMATCH, self.wavelength_error)
             return
@@ -173,7 +201,8 @@ class InferNode(Node):
         if not check.ok:
             self._reject(check.reason.value, check.detail)
             return
-        self.runner.submit(check.spectra, time_to_ns(msg.header.stamp), received)
+        self.runner.submit(check.spectra, stamp, received,
+                           self.stamps.age_ns(stamp, arrival_ns) * 1e-9)
 
     def _on_wavelengths(self, msg: Float32MultiArray) -> None:
         self.wavelengths_seen = True
@@ -222,9 +251,16 @@ class InferNode(Node):
             'processing_p50_ms': proc['p50'], 'processing_p99_ms': proc['p99'],
             'model_call_p50_ms': model['p50'], 'model_call_p99_ms': model['p99'],
             'received': self.input_rate.total,
+            'lost_in_transport': self.stamps.lost,
             'published': self.published,
             'rejected': sum(self.rejected.values()),
             'dropped': r.dropped,
+            'dropped_budget': r.dropped_budget,
+            'budget_misses': r.budget_misses,
+            'latency_budget_ms': self.config.latency_budget_ms,
+            'frame_period_ms': (self.stamps.period_ns or float('nan')) * 1e-6,
+            'stamp_resets': self.stamps.resets,
+            'stream_pauses': self.stamps.pauses,
             'pending': r.pending,
             'model_calls': r.calls,
             'mean_batch': r.processed / r.calls if r.calls else 0.0,
@@ -237,7 +273,8 @@ class InferNode(Node):
             'wavelengths': ('mismatch' if self.wavelength_error else
                             'ok' if self.wavelengths_seen else 'not received'),
         }
-        for reason in [*(x.value for x in RejectReason), WAVELENGTH_MISMATCH, 'nonfinite_output']:
+        for reason in [*(x.value for x in RejectReason), *(x.value for x in STAMP_REJECTIONS),
+                       WAVELENGTH_MISMATCH, 'nonfinite_output']:
             values[f'rejected_{reason}'] = self.rejected.get(reason, 0)
         return values
 
@@ -248,15 +285,17 @@ class InferNode(Node):
         frames were rejected or dropped in it, else OK (docs/design.md §3).
         """
         recent = self.recent.update(now, {k: values[k] for k in (
-            'rejected', 'dropped', 'model_errors')})
+            'rejected', 'dropped', 'model_errors', 'budget_misses', 'lost_in_transport')})
         if self.wavelength_error:
             return 'error', self.wavelength_error
         if recent['model_errors']:
             return 'error', (f"{recent['model_errors']} model calls failed recently: "
                              f'{self.runner.last_error}')
-        if recent['rejected'] or recent['dropped']:
-            return 'warn', (f"{recent['rejected']} rejected, {recent['dropped']} dropped in "
-                            f'the last {self.recent.window_s:g} s')
+        if any(recent[k] for k in ('rejected', 'dropped', 'budget_misses', 'lost_in_transport')):
+            return 'warn', (f"{recent['rejected']} rejected, {recent['dropped']} dropped, "
+                            f"{recent['budget_misses']} over budget, "
+                            f"{recent['lost_in_transport']} lost in transport in the last "
+                            f'{self.recent.window_s:g} s')
         return 'ok', f"{values['output_rate_hz']:.0f} Hz"
 
     def _publish_diagnostics(self) -> None:

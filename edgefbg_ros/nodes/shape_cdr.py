@@ -24,9 +24,18 @@ from edgefbg_ros.contract import FRAME_ID, POINTS
 _SEC0, _NSEC0 = 0x3A000000, 0x1B000000
 
 
+def _sentinel(i: int, j: int) -> float:
+    """Sentinel ``j`` of pose ``i``, with all 8 bytes significant.
+
+    ``1e6 + 16 i + j`` alone has a zero low word, which CDR padding (left uninitialised by
+    rclpy) followed by a neighbour's high word imitated in ~2 of 3 templates built.
+    """
+    return 1.0e6 + 16.0 * i + j + 1.0 / 3.0
+
+
 def _sentinel_pose(i: int) -> Pose:
     p = Pose()
-    vals = [1.0e6 + 16.0 * i + j for j in range(7)]
+    vals = [_sentinel(i, j) for j in range(7)]
     p.position.x, p.position.y, p.position.z = vals[:3]
     p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = vals[3:]
     return p
@@ -73,7 +82,7 @@ class ShapeCdr:
             ps.header.stamp.sec, ps.header.stamp.nanosec = _SEC0 + 1 + i, _NSEC0 + 1 + i
             ps.pose = _sentinel_pose(i)
             path.poses.append(ps)
-        pose_needles = [struct.pack('<d', 1.0e6 + 16.0 * i) for i in range(points)]
+        pose_needles = [struct.pack('<d', _sentinel(i, 0)) for i in range(points)]
         head = [struct.pack('<iI', _SEC0, _NSEC0)]
         stamps = [struct.pack('<iI', _SEC0 + 1 + i, _NSEC0 + 1 + i) for i in range(points)]
         self._pa = np.frombuffer(bytearray(serialize_message(pa)), np.uint8)

@@ -14,6 +14,15 @@ worker (a futex wake plus a GIL hand-off while the executor rebuilds its wait se
 the node's own p99 from 1.6-1.8x to 1.2-1.45x the model call's at 200 Hz here (0.4-0.6 ms
 above it instead of 1.1-1.3 ms; ``benchmarks/bench_pipeline.py --param inline:=false``).
 A backlog still goes to the worker. Calls never overlap, so shapes leave in stamp order.
+
+Latency budget (``budget_s`` > 0; issue 14: at 500 Hz the plain ``batch`` policy made
+61-frame calls of 154 ms and shapes 0.3 s old): every frame carries a deadline, its arrival
+plus the budget less the time it had already spent in transport. Before each call the frames
+whose deadline has passed are dropped, and the batch is the newest ``n`` frames such that the
+call, predicted by :class:`~edgefbg_ros.runtime.cost.CallCost` from measured calls, ends
+before the deadline of the oldest of them; older frames are dropped (newest wins, stamp order
+kept). At least the newest frame always runs. Drops are counted in ``dropped_budget`` (also in
+``dropped``), and frames published after their deadline anyway in ``budget_misses``.
 """
 
 from __future__ import annotations
@@ -28,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from edgefbg_ros.contract import BINS, SPECTRA_PER_SAMPLE
+from edgefbg_ros.runtime.cost import CallCost
 from edgefbg_ros.runtime.stats import LatencyStats
 
 log = logging.getLogger(__name__)
@@ -45,26 +55,33 @@ class BatchConfig:
     beyond it the oldest are dropped (counted), which bounds latency under any overload.
     ``inline``: :meth:`BatchRunner.flush` runs a lone frame on the caller's thread when the
     model is idle; the caller must call ``flush`` after its ``submit`` calls.
+    ``budget_s``: latency budget per frame (module docstring); 0 = none.
     """
 
     policy: str = 'batch'
     max_batch: int = 64
     max_pending: int = 256
     inline: bool = False
+    budget_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
             raise ValueError(f"overload policy '{self.policy}' is not one of {POLICIES}")
         if self.max_batch < 1 or self.max_pending < 1:
             raise ValueError('max_batch and max_pending must be >= 1')
+        if not self.budget_s >= 0:
+            raise ValueError(f'budget_s must be >= 0, got {self.budget_s}')
 
 
+MISS_SLACK_S = 1e-6
+"""A frame counts as a budget miss when published more than this after its deadline (above
+float rounding of summed clock readings, far below any latency that matters)."""
 ERROR_LOG_INTERVAL_S = 2.0
 """Without an ``on_error`` callback, a failing model is logged at most once per this."""
 
 ResultSink = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
 """``sink(points [n,21,3] m, stamps_ns int64 [n], valid bool [n], received [n])`` called from
-the worker; ``received`` are the ``time.perf_counter()`` values given to ``submit``."""
+the worker; ``received`` are the clock values given to ``submit``."""
 
 
 class BatchRunner:
@@ -75,16 +92,21 @@ class BatchRunner:
     ``nonfinite``; the sink must not publish it. A call that raises loses its frames (counted
     in ``failed``, the call in ``errors``) and is reported to ``on_error(text)`` (the node
     logs it throttled), or without one to this module's logger at most once per
-    :data:`ERROR_LOG_INTERVAL_S`.
+    :data:`ERROR_LOG_INTERVAL_S`. ``clock``: seconds, monotonic (tests pass a fake one);
+    ``cost``: the call-cost model (seed it with the warm-up timings).
     """
 
     def __init__(self, predict: Callable[[np.ndarray], np.ndarray], sink: ResultSink,
                  config: BatchConfig = BatchConfig(),
-                 on_error: Callable[[str], None] | None = None) -> None:
+                 on_error: Callable[[str], None] | None = None,
+                 clock: Callable[[], float] = time.perf_counter,
+                 cost: CallCost | None = None) -> None:
         self.predict = predict
         self.sink = sink
         self.config = config
         self.on_error = on_error
+        self.clock = clock
+        self.cost = cost or CallCost()
         self._last_log = -np.inf
         self._pending: collections.deque = collections.deque()
         self._cond = threading.Condition()
@@ -96,6 +118,8 @@ class BatchRunner:
         self.submitted = 0
         self.processed = 0
         self.dropped = 0
+        self.dropped_budget = 0
+        self.budget_misses = 0
         self.nonfinite = 0
         self.failed = 0
         self.calls = 0
@@ -119,15 +143,19 @@ class BatchRunner:
             self._thread.join(timeout)
             self._thread = None
 
-    def submit(self, spectra: np.ndarray, stamp_ns: int, received: float | None = None) -> None:
+    def submit(self, spectra: np.ndarray, stamp_ns: int, received: float | None = None,
+               age: float = 0.0) -> None:
         """Queue one validated frame ``[3, 125]`` float32 with its header stamp (ns).
 
-        ``received``: when the message arrived (``time.perf_counter()``; default now), so the
-        sink can measure the node's own processing time.
+        ``received``: when the message arrived (``clock``; default now), so the sink can
+        measure the node's own processing time. ``age``: seconds the frame had already been
+        under way when it arrived; it shortens the frame's budget.
         """
-        t = time.perf_counter() if received is None else received
+        t = self.clock() if received is None else received
+        budget = self.config.budget_s
+        deadline = t + budget - age if budget > 0 else np.inf
         with self._cond:
-            self._pending.append((spectra, int(stamp_ns), t))
+            self._pending.append((spectra, int(stamp_ns), t, deadline))
             self.submitted += 1
             while len(self._pending) > self.config.max_pending:
                 self._pending.popleft()
@@ -159,10 +187,27 @@ class BatchRunner:
             if len(self._pending) > 1:
                 self._cond.notify()
                 return False
-            frames = [self._pending.popleft()]
+            frames = self._select()
+            if not frames:
+                return False
             self._busy = True
         self._run_and_release(frames)
         return True
+
+    def step(self) -> int:
+        """Run one call over what is pending now on the caller's thread; frames run (0: none).
+
+        For callers without the worker (tests driving a fake clock); never while it runs.
+        """
+        with self._cond:
+            if self._busy or not self._pending:
+                return 0
+            frames = self._select()
+            if not frames:
+                return 0
+            self._busy = True
+        self._run_and_release(frames)
+        return len(frames)
 
     def _run_and_release(self, frames: list) -> None:
         try:
@@ -178,14 +223,47 @@ class BatchRunner:
                 self._cond.wait(0.5)
             if self._stop:
                 return None
-            self._busy = True
-            if self.config.policy == 'latest':
-                newest = self._pending.pop()
-                self.dropped += len(self._pending)
-                self._pending.clear()
-                return [newest]
-            n = min(len(self._pending), self.config.max_batch)
-            return [self._pending.popleft() for _ in range(n)]
+            frames = self._select()
+            if frames:
+                self._busy = True
+            return frames
+
+    def _select(self) -> list:
+        """The frames of the next call (under the lock); the ones given up are counted."""
+        pending = self._pending
+        if self.config.budget_s > 0:
+            now = self.clock()
+            live = [f for f in pending if f[3] > now]
+            late = len(pending) - len(live)
+            if late:
+                self.dropped += late
+                self.dropped_budget += late
+                pending.clear()
+                pending.extend(live)
+            if not pending:
+                return []
+        if self.config.policy == 'latest':
+            newest = pending.pop()
+            self.dropped += len(pending)
+            pending.clear()
+            return [newest]
+        n = min(len(pending), self.config.max_batch)
+        if self.config.budget_s > 0:
+            n = self._fitting(now, n)
+            older = len(pending) - n
+            for _ in range(older):
+                pending.popleft()
+            self.dropped += older
+            self.dropped_budget += older
+        return [pending.popleft() for _ in range(n)]
+
+    def _fitting(self, now: float, most: int) -> int:
+        """Largest ``n <= most`` whose newest ``n`` frames all meet their deadline (>= 1)."""
+        deadlines = np.fromiter((f[3] for f in self._pending), np.float64)[-most:]
+        tightest = np.minimum.accumulate(deadlines[::-1])
+        sizes = np.arange(1, most + 1)
+        fits = np.flatnonzero(now + self.cost.predict(sizes) <= tightest)
+        return int(sizes[fits[-1]]) if fits.size else 1
 
     def run_once(self, frames: list) -> None:
         """Run one model call over ``frames`` (``(spectra, stamp_ns, received)``) and sink it."""
@@ -195,7 +273,7 @@ class BatchRunner:
             x[k] = frame[0]
         stamps = np.fromiter((f[1] for f in frames), dtype=np.int64, count=n)
         received = np.fromiter((f[2] for f in frames), dtype=np.float64, count=n)
-        t0 = time.perf_counter()
+        t0 = self.clock()
         try:
             y = self.predict(x)
         except Exception as exc:  # a failing call must not kill the worker
@@ -205,11 +283,14 @@ class BatchRunner:
             self._report(f'model call failed on a batch of {n} ({self.errors} failed calls so '
                          f'far): {self.last_error}')
             return
-        self.model_latency.add(time.perf_counter() - t0)
+        self.model_latency.add(self.clock() - t0)
         self.calls += 1
         valid = np.isfinite(y).all(axis=(1, 2))
         self.nonfinite += int(n - valid.sum())
         self.sink(y, stamps, valid, received)
+        done = self.clock()
+        self.cost.add(n, done - t0)
+        self.budget_misses += sum(1 for f in frames if done > f[3] + MISS_SLACK_S)
         self.processed += n
 
     def _report(self, text: str) -> None:
@@ -226,4 +307,5 @@ class BatchRunner:
             frames = self._take()
             if frames is None:
                 return
-            self._run_and_release(frames)
+            if frames:
+                self._run_and_release(frames)
