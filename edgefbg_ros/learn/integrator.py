@@ -11,7 +11,8 @@ curvature scale) to marker positions in mm:
    fixed ``[M, K]`` matrix);
 2. exact circular arcs per segment, composed from the clamped base (the torch twin of
    ``geometry.integrate_bishop_frames``: Rodrigues rotation and SO(3) left-Jacobian chord,
-   closed form, with a Taylor series below 0.02 rad so fp32 keeps its precision);
+   closed form, with a Taylor series below 0.02 rad so fp32 keeps its precision; the
+   composition is a log-depth scan, ``compose_from_base``);
 3. each marker on the partial arc at its own arc position, then offset from the axis in its
    local normal plane (a real rig's markers sit on a tube, unevenly), relative to the base
    marker (the frame origin, docs/design.md §2), turned by a base rotation.
@@ -65,6 +66,34 @@ def arc_transforms(kappa: torch.Tensor, ds) -> tuple[torch.Tensor, torch.Tensor]
         torch.stack([-a * w2, b * w2 * w3, 1.0 - b * w2 * w2], -1)], -2)
     chord = torch.stack([1.0 - c * t2, b * w3, -b * w2], -1)
     return rot, chord * torch.as_tensor(ds, dtype=kappa.dtype).unsqueeze(-1)
+
+
+def _mv3(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """``a @ v`` for stacks of 3 x 3 matrices and 3-vectors."""
+    return (a @ v.unsqueeze(-1)).squeeze(-1)
+
+
+def compose_from_base(rot: torch.Tensor, chord: torch.Tensor):
+    """Frames ``[N, M+1, 3, 3]`` and positions ``[N, M+1, 3]`` at the nodes of M arcs.
+
+    Node 0 is the clamped base (identity, origin); node k composes arcs 0..k-1, each arc
+    ``(R, c)`` acting as ``(F, p) -> (F R, p + F c)``. The prefix compositions are an
+    inclusive scan in log2(M) doubling steps (Hillis-Steele), not M sequential products:
+    the graph stays small and the batched matrix products large.
+    """
+    r, p = rot, chord
+    d = 1
+    while d < r.shape[1]:
+        ra, pa = r[:, :-d], p[:, :-d]
+        r_new = ra @ r[:, d:]
+        p_new = pa + _mv3(ra, p[:, d:])
+        r = torch.cat([r[:, :d], r_new], 1)
+        p = torch.cat([p[:, :d], p_new], 1)
+        d *= 2
+    n = rot.shape[0]
+    eye = torch.eye(3, dtype=rot.dtype, device=rot.device).expand(n, 1, 3, 3)
+    zero = torch.zeros(n, 1, 3, dtype=rot.dtype, device=rot.device)
+    return torch.cat([eye, r], 1), torch.cat([zero, p], 1)
 
 
 def _rotation(rotvec: torch.Tensor) -> torch.Tensor:
@@ -166,18 +195,11 @@ class CurvatureDecoder(nn.Module):
         kappa = self.curvature(y)
         rot, chord = arc_transforms(kappa, self.ds)
         n = kappa.shape[0]
-        r = torch.eye(3, dtype=kappa.dtype, device=kappa.device).expand(n, 3, 3)
-        p = torch.zeros(n, 3, dtype=kappa.dtype, device=kappa.device)
-        frames, points = [r], [p]
-        for i in range(self.segments - 1):
-            p = p + (r @ chord[:, i].unsqueeze(-1)).squeeze(-1)
-            r = r @ rot[:, i]
-            frames.append(r)
-            points.append(p)
-        frames, points = torch.stack(frames, 1)[:, self.node], torch.stack(points, 1)[:, self.node]
+        frames, points = compose_from_base(rot[:, :-1], chord[:, :-1])
+        frames, points = frames[:, self.node], points[:, self.node]
         rot_m, chord_m = arc_transforms(kappa[:, self.node], self.remainder)
-        axis = points + (frames @ chord_m.unsqueeze(-1)).squeeze(-1)
+        axis = points + _mv3(frames, chord_m)
         normals = (frames @ rot_m)[..., 1:]
-        markers = axis + (normals @ self.offset.unsqueeze(-1)).squeeze(-1)
+        markers = axis + _mv3(normals, self.offset)
         markers = (markers - markers[:, :1]) @ _rotation(self.base_rotvec).T
         return MM_PER_M * markers.reshape(n, -1)
