@@ -15,6 +15,7 @@ import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
+from nav_msgs.msg import Path
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
@@ -23,12 +24,15 @@ from std_msgs.msg import Float32MultiArray
 from edgefbg_ros.contract import (
     TOPIC_DIAGNOSTICS,
     TOPIC_MOCAP,
+    TOPIC_PATH,
     TOPIC_SHAPE,
     TOPIC_SPECTRA,
+    TOPIC_TYPES,
     TOPIC_WAVELENGTHS,
 )
 from edgefbg_ros.nodes.common import WAVELENGTHS_QOS, declare_config, spin_node, take_pending
 from edgefbg_ros.viewer.config import ViewerConfig
+from edgefbg_ros.viewer.foxglove_bridge import FoxgloveBridge
 from edgefbg_ros.viewer.server import ViewerServer
 from edgefbg_ros.viewer.state import LiveState
 
@@ -43,34 +47,53 @@ class ViewerNode(Node):
         self.state = LiveState(cfg)
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=cfg.qos_depth,
                          reliability=ReliabilityPolicy.BEST_EFFORT)
+        handlers = {TOPIC_SHAPE: (PoseArray, self.state.on_shape),
+                    TOPIC_MOCAP: (PoseArray, self.state.on_mocap),
+                    TOPIC_SPECTRA: (Image, self.state.on_spectra),
+                    TOPIC_DIAGNOSTICS: (DiagnosticArray, self.state.on_diagnostics)}
+        self.bridge = None
+        if cfg.foxglove_port:
+            handlers[TOPIC_PATH] = (Path, None)
+            self.bridge = FoxgloveBridge(cfg.host, cfg.foxglove_port, {
+                t: TOPIC_TYPES[t] for t in (*handlers, TOPIC_WAVELENGTHS)})
         self.subs = {}
-        for topic, cls, handler in ((TOPIC_SHAPE, PoseArray, self.state.on_shape),
-                                    (TOPIC_MOCAP, PoseArray, self.state.on_mocap),
-                                    (TOPIC_SPECTRA, Image, self.state.on_spectra),
-                                    (TOPIC_DIAGNOSTICS, DiagnosticArray,
-                                     self.state.on_diagnostics)):
+        for topic, (cls, handler) in handlers.items():
             self.subs[topic] = self.create_subscription(
                 cls, topic, lambda raw, t=topic, h=handler: self._on(t, h, raw), qos, raw=True)
-        self.create_subscription(Float32MultiArray, TOPIC_WAVELENGTHS, self.state.on_wavelengths,
+        self.create_subscription(Float32MultiArray, TOPIC_WAVELENGTHS, self._on_wavelengths,
                                  WAVELENGTHS_QOS, raw=True)
         self.server = ViewerServer(self.state, cfg)
         self.url = self.server.start()
         self.get_logger().info(f'live view on {self.url}')
         print(f'viewer: open {self.url}', flush=True)
+        if self.bridge is not None:
+            print(f'viewer: Foxglove WebSocket on {self.bridge.url}', flush=True)
 
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
+    def _take(self, topic: str, handler, raw: bytes) -> None:
+        now = self._now_ns()
+        if handler is not None:
+            handler(raw, now)
+        if self.bridge is not None:
+            self.bridge.log(topic, raw, now)
+
     def _on(self, topic: str, handler, raw: bytes) -> None:
-        handler(raw, self._now_ns())
+        self._take(topic, handler, raw)
         for pending in take_pending(self.subs[topic], self.config.qos_depth):
-            handler(pending, self._now_ns())
+            self._take(topic, handler, pending)
+
+    def _on_wavelengths(self, raw: bytes) -> None:
+        self.state.on_wavelengths(raw)
+        if self.bridge is not None:
+            self.bridge.log(TOPIC_WAVELENGTHS, raw, self._now_ns())
 
     def destroy_node(self) -> None:
         """Close the pages and the port before the subscriptions go away."""
-        server = getattr(self, 'server', None)
-        if server is not None:
-            server.stop()
+        for server in (getattr(self, 'server', None), getattr(self, 'bridge', None)):
+            if server is not None:
+                server.stop()
         super().destroy_node()
 
 

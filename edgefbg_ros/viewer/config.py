@@ -35,11 +35,15 @@ class ViewerConfig:
     trail_s: float = field(default=2.0, metadata=_doc('seconds of tip trail drawn in 3-D'))
     qos_depth: int = field(default=50, metadata=_doc(
         'history depth of the best-effort subscriptions'))
+    foxglove_port: int = field(default=0, metadata=_doc(
+        'also serve the topics to the Foxglove app on ws://host:foxglove_port (0 = off; '
+        'needs the foxglove-sdk package, extra [foxglove])'))
 
     def __post_init__(self) -> None:
         """Refuse settings that cannot work, naming the parameter."""
-        if not 0 <= int(self.port) <= 65535:
-            raise ValueError(f'parameter port must be 0..65535, got {self.port}')
+        for name in ('port', 'foxglove_port'):
+            if not 0 <= int(getattr(self, name)) <= 65535:
+                raise ValueError(f'parameter {name} must be 0..65535, got {getattr(self, name)}')
         for name in ('send_hz', 'spectra_hz', 'stale_s', 'diagnostics_stale_s',
                      'rate_window_s', 'trail_s'):
             if not float(getattr(self, name)) > 0:
