@@ -6,7 +6,9 @@ subscription is best effort (a viewer must never hold back a reliable publisher)
 bytes go to :class:`~edgefbg_ros.viewer.state.LiveState` with their arrival time, and the
 pending backlog is drained in one go (:func:`~edgefbg_ros.nodes.common.take_pending`). The web
 server (:class:`~edgefbg_ros.viewer.server.ViewerServer`) runs on its own thread; the viewer
-is its own process, so a page costs the pipeline only this process's share of the CPU.
+is its own process, so a page costs the pipeline only this process's share of the CPU. With
+``foxglove_port`` > 0 it also forwards every message's bytes to the Foxglove app
+(:class:`~edgefbg_ros.viewer.foxglove_bridge.FoxgloveBridge`, adding ``/fbg/path``).
 """
 
 from __future__ import annotations
