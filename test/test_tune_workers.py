@@ -8,7 +8,7 @@ import time
 import optuna
 import pytest
 import sqlalchemy
-from helpers_tune import popen, tiny_inputs, tune_cmd
+from helpers_tune import assert_joined_once, join_at_once, popen, run_all, tiny_inputs, tune_cmd
 from optuna.storages import RetryHeartbeatStaleTrialCallback
 from optuna.storages.journal import JournalFileBackend, JournalStorage
 from optuna.trial import TrialState
@@ -48,6 +48,13 @@ def test_two_workers_share_one_journal_study_without_running_a_trial_twice(input
     assert len(workers) == 2                            # both processes did work
     for t in trained:                                   # each trial trained exactly once
         assert sorted(t.intermediate_values) == list(range(1, t.user_attrs['epochs'] + 1))
+
+
+def test_workers_set_up_at_the_same_instant_on_one_fresh_sqlite_file(tmp_path):
+    db, n = tmp_path / 'fresh.db', 6
+    run_all([join_at_once(f'sqlite:///{db}', tmp_path / f'w{i}', tmp_path / 'ready', n)
+             for i in range(n)], tmp_path)
+    assert_joined_once(_sqlite(db))
 
 
 def _sqlite(db):

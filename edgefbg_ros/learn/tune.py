@@ -1,8 +1,8 @@
 """Hyperband search on Optuna: the run loop of ``edgefbg tune`` (seed §2.1, docs/tuning.md).
 
-One worker opens the storage (``tune_storage``), creates or joins the stage's studies
-(``tune_plan``), recovers trials of its host whose worker died (``tune_recovery``), runs trials
-(``tune_objective``) until the study target is reached, then writes the reports
+One worker opens the storage and creates or joins the stage's studies (``tune_plan``, on a
+``tune_storage``), recovers trials of its host whose worker died (``tune_recovery``), runs
+trials (``tune_objective``) until the study target is reached, then writes the reports
 (``tune_report``) from the storage.
 
 Trial accounting: ``--trials N`` is the study's target of *trained* trials (COMPLETE or pruned
@@ -27,10 +27,10 @@ from edgefbg_ros.data.splits import split_indices
 from edgefbg_ros.learn import search_space
 from edgefbg_ros.learn.trial_state import REJECTED_ATTR, trial_counts, trial_line
 from edgefbg_ros.learn.tune_objective import Exporter, Objective, Trainer
-from edgefbg_ros.learn.tune_plan import TuneOptions, open_study, study_plans
+from edgefbg_ros.learn.tune_plan import TuneOptions, join_studies
 from edgefbg_ros.learn.tune_recovery import recover_dead_trials
 from edgefbg_ros.learn.tune_report import write_reports
-from edgefbg_ros.learn.tune_storage import open_storage, storage_url
+from edgefbg_ros.learn.tune_storage import storage_url
 
 FAILED_IN_A_ROW = 3
 """A worker whose trials fail (exception, non-finite score) this many times in a row stops:
@@ -124,13 +124,11 @@ def tune(opts: TuneOptions, *, trainer: Trainer | None = None,
     opts.run_dir.mkdir(parents=True, exist_ok=True)
     deadline = None if opts.timeout is None else time.monotonic() + opts.timeout
     train, val, data_hash = load_split(opts)
-    storage = open_storage(opts.storage, opts.run_dir, opts.heartbeat_s)
-    plans = study_plans(opts)
+    storage, joined = join_studies(opts, data_hash)
     counts, studies = {}, []
-    for i, plan in enumerate(plans):
-        study = open_study(storage, plan, opts, data_hash)
+    for i, (plan, study) in enumerate(joined):
         studies.append(study)
-        left = None if deadline is None else (deadline - time.monotonic()) / (len(plans) - i)
+        left = None if deadline is None else (deadline - time.monotonic()) / (len(joined) - i)
         objective = Objective(opts, plan, train, val, trainer=trainer, exporter=exporter)
         counts[plan.name] = run_study(
             study, objective, opts.trials, left, progress=opts.progress,

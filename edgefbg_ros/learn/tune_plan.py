@@ -5,6 +5,8 @@ A stage (``search_space.STAGES``) is one study for ``layers``/``siamese`` and, f
 how it was set up (stage, epoch range, split, data hash, search space) and a worker refuses to
 join a study set up differently: Hyperband's brackets depend on the epoch range, scores on the
 data and split, and Optuna needs one distribution per parameter name (docs/tuning.md).
+A worker sets up the storage and its studies under ``tune_storage.setup_lock``, so that any
+number of workers may start at the same moment on a fresh storage.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import optuna
 from edgefbg_ros.learn import search_space
 from edgefbg_ros.learn.config import TrainConfig, load_config, preset
 from edgefbg_ros.learn.tune_sampler import make_pruner, make_sampler
+from edgefbg_ros.learn.tune_storage import open_storage, setup_lock
 
 STAGE_DEFAULT_BASE = {'layers': 'paper', 'training': 'paper', 'siamese': 'paper_siamese'}
 """Preset that fills what a stage does not search when ``--from-config`` is not given."""
@@ -142,3 +145,16 @@ def open_study(storage, plan: StudyPlan, opts: TuneOptions, data_hash: str) -> o
         params = search_space.paper_layer_params(plan.base.optim, plan.base.arch.dropout)
         study.enqueue_trial(params, user_attrs={'reference': 'paper CNN'}, skip_if_exists=True)
     return study
+
+
+def join_studies(opts: TuneOptions, data_hash: str
+                 ) -> tuple[optuna.storages.BaseStorage, list[tuple[StudyPlan, optuna.Study]]]:
+    """Open the storage and create or join every study of the stage, one worker at a time.
+
+    Returns the storage and ``(plan, study)`` per study, in ``study_plans`` order.
+    """
+    plans = study_plans(opts)
+    with setup_lock(opts.storage, opts.run_dir):
+        storage = open_storage(opts.storage, opts.run_dir, opts.heartbeat_s)
+        studies = [open_study(storage, plan, opts, data_hash) for plan in plans]
+    return storage, list(zip(plans, studies))

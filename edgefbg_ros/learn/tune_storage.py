@@ -5,20 +5,38 @@ A storage spec is one of: ``None`` (an embedded SQLite file ``RUN_DIR/study.db``
 backend with ``journal:PATH`` (or a path ending in ``.journal``/``.log``). Many workers
 (processes, on one or many machines) join one study by pointing at the same storage and study
 name.
+
+Set-up race: the first process to open a fresh RDB storage creates its tables and stamps the
+schema version (``alembic_version``); two processes doing so at the same moment both insert the
+version row, and one dies with ``IntegrityError: UNIQUE constraint failed:
+alembic_version.version_num``. Creating a study and its attributes races the same way.
+:func:`setup_lock` therefore serialises every worker's set-up (opening the storage, creating or
+joining a study) on the storage itself: an ``fcntl.flock`` on a sidecar ``DB.lock`` file for
+SQLite, a session advisory lock (``pg_advisory_lock``) for PostgreSQL. Other servers get no
+lock: start their workers a few seconds apart. The journal backend serialises its writes with
+its own file lock and needs none.
 """
 
 from __future__ import annotations
 
+import fcntl
+import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import optuna
+import sqlalchemy
 from optuna.storages.journal import JournalFileBackend, JournalStorage
 from sqlalchemy.engine import make_url
+from sqlalchemy.pool import NullPool
 
 from edgefbg_ros.learn.tune_recovery import retry_stale
 
 SQLITE_LOCK_TIMEOUT_S = 60
 """How long an SQLite writer waits for another process's lock before failing."""
+ADVISORY_KEY = zlib.crc32(b'edgefbg tune storage set-up')
+"""PostgreSQL advisory lock key (a 64-bit integer shared by all workers) of :func:`setup_lock`."""
 
 
 def journal_path(spec: str | None) -> Path | None:
@@ -72,3 +90,46 @@ def open_storage(spec: str | None, run_dir: Path, heartbeat_s: int = 60):
         url, engine_kwargs=engine_kwargs, heartbeat_interval=heartbeat_s,
         grace_period=2 * heartbeat_s, heartbeat_stale_trial_callback=retry_stale)
 
+
+@contextmanager
+def _file_lock(path: Path) -> Iterator[None]:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, 'a') as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+@contextmanager
+def _advisory_lock(url: sqlalchemy.engine.URL) -> Iterator[None]:
+    engine = sqlalchemy.create_engine(url, poolclass=NullPool)
+    try:
+        with engine.connect() as conn:
+            conn.execute(sqlalchemy.text('SELECT pg_advisory_lock(:k)'), {'k': ADVISORY_KEY})
+            try:
+                yield
+            finally:
+                conn.execute(sqlalchemy.text('SELECT pg_advisory_unlock(:k)'),
+                             {'k': ADVISORY_KEY})
+    finally:
+        engine.dispose()
+
+
+def setup_lock(spec: str | None, run_dir: Path):
+    """A context manager that one worker at a time holds while it sets up ``spec``.
+
+    Held around :func:`open_storage` and around creating or joining a study (see the module
+    docstring); never while trials run.
+    """
+    if journal_path(spec) is not None:
+        return nullcontext()
+    url = make_url(rdb_url(spec, run_dir))
+    if url.get_backend_name() == 'sqlite':
+        if url.database in (None, '', ':memory:'):
+            return nullcontext()
+        return _file_lock(Path(f'{url.database}.lock'))
+    if url.get_backend_name() == 'postgresql':
+        return _advisory_lock(url)
+    return nullcontext()
