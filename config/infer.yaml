@@ -18,7 +18,7 @@
     min_peak_counts: 2000.0   # a spectrum peaking below this has no light; 0 = off
     diagnostics_period: 1.0
     log_throttle_s: 2.0
-    # /fbg/spectra is taken best effort, depth 5 (sensor data, DESIGN §3). At ~1 kHz on a
+    # /fbg/spectra is taken best effort, depth 5 (sensor data, docs/design.md §3). At ~1 kHz on a
     # busy machine a scheduling stall longer than 5 frames loses frames in DDS before the
     # node sees them (benchmarks/bench_pipeline.py --depth); a deeper reader queue costs no
     # latency in normal operation, because pending frames are drained and batched:

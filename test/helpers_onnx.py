@@ -1,4 +1,4 @@
-"""Dummy ONNX shape models that follow DESIGN §4, for tests (numpy + onnx.helper only).
+"""Dummy ONNX shape models that follow docs/design.md §4, for tests (numpy + onnx.helper only).
 
 ``build_dummy_model(path, **overrides)`` writes a model whose output is a fixed deterministic
 function of its input (a fixed linear map onto a straight 30 cm fiber bent by a few mm);

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from edgefbg_ros.runtime.model import ModelContractError
+
 SPLIT_KINDS = ('random', 'sessions', 'setups')
 PARTS = ('train', 'val', 'test')
 
@@ -112,8 +114,6 @@ def _run_recorded(args, out: Path) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Evaluate and write the report(s); print the tip statistics; 2 for a refused model."""
-    from edgefbg_ros.runtime.model import ModelContractError
-
     try:
         return _run(args)
     except ModelContractError as exc:

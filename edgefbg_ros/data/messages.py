@@ -29,6 +29,7 @@ from edgefbg_ros.contract import (
     TYPE_SPECTRA,
     TYPE_WAVELENGTHS,
 )
+from edgefbg_ros.runtime.frames import decode_frame
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 """The ROS 2 Jazzy message definitions used for every (de)serialisation here."""
@@ -96,16 +97,16 @@ def spectra_to_cdr(triplet: np.ndarray, stamp_ns: int, frame_id: str = FRAME_ID)
 
 
 def image_to_spectra(msg) -> np.ndarray:
-    """The float32 [3,125] triplet of a deserialised spectra Image; checks the layout."""
-    layout = (msg.encoding, msg.height, msg.width, msg.step, len(msg.data))
-    want = (SPECTRA_ENCODING, SPECTRA_PER_SAMPLE, BINS, SPECTRA_STEP,
-            SPECTRA_PER_SAMPLE * SPECTRA_STEP)
-    if layout != want:
-        raise MessageError(f'spectra Image must be (encoding, height, width, step, bytes) = '
-                           f'{want}, got {layout}')
-    dtype = '>f4' if msg.is_bigendian else '<f4'
-    return np.frombuffer(msg.data.tobytes(), dtype).astype(np.float32).reshape(
-        SPECTRA_PER_SAMPLE, BINS)
+    """The float32 [3,125] triplet of a deserialised spectra Image; checks the layout.
+
+    The layout rule is :func:`edgefbg_ros.runtime.frames.decode_frame`, shared with the
+    inference node; a mismatch is a :class:`MessageError` naming the field.
+    """
+    frame = decode_frame(msg.encoding, msg.height, msg.width, msg.step, msg.data,
+                         is_bigendian=msg.is_bigendian)
+    if not frame.ok:
+        raise MessageError(f'spectra Image: {frame.detail}')
+    return frame.spectra
 
 
 def cdr_to_spectra(raw: bytes | memoryview) -> tuple[np.ndarray, int]:

@@ -59,7 +59,9 @@ class Backend:
 class Pacer:
     """Sleeps until evenly spaced deadlines (no drift); resynchronises after a long stall.
 
-    ``overruns`` counts deadlines missed by more than one period (the loop fell behind).
+    ``overruns`` counts deadlines missed by more than one period (the loop fell behind), and
+    ``skipped`` the periods given up by resynchronising: samples the source never produced,
+    which a receiver sees as a gap (the inference node's ``lost_in_transport`` counts them too).
     """
 
     def __init__(self, rate_hz: float) -> None:
@@ -68,6 +70,7 @@ class Pacer:
         self.period = 1.0 / rate_hz
         self._next: float | None = None
         self.overruns = 0
+        self.skipped = 0
 
     def wait(self, period: float | None = None) -> None:
         """Block until the next deadline; ``period`` overrides the spacing for this step."""
@@ -82,6 +85,7 @@ class Pacer:
             time.sleep(delay)
         elif -delay > step:
             self.overruns += 1
+            self.skipped += int(-delay // step)
             self._next = now
 
     def reset(self) -> None:

@@ -3,19 +3,19 @@
 from __future__ import annotations
 
 from edgefbg_ros.drivers.base import Backend
+from edgefbg_ros.drivers.replay import ReplayBackend
+from edgefbg_ros.drivers.seabreeze import SeabreezeBackend
+from edgefbg_ros.drivers.sim import SimBackend
 
 BACKENDS = ('sim', 'replay', 'seabreeze')
 
 
 def make_backend(name: str, **options) -> Backend:
-    """Construct the backend ``name`` with its keyword options (imports it lazily)."""
+    """Construct the backend ``name`` with its keyword options."""
     if name == 'sim':
-        from edgefbg_ros.drivers.sim import SimBackend
         return SimBackend(**options)
     if name == 'replay':
-        from edgefbg_ros.drivers.replay import ReplayBackend
         return ReplayBackend(**options)
     if name == 'seabreeze':
-        from edgefbg_ros.drivers.seabreeze import SeabreezeBackend
         return SeabreezeBackend(**options)
     raise ValueError(f"unknown driver backend '{name}'; choose one of {BACKENDS}")

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from edgefbg_ros.contract import wavelength_grid
+from edgefbg_ros.data.dataset import load_dataset
 from edgefbg_ros.drivers.acquisition import now_ns
 from edgefbg_ros.drivers.base import Backend, Pacer, Sample
 
@@ -30,7 +32,6 @@ class ReplayBackend(Backend):
     def __init__(self, source, rate_hz: float = 0.0, loop: bool = True, restamp: bool = True,
                  *, clock: Callable[[], int] = now_ns) -> None:
         if isinstance(source, (str, Path)):
-            from edgefbg_ros.data.dataset import load_dataset
             self.hardware_id = f'replay:{Path(source).name}'
             source = load_dataset(source)
         else:
@@ -44,7 +45,6 @@ class ReplayBackend(Backend):
         stamps = getattr(source, 'stamp_ns', None)
         self.stamp_ns = (np.asarray(stamps, np.int64) if stamps is not None
                          else np.arange(n, dtype=np.int64) * 10_000_000)
-        from edgefbg_ros.contract import wavelength_grid
         wl = getattr(source, 'wavelengths', None)
         self.wavelengths = np.asarray(wavelength_grid() if wl is None else wl, np.float32)
         gaps = np.diff(self.stamp_ns) * 1e-9
@@ -81,4 +81,5 @@ class ReplayBackend(Backend):
     def info(self) -> dict:
         """Position in the replay and loop count."""
         return {'samples': len(self.spectra), 'position': self._k, 'loops': self.loops,
-                'rate_hz': self.rate_hz or 'recorded', 'overruns': self.pacer.overruns}
+                'rate_hz': self.rate_hz or 'recorded', 'overruns': self.pacer.overruns,
+                'skipped': self.pacer.skipped}

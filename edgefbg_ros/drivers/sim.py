@@ -13,15 +13,7 @@ import numpy as np
 
 from edgefbg_ros.drivers.acquisition import now_ns
 from edgefbg_ros.drivers.base import Backend, Pacer, Sample
-
-
-def _live_twin_factory():
-    try:
-        from edgefbg_ros.sim.live import LiveTwin
-    except ImportError as exc:
-        raise RuntimeError('the sim backend needs edgefbg_ros.sim.live.LiveTwin, which is not '
-                           f'importable in this build: {exc}') from exc
-    return LiveTwin
+from edgefbg_ros.sim.live import LiveTwin
 
 
 class SimBackend(Backend):
@@ -37,7 +29,7 @@ class SimBackend(Backend):
                  clock: Callable[[], int] = now_ns, twin_factory=None) -> None:
         self.preset, self.seed, self.rate_hz = preset, int(seed), float(rate_hz)
         self.clock = clock
-        self._factory = twin_factory or _live_twin_factory()
+        self._factory = twin_factory or LiveTwin
         self.pacer = Pacer(self.rate_hz)
         self.twin = self._factory(preset=self.preset, seed=self.seed, rate_hz=self.rate_hz)
         self.wavelengths = np.asarray(self.twin.wavelengths, np.float32)
@@ -57,4 +49,5 @@ class SimBackend(Backend):
     def info(self) -> dict:
         """Preset, seed, rate and how often the loop fell behind."""
         return {'preset': self.preset, 'seed': self.seed, 'rate_hz': self.rate_hz,
-                'overruns': self.pacer.overruns}
+                'overruns': self.pacer.overruns,
+                'skipped': self.pacer.skipped}

@@ -1,4 +1,4 @@
-"""The sliding window of the last three spectra (DESIGN §3: one triplet per new spectrum)."""
+"""The sliding window of the last three spectra (docs/design.md §3: a triplet per spectrum)."""
 
 from __future__ import annotations
 

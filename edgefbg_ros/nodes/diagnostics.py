@@ -1,4 +1,4 @@
-"""``/diagnostics`` messages for the nodes (diagnostic_msgs/DiagnosticArray, DESIGN §3).
+"""``/diagnostics`` messages for the nodes (diagnostic_msgs/DiagnosticArray, docs/design.md §3).
 
 The Python ``diagnostic_updater`` ships in an ament_cmake package that the ROS wheels here do
 not include, so the nodes fill the (small) message themselves.

@@ -2,7 +2,7 @@
 
 ``ros2 run edgefbg_ros driver --ros-args --params-file config/driver.yaml`` (or ``driver``).
 The backend (``sim``, ``replay`` or ``seabreeze``, :mod:`edgefbg_ros.drivers`) runs in its own
-thread; every new spectrum publishes the window of the last three (DESIGN §3) stamped with
+thread; every new spectrum publishes the window of the last three (docs/design.md §3) stamped with
 the newest one's acquisition time. ``/fbg/wavelengths`` is published once, transient local.
 Ground truth (the twin's markers, a replayed set's mocap) goes to ``/mocap/markers`` with the
 same stamp as its triplet.

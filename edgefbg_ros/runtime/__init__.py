@@ -1,7 +1,7 @@
 """ROS-free runtime: the ONNX shape model, frame checks, pose math, latency statistics.
 
 Needs only numpy and onnxruntime, so the same code serves the inference node, the benchmark
-and offline evaluation (DESIGN §4, §7).
+and offline evaluation (docs/design.md §4, §7).
 """
 
 from edgefbg_ros.runtime.frames import FrameCheck, FrameLimits, RejectReason, check_frame

@@ -1,4 +1,4 @@
-"""A stand-in ONNX shape model that follows DESIGN §4, built with ``onnx.helper``.
+"""A stand-in ONNX shape model that follows docs/design.md §4, built with ``onnx.helper``.
 
 NOT a trained model: its output is a fixed linear map of the spectra onto a straight 30 cm
 fiber along +x (21 markers, 15 mm apart, in meters) bent by a few millimeters. Tests use it

@@ -1,4 +1,4 @@
-"""Validation of one spectra frame (a ``sensor_msgs/Image`` as DESIGN §3 lays it out).
+"""Validation of one spectra frame (a ``sensor_msgs/Image`` as docs/design.md §3 lays it out).
 
 A frame that is not ``32FC1``, 3 x 125, step 500 with the matching byte count, or whose counts
 are non-finite, strongly negative (a broken dark correction) or saturated (the 16-bit ADC
@@ -75,12 +75,14 @@ def _reject(reason: RejectReason, detail: str) -> FrameCheck:
     return FrameCheck(reason, detail)
 
 
-def check_frame(encoding: str, height: int, width: int, step: int, data, *,
-                is_bigendian: int = 0, limits: FrameLimits = FrameLimits()) -> FrameCheck:
-    """Check the fields of a spectra Image; decode the counts when they pass.
+def decode_frame(encoding: str, height: int, width: int, step: int, data, *,
+                 is_bigendian: int = 0) -> FrameCheck:
+    """The layout rule of a spectra Image (docs/design.md §3) and the decoded counts.
 
-    ``data`` is anything with the buffer protocol (bytes, ``array.array('B')`` as rclpy gives,
-    a numpy array). Big-endian frames are decoded correctly rather than refused.
+    The one place the layout is checked: :func:`check_frame` (the inference node) and
+    :func:`edgefbg_ros.data.messages.image_to_spectra` (bags, data sets) both use it. ``data``
+    is anything with the buffer protocol (bytes, ``array.array('B')`` as rclpy gives, a numpy
+    array). Big-endian frames are decoded correctly rather than refused. No value checks.
     """
     if encoding != SPECTRA_ENCODING:
         return _reject(RejectReason.ENCODING, f"encoding '{encoding}', expected "
@@ -96,8 +98,14 @@ def check_frame(encoding: str, height: int, width: int, step: int, data, *,
     if buf.nbytes != want:
         return _reject(RejectReason.DATA_SIZE, f'{buf.nbytes} data bytes, expected {want}')
     x = np.frombuffer(buf, dtype='>f4' if is_bigendian else '<f4')
-    x = x.reshape(SPECTRA_PER_SAMPLE, BINS).astype(np.float32)
-    return check_counts(x, limits)
+    return FrameCheck(None, '', x.reshape(SPECTRA_PER_SAMPLE, BINS).astype(np.float32))
+
+
+def check_frame(encoding: str, height: int, width: int, step: int, data, *,
+                is_bigendian: int = 0, limits: FrameLimits = FrameLimits()) -> FrameCheck:
+    """Check the fields of a spectra Image (:func:`decode_frame`), then its counts."""
+    frame = decode_frame(encoding, height, width, step, data, is_bigendian=is_bigendian)
+    return check_counts(frame.spectra, limits) if frame.ok else frame
 
 
 def check_counts(x: np.ndarray, limits: FrameLimits = FrameLimits()) -> FrameCheck:

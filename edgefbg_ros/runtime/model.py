@@ -1,4 +1,4 @@
-"""The shape model: one ONNX file, validated against DESIGN §4 when it is loaded.
+"""The shape model: one ONNX file, validated against docs/design.md §4 when it is loaded.
 
 A model that does not match what the inference node will feed it (input name, dtype, the
 ``[N, 3, 125]`` layout, a dynamic batch, the ``[N, 21, 3]`` output, the ``edgefbg.*`` metadata)
@@ -56,7 +56,7 @@ PROVIDER_ALIASES = {
 
 
 class ModelContractError(ValueError):
-    """The ONNX file does not follow DESIGN §4, or does not match the data it is given."""
+    """The ONNX file does not follow docs/design.md §4, or does not match the data it is given."""
 
 
 def resolve_providers(requested: list[str] | tuple[str, ...] | str | None) -> list[str]:
@@ -123,7 +123,7 @@ class ShapeModel:
         self.warmup(PROBE_BATCHES)
 
     def _fail(self, what: str) -> ModelContractError:
-        return ModelContractError(f'{self.path.name}: {what} (DESIGN §4)')
+        return ModelContractError(f'{self.path.name}: {what} (docs/design.md §4)')
 
     def _read_metadata(self) -> dict[str, str]:
         raw = self.session.get_modelmeta().custom_metadata_map

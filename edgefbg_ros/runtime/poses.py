@@ -1,4 +1,4 @@
-"""Orientations along the fiber for the published poses (DESIGN §3: x axis = tangent)."""
+"""Orientations along the fiber for the published poses (docs/design.md §3: x axis = tangent)."""
 
 from __future__ import annotations
 
