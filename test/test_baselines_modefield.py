@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from helpers_eval import PEAK_BINS, PLANE_OF, linear_sensor
+from helpers_eval import PEAK_BINS, PLANE_OF, PLANES, linear_sensor
 
 from edgefbg_ros.baselines import fit_baseline, load_predictor, save_predictor
 from edgefbg_ros.baselines.centerline import bishop_curvature, fit_centerlines, marker_arclength
@@ -42,7 +42,9 @@ def test_curvature_targets_from_markers(sensor):
 @pytest.mark.parametrize('calibration', ['affine', 'forward'])
 def test_recovers_plane_curvature_and_shape(sensor, calibration, tmp_path):
     train, test, kappa = sensor
-    model = fit_baseline('modefield', train, calibration=calibration)
+    # a quadratic curvature field correlates every position with every other: the plane
+    # search has nothing to localise, so this sensor's layout is given
+    model = fit_baseline('modefield', train, calibration=calibration, planes_s_m=tuple(PLANES))
     np.testing.assert_array_equal(model.plane_of_grating, PLANE_OF)
     k = model.plane_curvature(test.spectra)
     rms = np.sqrt(np.mean(kappa ** 2))
@@ -61,7 +63,7 @@ def test_refuses_bad_input(sensor, tmp_path):
     train, _, _ = sensor
     with pytest.raises(ValueError, match='plane positions'):
         fit_baseline('modefield', train, planes_s_m=(0.03, 0.09, 0.15, 0.21, 0.35))
-    model = fit_baseline('modefield', train)
+    model = fit_baseline('modefield', train, planes_s_m=tuple(PLANES))
     with pytest.raises(ValueError, match=r'\[N, 3, 125\]'):
         model.predict(train.spectra[:, :2])
     bad = tmp_path / 'bad.json'

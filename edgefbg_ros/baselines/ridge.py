@@ -12,6 +12,12 @@ matrix serves every ``alpha`` (``GridSearchCV`` refits per alpha, ~10x slower on
 ``RidgeCV``'s fast path is leave-one-out only). The final model is fitted by scikit-learn's
 ``Ridge`` with the chosen ``alpha``.
 
+With ``reference='setup'`` each training setup's mean feature vector is its reference,
+subtracted before the standardisation; at prediction the setup is recognised from the
+spectrum (:mod:`.setups`). Unlike the mode-field method it does not help ridge on the twin
+(sensor 0, 2 setups x 4 x 10 s: 128 mm tip median against 98 mm pooled; the setup's mean
+spectrum also holds its recordings' mean shape), so ``'pooled'`` is the default.
+
 The fitted model is stored as plain arrays in JSON and applied with numpy, so the fitted and
 the reloaded predictor compute exactly the same thing (no pickle).
 """
@@ -26,6 +32,7 @@ from sklearn.linear_model import Ridge
 from sklearn.model_selection import GroupKFold
 from sklearn.preprocessing import StandardScaler
 
+from edgefbg_ros.baselines.setups import SetupClassifier
 from edgefbg_ros.contract import BINS, POINTS, SPECTRA_PER_SAMPLE
 
 KIND = 'ridge'
@@ -43,6 +50,8 @@ class RidgeConfig:
     """Penalties searched by cross-validation."""
     folds: int = 5
     """Cross-validation folds (sessions or time blocks, see module doc)."""
+    reference: str = 'pooled'
+    """``'setup'``: subtract the recognised training setup's mean features; ``'pooled'``: not."""
 
 
 def _features(spectra: np.ndarray, kind: str) -> np.ndarray:
@@ -105,6 +114,9 @@ class RidgeBaseline:
     coef: np.ndarray
     intercept: np.ndarray
     alpha: float
+    setup_mean: np.ndarray | None = None
+    """``[S, features]`` reference of each training setup, or None (one setup)."""
+    classifier: SetupClassifier | None = None
     fit_info: dict = field(default_factory=dict)
 
     @classmethod
@@ -116,7 +128,16 @@ class RidgeBaseline:
         if ok.sum() < 2 * cfg.folds:
             raise ValueError(f'only {int(ok.sum())} samples with every marker tracked; ridge '
                              f'needs at least {2 * cfg.folds}')
-        x = _features(ds.spectra, cfg.features)[ok]
+        if cfg.reference not in ('setup', 'pooled'):
+            raise ValueError(f"reference must be 'setup' or 'pooled', got {cfg.reference!r}")
+        x = _features(ds.spectra, cfg.features)
+        setups, group = np.unique(np.asarray(ds.setup), return_inverse=True)
+        setup_mean, classifier = None, None
+        if cfg.reference == 'setup' and len(setups) > 1:
+            setup_mean = np.stack([x[group == u].mean(axis=0) for u in range(len(setups))])
+            x = x - setup_mean[group]
+            classifier = SetupClassifier.fit(np.asarray(ds.spectra).mean(axis=1), ds.setup)
+        x = x[ok]
         y = y[ok]
         scaler = StandardScaler().fit(x)
         xs = scaler.transform(x)
@@ -128,12 +149,18 @@ class RidgeBaseline:
         scale = np.where(scaler.scale_ > 0, scaler.scale_, 1.0)
         info = {'samples': int(ok.sum()), 'cv_folds': int(folds),
                 'cv_rmse_mm_per_coordinate': float(np.sqrt(mse.min()) * 1000.0)}
+        info['setups'] = len(setups) if setup_mean is not None else 1
         return cls(config=cfg, mean=scaler.mean_, scale=scale, coef=best.coef_,
-                   intercept=best.intercept_, alpha=alpha, fit_info=info)
+                   intercept=best.intercept_, alpha=alpha, setup_mean=setup_mean,
+                   classifier=classifier, fit_info=info)
 
     def predict(self, spectra: np.ndarray) -> np.ndarray:
         """Raw spectra ``[N, 3, 125]`` counts → marker positions ``[N, 21, 3]`` float32 m."""
-        x = (_features(spectra, self.config.features) - self.mean) / self.scale
+        x = _features(spectra, self.config.features)
+        if self.setup_mean is not None:
+            which = self.classifier.predict_index(np.asarray(spectra).mean(axis=1))
+            x = x - self.setup_mean[which]
+        x = (x - self.mean) / self.scale
         y = x @ self.coef.T + self.intercept
         return y.reshape(len(y), POINTS, 3).astype(np.float32)
 
@@ -142,6 +169,8 @@ class RidgeBaseline:
         return {'kind': KIND, 'config': asdict(self.config), 'mean': self.mean.tolist(),
                 'scale': self.scale.tolist(), 'coef': self.coef.tolist(),
                 'intercept': self.intercept.tolist(), 'alpha': self.alpha,
+                'setup_mean': None if self.setup_mean is None else self.setup_mean.tolist(),
+                'classifier': None if self.classifier is None else self.classifier.to_dict(),
                 'fit_info': self.fit_info}
 
     @classmethod
@@ -156,4 +185,7 @@ class RidgeBaseline:
         return cls(config=RidgeConfig(**cfg), mean=np.asarray(d['mean']),
                    scale=np.asarray(d['scale']), coef=coef,
                    intercept=np.asarray(d['intercept']), alpha=float(d['alpha']),
+                   setup_mean=None if d['setup_mean'] is None else np.asarray(d['setup_mean']),
+                   classifier=(None if d['classifier'] is None
+                               else SetupClassifier.from_dict(d['classifier'])),
                    fit_info=dict(d.get('fit_info', {})))
