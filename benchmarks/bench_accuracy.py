@@ -5,13 +5,17 @@ early stopping) of the data the model was trained on, the shipped ONNX model, th
 mode-field method and ridge (both fitted on the same training part), and prints the ratio
 classical / model of the median tip error (target >= 10x). With ``--random-model`` (a model of
 the same configuration trained on the ``random`` split) it also prints every method's ratio of
-median tip error sessions / random (the peer's real data: 8-13x). Prints numbers only.
+median tip error sessions / random (the peer's real data: 8-13x). On simulated data with
+``truth_kappa`` it adds the plane-curvature oracle row of issue 15 (``bench_oracle.py``; the
+benchmark reads the simulator's truth, nothing else may). Prints numbers only.
 
     .venv/bin/python benchmarks/bench_accuracy.py --data runs/data/paper_16x2_s7.npz \
         --model models/edgefbg_siamese.onnx [--random-model RANDOM.onnx] [--seed 0]
 """
 
 import argparse
+import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -20,6 +24,9 @@ from edgefbg_ros.data.dataset import load_dataset
 from edgefbg_ros.data.splits import split_indices
 from edgefbg_ros.evaluate.metrics import per_sample_errors
 from edgefbg_ros.evaluate.predictors import load_model, predict
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_oracle import oracle_points  # noqa: E402
 
 
 def score(model, test):
@@ -34,7 +41,8 @@ def main():
     ap.add_argument('--random-model', default=None)
     ap.add_argument('--seed', type=int, default=0)
     args = ap.parse_args()
-    ds = load_dataset(args.data)
+    ds = load_dataset(args.data, with_truth=True)
+    oracle = oracle_points(ds) if 'kappa' in ds.truth else None
     rows = {}
     for kind in ('sessions', 'random'):
         s = split_indices(ds, kind, seed=args.seed)
@@ -47,6 +55,10 @@ def main():
         for name, m in models.items():
             tip, rmse, _ = score(m, test)
             rows.setdefault(name, {})[kind] = (tip, rmse, len(test))
+        if oracle is not None:
+            tip, rmse = per_sample_errors(oracle[s.test], test.points)
+            rows.setdefault('oracle', {})[kind] = (np.nanmedian(tip), np.nanmedian(rmse),
+                                                   len(test))
     print(f'data {args.data} ({len(ds)} samples), split seed {args.seed}')
     print(f'{"method":10s} {"sessions tip":>13s} {"RMSE":>7s} {"random tip":>11s} {"RMSE":>7s}'
           f' {"sessions/random":>16s}')

@@ -73,6 +73,17 @@ def _plane_s(cfg, sensors):
     return {int(s): np.asarray(Twin(cfg, int(s)).gratings.plane_s) for s in np.unique(sensors)}
 
 
+def oracle_points(ds) -> np.ndarray:
+    """The plane-curvature oracle's markers ``[N, 21, 3]`` (m) for a data set loaded with
+    ``with_truth=True`` (each sensor's own plane positions)."""
+    cfg = _sim_config(ds)
+    oracle = np.empty_like(ds.points, dtype=float)
+    for sensor, ps in _plane_s(cfg, ds.sensor).items():
+        m = ds.sensor == sensor
+        oracle[m] = plane_oracle(ds.truth['kappa'][m].astype(float), ps, cfg.fiber, cfg.mocap)
+    return oracle
+
+
 def splits(args):
     ds = load_dataset(args.data, with_truth=True)
     if 'kappa' not in ds.truth:
@@ -80,10 +91,7 @@ def splits(args):
     cfg = _sim_config(ds)
     fib, mc = cfg.fiber, cfg.mocap
     planes = _plane_s(cfg, ds.sensor)
-    oracle = np.empty_like(ds.points, dtype=float)
-    for sensor, ps in planes.items():
-        m = ds.sensor == sensor
-        oracle[m] = plane_oracle(ds.truth['kappa'][m].astype(float), ps, fib, mc)
+    oracle = oracle_points(ds)
     feats = ds.truth['kappa'].reshape(len(ds), -1).astype(float)
     print(f'{args.data}: {len(ds)} samples, planes {np.round(planes[min(planes)], 3).tolist()} m')
     for kind in args.splits:
