@@ -23,6 +23,7 @@ VERBS: dict[str, tuple[str, str]] = {
     'evaluate': ('evaluate', 'evaluate a model or baseline on a data set or bags'),
     'train': ('train', 'train a CNN / Siamese model'),
     'export': ('export', 'export a trained run to ONNX'),
+    'calibrate': ('calibrate', 'adapt a model to a new setup from a short recording'),
     'tune': ('tune', 'Hyperband search on Optuna'),
     'compare': ('compare', "reproduce the paper's study on a data set"),
     'demo': ('demo', 'live demo: sim driver -> inference node'),

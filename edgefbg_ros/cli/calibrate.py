@@ -1,0 +1,77 @@
+"""``edgefbg calibrate``: adapt a trained model to a new setup from a short recording.
+
+::
+
+    edgefbg calibrate --model M.onnx --data today.npz|BAG... -o today.onnx [--max-seconds 30]
+
+The recording needs mocap markers. A per-bin gain and offset in front of the frozen network
+is fitted on the first part of it (:mod:`edgefbg_ros.learn.calibrate`); the last
+``--holdout`` part gives the before/after line. The output is a docs/design.md §4 model
+file with ``edgefbg.calibrated_on`` and ``edgefbg.base_model``, which ``infer`` and
+``evaluate`` take unchanged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+
+def add_parser(subparsers) -> None:
+    """Register the ``calibrate`` verb."""
+    p = subparsers.add_parser('calibrate', help='adapt a model to a new setup from a recording',
+                              description=__doc__.split('\n\n')[0])
+    p.add_argument('--model', required=True, metavar='MODEL_ONNX')
+    p.add_argument('--data', nargs='+', required=True, metavar='PATH',
+                   help='.npz data set(s) or bag directories of the new setup, with mocap')
+    p.add_argument('-o', '--output', required=True, metavar='OUT_ONNX')
+    p.add_argument('--max-seconds', type=float, default=None,
+                   help='use at most the first S seconds of the recording (default: all)')
+    p.add_argument('--holdout', type=float, default=None,
+                   help='tail fraction held out for the before/after line (default 0.2)')
+    p.add_argument('--steps', type=int, default=None, help='optimizer steps (default 300)')
+    p.add_argument('--threads', type=int, default=1, help='torch threads (default 1)')
+    p.add_argument('--tolerance-ms', type=float, default=None,
+                   help='stamp pairing tolerance for bags')
+    p.add_argument('--quiet', action='store_true', help='no progress bar')
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Calibrate and write the adapted model; exit 2 on bad input."""
+    import torch
+
+    from edgefbg_ros.data.dataset import DatasetError, load_dataset
+    from edgefbg_ros.learn.calibrate import CalibrationConfig, calibrate_file
+
+    def fail(msg: str) -> int:
+        print(f'edgefbg calibrate: error: {msg}', file=sys.stderr)
+        return 2
+
+    model = Path(args.model)
+    if not model.is_file():
+        return fail(f'--model {model}: no such file')
+    if args.steps is not None and args.steps < 1:
+        return fail(f'--steps must be >= 1, got {args.steps}')
+    given = {k: getattr(args, k) for k in ('max_seconds', 'holdout', 'steps')
+             if getattr(args, k) is not None}
+    try:
+        cfg = dataclasses.replace(CalibrationConfig(), **given)
+        ds = load_dataset(args.data, tolerance_ms=args.tolerance_ms)
+    except (DatasetError, ValueError, FileNotFoundError) as exc:
+        return fail(str(exc))
+    torch.set_num_threads(max(args.threads, 1))
+    t0 = time.perf_counter()
+    try:
+        res = calibrate_file(model, ds, args.output, ' '.join(map(str, args.data)), cfg,
+                             progress=not args.quiet)
+    except ValueError as exc:
+        return fail(str(exc))
+    print(f'calibrated {model.name} on {res.seconds:.1f} s ({res.fit_samples} samples fitted, '
+          f'{res.holdout_samples} held out) in {time.perf_counter() - t0:.0f} s; held-out tail '
+          f'tip median {res.before_mm:.2f} mm before -> {res.after_mm:.2f} mm after '
+          f'(best step {res.best_step}) -> {args.output}')
+    return 0

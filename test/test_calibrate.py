@@ -1,0 +1,122 @@
+"""``edgefbg calibrate``: the ONNX graph in torch, the input correction, the adapted file."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+from helpers_onnx import build_dummy_model, dummy_points
+
+from edgefbg_ros.cli import main
+from edgefbg_ros.contract import METADATA_PREFIX
+from edgefbg_ros.data.dataset import Dataset, save_dataset
+from edgefbg_ros.learn.calibrate import (
+    CalibrationConfig,
+    OnnxGraph,
+    calibrate_file,
+    select_seconds,
+)
+from edgefbg_ros.runtime.model import ShapeModel
+from edgefbg_ros.sim import simulate_dataset
+
+REPO = Path(__file__).resolve().parents[1]
+CONTRACT = REPO.parent / 'shared' / 'checks' / 'contract.py'
+
+
+@pytest.mark.parametrize('name', ['edgefbg_cnn.onnx', 'edgefbg_siamese.onnx'])
+def test_onnx_graph_in_torch_matches_onnxruntime(name):
+    path = REPO / 'models' / name
+    x = simulate_dataset('paper', sessions=1, seconds=0.05, seed=9)['spectra']
+    with torch.no_grad():
+        got = OnnxGraph(onnx.load(str(path)))(torch.from_numpy(x)).numpy()
+    want = ort.InferenceSession(str(path), providers=['CPUExecutionProvider']).run(
+        None, {'spectra': x})[0]
+    assert got.shape == want.shape == (len(x), 21, 3)
+    assert np.abs(got - want).max() < 1e-6
+
+
+@pytest.fixture(scope='module')
+def shifted(tmp_path_factory):
+    """A recording of a 'new setup': every line scaled by its own factor, a new continuum.
+
+    The model is the linear dummy; its markers for the *undistorted* spectra are the truth,
+    so the per-bin correction that undoes the distortion exists and is what must be found.
+    """
+    tmp = tmp_path_factory.mktemp('cal')
+    model = build_dummy_model(tmp / 'base.onnx')
+    d = simulate_dataset('paper', sessions=2, seconds=2.0, seed=4)
+    clean = d['spectra']
+    rng = np.random.default_rng(1)
+    gain = rng.uniform(0.6, 1.5, 125).astype(np.float32)
+    seen = clean * gain + 300.0
+    arrays = {**{k: d[k] for k in ('wavelengths', 'stamp_ns', 'session', 'setup', 'meta')},
+              'spectra': seen.astype(np.float32), 'points': dummy_points(clean)}
+    data = save_dataset(tmp / 'cal.npz', arrays)
+    return model, data, tmp
+
+
+def _tip_mm(path, spectra, points):
+    pred = ShapeModel(path).predict(spectra)
+    return float(np.median(np.linalg.norm(pred[:, -1] - points[:, -1], axis=-1)) * 1e3)
+
+
+def test_calibration_undoes_a_shifted_setup_and_passes_the_contract(shifted):
+    model, data, tmp = shifted
+    out = tmp / 'adapted.onnx'
+    rc = main(['calibrate', '--model', str(model), '--data', str(data), '-o', str(out),
+               '--steps', '150', '--quiet'])
+    assert rc == 0
+    with np.load(data) as z:
+        spectra, points = z['spectra'], z['points']
+    before, after = _tip_mm(model, spectra, points), _tip_mm(out, spectra, points)
+    assert after < 0.3 * before
+    loaded = ShapeModel(out)
+    meta = loaded.metadata
+    cal = json.loads(meta['calibrated_on'])
+    assert cal['data'] == str(data) and len(cal['hash']) == 16
+    assert cal['seconds'] == pytest.approx(4.0, abs=0.05)
+    assert cal['holdout_tip_median_mm']['after'] < cal['holdout_tip_median_mm']['before']
+    assert meta['base_model'].startswith('base@')
+    base_meta = {p.key: p.value for p in onnx.load(str(model)).metadata_props}
+    assert all(meta[k.removeprefix(METADATA_PREFIX)] == v for k, v in base_meta.items())
+    assert main(['check', 'model', str(out)]) == 0
+    if CONTRACT.exists():
+        r = subprocess.run([sys.executable, str(CONTRACT), 'model', str(out)],
+                           capture_output=True, text=True)
+        assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_max_seconds_uses_the_start_of_the_recording(shifted, tmp_path):
+    model, data, _ = shifted
+    from edgefbg_ros.data.dataset import load_dataset
+
+    ds = load_dataset(data)
+    idx, seconds = select_seconds(ds, 1.5)
+    assert seconds == pytest.approx(1.5, abs=0.011) and len(idx) == 150
+    first = ds.session[np.argmin(ds.stamp_ns)]
+    assert (ds.session[idx] == first).all() and np.all(np.diff(ds.stamp_ns[idx]) > 0)
+    res = calibrate_file(model, ds, tmp_path / 'a.onnx', 'x',
+                         CalibrationConfig(max_seconds=1.5, steps=5), progress=False)
+    assert res.fit_samples + res.holdout_samples == 150
+
+
+def test_bad_input_is_one_line_and_exit_2(shifted, tmp_path, capsys):
+    model, data, _ = shifted
+    out = str(tmp_path / 'x.onnx')
+    assert main(['calibrate', '--model', str(tmp_path / 'none.onnx'), '--data', str(data),
+                 '-o', out]) == 2
+    assert main(['calibrate', '--model', str(model), '--data', str(data), '-o', out,
+                 '--max-seconds', '0.05']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(e.startswith('edgefbg calibrate: error:') for e in err)
+    assert 'none.onnx' in err[0] and 'too few' in err[1]
+    empty = Dataset(spectra=np.zeros((0, 3, 125), np.float32), wavelengths=np.zeros(125),
+                    points=np.zeros((0, 21, 3)), stamp_ns=np.zeros(0, np.int64),
+                    session=np.zeros(0, np.int32), setup=np.zeros(0, np.int32))
+    with pytest.raises(ValueError, match='no consecutive samples'):
+        select_seconds(empty, None)
