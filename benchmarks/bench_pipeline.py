@@ -6,6 +6,7 @@
     .venv/bin/python benchmarks/bench_pipeline.py --rates 200 --param inline:=false  # A/B
     .venv/bin/python benchmarks/bench_pipeline.py --rates 1000 --model dummy         # plumbing
     .venv/bin/python benchmarks/bench_pipeline.py --rates 100 200 --viewer  # + viewer, a browser
+    .venv/bin/python benchmarks/bench_pipeline.py --rates 500 1000 --param latency_budget_ms:=0
 
 Three processes per rate: the ``driver`` console script replaying a fixed set (``loop:=false``,
 exactly rate x seconds triplets, started once infer and this script subscribe), the ``infer``
@@ -15,6 +16,9 @@ time; one clock, one machine). The raw model call p50/p99 and the node's own pro
 (message received -> shape published) come from the infer node's /diagnostics in the same
 run. ``cores infer/driver/sub`` is each process's CPU time over the run's wall time: with a
 near-free model (``edgefbg_ros.runtime.dummy``) it is what the ROS plumbing alone costs.
+``lost`` (frames missing from the stamps infer received), ``dropped (budget)`` and ``over
+budget`` come from infer's /diagnostics; the node's ``latency_budget_ms`` (default 20 ms;
+``--param latency_budget_ms:=0`` turns it off) bounds latency under overload by dropping.
 Prints a table and writes JSON.
 """
 
@@ -229,6 +233,10 @@ def run_rate(rate: float, seconds: float, model: Path, policy: str, tmp: Path,
             'infer_received': int(diag.get('received', -1)),
             'infer_published': int(diag.get('published', -1)),
             'infer_dropped': int(diag.get('dropped', -1)),
+            'infer_dropped_budget': int(diag.get('dropped_budget', -1)),
+            'infer_budget_misses': int(diag.get('budget_misses', -1)),
+            'infer_lost_in_transport': int(diag.get('lost_in_transport', -1)),
+            'latency_budget_ms': float(diag.get('latency_budget_ms', 'nan')),
             'infer_rejected': int(diag.get('rejected', -1)),
             'mean_batch': float(diag.get('mean_batch', 'nan')),
             'model_id': diag.get('model_id', ''),
@@ -287,11 +295,12 @@ def main(argv=None) -> int:
     print(f'\nmodel {model} ({rows[0]["model_id"] if rows else "?"}), policy {args.policy}, '
           f'spectra depth {args.depth or "default"}, '
           f'infer parameters {" ".join(args.param) or "default"}, '
+          f'latency budget {rows[0]["latency_budget_ms"] if rows else "?"} ms, '
           f'{args.seconds:g} s per rate, '
           f'{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}')
     head = ('| rate Hz | received/sent | p50 ms | p99 ms | max ms | model p50 ms | model p99 ms '
-            '| node p99 ms | node p99/model p99 | e2e p99/model p99 | infer got | dropped '
-            '| mean batch | cores infer/driver/sub |')
+            '| node p99 ms | node p99/model p99 | e2e p99/model p99 | infer got | lost '
+            '| dropped (budget) | over budget | mean batch | cores infer/driver/sub |')
     print(head)
     print('|' + '---|' * (head.count('|') - 1))
     for r in rows:
@@ -299,7 +308,9 @@ def main(argv=None) -> int:
               f"{r['p99_ms']:.2f} | {r['max_ms']:.2f} | {r['model_p50_ms']:.3f} | "
               f"{r['model_p99_ms']:.3f} | {r['node_processing_p99_ms']:.3f} | "
               f"{r['ratio_node_p99_model_p99']:.2f} | {r['ratio_e2e_p99_model_p99']:.2f} | "
-              f"{r['infer_received']} | {r['infer_dropped']} | {r['mean_batch']:.2f} | "
+              f"{r['infer_received']} | {r['infer_lost_in_transport']} | "
+              f"{r['infer_dropped']} ({r['infer_dropped_budget']}) | "
+              f"{r['infer_budget_misses']} | {r['mean_batch']:.2f} | "
               + '/'.join(f'{v:.2f}' for v in r['cores_used'].values()) + ' |')
     for r in rows if viewer is not None else ():
         v = r['viewer']

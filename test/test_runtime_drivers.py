@@ -96,7 +96,7 @@ def test_replay_loops_and_restamps_with_the_recorded_spacing():
         acq.stop()
     np.testing.assert_array_equal(sink.items[3][0], arrays['spectra'][0])
     assert backend.loops >= 2
-    assert [s for _, s, _ in sink.items[:3]] == [0, 7, 14]
+    assert [s for _, s, _ in sink.items[:3]] == [0, 5_000_000, 10_000_000]
     assert sink.items[0][2] is None
 
 

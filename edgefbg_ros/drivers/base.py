@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,18 +58,26 @@ class Backend:
 
 
 class Pacer:
-    """Sleeps until evenly spaced deadlines (no drift); resynchronises after a long stall.
+    """Sleeps until evenly spaced deadlines (no drift); catches up after a short stall.
 
-    ``overruns`` counts deadlines missed by more than one period (the loop fell behind), and
-    ``skipped`` the periods given up by resynchronising: samples the source never produced,
-    which a receiver sees as a gap (the inference node's ``lost_in_transport`` counts them too).
+    A loop that fell behind by up to ``catch_up_s`` runs the missed deadlines back to back;
+    :meth:`stamp` gives each sample the time it was due rather than the moment the late loop
+    got to it, so stamps keep the exact period: a receiver counting stamp gaps
+    (:mod:`edgefbg_ros.runtime.stamps`) counts only what was lost on the way, and a late
+    sample's age includes its delay. Behind by more, the pacer resynchronises: ``skipped``
+    counts the periods given up, which a receiver counts as lost (``lost_in_transport``)
+    although they were never produced. ``overruns`` counts deadlines missed by more than one
+    period.
     """
 
-    def __init__(self, rate_hz: float) -> None:
+    def __init__(self, rate_hz: float, catch_up_s: float = 0.5) -> None:
         if rate_hz <= 0:
             raise ValueError(f'rate must be positive, got {rate_hz} Hz')
         self.period = 1.0 / rate_hz
+        self.catch_up_s = float(catch_up_s)
         self._next: float | None = None
+        self._start = 0.0
+        self._origin_ns: int | None = None
         self.overruns = 0
         self.skipped = 0
 
@@ -77,7 +86,7 @@ class Pacer:
         now = time.monotonic()
         step = self.period if period is None else period
         if self._next is None:
-            self._next = now
+            self._next = self._start = now
             return
         self._next += step
         delay = self._next - now
@@ -85,9 +94,22 @@ class Pacer:
             time.sleep(delay)
         elif -delay > step:
             self.overruns += 1
-            self.skipped += int(-delay // step)
-            self._next = now
+            if -delay > self.catch_up_s:
+                self.skipped += int(-delay // step)
+                self._next = now
+
+    def stamp(self, clock: Callable[[], int]) -> int:
+        """The due time of the sample just waited for, in ns of ``clock``.
+
+        ``clock`` is read once per start (and after :meth:`reset`); later stamps add the
+        schedule's elapsed time to that, so they keep the exact period however late the loop.
+        """
+        due = 0.0 if self._next is None else self._next - self._start
+        if self._origin_ns is None:
+            self._origin_ns = int(clock()) - int(round(due * 1e9))
+        return self._origin_ns + int(round(due * 1e9))
 
     def reset(self) -> None:
         """Start over (after a reconnect or a loop of a replay)."""
         self._next = None
+        self._origin_ns = None

@@ -4,8 +4,8 @@ Loaded through DATA's ``load_dataset``, which pairs a bag's spectra with its moc
 ``.npz`` files and bags replay the same way. Each sample is already a triplet and goes out
 unchanged, with its markers (if finite anywhere) on ``/mocap/markers``. Timing: the recorded
 stamps' spacing (``rate_hz=0``) or a fixed rate; ``loop`` starts over at the end. With
-``restamp`` (default) each triplet is stamped with the time it is sent, as a live driver would;
-without it the recorded stamps go out.
+``restamp`` (default) each triplet is stamped with the time it is due (``Pacer.stamp``), as a
+live driver would; without it the recorded stamps go out.
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ class ReplayBackend(Backend):
         period = None if self.rate_hz > 0 or k == 0 else float(self.periods[k - 1])
         self.pacer.wait(period)
         self._k += 1
-        stamp = self.clock() if self.restamp else int(self.stamp_ns[k])
+        stamp = self.pacer.stamp(self.clock) if self.restamp else int(self.stamp_ns[k])
         markers = None
         if self.points is not None and np.isfinite(self.points[k]).any():
             markers = self.points[k]

@@ -40,10 +40,10 @@ class SimBackend(Backend):
         self.pacer.reset()
 
     def acquire(self) -> Sample:
-        """Wait for the next period, step the twin, stamp at the end of the step."""
+        """Wait for the next period, step the twin, stamp with the period's deadline."""
         self.pacer.wait()
         spectrum, markers = self.twin.step()
-        return Sample(np.asarray(spectrum, np.float32), self.clock(),
+        return Sample(np.asarray(spectrum, np.float32), self.pacer.stamp(self.clock),
                       np.asarray(markers, np.float32))
 
     def info(self) -> dict:
