@@ -42,7 +42,7 @@ setup(
     ],
     extras_require={
         'ros': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],
-        'train': ['torch==2.13.0'],
+        'train': ['torch==2.13.0', 'psycopg2-binary>=2.9'],
         'seabreeze': ['seabreeze>=2.9'],
         'foxglove': ['foxglove-sdk>=0.30'],
         'dev': ['pytest>=8', 'pytest-timeout>=2.3', 'hypothesis>=6.100', 'ruff>=0.6',

@@ -7,8 +7,9 @@ trials (``tune_objective``) until the study target is reached, then writes the r
 
 Trial accounting: ``--trials N`` is the study's target of *trained* trials (COMPLETE or pruned
 by Hyperband; rejected configurations and failures do not count, ``trial_state``), shared by
-all workers: a worker stops when trained + still-running trials reach N, so N workers overshoot
-by at most N - 1 only in a rare race. Sampling is seeded per trial
+all workers: a worker stops when trained + still-running trials reach N (with an RDB heartbeat
+it first waits for the others' running trials, one of which may be a dead worker's), so N
+workers overshoot by at most N - 1 only in a rare race. Sampling is seeded per trial
 (``tune_sampler.TrialSeededRandomSampler``), so workers and restarts never draw the same
 configuration twice and trial ``k`` is reproducible.
 """
@@ -19,6 +20,7 @@ import time
 import warnings
 
 import optuna
+from optuna.storages import RDBStorage
 from optuna.trial import TrialState
 from tqdm import tqdm
 
@@ -26,7 +28,7 @@ from edgefbg_ros.data.dataset import load_dataset
 from edgefbg_ros.data.splits import split_indices
 from edgefbg_ros.learn import search_space
 from edgefbg_ros.learn.trial_state import REJECTED_ATTR, trial_counts, trial_line
-from edgefbg_ros.learn.tune_objective import Exporter, Objective, Trainer
+from edgefbg_ros.learn.tune_objective import ExportFn, Objective, TrainFn
 from edgefbg_ros.learn.tune_plan import TuneOptions, join_studies
 from edgefbg_ros.learn.tune_recovery import recover_dead_trials
 from edgefbg_ros.learn.tune_report import write_reports
@@ -40,11 +42,20 @@ REJECTED_IN_A_ROW = 200
 configuration or ``--space`` leaves (almost) nothing buildable."""
 
 
-class _Stopper:
-    """Optuna callback: progress bar, study-wide trial target, failure guard."""
+class Stopper:
+    """Optuna callback: progress bar, study-wide trial target, failure guard.
 
-    def __init__(self, n_trials: int, bar) -> None:
+    With a heartbeat (``heartbeat_s``), a worker whose target is reached only by counting other
+    workers' RUNNING trials waits for them instead of stopping: one of them may belong to a
+    killed worker, and once its heartbeat is stale this worker fails it, picks up its re-queued
+    parameters and completes the study (``tune_recovery``). Without a heartbeat (the journal)
+    nothing would ever fail such a trial, so the worker stops as before.
+    """
+
+    def __init__(self, n_trials: int, bar, *, heartbeat_s: int | None = None,
+                 deadline: float | None = None) -> None:
         self.n_trials, self.bar = n_trials, bar
+        self.heartbeat_s, self.deadline = heartbeat_s, deadline
         self.failed = self.rejected = 0
         self.error: str | None = None
 
@@ -64,8 +75,19 @@ class _Stopper:
                           'stopping this worker')
         elif self.rejected >= REJECTED_IN_A_ROW:
             self.error = f'{self.rejected} configurations in a row could not be built'
+        if self.error is None and self.heartbeat_s:
+            c = self._await_others(study, c)
         if self.error or c['trained'] + c['running'] >= self.n_trials:
             study.stop()
+
+    def _await_others(self, study: optuna.Study, c: dict[str, int]) -> dict[str, int]:
+        """Wait while only others' running trials make up the target; the counts after."""
+        while (c['trained'] < self.n_trials <= c['trained'] + c['running']
+               and (self.deadline is None or time.monotonic() < self.deadline)):
+            time.sleep(self.heartbeat_s)
+            optuna.storages.fail_stale_trials(study)
+            c = trial_counts(study)
+        return c
 
 
 def _best_value(study: optuna.Study) -> float | None:
@@ -74,10 +96,13 @@ def _best_value(study: optuna.Study) -> float | None:
 
 
 def run_study(study: optuna.Study, objective: Objective, n_trials: int,
-              timeout: float | None, *, heartbeat: bool = False,
+              timeout: float | None, *, heartbeat_s: int | None = None,
               progress: bool = True) -> dict[str, int]:
-    """Work on ``study`` until it holds ``n_trials`` trained trials or ``timeout`` passes."""
-    if heartbeat:
+    """Work on ``study`` until it holds ``n_trials`` trained trials or ``timeout`` passes.
+
+    ``heartbeat_s``: the storage's heartbeat interval (RDB storages), None without one.
+    """
+    if heartbeat_s:
         optuna.storages.fail_stale_trials(study)
     recover_dead_trials(study)
     c = trial_counts(study)
@@ -87,7 +112,8 @@ def run_study(study: optuna.Study, objective: Objective, n_trials: int,
     if progress:
         bar = tqdm(total=n_trials, initial=c['trained'], desc=study.study_name, unit='trial',
                    dynamic_ncols=True)
-    stopper = _Stopper(n_trials, bar)
+    deadline = None if timeout is None else time.monotonic() + timeout
+    stopper = Stopper(n_trials, bar, heartbeat_s=heartbeat_s, deadline=deadline)
     try:
         study.optimize(objective, timeout=timeout, callbacks=[stopper],
                        catch=(RuntimeError, FloatingPointError), gc_after_trial=True)
@@ -108,8 +134,8 @@ def load_split(opts: TuneOptions):
     return ds.subset(split.train), ds.subset(split.val), ds.hash
 
 
-def tune(opts: TuneOptions, *, trainer: Trainer | None = None,
-         exporter: Exporter | None = None, report: bool = True) -> dict:
+def tune(opts: TuneOptions, *, trainer: TrainFn | None = None,
+         exporter: ExportFn | None = None, report: bool = True) -> dict:
     """Run (or join, or resume) the stage's studies, then write the reports.
 
     Returns ``{'studies': {name: counts}, 'outputs': {...}}``.
@@ -132,7 +158,7 @@ def tune(opts: TuneOptions, *, trainer: Trainer | None = None,
         objective = Objective(opts, plan, train, val, trainer=trainer, exporter=exporter)
         counts[plan.name] = run_study(
             study, objective, opts.trials, left, progress=opts.progress,
-            heartbeat=isinstance(storage, optuna.storages.RDBStorage))
+            heartbeat_s=opts.heartbeat_s if isinstance(storage, RDBStorage) else None)
     out = {'studies': counts}
     if report:
         out['outputs'] = write_reports(studies, opts, storage_url(opts.storage, opts.run_dir))

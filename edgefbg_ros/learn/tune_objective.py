@@ -25,9 +25,9 @@ from edgefbg_ros.learn.tune_latency import onnx_latency_ms
 from edgefbg_ros.learn.tune_plan import StudyPlan, TuneOptions
 from edgefbg_ros.learn.tune_recovery import WORKER_ATTR, worker_id
 
-Trainer = Callable[..., object]
+TrainFn = Callable[..., object]
 """``fit(config, train, val, *, run_dir, device, on_epoch, max_minutes) -> FitResult``."""
-Exporter = Callable[[object, Path], object]
+ExportFn = Callable[[object, Path], object]
 """``export_onnx(fit_result_or_run_dir, onnx_path)``."""
 
 
@@ -47,7 +47,7 @@ class Objective:
     """
 
     def __init__(self, opts: TuneOptions, plan: StudyPlan, train, val, *,
-                 trainer: Trainer | None = None, exporter: Exporter | None = None) -> None:
+                 trainer: TrainFn | None = None, exporter: ExportFn | None = None) -> None:
         self.opts, self.plan, self.train, self.val = opts, plan, train, val
         self.trainer = trainer or fit
         self.exporter = exporter or export_onnx
