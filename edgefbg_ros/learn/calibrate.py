@@ -199,7 +199,9 @@ class CalibrationConfig:
     steps: int = 300
     """Optimizer steps (Adam)."""
     batch: int = 64
-    lr: float = 0.01
+    lr: float = 0.05
+    """Adam step size; on the twin's setup 2 with the shipped CNN, 80 steps x 32 took the
+    held-out tail from 290 to 24 mm (lr 0.01 needs several times more steps)."""
     l2: float = 1e-3
     """Pull toward identity: ``l2 * (|log_gain|² + |offset|²)`` added to the loss (mm²)."""
     eval_every: int = 25
