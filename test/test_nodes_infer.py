@@ -97,7 +97,8 @@ def test_every_malformed_frame_class_is_rejected_and_good_ones_served(running):
         sent_good.append(stamp + 1)
     got = [stamp_ns(s.header) for s in feeder.shapes]
     assert got == sent_good
-    assert spin_until(ex, lambda: int(feeder.last_diag().get('rejected', -1)) == len(bad))
+    assert spin_until(ex, lambda: int(feeder.last_diag().get('rejected', -1)) == len(bad)
+                      and feeder.last_diag()['published'] == str(len(sent_good)))
     values = feeder.last_diag()
     assert values['rejected_saturated'] == '1' and values['published'] == str(len(sent_good))
     assert values['model_id'] == node.model.model_id
