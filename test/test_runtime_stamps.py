@@ -52,3 +52,17 @@ def test_age_counts_from_the_stamp_only_on_the_same_clock():
     assert tr.age_ns(T0, T0 + 7_000_000) == 7_000_000
     assert tr.age_ns(T0, T0 + 5_000_000_000) == 0      # a recorded stamp: from arrival
     assert tr.age_ns(T0 + 1000, T0) == 0               # a clock ahead of ours
+
+
+def test_heavy_loss_in_runs_is_counted_exactly():
+    """A burst into a 5-deep reader: runs of up to 5 consecutive frames, most gaps lossy."""
+    rng = np.random.default_rng(1)
+    keep, k = [], 0
+    while k < 20000:
+        run = rng.integers(1, 6)
+        keep.extend(range(k, min(k + run, 20000)))
+        k += run + rng.integers(1, 40)
+    stamps = T0 + np.asarray(keep) * P
+    tr = StampTracker()
+    feed(tr, stamps)
+    assert tr.lost == keep[-1] + 1 - len(keep) and tr.period_ns == P

@@ -3,8 +3,11 @@
 A best-effort subscription loses frames without a word (issue 14: ~4,800 of a 5,000-frame
 burst, 32 in a 180-s soak). The driver stamps every triplet with its acquisition time at a
 steady rate, so frames lost on the way show up as gaps: :class:`StampTracker` estimates the
-frame period as the median of the recent stamp differences and counts ``round(gap / period)
-- 1`` frames missing in each gap (a frame that came late and the next one early cancel out).
+frame period from the recent stamp differences and counts ``round(gap / period) - 1`` frames
+missing in each gap (a frame that came late and the next one early cancel out). The period is
+the median of the differences near the smallest one when nine in ten of all differences are
+close to a whole multiple of it (a steady grid: right even when most gaps hold losses, as in a
+burst into a 5-deep reader), else the median of all (a jittery stream).
 
 Stamp policy (docs/design.md §3, README): a zero stamp, a stamp equal to the newest one seen
 (duplicate) and a stamp behind it by up to ``reset_s`` (out of order) are rejected and counted
@@ -64,6 +67,7 @@ class StampTracker:
         self.period_ns: float | None = None
         self._diffs: collections.deque = collections.deque(maxlen=int(window))
         self._unjudged: list[int] = []
+        self._gaps = 0
 
     @property
     def lost(self) -> int:
@@ -101,8 +105,19 @@ class StampTracker:
         if len(self._diffs) < MIN_DIFFS:
             self._unjudged.append(step)
             return
-        self.period_ns = float(np.median(self._diffs))
+        self._gaps += 1
+        if self.period_ns is None or self._gaps % 8 == 0:
+            self.period_ns = _period(np.fromiter(self._diffs, np.float64))
         for gap in self._unjudged:
             self.missing += round(gap / self.period_ns) - 1
         self._unjudged.clear()
         self.missing += round(step / self.period_ns) - 1
+
+
+def _period(diffs: np.ndarray) -> float:
+    """The frame period of stamp differences (module docstring)."""
+    step = float(np.median(diffs[diffs <= 1.5 * diffs.min()]))
+    multiples = diffs / step
+    if np.mean(np.abs(multiples - np.round(multiples)) < 0.2) >= 0.9:
+        return step
+    return float(np.median(diffs))
