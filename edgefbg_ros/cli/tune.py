@@ -11,7 +11,6 @@ import json
 from pathlib import Path
 
 from edgefbg_ros.learn import search_space
-from edgefbg_ros.learn.tune import tune
 from edgefbg_ros.learn.tune_plan import TuneOptions
 from edgefbg_ros.learn.tune_sampler import SAMPLERS
 
@@ -77,7 +76,15 @@ def add_parser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run or join the search, then print where the reports are."""
+    """Run or join the search, then print where the reports are.
+
+    The run loop imports torch (training), so it is imported here, at the verb's own run, the
+    one function-level import of this module: ``edgefbg --help`` imports every verb's module
+    and must neither pay for torch (10 s of CPU instead of 4 s, measured) nor fail where the
+    ``train`` extra is not installed.
+    """
+    from edgefbg_ros.learn.tune import tune
+
     opts = TuneOptions(
         stage=args.stage, data=list(args.data), run_dir=args.out, storage=args.storage,
         study=args.study, trials=args.trials, timeout=args.timeout, max_epochs=args.max_epochs,
