@@ -249,3 +249,23 @@ def test_cost_model_follows_a_model_that_slows_down():
     # frame runs even when it cannot make it), no frame is late any more
     assert not late[(arrived > 3.0) & (arrived < 3.9)].any()
     assert runner.dropped_budget > 0 and late.sum() < 0.05 * len(published)
+
+
+def test_a_failing_sink_is_counted_and_the_worker_survives():
+    calls = []
+
+    def sink(points, stamps, valid, received):
+        calls.append(stamps.tolist())
+        if len(calls) == 1:
+            raise RuntimeError('publisher gone')
+
+    with running(SlowModel(0.0), sink) as runner:
+        runner.submit(frame(1), 1)
+        deadline = time.monotonic() + 5
+        while not runner.idle and time.monotonic() < deadline:
+            time.sleep(0.01)
+        runner.submit(frame(2), 2)
+        while len(calls) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert calls == [[1], [2]] and runner.errors == 1 and runner.failed == 1
+        assert 'publisher gone' in runner.last_error

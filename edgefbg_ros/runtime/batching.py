@@ -89,9 +89,10 @@ class BatchRunner:
 
     ``predict``: ``[n,3,125] float32 -> [n,21,3] float32`` (e.g. ``ShapeModel.predict``).
     A sample whose prediction is not finite is passed with ``valid=False`` and counted in
-    ``nonfinite``; the sink must not publish it. A call that raises loses its frames (counted
-    in ``failed``, the call in ``errors``) and is reported to ``on_error(text)`` (the node
-    logs it throttled), or without one to this module's logger at most once per
+    ``nonfinite``; the sink must not publish it. A call (or a sink) that raises loses its
+    frames (counted in ``failed``, the call in ``errors``) and is reported to
+    ``on_error(text)`` (the node logs it throttled), or without one to this module's logger
+    at most once per
     :data:`ERROR_LOG_INTERVAL_S`. ``clock``: seconds, monotonic (tests pass a fake one);
     ``cost``: the call-cost model (seed it with the warm-up timings).
     """
@@ -277,21 +278,28 @@ class BatchRunner:
         try:
             y = self.predict(x)
         except Exception as exc:  # a failing call must not kill the worker
-            self.errors += 1
-            self.failed += n
-            self.last_error = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
-            self._report(f'model call failed on a batch of {n} ({self.errors} failed calls so '
-                         f'far): {self.last_error}')
+            self._failed(n, 'model call', exc)
             return
         self.model_latency.add(self.clock() - t0)
         self.calls += 1
         valid = np.isfinite(y).all(axis=(1, 2))
         self.nonfinite += int(n - valid.sum())
-        self.sink(y, stamps, valid, received)
+        try:
+            self.sink(y, stamps, valid, received)
+        except Exception as exc:  # nor a failing publish
+            self._failed(n, 'publishing', exc)
+            return
         done = self.clock()
         self.cost.add(n, done - t0)
         self.budget_misses += sum(1 for f in frames if done > f[3] + MISS_SLACK_S)
         self.processed += n
+
+    def _failed(self, n: int, what: str, exc: Exception) -> None:
+        self.errors += 1
+        self.failed += n
+        self.last_error = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+        self._report(f'{what} failed on a batch of {n} ({self.errors} failed calls so far): '
+                     f'{self.last_error}')
 
     def _report(self, text: str) -> None:
         if self.on_error is not None:
