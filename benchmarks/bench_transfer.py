@@ -1,0 +1,140 @@
+"""New-setup error against calibration length (issue 13 item 2; docs/design.md §8 calibrate).
+
+For each never-seen setup of the ``paper`` twin (setup indices the shipped models' data never
+held: it has setups 0 and 1), two recordings are simulated with different seeds: a
+calibration recording and a test recording. Each shipped model is calibrated
+(`edgefbg_ros.learn.calibrate`) on the first L seconds of the calibration recording (its last
+``holdout`` part picks the best step) and scored on the whole test recording; L = 0 is the
+shipped model itself. The classical mode-field method is scored on the same test, fitted
+(a) on recordings of the known setups 0 and 1 (what the shipped models saw) and (b) on the
+same L seconds of the new setup (the classical per-day calibration). Tukey HSD (per-sample
+tip errors; consecutive samples are correlated, so p-values are optimistic) compares the
+30-s rows. Prints a markdown table; the benchmark reads no ``truth_`` key.
+
+    .venv/bin/python benchmarks/bench_transfer.py [--new-setups 2] [--lengths 0 5 15 30 60]
+        [--steps 60] [--test-seconds 10] [--models models/edgefbg_cnn.onnx ...]
+
+The defaults are reduced to fit ~6 min on a loaded 2-core machine (one new setup, 60 steps
+of 16 samples per calibration, which has not converged: the best step is the last in 7 of
+8 runs); the first run (2026-12-16, load ~16) gave, tip median in mm: shipped CNN 203 /
+202 / 127 / 78 / 59 at 0 / 5 / 15 / 30 / 60 s, Siamese 205 / 186 / 110 / 66 / 85,
+classical fitted on the known setups 233, classical fitted on the new setup's own L
+seconds – / 89 / 23 / 14 / 19.
+"""
+
+import argparse
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+import onnx
+import torch
+
+from edgefbg_ros.baselines import fit_baseline
+from edgefbg_ros.data.dataset import Dataset
+from edgefbg_ros.evaluate.compare import tukey_table
+from edgefbg_ros.evaluate.metrics import per_sample_errors
+from edgefbg_ros.learn.calibrate import CalibrationConfig, calibrate, select_seconds
+from edgefbg_ros.runtime.model import ShapeModel
+from edgefbg_ros.sim import simulate_dataset
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def as_dataset(d: dict) -> Dataset:
+    """A simulated dict as a Dataset (spectra, markers, ids only)."""
+    return Dataset(spectra=d['spectra'], wavelengths=d['wavelengths'], points=d['points'],
+                   stamp_ns=d['stamp_ns'], session=d['session'], setup=d['setup'],
+                   meta={'source': 'bench_transfer'})
+
+
+def tip_errors(pred: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Per-sample tip error (mm)."""
+    return per_sample_errors(pred, points)[0]
+
+
+def corrected_predict(path: Path, gain: np.ndarray, offset: np.ndarray,
+                      spectra: np.ndarray) -> np.ndarray:
+    """The calibrated model's output: the base ONNX model on corrected spectra."""
+    return ShapeModel(path, intra_op_threads=1).predict(spectra * gain + offset)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--models', nargs='+', default=[str(REPO / 'models/edgefbg_cnn.onnx'),
+                                                    str(REPO / 'models/edgefbg_siamese.onnx')])
+    ap.add_argument('--new-setups', nargs='+', type=int, default=[2])
+    ap.add_argument('--lengths', nargs='+', type=float, default=[0, 5, 15, 30, 60])
+    ap.add_argument('--steps', type=int, default=60)
+    ap.add_argument('--batch', type=int, default=16)
+    ap.add_argument('--test-seconds', type=float, default=10.0)
+    ap.add_argument('--known-sessions', type=int, default=20,
+                    help='sessions per known setup (0, 1) for the classical fit (a), 2 s each')
+    ap.add_argument('--threads', type=int, default=1)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    t_start = time.perf_counter()
+    cal_len = max(args.lengths)
+    known = as_dataset(simulate_dataset('paper', sessions=args.known_sessions, seconds=2.0,
+                                        seed=31, setups=2))
+    classical_known = fit_baseline('modefield', known)
+    names = [Path(m).stem for m in args.models]
+    errs: dict[str, dict[float, list]] = {k: {L: [] for L in args.lengths}
+                                          for k in names + ['classical (a)', 'classical (b)']}
+    for u in args.new_setups:
+        cal = as_dataset(simulate_dataset('paper', sessions=1, seconds=cal_len / 0.8 + 1,
+                                          seed=41, first_setup=u))
+        test = simulate_dataset('paper', sessions=1, seconds=args.test_seconds, seed=42,
+                                first_setup=u)
+        a = tip_errors(classical_known.predict(test['spectra']), test['points'])
+        for L in args.lengths:
+            errs['classical (a)'][L].append(a)
+            if L > 0:
+                idx, _ = select_seconds(cal, L / 0.8)
+                own = fit_baseline('modefield', cal.subset(np.sort(idx)))
+                errs['classical (b)'][L].append(tip_errors(own.predict(test['spectra']),
+                                                           test['points']))
+        for path, name in zip(args.models, names):
+            base = onnx.load(path)
+            for L in args.lengths:
+                if L == 0:
+                    pred = ShapeModel(path, intra_op_threads=1).predict(test['spectra'])
+                else:
+                    # L seconds fit, then the held-out 20 % after them (max_seconds counts both)
+                    cfg = dataclasses.replace(CalibrationConfig(), max_seconds=L / 0.8,
+                                              steps=args.steps, batch=args.batch,
+                                              eval_every=40)
+                    res = calibrate(base, cal, cfg, progress=False)
+                    pred = corrected_predict(Path(path), res.gain, res.offset, test['spectra'])
+                    print(f'setup {u} {name} L={L:g}s: held-out tail {res.before_mm:.1f} -> '
+                          f'{res.after_mm:.1f} mm, best step {res.best_step}, '
+                          f'{time.perf_counter() - t_start:.0f} s', flush=True)
+                errs[name][L].append(tip_errors(pred, test['points']))
+    print(f'\nNew setups {args.new_setups}: test recording {args.test_seconds:g} s each '
+          f'(seed 42), calibration recording seed 41; calibration {args.steps} steps x '
+          f'batch {args.batch}. Tip error median [mm] (mean):\n')
+    print('| method | ' + ' | '.join(f'{L:g} s' for L in args.lengths) + ' |')
+    print('|---|' + '---:|' * len(args.lengths))
+    for k, per in errs.items():
+        cells = []
+        for L in args.lengths:
+            if not per[L]:
+                cells.append('–')
+                continue
+            e = np.concatenate(per[L])
+            cells.append(f'{np.nanmedian(e):.1f} ({np.nanmean(e):.1f})')
+        print(f'| {k} | ' + ' | '.join(cells) + ' |')
+    if 30.0 in args.lengths:
+        groups = {f'{k} 30 s': np.concatenate(errs[k][30.0]) for k in errs if errs[k][30.0]}
+        groups |= {f'{k} 0 s': np.concatenate(errs[k][0.0]) for k in names
+                   if 0.0 in args.lengths}
+        print('\nTukey HSD on the tip error (A - B, mm; alpha 0.05):')
+        for r in tukey_table(groups):
+            print(f"- {r['a']} - {r['b']}: {r['mean_diff_mm']:+.1f} "
+                  f"[{r['ci_low_mm']:+.1f}, {r['ci_high_mm']:+.1f}], p = {r['pvalue']:.2g}")
+    print(f'\nwall {time.perf_counter() - t_start:.0f} s')
+
+
+if __name__ == '__main__':
+    main()
