@@ -288,6 +288,7 @@ def main(argv=None) -> int:
             print(json.dumps(row), flush=True)
     finally:
         ex.shutdown()
+        spinner.join(5.0)          # a spinning thread at interpreter exit aborts (std::terminate)
         sub.destroy_node()
         rclpy.try_shutdown(context=ctx)
         if viewer is not None:

@@ -186,11 +186,13 @@ def main(argv=None) -> int:
     sub = SoakSubscriber(ctx)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(sub)
-    threading.Thread(target=ex.spin, daemon=True).start()
+    spinner = threading.Thread(target=ex.spin, daemon=True)
+    spinner.start()
     try:
         result = soak(args.rate, args.seconds, args.window, model, tmp, sub, tuple(args.param))
     finally:
         ex.shutdown()
+        spinner.join(5.0)          # a spinning thread at interpreter exit aborts (std::terminate)
         sub.destroy_node()
         rclpy.try_shutdown(context=ctx)
     result.update({'model': str(model), 'params': args.param, 'cpus': os.cpu_count(),
