@@ -84,7 +84,7 @@ def main(argv=None) -> int:
         return any(i.node_name == 'recorder' for i in node.get_subscriptions_info_by_topic(topic))
 
     recorder = ros('recorder', f'output:={args.output}', 'diagnostics_period:=0.2')
-    infer = ros('infer', f'model_path:={args.model}', 'max_pending:=2000',
+    infer = ros('infer', f'model_path:={args.model}', 'max_pending:=2000', 'latency_budget_ms:=0',
                 'qos_overrides./fbg/spectra.subscription.reliability:=reliable',
                 'qos_overrides./fbg/spectra.subscription.depth:=100')
     try:

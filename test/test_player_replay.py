@@ -97,6 +97,7 @@ def replays(model, tmp_path_factory):
         col = Collector(ctx, topics, name='replay_collector')
         ex = make_executor(ctx, col)
         infer = start('infer', f'model_path:={model}', 'warmup:=true', f'max_pending:={HOLD}',
+                      'latency_budget_ms:=0',
                       'qos_overrides./fbg/spectra.subscription.reliability:=reliable',
                       f'qos_overrides./fbg/spectra.subscription.depth:={HOLD}')
         try:
