@@ -1,8 +1,9 @@
-# Parameters of the player node (edgefbg_ros.nodes.player.PlayerConfig documents each).
+# Parameters of the player node (edgefbg_ros.data.play.PlayerConfig documents each).
 # ros2 run edgefbg_ros player --ros-args --params-file config/player.yaml -p bag:=BAG
 /**:
   ros__parameters:
-    bag: ""                   # bag directory or bare .mcap (required)
+    bag: ""                   # bag directory or bare .mcap (required); a damaged one
+                              # plays its complete chunks
     rate: 1.0                 # playback speed factor
     loop: false
     start_offset: 0.0         # seconds of the bag to skip (latched topics still sent)

@@ -16,9 +16,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray
 from helpers_nodes import spectra
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image
+from std_msgs.msg import Float32MultiArray
 
 from edgefbg_ros.contract import (
     TOPIC_MOCAP,
@@ -32,7 +36,8 @@ from edgefbg_ros.contract import (
 from edgefbg_ros.data import messages as m
 from edgefbg_ros.data.bag_writer import BagWriter
 from edgefbg_ros.data.qos import QOS_RELIABLE, QOS_TRANSIENT_LOCAL
-from edgefbg_ros.nodes.recorder import message_class
+from edgefbg_ros.nodes.common import SHAPE_QOS, SPECTRA_PUB_QOS, WAVELENGTHS_QOS
+from edgefbg_ros.nodes.raw_topics import message_class
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.prefix) / 'bin'
@@ -136,6 +141,39 @@ def reliable(depth: int = 10000, latched: bool = False) -> QoSProfile:
     return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
                       else DurabilityPolicy.VOLATILE)
+
+
+class RecorderFeeder(Node):
+    """Publishes spectra + mocap at 500 Hz from a timer and keeps the recorder's diagnostics."""
+
+    def __init__(self, ctx):
+        super().__init__('recorder_feeder', context=ctx, use_global_arguments=False)
+        self.pub = self.create_publisher(Image, TOPIC_SPECTRA, SPECTRA_PUB_QOS)
+        self.pub_mocap = self.create_publisher(PoseArray, TOPIC_MOCAP, SHAPE_QOS)
+        wl = self.create_publisher(Float32MultiArray, TOPIC_WAVELENGTHS, WAVELENGTHS_QOS)
+        wl.publish(m.wavelengths_to_cdr(wavelength_grid()))
+        self.frames = spectra(5, 16)
+        self.sent = 0
+        self.running = False
+        self.diag: dict = {}
+        self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, reliable())
+        self.create_timer(0.002, self._tick)
+
+    def _on_diag(self, msg):
+        for s in msg.status:
+            if s.name == 'recorder':
+                self.diag = {kv.key: kv.value for kv in s.values}
+
+    def _tick(self):
+        if not self.running:
+            return
+        t = T0 + self.sent * 2_000_000
+        self.pub.publish(m.spectra_to_cdr(self.frames[self.sent % 16], t))
+        self.pub_mocap.publish(m.points_to_posearray_cdr(markers(self.sent), t))
+        self.sent += 1
+
+    def connected(self):
+        return self.pub.get_subscription_count() and self.pub_mocap.get_subscription_count()
 
 
 class Collector(Node):

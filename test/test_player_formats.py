@@ -28,7 +28,7 @@ from rosgraph_msgs.msg import Clock
 
 from edgefbg_ros.contract import TOPIC_MOCAP, TOPIC_SPECTRA, TOPIC_WAVELENGTHS
 from edgefbg_ros.data import messages as m
-from edgefbg_ros.nodes.player import PlayerConfig, Timed, schedule
+from edgefbg_ros.data.play import PlayerConfig, Timed, schedule
 
 pytestmark = pytest.mark.ros
 
@@ -143,7 +143,7 @@ def test_schedule_follows_log_time_rate_and_offset():
 
 
 @pytest.mark.parametrize('params, words', [
-    ({}, 'bag is required'),
+    ({}, "'bag' is required"),
     ({'bag': '/x', 'rate': 0.0}, 'rate'),
     ({'bag': '/x', 'remap': ['/a=/b']}, 'FROM:=TO'),
     ({'bag': '/x', 'wait_for_topics': ['/a:=x']}, 'integer'),
@@ -151,12 +151,3 @@ def test_schedule_follows_log_time_rate_and_offset():
 def test_config_errors_name_the_parameter(params, words):
     with pytest.raises(ValueError, match=words):
         PlayerConfig(**params)
-
-
-def test_truncated_bag_is_a_clear_error_from_the_console_script(tmp_path):
-    bag = write_bag(tmp_path / 'bag', session(n=40), chunk_bytes=4000)
-    data = (bag / 'bag_0.mcap').read_bytes()
-    (bag / 'bag_0.mcap').write_bytes(data[:len(data) // 2])
-    rc, err = stop(start('player', f'bag:={bag}'), sig=None)
-    assert rc == 1 and 'player: error:' in err and 'bag_0.mcap' in err, err
-    assert 'Traceback' not in err

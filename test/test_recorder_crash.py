@@ -12,55 +12,16 @@ import resource
 import signal
 
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
 from helpers_contract import assert_honours_contract
-from helpers_nodes import make_executor, ros_context, spectra
-from helpers_recorder import T0, markers, reliable, start, stop, wait_for
-from rclpy.node import Node
-from sensor_msgs.msg import Image
+from helpers_nodes import make_executor, ros_context
+from helpers_recorder import T0, RecorderFeeder, start, stop, wait_for
 
 from edgefbg_ros.cli import main as cli
-from edgefbg_ros.contract import TOPIC_MOCAP, TOPIC_SPECTRA, TOPIC_WAVELENGTHS, wavelength_grid
+from edgefbg_ros.contract import TOPIC_SPECTRA
 from edgefbg_ros.data import messages as m
 from edgefbg_ros.data.bag_reader import read_messages
-from edgefbg_ros.nodes.common import SHAPE_QOS, SPECTRA_PUB_QOS, WAVELENGTHS_QOS
 
 pytestmark = pytest.mark.ros
-
-
-class Feeder(Node):
-    """Publishes spectra + mocap at 500 Hz from a timer and keeps the recorder's diagnostics."""
-
-    def __init__(self, ctx):
-        super().__init__('crash_feeder', context=ctx, use_global_arguments=False)
-        from geometry_msgs.msg import PoseArray
-        from std_msgs.msg import Float32MultiArray
-        self.pub = self.create_publisher(Image, TOPIC_SPECTRA, SPECTRA_PUB_QOS)
-        self.pub_mocap = self.create_publisher(PoseArray, TOPIC_MOCAP, SHAPE_QOS)
-        wl = self.create_publisher(Float32MultiArray, TOPIC_WAVELENGTHS, WAVELENGTHS_QOS)
-        wl.publish(m.wavelengths_to_cdr(wavelength_grid()))
-        self.frames = spectra(5, 16)
-        self.sent = 0
-        self.running = False
-        self.diag: dict = {}
-        self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, reliable())
-        self.create_timer(0.002, self._tick)
-
-    def _on_diag(self, msg):
-        for s in msg.status:
-            if s.name == 'recorder':
-                self.diag = {kv.key: kv.value for kv in s.values}
-
-    def _tick(self):
-        if not self.running:
-            return
-        t = T0 + self.sent * 2_000_000
-        self.pub.publish(m.spectra_to_cdr(self.frames[self.sent % 16], t))
-        self.pub_mocap.publish(m.points_to_posearray_cdr(markers(self.sent), t))
-        self.sent += 1
-
-    def connected(self):
-        return self.pub.get_subscription_count() and self.pub_mocap.get_subscription_count()
 
 
 def _recover(out):
@@ -73,7 +34,7 @@ def _recover(out):
 def test_kill_9_then_repair_recovers_everything_acknowledged(tmp_path, capsys):
     out = tmp_path / 'killed'
     with ros_context() as ctx:
-        feeder = Feeder(ctx)
+        feeder = RecorderFeeder(ctx)
         ex = make_executor(ctx, feeder)
         proc = start('recorder', f'output:={out}', 'flush_period:=0.2',
                      'diagnostics_period:=0.3')
@@ -111,7 +72,7 @@ def _limit_file_size():
 def test_full_disk_mid_recording_stops_with_a_clear_error_and_keeps_the_data(tmp_path):
     out = tmp_path / 'full'
     with ros_context() as ctx:
-        feeder = Feeder(ctx)
+        feeder = RecorderFeeder(ctx)
         ex = make_executor(ctx, feeder)
         proc = start('recorder', f'output:={out}', 'compression:=none',
                      'diagnostics_period:=0.2', preexec_fn=_limit_file_size)
@@ -119,7 +80,7 @@ def test_full_disk_mid_recording_stops_with_a_clear_error_and_keeps_the_data(tmp
             wait_for(lambda: feeder.connected() or proc.poll() is not None,
                      what='recorder subscriptions', executor=ex)
             feeder.running = True
-            wait_for(lambda: proc.poll() is not None, what='recorder to stop', executor=ex)
+            wait_for(lambda: proc.poll() is not None, 120, 'recorder to stop', ex)
             acked = int(feeder.diag.get('flushed', 0))
             rc, err = stop(proc, sig=None)
         finally:
@@ -128,22 +89,22 @@ def test_full_disk_mid_recording_stops_with_a_clear_error_and_keeps_the_data(tmp
         feeder.destroy_node()
     print(err.splitlines()[-1])
     assert rc == 1, err
-    assert 'recorder: error:' in err and 'File too large' in err and 'Traceback' not in err
-    assert 'edgefbg bag repair' in err
+    assert 'recorder: stopped by an error:' in err and 'File too large' in err, err
+    assert 'Traceback' not in err
+    assert 'edgefbg bag repair' in err, err
     stamps, total = _recover(out)
     assert 0 < acked <= total
     assert len(stamps) > 100
     assert stamps == [T0 + i * 2_000_000 for i in range(len(stamps))]
 
 
-def test_low_disk_space_closes_the_bag_before_it_is_full(tmp_path):
+def test_too_little_disk_space_is_refused_at_start(tmp_path):
     out = tmp_path / 'low'
-    proc = start('recorder', f'output:={out}', 'min_free_mb:=1e12', 'diagnostics_period:=0.1')
+    proc = start('recorder', f'output:={out}', 'min_free_mb:=1e12')
     rc, err = stop(proc, sig=None)
-    assert rc == 1 and 'disk almost full' in err and 'min_free_mb' in err, err
+    assert rc == 2 and 'recorder: cannot start:' in err and 'min_free_mb' in err, err
     assert 'Traceback' not in err
-    assert (out / 'metadata.yaml').exists()
-    assert cli(['bag', 'info', str(out)]) == 0
+    assert not out.exists()
 
 
 @pytest.mark.parametrize('case', ['parent_is_a_file', 'not_empty', 'read_only'])
@@ -164,11 +125,11 @@ def test_unwritable_output_is_a_clear_error(tmp_path, case):
         out = ro / 'bag'
     proc = start('recorder', f'output:={out}')
     rc, err = stop(proc, sig=None)
-    assert rc == 1, err
-    assert 'recorder: error:' in err and str(out) in err and 'Traceback' not in err
+    assert rc == 2, err
+    assert 'recorder: cannot start:' in err and str(out) in err and 'Traceback' not in err
 
 
 def test_bad_parameter_is_named(tmp_path):
     proc = start('recorder', f'output:={tmp_path / "x"}', 'compression:=gzip')
     rc, err = stop(proc, sig=None)
-    assert rc == 1 and 'compression' in err and 'Traceback' not in err, err
+    assert rc == 2 and "parameter 'compression'" in err and 'Traceback' not in err, err

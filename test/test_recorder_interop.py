@@ -33,7 +33,7 @@ from edgefbg_ros.contract import (
 )
 from edgefbg_ros.data import messages as m
 from edgefbg_ros.nodes.common import SHAPE_QOS, SPECTRA_PUB_QOS, WAVELENGTHS_QOS
-from edgefbg_ros.nodes.recorder import message_class
+from edgefbg_ros.nodes.raw_topics import message_class
 
 pytestmark = pytest.mark.ros
 T0 = 1_700_000_000_000_000_000
