@@ -32,6 +32,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray
 
+from edgefbg_ros.cli import main as cli
 from edgefbg_ros.contract import TOPIC_SPECTRA, TOPIC_WAVELENGTHS, wavelength_grid
 from edgefbg_ros.data import messages as m
 from edgefbg_ros.data.bag_reader import read_messages
@@ -94,7 +95,6 @@ def main():
         acked = flushed[-1] if flushed else 0
         rec.kill()
         rec.communicate(timeout=30)
-        from edgefbg_ros.cli import main as cli
         cli(['bag', 'repair', str(out)])
         recovered = list(read_messages(out))
         stamps = [m.cdr_to_spectra(r.rawdata)[1] for r in recovered if r.topic == TOPIC_SPECTRA]

@@ -1,9 +1,10 @@
 """``edgefbg bag info|repair``: what ``ros2 bag info`` shows, and recovery after a crash.
 
-``info`` reads ``metadata.yaml`` (or a bare ``.mcap``'s summary) and checks every file's MCAP
-summary, so a torn file is reported instead of trusted; ``--verify`` also decompresses every
-chunk (CRC) and counts the messages. ``repair`` rebuilds a bag whose recorder was killed
-(:mod:`edgefbg_ros.data.repair`).
+``info`` reads ``metadata.yaml`` (or a bare ``.mcap``'s summary), checks every file's MCAP
+summary, so a torn file is reported instead of trusted, and then reads every message
+(decompression and chunk CRCs) and counts them, so a damaged chunk is an error (exit 1), not a
+bag reported fine; ``--quick`` skips that read and says the bag is unverified. ``repair``
+rebuilds a bag whose recorder was killed (:mod:`edgefbg_ros.data.repair`).
 """
 
 from __future__ import annotations
@@ -121,14 +122,16 @@ def format_info(info: dict) -> str:
              f'Topic information: {topics}']
     if 'verified_messages' in info:
         lines.append(f'Verified:          {info["verified_messages"]} messages read')
+    else:
+        lines.append('Verified:          no (--quick: summaries only, chunk CRCs not checked)')
     lines += [f'Warning:           {w}' for w in info['warnings']]
     return '\n'.join(lines)
 
 
 def _info(args) -> int:
-    info = bag_info(args.bag, verify=args.verify)
+    info = bag_info(args.bag, verify=not args.quick)
     print(json.dumps(info, indent=1) if args.json else format_info(info))
-    return 1 if args.verify and info['warnings'] else 0
+    return 1 if info['warnings'] else 0
 
 
 def _intact(bag: Path) -> bool:
@@ -158,8 +161,10 @@ def add_parser(subparsers) -> None:
     info = verbs.add_parser('info', help='files, topics, types, counts, duration, sizes')
     info.add_argument('bag', help='bag directory or .mcap file')
     info.add_argument('--json', action='store_true', help='print JSON instead of text')
+    info.add_argument('--quick', action='store_true',
+                      help='only read the summaries; skip reading every message (CRCs)')
     info.add_argument('--verify', action='store_true',
-                      help='also read every message (decompression, CRCs) and count them')
+                      help='read every message (decompression, CRCs): the default')
     info.set_defaults(func=_info)
     repair = verbs.add_parser('repair', help='recover the complete chunks of a bag whose '
                               'recorder died and rewrite it with metadata.yaml')
