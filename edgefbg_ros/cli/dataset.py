@@ -58,7 +58,7 @@ def _info(args) -> int:
     print(f'samples      {n}')
     print(f'hash         {ds.hash}')
     print(f'time span    {span_s:.3f} s, median rate {rate:.1f} Hz')
-    for key in ('setup', 'session'):
+    for key in ('sensor', 'setup', 'session'):
         ids, counts = np.unique(getattr(ds, key), return_counts=True)
         listing = ', '.join(f'{i}:{c}' for i, c in zip(ids.tolist(), counts.tolist()))
         print(f'{key + "s":12s} {len(ids)} ({listing})')
