@@ -6,7 +6,8 @@ recorder's and player's rules; ``bag_format`` what the bag modules share; ``bag_
 ``repair`` writing and recovering rosbag2 MCAP bags; ``bag_reader`` reading them; ``npz`` the
 data set arrays and ``.npz`` files; ``session_bags`` recordings ↔ calibration bags and their
 ids; ``pairing`` bags → data sets; ``dataset`` the loader of any source; ``splits``
-train/val/test splits; ``record`` the recorder's ROS-free core.
+train/val/test splits; ``record`` and ``play`` the ROS-free cores of the recorder and the
+player nodes.
 """
 
 from edgefbg_ros.data.dataset import (
