@@ -13,6 +13,7 @@ import os
 import shutil
 import signal
 import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -218,3 +219,23 @@ def test_disk_full_without_reserve_loses_nothing_acknowledged(small_disk, tmp_pa
     stamps = [m.cdr_to_spectra(r.rawdata)[1] for r in recovered if r.topic == TOPIC_SPECTRA]
     assert 0 < safe <= len(recovered)
     assert stamps == [T0 + i * 2_000_000 for i in range(len(stamps))]
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('delay_s', [0.0, 0.05, 0.3, 1.0])
+def test_recorder_sigterm_at_any_moment_closes_the_bag(tmp_path, delay_s):
+    """SIGTERM while the node starts, scans or writes: exit 0, no RCLError, a closed bag."""
+    out = tmp_path / 'bag'
+    proc = start('recorder', f'output:={out}', 'rescan_period:=0.05',
+                 'diagnostics_period:=0.05', 'flush_period:=0.05')
+    try:
+        wait_for(lambda: out.exists() or proc.poll() is not None, START_S, 'the bag directory')
+        time.sleep(delay_s)
+        rc, err = stop(proc, signal.SIGTERM, timeout=START_S)
+    finally:
+        if proc.poll() is None:
+            stop(proc, signal.SIGKILL)
+    assert rc == 0, err
+    assert 'Traceback' not in err and 'RCLError' not in err, err
+    assert (out / 'metadata.yaml').exists()
+    assert cli(['bag', 'info', str(out)]) == 0
