@@ -33,6 +33,8 @@ def add_parser(subparsers) -> None:
     p.add_argument('--holdout', type=float, default=None,
                    help='tail fraction held out for the before/after line (default 0.2)')
     p.add_argument('--steps', type=int, default=None, help='optimizer steps (default 300)')
+    p.add_argument('--l2', type=float, default=None,
+                   help='pull toward identity, added to the loss in mm (default 1e-3)')
     p.add_argument('--threads', type=int, default=1, help='torch threads (default 1)')
     p.add_argument('--tolerance-ms', type=float, default=None,
                    help='stamp pairing tolerance for bags')
@@ -56,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
         return fail(f'--model {model}: no such file')
     if args.steps is not None and args.steps < 1:
         return fail(f'--steps must be >= 1, got {args.steps}')
-    given = {k: getattr(args, k) for k in ('max_seconds', 'holdout', 'steps')
+    given = {k: getattr(args, k) for k in ('max_seconds', 'holdout', 'steps', 'l2')
              if getattr(args, k) is not None}
     try:
         cfg = dataclasses.replace(CalibrationConfig(), **given)

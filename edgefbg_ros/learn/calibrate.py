@@ -19,6 +19,16 @@ docs/design.md §4 metadata ``edgefbg.calibrated_on`` and ``edgefbg.base_model``
 
 The recording is split in time: the first ``1 - holdout`` part fits, the tail reports the
 before/after error and picks the best step (early stopping on held-out data of the new day).
+
+Measured (benchmarks/bench_transfer.py, twin setup 2, never seen by the shipped models,
+test on another recording of it): the shipped CNN goes from 203 mm tip median to 78 mm
+with 30 s (60 steps of 16), 59 mm with 60 s; 240 steps take the calibration recording's
+own tail to 19 mm but the other recording only to 86 mm: the tail shares its recording's
+shapes and nuisances, so it flatters, and the correction learns part of the session. A
+stronger pull (``l2=1``, 120 steps) gives 59 mm at 30 s. The classical method fitted on the
+same 30 s gets 14 mm: a per-bin input correction does not undo what a new setup changes for
+models trained on two setups (the twist of the fiber in its tube rotates the bend
+directions, which no per-bin map can express).
 """
 
 from __future__ import annotations
