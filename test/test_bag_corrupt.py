@@ -1,9 +1,9 @@
 """Truncated and corrupted bags: ``bag info``, ``bag repair``, ``evaluate`` and ``player``.
 
 Hypothesis cuts, overwrites and flips bytes of a small bag's ``.mcap`` or ``metadata.yaml``.
-Every tool must either work or fail with a clear ``error:`` line and exit code 1: never a
-traceback (an exception escaping ``main`` fails the test) and never a hang (an alarm fails
-it after a deadline).
+Every tool must either work or fail with a clear ``error:`` line and exit code 1 (the player:
+2 when nothing in the bag is readable, refused at start): never a traceback (an exception
+escaping ``main`` fails the test) and never a hang (an alarm fails it after a deadline).
 """
 
 import contextlib
@@ -77,6 +77,12 @@ def deadline(what: str):
 def check_outcome(rc, captured, tool):
     text = captured.out + captured.err
     assert 'Traceback' not in text, text
+    if tool == 'player':
+        # A bag with nothing readable is refused at start (2); damage met while playing is 1.
+        assert rc in (0, 1, 2), (rc, text)
+        if rc:
+            assert 'cannot start' in captured.err or 'error' in captured.err, captured.err
+        return
     assert rc in (0, 1), (rc, text)
     if rc == 1:
         assert 'error' in captured.err, captured.err
