@@ -40,26 +40,40 @@ from edgefbg_ros.geometry import discrete_curvature
 from .config import CurvatureConfig
 
 SERIES_BELOW_RAD = 0.02
-"""Below this segment angle the arc coefficients use their Taylor series."""
+"""Below this angle ``sin θ / θ`` uses its Taylor series."""
+C_SERIES_BELOW_RAD = 0.5
+"""Below this segment angle ``(θ - sin θ)/θ³`` uses its series (5 terms: error < 1e-12)."""
 MM_PER_M = 1000.0
+
+
+def _sinc(t2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(sin θ / θ, θ) from θ² (series below ``SERIES_BELOW_RAD``)."""
+    small = t2 < SERIES_BELOW_RAD ** 2
+    t2s = torch.where(small, torch.ones_like(t2), t2)
+    th = torch.sqrt(t2s)
+    return torch.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, torch.sin(th) / th), th
 
 
 def arc_transforms(kappa: torch.Tensor, ds) -> tuple[torch.Tensor, torch.Tensor]:
     """Rotation ``[..., 3, 3]`` and body-frame chord ``[..., 3]`` of constant-curvature arcs.
 
     ``kappa [..., 2]`` (1/m) along N1, N2; ``ds`` the arc length (m, scalar or broadcastable
-    tensor). Same closed forms as ``geometry._segment_transforms``.
+    tensor). Same closed forms as ``geometry._segment_transforms``, written without
+    cancellation so fp32 torch and onnxruntime agree to far below 1 µm at the tip:
+    ``(1 - cos θ)/θ² = sinc²(θ/2)/2`` and ``(θ - sin θ)/θ³`` by its series below
+    ``C_SERIES_BELOW_RAD`` (every segment angle of a real fiber).
     """
     w2 = -kappa[..., 1] * ds
     w3 = kappa[..., 0] * ds
     t2 = w2 * w2 + w3 * w3
-    small = t2 < SERIES_BELOW_RAD ** 2
+    a, th = _sinc(t2)
+    half, _ = _sinc(t2 / 4.0)
+    b = 0.5 * half * half
+    small = t2 < C_SERIES_BELOW_RAD ** 2
     t2s = torch.where(small, torch.ones_like(t2), t2)
-    th = torch.sqrt(t2s)
-    sin, cos = torch.sin(th), torch.cos(th)
-    a = torch.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, sin / th)
-    b = torch.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, (1.0 - cos) / t2s)
-    c = torch.where(small, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0, (th - sin) / (t2s * th))
+    series = 1.0 / 6.0 + t2 * (-1.0 / 120.0 + t2 * (1.0 / 5040.0 + t2 * (
+        -1.0 / 362880.0 + t2 / 39916800.0)))
+    c = torch.where(small, series, (th - th * a) / (t2s * th))
     rot = torch.stack([
         torch.stack([1.0 - b * t2, -a * w3, a * w2], -1),
         torch.stack([a * w3, 1.0 - b * w3 * w3, b * w2 * w3], -1),
