@@ -16,11 +16,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import optuna
+import sqlalchemy
 
 from edgefbg_ros.learn import search_space
 from edgefbg_ros.learn.config import TrainConfig, load_config, preset
 from edgefbg_ros.learn.tune_sampler import make_pruner, make_sampler
-from edgefbg_ros.learn.tune_storage import open_storage, setup_lock
+from edgefbg_ros.learn.tune_storage import open_storage, setup_lock, storage_url
 
 STAGE_DEFAULT_BASE = {'layers': 'paper', 'training': 'paper', 'siamese': 'paper_siamese'}
 """Preset that fills what a stage does not search when ``--from-config`` is not given."""
@@ -151,10 +152,16 @@ def join_studies(opts: TuneOptions, data_hash: str
                  ) -> tuple[optuna.storages.BaseStorage, list[tuple[StudyPlan, optuna.Study]]]:
     """Open the storage and create or join every study of the stage, one worker at a time.
 
-    Returns the storage and ``(plan, study)`` per study, in ``study_plans`` order.
+    Returns the storage and ``(plan, study)`` per study, in ``study_plans`` order; a database
+    that cannot be reached or opened is a ``ConnectionError`` naming ``--storage``.
     """
     plans = study_plans(opts)
-    with setup_lock(opts.storage, opts.run_dir):
-        storage = open_storage(opts.storage, opts.run_dir, opts.heartbeat_s)
-        studies = [open_study(storage, plan, opts, data_hash) for plan in plans]
+    try:
+        with setup_lock(opts.storage, opts.run_dir):
+            storage = open_storage(opts.storage, opts.run_dir, opts.heartbeat_s)
+            studies = [open_study(storage, plan, opts, data_hash) for plan in plans]
+    except sqlalchemy.exc.OperationalError as exc:
+        reason = str(exc.orig).strip().splitlines()[0] if exc.orig else str(exc)
+        raise ConnectionError(f'--storage {storage_url(opts.storage, opts.run_dir)}: cannot '
+                              f'open the database: {reason}') from None
     return storage, list(zip(plans, studies))

@@ -93,7 +93,8 @@ def open_storage(spec: str | None, run_dir: Path, heartbeat_s: int = 60):
 
 @contextmanager
 def _file_lock(path: Path) -> Iterator[None]:
-    path.parent.mkdir(parents=True, exist_ok=True)
+    if not path.parent.is_dir():
+        raise FileNotFoundError(f'--storage: no directory {path.parent} for the SQLite file')
     with open(path, 'a') as f:
         fcntl.flock(f, fcntl.LOCK_EX)
         try:
