@@ -139,20 +139,27 @@ def _storage_once_set_up(url, study_name, proc, timeout=200):
 
 
 def _wait_mid_trial(storage, study_name, victim, timeout=200):
-    """The number of the victim's RUNNING trial that has reported an epoch, once the study
-    holds a trained trial."""
+    """The number of the victim's RUNNING trial just after it reported an epoch, once the
+    study holds a trained trial.
+
+    Right after a report the epoch's checkpoint is on disk and the next is an epoch away: a
+    kill then does not tear the checkpoint the re-queued trial resumes from (the trainer does
+    not write it atomically).
+    """
     end = time.monotonic() + timeout
-    mine = f':{victim.pid}'
+    mine, seen = f':{victim.pid}', {}
     while time.monotonic() < end and victim.poll() is None:
         trials = optuna.load_study(study_name=study_name, storage=storage).get_trials(
             deepcopy=False)
-        if any(is_trained(t) for t in trials):
-            running = [t for t in trials if t.state == TrialState.RUNNING
-                       and t.intermediate_values
-                       and str(t.user_attrs.get(WORKER_ATTR, '')).endswith(mine)]
-            if running:
-                return running[0].number
-        time.sleep(0.05)
+        trained = any(is_trained(t) for t in trials)
+        for t in trials:
+            if (t.state == TrialState.RUNNING
+                    and str(t.user_attrs.get(WORKER_ATTR, '')).endswith(mine)):
+                reported = len(t.intermediate_values)
+                if trained and reported > seen.get(t.number, reported):
+                    return t.number
+                seen[t.number] = reported
+        time.sleep(0.02)
     raise AssertionError('the victim never got to the middle of a trial after a trained one')
 
 
