@@ -1,4 +1,4 @@
-"""Constants fixed by the design contracts (../shared/DESIGN.md §2–§6).
+"""Constants fixed by the design contracts (docs/design.md §2–§6).
 
 Everything that two parts of the project must agree on lives here, so that the simulator,
 the data set and bag I/O, the model export and the nodes cannot drift apart.
@@ -9,15 +9,15 @@ from __future__ import annotations
 import numpy as np
 
 BINS = 125
-"""Wavelength bins per spectrum (DESIGN §1)."""
+"""Wavelength bins per spectrum (docs/design.md §1)."""
 WAVELENGTH_MIN_NM = 812.0
 WAVELENGTH_MAX_NM = 871.0
 SPECTRA_PER_SAMPLE = 3
-"""Consecutive spectra per sample, oldest first (DESIGN §3, `/fbg/spectra` height)."""
+"""Consecutive spectra per sample, oldest first (docs/design.md §3, `/fbg/spectra` height)."""
 POINTS = 21
 """Markers / predicted points along the fiber, base first."""
 FRAME_ID = 'fbg_base'
-"""Sensor base frame: origin at the clamped base, x along the base tangent, z up (DESIGN §2)."""
+"""Sensor base frame: origin at the clamped base, x along the base tangent, z up (§2)."""
 
 TOPIC_SPECTRA = '/fbg/spectra'
 TOPIC_WAVELENGTHS = '/fbg/wavelengths'
@@ -52,18 +52,19 @@ MODEL_METADATA_KEYS = (
     'format_version', 'wavelength_min_nm', 'wavelength_max_nm', 'bins', 'spectra_per_sample',
     'points', 'input_scaling', 'target_scaling', 'architecture', 'trained_on', 'metrics',
 )
-"""Keys of the ONNX ``metadata_props``, each prefixed with ``edgefbg.`` (DESIGN §4)."""
+"""Keys of the ONNX ``metadata_props``, each prefixed with ``edgefbg.`` (docs/design.md §4)."""
 METADATA_PREFIX = 'edgefbg.'
 MODEL_CALIBRATION_KEYS = ('calibrated_on', 'base_model')
-"""Extra metadata keys of a model adapted by ``edgefbg calibrate`` (DESIGN §4)."""
+"""Extra metadata keys of a model adapted by ``edgefbg calibrate`` (docs/design.md §4)."""
 INPUT_SCALINGS = ('zscore1d', 'zscore_multi')
 """Values of ``edgefbg.input_scaling``."""
-TARGET_SCALINGS = ('M1', 'M2', 'M3', 'M4')
-"""Values of ``edgefbg.target_scaling``: the paper's M1..M4 and the project's own target spaces."""
+TARGET_SCALINGS = ('M1', 'M2', 'M3', 'M4', 'curvature_bishop')
+"""Values of ``edgefbg.target_scaling``: the paper's M1..M4, and ``curvature_bishop`` (Bishop
+curvature at stations along the arc, integrated to the points inside the graph)."""
 
 DATASET_KEYS = ('spectra', 'wavelengths', 'points', 'stamp_ns', 'session', 'setup', 'meta')
 TRUTH_PREFIX = 'truth_'
-"""Simulator-only extras; no tool downstream of the simulator may read them (DESIGN §5)."""
+"""Simulator-only extras; no tool downstream of the simulator may read them (docs/design.md §5)."""
 
 
 def wavelength_grid() -> np.ndarray:

@@ -1,10 +1,10 @@
-"""Fiber centreline geometry shared by the simulator and the baselines (physics notes §1g).
+"""Fiber centreline geometry shared by the simulator and the baselines (docs/physics.md §1g).
 
-Conventions (frame ``fbg_base``, DESIGN §2): the fiber starts at the origin with its tangent
-along +x; the rotation-minimising (Bishop) frame starts with its first normal along +y and its
-second normal along +z. Curvature components ``(k1, k2)`` (1/m) are the projections of the
+Conventions (frame ``fbg_base``, docs/design.md §2): the fiber starts at the origin with its
+tangent along +x; the rotation-minimising (Bishop) frame starts with its first normal along +y
+and its second normal along +z. Curvature components ``(k1, k2)`` (1/m) are the projections of the
 curvature vector on those two normals, so ``T' = k1 N1 + k2 N2``, ``N1' = -k1 T``,
-``N2' = -k2 T`` (physics notes §1g). Every function works on arbitrary leading batch
+``N2' = -k2 T`` (docs/physics.md §1g). Every function works on arbitrary leading batch
 dimensions and loops in Python at most over the segments of one fiber, never over samples.
 """
 

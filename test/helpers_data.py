@@ -9,7 +9,7 @@ from edgefbg_ros.contract import BINS, POINTS, wavelength_grid
 
 def fake_arrays(n=12, sessions=(0,), setups=None, seed=0, t0_ns=1_700_000_000_000_000_000,
                 rate_hz=100.0, nan_frac=0.02, truth=False):
-    """A data set dict per DESIGN §5: smooth-ish random spectra, a bent 30 cm fiber."""
+    """A data set dict per docs/design.md §5: smooth-ish random spectra, a bent 30 cm fiber."""
     rng = np.random.default_rng(seed)
     sessions = np.asarray(sessions)
     session = np.repeat(sessions, -(-n // len(sessions)))[:n].astype(np.int32)

@@ -70,7 +70,7 @@ def linear_sensor(n, seed=0, noise=0.0, gain=0.02, amplitude=12.0):
 
 
 def save(ds, path):
-    """Write a Dataset as a DESIGN §5 npz (through the data module's validation)."""
+    """Write a Dataset as a docs/design.md §5 npz (through the data module's validation)."""
     from edgefbg_ros.data.dataset import save_dataset
 
     arrays = ds.arrays()

@@ -1,4 +1,4 @@
-"""Tiny synthetic data sets for the learning tests (DESIGN §5 layout, no simulator needed).
+"""Tiny synthetic data sets for the learning tests (docs/design.md §5 layout, no simulator needed).
 
 Each sample is a constant-curvature arc (curvature κ, bending plane φ drifting smoothly in
 time) sampled at 21 markers over 0.3 m; its spectra are 15 Gaussian peaks whose amplitudes

@@ -83,8 +83,8 @@ def check_outcome(rc, captured, tool):
         if rc:
             assert 'cannot start' in captured.err or 'error' in captured.err, captured.err
         return
-    assert rc in (0, 1), (rc, text)
-    if rc == 1:
+    assert rc in (0, 1, 2), (rc, text)          # 2: refused as bad input; 1: failed later
+    if rc:
         assert 'error' in captured.err, captured.err
 
 

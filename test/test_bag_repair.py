@@ -67,7 +67,7 @@ def test_repair_after_kill_keeps_every_complete_chunk_of_every_file(split_bag, c
                 + sum(c[3] for c in chunks if c[0] + c[1] <= cut))
     last.write_bytes(last.read_bytes()[:cut])
 
-    assert cli(['bag', 'info', str(bag)]) == 1
+    assert cli(['bag', 'info', str(bag)]) == 2
     assert 'edgefbg bag repair' in capsys.readouterr().err
     assert cli(['bag', 'repair', str(bag)]) == 0
     report = capsys.readouterr().out
@@ -124,15 +124,15 @@ def test_repair_of_an_intact_bag_changes_nothing(tmp_path, capsys):
 
 
 def test_repair_errors_are_clear(tmp_path, capsys):
-    assert cli(['bag', 'repair', str(tmp_path / 'missing')]) == 1
+    assert cli(['bag', 'repair', str(tmp_path / 'missing')]) == 2
     assert 'not a bag directory' in capsys.readouterr().err
     (tmp_path / 'empty').mkdir()
-    assert cli(['bag', 'repair', str(tmp_path / 'empty')]) == 1
+    assert cli(['bag', 'repair', str(tmp_path / 'empty')]) == 2
     assert 'no .mcap' in capsys.readouterr().err
     junk = tmp_path / 'junk'
     junk.mkdir()
     (junk / 'junk_0.mcap').write_bytes(b'not an mcap file at all')
-    assert cli(['bag', 'repair', str(junk)]) == 1
+    assert cli(['bag', 'repair', str(junk)]) == 2
     assert 'no complete message' in capsys.readouterr().err
     assert not (tmp_path / '.junk.repairing').exists()
 
@@ -151,7 +151,7 @@ def test_info_json_and_bare_mcap(tmp_path, capsys):
     info = json.loads(capsys.readouterr().out)
     assert info['files'][0]['path'] == 'bag_0.mcap' and info['size_bytes'] > 0
     assert info['ros_distro'] == 'jazzy' and not info['warnings']
-    assert cli(['bag', 'info', str(tmp_path / 'nothing')]) == 1
+    assert cli(['bag', 'info', str(tmp_path / 'nothing')]) == 2
     assert 'no such bag' in capsys.readouterr().err
 
 

@@ -116,7 +116,7 @@ def test_models_good_and_broken(tmp_path, capsys):
     good = build_dummy_model(tmp_path / 'good.onnx')
     assert check('model', good) == []
     cases = {
-        build_dummy_model(tmp_path / 'nometa.onnx', metrics=None): 'lack edgefbg.metrics',
+        build_dummy_model(tmp_path / 'nometa.onnx', metrics=None): "lack 'edgefbg.metrics'",
         build_dummy_model(tmp_path / 'bins.onnx', bins=124): '[N, 3, 125]',
         build_dummy_model(tmp_path / 'fixed.onnx', batch=1): 'dynamic batch',
         _failing_at_run(tmp_path / 'fails.onnx', good): 'fails when run',

@@ -122,7 +122,7 @@ def test_cli_build_reports_drops_and_passes_contract(tmp_path, capsys):
     assert '47 paired' in text and 'outside_tolerance' in text and 'bad_mocap' in text
     assert_honours_contract('dataset', out)
     assert load_dataset(out).meta['pairing']['dropped']['all_markers_lost'] == 1
-    assert edgefbg(['dataset', 'build', str(tmp_path / 'none'), '-o', str(out)]) == 1
+    assert edgefbg(['dataset', 'build', str(tmp_path / 'none'), '-o', str(out)]) == 2
     assert 'no such bag' in capsys.readouterr().err
 
 

@@ -108,11 +108,11 @@ def test_recorded_shapes_score_like_the_model(data, tmp_path):
 def test_clear_errors(data, tmp_path, capsys):
     root, path, _ = data
     assert main(['evaluate', '--model', str(tmp_path / 'nope.onnx'), '--data', str(path),
-                 '-o', str(tmp_path / 'r')]) == 1
+                 '-o', str(tmp_path / 'r')]) == 2
     assert 'does not exist' in capsys.readouterr().err
-    assert main(['evaluate', '--data', str(path), '--recorded', '-o', str(tmp_path / 'r')]) == 1
+    assert main(['evaluate', '--data', str(path), '--recorded', '-o', str(tmp_path / 'r')]) == 2
     assert 'error' in capsys.readouterr().err
-    assert main(['evaluate', '--data', str(path), '--compare', 'x', '-o', str(tmp_path)]) == 1
+    assert main(['evaluate', '--data', str(path), '--compare', 'x', '-o', str(tmp_path)]) == 2
     assert 'NAME=MODEL' in capsys.readouterr().err
     assert main(['baseline', 'fit', '--method', 'ridge', '--data', str(path), '-o',
                  str(tmp_path / 'b.json'), '--set', 'bogus=1']) == 1

@@ -1,4 +1,4 @@
-"""DESIGN §8 metrics against hand-computed examples."""
+"""docs/design.md §8 metrics against hand-computed examples."""
 
 import json
 

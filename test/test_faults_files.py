@@ -39,7 +39,7 @@ from edgefbg_ros.data.bag_reader import read_messages
 from edgefbg_ros.data.dataset import save_dataset
 from edgefbg_ros.data.repair import scan_mcap
 
-CLI_BAD_INPUT_RC = 1
+CLI_BAD_INPUT_RC = 2
 """What ``edgefbg`` returns for a DatasetError/BagError (the dispatcher's ValueError code)."""
 NODE_BAD_INPUT_RC = 2
 """What a node's console script returns when it refuses its configuration at start."""

@@ -6,6 +6,8 @@ import a project module (a lazy import is how a cycle hides). The command line's
 loads verb modules through ``importlib`` on purpose (a verb must not pay for another verb's
 dependencies, e.g. torch), which is not an ``import`` statement and is not counted. The runtime
 path (nodes, ONNX inference, bag I/O) must not pull in torch or the training code.
+
+One function-level import is allowed, for a stated reason (`ALLOWED_LAZY`).
 """
 
 import ast
@@ -25,6 +27,11 @@ def _module_name(path: Path) -> str:
 
 
 MODULES = {_module_name(p): p for p in sorted(PACKAGE.rglob('*.py'))}
+ALLOWED_LAZY = {
+    ('edgefbg_ros/evaluate/predictors.py', 'edgefbg_ros.learn.predictor'):
+        'a training-run directory needs torch; scoring an ONNX model or a baseline must work '
+        'where the train extra (torch) is not installed',
+}
 
 
 def _resolve(module: str, node: ast.ImportFrom | ast.Import, is_package: bool) -> list[str]:
@@ -59,7 +66,7 @@ def _imports(module: str, path: Path) -> tuple[set[str], list[str]]:
             continue
         if node in tree.body:
             top.update(targets)
-        else:
+        elif not all((str(path.relative_to(REPO)), t) in ALLOWED_LAZY for t in targets):
             lazy.append(f'{path.relative_to(REPO)}:{node.lineno}: imports {", ".join(targets)}')
     return top, lazy
 

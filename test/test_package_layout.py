@@ -2,7 +2,7 @@
 
 colcon's ament_python build runs ``setup.py egg_info ... build ... install --prefix ...
 --single-version-externally-managed``; setup.cfg's ``install_scripts=$base/lib/edgefbg_ros``
-is what makes the console scripts land where ``ros2 run`` looks (research note §1.2).
+is what makes the console scripts land where ``ros2 run`` looks (docs/ros2_ml_ecosystem.md §1.2).
 """
 
 import os

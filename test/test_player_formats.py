@@ -78,7 +78,7 @@ def test_bare_mcap_from_mcap_ros2_support_plays(tmp_path):
     assert stamp == stamps[TOPIC_MOCAP][5] and pts.shape == (21, 3)
     np.testing.assert_allclose(m.cdr_to_wavelengths(got[TOPIC_WAVELENGTHS][0]),
                                np.linspace(812, 871, 125), atol=1e-4)
-    # No QoS in a bare file: DESIGN §3 keeps the axis latched.
+    # No QoS in a bare file: docs/design.md §3 keeps the axis latched.
     assert [q.durability for q in qos] == [DurabilityPolicy.TRANSIENT_LOCAL]
 
 

@@ -53,7 +53,7 @@ def test_kill_9_then_repair_recovers_everything_acknowledged(tmp_path, capsys):
         feeder.destroy_node()
     assert proc.returncode == -signal.SIGKILL
     assert not (out / 'metadata.yaml').exists()
-    assert cli(['bag', 'info', str(out)]) == 1
+    assert cli(['bag', 'info', str(out)]) == 2
     assert 'edgefbg bag repair' in capsys.readouterr().err
     stamps, total = _recover(out)
     print(f'acknowledged {acked}, recovered {total} messages ({len(stamps)} spectra), '

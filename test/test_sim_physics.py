@@ -1,4 +1,4 @@
-"""Physics of the twin's optics (physics notes §1a–e), on noise-free spectra."""
+"""Physics of the twin's optics (docs/physics.md §1a–e), on noise-free spectra."""
 
 import numpy as np
 import pytest

@@ -1,7 +1,7 @@
 """Baselines the learned models are compared with (issue 2 §4), saved as JSON (no pickle).
 
 - :class:`~edgefbg_ros.baselines.modefield.ModeFieldBaseline` — the classical
-  mode-field-dislocation method (physics notes §2);
+  mode-field-dislocation method (docs/physics.md §2);
 - :class:`~edgefbg_ros.baselines.ridge.RidgeBaseline` — ridge regression on the full spectra.
 
 Both are fitted from a :class:`edgefbg_ros.data.dataset.Dataset` and offer

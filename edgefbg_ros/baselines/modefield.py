@@ -1,4 +1,4 @@
-"""The classical mode-field-dislocation baseline (physics notes §2; Waltermann et al. 2018).
+"""The classical mode-field-dislocation baseline (docs/physics.md §2; Waltermann et al. 2018).
 
 Pipeline, every step learnt from the training recordings alone (spectra and mocap markers —
 no simulator constants, no ``truth_*`` keys), so it fits any fiber of this design (5 planes
@@ -29,7 +29,7 @@ of 3 edge gratings) from its own recordings:
    across setups and recognises the setup of a spectrum at prediction time). Per plane, a
    least-squares calibration. ``'affine'`` (default): regress ``κ`` directly on
    ``(s_L, s_T, s_R, 1)``, a 2x3 matrix plus offset, which also learns to cancel the common
-   mode that the training data shows; ``'forward'`` (physics notes §2): fit
+   mode that the training data shows; ``'forward'`` (docs/physics.md §2): fit
    ``s_j = a_j·κ + b_j |κ|² + c_j`` per grating, then invert the 3x3 system ``[A | 1]`` per
    sample for ``(κ1, κ2, common mode)``, iterating the small ``b|κ|²`` term. The forward fit
    regresses on curvature targets that carry the centreline fit's noise, which attenuates

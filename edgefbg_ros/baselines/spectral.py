@@ -1,4 +1,4 @@
-"""Per-grating peak power from raw spectra (physics notes §2, step 1).
+"""Per-grating peak power from raw spectra (docs/physics.md §2, step 1).
 
 The gratings' positions are not taken from any simulator or datasheet: they are found in the
 training recordings, as the peaks of the mean spectrum (``scipy.signal.find_peaks``, the

@@ -102,7 +102,7 @@ def metadata_violations(custom: Mapping[str, str]) -> list[str]:
     md = {k[len(METADATA_PREFIX):]: v for k, v in custom.items() if k.startswith(METADATA_PREFIX)}
     missing = [k for k in MODEL_METADATA_KEYS if k not in md]
     if missing:
-        return ['metadata_props lack ' + ', '.join(METADATA_PREFIX + k for k in missing)]
+        return ['metadata_props lack ' + ', '.join(f"'{METADATA_PREFIX}{k}'" for k in missing)]
     out = []
     if md['format_version'] != MODEL_FORMAT_VERSION:
         out.append(f"edgefbg.format_version is '{md['format_version']}', this package reads "

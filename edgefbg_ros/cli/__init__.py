@@ -1,10 +1,15 @@
-"""The offline command line ``edgefbg`` (DESIGN §8).
+"""The offline command line ``edgefbg`` (docs/design.md §8).
 
 Each verb lives in its own module ``edgefbg_ros.cli.<module>`` exposing
 ``add_parser(subparsers)``, which registers the verb's sub-parser and sets ``func`` to a
-callable ``func(args) -> int``. Modules are imported lazily so that ``edgefbg evaluate`` does
-not pay for torch, and a verb whose optional dependencies are missing fails with a clear
-message instead of breaking the whole CLI.
+callable ``func(args) -> int``. Only the verb that runs is imported (through ``importlib``, the
+one deliberate deferred import of the package): ``edgefbg evaluate`` does not pay for torch,
+``edgefbg --help`` imports no verb at all, and a verb whose optional dependencies are missing
+fails with a clear message instead of breaking the whole CLI.
+
+Exit codes: 0 success; 2 bad input (a bad command line, a missing or malformed file, a value
+out of range: ``FileNotFoundError`` and ``ValueError``, which the package's file errors
+subclass); 1 a failure at run time (``OSError`` such as a full disk, or a verb's own 1).
 """
 
 from __future__ import annotations
@@ -34,18 +39,25 @@ def _build_parser(verb: str | None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='edgefbg', description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest='verb', metavar='VERB')
     for name, (module, help_text) in VERBS.items():
-        if verb is not None and name != verb:
+        if name != verb:
             sub.add_parser(name, help=help_text)
             continue
         try:
             mod = importlib.import_module(f'{__name__}.{module}')
         except ModuleNotFoundError as exc:
-            if exc.name and exc.name.startswith(f'{__name__}.{module}'):
-                sub.add_parser(name, help=f'{help_text} (not available in this build)')
-                continue
-            raise
+            missing = sub.add_parser(name, help=help_text, add_help=False)
+            missing.add_argument('rest', nargs=argparse.REMAINDER)
+            missing.set_defaults(func=lambda _args, v=name, e=exc: _missing_dependency(v, e))
+            continue
         mod.add_parser(sub)
     return parser
+
+
+def _missing_dependency(verb: str, exc: ModuleNotFoundError) -> int:
+    print(f"edgefbg {verb}: needs the Python package '{exc.name}', not installed here "
+          "(the training verbs need the 'train' extra: pip install -c constraints.txt "
+          "'.[train]')", file=sys.stderr)
+    return 2
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -61,7 +73,10 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         return 130
-    except (FileNotFoundError, ValueError, OSError) as exc:
+    except (FileNotFoundError, ValueError) as exc:
+        print(f'edgefbg {args.verb}: error: {exc}', file=sys.stderr)
+        return 2
+    except OSError as exc:
         print(f'edgefbg {args.verb}: error: {exc}', file=sys.stderr)
         return 1
 

@@ -1,4 +1,4 @@
-"""``edgefbg baseline fit``: fit the mode-field or the ridge baseline (DESIGN §8).
+"""``edgefbg baseline fit``: fit the mode-field or the ridge baseline (docs/design.md §8).
 
 ::
 
@@ -18,7 +18,9 @@ import dataclasses
 import json
 import time
 
-from edgefbg_ros.data.splits import SPLIT_CHOICES
+from edgefbg_ros.baselines import METHODS, fit_baseline, save_predictor
+from edgefbg_ros.data.dataset import load_dataset
+from edgefbg_ros.data.splits import SPLIT_CHOICES, split_indices
 
 
 def add_parser(subparsers) -> None:
@@ -59,14 +61,10 @@ def parse_overrides(items: list[str], config_cls) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     """Fit and save; print a one-line summary."""
-    from edgefbg_ros.baselines import METHODS, fit_baseline, save_predictor
-    from edgefbg_ros.data.dataset import load_dataset
-
     overrides = parse_overrides(args.set, METHODS[args.method][1])
     ds = load_dataset(args.data, tolerance_ms=args.tolerance_ms)
     source = {'data': [str(p) for p in args.data], 'data_hash': ds.hash}
     if args.split:
-        from edgefbg_ros.data.splits import split_indices
 
         ds = ds.subset(getattr(split_indices(ds, args.split, seed=args.seed), args.part))
         source.update(split=args.split, part=args.part, seed=args.seed)

@@ -19,6 +19,9 @@ import sys
 import time
 from pathlib import Path
 
+from edgefbg_ros.data.dataset import DatasetError, load_dataset
+from edgefbg_ros.learn.calibrate import CalibrationConfig, calibrate_file
+
 
 def add_parser(subparsers) -> None:
     """Register the ``calibrate`` verb."""
@@ -45,9 +48,6 @@ def add_parser(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     """Calibrate and write the adapted model; exit 2 on bad input."""
     import torch
-
-    from edgefbg_ros.data.dataset import DatasetError, load_dataset
-    from edgefbg_ros.learn.calibrate import CalibrationConfig, calibrate_file
 
     def fail(msg: str) -> int:
         print(f'edgefbg calibrate: error: {msg}', file=sys.stderr)

@@ -39,7 +39,15 @@ from pathlib import Path
 
 import numpy as np
 
-from edgefbg_ros.learn.config import PRECISIONS
+from edgefbg_ros.baselines import fit_baseline
+from edgefbg_ros.data.dataset import load_dataset
+from edgefbg_ros.data.splits import split_indices
+from edgefbg_ros.evaluate.compare import compare_methods
+from edgefbg_ros.evaluate.metrics import per_sample_errors
+from edgefbg_ros.evaluate.predictors import predict
+from edgefbg_ros.learn.config import PRECISIONS, OptimConfig, preset
+from edgefbg_ros.learn.model import predict_points
+from edgefbg_ros.learn.trainer import fit
 
 METHODS = ('1d-M1', 'multi-M1', '1d-M2', '1d-M3', '1d-M4', 'siamese-1d-M4', '1d-M4-cont')
 BASELINES = ('classical', 'ridge')
@@ -79,8 +87,6 @@ def add_parser(subparsers) -> None:
 
 def method_config(method: str, scale: str):
     """The ``TrainConfig`` of one compared network at ``scale``."""
-    from edgefbg_ros.learn.config import OptimConfig, preset
-
     siamese = method.startswith('siamese')
     cfg = preset('paper_siamese' if siamese else 'paper')
     inp, target = method.removeprefix('siamese-').split('-')[:2]
@@ -106,7 +112,6 @@ def _split_kinds(ds, requested):
 
 
 def _train_parts(ds, kind, seed, scale, max_train):
-    from edgefbg_ros.data.splits import split_indices
 
     parts = split_indices(ds, kind, seed=seed)
     train_idx = parts.train
@@ -120,10 +125,8 @@ def _fit_method(method, train, val, run_dir, args):
     """Fit one method; return its predictor and wall time (s)."""
     t0 = time.monotonic()
     if method in BASELINES:
-        from edgefbg_ros.baselines import fit_baseline
         model = fit_baseline('modefield' if method == 'classical' else 'ridge', train)
         return model, time.monotonic() - t0
-    from edgefbg_ros.learn.trainer import fit
     cfg = method_config(method, args.scale)
     if args.epochs:
         cfg.epochs = args.epochs
@@ -145,19 +148,13 @@ def _fit_method(method, train, val, run_dir, args):
 
 
 def _predict(model, spectra):
-    from edgefbg_ros.evaluate.predictors import predict
     if hasattr(model, 'regressor'):
-        from edgefbg_ros.learn.model import predict_points
         return predict_points(model, spectra)
     return predict(model, spectra)
 
 
 def run(args: argparse.Namespace) -> int:
     """Train and score every method on every split; write DIR/report.md."""
-    from edgefbg_ros.data.dataset import load_dataset
-    from edgefbg_ros.evaluate.compare import compare_methods
-    from edgefbg_ros.evaluate.metrics import per_sample_errors
-
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     ds = load_dataset(args.data)

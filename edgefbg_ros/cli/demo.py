@@ -36,6 +36,15 @@ from edgefbg_ros.contract import (
     TOPIC_TYPES,
     TOPIC_WAVELENGTHS,
 )
+from edgefbg_ros.data.bag_writer import BagWriter
+from edgefbg_ros.data.messages import posearray_cdr_to_points
+from edgefbg_ros.data.qos import QOS_RELIABLE, QOS_TRANSIENT_LOCAL
+from edgefbg_ros.nodes.common import WAVELENGTHS_QOS, find_share_file
+from edgefbg_ros.nodes.driver import DriverConfig, DriverNode
+from edgefbg_ros.nodes.infer import InferConfig, InferNode
+from edgefbg_ros.runtime.dummy import build_dummy_model
+from edgefbg_ros.runtime.stats import LatencyStats, RateMeter
+from edgefbg_ros.viewer.process import ViewerProcess
 
 SHIPPED_MODEL = 'models/edgefbg_siamese.onnx'
 
@@ -62,11 +71,9 @@ def resolve_model(requested: str, out: Path) -> tuple[Path, bool]:
     """The model to run and whether it is the untrained stand-in."""
     if requested:
         return Path(requested), False
-    from edgefbg_ros.nodes.common import find_share_file
     shipped = find_share_file(SHIPPED_MODEL)
     if shipped.is_file():
         return shipped, False
-    from edgefbg_ros.runtime.dummy import build_dummy_model
     print(f'edgefbg demo: WARNING: no trained model at {SHIPPED_MODEL}; using an UNTRAINED '
           'linear stand-in (shapes are not predictions, tip errors are meaningless)',
           file=sys.stderr)
@@ -87,10 +94,6 @@ def _message_classes() -> dict:
 def _monitor_class():
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-
-    from edgefbg_ros.data.messages import posearray_cdr_to_points
-    from edgefbg_ros.nodes.common import WAVELENGTHS_QOS
-    from edgefbg_ros.runtime.stats import LatencyStats, RateMeter
 
     class Monitor(Node):
         """Records every topic raw and pairs shapes with mocap frames by stamp."""
@@ -145,8 +148,6 @@ def write_bag(path: Path, messages: list[tuple[str, bytes, int]]) -> Path:
 
     A previous demo bag at ``path`` (only ``*.mcap`` and ``metadata.yaml``) is replaced.
     """
-    from edgefbg_ros.data.bag_writer import BagWriter
-    from edgefbg_ros.data.qos import QOS_RELIABLE, QOS_TRANSIENT_LOCAL
     if path.is_dir() and all(p.suffix == '.mcap' or p.name == 'metadata.yaml'
                              for p in path.iterdir()):
         shutil.rmtree(path)
@@ -233,10 +234,6 @@ def run(args) -> int:
     """Run the demo; 0 when shapes came out for the session."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-
-    from edgefbg_ros.nodes.driver import DriverConfig, DriverNode
-    from edgefbg_ros.nodes.infer import InferConfig, InferNode
-    from edgefbg_ros.viewer.process import ViewerProcess
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,4 +1,4 @@
-"""``edgefbg evaluate``: score a model, a baseline or a recorded live session (DESIGN §8).
+"""``edgefbg evaluate``: score a model, a baseline or a recorded live session (docs/design.md §8).
 
 ::
 
@@ -22,9 +22,14 @@ from pathlib import Path
 
 import numpy as np
 
+from edgefbg_ros.data.dataset import load_dataset
+from edgefbg_ros.data.splits import SPLIT_CHOICES, split_indices
+from edgefbg_ros.evaluate.compare import compare_methods
+from edgefbg_ros.evaluate.predictors import load_model, model_kind, predict
+from edgefbg_ros.evaluate.recorded import recorded_shapes
+from edgefbg_ros.evaluate.report import load_errors, write_report
 from edgefbg_ros.runtime.model import ModelContractError
 
-SPLIT_KINDS = ('random', 'sessions', 'setups')
 PARTS = ('train', 'val', 'test')
 
 
@@ -39,7 +44,7 @@ def add_parser(subparsers) -> None:
     p.add_argument('--name', help='method name in the report (default: the model file name)')
     p.add_argument('--recorded', action='store_true',
                    help='score the /fbg/shape messages recorded in the bag(s) instead of a model')
-    p.add_argument('--split', choices=SPLIT_KINDS,
+    p.add_argument('--split', choices=SPLIT_CHOICES,
                    help='evaluate on one part of a split of the data (edgefbg_ros.data.splits)')
     p.add_argument('--part', choices=PARTS, default='test', help='split part (default: test)')
     p.add_argument('--seed', type=int, default=0, help='split seed (default: 0)')
@@ -64,12 +69,10 @@ def _parse_compare(items: list[str]) -> dict[str, str]:
 
 
 def _load_data(args):
-    from edgefbg_ros.data.dataset import load_dataset
 
     ds = load_dataset(args.data, tolerance_ms=args.tolerance_ms)
     desc = ', '.join(args.data)
     if args.split:
-        from edgefbg_ros.data.splits import split_indices
 
         idx = getattr(split_indices(ds, args.split, seed=args.seed), args.part)
         if len(idx) == 0:
@@ -80,8 +83,6 @@ def _load_data(args):
 
 
 def _evaluate_model(path: str, name: str, ds, desc: str, out: Path, batch: int) -> dict:
-    from edgefbg_ros.evaluate.predictors import load_model, model_kind, predict
-    from edgefbg_ros.evaluate.report import write_report
 
     model = load_model(path)
     pred = predict(model, ds.spectra, batch=batch)
@@ -91,14 +92,11 @@ def _evaluate_model(path: str, name: str, ds, desc: str, out: Path, batch: int) 
 
 
 def _errors_of(report_dir: Path) -> dict:
-    from edgefbg_ros.evaluate.report import load_errors
 
     return load_errors(report_dir)
 
 
 def _run_recorded(args, out: Path) -> int:
-    from edgefbg_ros.evaluate.recorded import recorded_shapes
-    from edgefbg_ros.evaluate.report import write_report
 
     if args.model or args.compare or args.split:
         raise ValueError('--recorded scores the shapes recorded in the bag; it takes no '
@@ -149,7 +147,6 @@ def _run(args: argparse.Namespace) -> int:
         print(f'{name}: median tip {np.nanmedian(tip):.2f} mm, median RMSE '
               f'{np.nanmedian(e["rmse_mm"]):.2f} mm (n={len(tip)})')
     if len(errors) > 1:
-        from edgefbg_ros.evaluate.compare import compare_methods
 
         compare_methods({k: e['tip_mm'] for k, e in errors.items()}, out,
                         rmse={k: e['rmse_mm'] for k, e in errors.items()},

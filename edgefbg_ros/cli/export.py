@@ -1,4 +1,4 @@
-"""``edgefbg export``: write a training run as the self-contained ONNX model (DESIGN §4).
+"""``edgefbg export``: write a training run as the self-contained ONNX model (docs/design.md §4).
 
 ::
 
@@ -12,6 +12,10 @@ largest deviation in mm.
 from __future__ import annotations
 
 import argparse
+
+from edgefbg_ros.data.dataset import load_dataset
+from edgefbg_ros.learn.export import export_onnx, parity_mm
+from edgefbg_ros.learn.predictor import load_shape_model
 
 
 def add_parser(subparsers) -> None:
@@ -28,13 +32,9 @@ def run(args: argparse.Namespace) -> int:
     """Export; optionally check parity; print the file and its size."""
     from pathlib import Path
 
-    from edgefbg_ros.learn.export import export_onnx, parity_mm
-    from edgefbg_ros.learn.predictor import load_shape_model
-
     out = export_onnx(args.run_dir, args.output)
     print(f'wrote {out} ({Path(out).stat().st_size / 1e6:.2f} MB)')
     if args.check:
-        from edgefbg_ros.data.dataset import load_dataset
 
         ds = load_dataset(args.check)
         model, _ = load_shape_model(args.run_dir)

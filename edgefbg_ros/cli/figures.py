@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from edgefbg_ros.sim.figures import render_all
+
 
 def add_parser(subparsers) -> None:
     """Register ``figures``."""
@@ -14,8 +16,6 @@ def add_parser(subparsers) -> None:
 
 def run(args) -> int:
     """Render the figures."""
-    from edgefbg_ros.sim.figures import render_all
-
     for path in render_all(args.output, args.preset):
         print(path)
     return 0

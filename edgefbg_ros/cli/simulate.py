@@ -1,7 +1,7 @@
-"""``edgefbg simulate``: simulate recordings of the digital twin (DESIGN §8).
+"""``edgefbg simulate``: simulate recordings of the digital twin (docs/design.md §8).
 
-OUT ending in ``.npz`` is one data set (DESIGN §5); anything else is a directory of rosbag2
-MCAP calibration bags, one per session (DESIGN §6).
+OUT ending in ``.npz`` is one data set (docs/design.md §5); anything else is a directory of rosbag2
+MCAP calibration bags, one per session (docs/design.md §6).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``edgefbg train``: train the paper's CNN or Siamese network on a data set (DESIGN §8).
+"""``edgefbg train``: train the paper's CNN or Siamese network on a data set (docs/design.md §8).
 
 ::
 
@@ -18,8 +18,11 @@ from __future__ import annotations
 import argparse
 import json
 
+from edgefbg_ros.data.dataset import load_dataset
 from edgefbg_ros.data.splits import SPLIT_CHOICES
-from edgefbg_ros.learn.config import PRECISIONS
+from edgefbg_ros.learn.config import PRECISIONS, load_config
+from edgefbg_ros.learn.experiment import train_on_split
+from edgefbg_ros.learn.trainer import fit
 
 
 def add_parser(subparsers) -> None:
@@ -51,11 +54,6 @@ def add_parser(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Train, print the best validation score (and the test metrics of a split)."""
-    from edgefbg_ros.data.dataset import load_dataset
-    from edgefbg_ros.learn.config import load_config
-    from edgefbg_ros.learn.experiment import train_on_split
-    from edgefbg_ros.learn.trainer import fit
-
     config = load_config(args.config)
     for name in ('epochs', 'init_from', 'threads', 'device', 'precision'):
         value = getattr(args, name)

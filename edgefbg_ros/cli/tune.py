@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 from edgefbg_ros.learn import search_space
+from edgefbg_ros.learn.tune import tune
 from edgefbg_ros.learn.tune_plan import TuneOptions
 from edgefbg_ros.learn.tune_sampler import SAMPLERS
 
@@ -83,8 +84,6 @@ def run(args: argparse.Namespace) -> int:
     and must neither pay for torch (10 s of CPU instead of 4 s, measured) nor fail where the
     ``train`` extra is not installed.
     """
-    from edgefbg_ros.learn.tune import tune
-
     opts = TuneOptions(
         stage=args.stage, data=list(args.data), run_dir=args.out, storage=args.storage,
         study=args.study, trials=args.trials, timeout=args.timeout, max_epochs=args.max_epochs,

@@ -1,4 +1,4 @@
-"""numpy ↔ CDR bytes for the project's topics, without ROS (DESIGN §3).
+"""numpy ↔ CDR bytes for the project's topics, without ROS (docs/design.md §3).
 
 Messages are built and (de)serialised with the ``rosbags`` typestore for ROS 2 Jazzy, whose
 definitions and RIHS01 type hashes equal those of the Jazzy ``common_interfaces`` packages, so

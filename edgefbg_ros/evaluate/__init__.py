@@ -1,4 +1,4 @@
-"""Offline evaluation: DESIGN §8 metrics, per-model reports and method comparisons.
+"""Offline evaluation: docs/design.md §8 metrics, per-model reports and method comparisons.
 
 - :mod:`.metrics` — tip error / RMSE per sample and the metrics.json summary;
 - :mod:`.report` — one model's report directory (metrics.json, report.md, Figs. 7 and 8);

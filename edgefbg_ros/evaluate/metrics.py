@@ -1,9 +1,9 @@
-"""Shape evaluation metrics of DESIGN §8 (the paper's §3 "shape evaluation metrics").
+"""Shape evaluation metrics of docs/design.md §8 (the paper's §3 "shape evaluation metrics").
 
 The paper scores a predicted shape by the *tip error* (Euclidean distance between the true and
 the predicted last marker) and by the *RMSE* (root-mean-square over the markers of the
 per-marker Euclidean distance), and reports the median and the interquartile range of both over
-the test set (Tables 1 and 2). DESIGN §8 fixes the details that the paper leaves open:
+the test set (Tables 1 and 2). docs/design.md §8 fixes the details that the paper leaves open:
 
 - everything in millimeters (inputs are meters, as in every file and message);
 - a marker that is NaN in the ground truth (mocap lost it) is left out of both metrics, so a
@@ -19,7 +19,7 @@ from edgefbg_ros.contract import POINTS
 
 MM_PER_M = 1000.0
 STAT_KEYS = ('median', 'iqr', 'mean', 'p95')
-"""Summary statistics of DESIGN §8, in this order."""
+"""Summary statistics of docs/design.md §8, in this order."""
 
 
 def _check_pair(pred: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -78,7 +78,7 @@ def summarize(values: np.ndarray) -> dict[str, float | None]:
 
 
 def shape_metrics(pred: np.ndarray, truth: np.ndarray) -> dict:
-    """The metrics.json dictionary of DESIGN §8, exactly its keys.
+    """The metrics.json dictionary of docs/design.md §8, exactly its keys.
 
     ``n`` is the number of samples scored; ``per_marker_median_mm`` has one entry per marker
     (base first; ``None`` for a marker lost in every sample).

@@ -4,7 +4,7 @@ A predictor is any object with ``predict(spectra float32 [N, 3, 125] counts) -> 
 [N, 21, 3] m``. Three kinds exist, chosen by what the path is:
 
 - ``*.onnx`` — the shipped model format, run by :class:`edgefbg_ros.runtime.ShapeModel`
-  (onnxruntime; validates DESIGN §4 at load);
+  (onnxruntime; validates docs/design.md §4 at load);
 - ``*.json`` — a fitted baseline (:func:`edgefbg_ros.baselines.load_predictor`);
 - a directory — a training run, loaded by ``edgefbg_ros.learn.predictor.load_run_predictor``.
   It is imported only here and only then, so evaluating ONNX files and baselines never pulls
@@ -18,7 +18,9 @@ from typing import Protocol
 
 import numpy as np
 
+from edgefbg_ros.baselines import load_predictor
 from edgefbg_ros.contract import POINTS
+from edgefbg_ros.runtime import ShapeModel
 
 DEFAULT_BATCH = 2048
 """Samples per ``predict`` call: bounds memory on large test sets, keeps calls vectorised."""
@@ -52,10 +54,8 @@ def load_model(path: str | Path) -> Predictor:
     """Load an ONNX model, a baseline JSON or a training run directory (see module doc)."""
     kind = model_kind(path)
     if kind == 'onnx':
-        from edgefbg_ros.runtime import ShapeModel
         return ShapeModel(str(path))
     if kind == 'baseline':
-        from edgefbg_ros.baselines import load_predictor
         return load_predictor(path)
     try:
         from edgefbg_ros.learn.predictor import load_run_predictor

@@ -1,7 +1,7 @@
 """Score the shapes a live session recorded (``edgefbg evaluate --data BAG --recorded``).
 
 A live bag holds ``/fbg/shape`` (PoseArray, stamped with the stamp of the spectra it was
-computed from, DESIGN §3) next to ``/mocap/markers``. Each shape is paired with the mocap
+computed from, docs/design.md §3) next to ``/mocap/markers``. Each shape is paired with the mocap
 frame nearest in header stamp, within the same tolerance and with the same helpers that pair
 spectra with mocap for a data set (:mod:`edgefbg_ros.data.pairing`), so the recorded result and
 ``edgefbg evaluate --model`` on the same bag score the very same samples.

@@ -1,8 +1,8 @@
-"""One model's evaluation report: metrics.json (DESIGN §8), report.md and figures.
+"""One model's evaluation report: metrics.json (docs/design.md §8), report.md and figures.
 
 Written by ``edgefbg evaluate``. Files in ``out_dir``:
 
-- ``metrics.json`` — exactly the DESIGN §8 schema (:func:`..metrics.shape_metrics`);
+- ``metrics.json`` — exactly the docs/design.md §8 schema (:func:`..metrics.shape_metrics`);
 - ``report.md`` — the numbers in the layout of the paper's Tables 1/2 plus the full statistics;
 - ``marker_errors.png`` — per-marker Euclidean distance box plot, first marker excluded (Fig. 8);
 - ``typical_shape.png`` — predicted vs true shape of the sample with the median tip error, with
@@ -80,7 +80,7 @@ def _markdown(name: str, metrics: dict, info: dict, typical: int, tip: np.ndarra
         lines.append(f'| {key} | ' + ' | '.join(_fmt(metrics[key][k]) for k in STAT_KEYS) + ' |')
     per = metrics['per_marker_median_mm']
     lines += ['', 'Tip = last marker; RMSE over markers 2–21 (the clamped base is left out); '
-              'markers lost by the mocap are left out of both (DESIGN §8).', '',
+              'markers lost by the mocap are left out of both (docs/design.md §8).', '',
               '## Per-marker median Euclidean distance [mm]', '',
               '| marker | ' + ' | '.join(str(i + 1) for i in range(len(per))) + ' |',
               '|---|' + '---:|' * len(per),

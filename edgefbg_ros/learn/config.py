@@ -23,14 +23,13 @@ from typing import Any
 
 import yaml
 
-from edgefbg_ros.contract import BINS, POINTS, SPECTRA_PER_SAMPLE
+from edgefbg_ros.contract import BINS, INPUT_SCALINGS, POINTS, SPECTRA_PER_SAMPLE
 
-INPUT_SCALINGS = ('zscore1d', 'zscore_multi')
-TARGET_SCALINGS = ('M1', 'M2', 'M3', 'M4')
+PAPER_TARGET_SCALINGS = ('M1', 'M2', 'M3', 'M4')
 """The paper's target scalings (what ``edgefbg tune`` searches one study per)."""
 CURVATURE_TARGET = 'curvature_bishop'
 """The project's physics-structured target space (``integrator.CurvatureDecoder``)."""
-TARGET_SPACES = TARGET_SCALINGS + (CURVATURE_TARGET,)
+TARGET_SPACES = PAPER_TARGET_SCALINGS + (CURVATURE_TARGET,)
 OPTIMIZERS = ('sgdw', 'adamw', 'rmsprop', 'adadelta', 'adamax')
 LOSSES = ('mae', 'mse', 'msle', 'huber', 'mape', 'cosine')
 PADDINGS = ('same', 'valid')

@@ -4,7 +4,7 @@ Shared by ``edgefbg train`` (single ``--data``) and ``edgefbg compare``. The spl
 ``edgefbg_ros.data.splits.split_indices`` (``random`` is the paper's 80/10/10; ``sessions``
 and ``setups`` hold out whole recordings / lab days); the test part is never seen by training
 or early stopping. ``run_dir/split.json`` names the sessions of each part and
-``run_dir/test_metrics.json`` holds the DESIGN §8 metrics on the test part (which the ONNX
+``run_dir/test_metrics.json`` holds the docs/design.md §8 metrics on the test part (which the ONNX
 export copies into ``edgefbg.metrics``).
 """
 
@@ -16,6 +16,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from edgefbg_ros.data.splits import split_indices
+from edgefbg_ros.evaluate.metrics import shape_metrics
 
 from .config import TrainConfig
 from .model import predict_points
@@ -42,9 +45,6 @@ def train_on_split(config: TrainConfig, ds, split: str = 'sessions', *, seed: in
                    max_minutes: float | None = None, progress: bool = True,
                    on_epoch=None) -> Experiment:
     """Split ``ds`` by ``split``, fit on train (early stopping on val), score the test part."""
-    from edgefbg_ros.data.splits import split_indices
-    from edgefbg_ros.evaluate.metrics import shape_metrics
-
     parts = split_indices(ds, split, seed=seed)
     if len(parts.val) == 0 or len(parts.test) == 0:
         raise ValueError(f'the {split} split of {len(ds)} samples leaves an empty val or test '

@@ -1,9 +1,9 @@
-"""ONNX export of one Siamese/CNN regression arm with the scalers inside (DESIGN §4).
+"""ONNX export of one Siamese/CNN regression arm with the scalers inside (docs/design.md §4).
 
 The graph is ``ShapeNet``: input scaling (1-D or Eq. 1 multi-dim z-scaling) -> conv features
 -> regression head -> inverse target scaling (M1–M4, with the cumulative sum of M4). Input
 ``spectra`` float32 ``[N, 3, 125]`` raw counts, output ``points`` float32 ``[N, 21, 3]`` m,
-dynamic batch N, and every ``edgefbg.*`` metadata key of DESIGN §4.
+dynamic batch N, and every ``edgefbg.*`` metadata key of docs/design.md §4.
 
 torch's default exporter in 2.9+ (``dynamo=True``) needs ``onnxscript``, which this project
 does not pin; the TorchScript exporter (``dynamo=False``) handles this static graph fully.
@@ -55,7 +55,7 @@ def _run_metrics(run: Path | None, result_info: dict[str, Any]) -> dict[str, Any
 
 def model_metadata(config: TrainConfig, trained_on: Any, metrics: dict[str, Any],
                    extra: dict[str, Any] | None = None) -> dict[str, str]:
-    """The DESIGN §4 ``metadata_props`` (prefixed keys, string values)."""
+    """The docs/design.md §4 ``metadata_props`` (prefixed keys, string values)."""
     arch = {'model': config.model, 'exported': 'regression arm',
             **dataclasses.asdict(config.arch)}
     meta = {'format_version': MODEL_FORMAT_VERSION, 'wavelength_min_nm': str(WAVELENGTH_MIN_NM),

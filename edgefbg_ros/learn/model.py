@@ -7,7 +7,7 @@ a ``decoder`` (``integrator.CurvatureDecoder``) the linear layer predicts its cu
 and the decoder integrates them into the 63 values, for any architecture.
 
 ``ShapeNet`` chains ``InputScaler`` -> regressor -> ``TargetInverse``: raw counts in,
-absolute points in metres out — the graph that is exported to ONNX (DESIGN §4).
+absolute points in metres out — the graph that is exported to ONNX (docs/design.md §4).
 """
 
 from __future__ import annotations

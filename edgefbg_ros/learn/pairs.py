@@ -2,7 +2,7 @@
 
 The shape RMSE between samples i and j is the root-mean-square over markers 1..20 of the
 Euclidean distance between their markers (the base marker is fixed and left out, as in the
-evaluation metric, DESIGN §8). It is a scaled Euclidean distance in the 60-d space of the
+evaluation metric, docs/design.md §8). It is a scaled Euclidean distance in the 60-d space of the
 flattened markers, ``||v_i - v_j|| / sqrt(20)``, so a KD-tree (``scipy.spatial.cKDTree``)
 finds genuine pairs without the N² matrix.
 

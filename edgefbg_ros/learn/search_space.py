@@ -45,7 +45,7 @@ import yaml
 from edgefbg_ros.learn.config import (
     INPUT_SCALINGS,
     LOSSES,
-    TARGET_SCALINGS,
+    PAPER_TARGET_SCALINGS,
     ArchSpec,
     ConvLayer,
     OptimConfig,
@@ -113,7 +113,7 @@ SIAMESE_HEAD = 1344
 SIAMESE_LR = 1e-4
 """RMSprop learning rate of the paper's Siamese (§3); Table A3 does not search it."""
 
-PREPROCESSING = tuple((i, t) for i in INPUT_SCALINGS for t in TARGET_SCALINGS)
+PREPROCESSING = tuple((i, t) for i in INPUT_SCALINGS for t in PAPER_TARGET_SCALINGS)
 """Stage-2 data preprocessing choices, one search each (Table A2 caption)."""
 REPEATS = 3
 """Stage-2 searches per preprocessing choice ("we repeat each hyperparameter search three

@@ -2,7 +2,7 @@
 
 QoS profiles are exactly docs/design.md §3: every publisher offers reliable (a best-effort
 publisher would starve reliable subscribers such as a recorder); only consumers of
-``/fbg/spectra`` may choose best effort (REP 2003, research note §0.4 and §1.7).
+``/fbg/spectra`` may choose best effort (REP 2003, docs/ros2_ml_ecosystem.md §0.4 and §1.7).
 
 Parameters are dataclass fields (:func:`param_doc` gives each its description and range);
 :func:`declare_config` declares them, converts strictly (``max_batch:=abc`` is an error naming

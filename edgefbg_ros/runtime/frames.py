@@ -2,7 +2,7 @@
 
 A frame that is not ``32FC1``, 3 x 125, step 500 with the matching byte count, or whose counts
 are non-finite, strongly negative (a broken dark correction) or saturated (the 16-bit ADC
-clipped, physics note §4: peak shapes are lost), must never reach the model: a shape computed
+clipped, docs/physics.md §4: peak shapes are lost), must never reach the model: a shape computed
 from it would look plausible and be wrong. :func:`check_frame` says why a frame is refused
 with a :class:`RejectReason`, so the node can count each class and the tests can provoke each.
 """
@@ -18,7 +18,7 @@ from edgefbg_ros.contract import BINS, SPECTRA_ENCODING, SPECTRA_PER_SAMPLE, SPE
 
 SATURATION_COUNTS = 62000.0
 """Counts at or above which a bin is clipped: the 16-bit ADC's 65535 full scale less a dark
-offset (physics note §4). The inference node's frame check and the driver's saturation count
+offset (docs/physics.md §4). The inference node's frame check and the driver's saturation count
 both default to it."""
 
 
@@ -41,7 +41,7 @@ class FrameLimits:
     """Value limits of an acceptable frame, in raw dark-subtracted counts.
 
     ``negative_floor``: counts below this are a broken dark correction, not read noise (read
-    noise is 0.05–0.3 % of the 16-bit full scale, i.e. up to ~200 counts rms, physics note §4).
+    noise is 0.05–0.3 % of the 16-bit full scale, i.e. up to ~200 counts rms, docs/physics.md §4).
     ``saturation_counts``: at or above this a bin counts as clipped (65535 full scale less a
     dark offset). ``max_saturated_bins``: clipped bins tolerated per frame.
     ``min_peak_counts``: a spectrum whose maximum stays below this has no light (source off,

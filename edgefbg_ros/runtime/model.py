@@ -4,7 +4,7 @@ A model that does not match what the inference node will feed it (input name, dt
 ``[N, 3, 125]`` layout, a dynamic batch, the ``[N, 21, 3]`` output, the ``edgefbg.*`` metadata)
 is refused with a :class:`ModelContractError` that names the mismatch, instead of failing at
 the first message or, worse, publishing shapes from misread spectra. Lessons from Isaac ROS
-users with custom models (research note §2.1): check names, shapes and dtypes at load.
+users with custom models (docs/ros2_ml_ecosystem.md §2.1): check names, shapes and dtypes at load.
 
 A graph can pass every static check and still fail when run (a Reshape to a fixed size, an
 operator the provider lacks): the model is therefore also run once on batches of 1 and 2 at
@@ -16,7 +16,6 @@ will use; a failure is a :class:`ModelContractError` naming the file and the bat
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import time
 from pathlib import Path
@@ -24,25 +23,18 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
+from edgefbg_ros.checks.model import WAVELENGTH_TOL_NM, io_violations, metadata_violations
 from edgefbg_ros.contract import (
     BINS,
     METADATA_PREFIX,
-    MODEL_FORMAT_VERSION,
     MODEL_INPUT,
-    MODEL_METADATA_KEYS,
     MODEL_OUTPUT,
     POINTS,
     SPECTRA_PER_SAMPLE,
-    WAVELENGTH_MAX_NM,
-    WAVELENGTH_MIN_NM,
 )
 
 log = logging.getLogger(__name__)
 
-INPUT_SCALINGS = ('zscore1d', 'zscore_multi')
-TARGET_SCALINGS = ('M1', 'M2', 'M3', 'M4')
-WAVELENGTH_TOL_NM = 0.01
-"""Tolerance on the wavelength axis: far below the 0.47 nm bin spacing, above float32 noise."""
 
 PROBE_BATCHES = (1, 2)
 """Batch sizes run once at load: one sample, and a batch (a hidden fixed batch fails here)."""
@@ -80,10 +72,6 @@ def resolve_providers(requested: list[str] | tuple[str, ...] | str | None) -> li
     if 'CPUExecutionProvider' not in chosen:
         chosen.append('CPUExecutionProvider')
     return chosen
-
-
-def _is_dynamic(dim) -> bool:
-    return dim is None or isinstance(dim, str)
 
 
 class ShapeModel:
@@ -131,69 +119,15 @@ class ShapeModel:
                 if k.startswith(METADATA_PREFIX)}
 
     def _validate_io(self) -> None:
-        inputs, outputs = self.session.get_inputs(), self.session.get_outputs()
-        names = [i.name for i in inputs]
-        if len(inputs) != 1 or inputs[0].name != MODEL_INPUT:
-            raise self._fail(f"expected one input named '{MODEL_INPUT}', found {names}")
-        inp = inputs[0]
-        if inp.type != 'tensor(float)':
-            raise self._fail(f"input '{MODEL_INPUT}' must be tensor(float) (float32), "
-                             f'found {inp.type}')
-        shape = list(inp.shape)
-        want = [SPECTRA_PER_SAMPLE, BINS]
-        if len(shape) != 3 or list(shape[1:]) != want:
-            raise self._fail(f"input '{MODEL_INPUT}' must be [N, {want[0]}, {want[1]}], "
-                             f'found {shape}')
-        if not _is_dynamic(shape[0]):
-            raise self._fail(f"input '{MODEL_INPUT}' must have a dynamic batch dimension, "
-                             f'found fixed {shape[0]}')
-        onames = [o.name for o in outputs]
-        if not outputs or outputs[0].name != MODEL_OUTPUT:
-            raise self._fail(f"expected the first output named '{MODEL_OUTPUT}', found {onames}")
-        out = outputs[0]
-        if out.type != 'tensor(float)':
-            raise self._fail(f"output '{MODEL_OUTPUT}' must be tensor(float), found {out.type}")
-        oshape = list(out.shape)
-        if len(oshape) != 3 or list(oshape[1:]) != [POINTS, 3]:
-            raise self._fail(f"output '{MODEL_OUTPUT}' must be [N, {POINTS}, 3], "
-                             f'found {oshape}')
+        problems = io_violations(self.session.get_inputs(), self.session.get_outputs())
+        if problems:
+            raise self._fail('; '.join(problems))
 
     def _validate_metadata(self) -> None:
-        md = self.metadata
-        missing = [k for k in MODEL_METADATA_KEYS if k not in md]
-        if missing:
-            raise self._fail('metadata_props lack '
-                             + ', '.join(f"'{METADATA_PREFIX}{k}'" for k in missing))
-        if md['format_version'] != MODEL_FORMAT_VERSION:
-            raise self._fail(f"edgefbg.format_version is '{md['format_version']}', this "
-                             f"runtime reads '{MODEL_FORMAT_VERSION}'")
-        for key, want in (('bins', BINS), ('spectra_per_sample', SPECTRA_PER_SAMPLE),
-                          ('points', POINTS)):
-            try:
-                got = int(md[key])
-            except ValueError:
-                raise self._fail(f"edgefbg.{key} '{md[key]}' is not an integer") from None
-            if got != want:
-                raise self._fail(f'edgefbg.{key} is {got}, the node feeds/expects {want}')
-        for key, want in (('wavelength_min_nm', WAVELENGTH_MIN_NM),
-                          ('wavelength_max_nm', WAVELENGTH_MAX_NM)):
-            try:
-                got = float(md[key])
-            except ValueError:
-                raise self._fail(f"edgefbg.{key} '{md[key]}' is not a number") from None
-            if abs(got - want) > WAVELENGTH_TOL_NM:
-                raise self._fail(f'edgefbg.{key} is {got} nm, the wavelength grid has {want} nm')
-        if md['input_scaling'] not in INPUT_SCALINGS:
-            raise self._fail(f"edgefbg.input_scaling '{md['input_scaling']}' is not one of "
-                             f'{INPUT_SCALINGS}')
-        if md['target_scaling'] not in TARGET_SCALINGS:
-            raise self._fail(f"edgefbg.target_scaling '{md['target_scaling']}' is not one of "
-                             f'{TARGET_SCALINGS}')
-        for key in ('architecture', 'metrics'):
-            try:
-                json.loads(md[key])
-            except json.JSONDecodeError as exc:
-                raise self._fail(f'edgefbg.{key} is not JSON: {exc}') from None
+        raw = self.session.get_modelmeta().custom_metadata_map
+        problems = metadata_violations(raw)
+        if problems:
+            raise self._fail('; '.join(problems))
 
     @property
     def wavelength_axis(self) -> np.ndarray:

@@ -1,6 +1,6 @@
 """The edge-FBG digital twin: shapes -> optics -> spectrometer (physics §5; issue 2 §2).
 
-ROS-free, numpy/scipy only. `simulate_dataset` writes DESIGN §5 data sets;
+ROS-free, numpy/scipy only. `simulate_dataset` writes docs/design.md §5 data sets;
 `live.LiveTwin` streams one spectrum per call for the driver's ``sim`` backend;
 `presets.get_preset` gives the ``ideal``, ``paper`` and ``harsh`` configurations.
 """

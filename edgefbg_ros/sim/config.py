@@ -1,6 +1,6 @@
 """Every physical constant of the digital twin, named, documented and overridable.
 
-Sections cite the physics note (``edge_fbg_physics.md``) as "physics §x". Values are the
+Sections cite the physics note (``docs/physics.md``) as "physics §x". Values are the
 `paper` preset's central values; `presets.py` derives `ideal` and `harsh` from them.
 Units: SI (m, s, K) unless the name says otherwise (``_nm``, ``_um``, ``_deg``, ``_db``).
 """

@@ -2,7 +2,7 @@
 
 A shape is a Bishop-frame curvature field ``kappa [T, M, 2]`` (1/m) on the M segments of the
 fiber (physics §1g); positions follow by `geometry.integrate_bishop`, so every shape is
-inextensible with the clamped base at the origin, tangent +x (DESIGN §2).
+inextensible with the clamped base at the origin, tangent +x (docs/design.md §2).
 """
 
 from __future__ import annotations
@@ -110,7 +110,7 @@ def markers_from_kappa(kappa: np.ndarray, fiber: FiberConfig, mocap: MocapConfig
 
     Markers sit on the protective tube at ``marker_offset`` from the axis along the Bishop
     normal N2 (the tube does not twist with the fiber inside it); the frame origin is marker 0
-    (DESIGN §2), so the base marker is exactly at the origin.
+    (docs/design.md §2), so the base marker is exactly at the origin.
     """
     ds = fiber.length / fiber.n_segments
     idx = marker_indices(fiber, mocap)

@@ -1,4 +1,4 @@
-"""Simulated data sets in the DESIGN §5 layout (issue 2 §2).
+"""Simulated data sets in the docs/design.md §5 layout (issue 2 §2).
 
 Every sample is three consecutive spectra at the frame rate, oldest first, with the markers
 at the time of the newest one (docs/design.md §3: the driver publishes a sliding window).
