@@ -115,7 +115,7 @@ def test_clear_errors(data, tmp_path, capsys):
     assert main(['evaluate', '--data', str(path), '--compare', 'x', '-o', str(tmp_path)]) == 2
     assert 'NAME=MODEL' in capsys.readouterr().err
     assert main(['baseline', 'fit', '--method', 'ridge', '--data', str(path), '-o',
-                 str(tmp_path / 'b.json'), '--set', 'bogus=1']) == 1
+                 str(tmp_path / 'b.json'), '--set', 'bogus=1']) == 2
     assert 'bogus' in capsys.readouterr().err
 
 

@@ -164,11 +164,11 @@ def dataset_violations(arrays: Mapping) -> list[str]:
     return out
 
 
-def read_npz(path: Path) -> dict[str, np.ndarray]:
+def read_npz(path: Path, what: str = 'data set') -> dict[str, np.ndarray]:
     """All arrays of a ``.npz`` without unpickling; ValueError names the file and the cause."""
     try:
         if not zipfile.is_zipfile(path):
-            raise ValueError(f'{path}: not a .npz data set (no zip archive; truncated, or '
+            raise ValueError(f'{path}: not a .npz {what} (no zip archive; truncated, or '
                              'another kind of file)')
     except OSError as exc:
         raise ValueError(f'{path}: cannot read ({exc})') from None
@@ -177,11 +177,11 @@ def read_npz(path: Path) -> dict[str, np.ndarray]:
             return {k: npz[k] for k in npz.files}
     except ValueError as exc:
         if 'allow_pickle' in str(exc):
-            raise ValueError(f'{path}: holds object arrays (pickled data), which a data set '
+            raise ValueError(f'{path}: holds object arrays (pickled data), which a {what} '
                              'never contains; refusing to unpickle it') from None
-        raise ValueError(f'{path}: not a readable .npz data set ({exc})') from None
+        raise ValueError(f'{path}: not a readable .npz {what} ({exc})') from None
     except (OSError, EOFError, zipfile.BadZipFile, zlib.error, KeyError) as exc:
-        raise ValueError(f'{path}: not a readable .npz data set '
+        raise ValueError(f'{path}: not a readable .npz {what} '
                          f'({type(exc).__name__}: {exc})') from None
 
 

@@ -48,6 +48,6 @@ class SimBackend(Backend):
 
     def info(self) -> dict:
         """Preset, seed, rate and how often the loop fell behind."""
-        return {'preset': self.preset, 'seed': self.seed, 'rate_hz': self.rate_hz,
+        return {'preset': self.preset, 'seed': self.seed, 'configured_rate_hz': self.rate_hz,
                 'overruns': self.pacer.overruns,
                 'skipped': self.pacer.skipped}

@@ -20,7 +20,7 @@ import numpy as np
 
 from edgefbg_ros.baselines import load_predictor
 from edgefbg_ros.contract import POINTS
-from edgefbg_ros.runtime import ShapeModel
+from edgefbg_ros.runtime.model import ShapeModel
 
 DEFAULT_BATCH = 2048
 """Samples per ``predict`` call: bounds memory on large test sets, keeps calls vectorised."""

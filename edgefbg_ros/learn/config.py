@@ -17,6 +17,8 @@ evidently did with Keras:
 from __future__ import annotations
 
 import dataclasses
+import types
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -297,14 +299,40 @@ def _from_dict(cls, data):
     if unknown:
         raise ValueError(f'{cls.__name__}: unknown keys {unknown}')
     kwargs = {}
+    hints = typing.get_type_hints(cls)
     for name, value in data.items():
         sub = _NESTED.get((cls, name))
         if sub is ConvLayer:
+            if not isinstance(value, list):
+                raise ValueError(f'{cls.__name__}.{name}: expected a list of layers, '
+                                 f'got {value!r}')
             value = [_from_dict(ConvLayer, v) for v in value]
         elif sub is not None:
             value = _from_dict(sub, value)
+        else:
+            _check_scalar(f'{cls.__name__}.{name}', value, hints.get(name))
         kwargs[name] = value
     return cls(**kwargs)
+
+
+_SCALARS = {int: 'an integer', float: 'a number', bool: 'true or false', str: 'a string'}
+
+
+def _check_scalar(where: str, value, hint) -> None:
+    """ValueError when a YAML value cannot be what the field's annotation says."""
+    options = typing.get_args(hint) if typing.get_origin(hint) in (typing.Union,
+                                                                    types.UnionType) else (hint,)
+    if value is None and type(None) in options:
+        return
+    simple = [t for t in options if t in _SCALARS]
+    if not simple or len(simple) != len([t for t in options if t is not type(None)]):
+        return
+    ok = any((t is float and isinstance(value, (int, float)) and not isinstance(value, bool))
+             or (t is int and isinstance(value, int) and not isinstance(value, bool))
+             or (t in (bool, str) and isinstance(value, t)) for t in simple)
+    if not ok:
+        want = ' or '.join(_SCALARS[t] for t in simple)
+        raise ValueError(f'{where} must be {want}, got {value!r}')
 
 
 _NESTED = {(TrainConfig, 'arch'): ArchSpec, (TrainConfig, 'optim'): OptimConfig,
@@ -329,8 +357,15 @@ def load_config(path_or_preset: str | Path) -> TrainConfig:
     if not path.is_file():
         raise FileNotFoundError(f'config {name!r} is neither a file nor a preset '
                                 f'({", ".join(PRESETS)})')
-    data = yaml.safe_load(path.read_text()) or {}
-    return TrainConfig.from_dict(data).validate()
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ValueError(f'{path}: not a valid YAML configuration ({first})') from None
+    try:
+        return TrainConfig.from_dict(data).validate()
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f'{path}: {exc}') from None
 
 
 def _paper() -> TrainConfig:

@@ -11,13 +11,13 @@ import json
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from edgefbg_ros.contract import BINS, SPECTRA_PER_SAMPLE
 
 from .config import CURVATURE_TARGET, TrainConfig, load_config
 from .integrator import CurvatureDecoder
 from .model import ShapeNet, ShapeRegressor, predict_points
+from .run_files import load_scalers, load_torch_file
 from .scaling import InputScaling, TargetScaling
 
 
@@ -29,13 +29,16 @@ def load_shape_model(run_dir: str | Path) -> tuple[ShapeNet, TrainConfig]:
         raise FileNotFoundError(f'{run} is not a training run directory (missing '
                                 f'{", ".join(missing)})')
     config = load_config(run / 'config.yaml')
-    with np.load(run / 'scalers.npz', allow_pickle=False) as z:
-        state = {k: z[k] for k in z.files}
+    state = load_scalers(run / 'scalers.npz')
     decoder = (CurvatureDecoder(config.curvature) if config.target_scaling == CURVATURE_TARGET
                else None)
     regressor = ShapeRegressor(config.arch, decoder)
-    regressor.load_state_dict(torch.load(run / 'model.pt', map_location='cpu',
-                                         weights_only=True))
+    try:
+        regressor.load_state_dict(load_torch_file(run / 'model.pt'))
+    except RuntimeError as exc:  # torch names every missing/unexpected/mis-shaped tensor
+        raise ValueError(f"{run / 'model.pt'} does not fit the network of "
+                         f"{run / 'config.yaml'} ({str(exc).splitlines()[0]} ...); was the "
+                         'configuration edited or damaged?') from None
     model = ShapeNet(regressor, InputScaling.from_state(config.input_scaling, state),
                      TargetScaling.from_state(config.target_scaling, state))
     return model.eval(), config

@@ -12,12 +12,14 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from ..checks.dataset import read_npz
 from .config import TrainConfig, load_config, save_config
 
 RESUME_IGNORED = ('epochs', 'max_minutes', 'device', 'threads', 'patience', 'precision')
@@ -56,6 +58,30 @@ def plot_history(history: list[dict[str, float]], path: Path) -> None:
     plt.close(fig)
 
 
+def load_torch_file(path: Path, map_location='cpu') -> Any:
+    """``torch.load`` of tensors only; a truncated or foreign file is a ValueError naming it."""
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # torch raises pickle, zip and runtime errors alike
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ''
+        raise ValueError(f'{path}: not a readable torch file, truncated or corrupt '
+                         f'({type(exc).__name__}: {first[:120]})') from None
+
+
+def load_scalers(path: Path) -> dict[str, np.ndarray]:
+    """The fitted scalers of a run (``scalers.npz``), read without unpickling."""
+    return read_npz(path, what='scalers file')
+
+
+def _save_atomically(obj, path: Path) -> None:
+    """``torch.save`` to a temporary file, then rename: a kill mid-write leaves the old file."""
+    tmp = path.with_name(path.name + '.tmp')
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
 class Checkpoint:
     """``run_dir/checkpoint.pt``: save after every epoch, load to resume."""
 
@@ -69,7 +95,7 @@ class Checkpoint:
     def save(self, trainer) -> None:
         """Write the trainer's state after an epoch."""
         sched = trainer.scheduler
-        torch.save({'model': trainer.model.state_dict(),
+        _save_atomically({'model': trainer.model.state_dict(),
                     'optimizer': trainer.optimizer.state_dict(),
                     'scheduler': sched.state_dict() if sched is not None else {},
                     'best_state': trainer.best_state, 'best_val': trainer.best_val,
@@ -78,7 +104,7 @@ class Checkpoint:
 
     def load(self, trainer) -> None:
         """Restore the trainer's state; the next epoch is the one after the saved one."""
-        ck = torch.load(self.path, map_location=trainer.device, weights_only=True)
+        ck = load_torch_file(self.path, map_location=trainer.device)
         trainer.model.load_state_dict(ck['model'])
         trainer.optimizer.load_state_dict(ck['optimizer'])
         if trainer.scheduler is not None and ck.get('scheduler'):
@@ -116,7 +142,7 @@ class RunArtefacts:
 
     def save_best(self, state: dict[str, torch.Tensor]) -> None:
         """The best regressor weights so far (``model.pt``)."""
-        torch.save(state, self.dir / 'model.pt')
+        _save_atomically(state, self.dir / 'model.pt')
 
     def write_history(self, history: list[dict[str, float]]) -> None:
         """``history.csv``, one row per epoch."""

@@ -40,7 +40,7 @@ from .integrator import CurvatureDecoder
 from .model import ShapeNet, ShapeRegressor, TargetInverse
 from .optim import make_optimizer
 from .precision import resolve_precision
-from .run_files import RunArtefacts, dataset_id
+from .run_files import RunArtefacts, dataset_id, load_torch_file
 from .scaling import InputScaling, TargetScaling
 from .tasks import epoch_seed, make_task
 
@@ -98,7 +98,7 @@ def _init_output_bias(regressor: ShapeRegressor, y: torch.Tensor) -> None:
 
 def _init_from(model: torch.nn.Module, run_dir: str) -> int:
     """Copy matching tensors from another run's best regressor; returns how many."""
-    state = torch.load(Path(run_dir) / 'model.pt', map_location='cpu', weights_only=True)
+    state = load_torch_file(Path(run_dir) / 'model.pt')
     target = model.state_dict()
     prefix = 'arm.' if any(k.startswith('arm.') for k in target) else ''
     copied = {prefix + k: v for k, v in state.items()

@@ -198,11 +198,11 @@ class DriverNode(Node):
     def diagnostics_values(self) -> dict:
         """What ``/diagnostics`` reports."""
         a = self.acquisition
-        return {'backend': self.backend.name, 'state': a.state, 'rate_hz': a.rate.rate(),
+        return {**self.backend.info(),
+                'backend': self.backend.name, 'state': a.state, 'rate_hz': a.rate.rate(),
                 'sent': self.sent, 'triplets': a.triplets, 'spectra': a.spectra,
                 'saturated': a.saturated,
-                'reconnects': a.reconnects, 'last_error': a.last_error,
-                **self.backend.info()}
+                'reconnects': a.reconnects, 'last_error': a.last_error}
 
     @staticmethod
     def diagnostics_level(values: dict) -> tuple[str, str]:
