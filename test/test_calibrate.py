@@ -1,8 +1,6 @@
 """``edgefbg calibrate``: the ONNX graph in torch, the input correction, the adapted file."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +8,9 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
+from helpers_contract import run_referee
 from helpers_onnx import build_dummy_model, dummy_points
+from onnx import TensorProto, helper, numpy_helper
 
 from edgefbg_ros.cli import main
 from edgefbg_ros.contract import METADATA_PREFIX
@@ -25,7 +25,6 @@ from edgefbg_ros.runtime.model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
 
 REPO = Path(__file__).resolve().parents[1]
-CONTRACT = REPO.parent / 'shared' / 'checks' / 'contract.py'
 
 
 @pytest.mark.parametrize('name', ['edgefbg_cnn.onnx', 'edgefbg_siamese.onnx'])
@@ -38,6 +37,30 @@ def test_onnx_graph_in_torch_matches_onnxruntime(name):
         None, {'spectra': x})[0]
     assert got.shape == want.shape == (len(x), 21, 3)
     assert np.abs(got - want).max() < 1e-6
+
+
+def test_same_padded_conv_and_odd_kernels_match_onnxruntime(tmp_path):
+    """torch.onnx writes odd-kernel 'same' convolutions as auto_pad=SAME_UPPER (tiny nets)."""
+    rng = np.random.default_rng(4)
+    inits = [numpy_helper.from_array(rng.normal(0, 1e-4, (4, 3, 5)).astype(np.float32), 'w'),
+             numpy_helper.from_array(rng.normal(0, 1e-2, (63, 4 * 63)).astype(np.float32), 'g'),
+             numpy_helper.from_array(np.array([-1, 21, 3], np.int64), 'shape')]
+    nodes = [helper.make_node('Conv', ['spectra', 'w'], ['c'], auto_pad='SAME_UPPER',
+                              kernel_shape=[5], strides=[2]),
+             helper.make_node('Flatten', ['c'], ['f']),
+             helper.make_node('Gemm', ['f', 'g'], ['h'], transB=1),
+             helper.make_node('Reshape', ['h', 'shape'], ['points'])]
+    graph = helper.make_graph(
+        nodes, 'same', [helper.make_tensor_value_info('spectra', TensorProto.FLOAT,
+                                                      ['N', 3, 125])],
+        [helper.make_tensor_value_info('points', TensorProto.FLOAT, ['N', 21, 3])], inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid('', 17)])
+    x = rng.uniform(100, 40000, (3, 3, 125)).astype(np.float32)
+    want = ort.InferenceSession(model.SerializeToString(),
+                                providers=['CPUExecutionProvider']).run(None, {'spectra': x})[0]
+    with torch.no_grad():
+        got = OnnxGraph(model)(torch.from_numpy(x)).numpy()
+    assert got.shape == want.shape and np.abs(got - want).max() < 1e-5
 
 
 @pytest.fixture(scope='module')
@@ -85,10 +108,7 @@ def test_calibration_undoes_a_shifted_setup_and_passes_the_contract(shifted):
     base_meta = {p.key: p.value for p in onnx.load(str(model)).metadata_props}
     assert all(meta[k.removeprefix(METADATA_PREFIX)] == v for k, v in base_meta.items())
     assert main(['check', 'model', str(out)]) == 0
-    if CONTRACT.exists():
-        r = subprocess.run([sys.executable, str(CONTRACT), 'model', str(out)],
-                           capture_output=True, text=True)
-        assert r.returncode == 0, r.stdout + r.stderr
+    run_referee('model', out)
 
 
 def test_max_seconds_uses_the_start_of_the_recording(shifted, tmp_path):

@@ -77,13 +77,24 @@ def _slice(x, starts, ends, axes=None, steps=None):
     return x
 
 
-def _conv(x, w, b=None, *, dilations=(1,), group=1, pads=None, strides=(1,), **_):
+def _conv(x, w, b=None, *, dilations=(1,), group=1, pads=None, strides=(1,),
+          auto_pad=b'NOTSET', **_):
     rank = w.dim() - 2
+    dilations, strides = list(dilations), list(strides)
+    if auto_pad in (b'SAME_UPPER', b'SAME_LOWER', 'SAME_UPPER', 'SAME_LOWER'):
+        pads = [0] * (2 * rank)
+        for d in range(rank):
+            size, k = x.shape[2 + d], w.shape[2 + d]
+            out = -(-size // strides[d])
+            total = max((out - 1) * strides[d] + (k - 1) * dilations[d] + 1 - size, 0)
+            low = total // 2 if auto_pad in (b'SAME_UPPER', 'SAME_UPPER') else total - total // 2
+            pads[d], pads[d + rank] = low, total - low
     pads = [0] * (2 * rank) if pads is None else list(pads)
     if pads[:rank] != pads[rank:]:
-        raise ValueError('Conv with asymmetric pads is not supported')
+        x = F.pad(x, [v for d in reversed(range(rank)) for v in (pads[d], pads[d + rank])])
+        pads = [0] * (2 * rank)
     conv = (F.conv1d, F.conv2d)[rank - 1]
-    return conv(x, w, b, stride=list(strides), padding=pads[:rank], dilation=list(dilations),
+    return conv(x, w, b, stride=strides, padding=pads[:rank], dilation=dilations,
                 groups=group)
 
 
