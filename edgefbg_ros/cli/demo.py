@@ -8,11 +8,9 @@ driver gives both). At the end it writes ``OUT/bag`` (a rosbag2 MCAP bag of ever
 session, through DATA's BagWriter), ``OUT/last_shape.png`` (the last shape against the ground
 truth, in mm) and ``OUT/summary.json``.
 
-Each node spins its own SingleThreadedExecutor on its own thread. Measured here (5 s runs,
-back to back, same load): one rclpy MultiThreadedExecutor for the three nodes gave latency
-p50 11–28 ms / p99 290–460 ms, one executor per node p50 4 ms / p99 34–39 ms; rclpy's
-multi-threaded executor rebuilds one wait set for all entities and dispatches through
-futures, which costs more than the work here.
+Each node spins its own SingleThreadedExecutor on its own thread: rclpy's
+MultiThreadedExecutor rebuilds one wait set for all entities and dispatches through futures,
+which costs more than the work here (the measurement is in benchmarks/README.md).
 
 Without a shipped model (``models/edgefbg_siamese.onnx``) the demo warns and uses the
 untrained linear stand-in of :mod:`edgefbg_ros.runtime.dummy`; its shapes are not predictions.

@@ -31,8 +31,9 @@ The only package of the project that imports torch. Its stable API (used by ``ed
   ``SiameseConfig(margin, alpha, delta, ...)`` (Eq. 2); ``TrainConfig.model`` ``cnn|siamese``,
   ``input_scaling`` ``zscore1d|zscore_multi``, ``target_scaling`` ``M1..M4`` or
   ``curvature_bishop`` (curvature at ``curvature.stations`` integrated in the graph),
-  ``precision`` ``auto|fp32|bf16`` (bf16 autocast: ~2.5x faster training on AMX CPUs,
-  emulated and ~5x slower without; ``auto`` picks bf16 only where it is native),
+  ``precision`` ``auto|fp32|bf16`` (bf16 autocast: faster on CPUs with AMX/AVX512-BF16,
+  emulated and several times slower without; ``auto`` picks bf16 only where it is native;
+  ``benchmarks/bench_train.py --precision``),
   ``init_from`` (a run directory whose matching weights initialise the model).
 - ``FitResult.stopped``: ``early_stopping | epochs | max_minutes | callback | diverged``;
   ``FitResult.info``: data ids/hashes, parameter count, pair statistics, wall time.

@@ -1,8 +1,8 @@
 """Training precision: ``auto`` picks bf16 autocast only where the hardware computes it natively.
 
 On a CPU without AVX512-BF16 or AMX, torch emulates bf16 matrix products and the paper CNN
-trains several times slower than in fp32 (issue 15 item 4: one 108k-sample epoch had not ended
-after 9 minutes on an AMD EPYC without AVX-512). ``auto`` therefore means bf16 on a CUDA device
+trains several times slower than in fp32 (benchmarks/README.md, ``bench_train.py
+--precision``). ``auto`` therefore means bf16 on a CUDA device
 that supports it and on a CPU whose flags list ``avx512_bf16`` or ``amx_bf16``, fp32 elsewhere;
 ``resolve_precision`` says which and why, for the training log and ``result.json``.
 """

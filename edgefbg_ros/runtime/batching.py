@@ -10,13 +10,13 @@ onnxruntime releases the GIL while it runs, so the executor keeps taking message
 
 With ``inline``, a lone frame that finds the model idle runs on the submitting thread (the
 executor's) in :meth:`BatchRunner.flush`: at a normal rate it then skips the hand-over to the
-worker (a futex wake plus a GIL hand-off while the executor rebuilds its wait set), which cut
-the node's own p99 from 1.6-1.8x to 1.2-1.45x the model call's at 200 Hz here (0.4-0.6 ms
-above it instead of 1.1-1.3 ms; ``benchmarks/bench_pipeline.py --param inline:=false``).
+worker (a futex wake plus a GIL hand-off while the executor rebuilds its wait set), which
+lowers the node's own p99 overhead over the model call (measured with
+``benchmarks/bench_pipeline.py --param inline:=false``; numbers in benchmarks/README.md).
 A backlog still goes to the worker. Calls never overlap, so shapes leave in stamp order.
 
-Latency budget (``budget_s`` > 0; issue 14: at 500 Hz the plain ``batch`` policy made
-61-frame calls of 154 ms and shapes 0.3 s old): every frame carries a deadline, its arrival
+Latency budget (``budget_s`` > 0; without it, overload grows batches and with them the age
+of every shape, benchmarks/README.md): every frame carries a deadline, its arrival
 plus the budget less the time it had already spent in transport. Before each call the frames
 whose deadline has passed are dropped, and the batch is the newest ``n`` frames such that the
 call, predicted by :class:`~edgefbg_ros.runtime.cost.CallCost` from measured calls, ends
