@@ -25,6 +25,7 @@ Prints a table and writes JSON.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import struct
@@ -47,6 +48,7 @@ from edgefbg_ros.contract import POINTS, TOPIC_DIAGNOSTICS, TOPIC_SHAPE, wavelen
 from edgefbg_ros.data.dataset import save_dataset
 from edgefbg_ros.nodes.common import take_pending
 from edgefbg_ros.nodes.diagnostics import status_values
+from edgefbg_ros.runtime.dummy import build_dummy_model
 from edgefbg_ros.viewer.browser import HeadlessPage
 from edgefbg_ros.viewer.process import ViewerProcess
 
@@ -243,6 +245,41 @@ def run_rate(rate: float, seconds: float, model: Path, policy: str, tmp: Path,
             'cores_used': {k: round(v, 3) for k, v in cores.items()}}
 
 
+@contextlib.contextmanager
+def bench_session(model_arg: str, name: str, subscriber_class):
+    """``(model, tmp, context, subscriber)`` of one benchmark run, its subscriber spinning.
+
+    Sets the environment the console scripts need (share directory, localhost discovery, a
+    domain of its own), resolves ``model_arg`` ('' = the shipped model, ``dummy`` = the
+    untrained linear stand-in), and joins the spinning thread before rclpy shuts down (a
+    spinning thread at interpreter exit aborts with std::terminate).
+    """
+    os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 50))
+    tmp = Path(tempfile.mkdtemp(prefix=f'{name}_'))
+    if model_arg == 'dummy' or not (model_arg or SHIPPED.is_file()):
+        model = build_dummy_model(tmp / 'dummy.onnx')
+        print(f'WARNING: {name} runs the untrained linear stand-in, not the shipped model',
+              file=sys.stderr)
+    else:
+        model = Path(model_arg or SHIPPED)
+    ctx = rclpy.Context()
+    rclpy.init(args=[], context=ctx)
+    sub = subscriber_class(ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(sub)
+    spinner = threading.Thread(target=ex.spin, daemon=True)
+    spinner.start()
+    try:
+        yield model, tmp, ctx, sub
+    finally:
+        ex.shutdown()
+        spinner.join(5.0)
+        sub.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--rates', type=float, nargs='+', default=[100, 200, 500, 1000])
@@ -258,39 +295,18 @@ def main(argv=None) -> int:
                     help='attach the viewer and one headless Chromium on its page')
     ap.add_argument('-o', '--out', default='runs/bench_pipeline.json')
     args = ap.parse_args(argv)
-    os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 50))
-    tmp = Path(tempfile.mkdtemp(prefix='bench_pipeline_'))
-    if args.model == 'dummy' or not (args.model or SHIPPED.is_file()):
-        from edgefbg_ros.runtime.dummy import build_dummy_model
-        model = build_dummy_model(tmp / 'dummy.onnx')
-        print('WARNING: benchmarking the untrained linear stand-in, not the shipped model',
-              file=sys.stderr)
-    else:
-        model = Path(args.model or SHIPPED)
-    ctx = rclpy.Context()
-    rclpy.init(args=[], context=ctx)
-    sub = Subscriber(ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(sub)
-    spinner = threading.Thread(target=ex.spin, daemon=True)
-    spinner.start()
     rows = []
     viewer = ViewerAttachment() if args.viewer else None
     try:
-        for rate in args.rates:
-            row = run_rate(rate, args.seconds, model, args.policy, tmp, ctx, sub, args.depth,
-                           tuple(args.param))
-            if viewer is not None:
-                row['viewer'] = viewer.stats()
-            rows.append(row)
-            print(json.dumps(row), flush=True)
+        with bench_session(args.model, 'bench_pipeline', Subscriber) as (model, tmp, ctx, sub):
+            for rate in args.rates:
+                row = run_rate(rate, args.seconds, model, args.policy, tmp, ctx, sub,
+                               args.depth, tuple(args.param))
+                if viewer is not None:
+                    row['viewer'] = viewer.stats()
+                rows.append(row)
+                print(json.dumps(row), flush=True)
     finally:
-        ex.shutdown()
-        spinner.join(5.0)          # a spinning thread at interpreter exit aborts (std::terminate)
-        sub.destroy_node()
-        rclpy.try_shutdown(context=ctx)
         if viewer is not None:
             viewer.close()
     print(f'\nmodel {model} ({rows[0]["model_id"] if rows else "?"}), policy {args.policy}, '

@@ -29,16 +29,12 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
-import rclpy
-from bench_pipeline import SHIPPED, Subscriber, exe, fixed_set
+from bench_pipeline import Subscriber, bench_session, exe, fixed_set
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.executors import SingleThreadedExecutor
 
 from edgefbg_ros.data.dataset import save_dataset
 from edgefbg_ros.nodes.diagnostics import status_values
@@ -170,31 +166,8 @@ def main(argv=None) -> int:
                     help='infer parameter, repeatable')
     ap.add_argument('-o', '--out', default='runs/bench_soak.json')
     args = ap.parse_args(argv)
-    os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 50))
-    tmp = Path(tempfile.mkdtemp(prefix='bench_soak_'))
-    if args.model == 'dummy' or not (args.model or SHIPPED.is_file()):
-        from edgefbg_ros.runtime.dummy import build_dummy_model
-        model = build_dummy_model(tmp / 'dummy.onnx')
-        print('WARNING: soaking the untrained linear stand-in, not the shipped model',
-              file=sys.stderr)
-    else:
-        model = Path(args.model or SHIPPED)
-    ctx = rclpy.Context()
-    rclpy.init(args=[], context=ctx)
-    sub = SoakSubscriber(ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(sub)
-    spinner = threading.Thread(target=ex.spin, daemon=True)
-    spinner.start()
-    try:
+    with bench_session(args.model, 'bench_soak', SoakSubscriber) as (model, tmp, _, sub):
         result = soak(args.rate, args.seconds, args.window, model, tmp, sub, tuple(args.param))
-    finally:
-        ex.shutdown()
-        spinner.join(5.0)          # a spinning thread at interpreter exit aborts (std::terminate)
-        sub.destroy_node()
-        rclpy.try_shutdown(context=ctx)
     result.update({'model': str(model), 'params': args.param, 'cpus': os.cpu_count(),
                    'load_average': os.getloadavg()})
     print(f'\nmodel {model}, {args.rate:g} Hz for {args.seconds:g} s, '

@@ -21,6 +21,7 @@ from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Path
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray
@@ -28,6 +29,7 @@ from std_msgs.msg import Float32MultiArray
 from edgefbg_ros.contract import wavelength_grid
 from edgefbg_ros.nodes.common import SPECTRA_PUB_QOS, WAVELENGTHS_QOS
 from edgefbg_ros.nodes.diagnostics import status_values
+from edgefbg_ros.nodes.infer import InferNode
 
 
 def script(name: str) -> str:
@@ -135,3 +137,21 @@ def positions(poses) -> np.ndarray:
 def quaternions(poses) -> np.ndarray:
     return np.array([[p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w]
                      for p in poses])
+
+
+@contextlib.contextmanager
+def running_infer(model, diagnostics_period: float = 0.2):
+    """``(node, feeder, executor)``: an in-process InferNode on ``model`` fed by a Feeder."""
+    with ros_context() as ctx:
+        node = InferNode(context=ctx, parameter_overrides=[
+            Parameter('model_path', value=str(model)),
+            Parameter('diagnostics_period', value=diagnostics_period)])
+        feeder = Feeder(ctx)
+        ex = make_executor(ctx, node, feeder)
+        assert spin_until(ex, feeder.connected)
+        try:
+            yield node, feeder, ex
+        finally:
+            ex.shutdown()
+            node.destroy_node()
+            feeder.destroy_node()

@@ -21,6 +21,7 @@ from helpers_nodes import (
     image_msg,
     make_executor,
     ros_context,
+    running_infer,
     script,
     spectra,
     spin_until,
@@ -285,19 +286,8 @@ def test_sim_backend_refuses_a_bad_preset_when_built():
 @pytest.fixture
 def infer_node(models):
     """An in-process inference node on the dummy model (diagnostics every 0.1 s)."""
-    with ros_context() as ctx:
-        node = InferNode(context=ctx, parameter_overrides=[
-            Parameter('model_path', value=str(models['ok'])),
-            Parameter('diagnostics_period', value=0.1)])
-        feeder = Feeder(ctx)
-        ex = make_executor(ctx, node, feeder)
-        assert spin_until(ex, feeder.connected)
-        try:
-            yield node, feeder, ex
-        finally:
-            ex.shutdown()
-            node.destroy_node()
-            feeder.destroy_node()
+    with running_infer(models['ok'], diagnostics_period=0.1) as parts:
+        yield parts
 
 
 def fresh(seed):

@@ -1,11 +1,10 @@
-import argparse
 import json
 
 import pytest
 from helpers_contract import assert_honours_contract
 from helpers_onnx import build_dummy_model
 
-from edgefbg_ros.cli import demo
+from edgefbg_ros.cli import _build_parser, demo
 from edgefbg_ros.data.bag_reader import read_messages
 from edgefbg_ros.data.messages import posearray_cdr_to_points
 
@@ -13,8 +12,8 @@ from edgefbg_ros.data.messages import posearray_cdr_to_points
 def test_demo_runs_and_writes_bag_png_summary(tmp_path):
     pytest.importorskip('edgefbg_ros.sim.live')
     model = build_dummy_model(tmp_path / 'm.onnx')
-    args = argparse.Namespace(seconds=1.5, out=str(tmp_path / 'out'), model=str(model),
-                              preset='paper', seed=0, rate=100.0, policy='batch')
+    args = _build_parser('demo').parse_args(['demo', '--seconds', '1.5', '-o',
+                                             str(tmp_path / 'out'), '--model', str(model)])
     assert demo.run(args) == 0
     out = tmp_path / 'out'
     summary = json.loads((out / 'summary.json').read_text())

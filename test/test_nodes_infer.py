@@ -7,13 +7,13 @@ from helpers_nodes import (
     positions,
     quaternions,
     ros_context,
+    running_infer,
     spectra,
     spin_until,
     stamp_ns,
     wavelengths_msg,
 )
 from helpers_onnx import build_dummy_model, dummy_points
-from rclpy.parameter import Parameter
 
 from edgefbg_ros.nodes.infer import InferNode
 from edgefbg_ros.runtime.poses import tangent_quaternions
@@ -28,19 +28,8 @@ def model(tmp_path_factory):
 
 @pytest.fixture
 def running(model):
-    with ros_context() as ctx:
-        node = InferNode(context=ctx, parameter_overrides=[
-            Parameter('model_path', value=str(model)),
-            Parameter('diagnostics_period', value=0.2)])
-        feeder = Feeder(ctx)
-        ex = make_executor(ctx, node, feeder)
-        assert spin_until(ex, feeder.connected)
-        try:
-            yield node, feeder, ex
-        finally:
-            ex.shutdown()
-            node.destroy_node()
-            feeder.destroy_node()
+    with running_infer(model, diagnostics_period=0.2) as parts:
+        yield parts
 
 
 def send_and_wait(node, feeder, ex, msg):
