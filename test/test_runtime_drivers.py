@@ -10,6 +10,7 @@ from edgefbg_ros.contract import wavelength_grid
 from edgefbg_ros.data.dataset import save_dataset
 from edgefbg_ros.drivers import DeviceError, make_backend
 from edgefbg_ros.drivers.acquisition import Acquisition, AcquisitionConfig
+from edgefbg_ros.drivers.base import Pacer
 from edgefbg_ros.drivers.replay import ReplayBackend
 from edgefbg_ros.drivers.seabreeze import SeabreezeBackend, bin_edges, rebin_matrix
 from edgefbg_ros.drivers.sim import SimBackend
@@ -96,7 +97,9 @@ def test_replay_loops_and_restamps_with_the_recorded_spacing():
         acq.stop()
     np.testing.assert_array_equal(sink.items[3][0], arrays['spectra'][0])
     assert backend.loops >= 2
-    assert [s for _, s, _ in sink.items[:3]] == [0, 5_000_000, 10_000_000]
+    stamps = [s for _, s, _ in sink.items[:3]]
+    assert [s - stamps[0] for s in stamps] == [0, 5_000_000, 10_000_000]
+    assert -50_000_000 < stamps[0] <= 0      # the clock mapped back to the schedule's start
     assert sink.items[0][2] is None
 
 
@@ -185,3 +188,16 @@ def test_seabreeze_reconnects_with_backoff_after_unplug(fake_device):
 def test_unknown_backend():
     with pytest.raises(ValueError, match='unknown driver backend'):
         make_backend('usb')
+
+
+def test_a_slow_first_sample_does_not_stamp_later_ones_into_the_future():
+    """Stamps are the schedule's deadlines on the clock: a 50 ms first acquisition (the twin
+    simulating its first block) must not shift every later stamp 50 ms ahead of its deadline."""
+    pacer = Pacer(100.0)
+    pacer.wait()
+    time.sleep(0.05)
+    first = pacer.stamp(time.time_ns)
+    pacer.wait()
+    second = pacer.stamp(time.time_ns)
+    assert second - first == 10_000_000
+    assert second <= time.time_ns()

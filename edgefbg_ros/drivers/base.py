@@ -101,12 +101,16 @@ class Pacer:
     def stamp(self, clock: Callable[[], int]) -> int:
         """The due time of the sample just waited for, in ns of ``clock``.
 
-        ``clock`` is read once per start (and after :meth:`reset`); later stamps add the
-        schedule's elapsed time to that, so they keep the exact period however late the loop.
+        ``clock`` is read once per start (and after :meth:`reset`) and mapped back to the
+        schedule's start; stamps add the schedule's elapsed time to that, so they keep the
+        exact period however late the loop, and are never ahead of the deadline they stand for.
         """
         due = 0.0 if self._next is None else self._next - self._start
         if self._origin_ns is None:
-            self._origin_ns = int(clock()) - int(round(due * 1e9))
+            # anchor the schedule's start, not this call: a slow first sample (the twin
+            # simulating its first block) must not push every later stamp into the future
+            elapsed = time.monotonic() - self._start if self._next is not None else 0.0
+            self._origin_ns = int(clock()) - int(round(elapsed * 1e9))
         return self._origin_ns + int(round(due * 1e9))
 
     def reset(self) -> None:
