@@ -92,7 +92,7 @@ class InferConfig:
     inline: bool = field(default=True, metadata=_doc(
         'run a lone frame on the executor thread when the model is idle (skips a thread '
         'hand-over); a backlog always goes to the batching worker'))
-    latency_budget_ms: float = field(default=20.0, metadata=_doc(
+    latency_budget_ms: float = field(default=50.0, metadata=_doc(
         'a shape is published within this of its stamp, or its frame is dropped (counted); '
         'batches are sized from the measured model cost; 0 = no budget', ge=0.0))
     warmup: bool = field(default=True, metadata=_doc(
