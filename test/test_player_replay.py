@@ -117,7 +117,7 @@ def _replay_one(bag, col, ex, infer):
     n = bag_topics(bag)[TOPIC_SPECTRA].message_count
     for got in col.got.values():
         got.clear()
-    player = start('player', f'bag:={bag}', f'rate:={RATE}',
+    player = start('player', f'bag:={bag}', f'rate:={RATE}', f'qos_depth:={HOLD}',
                    "topics:=['/fbg/spectra', '/fbg/wavelengths', '/mocap/markers']",
                    "wait_for_topics:=['/fbg/spectra:=1', '/fbg/wavelengths:=1', "
                    "'/mocap/markers:=1']")
