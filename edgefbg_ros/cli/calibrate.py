@@ -47,8 +47,6 @@ def add_parser(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Calibrate and write the adapted model; exit 2 on bad input."""
-    import torch
-
     def fail(msg: str) -> int:
         print(f'edgefbg calibrate: error: {msg}', file=sys.stderr)
         return 2
@@ -65,11 +63,10 @@ def run(args: argparse.Namespace) -> int:
         ds = load_dataset(args.data, tolerance_ms=args.tolerance_ms)
     except (DatasetError, ValueError, FileNotFoundError) as exc:
         return fail(str(exc))
-    torch.set_num_threads(max(args.threads, 1))
     t0 = time.perf_counter()
     try:
         res = calibrate_file(model, ds, args.output, ' '.join(map(str, args.data)), cfg,
-                             progress=not args.quiet)
+                             progress=not args.quiet, threads=max(args.threads, 1))
     except ValueError as exc:
         return fail(str(exc))
     print(f'calibrated {model.name} on {res.seconds:.1f} s ({res.fit_samples} samples fitted, '

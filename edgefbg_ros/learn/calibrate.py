@@ -361,10 +361,15 @@ def model_id(path: str | Path) -> str:
 
 
 def calibrate_file(model_path: str | Path, ds, out_path: str | Path, data_id: str,
-                   config: CalibrationConfig | None = None, progress: bool = True
-                   ) -> CalibrationResult:
-    """Calibrate the ONNX file ``model_path`` on ``ds`` and write the adapted model."""
+                   config: CalibrationConfig | None = None, progress: bool = True,
+                   threads: int = 0) -> CalibrationResult:
+    """Calibrate the ONNX file ``model_path`` on ``ds`` and write the adapted model.
+
+    ``threads``: torch intra-op threads for the fit (0 = torch's default).
+    """
     cfg = config or CalibrationConfig()
+    if threads > 0:
+        torch.set_num_threads(threads)
     base = onnx.load(str(model_path))
     if len(base.graph.input) != 1 or base.graph.input[0].name != MODEL_INPUT:
         raise ValueError(f"{model_path}: expected one input named '{MODEL_INPUT}'")
