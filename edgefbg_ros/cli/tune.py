@@ -79,10 +79,8 @@ def add_parser(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run or join the search, then print where the reports are.
 
-    The run loop imports torch (training), so it is imported here, at the verb's own run, the
-    one function-level import of this module: ``edgefbg --help`` imports every verb's module
-    and must neither pay for torch (10 s of CPU instead of 4 s, measured) nor fail where the
-    ``train`` extra is not installed.
+    The run loop imports torch; ``edgefbg --help`` imports no verb module, so that costs only
+    ``edgefbg tune`` itself (``cli/__init__``).
     """
     opts = TuneOptions(
         stage=args.stage, data=list(args.data), run_dir=args.out, storage=args.storage,
