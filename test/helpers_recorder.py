@@ -173,7 +173,17 @@ class RecorderFeeder(Node):
         self.sent += 1
 
     def connected(self):
-        return self.pub.get_subscription_count() and self.pub_mocap.get_subscription_count()
+        return matched_both_ways({TOPIC_SPECTRA: self.pub, TOPIC_MOCAP: self.pub_mocap},
+                                 self.diag, [TOPIC_SPECTRA, TOPIC_MOCAP])
+
+
+def matched_both_ways(pubs: dict, recorder_values: dict, topics) -> bool:
+    """Each of ``topics``: our writer sees the recorder's reader *and* the recorder's reader
+    has matched a writer (its ``TOPIC publishers`` diagnostic). DDS matches each end on its
+    own; a volatile reader that matches after a burst started drops the burst.
+    """
+    return all(pubs[t].get_subscription_count() > 0
+               and int(recorder_values.get(f'{t} publishers', 0)) > 0 for t in topics)
 
 
 class Collector(Node):

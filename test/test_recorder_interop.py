@@ -14,8 +14,10 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from helpers_contract import assert_honours_contract
 from helpers_nodes import make_executor, ros_context, spectra
-from helpers_recorder import REPO, markers, reliable, start, stop, wait_for
+from helpers_recorder import (REPO, markers, matched_both_ways, reliable, start, stop,
+                              wait_for)
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
 
 from edgefbg_ros.cli import main as cli
 from edgefbg_ros.contract import (
@@ -66,15 +68,17 @@ def _record(out, sig, *params, recorded=(TOPIC_SPECTRA, TOPIC_MOCAP, TOPIC_SHAPE
         node = Node('feeder', context=ctx, use_global_arguments=False)
         pubs = {t: node.create_publisher(
             message_class(ty), t, WAVELENGTHS_QOS if t == TOPIC_WAVELENGTHS
-            else SPECTRA_PUB_QOS if t == TOPIC_SPECTRA else SHAPE_QOS) for t, ty in TYPES.items()}
+            else holding(SPECTRA_PUB_QOS if t == TOPIC_SPECTRA else SHAPE_QOS, N))
+            for t, ty in TYPES.items()}
         pubs[TOPIC_WAVELENGTHS].publish(payloads[TOPIC_WAVELENGTHS][0])
         node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, reliable())
         ex = make_executor(ctx, node)
         proc = start('recorder', f'output:={out}', *params, params_file=params_file)
         try:
-            wait_for(lambda: all(pubs[t].get_subscription_count() for t in recorded)
+            wait_for(lambda: matched_both_ways(pubs, _values(diags), recorded)
                      or proc.poll() is not None,
-                     what='recorder subscriptions', executor=ex)
+                     what=lambda: f'recorder subscriptions matched both ways: {_values(diags)}',
+                     executor=ex)
             for i in range(N):
                 for t in (TOPIC_SPECTRA, TOPIC_MOCAP, TOPIC_SHAPE, TOPIC_PATH):
                     pubs[t].publish(payloads[t][i])
@@ -90,6 +94,12 @@ def _record(out, sig, *params, recorded=(TOPIC_SPECTRA, TOPIC_MOCAP, TOPIC_SHAPE
                 stop(proc, signal.SIGKILL)
         node.destroy_node()
     return payloads, _values(diags), rc, err
+
+
+def holding(qos, n):
+    """``qos`` with a writer history of ``n``: the burst outlives a starved recorder."""
+    return QoSProfile(history=qos.history, depth=n, reliability=qos.reliability,
+                      durability=qos.durability)
 
 
 def _values(diags):
@@ -211,7 +221,8 @@ def test_topics_that_appear_later_are_found_by_the_rescan(tmp_path):
                      executor=ex)
             pub = node.create_publisher(String, '/late/text', SHAPE_QOS)
             ignored = node.create_publisher(String, '/other/text', SHAPE_QOS)
-            wait_for(lambda: pub.get_subscription_count() or proc.poll() is not None,
+            wait_for(lambda: matched_both_ways({'/late/text': pub}, _values(diags),
+                                               ['/late/text']) or proc.poll() is not None,
                      what='subscription to a topic created after start', executor=ex)
             for i in range(5):
                 pub.publish(String(data=f'msg {i}'))

@@ -138,6 +138,20 @@ def _storage_once_set_up(url, study_name, proc, timeout=200):
     raise AssertionError(f'no worker created study {study_name!r}')
 
 
+def _running_trial_of(storage, study_name, dead):
+    """The number of the trial that the dead worker left RUNNING.
+
+    Read after the kill, not before: the trial seen mid-epoch may have been pruned by the
+    victim itself in the moment before the signal landed, and the victim then runs the next.
+    """
+    mine = f':{dead.pid}'
+    running = [t.number for t in optuna.load_study(study_name=study_name, storage=storage)
+               .get_trials(deepcopy=False, states=(TrialState.RUNNING,))
+               if str(t.user_attrs.get(WORKER_ATTR, '')).endswith(mine)]
+    assert len(running) == 1, f'the killed worker left trials {running} RUNNING, not one'
+    return running[0]
+
+
 def _wait_mid_trial(storage, study_name, victim, timeout=200):
     """The number of the victim's RUNNING trial just after it reported an epoch, once the
     study holds a trained trial.
@@ -180,10 +194,11 @@ def test_killed_worker_trial_is_requeued_by_the_heartbeat_and_the_study_complete
     victim, survivor = (popen(cmd, tmp_path / f'w{i}.log') for i, cmd in enumerate(cmds))
     try:
         storage = _storage_once_set_up(url, 'pg', victim)
-        killed = _wait_mid_trial(storage, 'pg', victim)
+        _wait_mid_trial(storage, 'pg', victim)
         victim.send_signal(signal.SIGKILL)
         killed_at = datetime.datetime.now()
         assert victim.wait(timeout=30) == -signal.SIGKILL
+        killed = _running_trial_of(storage, 'pg', victim)
         assert survivor.wait(timeout=280) == 0, (tmp_path / 'w1.log').read_text()[-3000:]
     finally:
         for p in (victim, survivor):

@@ -59,3 +59,34 @@ def test_a_worker_stops_once_the_target_is_trained(study_with_a_dead_peer):
     study, _, mine, stops = study_with_a_dead_peer
     Stopper(1, None, heartbeat_s=HEARTBEAT_S, deadline=time.monotonic() + 60)(study, mine)
     assert len(stops) == 1
+
+
+def test_a_damaged_run_directory_fails_its_trial_and_the_worker_goes_on(tmp_path):
+    """A re-queued trial resuming from a corrupt checkpoint must not take its worker down."""
+    from edgefbg_ros.learn.run_files import RunFileError
+    from edgefbg_ros.learn.tune import run_study
+    study = optuna.create_study(storage=open_storage(f"sqlite:///{tmp_path / 's.db'}", tmp_path),
+                                study_name='damaged')
+
+    def objective(trial):
+        x = trial.suggest_float('x', 0.0, 1.0)
+        if trial.number == 0:
+            raise RunFileError(f'{tmp_path}/checkpoint.pt: not a readable torch file')
+        return x
+
+    counts = run_study(study, objective, 3, None, progress=False)
+    states = [t.state for t in study.trials]
+    assert states == [TrialState.FAIL] + [TrialState.COMPLETE] * 3
+    assert counts['trained'] == 3
+
+
+def test_an_error_of_the_set_up_still_stops_the_worker(tmp_path):
+    from edgefbg_ros.learn.tune import run_study
+    study = optuna.create_study(storage=open_storage(f"sqlite:///{tmp_path / 's.db'}", tmp_path),
+                                study_name='bad')
+
+    def objective(trial):
+        raise ValueError('data set has no validation part')
+
+    with pytest.raises(ValueError, match='no validation part'):
+        run_study(study, objective, 3, None, progress=False)

@@ -58,15 +58,23 @@ def plot_history(history: list[dict[str, float]], path: Path) -> None:
     plt.close(fig)
 
 
+class RunFileError(ValueError):
+    """A file of a run directory cannot be used: truncated, corrupt, or of another run.
+
+    Its own class so that a tuning worker fails just the trial whose directory is damaged and
+    goes on with the next, while other ValueErrors (bad configuration) still stop it.
+    """
+
+
 def load_torch_file(path: Path, map_location='cpu') -> Any:
-    """``torch.load`` of tensors only; a truncated or foreign file is a ValueError naming it."""
+    """``torch.load`` of tensors only; a truncated or foreign file is a RunFileError naming it."""
     try:
         return torch.load(path, map_location=map_location, weights_only=True)
     except FileNotFoundError:
         raise
     except Exception as exc:  # torch raises pickle, zip and runtime errors alike
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else ''
-        raise ValueError(f'{path}: not a readable torch file, truncated or corrupt '
+        raise RunFileError(f'{path}: not a readable torch file, truncated or corrupt '
                          f'({type(exc).__name__}: {first[:120]})') from None
 
 
@@ -124,7 +132,7 @@ class RunArtefacts:
         self.checkpoint = Checkpoint(self.dir)
 
     def check_resume(self, config: TrainConfig) -> None:
-        """ValueError when the directory holds a run of a different configuration."""
+        """RunFileError when the directory holds a run of a different configuration."""
         saved = self.dir / 'config.yaml'
         if not saved.exists():
             return
@@ -132,7 +140,7 @@ class RunArtefacts:
         diff = sorted(k for k in set(old) | set(new)
                       if k not in RESUME_IGNORED and old.get(k) != new.get(k))
         if diff:
-            raise ValueError(f'{self.dir} holds a checkpoint of a different configuration '
+            raise RunFileError(f'{self.dir} holds a checkpoint of a different configuration '
                              f'(fields {diff} differ); use a new run directory')
 
     def start(self, config: TrainConfig, scalers: dict[str, np.ndarray]) -> None:

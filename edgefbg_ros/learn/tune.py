@@ -11,7 +11,9 @@ all workers: a worker stops when trained + still-running trials reach N (with an
 it first waits for the others' running trials, one of which may be a dead worker's), so N
 workers overshoot by at most N - 1 only in a rare race. Sampling is seeded per trial
 (``tune_sampler.TrialSeededRandomSampler``), so workers and restarts never draw the same
-configuration twice and trial ``k`` is reproducible.
+configuration twice and trial ``k`` is reproducible. A trial that fails on its own (a runtime
+error, a damaged run directory: ``run_files.RunFileError``) is FAIL with the reason logged, and
+the worker goes on; any other error (bad data, bad search space) stops the worker.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from tqdm import tqdm
 from edgefbg_ros.data.dataset import load_dataset
 from edgefbg_ros.data.splits import split_indices
 from edgefbg_ros.learn import search_space
+from edgefbg_ros.learn.run_files import RunFileError
 from edgefbg_ros.learn.trial_state import REJECTED_ATTR, trial_counts, trial_line
 from edgefbg_ros.learn.tune_objective import ExportFn, Objective, TrainFn
 from edgefbg_ros.learn.tune_plan import TuneOptions, join_studies
@@ -116,7 +119,8 @@ def run_study(study: optuna.Study, objective: Objective, n_trials: int,
     stopper = Stopper(n_trials, bar, heartbeat_s=heartbeat_s, deadline=deadline)
     try:
         study.optimize(objective, timeout=timeout, callbacks=[stopper],
-                       catch=(RuntimeError, FloatingPointError), gc_after_trial=True)
+                       catch=(RuntimeError, FloatingPointError, RunFileError),
+                       gc_after_trial=True)
     finally:
         if bar is not None:
             bar.close()

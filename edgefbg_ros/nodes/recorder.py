@@ -7,7 +7,10 @@ the reception time as MCAP log time and the header stamp inside the message (doc
 :mod:`edgefbg_ros.data.record`; the subscription QoS follows
 :func:`edgefbg_ros.data.qos.recorder_qos` (reliable with a deep reader history, transient
 local when every publisher offers it, so the latched ``/fbg/wavelengths`` is not missed when
-the recorder starts second).
+the recorder starts second). ``/diagnostics`` says, per topic, how many publishers its
+subscription has matched (``TOPIC publishers``): DDS matches the two ends separately, and a
+volatile reader drops what a writer sent before the reader matched it, so a publisher that
+starts a burst as soon as it sees the recorder can lose it; waiting for this count cannot.
 
 SIGINT and SIGTERM drain the queue and close the bag (``metadata.yaml``): exit 0. A write
 error or a disk below ``min_free_mb`` stops the recorder with the bag closed: one line, exit 1.
@@ -20,6 +23,7 @@ from __future__ import annotations
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
 from edgefbg_ros.contract import TOPIC_DIAGNOSTICS
@@ -49,6 +53,7 @@ class RecorderNode(Node):
                             on_error=lambda _error: self._stopped.trigger())
         self._subs: dict[str, object] = {}
         self._skipped: set[str] = set()
+        self._matched: dict[str, int] = {}
         self._diag_pub = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS,
                                                DIAGNOSTICS_QOS)
         self.create_timer(self.config.rescan_period, self.scan)
@@ -83,11 +88,16 @@ class RecorderNode(Node):
                 continue
             self.sink.add_topic(topic, msgtypes[0], qos_to_yaml(offered))
             qos = recorder_qos(offered, self.config.qos_depth)
+            self._matched[topic] = 0
             self._subs[topic] = self.create_subscription(
                 cls, topic, lambda raw, info, t=topic: self._on_message(t, raw, info),
-                rclpy_qos(qos), raw=True)
+                rclpy_qos(qos), raw=True, event_callbacks=SubscriptionEventCallbacks(
+                    matched=lambda status, t=topic: self._on_matched(t, status)))
             self.get_logger().info(f'recording {topic} [{msgtypes[0]}] {qos.reliability} '
                                    f'{qos.durability}')
+
+    def _on_matched(self, topic: str, status) -> None:
+        self._matched[topic] = int(status.current_count)
 
     def _on_message(self, topic: str, raw: bytes, info) -> None:
         if self._sim_time or not info or not info.get('received_timestamp'):
@@ -106,6 +116,8 @@ class RecorderNode(Node):
         for name, counts in snap['topics'].items():
             values[f'{name} messages'] = counts.messages
             values[f'{name} bytes'] = counts.bytes
+        for name, matched in self._matched.items():
+            values[f'{name} publishers'] = matched
         error = snap['error']
         self._diag_pub.publish(diagnostic_array(
             self.get_clock().now().to_msg(), 'recorder', 'error' if error else 'ok',
