@@ -85,9 +85,13 @@ def model(tmp_path_factory):
     return path
 
 
-@pytest.fixture(scope='module')
-def replays(model, tmp_path_factory):
-    """Replay every bag through one inference process; per bag: shapes, markers, n spectra."""
+@pytest.fixture(scope='module', params=['true', 'false'], ids=['inline', 'worker'])
+def replays(model, request):
+    """Replay every bag through one inference process; per bag: shapes, markers, n spectra.
+
+    Once per batching mode of the node (``inline``: a lone frame runs on the executor's thread;
+    ``false``: every frame goes through the batch worker), since each has its own hand-off.
+    """
     if not BAGS:
         pytest.fail('bags/ holds no bag')
     out = {}
@@ -97,6 +101,7 @@ def replays(model, tmp_path_factory):
         col = Collector(ctx, topics, name='replay_collector')
         ex = make_executor(ctx, col)
         infer = start('infer', f'model_path:={model}', 'warmup:=true', f'max_pending:={HOLD}',
+                      f'inline:={request.param}',
                       'latency_budget_ms:=0',
                       'qos_overrides./fbg/spectra.subscription.reliability:=reliable',
                       f'qos_overrides./fbg/spectra.subscription.depth:={HOLD}')
