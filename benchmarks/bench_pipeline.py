@@ -17,7 +17,7 @@ time; one clock, one machine). The raw model call p50/p99 and the node's own pro
 run. ``cores infer/driver/sub`` is each process's CPU time over the run's wall time: with a
 near-free model (``edgefbg_ros.runtime.dummy``) it is what the ROS plumbing alone costs.
 ``lost`` (frames missing from the stamps infer received), ``dropped (budget)`` and ``over
-budget`` come from infer's /diagnostics; the node's ``latency_budget_ms`` (default 20 ms;
+budget`` come from infer's /diagnostics; the node's ``latency_budget_ms`` (default 50 ms;
 ``--param latency_budget_ms:=0`` turns it off) bounds latency under overload by dropping.
 Prints a table and writes JSON.
 """
@@ -116,7 +116,9 @@ class ViewerAttachment:
         self.page = HeadlessPage().__enter__()
         self.page.open(self.url)
         self.page.wait_for('window.edgefbg && window.edgefbg.connected', 60.0)
-        self.samples: list[tuple[float, float]] = []
+        self.samples: list[tuple[float, float, float]] = []
+        self.statuses: dict[str, int] = {}
+        self.errors: list[str] = []
         self._stop = threading.Event()
         self._mark = self._cpu()
         self._thread = threading.Thread(target=self._sample, daemon=True)
@@ -124,8 +126,13 @@ class ViewerAttachment:
 
     def _sample(self) -> None:
         while not self._stop.wait(0.5):
-            s = self.page.evaluate('[window.edgefbg.status, window.edgefbg.fps, '
-                                   'window.edgefbg.msg_hz, window.edgefbg.draw_ms]')
+            try:
+                s = self.page.evaluate('[window.edgefbg.status, window.edgefbg.fps, '
+                                       'window.edgefbg.msg_hz, window.edgefbg.draw_ms]')
+            except Exception as exc:  # noqa: BLE001 - reported in stats(), sampling goes on
+                self.errors.append(f'{type(exc).__name__}: {exc}')
+                continue
+            self.statuses[s[0]] = self.statuses.get(s[0], 0) + 1
             if s[0] in ('live', 'rejecting'):
                 self.samples.append((s[1], s[2], s[3]))
 
@@ -147,10 +154,11 @@ class ViewerAttachment:
                             else (float('nan'),) * 3)
         row = {'page_fps': float(fps), 'page_updates_hz': float(hz),
                'page_draw_ms': float(draw_ms),
-               'page_samples': len(self.samples),
+               'page_samples': len(self.samples), 'page_statuses': self.statuses,
+               'page_errors': self.errors[-3:],
                'viewer_cores': round((now[1] - self._mark[1]) / wall, 3),
                'browser_cores': round((now[2] - self._mark[2]) / wall, 3)}
-        self._mark, self.samples = now, []
+        self._mark, self.samples, self.statuses, self.errors = now, [], {}, []
         return row
 
     def close(self) -> None:
@@ -296,9 +304,10 @@ def main(argv=None) -> int:
     ap.add_argument('-o', '--out', default='runs/bench_pipeline.json')
     args = ap.parse_args(argv)
     rows = []
-    viewer = ViewerAttachment() if args.viewer else None
-    try:
-        with bench_session(args.model, 'bench_pipeline', Subscriber) as (model, tmp, ctx, sub):
+    with bench_session(args.model, 'bench_pipeline', Subscriber) as (model, tmp, ctx, sub):
+        # inside the session: the viewer must share its ROS domain (set by bench_session)
+        viewer = ViewerAttachment() if args.viewer else None
+        try:
             for rate in args.rates:
                 row = run_rate(rate, args.seconds, model, args.policy, tmp, ctx, sub,
                                args.depth, tuple(args.param))
@@ -306,9 +315,9 @@ def main(argv=None) -> int:
                     row['viewer'] = viewer.stats()
                 rows.append(row)
                 print(json.dumps(row), flush=True)
-    finally:
-        if viewer is not None:
-            viewer.close()
+        finally:
+            if viewer is not None:
+                viewer.close()
     print(f'\nmodel {model} ({rows[0]["model_id"] if rows else "?"}), policy {args.policy}, '
           f'spectra depth {args.depth or "default"}, '
           f'infer parameters {" ".join(args.param) or "default"}, '
