@@ -10,7 +10,7 @@ from helpers_learn import arc_points, synthetic_dataset
 from edgefbg_ros.geometry import integrate_bishop
 from edgefbg_ros.learn import export_onnx, fit, load_run_predictor, preset
 from edgefbg_ros.learn.config import CurvatureConfig
-from edgefbg_ros.learn.export import parity_mm
+from edgefbg_ros.learn.export import parity, parity_mm
 from edgefbg_ros.learn.integrator import CurvatureDecoder, arc_transforms
 from edgefbg_ros.learn.scaling import TargetScaling
 from edgefbg_ros.sim.config import FiberConfig, MocapConfig
@@ -119,6 +119,13 @@ def test_curvature_target_trains_exports_and_matches_onnx(tmp_path, config):
     assert np.abs(gaps - gaps.mean(0)).max() < 1e-3
     out = export_onnx(tmp_path / 'r', tmp_path / 'm.onnx')
     assert parity_mm(res.model, out, val.spectra) <= 1e-3
+    good = parity(res.model, out, val.spectra)
+    assert good.ok and 0.0 < good.fp32_noise_mm < good.bound_mm
+    with torch.no_grad():                         # a graph that is not this model's
+        for p in res.model.parameters():
+            p.mul_(1.01)
+    bad = parity(res.model, out, val.spectra)
+    assert not bad.ok and bad.ort_mm > 10 * bad.bound_mm
     import onnx
     meta = {p.key: p.value for p in onnx.load(str(out)).metadata_props}
     assert meta['edgefbg.target_scaling'] == 'curvature_bishop'

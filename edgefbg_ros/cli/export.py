@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 
 from edgefbg_ros.data.dataset import load_dataset
-from edgefbg_ros.learn.export import export_onnx, parity_mm
+from edgefbg_ros.learn.export import export_onnx, parity
 from edgefbg_ros.learn.predictor import load_shape_model
 
 
@@ -38,8 +38,9 @@ def run(args: argparse.Namespace) -> int:
 
         ds = load_dataset(args.check)
         model, _ = load_shape_model(args.run_dir)
-        dev = parity_mm(model, out, ds.spectra[:2048])
-        print(f'parity onnxruntime vs torch on {min(len(ds), 2048)} samples: max {dev:.2e} mm')
-        if dev > 1e-3:
-            raise ValueError(f'ONNX parity {dev:.2e} mm exceeds 1e-3 mm')
+        result = parity(model, out, ds.spectra[:2048])
+        print(result.line(min(len(ds), 2048)))
+        if not result.ok:
+            raise ValueError(f'{out}: ONNX parity {result.ort_mm:.2e} mm exceeds its bound '
+                             f'{result.bound_mm:.2e} mm')
     return 0

@@ -11,6 +11,7 @@ does not pin; the TorchScript exporter (``dynamo=False``) handles this static gr
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import warnings
@@ -108,6 +109,42 @@ def export_onnx(run_dir_or_result, out_path: str | Path,
     return out
 
 
+PARITY_MM = 1e-3
+"""ONNX parity bound (mm): onnxruntime and torch agree to 1 µm on every coordinate ..."""
+FP32_NOISE_FACTOR = 2.0
+"""... or to twice torch's own fp32 rounding of the same model, where that is larger."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Parity:
+    """How far the exported graph is from the torch model on some spectra (mm, max over
+    coordinates), and the bound it is held to.
+
+    A graph that integrates curvature (``curvature_bishop``) multiplies the network's fp32
+    rounding of its outputs by the fiber's lever arm: on a twin-trained model torch fp32 itself
+    was 1.46e-3 mm from the same model in fp64, so no fp32 runtime can meet a fixed 1e-3 mm.
+    The bound is therefore ``max(PARITY_MM, FP32_NOISE_FACTOR x fp32_noise_mm)``: onnxruntime
+    must agree with torch as closely as torch agrees with itself in double precision. A wrong
+    graph (a lost scaler, a changed weight) is off by far more than either.
+    """
+
+    ort_mm: float
+    fp32_noise_mm: float
+
+    @property
+    def bound_mm(self) -> float:
+        return max(PARITY_MM, FP32_NOISE_FACTOR * self.fp32_noise_mm)
+
+    @property
+    def ok(self) -> bool:
+        return self.ort_mm <= self.bound_mm
+
+    def line(self, n: int) -> str:
+        return (f'parity onnxruntime vs torch on {n} samples: max {self.ort_mm:.2e} mm, bound '
+                f'{self.bound_mm:.2e} mm (1e-3 mm or {FP32_NOISE_FACTOR:g} x torch fp32 vs '
+                f'fp64, {self.fp32_noise_mm:.2e} mm)')
+
+
 def parity_mm(model: ShapeNet, onnx_path: str | Path, spectra: np.ndarray) -> float:
     """Max |onnxruntime - torch| over ``spectra``'s predicted coordinates, in mm."""
     import onnxruntime as ort
@@ -116,3 +153,18 @@ def parity_mm(model: ShapeNet, onnx_path: str | Path, spectra: np.ndarray) -> fl
     got = sess.run([MODEL_OUTPUT], {MODEL_INPUT: x})[0]
     want = predict_points(model, x)
     return float(1e3 * np.abs(got.astype(np.float64) - want).max())
+
+
+def fp32_noise_mm(model: ShapeNet, spectra: np.ndarray) -> float:
+    """Max |torch fp32 - torch fp64| of ``model`` over ``spectra``, in mm."""
+    x = np.asarray(spectra, np.float32)
+    want = predict_points(model, x)
+    twin = copy.deepcopy(model).double().eval()
+    with torch.inference_mode():
+        exact = twin(torch.as_tensor(x, dtype=torch.float64)).cpu().numpy()
+    return float(1e3 * np.abs(want.astype(np.float64) - exact).max())
+
+
+def parity(model: ShapeNet, onnx_path: str | Path, spectra: np.ndarray) -> Parity:
+    """:class:`Parity` of ``onnx_path`` against ``model`` on ``spectra``."""
+    return Parity(parity_mm(model, onnx_path, spectra), fp32_noise_mm(model, spectra))
