@@ -1,6 +1,7 @@
 """End-to-end smoke run on a tiny twin set: train (CNN and Siamese) -> export -> parity ->
 evaluate (ONNX equals run dir) -> contract check; plus resume, determinism, callbacks."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -188,3 +189,40 @@ def test_siamese_with_genuine_partners_from_other_sessions(parts):
     res = fit(cfg, train, val, progress=False)
     assert len(res.history) == 1 and np.isfinite(res.best_val_rmse_mm)
     assert preset('paper_siamese_xsess').siamese.genuine_from == 'other_sessions'
+
+
+def test_init_from_a_run_or_its_exported_model_copies_its_weights(tmp_path, parts):
+    """``train --init-from`` takes a run directory or a model file (a user may have only the
+    shipped ``.onnx``): every tensor of the source's regressor lands in the new model."""
+    import onnx
+    from onnx import numpy_helper
+
+    from edgefbg_ros.learn.trainer import Trainer
+    train, val, _ = parts
+    cfg = preset('tiny')
+    cfg.epochs = 1
+    fit(cfg, train, val, run_dir=tmp_path / 'src', progress=False)
+    onnx_path = export_onnx(tmp_path / 'src', tmp_path / 'src.onnx')
+    want = {i.name[len('regressor.'):]: numpy_helper.to_array(i)
+            for i in onnx.load(str(onnx_path)).graph.initializer
+            if i.name.startswith('regressor.')}
+    for source in (tmp_path / 'src', onnx_path):
+        cfg2 = preset('tiny')
+        cfg2.init_from, cfg2.seed = str(source), 123
+        trainer = Trainer(cfg2, train, val)
+        got = trainer.task.regressor().state_dict()
+        # the run's model.pt also holds BatchNorm's num_batches_tracked, the graph does not
+        assert trainer.info['init_from']['tensors'] >= len(want)
+        for name, value in want.items():
+            np.testing.assert_array_equal(got[name].numpy(), value, err_msg=name)
+    other = preset('tiny')
+    other.init_from = str(onnx_path)
+    other.arch.conv = [dataclasses.replace(c, channels=c.channels + 1) for c in other.arch.conv]
+    other.arch.head_hidden += 1
+    with pytest.raises(ValueError, match='none of its'):
+        Trainer(other, train, val)
+    (tmp_path / 'junk.onnx').write_bytes(b'not a model')
+    junk = preset('tiny')
+    junk.init_from = str(tmp_path / 'junk.onnx')
+    with pytest.raises(ValueError, match='junk.onnx: not a readable ONNX model'):
+        Trainer(junk, train, val)

@@ -40,8 +40,9 @@ def add_parser(subparsers) -> None:
                    help='split of a single --data (default: sessions)')
     p.add_argument('--seed', type=int, default=0, help='split seed (default: 0)')
     p.add_argument('--epochs', type=int, default=None, help='override the config\'s epochs')
-    p.add_argument('--init-from', metavar='RUN_DIR', default=None,
-                   help='initialise matching weights from another run (e.g. Siamese from CNN)')
+    p.add_argument('--init-from', metavar='RUN_DIR|MODEL.onnx', default=None,
+                   help='initialise matching weights from another run (e.g. Siamese from CNN) '
+                   'or from an exported model such as models/edgefbg_siamese.onnx')
     p.add_argument('--threads', type=int, default=None, help='torch intra-op threads')
     p.add_argument('--precision', choices=PRECISIONS, default=None,
                    help='training precision; auto (the presets\' default): bf16 only where the '

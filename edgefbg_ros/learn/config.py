@@ -248,7 +248,8 @@ class TrainConfig:
     Validation and export stay fp32."""
     init_from: str | None = None
     """Run directory whose best weights initialise the feature extractor (e.g. Siamese
-    fine-tuning from a plain CNN); matching tensors are copied, the rest stay random."""
+    fine-tuning from a plain CNN), or an exported ``.onnx`` model (fine-tuning the shipped
+    model on another fiber); matching tensors are copied, the rest stay random."""
 
     def validate(self) -> TrainConfig:
         """Raise ValueError naming the first invalid field."""

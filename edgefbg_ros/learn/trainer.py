@@ -25,7 +25,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import onnx
 import torch
+from onnx import numpy_helper
 
 from .callbacks import (
     Callback,
@@ -40,7 +42,7 @@ from .integrator import CurvatureDecoder
 from .model import ShapeNet, ShapeRegressor, TargetInverse
 from .optim import make_optimizer
 from .precision import resolve_precision
-from .run_files import RunArtefacts, dataset_id, load_torch_file
+from .run_files import RunArtefacts, RunFileError, dataset_id, load_torch_file
 from .scaling import InputScaling, TargetScaling
 from .tasks import epoch_seed, make_task
 
@@ -96,13 +98,39 @@ def _init_output_bias(regressor: ShapeRegressor, y: torch.Tensor) -> None:
         regressor.head[-1].bias.copy_(torch.nan_to_num(mean.to(regressor.head[-1].bias)))
 
 
-def _init_from(model: torch.nn.Module, run_dir: str) -> int:
-    """Copy matching tensors from another run's best regressor; returns how many."""
-    state = load_torch_file(Path(run_dir) / 'model.pt')
+EXPORTED_REGRESSOR = 'regressor.'
+"""Prefix of the regressor's weights among an exported model's initializers (``ShapeNet``)."""
+
+
+def _source_state(source: str) -> dict[str, torch.Tensor]:
+    """The regressor tensors of a run directory (its ``model.pt``) or of an exported model
+    file (``.onnx``: docs/design.md §4 keeps the weights as named initializers), so a user
+    with only the shipped file can fine-tune from it."""
+    path = Path(source)
+    if path.suffix != '.onnx':
+        return load_torch_file(path / 'model.pt')
+    try:
+        proto = onnx.load(str(path))
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # protobuf's DecodeError, truncated files
+        raise RunFileError(f'{path}: not a readable ONNX model ({type(exc).__name__})') from None
+    n = len(EXPORTED_REGRESSOR)
+    return {i.name[n:]: torch.from_numpy(numpy_helper.to_array(i).copy())
+            for i in proto.graph.initializer if i.name.startswith(EXPORTED_REGRESSOR)}
+
+
+def _init_from(model: torch.nn.Module, source: str) -> int:
+    """Copy matching tensors from another run's best regressor or an exported model; returns
+    how many. None matching is an error: the source's architecture is another one."""
+    state = _source_state(source)
     target = model.state_dict()
     prefix = 'arm.' if any(k.startswith('arm.') for k in target) else ''
     copied = {prefix + k: v for k, v in state.items()
               if prefix + k in target and target[prefix + k].shape == v.shape}
+    if not copied:
+        raise ValueError(f'init_from {source}: none of its {len(state)} tensors fits this '
+                         'configuration\'s architecture (train with the same arch as the source)')
     target.update(copied)
     model.load_state_dict(target)
     return len(copied)
