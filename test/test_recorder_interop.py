@@ -14,8 +14,7 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from helpers_contract import assert_honours_contract
 from helpers_nodes import make_executor, ros_context, spectra
-from helpers_recorder import (REPO, markers, matched_both_ways, reliable, start, stop,
-                              wait_for)
+from helpers_recorder import REPO, markers, matched_both_ways, reliable, start, stop, wait_for
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 

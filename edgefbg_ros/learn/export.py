@@ -117,8 +117,9 @@ FP32_NOISE_FACTOR = 2.0
 
 @dataclasses.dataclass(frozen=True)
 class Parity:
-    """How far the exported graph is from the torch model on some spectra (mm, max over
-    coordinates), and the bound it is held to.
+    """How far an exported graph is from its torch model, and the bound it is held to.
+
+    Both in mm, the max over the coordinates of some spectra.
 
     A graph that integrates curvature (``curvature_bishop``) multiplies the network's fp32
     rounding of its outputs by the fiber's lever arm: on a twin-trained model torch fp32 itself

@@ -103,9 +103,11 @@ EXPORTED_REGRESSOR = 'regressor.'
 
 
 def _source_state(source: str) -> dict[str, torch.Tensor]:
-    """The regressor tensors of a run directory (its ``model.pt``) or of an exported model
-    file (``.onnx``: docs/design.md §4 keeps the weights as named initializers), so a user
-    with only the shipped file can fine-tune from it."""
+    """The regressor tensors of a run directory (its ``model.pt``) or of a model file.
+
+    An exported ``.onnx`` keeps the weights as named initializers (docs/design.md §4), so a
+    user with only the shipped file can fine-tune from it.
+    """
     path = Path(source)
     if path.suffix != '.onnx':
         return load_torch_file(path / 'model.pt')
@@ -121,8 +123,10 @@ def _source_state(source: str) -> dict[str, torch.Tensor]:
 
 
 def _init_from(model: torch.nn.Module, source: str) -> int:
-    """Copy matching tensors from another run's best regressor or an exported model; returns
-    how many. None matching is an error: the source's architecture is another one."""
+    """Copy matching tensors from another run's best regressor or an exported model.
+
+    Returns how many; none matching is an error (the source has another architecture).
+    """
     state = _source_state(source)
     target = model.state_dict()
     prefix = 'arm.' if any(k.startswith('arm.') for k in target) else ''
