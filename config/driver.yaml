@@ -8,6 +8,8 @@
     rate_hz: 100.0
     preset: "paper"             # ideal | paper | harsh
     seed: 0
+    sensor: 0                   # which simulated fiber (edgefbg simulate --sensors)
+    setup: 0                    # which setup (day) of that fiber
     publish_mocap: true         # ground truth on /mocap/markers (sim, or replayed mocap)
     # replay: a data set (.npz or a directory of them) or a bag directory
     source: ""

@@ -13,8 +13,9 @@ from edgefbg_ros.contract import POINTS, wavelength_grid
 class FakeTwin:
     """Stands in for ``edgefbg_ros.sim.live.LiveTwin``: spectrum k is filled with k + 1000."""
 
-    def __init__(self, preset='paper', seed=0, rate_hz=100.0):
+    def __init__(self, preset='paper', seed=0, rate_hz=100.0, sensor=0, setup=0):
         self.preset, self.seed, self.rate_hz = preset, seed, rate_hz
+        self.sensor, self.setup = sensor, setup
         self.wavelengths = wavelength_grid()
         self.k = 0
 

@@ -201,3 +201,19 @@ def test_a_slow_first_sample_does_not_stamp_later_ones_into_the_future():
     second = pacer.stamp(time.time_ns)
     assert second - first == 10_000_000
     assert second <= time.time_ns()
+
+
+def test_sim_backend_serves_the_sensor_and_setup_asked_for():
+    """``driver -p sensor:=K -p setup:=J``: another fiber, another day, live (issue 13)."""
+    from edgefbg_ros.nodes.driver import DriverConfig, backend_options
+    first = {}
+    for sensor, setup in ((0, 0), (1, 0), (0, 1)):
+        opts = backend_options(DriverConfig(sensor=sensor, setup=setup), clock=None)
+        opts.pop('clock')
+        b = SimBackend(**opts)
+        assert b.twin.sensor_id == sensor and b.info()['sensor'] == sensor
+        first[sensor, setup] = (b.twin.step()[0], b.twin.setup_id, b.hardware_id)
+    assert len({v[2] for v in first.values()}) == 3
+    assert first[0, 0][1] != first[0, 1][1] and first[1, 0][1] != first[0, 0][1]
+    for key in ((1, 0), (0, 1)):
+        assert np.abs(first[key][0] - first[0, 0][0]).max() > 1.0, key

@@ -26,14 +26,18 @@ class SimBackend(Backend):
     name = 'sim'
 
     def __init__(self, preset: str = 'paper', seed: int = 0, rate_hz: float = 100.0, *,
-                 clock: Callable[[], int] = now_ns, twin_factory=None) -> None:
+                 sensor: int = 0, setup: int = 0, clock: Callable[[], int] = now_ns,
+                 twin_factory=None) -> None:
         self.preset, self.seed, self.rate_hz = preset, int(seed), float(rate_hz)
+        self.sensor, self.setup = int(sensor), int(setup)
         self.clock = clock
         self._factory = twin_factory or LiveTwin
         self.pacer = Pacer(self.rate_hz)
-        self.twin = self._factory(preset=self.preset, seed=self.seed, rate_hz=self.rate_hz)
+        self.twin = self._factory(preset=self.preset, seed=self.seed, rate_hz=self.rate_hz,
+                                  sensor=self.sensor, setup=self.setup)
         self.wavelengths = np.asarray(self.twin.wavelengths, np.float32)
-        self.hardware_id = f'sim:{preset}:seed{seed}'
+        self.hardware_id = f'sim:{preset}:seed{seed}' + (
+            f':sensor{self.sensor}:setup{self.setup}' if self.sensor or self.setup else '')
 
     def open(self) -> None:
         """Restart the schedule (the twin and its shape state survive a reconnect)."""
@@ -47,7 +51,8 @@ class SimBackend(Backend):
                       np.asarray(markers, np.float32))
 
     def info(self) -> dict:
-        """Preset, seed, rate and how often the loop fell behind."""
-        return {'preset': self.preset, 'seed': self.seed, 'configured_rate_hz': self.rate_hz,
+        """Preset, seed, sensor, setup, rate and how often the loop fell behind."""
+        return {'preset': self.preset, 'seed': self.seed, 'sensor': self.sensor,
+                'setup': self.setup, 'configured_rate_hz': self.rate_hz,
                 'overruns': self.pacer.overruns,
                 'skipped': self.pacer.skipped}

@@ -61,6 +61,10 @@ class DriverConfig:
     rate_hz: float = field(default=100.0, metadata=_doc('sim: spectra per second', gt=0.0))
     preset: str = field(default='paper', metadata=_doc('sim: twin preset (ideal/paper/harsh)'))
     seed: int = field(default=0, metadata=_doc('sim: twin seed'))
+    sensor: int = field(default=0, metadata=_doc(
+        'sim: which simulated fiber (its gratings; `edgefbg simulate --sensors`)', ge=0))
+    setup: int = field(default=0, metadata=_doc(
+        "sim: which setup of that fiber (a day's routing and connectors)", ge=0))
     publish_mocap: bool = field(default=True, metadata=_doc(
         'publish ground truth (sim twin / replayed mocap) on /mocap/markers'))
     source: str = field(default='', metadata=_doc('replay: .npz, directory of .npz, or bag'))
@@ -98,7 +102,8 @@ class DriverConfig:
 def backend_options(cfg: DriverConfig, clock) -> dict:
     """Keyword options of the configured backend."""
     if cfg.backend == 'sim':
-        return {'preset': cfg.preset, 'seed': cfg.seed, 'rate_hz': cfg.rate_hz, 'clock': clock}
+        return {'preset': cfg.preset, 'seed': cfg.seed, 'rate_hz': cfg.rate_hz, 'clock': clock,
+                'sensor': cfg.sensor, 'setup': cfg.setup}
     if cfg.backend == 'replay':
         if not cfg.source:
             raise ValueError("backend 'replay' needs the parameter 'source' (a data set or bag)")
