@@ -1,0 +1,117 @@
+"""Fine-tuning the shipped model on a never-seen sensor vs training from scratch (issue 13 item 3).
+
+A user's fiber is not the twin's: its gratings differ (the twin's *sensor* level,
+``simulate --sensors`` / ``--first-sensor``). The shipped CNN (``models/edgefbg_cnn.onnx``,
+trained on sensor 0) is fine-tuned on the first L minutes of recordings of another sensor
+(``edgefbg train --init-from models/edgefbg_cnn.onnx``: the same ``paper`` configuration, the
+regressor's weights taken from the file's initializers, scalers refitted on the new data), and
+the same configuration is trained from random weights on the same recordings for the same
+epochs. Both are scored on held-out sessions of that sensor (other seeds, the same setups), by
+tip error per sample; Tukey HSD compares the two at each length (consecutive samples are
+correlated, so the p-values are optimistic). The benchmark reads no ``truth_`` key.
+
+    .venv/bin/python benchmarks/bench_finetune.py [--sensor 3] [--minutes 1 2 5] [--epochs 4]
+        [--stride 2] [--threads 2] [--config paper] [--model models/edgefbg_cnn.onnx]
+
+``--stride`` keeps every k-th frame of the recordings for training (100 Hz frames overlap by
+two spectra; this bounds the CPU time). The last 15 % of each training recording (in time) is
+the validation part that picks the best epoch. Prints a markdown table and the Tukey rows.
+"""
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from edgefbg_ros.data.dataset import Dataset
+from edgefbg_ros.evaluate.compare import tukey_table
+from edgefbg_ros.evaluate.metrics import per_sample_errors
+from edgefbg_ros.learn import fit, preset
+from edgefbg_ros.learn.model import predict_points
+from edgefbg_ros.sim import simulate_dataset
+
+REPO = Path(__file__).resolve().parents[1]
+SESSION_S = 60.0
+"""Each training recording is one minute: L minutes = L sessions."""
+
+
+def as_dataset(d: dict) -> Dataset:
+    """A simulated dict as a Dataset (spectra, markers, ids only)."""
+    return Dataset(spectra=d['spectra'], wavelengths=d['wavelengths'], points=d['points'],
+                   stamp_ns=d['stamp_ns'], session=d['session'], setup=d['setup'],
+                   meta={'source': 'bench_finetune'})
+
+
+def time_split(ds: Dataset, val_fraction: float, stride: int) -> tuple[Dataset, Dataset]:
+    """Per session: the first part (every ``stride``-th frame) trains, the last validates."""
+    train, val = [], []
+    for s in np.unique(ds.session):
+        idx = np.flatnonzero(ds.session == s)
+        cut = int(round(len(idx) * (1.0 - val_fraction)))
+        train.append(idx[:cut:stride])
+        val.append(idx[cut::stride])
+    return ds.subset(np.concatenate(train)), ds.subset(np.concatenate(val))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--model', default=str(REPO / 'models/edgefbg_cnn.onnx'))
+    ap.add_argument('--config', default='paper', help='training preset (the model\'s own)')
+    ap.add_argument('--sensor', type=int, default=3, help='the never-seen sensor')
+    ap.add_argument('--setups', type=int, default=1, help='setups of that sensor recorded')
+    ap.add_argument('--minutes', nargs='+', type=float, default=[1, 2, 5])
+    ap.add_argument('--epochs', type=int, default=4)
+    ap.add_argument('--stride', type=int, default=2)
+    ap.add_argument('--test-sessions', type=int, default=2)
+    ap.add_argument('--test-seconds', type=float, default=30.0)
+    ap.add_argument('--threads', type=int, default=2)
+    ap.add_argument('--out', default='runs/bench_finetune')
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    sessions = int(np.ceil(max(args.minutes)))
+    record = as_dataset(simulate_dataset('paper', sessions=sessions, seconds=SESSION_S, seed=51,
+                                         setups=args.setups, first_sensor=args.sensor))
+    test = simulate_dataset('paper', sessions=args.test_sessions, seconds=args.test_seconds,
+                            seed=52, setups=args.setups, first_sensor=args.sensor)
+    print(f'sensor {args.sensor}: {sessions} x {SESSION_S:g} s recorded per setup, test '
+          f'{args.test_sessions} x {args.test_seconds:g} s (other seed), '
+          f'{time.perf_counter() - t0:.0f} s', flush=True)
+    order = np.unique(record.session)
+    errs: dict[str, dict[float, np.ndarray]] = {'fine-tuned': {}, 'from scratch': {}}
+    for minutes in args.minutes:
+        per_setup = int(round(minutes * 60.0 / SESSION_S))
+        keep = np.isin(record.session, [s for s in order
+                                        if list(order).index(s) % sessions < per_setup])
+        train, val = time_split(record.subset(np.flatnonzero(keep)), 0.15, args.stride)
+        for name, init in (('fine-tuned', args.model), ('from scratch', None)):
+            cfg = preset(args.config)
+            cfg.epochs, cfg.init_from, cfg.threads = args.epochs, init, args.threads
+            res = fit(cfg, train, val, run_dir=Path(args.out) / f'{name[:4]}_{minutes:g}min',
+                      progress=False)
+            pred = predict_points(res.model, test['spectra'])
+            errs[name][minutes] = per_sample_errors(pred, test['points'])[0]
+            print(f'{minutes:g} min, {name}: {len(train)} training samples, best epoch '
+                  f'{res.best_epoch}/{args.epochs}, val {res.best_val_rmse_mm:.1f} mm RMSE, '
+                  f'test tip median {np.nanmedian(errs[name][minutes]):.1f} mm, '
+                  f'{time.perf_counter() - t0:.0f} s', flush=True)
+    print(f'\nNever-seen sensor {args.sensor} of the `paper` twin ({args.setups} setup(s)); '
+          f'{args.config}, {args.epochs} epochs, stride {args.stride}; base model '
+          f'{Path(args.model).name}. Test tip error median [mm] (mean):\n')
+    print('| method | ' + ' | '.join(f'{m:g} min' for m in args.minutes) + ' |')
+    print('|---|' + '---:|' * len(args.minutes))
+    for name, per in errs.items():
+        print(f'| {name} | ' + ' | '.join(f'{np.nanmedian(per[m]):.1f} ({np.nanmean(per[m]):.1f})'
+                                          for m in args.minutes) + ' |')
+    print('\nTukey HSD on the tip error (fine-tuned - from scratch, mm; alpha 0.05):')
+    for m in args.minutes:
+        for r in tukey_table({'fine-tuned': errs['fine-tuned'][m],
+                              'from scratch': errs['from scratch'][m]}):
+            print(f"- {m:g} min: {r['mean_diff_mm']:+.1f} [{r['ci_low_mm']:+.1f}, "
+                  f"{r['ci_high_mm']:+.1f}], p = {r['pvalue']:.2g}"
+                  f"{' (significant)' if r['significant'] else ''}")
+    print(f'\nwall {time.perf_counter() - t0:.0f} s')
+
+
+if __name__ == '__main__':
+    main()
