@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_tables import as_dataset, print_error_table
 
 from edgefbg_ros.data.dataset import Dataset
 from edgefbg_ros.evaluate.compare import tukey_table
@@ -34,13 +35,6 @@ from edgefbg_ros.sim import simulate_dataset
 REPO = Path(__file__).resolve().parents[1]
 SESSION_S = 60.0
 """Each training recording is one minute: L minutes = L sessions."""
-
-
-def as_dataset(d: dict) -> Dataset:
-    """A simulated dict as a Dataset (spectra, markers, ids only)."""
-    return Dataset(spectra=d['spectra'], wavelengths=d['wavelengths'], points=d['points'],
-                   stamp_ns=d['stamp_ns'], session=d['session'], setup=d['setup'],
-                   meta={'source': 'bench_finetune'})
 
 
 def time_split(ds: Dataset, val_fraction: float, stride: int) -> tuple[Dataset, Dataset]:
@@ -71,7 +65,8 @@ def main():
     t0 = time.perf_counter()
     sessions = int(np.ceil(max(args.minutes)))
     record = as_dataset(simulate_dataset('paper', sessions=sessions, seconds=SESSION_S, seed=51,
-                                         setups=args.setups, first_sensor=args.sensor))
+                                         setups=args.setups, first_sensor=args.sensor),
+                        'bench_finetune')
     test = simulate_dataset('paper', sessions=args.test_sessions, seconds=args.test_seconds,
                             seed=52, setups=args.setups, first_sensor=args.sensor)
     print(f'sensor {args.sensor}: {sessions} x {SESSION_S:g} s recorded per setup, test '
@@ -98,11 +93,8 @@ def main():
     print(f'\nNever-seen sensor {args.sensor} of the `paper` twin ({args.setups} setup(s)); '
           f'{args.config}, {args.epochs} epochs, stride {args.stride}; base model '
           f'{Path(args.model).name}. Test tip error median [mm] (mean):\n')
-    print('| method | ' + ' | '.join(f'{m:g} min' for m in args.minutes) + ' |')
-    print('|---|' + '---:|' * len(args.minutes))
-    for name, per in errs.items():
-        print(f'| {name} | ' + ' | '.join(f'{np.nanmedian(per[m]):.1f} ({np.nanmean(per[m]):.1f})'
-                                          for m in args.minutes) + ' |')
+    print_error_table({k: {m: [e] for m, e in per.items()} for k, per in errs.items()},
+                      args.minutes, 'min')
     print('\nTukey HSD on the tip error (fine-tuned - from scratch, mm; alpha 0.05):')
     for m in args.minutes:
         for r in tukey_table({'fine-tuned': errs['fine-tuned'][m],

@@ -30,9 +30,9 @@ from pathlib import Path
 import numpy as np
 import onnx
 import torch
+from bench_tables import as_dataset, print_error_table
 
 from edgefbg_ros.baselines import fit_baseline
-from edgefbg_ros.data.dataset import Dataset
 from edgefbg_ros.evaluate.compare import tukey_table
 from edgefbg_ros.evaluate.metrics import per_sample_errors
 from edgefbg_ros.learn.calibrate import CalibrationConfig, calibrate, select_seconds
@@ -40,13 +40,6 @@ from edgefbg_ros.runtime.model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def as_dataset(d: dict) -> Dataset:
-    """A simulated dict as a Dataset (spectra, markers, ids only)."""
-    return Dataset(spectra=d['spectra'], wavelengths=d['wavelengths'], points=d['points'],
-                   stamp_ns=d['stamp_ns'], session=d['session'], setup=d['setup'],
-                   meta={'source': 'bench_transfer'})
 
 
 def tip_errors(pred: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -77,14 +70,14 @@ def main():
     t_start = time.perf_counter()
     cal_len = max(args.lengths)
     known = as_dataset(simulate_dataset('paper', sessions=args.known_sessions, seconds=2.0,
-                                        seed=31, setups=2))
+                                        seed=31, setups=2), 'bench_transfer')
     classical_known = fit_baseline('modefield', known)
     names = [Path(m).stem for m in args.models]
     errs: dict[str, dict[float, list]] = {k: {L: [] for L in args.lengths}
                                           for k in names + ['classical (a)', 'classical (b)']}
     for u in args.new_setups:
         cal = as_dataset(simulate_dataset('paper', sessions=1, seconds=cal_len / 0.8 + 1,
-                                          seed=41, first_setup=u))
+                                          seed=41, first_setup=u), 'bench_transfer')
         test = simulate_dataset('paper', sessions=1, seconds=args.test_seconds, seed=42,
                                 first_setup=u)
         a = tip_errors(classical_known.predict(test['spectra']), test['points'])
@@ -114,17 +107,7 @@ def main():
     print(f'\nNew setups {args.new_setups}: test recording {args.test_seconds:g} s each '
           f'(seed 42), calibration recording seed 41; calibration {args.steps} steps x '
           f'batch {args.batch}. Tip error median [mm] (mean):\n')
-    print('| method | ' + ' | '.join(f'{L:g} s' for L in args.lengths) + ' |')
-    print('|---|' + '---:|' * len(args.lengths))
-    for k, per in errs.items():
-        cells = []
-        for L in args.lengths:
-            if not per[L]:
-                cells.append('–')
-                continue
-            e = np.concatenate(per[L])
-            cells.append(f'{np.nanmedian(e):.1f} ({np.nanmean(e):.1f})')
-        print(f'| {k} | ' + ' | '.join(cells) + ' |')
+    print_error_table(errs, args.lengths, 's')
     if 30.0 in args.lengths:
         groups = {f'{k} 30 s': np.concatenate(errs[k][30.0]) for k in errs if errs[k][30.0]}
         groups |= {f'{k} 0 s': np.concatenate(errs[k][0.0]) for k in names

@@ -1,0 +1,33 @@
+"""Shared pieces of the accuracy benchmarks that compare methods on simulated recordings."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from edgefbg_ros.data.dataset import Dataset
+
+
+def as_dataset(d: dict, source: str) -> Dataset:
+    """A simulated dict as a Dataset (spectra, markers, ids only; no ``truth_`` key)."""
+    return Dataset(spectra=d['spectra'], wavelengths=d['wavelengths'], points=d['points'],
+                   stamp_ns=d['stamp_ns'], session=d['session'], setup=d['setup'],
+                   meta={'source': source})
+
+
+def print_error_table(errors: Mapping[str, Mapping[float, Sequence[np.ndarray]]],
+                      columns: Sequence[float], unit: str) -> None:
+    """Markdown: one row per method, one column per length; cells "median (mean)" in mm of
+    the per-sample errors pooled over the arrays given, "–" where there are none."""
+    print('| method | ' + ' | '.join(f'{c:g} {unit}' for c in columns) + ' |')
+    print('|---|' + '---:|' * len(columns))
+    for name, per in errors.items():
+        cells = []
+        for c in columns:
+            if not len(per.get(c, ())):
+                cells.append('–')
+                continue
+            e = np.concatenate(list(per[c]))
+            cells.append(f'{np.nanmedian(e):.1f} ({np.nanmean(e):.1f})')
+        print(f'| {name} | ' + ' | '.join(cells) + ' |')
