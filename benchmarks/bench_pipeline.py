@@ -110,10 +110,10 @@ class ViewerAttachment:
     viewer and the browser's process tree used since the previous call.
     """
 
-    def __init__(self) -> None:
-        self.viewer = ViewerProcess('port:=0')
+    def __init__(self, viewer_nice: int = 10, browser_nice: int = 0) -> None:
+        self.viewer = ViewerProcess('port:=0', f'nice:={viewer_nice}')
         self.url = self.viewer.start()
-        self.page = HeadlessPage().__enter__()
+        self.page = HeadlessPage(nice=browser_nice).__enter__()
         self.page.open(self.url)
         self.page.wait_for('window.edgefbg && window.edgefbg.connected', 60.0)
         self.samples: list[tuple[float, float, float]] = []
@@ -301,12 +301,17 @@ def main(argv=None) -> int:
                     help='infer parameter, repeatable (e.g. inline:=false, intra_op_threads:=2)')
     ap.add_argument('--viewer', action='store_true',
                     help='attach the viewer and one headless Chromium on its page')
+    ap.add_argument('--viewer-nice', type=int, default=10,
+                    help="the viewer's niceness (its parameter nice; default 10, as shipped)")
+    ap.add_argument('--browser-nice', type=int, default=0,
+                    help='niceness of the headless browser (default 0: a user\'s browser)')
     ap.add_argument('-o', '--out', default='runs/bench_pipeline.json')
     args = ap.parse_args(argv)
     rows = []
     with bench_session(args.model, 'bench_pipeline', Subscriber) as (model, tmp, ctx, sub):
         # inside the session: the viewer must share its ROS domain (set by bench_session)
-        viewer = ViewerAttachment() if args.viewer else None
+        viewer = (ViewerAttachment(args.viewer_nice, args.browser_nice) if args.viewer
+                  else None)
         try:
             for rate in args.rates:
                 row = run_rate(rate, args.seconds, model, args.policy, tmp, ctx, sub,

@@ -11,6 +11,7 @@
     max_pending: 64
     inline: true              # a lone frame runs on the executor thread (no hand-over)
     latency_budget_ms: 50.0   # shape within this of its stamp, else the frame is dropped; 0 = off
+    late_shapes: "drop"       # a shape ready after its budget anyway: drop (counted) or publish
     warmup: true
     negative_floor: -1000.0   # counts; lower = broken dark correction
     saturation_counts: 62000.0

@@ -12,4 +12,5 @@
     error_window: 1000         # shape/mocap pairs in the live median tip error
     trail_s: 2.0               # seconds of tip trail in 3-D
     qos_depth: 50              # best-effort history depth of the subscriptions
+    nice: 10                   # CPU niceness of the viewer: the pipeline gets the CPU first
     foxglove_port: 0           # > 0: the topics for the Foxglove app on ws://host:PORT ([foxglove] extra)

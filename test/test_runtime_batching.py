@@ -240,8 +240,18 @@ def test_budget_drops_nothing_when_batching_keeps_up():
     assert max(done - arrived for arrived, done in published) <= 0.02 + MISS_SLACK_S
 
 
+def test_a_shape_ready_after_its_budget_is_dropped_and_counted_not_published():
+    runner, published = simulate(1000, 4.0, slow_down_at=0.5)     # late='drop', the default
+    ages = np.array([done - arrived for arrived, done in published])
+    assert ages.max() <= 0.02 + MISS_SLACK_S
+    assert runner.budget_misses == runner.dropped_late > 0
+    assert runner.submitted == len(published) + runner.dropped
+    assert runner.dropped == runner.dropped_budget + runner.dropped_late
+
+
 def test_cost_model_follows_a_model_that_slows_down():
-    runner, published = simulate(1000, 4.0, slow_down_at=0.5)
+    runner, published = simulate(1000, 4.0, slow_down_at=0.5, late='publish')
+    assert runner.dropped_late == 0
     late = np.array([done > arrived + 0.02 + MISS_SLACK_S for arrived, done in published])
     assert runner.budget_misses == int(late.sum())
     arrived = np.array([a for a, _ in published])

@@ -58,7 +58,7 @@ from edgefbg_ros.nodes.common import (
 from edgefbg_ros.nodes.common import param_doc as _doc
 from edgefbg_ros.nodes.diagnostics import diagnostic_array
 from edgefbg_ros.nodes.shape_cdr import ShapeCdr
-from edgefbg_ros.runtime.batching import POLICIES, BatchConfig, BatchRunner
+from edgefbg_ros.runtime.batching import LATE_POLICIES, POLICIES, BatchConfig, BatchRunner
 from edgefbg_ros.runtime.frames import FrameLimits, RejectReason, check_image
 from edgefbg_ros.runtime.model import ModelContractError, ShapeModel
 from edgefbg_ros.runtime.poses import tangent_quaternions
@@ -95,6 +95,9 @@ class InferConfig:
     latency_budget_ms: float = field(default=50.0, metadata=_doc(
         'a shape is published within this of its stamp, or its frame is dropped (counted); '
         'batches are sized from the measured model cost; 0 = no budget', ge=0.0))
+    late_shapes: str = field(default='drop', metadata=_doc(
+        'a shape ready after its budget anyway (a call slower than its estimate): drop '
+        '(counted in dropped_late and budget_misses) or publish it late', choices=LATE_POLICIES))
     warmup: bool = field(default=True, metadata=_doc(
         'run the model on every batch size first (and time it for the budget)'))
     negative_floor: float = field(default=FrameLimits.negative_floor, metadata=_doc(
@@ -128,7 +131,7 @@ class InferNode(Node):
         self.limits = FrameLimits(cfg.negative_floor, cfg.saturation_counts,
                                   cfg.max_saturated_bins, cfg.min_peak_counts)
         batch_cfg = BatchConfig(cfg.overload_policy, cfg.max_batch, cfg.max_pending, cfg.inline,
-                                cfg.latency_budget_ms * 1e-3)
+                                cfg.latency_budget_ms * 1e-3, cfg.late_shapes)
         sizes = tuple(sorted({1, 2, 4, 8, 16, cfg.max_batch}))
         costs = self.model.warmup(sizes, repeats=2) if cfg.warmup else {}
         self.recent = RecentCounts(DIAGNOSTICS_WINDOW_PERIODS * cfg.diagnostics_period)
@@ -257,6 +260,7 @@ class InferNode(Node):
             'dropped': r.dropped,
             'dropped_budget': r.dropped_budget,
             'budget_misses': r.budget_misses,
+            'dropped_late': r.dropped_late,
             'latency_budget_ms': self.config.latency_budget_ms,
             'frame_period_ms': (self.stamps.period_ns or float('nan')) * 1e-6,
             'stamp_resets': self.stamps.resets,

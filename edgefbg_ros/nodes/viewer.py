@@ -6,7 +6,8 @@ subscription is best effort (a viewer must never hold back a reliable publisher)
 bytes go to :class:`~edgefbg_ros.viewer.state.LiveState` with their arrival time, and the
 pending backlog is drained in one go (:func:`~edgefbg_ros.nodes.common.take_pending`). The web
 server (:class:`~edgefbg_ros.viewer.server.ViewerServer`) runs on its own thread; the viewer
-is its own process, so a page costs the pipeline only this process's share of the CPU. With
+is its own process, so a page costs the pipeline only this process's share of the CPU, and it
+runs at a lower CPU priority (``nice``, default 10: :mod:`~edgefbg_ros.viewer.priority`). With
 ``foxglove_port`` > 0 it also forwards every message's bytes to the Foxglove app
 (:class:`~edgefbg_ros.viewer.foxglove_bridge.FoxgloveBridge`, adding ``/fbg/path``).
 """
@@ -35,6 +36,7 @@ from edgefbg_ros.contract import (
 from edgefbg_ros.nodes.common import WAVELENGTHS_QOS, declare_config, spin_node, take_pending
 from edgefbg_ros.viewer.config import ViewerConfig
 from edgefbg_ros.viewer.foxglove_bridge import FoxgloveBridge
+from edgefbg_ros.viewer.priority import lower_priority
 from edgefbg_ros.viewer.server import ViewerServer
 from edgefbg_ros.viewer.state import LiveState
 
@@ -46,6 +48,7 @@ class ViewerNode(Node):
                  **node_kwargs) -> None:
         super().__init__(node_name, **node_kwargs)
         self.config = cfg = config or declare_config(self, ViewerConfig)
+        lower_priority(cfg.nice)
         self.state = LiveState(cfg)
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=cfg.qos_depth,
                          reliability=ReliabilityPolicy.BEST_EFFORT)

@@ -22,7 +22,12 @@ whose deadline has passed are dropped, and the batch is the newest ``n`` frames 
 call, predicted by :class:`~edgefbg_ros.runtime.cost.CallCost` from measured calls, ends
 before the deadline of the oldest of them; older frames are dropped (newest wins, stamp order
 kept). At least the newest frame always runs. Drops are counted in ``dropped_budget`` (also in
-``dropped``), and frames published after their deadline anyway in ``budget_misses``.
+``dropped``). A call can still end after a frame's deadline (its cost has a tail the estimate
+does not foresee: preemption on a busy CPU); such a frame is a budget miss (``budget_misses``).
+With ``late='drop'`` (the default) its shape is not published but counted in ``dropped_late``
+(also in ``dropped``), so every shape that leaves the node is within its budget (judged when
+it will have been published: the sink's measured time per shape counts); with
+``late='publish'`` it is published anyway.
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ from edgefbg_ros.runtime.stats import LatencyStats
 log = logging.getLogger(__name__)
 
 POLICIES = ('batch', 'latest')
+LATE_POLICIES = ('drop', 'publish')
 
 
 @dataclass(frozen=True)
@@ -55,7 +61,8 @@ class BatchConfig:
     beyond it the oldest are dropped (counted), which bounds latency under any overload.
     ``inline``: :meth:`BatchRunner.flush` runs a lone frame on the caller's thread when the
     model is idle; the caller must call ``flush`` after its ``submit`` calls.
-    ``budget_s``: latency budget per frame (module docstring); 0 = none.
+    ``budget_s``: latency budget per frame (module docstring); 0 = none. ``late``: what
+    becomes of a shape that is ready after its deadline (``drop`` or ``publish``).
     """
 
     policy: str = 'batch'
@@ -63,8 +70,11 @@ class BatchConfig:
     max_pending: int = 256
     inline: bool = False
     budget_s: float = 0.0
+    late: str = 'drop'
 
     def __post_init__(self) -> None:
+        if self.late not in LATE_POLICIES:
+            raise ValueError(f"late policy '{self.late}' is not one of {LATE_POLICIES}")
         if self.policy not in POLICIES:
             raise ValueError(f"overload policy '{self.policy}' is not one of {POLICIES}")
         if self.max_batch < 1 or self.max_pending < 1:
@@ -108,6 +118,8 @@ class BatchRunner:
         self.on_error = on_error
         self.clock = clock
         self.cost = cost or CallCost()
+        self.sink_cost = CallCost()
+        """Seconds the sink takes to publish ``n`` shapes (measured), for ``late='drop'``."""
         self._last_log = -np.inf
         self._pending: collections.deque = collections.deque()
         self._cond = threading.Condition()
@@ -121,6 +133,7 @@ class BatchRunner:
         self.dropped = 0
         self.dropped_budget = 0
         self.budget_misses = 0
+        self.dropped_late = 0
         self.nonfinite = 0
         self.failed = 0
         self.calls = 0
@@ -280,18 +293,36 @@ class BatchRunner:
         except Exception as exc:  # a failing call must not kill the worker
             self._failed(n, 'model call', exc)
             return
-        self.model_latency.add(self.clock() - t0)
+        ready = self.clock()
+        self.model_latency.add(ready - t0)
         self.calls += 1
         valid = np.isfinite(y).all(axis=(1, 2))
         self.nonfinite += int(n - valid.sum())
+        deadlines = np.fromiter((f[3] for f in frames), dtype=np.float64, count=n)
+        if self.config.late == 'drop':
+            # the k-th shape leaves after k publishes: judge it at that moment, not at `ready`
+            publish_at = ready + self.sink_cost.predict(np.arange(1, n + 1))
+            on_time = publish_at <= deadlines + MISS_SLACK_S
+            late = int(n - on_time.sum())
+            if late:
+                self.budget_misses += late
+                self.dropped_late += late
+                self.dropped += late
+                n -= late
+                y, stamps, valid, received = (y[on_time], stamps[on_time], valid[on_time],
+                                              received[on_time])
         try:
-            self.sink(y, stamps, valid, received)
+            if n:
+                self.sink(y, stamps, valid, received)
         except Exception as exc:  # nor a failing publish
             self._failed(n, 'publishing', exc)
             return
         done = self.clock()
-        self.cost.add(n, done - t0)
-        self.budget_misses += sum(1 for f in frames if done > f[3] + MISS_SLACK_S)
+        self.cost.add(len(frames), done - t0)
+        if n:
+            self.sink_cost.add(n, done - ready)
+        if self.config.late == 'publish':
+            self.budget_misses += int((done > deadlines + MISS_SLACK_S).sum())
         self.processed += n
 
     def _failed(self, n: int, what: str, exc: Exception) -> None:

@@ -53,13 +53,15 @@ class HeadlessPage:
     """One headless Chromium with one tab; a context manager, synchronous methods."""
 
     def __init__(self, width: int = 1400, height: int = 900, executable: str | None = None,
-                 start_timeout: float = 60.0) -> None:
+                 start_timeout: float = 60.0, nice: int = 0) -> None:
+        """``nice``: niceness added to the browser's processes (0 = a user's browser)."""
         self.executable = executable or find_chromium()
         if not self.executable:
             raise BrowserError('no Chromium found (apt-get install chromium, or set '
                                'EDGEFBG_CHROMIUM)')
         self.size = (int(width), int(height))
         self.start_timeout = start_timeout
+        self.nice = int(nice)
         self._profile = tempfile.TemporaryDirectory(prefix='edgefbg-chromium-')
         self._loop = asyncio.new_event_loop()
         self._ids = itertools.count(1)
@@ -88,7 +90,8 @@ class HeadlessPage:
         self._proc = subprocess.Popen(
             [self.executable, *FLAGS, f'--user-data-dir={profile}',
              f'--window-size={self.size[0]},{self.size[1]}', 'about:blank'],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+            preexec_fn=(lambda: os.nice(self.nice)) if self.nice > 0 else None)
         port_file = profile / 'DevToolsActivePort'
         deadline = time.monotonic() + self.start_timeout
         while not (port_file.exists() and port_file.read_text().count('\n') >= 1):

@@ -35,6 +35,9 @@ class ViewerConfig:
     trail_s: float = field(default=2.0, metadata=_doc('seconds of tip trail drawn in 3-D'))
     qos_depth: int = field(default=50, metadata=_doc(
         'history depth of the best-effort subscriptions'))
+    nice: int = field(default=10, metadata=_doc(
+        'CPU niceness the viewer lowers itself to (0..19; 0 = unchanged): on a small machine '
+        'the sensor pipeline gets the CPU first, the page what is left'))
     foxglove_port: int = field(default=0, metadata=_doc(
         'also serve the topics to the Foxglove app on ws://host:foxglove_port (0 = off; '
         'needs the foxglove-sdk package, extra [foxglove])'))
@@ -48,6 +51,8 @@ class ViewerConfig:
                      'rate_window_s', 'trail_s'):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f'parameter {name} must be > 0, got {getattr(self, name)}')
+        if not 0 <= int(self.nice) <= 19:
+            raise ValueError(f'parameter nice must be 0..19, got {self.nice}')
         for name in ('error_window', 'qos_depth'):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f'parameter {name} must be >= 1, got {getattr(self, name)}')
