@@ -1,7 +1,7 @@
 """CI replay: every bag in bags/ → player → the real inference node → a subscriber.
 
 For each bag: every ``/fbg/spectra`` message yields exactly one ``/fbg/shape`` with the same
-stamp; the median tip error against the replayed ``/mocap/markers`` is below the threshold
+stamp; the median tip error against the bag's ``/mocap/markers`` is below the threshold
 derived from the shipped model's card (see :func:`tip_threshold_mm`); ``edgefbg evaluate``
 run offline on the same bag gives the same metrics; and a live bag recorded with the same
 model holds the shapes the replay reproduces.
@@ -12,8 +12,8 @@ per spectrum" tests the pipeline, not the machine's load: reliable delivery only
 sample reaches the reader's keep-last history, and a node starved of CPU for longer than that
 history lasts loses the oldest samples there, unseen by the node. With depth 200 this lost
 149 of 400 spectra of the first bag in 1 of 5 runs under two CPU hogs (the node's executor
-took its first message 3 s after the player started). The player waits for the node's and
-the collector's subscriptions (graph counts).
+took its first message 3 s after the player started). The player waits for the node's
+subscriptions (graph counts); the markers the shapes are scored against are read from the bag.
 
 In a checkout without ``models/edgefbg_siamese.onnx`` the dummy model of ``helpers_onnx``
 stands in: counts, stamps and offline/live agreement are checked, accuracy is skipped.
@@ -44,7 +44,6 @@ from edgefbg_ros.contract import (
     TOPIC_SHAPE,
     TOPIC_SPECTRA,
     TYPE_DIAGNOSTICS,
-    TYPE_MOCAP,
     TYPE_SHAPE,
 )
 from edgefbg_ros.data import messages as m
@@ -95,8 +94,7 @@ def replays(model, request):
     if not BAGS:
         pytest.fail('bags/ holds no bag')
     out = {}
-    topics = {TOPIC_SHAPE: TYPE_SHAPE, TOPIC_MOCAP: TYPE_MOCAP,
-              TOPIC_DIAGNOSTICS: TYPE_DIAGNOSTICS}
+    topics = {TOPIC_SHAPE: TYPE_SHAPE, TOPIC_DIAGNOSTICS: TYPE_DIAGNOSTICS}
     with ros_context() as ctx:
         col = Collector(ctx, topics, name='replay_collector')
         ex = make_executor(ctx, col)
@@ -124,10 +122,9 @@ def _replay_one(bag, col, ex, infer):
         got.clear()
     player = start('player', f'bag:={bag}', f'rate:={RATE}', f'qos_depth:={HOLD}',
                    "topics:=['/fbg/spectra', '/fbg/wavelengths', '/mocap/markers']",
-                   "wait_for_topics:=['/fbg/spectra:=1', '/fbg/wavelengths:=1', "
-                   "'/mocap/markers:=1']")
+                   "wait_for_topics:=['/fbg/spectra:=1', '/fbg/wavelengths:=1']")
     try:
-        wait_for(lambda: (col.count(TOPIC_SHAPE) >= n and col.count(TOPIC_MOCAP) >= n)
+        wait_for(lambda: col.count(TOPIC_SHAPE) >= n
                  or player.poll() not in (None, 0) or infer.poll() is not None,
                  180, lambda: _seen(col, n, bag, {'player': player, 'infer': infer}), ex)
         rc, err = stop(player, sig=None)
@@ -138,12 +135,17 @@ def _replay_one(bag, col, ex, infer):
     # Anything extra (a second shape for a frame) would arrive right behind.
     for _ in range(25):
         ex.spin_once(timeout_sec=0.01)
-    return {t: list(v) for t, v in col.got.items()} | {'n': n}
+    # Ground truth from the bag itself, not through DDS: a subscriber whose reader matches
+    # the player's writer after the writer saw it (DDS matches the two ends separately) loses
+    # the first markers, which a clean-clone CI run showed (229 of 400), and the accuracy
+    # checks need every one; what the player publishes is tested in test_player_formats.
+    marks = [r.rawdata for r in read_messages(bag, [TOPIC_MOCAP])]
+    return {t: list(v) for t, v in col.got.items()} | {TOPIC_MOCAP: marks, 'n': n}
 
 
 def _seen(col, n, bag, procs) -> str:
     """What a timed-out replay saw: counts per topic, the node's own counters, the processes."""
-    counts = {t: col.count(t) for t in (TOPIC_SHAPE, TOPIC_MOCAP)}
+    counts = {TOPIC_SHAPE: col.count(TOPIC_SHAPE)}
     node = {}
     for raw in col.got[TOPIC_DIAGNOSTICS]:
         for status in m.deserialize(raw, TYPE_DIAGNOSTICS).status:
@@ -154,7 +156,7 @@ def _seen(col, n, bag, procs) -> str:
     shaped = {m.posearray_cdr_to_points(r)[1] for r in col.got[TOPIC_SHAPE]}
     missing = [i for i, stamp in enumerate(sent) if stamp not in shaped]
     where = f'spectra #{missing[0]}..#{missing[-1]} of {len(sent)}' if missing else 'none'
-    return (f'{n} shapes and markers from {bag.name}; collected {counts}; {len(missing)} '
+    return (f'{n} shapes from {bag.name}; collected {counts}; {len(missing)} '
             f'without a shape ({where}); the inference node\'s last /diagnostics (cumulative): '
             f'{({k: node.get(k) for k in keys})}\n{process_report(procs)}')
 
