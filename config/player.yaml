@@ -13,4 +13,5 @@
     wait_for_subscribers: 0   # wait until every publisher has this many subscribers
     wait_for_topics: [""]     # per topic, e.g. ["/fbg/spectra:=2"] (inference node + recorder)
     wait_timeout: 30.0
+    delay: 0.0                # s after the subscribers are there before playing (readers match late)
     qos_depth: 100            # history of volatile publishers

@@ -6,6 +6,9 @@ timed by sleeps.
 """
 
 import signal
+import tempfile
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -147,7 +150,31 @@ def test_schedule_follows_log_time_rate_and_offset():
     ({'bag': '/x', 'rate': 0.0}, 'rate'),
     ({'bag': '/x', 'remap': ['/a=/b']}, 'FROM:=TO'),
     ({'bag': '/x', 'wait_for_topics': ['/a:=x']}, 'integer'),
+    ({'bag': '/x', 'delay': -1.0}, "'delay' must be >= 0"),
 ])
 def test_config_errors_name_the_parameter(params, words):
     with pytest.raises(ValueError, match=words):
         PlayerConfig(**params)
+
+
+def test_delay_waits_after_the_subscribers_are_there():
+    """``delay``: nothing is played until that long after the subscriber was matched."""
+    with ros_context() as ctx, tempfile.TemporaryDirectory() as tmp:
+        bag = write_bag(Path(tmp) / 'bag', session(n=5))
+        col = Collector(ctx, {TOPIC_SPECTRA: TYPES[TOPIC_SPECTRA]})
+        ex = make_executor(ctx, col)
+        proc = start('player', f'bag:={bag}', 'wait_for_subscribers:=1', 'delay:=1.5',
+                     "topics:=['/fbg/spectra']")
+        try:
+            wait_for(lambda: col.subs[TOPIC_SPECTRA].get_publisher_count() > 0
+                     or proc.poll() is not None, what='the player', executor=ex)
+            matched = time.monotonic()
+            wait_for(lambda: col.count(TOPIC_SPECTRA) >= 1 or proc.poll() not in (None, 0),
+                     what='the first spectrum', executor=ex)
+            first = time.monotonic()
+            rc, err = stop(proc, sig=None)
+        finally:
+            if proc.poll() is None:
+                stop(proc, signal.SIGKILL)
+    assert rc == 0, err
+    assert first - matched >= 0.75      # half the delay: the two ends match at about one time

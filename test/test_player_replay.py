@@ -122,7 +122,8 @@ def _replay_one(bag, col, ex, infer):
         got.clear()
     player = start('player', f'bag:={bag}', f'rate:={RATE}', f'qos_depth:={HOLD}',
                    "topics:=['/fbg/spectra', '/fbg/wavelengths', '/mocap/markers']",
-                   "wait_for_topics:=['/fbg/spectra:=1', '/fbg/wavelengths:=1']")
+                   "wait_for_topics:=['/fbg/spectra:=1', '/fbg/wavelengths:=1']",
+                   'delay:=1.0')
     try:
         wait_for(lambda: col.count(TOPIC_SHAPE) >= n
                  or player.poll() not in (None, 0) or infer.poll() is not None,

@@ -57,6 +57,10 @@ class PlayerConfig:
         'for an inference node and a recorder.'))
     wait_timeout: float = field(default=30.0, metadata=_doc(
         'Seconds to wait for subscribers before giving up with an error.'))
+    delay: float = field(default=0.0, metadata=_doc(
+        'Seconds to wait after the subscribers are there, before playing (``ros2 bag play '
+        '--delay``): DDS matches the reader\'s end on its own, and a volatile reader that '
+        'matches after playing began misses the first messages.'))
     qos_depth: int = field(default=100, metadata=_doc(
         'History depth of volatile publishers (reliable readers that lag get this much slack).'))
 
@@ -69,7 +73,7 @@ class PlayerConfig:
             raise ValueError("parameter 'bag' is required (a bag directory or .mcap file)")
         if not self.rate > 0:
             raise ValueError(f"parameter 'rate' must be > 0, got {self.rate}")
-        for name in ('start_offset', 'clock', 'wait_for_subscribers', 'wait_timeout'):
+        for name in ('start_offset', 'clock', 'wait_for_subscribers', 'wait_timeout', 'delay'):
             if getattr(self, name) < 0:
                 raise ValueError(f"parameter '{name}' must be >= 0, got {getattr(self, name)}")
         if self.qos_depth < 1:

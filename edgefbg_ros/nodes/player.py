@@ -139,6 +139,8 @@ class PlayerNode(Node):
     def play(self) -> None:
         """Wait for subscribers, play (looping if asked), make sure the last is delivered."""
         self.wait_for_subscribers()
+        if self.config.delay > 0:
+            self.stopping.wait(self.config.delay)
         self.get_logger().info(f'playing {self.config.bag}: {", ".join(self.topics)}')
         while not self.stopping.is_set():
             self.play_once()
