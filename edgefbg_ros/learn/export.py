@@ -146,26 +146,30 @@ class Parity:
                 f'fp64, {self.fp32_noise_mm:.2e} mm)')
 
 
-def parity_mm(model: ShapeNet, onnx_path: str | Path, spectra: np.ndarray) -> float:
-    """Max |onnxruntime - torch| over ``spectra``'s predicted coordinates, in mm."""
+def _ort_points(onnx_path: str | Path, x: np.ndarray) -> np.ndarray:
     import onnxruntime as ort
     sess = ort.InferenceSession(str(onnx_path), providers=['CPUExecutionProvider'])
+    return sess.run([MODEL_OUTPUT], {MODEL_INPUT: x})[0].astype(np.float64)
+
+
+def _max_mm(a: np.ndarray, b: np.ndarray) -> float:
+    return float(1e3 * np.abs(np.asarray(a, np.float64) - b).max())
+
+
+def parity_mm(model: ShapeNet, onnx_path: str | Path, spectra: np.ndarray) -> float:
+    """Max |onnxruntime - torch| over ``spectra``'s predicted coordinates, in mm."""
     x = np.asarray(spectra, np.float32)
-    got = sess.run([MODEL_OUTPUT], {MODEL_INPUT: x})[0]
-    want = predict_points(model, x)
-    return float(1e3 * np.abs(got.astype(np.float64) - want).max())
+    return _max_mm(predict_points(model, x), _ort_points(onnx_path, x))
 
 
-def fp32_noise_mm(model: ShapeNet, spectra: np.ndarray) -> float:
-    """Max |torch fp32 - torch fp64| of ``model`` over ``spectra``, in mm."""
+def parity(model: ShapeNet, onnx_path: str | Path, spectra: np.ndarray) -> Parity:
+    """:class:`Parity` of ``onnx_path`` against ``model`` on ``spectra``.
+
+    torch fp32 runs once; it is compared with onnxruntime and with the same model in fp64.
+    """
     x = np.asarray(spectra, np.float32)
     want = predict_points(model, x)
     twin = copy.deepcopy(model).double().eval()
     with torch.inference_mode():
         exact = twin(torch.as_tensor(x, dtype=torch.float64)).cpu().numpy()
-    return float(1e3 * np.abs(want.astype(np.float64) - exact).max())
-
-
-def parity(model: ShapeNet, onnx_path: str | Path, spectra: np.ndarray) -> Parity:
-    """:class:`Parity` of ``onnx_path`` against ``model`` on ``spectra``."""
-    return Parity(parity_mm(model, onnx_path, spectra), fp32_noise_mm(model, spectra))
+    return Parity(_max_mm(want, _ort_points(onnx_path, x)), _max_mm(want, exact))

@@ -298,8 +298,10 @@ class BatchRunner:
         self.calls += 1
         valid = np.isfinite(y).all(axis=(1, 2))
         self.nonfinite += int(n - valid.sum())
-        deadlines = np.fromiter((f[3] for f in frames), dtype=np.float64, count=n)
-        if self.config.late == 'drop':
+        budgeted = self.config.budget_s > 0
+        if budgeted:
+            deadlines = np.fromiter((f[3] for f in frames), dtype=np.float64, count=n)
+        if budgeted and self.config.late == 'drop':
             # the k-th shape leaves after k publishes: judge it at that moment, not at `ready`
             publish_at = ready + self.sink_cost.predict(np.arange(1, n + 1))
             on_time = publish_at <= deadlines + MISS_SLACK_S
@@ -319,9 +321,9 @@ class BatchRunner:
             return
         done = self.clock()
         self.cost.add(len(frames), done - t0)
-        if n:
+        if budgeted and n:
             self.sink_cost.add(n, done - ready)
-        if self.config.late == 'publish':
+        if budgeted and self.config.late == 'publish':
             self.budget_misses += int((done > deadlines + MISS_SLACK_S).sum())
         self.processed += n
 
