@@ -25,13 +25,20 @@ from typing import Any
 
 import yaml
 
-from edgefbg_ros.contract import BINS, INPUT_SCALINGS, POINTS, SPECTRA_PER_SAMPLE
+from edgefbg_ros.contract import (
+    BINS,
+    INPUT_SCALINGS,
+    POINTS,
+    SPECTRA_PER_SAMPLE,
+    TARGET_SCALINGS,
+)
 
-PAPER_TARGET_SCALINGS = ('M1', 'M2', 'M3', 'M4')
-"""The paper's target scalings (what ``edgefbg tune`` searches one study per)."""
 CURVATURE_TARGET = 'curvature_bishop'
 """The project's physics-structured target space (``integrator.CurvatureDecoder``)."""
-TARGET_SPACES = PAPER_TARGET_SCALINGS + (CURVATURE_TARGET,)
+TARGET_SPACES = TARGET_SCALINGS
+"""Every ``target_scaling`` a model file may declare (docs/design.md §4)."""
+PAPER_TARGET_SCALINGS = tuple(t for t in TARGET_SPACES if t != CURVATURE_TARGET)
+"""The paper's target scalings (what ``edgefbg tune`` searches one study per)."""
 OPTIMIZERS = ('sgdw', 'adamw', 'rmsprop', 'adadelta', 'adamax')
 LOSSES = ('mae', 'mse', 'msle', 'huber', 'mape', 'cosine')
 PADDINGS = ('same', 'valid')
