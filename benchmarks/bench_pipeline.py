@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import json
 import os
 import struct
@@ -54,6 +55,8 @@ from edgefbg_ros.viewer.process import ViewerProcess
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = REPO / 'models' / 'edgefbg_siamese.onnx'
+RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE,
+               'best_effort': ReliabilityPolicy.BEST_EFFORT}
 
 
 def fixed_set(n: int, distinct: int = 200, seed: int = 0) -> dict:
@@ -77,12 +80,13 @@ def fixed_set(n: int, distinct: int = 200, seed: int = 0) -> dict:
 class Subscriber(Node):
     """Receives shapes raw (stamp read from the CDR header) and the infer diagnostics."""
 
-    def __init__(self, context) -> None:
+    def __init__(self, context, reliability: str = 'reliable') -> None:
         super().__init__('bench_subscriber', context=context, use_global_arguments=False)
         q = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        shape_q = QoSProfile(depth=1000, reliability=RELIABILITY[reliability])
         self.lat: list[int] = []
         self.diag: dict[str, str] = {}
-        self.sub = self.create_subscription(PoseArray, TOPIC_SHAPE, self._on_shape, q,
+        self.sub = self.create_subscription(PoseArray, TOPIC_SHAPE, self._on_shape, shape_q,
                                             raw=True)
         self.create_subscription(DiagnosticArray, TOPIC_DIAGNOSTICS, self._on_diag, q)
 
@@ -238,6 +242,8 @@ def run_rate(rate: float, seconds: float, model: Path, policy: str, tmp: Path,
             'model_p50_ms': model_p50, 'model_p99_ms': model_p99,
             'node_processing_p50_ms': float(diag.get('processing_p50_ms', 'nan')),
             'node_processing_p99_ms': proc_p99,
+            'node_latency_p50_ms': float(diag.get('latency_p50_ms', 'nan')),
+            'node_latency_p99_ms': float(diag.get('latency_p99_ms', 'nan')),
             'ratio_e2e_p99_model_p99': float(p99) / model_p99,
             'ratio_node_p99_model_p99': proc_p99 / model_p99,
             'infer_received': int(diag.get('received', -1)),
@@ -305,10 +311,13 @@ def main(argv=None) -> int:
                     help="the viewer's niceness (its parameter nice; default 10, as shipped)")
     ap.add_argument('--browser-nice', type=int, default=0,
                     help='niceness of the headless browser (default 0: a user\'s browser)')
+    ap.add_argument('--sub-qos', default='reliable', choices=tuple(RELIABILITY),
+                    help="this script's /fbg/shape subscription (default reliable)")
     ap.add_argument('-o', '--out', default='runs/bench_pipeline.json')
     args = ap.parse_args(argv)
     rows = []
-    with bench_session(args.model, 'bench_pipeline', Subscriber) as (model, tmp, ctx, sub):
+    subscriber = functools.partial(Subscriber, reliability=args.sub_qos)
+    with bench_session(args.model, 'bench_pipeline', subscriber) as (model, tmp, ctx, sub):
         # inside the session: the viewer must share its ROS domain (set by bench_session)
         viewer = (ViewerAttachment(args.viewer_nice, args.browser_nice) if args.viewer
                   else None)
@@ -327,16 +336,18 @@ def main(argv=None) -> int:
           f'spectra depth {args.depth or "default"}, '
           f'infer parameters {" ".join(args.param) or "default"}, '
           f'latency budget {rows[0]["latency_budget_ms"] if rows else "?"} ms, '
-          f'{args.seconds:g} s per rate, '
+          f'{args.seconds:g} s per rate, subscriber {args.sub_qos}, '
           f'{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}')
-    head = ('| rate Hz | received/sent | p50 ms | p99 ms | max ms | model p50 ms | model p99 ms '
+    head = ('| rate Hz | received/sent | p50 ms | p99 ms | max ms | published p99 ms '
+            '| model p50 ms | model p99 ms '
             '| node p99 ms | node p99/model p99 | e2e p99/model p99 | infer got | lost '
             '| dropped (budget) | over budget | mean batch | cores infer/driver/sub |')
     print(head)
     print('|' + '---|' * (head.count('|') - 1))
     for r in rows:
         print(f"| {r['rate_hz']:g} | {r['received']}/{r['sent']} | {r['p50_ms']:.2f} | "
-              f"{r['p99_ms']:.2f} | {r['max_ms']:.2f} | {r['model_p50_ms']:.3f} | "
+              f"{r['p99_ms']:.2f} | {r['max_ms']:.2f} | {r['node_latency_p99_ms']:.2f} | "
+              f"{r['model_p50_ms']:.3f} | "
               f"{r['model_p99_ms']:.3f} | {r['node_processing_p99_ms']:.3f} | "
               f"{r['ratio_node_p99_model_p99']:.2f} | {r['ratio_e2e_p99_model_p99']:.2f} | "
               f"{r['infer_received']} | {r['infer_lost_in_transport']} | "

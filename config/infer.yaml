@@ -12,6 +12,7 @@
     inline: true              # a lone frame runs on the executor thread (no hand-over)
     latency_budget_ms: 50.0   # shape within this of its stamp, else the frame is dropped; 0 = off
     late_shapes: "drop"       # a shape ready after its budget anyway: drop (counted) or publish
+    latency_headroom_ms: 5.0  # end of the budget kept for delivery: shapes leave within budget - this
     warmup: true
     negative_floor: -1000.0   # counts; lower = broken dark correction
     saturation_counts: 62000.0

@@ -107,6 +107,8 @@ def test_infer_refuses_a_model_that_fails_when_run(models):
     (Parameter('overload_policy', value='fifo'), "'overload_policy' must be one of batch"),
     (Parameter('warmup', value='maybe'), "'warmup' must be true or false"),
     (Parameter('latency_budget_ms', value=-5.0), "'latency_budget_ms' must be >= 0.0"),
+    (Parameter('latency_headroom_ms', value=50.0),
+     "'latency_headroom_ms' must be below latency_budget_ms (50), got 50"),
 ])
 def test_infer_names_a_bad_parameter(models, param, named):
     with ros_context() as ctx, pytest.raises(ParameterError, match=re.escape(named)):

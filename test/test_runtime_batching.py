@@ -194,9 +194,10 @@ class CostedModel:
         return np.zeros((len(x), 21, 3), np.float32)
 
 
-def simulate(rate_hz, seconds, budget_s=0.02, slow_down_at=None, **config):
+def simulate(rate_hz, seconds, budget_s=0.02, slow_down_at=None, publish_s=None, **config):
     """Frames arriving at ``rate_hz`` into a runner driven on a fake clock; per-frame records.
 
+    ``publish_s(k)``: fake seconds the sink takes for its k-th shape (default free).
     Returns the runner and ``[(arrival, published_at)]`` of every published frame, in order.
     """
     clock = FakeClock()
@@ -204,7 +205,10 @@ def simulate(rate_hz, seconds, budget_s=0.02, slow_down_at=None, **config):
     published = []
 
     def sink(points, stamps, valid, received):
-        published.extend((float(r), clock.t) for r in received)
+        for r in received:
+            if publish_s is not None:
+                clock.t += publish_s(len(published))
+            published.append((float(r), clock.t))
 
     runner = BatchRunner(model, sink, BatchConfig(budget_s=budget_s, max_pending=10_000,
                                                   **config), clock=clock)
@@ -247,6 +251,28 @@ def test_a_shape_ready_after_its_budget_is_dropped_and_counted_not_published():
     assert runner.budget_misses == runner.dropped_late > 0
     assert runner.submitted == len(published) + runner.dropped
     assert runner.dropped == runner.dropped_budget + runner.dropped_late
+
+
+def test_a_publish_hiccup_makes_only_its_own_shape_late():
+    # every 50th publish stalls 10 ms (a preempted worker): the shapes behind it in the same
+    # batch would leave after their deadline; the clock read before each shape drops them,
+    # so at most the stalled shape itself (which no estimate foresees) is late
+    stall = 0.010
+    runner, published = simulate(3000, 1.0, publish_s=lambda k: stall if k % 50 == 49 else 0)
+    ages = np.array([done - arrived for arrived, done in published])
+    stalls = len(published) // 50
+    assert ages.max() <= 0.02 + stall + MISS_SLACK_S
+    assert int((ages > 0.02 + MISS_SLACK_S).sum()) <= stalls
+    assert runner.dropped_late > stalls and runner.budget_misses == runner.dropped_late
+    assert runner.submitted == len(published) + runner.dropped
+
+
+def test_headroom_makes_shapes_leave_that_much_before_the_budget():
+    runner, published = simulate(3000, 1.0, headroom_s=0.005)
+    ages = np.array([done - arrived for arrived, done in published])
+    assert ages.max() <= 0.015 + MISS_SLACK_S and runner.dropped_budget > 0
+    with pytest.raises(ValueError, match='headroom_s'):
+        BatchConfig(budget_s=0.02, headroom_s=0.02)
 
 
 def test_cost_model_follows_a_model_that_slows_down():

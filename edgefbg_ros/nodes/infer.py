@@ -49,6 +49,7 @@ from edgefbg_ros.nodes.common import (
     SHAPE_QOS,
     SPECTRA_SUB_QOS,
     WAVELENGTHS_QOS,
+    ParameterError,
     check_fields,
     declare_config,
     find_share_file,
@@ -98,6 +99,9 @@ class InferConfig:
     late_shapes: str = field(default='drop', metadata=_doc(
         'a shape ready after its budget anyway (a call slower than its estimate): drop '
         '(counted in dropped_late and budget_misses) or publish it late', choices=LATE_POLICIES))
+    latency_headroom_ms: float = field(default=5.0, metadata=_doc(
+        'the end of the budget kept free for delivery to subscribers: shapes leave the node '
+        'within latency_budget_ms minus this; below latency_budget_ms', ge=0.0))
     warmup: bool = field(default=True, metadata=_doc(
         'run the model on every batch size first (and time it for the budget)'))
     negative_floor: float = field(default=FrameLimits.negative_floor, metadata=_doc(
@@ -115,6 +119,10 @@ class InferConfig:
 
     def __post_init__(self) -> None:
         check_fields(self)
+        if self.latency_budget_ms and self.latency_headroom_ms >= self.latency_budget_ms:
+            raise ParameterError(f"parameter 'latency_headroom_ms' must be below "
+                                 f"latency_budget_ms ({self.latency_budget_ms:g}), got "
+                                 f"{self.latency_headroom_ms:g}")
 
 
 class InferNode(Node):
@@ -131,7 +139,8 @@ class InferNode(Node):
         self.limits = FrameLimits(cfg.negative_floor, cfg.saturation_counts,
                                   cfg.max_saturated_bins, cfg.min_peak_counts)
         batch_cfg = BatchConfig(cfg.overload_policy, cfg.max_batch, cfg.max_pending, cfg.inline,
-                                cfg.latency_budget_ms * 1e-3, cfg.late_shapes)
+                                cfg.latency_budget_ms * 1e-3, cfg.late_shapes,
+                                cfg.latency_headroom_ms * 1e-3 if cfg.latency_budget_ms else 0.0)
         sizes = tuple(sorted({1, 2, 4, 8, 16, cfg.max_batch}))
         costs = self.model.warmup(sizes, repeats=2) if cfg.warmup else {}
         self.recent = RecentCounts(DIAGNOSTICS_WINDOW_PERIODS * cfg.diagnostics_period)
@@ -262,6 +271,7 @@ class InferNode(Node):
             'budget_misses': r.budget_misses,
             'dropped_late': r.dropped_late,
             'latency_budget_ms': self.config.latency_budget_ms,
+            'latency_headroom_ms': self.config.latency_headroom_ms,
             'frame_period_ms': (self.stamps.period_ns or float('nan')) * 1e-6,
             'stamp_resets': self.stamps.resets,
             'stream_pauses': self.stamps.pauses,
@@ -321,8 +331,17 @@ class InferNode(Node):
         super().destroy_node()
 
 
+GIL_SWITCH_INTERVAL_S = 0.0005
+"""How long the executor thread may hold the GIL while the batching worker waits to publish.
+
+CPython's default (5 ms) lets a thread that wants the GIL wait up to that long; at 1 kHz the
+executor thread takes a message every millisecond, so a worker about to publish a shape
+waited ~5 ms per hand-over, a tenth of the latency budget (benchmarks/README.md)."""
+
+
 def main(args=None) -> int:
     """Console script ``infer``; exit 2 when the model is refused."""
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     return spin_node('infer', InferNode, (ModelContractError, FileNotFoundError, ValueError), args)
 
 

@@ -24,10 +24,13 @@ before the deadline of the oldest of them; older frames are dropped (newest wins
 kept). At least the newest frame always runs. Drops are counted in ``dropped_budget`` (also in
 ``dropped``). A call can still end after a frame's deadline (its cost has a tail the estimate
 does not foresee: preemption on a busy CPU); such a frame is a budget miss (``budget_misses``).
-With ``late='drop'`` (the default) its shape is not published but counted in ``dropped_late``
-(also in ``dropped``), so every shape that leaves the node is within its budget (judged when
-it will have been published: the sink's measured time per shape counts); with
-``late='publish'`` it is published anyway.
+With ``late='drop'`` (the default) the runner hands the shapes of a call to the sink one at a
+time and checks the clock before each: a shape that would leave after its deadline (the
+sink's measured time for one shape counts) is not published but counted in ``dropped_late``
+(also in ``dropped``), so every shape that leaves the node is within its budget, whatever the
+call or the publishing before it cost. With ``late='publish'`` it is published anyway.
+``headroom_s`` is kept free at the end of every budget for delivery to the subscribers: the
+node plans and judges against ``budget_s - headroom_s``.
 """
 
 from __future__ import annotations
@@ -63,6 +66,7 @@ class BatchConfig:
     model is idle; the caller must call ``flush`` after its ``submit`` calls.
     ``budget_s``: latency budget per frame (module docstring); 0 = none. ``late``: what
     becomes of a shape that is ready after its deadline (``drop`` or ``publish``).
+    ``headroom_s``: the end of the budget kept for delivery (module docstring), < ``budget_s``.
     """
 
     policy: str = 'batch'
@@ -71,6 +75,7 @@ class BatchConfig:
     inline: bool = False
     budget_s: float = 0.0
     late: str = 'drop'
+    headroom_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.late not in LATE_POLICIES:
@@ -81,6 +86,9 @@ class BatchConfig:
             raise ValueError('max_batch and max_pending must be >= 1')
         if not self.budget_s >= 0:
             raise ValueError(f'budget_s must be >= 0, got {self.budget_s}')
+        if not 0 <= self.headroom_s < max(self.budget_s, 1e-12) and self.headroom_s != 0:
+            raise ValueError(f'headroom_s must be >= 0 and below budget_s ({self.budget_s}), '
+                             f'got {self.headroom_s}')
 
 
 MISS_SLACK_S = 1e-6
@@ -119,7 +127,7 @@ class BatchRunner:
         self.clock = clock
         self.cost = cost or CallCost()
         self.sink_cost = CallCost()
-        """Seconds the sink takes to publish ``n`` shapes (measured), for ``late='drop'``."""
+        """Seconds the sink takes to publish one shape (measured), for ``late='drop'``."""
         self._last_log = -np.inf
         self._pending: collections.deque = collections.deque()
         self._cond = threading.Condition()
@@ -167,7 +175,7 @@ class BatchRunner:
         """
         t = self.clock() if received is None else received
         budget = self.config.budget_s
-        deadline = t + budget - age if budget > 0 else np.inf
+        deadline = t + budget - self.config.headroom_s - age if budget > 0 else np.inf
         with self._cond:
             self._pending.append((spectra, int(stamp_ns), t, deadline))
             self.submitted += 1
@@ -299,33 +307,43 @@ class BatchRunner:
         valid = np.isfinite(y).all(axis=(1, 2))
         self.nonfinite += int(n - valid.sum())
         budgeted = self.config.budget_s > 0
-        if budgeted:
-            deadlines = np.fromiter((f[3] for f in frames), dtype=np.float64, count=n)
         if budgeted and self.config.late == 'drop':
-            # the k-th shape leaves after k publishes: judge it at that moment, not at `ready`
-            publish_at = ready + self.sink_cost.predict(np.arange(1, n + 1))
-            on_time = publish_at <= deadlines + MISS_SLACK_S
-            late = int(n - on_time.sum())
-            if late:
-                self.budget_misses += late
-                self.dropped_late += late
-                self.dropped += late
-                n -= late
-                y, stamps, valid, received = (y[on_time], stamps[on_time], valid[on_time],
-                                              received[on_time])
+            self._sink_on_time(frames, y, stamps, valid, received, t0)
+            return
         try:
-            if n:
-                self.sink(y, stamps, valid, received)
+            self.sink(y, stamps, valid, received)
         except Exception as exc:  # nor a failing publish
             self._failed(n, 'publishing', exc)
             return
-        done = self.clock()
-        self.cost.add(len(frames), done - t0)
-        if budgeted and n:
-            self.sink_cost.add(n, done - ready)
-        if budgeted and self.config.late == 'publish':
-            self.budget_misses += int((done > deadlines + MISS_SLACK_S).sum())
+        self.cost.add(n, self.clock() - t0)
+        if budgeted:
+            deadlines = np.fromiter((f[3] for f in frames), dtype=np.float64, count=n)
+            self.budget_misses += int((self.clock() > deadlines + MISS_SLACK_S).sum())
         self.processed += n
+
+    def _sink_on_time(self, frames: list, y: np.ndarray, stamps: np.ndarray, valid: np.ndarray,
+                      received: np.ndarray, t0: float) -> None:
+        """Publish shape by shape, each only if it leaves before its deadline (``late='drop'``).
+
+        The clock is read before every shape, so a slow publish or a preempted worker drops
+        the shapes it made late instead of publishing them.
+        """
+        for k, frame in enumerate(frames):
+            now = self.clock()
+            if now + (self.sink_cost.predict(1) if self.sink_cost.known else 0.0) > (
+                    frame[3] + MISS_SLACK_S):
+                self.budget_misses += 1
+                self.dropped_late += 1
+                self.dropped += 1
+                continue
+            try:
+                self.sink(y[k:k + 1], stamps[k:k + 1], valid[k:k + 1], received[k:k + 1])
+            except Exception as exc:  # nor a failing publish
+                self._failed(len(frames) - k, 'publishing', exc)
+                return
+            self.sink_cost.add(1, self.clock() - now)
+            self.processed += 1
+        self.cost.add(len(frames), self.clock() - t0)
 
     def _failed(self, n: int, what: str, exc: Exception) -> None:
         self.errors += 1
