@@ -114,8 +114,9 @@ class ViewerAttachment:
     viewer and the browser's process tree used since the previous call.
     """
 
-    def __init__(self, viewer_nice: int = 10, browser_nice: int = 0) -> None:
-        self.viewer = ViewerProcess('port:=0', f'nice:={viewer_nice}')
+    def __init__(self, viewer_nice: int = 10, browser_nice: int = 0,
+                 params: tuple[str, ...] = ()) -> None:
+        self.viewer = ViewerProcess('port:=0', f'nice:={viewer_nice}', *params)
         self.url = self.viewer.start()
         self.page = HeadlessPage(nice=browser_nice).__enter__()
         self.page.open(self.url)
@@ -311,6 +312,8 @@ def main(argv=None) -> int:
                     help="the viewer's niceness (its parameter nice; default 10, as shipped)")
     ap.add_argument('--browser-nice', type=int, default=0,
                     help='niceness of the headless browser (default 0: a user\'s browser)')
+    ap.add_argument('--viewer-param', action='append', default=[], metavar='NAME:=VALUE',
+                    help='viewer parameter, repeatable (e.g. send_hz:=32)')
     ap.add_argument('--sub-qos', default='reliable', choices=tuple(RELIABILITY),
                     help="this script's /fbg/shape subscription (default reliable)")
     ap.add_argument('-o', '--out', default='runs/bench_pipeline.json')
@@ -319,8 +322,8 @@ def main(argv=None) -> int:
     subscriber = functools.partial(Subscriber, reliability=args.sub_qos)
     with bench_session(args.model, 'bench_pipeline', subscriber) as (model, tmp, ctx, sub):
         # inside the session: the viewer must share its ROS domain (set by bench_session)
-        viewer = (ViewerAttachment(args.viewer_nice, args.browser_nice) if args.viewer
-                  else None)
+        viewer = (ViewerAttachment(args.viewer_nice, args.browser_nice,
+                                   tuple(args.viewer_param)) if args.viewer else None)
         try:
             for rate in args.rates:
                 row = run_rate(rate, args.seconds, model, args.policy, tmp, ctx, sub,
