@@ -1,0 +1,149 @@
+"""Generalization table of issues 13 and 15 in one run: never-seen sessions, setups and motion.
+
+For each ONNX model given (and the classical mode-field method fitted on the same training
+part), the median tip error on
+
+- ``sessions``: the test part of the ``sessions`` split of ``--data`` (whole recordings of the
+  known setups that training and early stopping never saw);
+- ``new setups``: recordings of setups the data set does not hold (indices above its
+  highest), ``--new-setups`` of them; the classical method is scored twice there: with its
+  training calibration (the nearest known setup) and calibrated on another recording of
+  each new setup (``classical, own day``: the classical per-day practice, which the learned
+  models get only through ``edgefbg calibrate``);
+- ``60 s known setup``: one 60-s recording of setup 0 (``--long-seed``; with the data's own
+  seed it is its first session continued, the issue's case), also per 10-s stretch;
+- ``real shapes``: the same setup driven by the vendored real recording ``1606_3min_first``
+  (first 60 s).
+
+and the plane-curvature oracle (``bench_oracle``; reads ``truth_kappa``, which only a
+benchmark may). Tukey HSD on the per-sample tip errors of each column (consecutive samples
+are correlated, so p-values are optimistic). Prints markdown.
+
+    .venv/bin/python benchmarks/bench_generalize.py --data runs/s6/paper_40x24x055_s7.npz \\
+        --models siamese=models/edgefbg_siamese.onnx cnn=models/edgefbg_cnn.onnx
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+from bench_tables import as_dataset
+
+from edgefbg_ros.baselines import fit_baseline
+from edgefbg_ros.data.dataset import load_dataset
+from edgefbg_ros.data.splits import split_indices
+from edgefbg_ros.evaluate.compare import tukey_table
+from edgefbg_ros.evaluate.metrics import per_sample_errors
+from edgefbg_ros.runtime.model import ShapeModel
+from edgefbg_ros.sim import simulate_dataset
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_oracle import oracle_points  # noqa: E402
+
+CLASSICAL = 'classical'
+OWN_DAY = 'classical, own day'
+ORACLE = 'plane oracle'
+STRETCH_S = 10.0
+
+
+def tips(pred: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Per-sample tip error (mm)."""
+    return per_sample_errors(pred, points)[0]
+
+
+def oracle_of(d: dict) -> np.ndarray:
+    """The plane-curvature oracle's markers of a simulated dict (its ``truth_kappa``)."""
+    view = SimpleNamespace(meta=json.loads(str(d['meta'])), truth={'kappa': d['truth_kappa']},
+                           points=d['points'],
+                           sensor=d.get('sensor', np.zeros(len(d['points']), np.int32)))
+    return oracle_points(view)
+
+
+def test_sets(ds, args) -> dict[str, dict]:
+    """The never-seen recordings of the columns after ``sessions`` (simulated dicts)."""
+    preset = ds.meta.get('preset', 'paper')
+    first_new = int(ds.setup.max()) + 1
+    sets = {
+        'new setups': simulate_dataset(preset, sessions=args.new_sessions, seconds=args.seconds,
+                                       seed=args.new_seed, setups=args.new_setups,
+                                       first_setup=first_new),
+        '60 s known setup': simulate_dataset(preset, sessions=1, seconds=60.0,
+                                             seed=args.long_seed),
+        'real shapes': simulate_dataset(preset, sessions=1, seconds=60.0, seed=args.long_seed,
+                                        real_shapes='1606_3min_first'),
+    }
+    own_day = simulate_dataset(preset, sessions=2, seconds=30.0, seed=args.new_seed + 1,
+                               setups=args.new_setups, first_setup=first_new)
+    return sets, as_dataset(own_day, 'bench_generalize own-day calibration')
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--data', nargs='+', required=True, help='the data set the models saw')
+    ap.add_argument('--models', nargs='+', required=True, metavar='NAME=MODEL.onnx')
+    ap.add_argument('--seed', type=int, default=0, help='split seed (as training)')
+    ap.add_argument('--new-setups', type=int, default=3)
+    ap.add_argument('--new-sessions', type=int, default=4, help='test recordings per new setup')
+    ap.add_argument('--seconds', type=float, default=5.0, help='seconds per new-setup recording')
+    ap.add_argument('--new-seed', type=int, default=4242)
+    ap.add_argument('--long-seed', type=int, default=7)
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    models = dict(m.split('=', 1) for m in args.models)
+    ds = load_dataset(args.data, with_truth=True)
+    split = split_indices(ds, 'sessions', seed=args.seed)
+    train, test = ds.subset(split.train), ds.subset(split.test)
+    classical = fit_baseline('modefield', train)
+    sets, own_day = test_sets(ds, args)
+    own_day_fit = fit_baseline('modefield', own_day)
+    columns: dict[str, dict[str, np.ndarray]] = {'sessions': {}}
+    for name, path in models.items():
+        columns['sessions'][name] = tips(ShapeModel(path).predict(test.spectra), test.points)
+    columns['sessions'][CLASSICAL] = tips(classical.predict(test.spectra), test.points)
+    if 'kappa' in ds.truth:
+        columns['sessions'][ORACLE] = tips(oracle_points(ds)[split.test], test.points)
+    for col, d in sets.items():
+        errs = {name: tips(ShapeModel(path).predict(d['spectra']), d['points'])
+                for name, path in models.items()}
+        errs[CLASSICAL] = tips(classical.predict(d['spectra']), d['points'])
+        if col == 'new setups':
+            errs[OWN_DAY] = tips(own_day_fit.predict(d['spectra']), d['points'])
+        errs[ORACLE] = tips(oracle_of(d), d['points'])
+        columns[col] = errs
+    rows = list(models) + [CLASSICAL, OWN_DAY, ORACLE]
+    n = {col: len(next(iter(e.values()))) for col, e in columns.items()}
+    print(f'\n{ds.meta.get("id", args.data)}: {len(train)} training samples, '
+          f'{len(set(ds.setup.tolist()))} setups; new setups {args.new_setups} x '
+          f'{args.new_sessions} x {args.seconds:g} s (seed {args.new_seed}), long and real-shape '
+          f'recordings seed {args.long_seed}. Tip median [mm] (mean):\n')
+    print('| method | ' + ' | '.join(f'{c} (n={n[c]})' for c in columns) + ' |')
+    print('|---|' + '---:|' * len(columns))
+    for r in rows:
+        cells = [f'{np.nanmedian(e[r]):.1f} ({np.nanmean(e[r]):.1f})' if r in e else '–'
+                 for e in columns.values()]
+        print(f'| {r} | ' + ' | '.join(cells) + ' |')
+    long = columns['60 s known setup']
+    k = int(STRETCH_S * 100)
+    print(f'\n60 s known setup, tip median per {STRETCH_S:g} s [mm]:\n')
+    for r in list(models) + [CLASSICAL, ORACLE]:
+        parts = [np.nanmedian(long[r][i:i + k]) for i in range(0, len(long[r]), k)]
+        print(f'- {r}: ' + ', '.join(f'{p:.1f}' for p in parts))
+    print('\nTukey HSD on the tip error (A - B, mean mm [95 % CI], p):')
+    for col, errs in columns.items():
+        groups = {r: errs[r] for r in rows if r in errs and r != ORACLE}
+        for t in tukey_table(groups):
+            if t['a'] in models or t['b'] in models:
+                print(f"- {col}: {t['a']} - {t['b']}: {t['mean_diff_mm']:+.1f} "
+                      f"[{t['ci_low_mm']:+.1f}, {t['ci_high_mm']:+.1f}], p = {t['pvalue']:.2g}")
+    print(f'\nwall {time.perf_counter() - t0:.0f} s')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
