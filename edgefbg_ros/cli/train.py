@@ -5,12 +5,18 @@
     edgefbg train --data train.npz --val val.npz --config CONFIG.yaml -o RUN_DIR
     edgefbg train --data all.npz --config paper_siamese --split sessions -o RUN_DIR
     edgefbg train --data BAG... --config tiny -o RUN_DIR --max-minutes 5 --device cuda
+    edgefbg train --data sim:paper --sim-setups 24 --val val.npz --config paper -o RUN_DIR
 
 ``--config`` is a YAML written by ``edgefbg tune`` / ``save_config`` or a preset name
 (``paper``, ``paper_siamese``, ``tiny``, ``tiny_siamese``). With a single ``--data`` and no
 ``--val`` the data are split by ``--split`` (default ``sessions``: whole recordings held out for
 validation and test) and the test part is scored into ``RUN_DIR/test_metrics.json``. Running
 the same command again on the same RUN_DIR resumes an interrupted run.
+
+``--data sim:PRESET`` trains on new twin recordings in every epoch
+(``edgefbg_ros.sim.recordings``: ``--sim-sessions`` recordings of ``--sim-seconds`` on each of
+``--sim-setups`` setups, session seed ``--sim-seed`` + epoch - 1); it needs ``--val``
+recordings simulated with a seed outside those.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from edgefbg_ros.data.splits import SPLIT_CHOICES
 from edgefbg_ros.learn.config import PRECISIONS, load_config
 from edgefbg_ros.learn.experiment import train_on_split
 from edgefbg_ros.learn.trainer import fit
+from edgefbg_ros.sim.recordings import SIM_PREFIX, EpochRecordings
 
 
 def add_parser(subparsers) -> None:
@@ -30,7 +37,8 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser('train', help='train a CNN / Siamese model',
                               description=__doc__.split('\n\n')[0])
     p.add_argument('--data', nargs='+', required=True, metavar='PATH',
-                   help='.npz data set(s), directories of them, or bag directories')
+                   help='.npz data set(s), directories of them, or bag directories; or '
+                   'sim:PRESET for new twin recordings every epoch (needs --val)')
     p.add_argument('--val', nargs='+', metavar='PATH', help='validation data (no split then)')
     p.add_argument('--config', required=True, help='CONFIG.yaml or a preset name')
     p.add_argument('-o', '--output', required=True, metavar='RUN_DIR')
@@ -50,6 +58,15 @@ def add_parser(subparsers) -> None:
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     p.add_argument('--tolerance-ms', type=float, default=None,
                    help='stamp pairing tolerance for bags')
+    sim = EpochRecordings()
+    p.add_argument('--sim-sessions', type=int, default=sim.sessions,
+                   help=f'with sim:PRESET: recordings per setup, epoch (default {sim.sessions})')
+    p.add_argument('--sim-setups', type=int, default=sim.setups,
+                   help=f'with sim:PRESET: setups (default {sim.setups})')
+    p.add_argument('--sim-seconds', type=float, default=sim.seconds,
+                   help=f'with sim:PRESET: seconds per recording (default {sim.seconds})')
+    p.add_argument('--sim-seed', type=int, default=sim.seed,
+                   help=f'with sim:PRESET: session seed of epoch 1 (default {sim.seed})')
     p.set_defaults(func=run)
 
 
@@ -62,19 +79,40 @@ def run(args: argparse.Namespace) -> int:
             setattr(config, name, value)
     config.validate()
     kwargs = {} if args.tolerance_ms is None else {'tolerance_ms': args.tolerance_ms}
-    ds = load_dataset(args.data, **kwargs)
     common = {'run_dir': args.output, 'device': config.device,
               'max_minutes': args.max_minutes, 'progress': not args.no_progress}
+    if args.data[0].startswith(SIM_PREFIX):
+        return _run_on_fresh_recordings(args, config, common, kwargs)
+    ds = load_dataset(args.data, **kwargs)
     if args.val:
         res = fit(config, ds, load_dataset(args.val, **kwargs), **common)
         metrics = None
     else:
         exp = train_on_split(config, ds, args.split, seed=args.seed, **common)
         res, metrics = exp.result, exp.metrics
-    print(f'best validation RMSE {res.best_val_rmse_mm:.3f} mm at epoch {res.best_epoch} '
-          f'({len(res.history)} epochs, stopped: {res.stopped}, '
-          f'{res.info["wall_s"] / 60:.1f} min) -> {args.output}')
+    _print_result(res, args.output)
     if metrics is not None:
         print(f'test ({args.split} split): tip {json.dumps(metrics["tip_mm"])}; '
               f'RMSE {json.dumps(metrics["rmse_mm"])}')
+    return 0
+
+
+def _print_result(res, output: str) -> None:
+    print(f'best validation RMSE {res.best_val_rmse_mm:.3f} mm at epoch {res.best_epoch} '
+          f'({len(res.history)} epochs, stopped: {res.stopped}, '
+          f'{res.info["wall_s"] / 60:.1f} min) -> {output}')
+
+
+def _run_on_fresh_recordings(args, config, common: dict, kwargs: dict) -> int:
+    """``--data sim:PRESET``: new recordings every epoch, early stopping on ``--val``."""
+    if len(args.data) != 1 or not args.val:
+        raise ValueError(f'--data {SIM_PREFIX}PRESET stands alone and needs --val (held-out '
+                         'recordings, e.g. simulated with another seed)')
+    source = EpochRecordings(args.data[0][len(SIM_PREFIX):], sessions=args.sim_sessions,
+                             setups=args.sim_setups, seconds=args.sim_seconds,
+                             seed=args.sim_seed)
+    val = load_dataset(args.val, **kwargs)
+    source.check_held_out(val, config.epochs)
+    res = fit(config, source(1), val, train_source=source, **common)
+    _print_result(res, args.output)
     return 0

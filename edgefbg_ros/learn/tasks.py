@@ -38,6 +38,10 @@ class PlainTask:
         """Task facts for ``result.json``."""
         return {}
 
+    def refresh(self, x, y, train, epoch: int) -> None:
+        """Train on new samples from now on (``Trainer``'s ``train_source``)."""
+        self.x, self.y = x, y
+
     def batches(self, epoch: int):
         """Index batches of one epoch (a batch of one is dropped: BatchNorm needs two)."""
         g = torch.Generator().manual_seed(epoch_seed(self.cfg.seed, epoch))
@@ -85,6 +89,13 @@ class SiameseTask:
     def stats(self) -> dict:
         """Pair statistics for ``result.json``."""
         return {'pairs': self.pool.stats()}
+
+    def refresh(self, x, y, train, epoch: int) -> None:
+        """Train on new samples from now on: their pairs, labelled with the first thresholds."""
+        self.x, self.y = x, y
+        rng = np.random.default_rng([self.cfg.seed, 3, epoch])
+        self.pool = build_pairs(train.points, self.cfg.siamese, rng,
+                                (self.pool.low, self.pool.high), sessions=train.session)
 
     def batches(self, epoch: int):
         """(anchor, partner, label) batches of one epoch."""

@@ -154,7 +154,8 @@ class Trainer:
     """
 
     def __init__(self, config: TrainConfig, train, val, *, run_dir: str | Path | None = None,
-                 device: str = 'cpu', callbacks: Sequence[Callback] = (), resume: bool = True):
+                 device: str = 'cpu', callbacks: Sequence[Callback] = (), resume: bool = True,
+                 train_source: Callable[[int], Any] | None = None):
         config.validate()
         self.t_start = time.monotonic()
         if config.threads:
@@ -164,6 +165,7 @@ class Trainer:
                              f'{len(train.spectra)} and {len(val.spectra)}')
         self.config, self.device = config, torch.device(device)
         self.callbacks = list(callbacks)
+        self.train_source = train_source
         self._fit_scalers(train, val)
         torch.manual_seed(config.seed)
         decoder = (CurvatureDecoder.fitted(train.points, config.curvature)
@@ -208,6 +210,14 @@ class Trainer:
                                                                                  -1), dev)
                            for d in (train, val))
         self.truth_val = _to_tensor(val.points, dev)
+
+    def _refresh(self, epoch: int) -> None:
+        """Epoch ``epoch``'s samples from ``train_source``, scaled as the first ones."""
+        d = self.train_source(epoch)
+        x = _to_tensor(self.in_scale.transform(d.spectra), self.device)
+        y = _to_tensor(self.out_scale.transform(d.points).reshape(len(d.points), -1),
+                       self.device)
+        self.task.refresh(x, y, d, epoch)
 
     def _regressor_state(self) -> dict[str, torch.Tensor]:
         return {k: v.detach().clone() for k, v in self.task.regressor().state_dict().items()}
@@ -272,6 +282,8 @@ class Trainer:
         stopped = self.finished or 'epochs'
         for epoch in range(self.epoch + 1, self.config.epochs + 1) if not self.finished else ():
             t0 = time.monotonic()
+            if self.train_source is not None and epoch > 1:
+                self._refresh(epoch)
             train_loss, count, batch_stop = self.train_epoch(epoch)
             val_loss, val_rmse, val_tip = self.validate()
             if not math.isfinite(val_rmse) or not math.isfinite(train_loss):
@@ -306,7 +318,7 @@ class Trainer:
 def fit(config: TrainConfig, train, val, *, run_dir: str | Path | None = None,
         device: str = 'cpu', on_epoch: Callable[[int, float], bool] | None = None,
         max_minutes: float | None = None, resume: bool = True,
-        progress: bool = True) -> FitResult:
+        progress: bool = True, train_source: Callable[[int], Any] | None = None) -> FitResult:
     """Train ``config`` on ``train``, early-stop on ``val``; see the module docstring.
 
     ``train``/``val`` are data sets with ``spectra [N,3,125]`` and ``points [N,21,3]`` (DATA's
@@ -314,6 +326,8 @@ def fit(config: TrainConfig, train, val, *, run_dir: str | Path | None = None,
     stops training, and exceptions it raises (Optuna's ``TrialPruned``) propagate.
     ``max_minutes`` (or ``config.max_minutes``) bounds the wall time, checked every batch.
     An existing ``run_dir/checkpoint.pt`` of the same configuration is resumed.
+    ``train_source(epoch)``: the training samples of epoch 2, 3, ... (``train`` is epoch 1's
+    and fixes the scalings); a deterministic function of the epoch keeps a resumed run exact.
     """
     start = time.monotonic()
     budget = max_minutes if max_minutes is not None else config.max_minutes
@@ -324,5 +338,5 @@ def fit(config: TrainConfig, train, val, *, run_dir: str | Path | None = None,
     if progress:
         callbacks.append(ProgressBar())
     trainer = Trainer(config, train, val, run_dir=run_dir, device=device,
-                      callbacks=callbacks, resume=resume)
+                      callbacks=callbacks, resume=resume, train_source=train_source)
     return trainer.run()

@@ -1,0 +1,56 @@
+"""Training on new twin recordings every epoch (``edgefbg train --data sim:PRESET``)."""
+
+import numpy as np
+import pytest
+from helpers_learn import synthetic_dataset
+
+from edgefbg_ros.cli import main as edgefbg
+from edgefbg_ros.data.dataset import save_dataset
+from edgefbg_ros.learn import fit, preset
+from edgefbg_ros.sim import simulate_dataset
+from edgefbg_ros.sim.recordings import EpochRecordings
+
+
+@pytest.mark.parametrize('config', ['tiny', 'tiny_siamese'])
+def test_each_epoch_after_the_first_trains_on_its_own_draw(config):
+    drawn = []
+
+    def source(epoch):
+        drawn.append(epoch)
+        return synthetic_dataset(240, sessions=4, seed=100 + epoch)
+
+    cfg = preset(config)
+    cfg.epochs, cfg.patience = 3, 5
+    val = synthetic_dataset(120, sessions=2, seed=99)
+    fresh = fit(cfg, source(1), val, train_source=source, progress=False)
+    assert drawn == [1, 2, 3] and len(fresh.history) == 3
+    # the same first draw without the source trains on it three times: other losses
+    same = fit(cfg, synthetic_dataset(240, sessions=4, seed=101), val, progress=False)
+    assert fresh.history[0]['train_loss'] == pytest.approx(same.history[0]['train_loss'])
+    assert fresh.history[2]['train_loss'] != pytest.approx(same.history[2]['train_loss'])
+
+
+def test_epoch_recordings_are_new_motion_of_the_same_setups():
+    src = EpochRecordings('paper', sessions=2, setups=2, seconds=0.2, seed=500)
+    one, two = src(1), src(2)
+    assert sorted(set(one.setup.tolist())) == sorted(set(two.setup.tolist())) == [0, 1]
+    assert len(one) == len(two) == 2 * 2 * 20
+    assert not np.allclose(one.points, two.points)          # new motion
+    assert one.meta['seed'] == 500 and two.meta['seed'] == 501
+    np.testing.assert_array_equal(src(1).spectra, one.spectra)   # deterministic per epoch
+
+
+def test_cli_trains_on_fresh_recordings_and_refuses_a_leaking_validation_set(tmp_path, capsys):
+    val = save_dataset(tmp_path / 'val.npz',
+                       simulate_dataset('paper', sessions=2, seconds=0.3, seed=7, setups=2))
+    common = ['train', '--data', 'sim:paper', '--sim-setups', '2', '--sim-sessions', '2',
+              '--sim-seconds', '0.3', '--config', 'tiny', '--epochs', '2', '--no-progress']
+    assert edgefbg(common + ['--sim-seed', '11', '--val', str(val),
+                             '-o', str(tmp_path / 'run')]) == 0
+    assert (tmp_path / 'run' / 'model.pt').is_file()
+    assert '(2 epochs' in capsys.readouterr().out
+    assert edgefbg(common + ['--sim-seed', '6', '--val', str(val),
+                             '-o', str(tmp_path / 'leak')]) == 2
+    assert 'simulated with seed 7, one of the training seeds 6..7' in capsys.readouterr().err
+    assert edgefbg(common + ['--sim-seed', '11', '-o', str(tmp_path / 'noval')]) == 2
+    assert 'needs --val' in capsys.readouterr().err
