@@ -6,7 +6,7 @@ calibration recording and a test recording. Each shipped model is calibrated
 (`edgefbg_ros.learn.calibrate`) on the first L seconds of the calibration recording (its last
 ``holdout`` part picks the best step) and scored on the whole test recording; L = 0 is the
 shipped model itself. The classical mode-field method is scored on the same test, fitted
-(a) on recordings of the known setups 0 and 1 (what the shipped models saw) and (b) on the
+(a) on recordings of the known setups (``--known-setups``, what the models saw) and (b) on the
 same L seconds of the new setup (the classical per-day calibration). Tukey HSD (per-sample
 tip errors; consecutive samples are correlated, so p-values are optimistic) compares the
 30-s rows. Prints a markdown table; the benchmark reads no ``truth_`` key.
@@ -63,14 +63,17 @@ def main():
     ap.add_argument('--batch', type=int, default=16)
     ap.add_argument('--test-seconds', type=float, default=10.0)
     ap.add_argument('--known-sessions', type=int, default=20,
-                    help='sessions per known setup (0, 1) for the classical fit (a), 2 s each')
+                    help='sessions per known setup for the classical fit (a), 2 s each')
+    ap.add_argument('--known-setups', type=int, default=2,
+                    help='the known setups 0..N-1 (those the models were trained on; default 2, '
+                    'the shipped models\' data until session 6)')
     ap.add_argument('--threads', type=int, default=1)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     t_start = time.perf_counter()
     cal_len = max(args.lengths)
     known = as_dataset(simulate_dataset('paper', sessions=args.known_sessions, seconds=2.0,
-                                        seed=31, setups=2), 'bench_transfer')
+                                        seed=31, setups=args.known_setups), 'bench_transfer')
     classical_known = fit_baseline('modefield', known)
     names = [Path(m).stem for m in args.models]
     errs: dict[str, dict[float, list]] = {k: {L: [] for L in args.lengths}
