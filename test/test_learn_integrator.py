@@ -3,16 +3,19 @@
 import json
 
 import numpy as np
+import onnx
 import pytest
 import torch
 from helpers_learn import arc_points, synthetic_dataset
 
 from edgefbg_ros.geometry import integrate_bishop
 from edgefbg_ros.learn import export_onnx, fit, load_run_predictor, preset
+from edgefbg_ros.learn.calibrate import OnnxGraph
 from edgefbg_ros.learn.config import CurvatureConfig
 from edgefbg_ros.learn.export import parity, parity_mm
 from edgefbg_ros.learn.integrator import CurvatureDecoder, arc_transforms
 from edgefbg_ros.learn.scaling import TargetScaling
+from edgefbg_ros.runtime.model import ShapeModel
 from edgefbg_ros.sim.config import FiberConfig, MocapConfig
 from edgefbg_ros.sim.shapes import markers_from_kappa
 
@@ -119,6 +122,14 @@ def test_curvature_target_trains_exports_and_matches_onnx(tmp_path, config):
     assert np.abs(gaps - gaps.mean(0)).max() < 1e-3
     out = export_onnx(tmp_path / 'r', tmp_path / 'm.onnx')
     assert parity_mm(res.model, out, val.spectra) <= 1e-3
+    # calibrate runs the exported graph in torch (every operator of the integrator) and
+    # differentiates through it
+    x = torch.from_numpy(val.spectra[:16].astype(np.float32)).requires_grad_()
+    got = OnnxGraph(onnx.load(str(out)))(x)
+    want = ShapeModel(out).predict(val.spectra[:16])
+    assert np.abs(got.detach().numpy() - want).max() < 1e-6
+    got.sum().backward()
+    assert torch.isfinite(x.grad).all() and x.grad.abs().sum() > 0
     good = parity(res.model, out, val.spectra)
     assert good.ok and 0.0 < good.fp32_noise_mm < good.bound_mm
     with torch.no_grad():                         # a graph that is not this model's
@@ -126,7 +137,6 @@ def test_curvature_target_trains_exports_and_matches_onnx(tmp_path, config):
             p.mul_(1.01)
     bad = parity(res.model, out, val.spectra)
     assert not bad.ok and bad.ort_mm > 10 * bad.bound_mm
-    import onnx
     meta = {p.key: p.value for p in onnx.load(str(out)).metadata_props}
     assert meta['edgefbg.target_scaling'] == 'curvature_bishop'
     assert json.loads(meta['edgefbg.architecture'])['model'] == cfg.model

@@ -117,6 +117,16 @@ def _reshape(x, shape, *, allowzero=0):
     return x.reshape(s)
 
 
+def _reduce_sum(x, axes=None, *, keepdims=1, noop_with_empty_axes=0):
+    if axes is None or not len(_ints(axes)):
+        return x if noop_with_empty_axes else x.sum().reshape([1] * x.dim() if keepdims else [])
+    return x.sum(dim=tuple(_ints(axes)), keepdim=bool(keepdims))
+
+
+def _einsum(*xs, equation):
+    return torch.einsum(equation.decode() if isinstance(equation, bytes) else equation, *xs)
+
+
 def _cumsum(x, axis, *, exclusive=0, reverse=0):
     if exclusive or reverse:
         raise ValueError('CumSum with exclusive/reverse is not supported')
@@ -129,7 +139,10 @@ _OPS = {
     'Relu': torch.relu, 'Tanh': torch.tanh, 'Exp': torch.exp, 'Neg': torch.neg,
     'Identity': lambda x: x, 'Sqrt': torch.sqrt,
     'Conv': _conv, 'MaxPool': _maxpool, 'Gemm': _gemm, 'Pad': _pad, 'Slice': _slice,
-    'Reshape': _reshape, 'CumSum': _cumsum,
+    'Reshape': _reshape, 'CumSum': _cumsum, 'ReduceSum': _reduce_sum, 'Einsum': _einsum,
+    'Sin': torch.sin, 'Cos': torch.cos, 'Less': torch.lt, 'Equal': torch.eq,
+    'Where': torch.where,
+    'Expand': lambda x, shape: x.expand(torch.broadcast_shapes(x.shape, tuple(_ints(shape)))),
     'BatchNormalization': lambda x, w, b, m, v, *, epsilon=1e-5, **_: F.batch_norm(
         x, m, v, w, b, training=False, eps=epsilon),
     'Flatten': lambda x, *, axis=1: x.reshape(int(np.prod(x.shape[:axis])), -1),
