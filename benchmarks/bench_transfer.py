@@ -12,7 +12,7 @@ tip errors; consecutive samples are correlated, so p-values are optimistic) comp
 30-s rows. Prints a markdown table; the benchmark reads no ``truth_`` key.
 
     .venv/bin/python benchmarks/bench_transfer.py [--new-setups 2] [--lengths 0 5 15 30 60]
-        [--steps 60] [--test-seconds 10] [--models models/edgefbg_cnn.onnx ...]
+        [--steps 60] [--test-seconds 10] [--models [NAME=]models/edgefbg_cnn.onnx ...]
 
 The defaults are reduced to fit ~6 min on a loaded 2-core machine (one new setup, 60 steps
 of 16 samples per calibration, which has not converged: the best step is the last in 7 of
@@ -75,7 +75,10 @@ def main():
     known = as_dataset(simulate_dataset('paper', sessions=args.known_sessions, seconds=2.0,
                                         seed=31, setups=args.known_setups), 'bench_transfer')
     classical_known = fit_baseline('modefield', known)
-    names = [Path(m).stem for m in args.models]
+    named = [m.split('=', 1) if '=' in m else (Path(m).stem, m) for m in args.models]
+    names, args.models = [n for n, _ in named], [m for _, m in named]
+    if len(set(names)) < len(names):
+        raise SystemExit(f'two models named alike ({names}): give them as NAME=MODEL.onnx')
     errs: dict[str, dict[float, list]] = {k: {L: [] for L in args.lengths}
                                           for k in names + ['classical (a)', 'classical (b)']}
     for u in args.new_setups:
