@@ -26,20 +26,17 @@ are correlated, so p-values are optimistic). Prints markdown.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
-from bench_tables import as_dataset
+from bench_tables import named_models, tip_errors
 
 from edgefbg_ros.baselines import fit_baseline
-from edgefbg_ros.data.dataset import load_dataset
+from edgefbg_ros.data.dataset import Dataset, dataset_from_arrays, load_dataset
 from edgefbg_ros.data.splits import split_indices
 from edgefbg_ros.evaluate.compare import tukey_table
-from edgefbg_ros.evaluate.metrics import per_sample_errors
 from edgefbg_ros.runtime.model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
 
@@ -52,35 +49,25 @@ ORACLE = 'plane oracle'
 STRETCH_S = 10.0
 
 
-def tips(pred: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Per-sample tip error (mm)."""
-    return per_sample_errors(pred, points)[0]
-
-
-def oracle_of(d: dict) -> np.ndarray:
-    """The plane-curvature oracle's markers of a simulated dict (its ``truth_kappa``)."""
-    view = SimpleNamespace(meta=json.loads(str(d['meta'])), truth={'kappa': d['truth_kappa']},
-                           points=d['points'],
-                           sensor=d.get('sensor', np.zeros(len(d['points']), np.int32)))
-    return oracle_points(view)
-
-
-def test_sets(ds, args) -> dict[str, dict]:
-    """The never-seen recordings of the columns after ``sessions`` (simulated dicts)."""
+def test_sets(ds: Dataset, args) -> tuple[dict[str, Dataset], Dataset]:
+    """The never-seen recordings of the columns after ``sessions`` (with their truth), and
+    the own-day calibration recordings of the new setups."""
     preset = ds.meta.get('preset', 'paper')
     first_new = int(ds.setup.max()) + 1
+
+    def sim(**kw) -> Dataset:
+        return dataset_from_arrays(simulate_dataset(preset, **kw), with_truth=True,
+                                   source='bench_generalize')
     sets = {
-        'new setups': simulate_dataset(preset, sessions=args.new_sessions, seconds=args.seconds,
-                                       seed=args.new_seed, setups=args.new_setups,
-                                       first_setup=first_new),
-        '60 s known setup': simulate_dataset(preset, sessions=1, seconds=60.0,
-                                             seed=args.long_seed),
-        'real shapes': simulate_dataset(preset, sessions=1, seconds=60.0, seed=args.long_seed,
-                                        real_shapes='1606_3min_first'),
+        'new setups': sim(sessions=args.new_sessions, seconds=args.seconds, seed=args.new_seed,
+                          setups=args.new_setups, first_setup=first_new),
+        '60 s known setup': sim(sessions=1, seconds=60.0, seed=args.long_seed),
+        'real shapes': sim(sessions=1, seconds=60.0, seed=args.long_seed,
+                           real_shapes='1606_3min_first'),
     }
-    own_day = simulate_dataset(preset, sessions=2, seconds=30.0, seed=args.new_seed + 1,
-                               setups=args.new_setups, first_setup=first_new)
-    return sets, as_dataset(own_day, 'bench_generalize own-day calibration')
+    own_day = sim(sessions=2, seconds=30.0, seed=args.new_seed + 1, setups=args.new_setups,
+                  first_setup=first_new)
+    return sets, own_day
 
 
 def main() -> int:
@@ -95,26 +82,21 @@ def main() -> int:
     ap.add_argument('--long-seed', type=int, default=7)
     args = ap.parse_args()
     t0 = time.perf_counter()
-    models = dict(m.split('=', 1) for m in args.models)
+    models = {name: ShapeModel(path) for name, path in named_models(args.models).items()}
     ds = load_dataset(args.data, with_truth=True)
     split = split_indices(ds, 'sessions', seed=args.seed)
     train, test = ds.subset(split.train), ds.subset(split.test)
     classical = fit_baseline('modefield', train)
     sets, own_day = test_sets(ds, args)
     own_day_fit = fit_baseline('modefield', own_day)
-    columns: dict[str, dict[str, np.ndarray]] = {'sessions': {}}
-    for name, path in models.items():
-        columns['sessions'][name] = tips(ShapeModel(path).predict(test.spectra), test.points)
-    columns['sessions'][CLASSICAL] = tips(classical.predict(test.spectra), test.points)
-    if 'kappa' in ds.truth:
-        columns['sessions'][ORACLE] = tips(oracle_points(ds)[split.test], test.points)
-    for col, d in sets.items():
-        errs = {name: tips(ShapeModel(path).predict(d['spectra']), d['points'])
-                for name, path in models.items()}
-        errs[CLASSICAL] = tips(classical.predict(d['spectra']), d['points'])
+    columns: dict[str, dict[str, np.ndarray]] = {}
+    for col, d in {'sessions': test, **sets}.items():
+        errs = {name: tip_errors(m.predict(d.spectra), d.points) for name, m in models.items()}
+        errs[CLASSICAL] = tip_errors(classical.predict(d.spectra), d.points)
         if col == 'new setups':
-            errs[OWN_DAY] = tips(own_day_fit.predict(d['spectra']), d['points'])
-        errs[ORACLE] = tips(oracle_of(d), d['points'])
+            errs[OWN_DAY] = tip_errors(own_day_fit.predict(d.spectra), d.points)
+        if 'kappa' in d.truth:
+            errs[ORACLE] = tip_errors(oracle_points(d), d.points)
         columns[col] = errs
     rows = list(models) + [CLASSICAL, OWN_DAY, ORACLE]
     n = {col: len(next(iter(e.values()))) for col, e in columns.items()}

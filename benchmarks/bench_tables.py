@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import numpy as np
 
 from edgefbg_ros.data.dataset import Dataset
+from edgefbg_ros.evaluate.metrics import per_sample_errors
 
 
 def as_dataset(d: dict, source: str) -> Dataset:
@@ -14,6 +16,20 @@ def as_dataset(d: dict, source: str) -> Dataset:
     return Dataset(spectra=d['spectra'], wavelengths=d['wavelengths'], points=d['points'],
                    stamp_ns=d['stamp_ns'], session=d['session'], setup=d['setup'],
                    meta={'source': source})
+
+
+def tip_errors(pred: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Per-sample tip error (mm)."""
+    return per_sample_errors(pred, points)[0]
+
+
+def named_models(specs: Sequence[str]) -> dict[str, str]:
+    """``NAME=MODEL.onnx`` (or a bare path, named by its stem) -> ``{name: path}``."""
+    pairs = [s.split('=', 1) if '=' in s else (Path(s).stem, s) for s in specs]
+    names = [n for n, _ in pairs]
+    if len(set(names)) < len(names):
+        raise SystemExit(f'two models named alike ({names}): give them as NAME=MODEL.onnx')
+    return dict(pairs)
 
 
 def print_error_table(errors: Mapping[str, Mapping[float, Sequence[np.ndarray]]],

@@ -30,21 +30,15 @@ from pathlib import Path
 import numpy as np
 import onnx
 import torch
-from bench_tables import as_dataset, print_error_table
+from bench_tables import as_dataset, named_models, print_error_table, tip_errors
 
 from edgefbg_ros.baselines import fit_baseline
 from edgefbg_ros.evaluate.compare import tukey_table
-from edgefbg_ros.evaluate.metrics import per_sample_errors
 from edgefbg_ros.learn.calibrate import CalibrationConfig, calibrate, select_seconds
 from edgefbg_ros.runtime.model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def tip_errors(pred: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Per-sample tip error (mm)."""
-    return per_sample_errors(pred, points)[0]
 
 
 def corrected_predict(path: Path, gain: np.ndarray, offset: np.ndarray,
@@ -75,10 +69,8 @@ def main():
     known = as_dataset(simulate_dataset('paper', sessions=args.known_sessions, seconds=2.0,
                                         seed=31, setups=args.known_setups), 'bench_transfer')
     classical_known = fit_baseline('modefield', known)
-    named = [m.split('=', 1) if '=' in m else (Path(m).stem, m) for m in args.models]
-    names, args.models = [n for n, _ in named], [m for _, m in named]
-    if len(set(names)) < len(names):
-        raise SystemExit(f'two models named alike ({names}): give them as NAME=MODEL.onnx')
+    models = named_models(args.models)
+    names, args.models = list(models), list(models.values())
     errs: dict[str, dict[float, list]] = {k: {L: [] for L in args.lengths}
                                           for k in names + ['classical (a)', 'classical (b)']}
     for u in args.new_setups:

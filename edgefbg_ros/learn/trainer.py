@@ -204,20 +204,20 @@ class Trainer:
         dev, cfg = self.device, self.config
         self.in_scale = InputScaling(cfg.input_scaling).fit(train.spectra)
         self.out_scale = TargetScaling(cfg.target_scaling).fit(train.points)
-        self.x, self.xv = (_to_tensor(self.in_scale.transform(d.spectra), dev)
-                           for d in (train, val))
-        self.y, self.yv = (_to_tensor(self.out_scale.transform(d.points).reshape(len(d.points),
-                                                                                 -1), dev)
-                           for d in (train, val))
+        (self.x, self.y), (self.xv, self.yv) = self._scaled(train), self._scaled(val)
         self.truth_val = _to_tensor(val.points, dev)
+
+    def _scaled(self, d) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(inputs, flattened targets)`` of a data set in the fitted scalings."""
+        x = _to_tensor(self.in_scale.transform(d.spectra), self.device)
+        y = _to_tensor(self.out_scale.transform(d.points).reshape(len(d.points), -1),
+                       self.device)
+        return x, y
 
     def _refresh(self, epoch: int) -> None:
         """Epoch ``epoch``'s samples from ``train_source``, scaled as the first ones."""
         d = self.train_source(epoch)
-        x = _to_tensor(self.in_scale.transform(d.spectra), self.device)
-        y = _to_tensor(self.out_scale.transform(d.points).reshape(len(d.points), -1),
-                       self.device)
-        self.task.refresh(x, y, d, epoch)
+        self.task.refresh(*self._scaled(d), d, epoch)
 
     def _regressor_state(self) -> dict[str, torch.Tensor]:
         return {k: v.detach().clone() for k, v in self.task.regressor().state_dict().items()}

@@ -140,7 +140,7 @@ class InferNode(Node):
                                   cfg.max_saturated_bins, cfg.min_peak_counts)
         batch_cfg = BatchConfig(cfg.overload_policy, cfg.max_batch, cfg.max_pending, cfg.inline,
                                 cfg.latency_budget_ms * 1e-3, cfg.late_shapes,
-                                cfg.latency_headroom_ms * 1e-3 if cfg.latency_budget_ms else 0.0)
+                                cfg.latency_headroom_ms * 1e-3)
         sizes = tuple(sorted({1, 2, 4, 8, 16, cfg.max_batch}))
         costs = self.model.warmup(sizes, repeats=2) if cfg.warmup else {}
         self.recent = RecentCounts(DIAGNOSTICS_WINDOW_PERIODS * cfg.diagnostics_period)

@@ -66,7 +66,8 @@ class BatchConfig:
     model is idle; the caller must call ``flush`` after its ``submit`` calls.
     ``budget_s``: latency budget per frame (module docstring); 0 = none. ``late``: what
     becomes of a shape that is ready after its deadline (``drop`` or ``publish``).
-    ``headroom_s``: the end of the budget kept for delivery (module docstring), < ``budget_s``.
+    ``headroom_s``: the end of the budget kept for delivery (module docstring), < ``budget_s``;
+    unused without a budget.
     """
 
     policy: str = 'batch'
@@ -86,7 +87,7 @@ class BatchConfig:
             raise ValueError('max_batch and max_pending must be >= 1')
         if not self.budget_s >= 0:
             raise ValueError(f'budget_s must be >= 0, got {self.budget_s}')
-        if not 0 <= self.headroom_s < max(self.budget_s, 1e-12) and self.headroom_s != 0:
+        if self.headroom_s < 0 or (self.budget_s > 0 and self.headroom_s >= self.budget_s):
             raise ValueError(f'headroom_s must be >= 0 and below budget_s ({self.budget_s}), '
                              f'got {self.headroom_s}')
 
@@ -315,10 +316,11 @@ class BatchRunner:
         except Exception as exc:  # nor a failing publish
             self._failed(n, 'publishing', exc)
             return
-        self.cost.add(n, self.clock() - t0)
+        done = self.clock()
+        self.cost.add(n, done - t0)
         if budgeted:
             deadlines = np.fromiter((f[3] for f in frames), dtype=np.float64, count=n)
-            self.budget_misses += int((self.clock() > deadlines + MISS_SLACK_S).sum())
+            self.budget_misses += int((done > deadlines + MISS_SLACK_S).sum())
         self.processed += n
 
     def _sink_on_time(self, frames: list, y: np.ndarray, stamps: np.ndarray, valid: np.ndarray,
@@ -330,8 +332,7 @@ class BatchRunner:
         """
         for k, frame in enumerate(frames):
             now = self.clock()
-            if now + (self.sink_cost.predict(1) if self.sink_cost.known else 0.0) > (
-                    frame[3] + MISS_SLACK_S):
+            if now + self.sink_cost.predict(1) > frame[3] + MISS_SLACK_S:
                 self.budget_misses += 1
                 self.dropped_late += 1
                 self.dropped += 1
