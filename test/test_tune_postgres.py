@@ -177,6 +177,28 @@ def _wait_mid_trial(storage, study_name, victim, timeout=200):
     raise AssertionError('the victim never got to the middle of a trial after a trained one')
 
 
+def _kill_mid_trial(storage, study_name, victim, tries=5):
+    """SIGKILL the victim while it holds a RUNNING trial.
+
+    Between the check and the signal the victim may end its trial (pruned or complete) and sit
+    between two trials, leaving nothing RUNNING (a clean-clone CI run did): it is frozen with
+    SIGSTOP first, so the state read is the state it dies in, and let go to try again if its
+    trial has ended.
+    """
+    mine = f':{victim.pid}'
+    for _ in range(tries):
+        _wait_mid_trial(storage, study_name, victim)
+        victim.send_signal(signal.SIGSTOP)
+        running = [t for t in optuna.load_study(study_name=study_name, storage=storage)
+                   .get_trials(deepcopy=False, states=(TrialState.RUNNING,))
+                   if str(t.user_attrs.get(WORKER_ATTR, '')).endswith(mine)]
+        if running:
+            victim.send_signal(signal.SIGKILL)
+            return
+        victim.send_signal(signal.SIGCONT)
+    raise AssertionError(f'the victim was never caught inside a trial in {tries} tries')
+
+
 def test_workers_set_up_at_the_same_instant_on_one_fresh_database(postgres, tmp_path):
     url, n = postgres('setup'), 4
     run_all([join_at_once(url, tmp_path / f'w{i}', tmp_path / 'ready', n) for i in range(n)],
@@ -194,8 +216,7 @@ def test_killed_worker_trial_is_requeued_by_the_heartbeat_and_the_study_complete
     victim, survivor = (popen(cmd, tmp_path / f'w{i}.log') for i, cmd in enumerate(cmds))
     try:
         storage = _storage_once_set_up(url, 'pg', victim)
-        _wait_mid_trial(storage, 'pg', victim)
-        victim.send_signal(signal.SIGKILL)
+        _kill_mid_trial(storage, 'pg', victim)
         killed_at = datetime.datetime.now()
         assert victim.wait(timeout=30) == -signal.SIGKILL
         killed = _running_trial_of(storage, 'pg', victim)
