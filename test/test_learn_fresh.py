@@ -1,12 +1,15 @@
 """Training on new twin recordings every epoch (``edgefbg train --data sim:PRESET``)."""
 
+import json
+
 import numpy as np
 import pytest
 from helpers_learn import synthetic_dataset
 
 from edgefbg_ros.cli import main as edgefbg
-from edgefbg_ros.data.dataset import save_dataset
+from edgefbg_ros.data.dataset import load_dataset, save_dataset
 from edgefbg_ros.learn import fit, preset
+from edgefbg_ros.runtime.model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
 from edgefbg_ros.sim.recordings import EpochRecordings
 
@@ -54,3 +57,32 @@ def test_cli_trains_on_fresh_recordings_and_refuses_a_leaking_validation_set(tmp
     assert 'simulated with seed 7, one of the training seeds 6..7' in capsys.readouterr().err
     assert edgefbg(common + ['--sim-seed', '11', '-o', str(tmp_path / 'noval')]) == 2
     assert 'needs --val' in capsys.readouterr().err
+
+
+def test_cli_scores_held_out_test_data_into_the_run_and_the_exported_card(tmp_path, capsys):
+    """``--test`` with ``--val``: the final model's metrics on it reach ``edgefbg.metrics``."""
+    sim = {'sessions': 2, 'seconds': 0.3, 'setups': 2}
+    val = save_dataset(tmp_path / 'val.npz', simulate_dataset('paper', seed=7, **sim))
+    test = save_dataset(tmp_path / 'test.npz', simulate_dataset('paper', seed=9, **sim))
+    common = ['train', '--data', 'sim:paper', '--sim-setups', '2', '--sim-sessions', '2',
+              '--sim-seconds', '0.3', '--config', 'tiny', '--epochs', '2', '--no-progress',
+              '--val', str(val)]
+    run = tmp_path / 'run'
+    assert edgefbg(common + ['--sim-seed', '11', '--test', str(test), '-o', str(run)]) == 0
+    assert 'test (held-out): tip {"median"' in capsys.readouterr().out
+    metrics = json.loads((run / 'test_metrics.json').read_text())
+    assert metrics['split'] == 'held-out' and metrics['data'] == [str(test)]
+    assert metrics['n'] == len(load_dataset(test))
+    assert metrics['hash'] == load_dataset(test).meta['hash']
+    onnx = tmp_path / 'm.onnx'
+    assert edgefbg(['export', str(run), '-o', str(onnx)]) == 0
+    card = json.loads(ShapeModel(onnx).metadata['metrics'])
+    assert card['tip_mm'] == pytest.approx(metrics['tip_mm'])
+    # a test set that training would draw, and --test without --val, are refused
+    assert edgefbg(common + ['--sim-seed', '8', '--test', str(test),
+                             '-o', str(tmp_path / 'leak')]) == 2
+    assert 'the test data were simulated with seed 9' in capsys.readouterr().err
+    npz = save_dataset(tmp_path / 'train.npz', simulate_dataset('paper', seed=3, **sim))
+    assert edgefbg(['train', '--data', str(npz), '--test', str(test), '--config', 'tiny',
+                    '-o', str(tmp_path / 'noval')]) == 2
+    assert '--test needs --val' in capsys.readouterr().err

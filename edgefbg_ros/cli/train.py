@@ -11,7 +11,8 @@
 (``paper``, ``paper_siamese``, ``tiny``, ``tiny_siamese``). With a single ``--data`` and no
 ``--val`` the data are split by ``--split`` (default ``sessions``: whole recordings held out for
 validation and test) and the test part is scored into ``RUN_DIR/test_metrics.json``. Running
-the same command again on the same RUN_DIR resumes an interrupted run.
+the same command again on the same RUN_DIR resumes an interrupted run. With ``--val``,
+``--test`` names held-out data that the final model is scored on instead.
 
 ``--data sim:PRESET`` trains on new twin recordings in every epoch
 (``edgefbg_ros.sim.recordings``: ``--sim-sessions`` recordings of ``--sim-seconds`` on each of
@@ -27,7 +28,7 @@ import json
 from edgefbg_ros.data.dataset import load_dataset
 from edgefbg_ros.data.splits import SPLIT_CHOICES
 from edgefbg_ros.learn.config import PRECISIONS, load_config
-from edgefbg_ros.learn.experiment import train_on_split
+from edgefbg_ros.learn.experiment import score_test, train_on_split
 from edgefbg_ros.learn.trainer import fit
 from edgefbg_ros.sim.recordings import SIM_PREFIX, EpochRecordings
 
@@ -40,6 +41,9 @@ def add_parser(subparsers) -> None:
                    help='.npz data set(s), directories of them, or bag directories; or '
                    'sim:PRESET for new twin recordings every epoch (needs --val)')
     p.add_argument('--val', nargs='+', metavar='PATH', help='validation data (no split then)')
+    p.add_argument('--test', nargs='+', metavar='PATH',
+                   help='with --val: held-out test data, scored into RUN_DIR/test_metrics.json '
+                   '(which export copies into the model card)')
     p.add_argument('--config', required=True, help='CONFIG.yaml or a preset name')
     p.add_argument('-o', '--output', required=True, metavar='RUN_DIR')
     p.add_argument('--max-minutes', type=float, default=None, help='wall-time budget')
@@ -71,7 +75,7 @@ def add_parser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Train, print the best validation score (and the test metrics of a split)."""
+    """Train, print the best validation score (and the test metrics of a split or --test)."""
     config = load_config(args.config)
     for name in ('epochs', 'init_from', 'threads', 'device', 'precision'):
         value = getattr(args, name)
@@ -81,29 +85,39 @@ def run(args: argparse.Namespace) -> int:
     kwargs = {} if args.tolerance_ms is None else {'tolerance_ms': args.tolerance_ms}
     common = {'run_dir': args.output, 'device': config.device,
               'max_minutes': args.max_minutes, 'progress': not args.no_progress}
+    if args.test and not args.val:
+        raise ValueError('--test needs --val (without --val the test part is a split of --data)')
+    test = load_dataset(args.test, **kwargs) if args.test else None
     if args.data[0].startswith(SIM_PREFIX):
-        return _run_on_fresh_recordings(args, config, common, kwargs)
+        return _run_on_fresh_recordings(args, config, common, kwargs, test)
     ds = load_dataset(args.data, **kwargs)
     if args.val:
         res = fit(config, ds, load_dataset(args.val, **kwargs), **common)
-        metrics = None
+        _print_result(args, res, _score_held_out(args, res, test))
     else:
         exp = train_on_split(config, ds, args.split, seed=args.seed, **common)
-        res, metrics = exp.result, exp.metrics
-    _print_result(res, args.output)
-    if metrics is not None:
-        print(f'test ({args.split} split): tip {json.dumps(metrics["tip_mm"])}; '
-              f'RMSE {json.dumps(metrics["rmse_mm"])}')
+        _print_result(args, exp.result, exp.metrics)
     return 0
 
 
-def _print_result(res, output: str) -> None:
+def _score_held_out(args, res, test) -> dict | None:
+    """Metrics of the final model on the ``--test`` data (None without them)."""
+    if test is None:
+        return None
+    label = {'split': 'held-out', 'data': list(args.test), 'hash': test.meta.get('hash')}
+    return score_test(res, test, args.output, label).metrics
+
+
+def _print_result(args, res, metrics: dict | None) -> None:
     print(f'best validation RMSE {res.best_val_rmse_mm:.3f} mm at epoch {res.best_epoch} '
           f'({len(res.history)} epochs, stopped: {res.stopped}, '
-          f'{res.info["wall_s"] / 60:.1f} min) -> {output}')
+          f'{res.info["wall_s"] / 60:.1f} min) -> {args.output}')
+    if metrics is not None:
+        print(f'test ({metrics["split"]}): tip {json.dumps(metrics["tip_mm"])}; '
+              f'RMSE {json.dumps(metrics["rmse_mm"])}')
 
 
-def _run_on_fresh_recordings(args, config, common: dict, kwargs: dict) -> int:
+def _run_on_fresh_recordings(args, config, common: dict, kwargs: dict, test) -> int:
     """``--data sim:PRESET``: new recordings every epoch, early stopping on ``--val``."""
     if len(args.data) != 1 or not args.val:
         raise ValueError(f'--data {SIM_PREFIX}PRESET stands alone and needs --val (held-out '
@@ -113,6 +127,8 @@ def _run_on_fresh_recordings(args, config, common: dict, kwargs: dict) -> int:
                              seed=args.sim_seed)
     val = load_dataset(args.val, **kwargs)
     source.check_held_out(val, config.epochs)
+    if test is not None:
+        source.check_held_out(test, config.epochs, what='test')
     res = fit(config, source(1), val, train_source=source, **common)
-    _print_result(res, args.output)
+    _print_result(args, res, _score_held_out(args, res, test))
     return 0

@@ -59,8 +59,18 @@ def train_on_split(config: TrainConfig, ds, split: str = 'sessions', *, seed: in
              'setup_session': {k: _ids(ds, v) for k, v in parts.parts().items()}}, indent=1))
     result = fit(config, train, val, run_dir=run, device=device, max_minutes=max_minutes,
                  progress=progress, on_epoch=on_epoch)
+    return score_test(result, test, run, {'split': split, 'seed': seed})
+
+
+def score_test(result: FitResult, test, run_dir: str | Path | None,
+               label: dict[str, Any]) -> Experiment:
+    """Score the fitted model on ``test`` (never seen by training or early stopping).
+
+    ``label`` says what the test part is (a split and its seed, or held-out data by source
+    and hash); with ``run_dir`` the metrics go to ``test_metrics.json``.
+    """
     pred = predict_points(result.model, test.spectra)
-    metrics = {'split': split, 'seed': seed, **shape_metrics(pred, test.points)}
-    if run is not None:
-        (run / 'test_metrics.json').write_text(json.dumps(metrics, indent=2))
+    metrics = {**label, **shape_metrics(pred, test.points)}
+    if run_dir is not None:
+        (Path(run_dir) / 'test_metrics.json').write_text(json.dumps(metrics, indent=2))
     return Experiment(result, test, pred, metrics)
