@@ -8,6 +8,7 @@ from helpers_learn import synthetic_dataset
 
 from edgefbg_ros.cli import main as edgefbg
 from edgefbg_ros.data.dataset import load_dataset, save_dataset
+from edgefbg_ros.data.npz import dataset_from_arrays
 from edgefbg_ros.learn import fit, preset
 from edgefbg_ros.runtime.model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
@@ -86,3 +87,21 @@ def test_cli_scores_held_out_test_data_into_the_run_and_the_exported_card(tmp_pa
     assert edgefbg(['train', '--data', str(npz), '--test', str(test), '--config', 'tiny',
                     '-o', str(tmp_path / 'noval')]) == 2
     assert '--test needs --val' in capsys.readouterr().err
+
+
+def test_new_setups_every_epoch_draw_setups_no_epoch_drew_and_refuse_a_drawn_held_out_setup():
+    src = EpochRecordings('paper', sessions=1, setups=2, seconds=0.2, seed=500,
+                          first_setup=10, new_setups=True)
+    one, two = src(1), src(2)
+    assert sorted(set(one.setup.tolist())) == [10, 11]
+    assert sorted(set(two.setup.tolist())) == [12, 13]
+    assert list(src.setup_indices(3)) == [10, 11, 12, 13, 14, 15]
+    # epoch 2 is exactly the recordings of setups 12, 13 with session seed 501
+    fixed = EpochRecordings('paper', sessions=1, setups=2, seconds=0.2, seed=501, first_setup=12)
+    np.testing.assert_array_equal(fixed(1).spectra, two.spectra)
+    held = dataset_from_arrays(simulate_dataset('paper', sessions=1, seconds=0.2, seed=7,
+                                                setups=1, first_setup=14))
+    src.check_held_out(held, epochs=2)
+    with pytest.raises(ValueError, match=r'hold setups \[14\], which training draws'):
+        src.check_held_out(held, epochs=3)
+    EpochRecordings('paper', setups=2, first_setup=10).check_held_out(held, epochs=3)

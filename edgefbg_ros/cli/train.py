@@ -17,7 +17,8 @@ the same command again on the same RUN_DIR resumes an interrupted run. With ``--
 ``--data sim:PRESET`` trains on new twin recordings in every epoch
 (``edgefbg_ros.sim.recordings``: ``--sim-sessions`` recordings of ``--sim-seconds`` on each of
 ``--sim-setups`` setups, session seed ``--sim-seed`` + epoch - 1); it needs ``--val``
-recordings simulated with a seed outside those.
+recordings simulated with a seed outside those. ``--sim-new-setups`` draws new setups in
+every epoch as well (indices from ``--sim-first-setup`` on; held-out setups must lie outside).
 """
 
 from __future__ import annotations
@@ -71,6 +72,11 @@ def add_parser(subparsers) -> None:
                    help=f'with sim:PRESET: seconds per recording (default {sim.seconds})')
     p.add_argument('--sim-seed', type=int, default=sim.seed,
                    help=f'with sim:PRESET: session seed of epoch 1 (default {sim.seed})')
+    p.add_argument('--sim-first-setup', type=int, default=sim.first_setup,
+                   help=f'with sim:PRESET: index of the first setup (default {sim.first_setup})')
+    p.add_argument('--sim-new-setups', action='store_true',
+                   help='with sim:PRESET: new setups in every epoch (domain randomization of '
+                   'the lab day), indices from --sim-first-setup on')
     p.set_defaults(func=run)
 
 
@@ -124,7 +130,8 @@ def _run_on_fresh_recordings(args, config, common: dict, kwargs: dict, test) -> 
                          'recordings, e.g. simulated with another seed)')
     source = EpochRecordings(args.data[0][len(SIM_PREFIX):], sessions=args.sim_sessions,
                              setups=args.sim_setups, seconds=args.sim_seconds,
-                             seed=args.sim_seed)
+                             seed=args.sim_seed, first_setup=args.sim_first_setup,
+                             new_setups=args.sim_new_setups)
     val = load_dataset(args.val, **kwargs)
     source.check_held_out(val, config.epochs)
     if test is not None:

@@ -8,6 +8,12 @@ The setups are the same in every epoch (they are seeded by the preset's ``hardwa
 and their index, ``sessions.draw_setup``), the motion, drifts and noise are new. Held-out
 data stay held out by their seeds: validation and test recordings must be simulated with a
 seed outside ``seeds(epochs)`` (``check_held_out``).
+
+With ``new_setups`` (domain randomization of the lab day) every epoch also draws setups no
+epoch drew before: epoch ``e`` simulates setup indices ``first_setup + (e - 1) * setups ..``,
+so training never meets the same fiber routing and connectors twice and a held-out setup is
+one more draw of the same distribution; held-out data must then lie outside the indices
+training draws (``check_held_out`` refuses them too).
 """
 
 from __future__ import annotations
@@ -33,22 +39,45 @@ class EpochRecordings:
     """Seconds per recording (a shape decorrelates in ~1 s: many short ones cover more)."""
     seed: int = 1000
     """Session seed of epoch 1; epoch e uses ``seed + e - 1``."""
+    first_setup: int = 0
+    """Index of the first setup (of epoch 1 with ``new_setups``)."""
+    new_setups: bool = False
+    """Draw ``setups`` setups never drawn before in every epoch (see the module docstring)."""
 
     def seeds(self, epochs: int) -> range:
         """The session seeds of epochs 1..``epochs``."""
         return range(self.seed, self.seed + epochs)
 
+    def setup_indices(self, epochs: int) -> range:
+        """The setup indices that epochs 1..``epochs`` simulate."""
+        return range(self.first_setup,
+                     self.first_setup + self.setups * (epochs if self.new_setups else 1))
+
     def __call__(self, epoch: int) -> Dataset:
         if epoch < 1:
             raise ValueError(f'epochs count from 1, got {epoch}')
+        first = self.first_setup + (epoch - 1) * self.setups * self.new_setups
         arrays = simulate_dataset(self.preset, sessions=self.sessions, seconds=self.seconds,
-                                  seed=self.seed + epoch - 1, setups=self.setups)
+                                  seed=self.seed + epoch - 1, setups=self.setups,
+                                  first_setup=first)
         return dataset_from_arrays(arrays, source=f'{SIM_PREFIX}{self.preset} epoch {epoch}')
 
     def check_held_out(self, held_out: Dataset, epochs: int, what: str = 'validation') -> None:
-        """ValueError when ``held_out`` was simulated with a seed that training will draw."""
+        """ValueError when ``held_out`` shares a session seed or a drawn setup with training.
+
+        Setups count only with ``new_setups``; fixed setups are meant to be shared.
+        """
         seed = held_out.meta.get('seed')
-        if held_out.meta.get('preset') and seed is not None and int(seed) in self.seeds(epochs):
+        if not held_out.meta.get('preset'):
+            return
+        if seed is not None and int(seed) in self.seeds(epochs):
             raise ValueError(f'the {what} data were simulated with seed {seed}, one of the '
                              f'training seeds {self.seed}..{self.seed + epochs - 1} of '
                              f'{SIM_PREFIX}{self.preset}: simulate them with another seed')
+        drawn = self.setup_indices(epochs)
+        shared = sorted(set(held_out.setup.tolist()) & set(drawn)) if self.new_setups else []
+        if shared:
+            raise ValueError(f'the {what} data hold setups {shared[:5]}, which training draws '
+                             f'(setups {drawn.start}..{drawn.stop - 1} of {SIM_PREFIX}'
+                             f'{self.preset} with new setups every epoch): simulate them with '
+                             f'--first-setup outside that range')
