@@ -95,3 +95,18 @@ def test_cli_simulate_sensors(tmp_path, capsys):
     assert '2 sensor(s)' in captured.out
     with np.load(out) as z:
         assert set(z['sensor'].tolist()) == {1, 2}
+
+
+def test_every_setup_index_gets_int64_stamps_and_low_indices_keep_theirs():
+    """Setup 999's session ids (~1e7) x 1 h once overflowed int64 nanoseconds."""
+    cfg = get_preset('paper')
+    low = simulate_dataset('paper', sessions=1, seconds=0.05, seed=3, setups=1, first_setup=3)
+    sid = int(low['session'][0])
+    newest = 2 * 10**7                         # a sample is stamped with its third spectrum
+    assert low['stamp_ns'][0] == cfg.start_ns + sid * 3600 * 10**9 + newest   # as before
+    high = simulate_dataset('paper', sessions=2, seconds=0.05, seed=3, setups=1,
+                            first_setup=999)
+    stamps = high['stamp_ns']
+    assert stamps.dtype == np.int64 and np.all(stamps > cfg.start_ns)
+    for s in np.unique(high['session']):
+        assert np.all(np.diff(stamps[high['session'] == s]) == 10**7)    # 100 Hz

@@ -23,6 +23,14 @@ CHUNK_FRAMES = 4096
 REAL_ROWS_HZ = 100.0 / 3.0
 """Row rate of the real recordings: each row pairs one mocap frame with 3 spectra at ~100 Hz
 (physics §0: 5,812 rows in 3 min)."""
+SESSION_SPACING_S = 3600
+"""Start-time spacing of consecutive session ids (s): a session starts at ``start_ns`` plus
+``session id x SESSION_SPACING_S`` (plus a minute per sensor)."""
+START_WRAP_S = 7 * 10 ** 9
+"""Start offsets wrap at ~220 years so every stamp fits int64 (9.2e18 ns) after the presets'
+``start_ns`` (1.7e18): setup indices above ~200 (session ids ~2e6 x 1 h) would overflow.
+Offsets below it, every setup index up to ~190, are unchanged; wrapped sessions may overlap
+others in time, which no tool relies on (splits and pairing go by session ids)."""
 
 
 def _session_arrays(stream: SessionStream, n_frames: int, rate_hz: float, start_ns: int):
@@ -114,7 +122,8 @@ def simulate_dataset(preset: str | SimConfig = 'paper', sessions: int = 2, secon
                 if frames < SPECTRA_PER_SAMPLE:
                     raise ValueError(f'session {k} too short: {frames} frames')
                 sid = stream.session.session_id
-                start = cfg.start_ns + ((sid % sensor_slots) * 3600 + sensor * 60) * 10**9
+                offset_s = (sid % sensor_slots) * SESSION_SPACING_S + sensor * 60
+                start = cfg.start_ns + (offset_s % START_WRAP_S) * 10**9
                 part = _session_arrays(stream, frames, rate_hz, start)
                 parts.append(part)
                 ids.append(np.array([[sid, setup_id, sensor]], np.int32).repeat(
