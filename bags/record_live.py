@@ -19,6 +19,8 @@ import sys
 import time
 from pathlib import Path
 
+from edgefbg_ros.contract import SHIPPED_MODEL
+
 BIN = Path(sys.prefix) / 'bin'
 
 
@@ -43,7 +45,7 @@ def main(argv=None) -> int:
     ap.add_argument('calib', help='calibration bag with /fbg/spectra, /fbg/wavelengths, '
                     '/mocap/markers')
     ap.add_argument('-o', '--output', required=True, help='bag directory to record')
-    ap.add_argument('--model', default='models/edgefbg_siamese.onnx')
+    ap.add_argument('--model', default=SHIPPED_MODEL)
     ap.add_argument('--rate', type=float, default=1.0, help='player rate factor')
     args = ap.parse_args(argv)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')

@@ -45,7 +45,13 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from edgefbg_ros.contract import POINTS, TOPIC_DIAGNOSTICS, TOPIC_SHAPE, wavelength_grid
+from edgefbg_ros.contract import (
+    POINTS,
+    SHIPPED_MODEL,
+    TOPIC_DIAGNOSTICS,
+    TOPIC_SHAPE,
+    wavelength_grid,
+)
 from edgefbg_ros.data.dataset import save_dataset
 from edgefbg_ros.nodes.common import take_pending
 from edgefbg_ros.nodes.diagnostics import status_values
@@ -54,7 +60,7 @@ from edgefbg_ros.viewer.browser import HeadlessPage
 from edgefbg_ros.viewer.process import ViewerProcess
 
 REPO = Path(__file__).resolve().parents[1]
-SHIPPED = REPO / 'models' / 'edgefbg_siamese.onnx'
+SHIPPED = REPO / SHIPPED_MODEL
 RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE,
                'best_effort': ReliabilityPolicy.BEST_EFFORT}
 

@@ -39,6 +39,7 @@ from helpers_recorder import (
 
 from edgefbg_ros.cli import main as cli
 from edgefbg_ros.contract import (
+    SHIPPED_MODEL,
     TOPIC_DIAGNOSTICS,
     TOPIC_MOCAP,
     TOPIC_SHAPE,
@@ -52,7 +53,7 @@ from edgefbg_ros.evaluate.metrics import shape_metrics
 from edgefbg_ros.runtime.model import ShapeModel
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
-SHIPPED = REPO / 'models' / 'edgefbg_siamese.onnx'
+SHIPPED = REPO / SHIPPED_MODEL
 BAGS = sorted(p.parent for p in (REPO / 'bags').rglob('metadata.yaml'))
 RATE = 2.0
 """Player rate factor: twice real time keeps the set short and still loads the node."""

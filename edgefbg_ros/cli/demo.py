@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from edgefbg_ros.contract import (
+    SHIPPED_MODEL,
     TOPIC_MOCAP,
     TOPIC_PATH,
     TOPIC_SHAPE,
@@ -43,8 +44,6 @@ from edgefbg_ros.nodes.infer import InferConfig, InferNode
 from edgefbg_ros.runtime.dummy import build_dummy_model
 from edgefbg_ros.runtime.stats import LatencyStats, RateMeter
 from edgefbg_ros.viewer.process import ViewerProcess
-
-SHIPPED_MODEL = 'models/edgefbg_siamese.onnx'
 
 
 def add_parser(subparsers) -> None:

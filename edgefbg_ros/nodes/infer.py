@@ -37,6 +37,7 @@ from std_msgs.msg import Float32MultiArray
 
 from edgefbg_ros.contract import (
     FRAME_ID,
+    SHIPPED_MODEL,
     TOPIC_DIAGNOSTICS,
     TOPIC_PATH,
     TOPIC_SHAPE,
@@ -66,7 +67,6 @@ from edgefbg_ros.runtime.poses import tangent_quaternions
 from edgefbg_ros.runtime.stamps import STAMP_REJECTIONS, StampTracker, StampVerdict
 from edgefbg_ros.runtime.stats import LatencyStats, RateMeter, RecentCounts
 
-DEFAULT_MODEL = 'models/edgefbg_siamese.onnx'
 WAVELENGTH_MISMATCH = 'wavelength_mismatch'
 DIAGNOSTICS_WINDOW_PERIODS = 5
 """/diagnostics judges rejections, drops and model errors over the last this many periods."""
@@ -133,7 +133,7 @@ class InferNode(Node):
         super().__init__(node_name, **node_kwargs)
         self.config = config or declare_config(self, InferConfig)
         cfg = self.config
-        path = cfg.model_path or str(find_share_file(DEFAULT_MODEL))
+        path = cfg.model_path or str(find_share_file(SHIPPED_MODEL))
         self.model = ShapeModel(path, providers=cfg.providers,
                                 intra_op_threads=cfg.intra_op_threads)
         self.limits = FrameLimits(cfg.negative_floor, cfg.saturation_counts,
