@@ -19,7 +19,7 @@ POINTS = 21
 FRAME_ID = 'fbg_base'
 """Sensor base frame: origin at the clamped base, x along the base tangent, z up (§2)."""
 
-SHIPPED_MODEL = 'models/edgefbg_siamese.onnx'
+SHIPPED_MODEL = 'models/edgefbg_cnn.onnx'
 """The model ``infer`` and ``edgefbg demo`` run when none is named: the repository-relative
 path, also the path under the installed share directory (models/README.md is its card)."""
 

@@ -15,8 +15,9 @@ history lasts loses the oldest samples there, unseen by the node. With depth 200
 took its first message 3 s after the player started). The player waits for the node's
 subscriptions (graph counts); the markers the shapes are scored against are read from the bag.
 
-In a checkout without ``models/edgefbg_siamese.onnx`` the dummy model of ``helpers_onnx``
-stands in: counts, stamps and offline/live agreement are checked, accuracy is skipped.
+In a checkout without the shipped model (``contract.SHIPPED_MODEL``) the dummy model of
+``helpers_onnx`` stands in: counts, stamps and offline/live agreement are checked, accuracy is
+skipped.
 """
 
 import collections
@@ -64,13 +65,13 @@ HOLD = max([2000] + [bag_topics(b)[TOPIC_SPECTRA].message_count for b in BAGS])
 def tip_threshold_mm(card_metrics: dict) -> float:
     """Replay accuracy bound from the model card: its test median tip error (``edgefbg.metrics``).
 
-    The bags are sessions of the card's own split (bags/README.md): 700 from its training
-    part, 703 and 10707 from its test part (never seen in training), so the card claims this
+    The bags are sessions of the card's own split (bags/README.md): 703 from its test part
+    (never seen in training), 700 and 10707 from its training part, so the card claims this
     accuracy for them; the replay, which runs the same graph, must not be worse than the card's
     median over its 96 test sessions. Being deterministic (same model, same bytes), the replay
     of a bag gives the same number every run, so the bound does not need slack for noise.
     The bound alone would not catch a model that ignores its input (a constant mean shape
-    scores 32–142 mm on these bags, 31.5 mm on session 703), hence the second assertion:
+    scores 31.5–142 mm on these bags, 31.5 mm on session 703), hence the second assertion:
     the replay must beat the bag's own mean shape, an oracle constant predictor.
     """
     return float(card_metrics['tip_mm']['median'])
@@ -221,7 +222,7 @@ def test_live_bag_shapes_are_what_the_replay_computes(replays, bag, model):
 @pytest.mark.parametrize('bag', BAGS, ids=[p.relative_to(REPO / 'bags').as_posix() for p in BAGS])
 def test_replay_accuracy_is_within_the_model_card(replays, bag, model):
     if model != SHIPPED:
-        pytest.skip('no shipped model yet (models/edgefbg_siamese.onnx)')
+        pytest.skip(f'no shipped model yet ({SHIPPED_MODEL})')
     card = json.loads(ShapeModel(model).metadata['metrics'])
     _, pred, truth = _live_pairs(replays[bag])
     median = shape_metrics(pred, truth)['tip_mm']['median']

@@ -55,7 +55,7 @@ def add_parser(subparsers) -> None:
     p.add_argument('--epochs', type=int, default=None, help='override the config\'s epochs')
     p.add_argument('--init-from', metavar='RUN_DIR|MODEL.onnx', default=None,
                    help='initialise matching weights from another run (e.g. Siamese from CNN) '
-                   'or from an exported model such as models/edgefbg_siamese.onnx')
+                   'or from an exported model such as models/edgefbg_cnn.onnx')
     p.add_argument('--threads', type=int, default=None, help='torch intra-op threads')
     p.add_argument('--precision', choices=PRECISIONS, default=None,
                    help='training precision; auto (the presets\' default): bf16 only where the '
