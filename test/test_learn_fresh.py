@@ -79,6 +79,10 @@ def test_cli_scores_held_out_test_data_into_the_run_and_the_exported_card(tmp_pa
     assert edgefbg(['export', str(run), '-o', str(onnx)]) == 0
     card = json.loads(ShapeModel(onnx).metadata['metrics'])
     assert card['tip_mm'] == pytest.approx(metrics['tip_mm'])
+    trained_on = json.loads(ShapeModel(onnx).metadata['trained_on'])
+    assert trained_on['train_source'] == {'source': 'sim:paper', 'sessions_per_setup': 2,
+                                          'seconds': 0.3, 'setups': [0, 1],
+                                          'new_setups': False, 'seeds': [11, 12]}
     # a test set that training would draw, and --test without --val, are refused
     assert edgefbg(common + ['--sim-seed', '8', '--test', str(test),
                              '-o', str(tmp_path / 'leak')]) == 2

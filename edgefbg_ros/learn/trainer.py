@@ -307,6 +307,9 @@ class Trainer:
         regressor.load_state_dict(self.best_state)
         net = ShapeNet(regressor, self.in_scale, self.out_scale).cpu().eval()
         self.info['wall_s'] = time.monotonic() - self.t_start
+        describe = getattr(self.train_source, 'describe', None)
+        if describe is not None:
+            self.info['train_source'] = describe(len(self.history))
         run = self.artefacts.dir if self.artefacts is not None else None
         result = FitResult(self.best_val, self.best_epoch, self.history, run, net,
                            self.config, stopped, self.info)

@@ -53,6 +53,13 @@ class EpochRecordings:
         return range(self.first_setup,
                      self.first_setup + self.setups * (epochs if self.new_setups else 1))
 
+    def describe(self, epochs: int) -> dict:
+        """What epochs 1..``epochs`` trained on (``edgefbg.trained_on`` of an exported model)."""
+        setups = self.setup_indices(epochs)
+        return {'source': f'{SIM_PREFIX}{self.preset}', 'sessions_per_setup': self.sessions,
+                'seconds': self.seconds, 'setups': [setups.start, setups.stop - 1],
+                'new_setups': self.new_setups, 'seeds': [self.seed, self.seed + epochs - 1]}
+
     def __call__(self, epoch: int) -> Dataset:
         if epoch < 1:
             raise ValueError(f'epochs count from 1, got {epoch}')
