@@ -99,9 +99,10 @@ def export_onnx(run_dir_or_result, out_path: str | Path,
                           do_constant_folding=True)
     proto = onnx.load(str(out))
     trained_on = {'train': info.get('train'), 'val': info.get('val')}
-    for key in ('train_source', 'init_from'):
-        if info.get(key):
-            trained_on[key] = ({'run': info[key]['run']} if key == 'init_from' else info[key])
+    if info.get('train_source'):
+        trained_on['train_source'] = info['train_source']
+    if info.get('init_from'):
+        trained_on['init_from'] = {'run': info['init_from']['run']}
     meta = model_metadata(config, trained_on, _run_metrics(run, info), metadata_extra)
     del proto.metadata_props[:]
     for key, value in meta.items():

@@ -48,25 +48,27 @@ class EpochRecordings:
         """The session seeds of epochs 1..``epochs``."""
         return range(self.seed, self.seed + epochs)
 
+    def _first_setup(self, epoch: int) -> int:
+        """Index of epoch ``epoch``'s first setup."""
+        return self.first_setup + (epoch - 1) * self.setups * self.new_setups
+
     def setup_indices(self, epochs: int) -> range:
         """The setup indices that epochs 1..``epochs`` simulate."""
-        return range(self.first_setup,
-                     self.first_setup + self.setups * (epochs if self.new_setups else 1))
+        return range(self.first_setup, self._first_setup(epochs) + self.setups)
 
     def describe(self, epochs: int) -> dict:
         """What epochs 1..``epochs`` trained on (``edgefbg.trained_on`` of an exported model)."""
-        setups = self.setup_indices(epochs)
+        setups, seeds = self.setup_indices(epochs), self.seeds(epochs)
         return {'source': f'{SIM_PREFIX}{self.preset}', 'sessions_per_setup': self.sessions,
                 'seconds': self.seconds, 'setups': [setups.start, setups.stop - 1],
-                'new_setups': self.new_setups, 'seeds': [self.seed, self.seed + epochs - 1]}
+                'new_setups': self.new_setups, 'seeds': [seeds.start, seeds.stop - 1]}
 
     def __call__(self, epoch: int) -> Dataset:
         if epoch < 1:
             raise ValueError(f'epochs count from 1, got {epoch}')
-        first = self.first_setup + (epoch - 1) * self.setups * self.new_setups
         arrays = simulate_dataset(self.preset, sessions=self.sessions, seconds=self.seconds,
                                   seed=self.seed + epoch - 1, setups=self.setups,
-                                  first_setup=first)
+                                  first_setup=self._first_setup(epoch))
         return dataset_from_arrays(arrays, source=f'{SIM_PREFIX}{self.preset} epoch {epoch}')
 
     def check_held_out(self, held_out: Dataset, epochs: int, what: str = 'validation') -> None:
@@ -81,8 +83,10 @@ class EpochRecordings:
             raise ValueError(f'the {what} data were simulated with seed {seed}, one of the '
                              f'training seeds {self.seed}..{self.seed + epochs - 1} of '
                              f'{SIM_PREFIX}{self.preset}: simulate them with another seed')
+        if not self.new_setups:
+            return
         drawn = self.setup_indices(epochs)
-        shared = sorted(set(held_out.setup.tolist()) & set(drawn)) if self.new_setups else []
+        shared = sorted(s for s in set(held_out.setup.tolist()) if s in drawn)
         if shared:
             raise ValueError(f'the {what} data hold setups {shared[:5]}, which training draws '
                              f'(setups {drawn.start}..{drawn.stop - 1} of {SIM_PREFIX}'
