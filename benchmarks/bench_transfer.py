@@ -24,6 +24,7 @@ seconds – / 89 / 23 / 14 / 19.
 
 import argparse
 import dataclasses
+import tempfile
 import time
 from pathlib import Path
 
@@ -34,17 +35,27 @@ from bench_tables import as_dataset, named_models, print_error_table, tip_errors
 
 from edgefbg_ros.baselines import fit_baseline
 from edgefbg_ros.evaluate.compare import tukey_table
-from edgefbg_ros.learn.calibrate import CalibrationConfig, calibrate, select_seconds
+from edgefbg_ros.learn.calibrate import (
+    CalibrationConfig,
+    CalibrationResult,
+    Correction,
+    calibrate,
+    select_seconds,
+    splice_correction,
+)
 from edgefbg_ros.runtime.model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def corrected_predict(path: Path, gain: np.ndarray, offset: np.ndarray,
-                      spectra: np.ndarray) -> np.ndarray:
-    """The calibrated model's output: the base ONNX model on corrected spectra."""
-    return ShapeModel(path, intra_op_threads=1).predict(spectra * gain + offset)
+def calibrated_predict(base: onnx.ModelProto, result: CalibrationResult,
+                       spectra: np.ndarray) -> np.ndarray:
+    """The adapted model file's output (onnxruntime), as `edgefbg calibrate` writes it."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / 'adapted.onnx'
+        onnx.save(splice_correction(base, result), str(path))
+        return ShapeModel(path, intra_op_threads=1).predict(spectra)
 
 
 def main():
@@ -53,8 +64,12 @@ def main():
                                                     str(REPO / 'models/edgefbg_siamese.onnx')])
     ap.add_argument('--new-setups', nargs='+', type=int, default=[2])
     ap.add_argument('--lengths', nargs='+', type=float, default=[0, 5, 15, 30, 60])
+    ap.add_argument('--corrections', nargs='+', default=['auto'],
+                    choices=[c.value for c in Correction],
+                    help='what calibrate fits; one row per model and correction')
     ap.add_argument('--steps', type=int, default=60)
     ap.add_argument('--batch', type=int, default=16)
+    ap.add_argument('--lr', type=float, default=CalibrationConfig.lr)
     ap.add_argument('--test-seconds', type=float, default=10.0)
     ap.add_argument('--known-sessions', type=int, default=20,
                     help='sessions per known setup for the classical fit (a), 2 s each')
@@ -71,8 +86,10 @@ def main():
     classical_known = fit_baseline('modefield', known)
     models = named_models(args.models)
     names, args.models = list(models), list(models.values())
-    errs: dict[str, dict[float, list]] = {k: {L: [] for L in args.lengths}
-                                          for k in names + ['classical (a)', 'classical (b)']}
+    rows = {name: [f'{name} + {c}' for c in args.corrections] for name in names}
+    errs: dict[str, dict[float, list]] = {
+        k: {L: [] for L in args.lengths}
+        for k in sum(rows.values(), []) + ['classical (a)', 'classical (b)']}
     for u in args.new_setups:
         cal = as_dataset(simulate_dataset('paper', sessions=1, seconds=cal_len / 0.8 + 1,
                                           seed=41, first_setup=u), 'bench_transfer')
@@ -88,27 +105,33 @@ def main():
                                                            test['points']))
         for path, name in zip(args.models, names):
             base = onnx.load(path)
-            for L in args.lengths:
-                if L == 0:
-                    pred = ShapeModel(path, intra_op_threads=1).predict(test['spectra'])
-                else:
+            plain = tip_errors(ShapeModel(path, intra_op_threads=1).predict(test['spectra']),
+                               test['points'])
+            for row, corr in zip(rows[name], args.corrections):
+                for L in args.lengths:
+                    if L == 0:
+                        errs[row][L].append(plain)
+                        continue
                     # L seconds fit, then the held-out 20 % after them (max_seconds counts both)
                     cfg = dataclasses.replace(CalibrationConfig(), max_seconds=L / 0.8,
                                               steps=args.steps, batch=args.batch,
-                                              eval_every=40)
+                                              lr=args.lr, eval_every=max(args.steps // 6, 1),
+                                              correction=Correction(corr))
                     res = calibrate(base, cal, cfg, progress=False)
-                    pred = corrected_predict(Path(path), res.gain, res.offset, test['spectra'])
-                    print(f'setup {u} {name} L={L:g}s: held-out tail {res.before_mm:.1f} -> '
-                          f'{res.after_mm:.1f} mm, best step {res.best_step}, '
+                    pred = calibrated_predict(base, res, test['spectra'])
+                    frame = ('' if res.frame_deg is None else
+                             ', frame {:+.1f}° base {:+.1f}° tip'.format(*res.frame_deg))
+                    print(f'setup {u} {row} L={L:g}s: held-out tail {res.before_mm:.1f} -> '
+                          f'{res.after_mm:.1f} mm, best step {res.best_step}{frame}, '
                           f'{time.perf_counter() - t_start:.0f} s', flush=True)
-                errs[name][L].append(tip_errors(pred, test['points']))
+                    errs[row][L].append(tip_errors(pred, test['points']))
     print(f'\nNew setups {args.new_setups}: test recording {args.test_seconds:g} s each '
           f'(seed 42), calibration recording seed 41; calibration {args.steps} steps x '
           f'batch {args.batch}. Tip error median [mm] (mean):\n')
     print_error_table(errs, args.lengths, 's')
     if 30.0 in args.lengths:
         groups = {f'{k} 30 s': np.concatenate(errs[k][30.0]) for k in errs if errs[k][30.0]}
-        groups |= {f'{k} 0 s': np.concatenate(errs[k][0.0]) for k in names
+        groups |= {f'{name} 0 s': np.concatenate(errs[rows[name][0]][0.0]) for name in names
                    if 0.0 in args.lengths}
         print('\nTukey HSD on the tip error (A - B, mm; alpha 0.05):')
         for r in tukey_table(groups):

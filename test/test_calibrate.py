@@ -17,10 +17,15 @@ from edgefbg_ros.contract import METADATA_PREFIX
 from edgefbg_ros.data.dataset import Dataset, save_dataset
 from edgefbg_ros.learn.calibrate import (
     CalibrationConfig,
-    OnnxGraph,
+    CalibrationResult,
+    Correction,
+    FrameCorrection,
     calibrate_file,
+    curvature_tensor,
     select_seconds,
+    splice_correction,
 )
+from edgefbg_ros.learn.onnx_graph import OnnxGraph
 from edgefbg_ros.runtime.model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
 
@@ -132,11 +137,49 @@ def test_bad_input_is_one_line_and_exit_2(shifted, tmp_path, capsys):
                  '-o', out]) == 2
     assert main(['calibrate', '--model', str(model), '--data', str(data), '-o', out,
                  '--max-seconds', '0.05']) == 2
+    assert main(['calibrate', '--model', str(model), '--data', str(data), '-o', out,
+                 '--correction', 'frame']) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and all(e.startswith('edgefbg calibrate: error:') for e in err)
+    assert len(err) == 3 and all(e.startswith('edgefbg calibrate: error:') for e in err)
     assert 'none.onnx' in err[0] and 'too few' in err[1]
+    assert "'frame' needs a model that predicts curvature" in err[2]
+    assert not Path(out).exists()
     empty = Dataset(spectra=np.zeros((0, 3, 125), np.float32), wavelengths=np.zeros(125),
                     points=np.zeros((0, 21, 3)), stamp_ns=np.zeros(0, np.int64),
                     session=np.zeros(0, np.int32), setup=np.zeros(0, np.int32))
     with pytest.raises(ValueError, match='no consecutive samples'):
         select_seconds(empty, None)
+
+
+def test_frame_calibration_finds_the_days_twist_of_a_curvature_model(tmp_path):
+    """A new day whose fiber sits twisted in its tube: the markers are the shipped curvature
+    model's own output with its station curvature turned by a known frame (11.5° at the
+    base, 2.9° at the tip). The frame correction must find that frame, and the written file
+    (onnxruntime) must reproduce the markers and load in the runtime unchanged."""
+    base_path = REPO / 'models' / 'edgefbg_cnn.onnx'
+    base = onnx.load(str(base_path))
+    found = curvature_tensor(base)
+    assert found is not None and found[1] >= 5
+    truth = FrameCorrection(found[1])
+    with torch.no_grad():
+        truth.angle.copy_(torch.tensor([0.2, -0.15]))
+        rot = truth.rotations().numpy()
+    turned = tmp_path / 'turned.onnx'
+    onnx.save(splice_correction(base, CalibrationResult(
+        Correction.FRAME, 0.0, 0, 0, 0.0, 0.0, 0, rotations=rot, curvature=found[0])),
+        str(turned))
+    d = simulate_dataset('paper', sessions=1, seconds=2.0, seed=5)
+    points = ShapeModel(turned).predict(d['spectra'])
+    arrays = {**{k: d[k] for k in ('wavelengths', 'stamp_ns', 'session', 'setup', 'meta',
+                                   'spectra')}, 'points': points}
+    data = save_dataset(tmp_path / 'day.npz', arrays)
+    out = tmp_path / 'adapted.onnx'
+    assert main(['calibrate', '--model', str(base_path), '--data', str(data), '-o', str(out),
+                 '--correction', 'frame', '--steps', '100', '--lr', '0.03', '--quiet']) == 0
+    cal = json.loads(ShapeModel(out).metadata['calibrated_on'])
+    assert cal['method'] == 'frame' and cal['fitted']['input'] is None
+    assert cal['fitted']['frame_deg']['base'] == pytest.approx(11.46, abs=1.0)
+    assert cal['fitted']['frame_deg']['tip'] == pytest.approx(2.86, abs=1.0)
+    before = _tip_mm(base_path, d['spectra'], points)
+    assert before > 5.0 and _tip_mm(out, d['spectra'], points) < 0.1 * before
+    assert main(['check', 'model', str(out)]) == 0

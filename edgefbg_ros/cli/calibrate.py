@@ -5,8 +5,10 @@
     edgefbg calibrate --model M.onnx --data today.npz|BAG... -o today.onnx [--max-seconds 30]
 
 The recording needs mocap markers. A per-bin gain and offset in front of the frozen network
-is fitted on the first part of it (:mod:`edgefbg_ros.learn.calibrate`); the last
-``--holdout`` part gives the before/after line. The output is a docs/design.md §4 model
+and, for a model that predicts curvature along the fiber, a rotation of that curvature's
+frame (the day's twist of the fiber in its tube) are fitted on the first part of it
+(:mod:`edgefbg_ros.learn.calibrate`); the last ``--holdout`` part gives the before/after
+line. The output is a docs/design.md §4 model
 file with ``edgefbg.calibrated_on`` and ``edgefbg.base_model``, which ``infer`` and
 ``evaluate`` take unchanged.
 """
@@ -20,7 +22,7 @@ import time
 from pathlib import Path
 
 from edgefbg_ros.data.dataset import DatasetError, load_dataset
-from edgefbg_ros.learn.calibrate import CalibrationConfig, calibrate_file
+from edgefbg_ros.learn.calibrate import CalibrationConfig, Correction, calibrate_file
 
 
 def add_parser(subparsers) -> None:
@@ -35,7 +37,12 @@ def add_parser(subparsers) -> None:
                    help='use at most the first S seconds of the recording (default: all)')
     p.add_argument('--holdout', type=float, default=None,
                    help='tail fraction held out for the before/after line (default 0.2)')
+    p.add_argument('--correction', default=None, choices=[c.value for c in Correction],
+                   help="what is fitted: 'input' (per-bin gain and offset), 'frame' (rotation "
+                   "of the predicted curvature), both, or 'auto' (default: both where the "
+                   'model predicts curvature, else input)')
     p.add_argument('--steps', type=int, default=None, help='optimizer steps (default 300)')
+    p.add_argument('--lr', type=float, default=None, help='Adam step size (default 0.01)')
     p.add_argument('--l2', type=float, default=None,
                    help='pull toward identity, added to the loss in mm (default 1e-3)')
     p.add_argument('--threads', type=int, default=1, help='torch threads (default 1)')
@@ -56,8 +63,8 @@ def run(args: argparse.Namespace) -> int:
         return fail(f'--model {model}: no such file')
     if args.steps is not None and args.steps < 1:
         return fail(f'--steps must be >= 1, got {args.steps}')
-    given = {k: getattr(args, k) for k in ('max_seconds', 'holdout', 'steps', 'l2')
-             if getattr(args, k) is not None}
+    given = {k: getattr(args, k) for k in ('max_seconds', 'holdout', 'correction', 'steps',
+                                           'lr', 'l2') if getattr(args, k) is not None}
     try:
         cfg = dataclasses.replace(CalibrationConfig(), **given)
         ds = load_dataset(args.data, tolerance_ms=args.tolerance_ms)
@@ -69,8 +76,11 @@ def run(args: argparse.Namespace) -> int:
                              progress=not args.quiet, threads=max(args.threads, 1))
     except ValueError as exc:
         return fail(str(exc))
-    print(f'calibrated {model.name} on {res.seconds:.1f} s ({res.fit_samples} samples fitted, '
-          f'{res.holdout_samples} held out) in {time.perf_counter() - t0:.0f} s; held-out tail '
-          f'tip median {res.before_mm:.2f} mm before -> {res.after_mm:.2f} mm after '
-          f'(best step {res.best_step}) -> {args.output}')
+    frame = ('' if res.frame_deg is None else
+             ', frame rotated {:+.1f}° at the base, {:+.1f}° at the tip'.format(*res.frame_deg))
+    print(f'calibrated {model.name} ({res.correction.value}) on {res.seconds:.1f} s '
+          f'({res.fit_samples} samples fitted, {res.holdout_samples} held out) in '
+          f'{time.perf_counter() - t0:.0f} s; held-out tail tip median {res.before_mm:.2f} mm '
+          f'before -> {res.after_mm:.2f} mm after (best step {res.best_step}{frame}) -> '
+          f'{args.output}')
     return 0

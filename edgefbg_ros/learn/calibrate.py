@@ -1,41 +1,45 @@
 """Day calibration: adapt a shipped model to a new setup from a short recording with mocap.
 
 A new setup (fiber re-routed, connectors re-mated: docs/design.md §5) changes, on the twin,
-mostly each grating line's height (polarization state of lead fiber and connector, connector
-loss), the continuum (back-reflection) and, slightly, the wavelength calibration; the physical
-fiber and so the map from line pattern to shape stay. The simplest robust correction undoes
-that at the input: a per-bin gain and offset in front of the frozen network,
-``x' = x * exp(g) + o * scale`` (250 numbers, identity at the start), fitted by gradient
-descent through the frozen graph on the recording's markers, with an L2 pull toward identity.
-A line's height change is a gain on its bins, the continuum an offset, a sub-bin line shift
-mostly a gain/offset pattern across its flanks.
+each grating line's height (polarization state of lead fiber and connector, connector
+loss), the continuum (back-reflection), slightly the wavelength calibration, and the fiber's
+twist in its tube: a base twist (s.d. 15°) and a uniform twist rate (s.d. 30°/m), physics
+§1d. The twist rotates the bend direction each plane's gratings read (``plane_curvature``):
+the spectra see the curvature in the fiber's material frame, the markers move in the Bishop
+frame, and which rotation links them is a property of the day that no spectrum shows. Two
+corrections are fitted, by gradient descent through the frozen network on the recording's
+markers, each identity at the start and pulled toward identity by ``l2``:
 
-The ONNX file is self-describing, so no training run is needed: `OnnxGraph` executes the
-model's own ONNX graph with torch operators (initializers as frozen buffers), which gives
-gradients through any exported architecture built from the operators in ``_OPS``
-(``onnx2torch`` does this too but requires torchvision, which pins torch). The adapted model
-is the base graph with the correction spliced in front (`splice_correction`), with the
-docs/design.md §4 metadata ``edgefbg.calibrated_on`` and ``edgefbg.base_model`` added.
+- ``frame`` (models whose graph predicts Bishop curvature at K stations, target scaling
+  ``curvature_bishop``): the predicted curvature at station u in [0, 1] is rotated by
+  ``θ(u) = θ0 + θ1 u`` before the integrator, which is what a base twist and a uniform twist
+  rate do (2 numbers);
+- ``input``: a per-bin gain and offset in front of the network,
+  ``x' = x * exp(g) + o * scale`` (250 numbers): a line's height change is a gain on its
+  bins, the continuum an offset, a sub-bin line shift mostly a gain/offset pattern across
+  its flanks.
+
+`Correction.AUTO` takes both where the model has the curvature frame, else ``input``.
+
+The ONNX graph runs in torch (`onnx_graph.OnnxGraph`), so no training run is needed. The
+adapted model is the base graph with the corrections spliced in (`splice_correction`), with
+the docs/design.md §4 metadata ``edgefbg.calibrated_on`` and ``edgefbg.base_model`` added.
 
 The recording is split in time: the first ``1 - holdout`` part fits, the tail reports the
 before/after error and picks the best step (early stopping on held-out data of the new day).
 
-Measured (benchmarks/bench_transfer.py, twin setup 2, never seen by the shipped models,
-test on another recording of it): the shipped CNN goes from 203 mm tip median to 78 mm
-with 30 s (60 steps of 16), 59 mm with 60 s; 240 steps take the calibration recording's
-own tail to 19 mm but the other recording only to 86 mm: the tail shares its recording's
-shapes and nuisances, so it flatters, and the correction learns part of the session. A
-stronger pull (``l2=1``, 120 steps) gives 59 mm at 30 s. The classical method fitted on the
-same 30 s gets 14 mm: a per-bin input correction does not undo what a new setup changes for
-models trained on two setups (the twist of the fiber in its tube rotates the bend
-directions, which no per-bin map can express).
+Measured (benchmarks/bench_transfer.py; numbers in models/README.md): the input correction
+alone never improved the held-out tail for the 24-setup curvature CNN (best step 0 at every
+length); on the 2-setup CNN it took 203 mm to 78 mm with 30 s, while the classical method
+fitted on the same 30 s got 14 mm.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
+from enum import Enum
 from pathlib import Path
 
 import numpy as np
@@ -48,157 +52,20 @@ from tqdm import tqdm
 
 from edgefbg_ros.contract import BINS, METADATA_PREFIX, MODEL_INPUT, MODEL_OUTPUT
 
-_DTYPES = {1: torch.float32, 6: torch.int32, 7: torch.int64, 9: torch.bool, 11: torch.float64}
+from .onnx_graph import OnnxGraph
+
+CURVATURE_EINSUM = 'mk,nkc->nmc'
+"""Equation of the exported `integrator.CurvatureDecoder` step that interpolates the
+station curvature ``[N, K, 2]`` (its second input) to the integration segments."""
 
 
-def _attrs(node) -> dict:
-    return {a.name: helper.get_attribute_value(a) for a in node.attribute}
+class Correction(str, Enum):
+    """What `calibrate` fits (module docstring)."""
 
-
-def _ints(t) -> list[int]:
-    return [int(v) for v in t.reshape(-1).tolist()]
-
-
-def _pad(x, pads, value=None, axes=None, *, mode=b'constant'):
-    if axes is not None or mode not in (b'constant', 'constant'):
-        raise ValueError('Pad with axes or a non-constant mode is not supported')
-    p = _ints(pads)
-    r = len(p) // 2
-    torch_pads = [v for d in reversed(range(r)) for v in (p[d], p[d + r])]
-    return F.pad(x, torch_pads, value=0.0 if value is None else float(value))
-
-
-def _slice(x, starts, ends, axes=None, steps=None):
-    axes = range(len(starts)) if axes is None else _ints(axes)
-    steps = [1] * len(starts) if steps is None else _ints(steps)
-    for a, s, e, st in zip(axes, _ints(starts), _ints(ends), steps):
-        keep = list(range(x.shape[a]))[slice(s, e, st)]
-        x = torch.index_select(x, a, torch.tensor(keep, dtype=torch.int64))
-    return x
-
-
-def _conv(x, w, b=None, *, dilations=(1,), group=1, pads=None, strides=(1,),
-          auto_pad=b'NOTSET', **_):
-    rank = w.dim() - 2
-    dilations, strides = list(dilations), list(strides)
-    if auto_pad in (b'SAME_UPPER', b'SAME_LOWER', 'SAME_UPPER', 'SAME_LOWER'):
-        pads = [0] * (2 * rank)
-        for d in range(rank):
-            size, k = x.shape[2 + d], w.shape[2 + d]
-            out = -(-size // strides[d])
-            total = max((out - 1) * strides[d] + (k - 1) * dilations[d] + 1 - size, 0)
-            low = total // 2 if auto_pad in (b'SAME_UPPER', 'SAME_UPPER') else total - total // 2
-            pads[d], pads[d + rank] = low, total - low
-    pads = [0] * (2 * rank) if pads is None else list(pads)
-    if pads[:rank] != pads[rank:]:
-        x = F.pad(x, [v for d in reversed(range(rank)) for v in (pads[d], pads[d + rank])])
-        pads = [0] * (2 * rank)
-    conv = (F.conv1d, F.conv2d)[rank - 1]
-    return conv(x, w, b, stride=strides, padding=pads[:rank], dilation=dilations,
-                groups=group)
-
-
-def _maxpool(x, *, kernel_shape, strides=None, pads=None, ceil_mode=0, **_):
-    rank = len(kernel_shape)
-    pool = (F.max_pool1d, F.max_pool2d)[rank - 1]
-    pads = [0] * (2 * rank) if pads is None else list(pads)
-    return pool(x, list(kernel_shape), list(strides or kernel_shape), padding=pads[:rank],
-                ceil_mode=bool(ceil_mode))
-
-
-def _gemm(a, b, c=None, *, alpha=1.0, beta=1.0, transA=0, transB=0):  # noqa: N803
-    y = alpha * ((a.T if transA else a) @ (b.T if transB else b))
-    return y if c is None else y + beta * c
-
-
-def _reshape(x, shape, *, allowzero=0):
-    s = _ints(shape)
-    s = [x.shape[i] if v == 0 and not allowzero else v for i, v in enumerate(s)]
-    return x.reshape(s)
-
-
-def _reduce_sum(x, axes=None, *, keepdims=1, noop_with_empty_axes=0):
-    if axes is None or not len(_ints(axes)):
-        return x if noop_with_empty_axes else x.sum().reshape([1] * x.dim() if keepdims else [])
-    return x.sum(dim=tuple(_ints(axes)), keepdim=bool(keepdims))
-
-
-def _einsum(*xs, equation):
-    return torch.einsum(equation.decode() if isinstance(equation, bytes) else equation, *xs)
-
-
-def _cumsum(x, axis, *, exclusive=0, reverse=0):
-    if exclusive or reverse:
-        raise ValueError('CumSum with exclusive/reverse is not supported')
-    return torch.cumsum(x, int(axis))
-
-
-_OPS = {
-    'Add': lambda a, b: a + b, 'Sub': lambda a, b: a - b, 'Mul': lambda a, b: a * b,
-    'Div': lambda a, b: a / b, 'MatMul': torch.matmul, 'Sigmoid': torch.sigmoid,
-    'Relu': torch.relu, 'Tanh': torch.tanh, 'Exp': torch.exp, 'Neg': torch.neg,
-    'Identity': lambda x: x, 'Sqrt': torch.sqrt,
-    'Conv': _conv, 'MaxPool': _maxpool, 'Gemm': _gemm, 'Pad': _pad, 'Slice': _slice,
-    'Reshape': _reshape, 'CumSum': _cumsum, 'ReduceSum': _reduce_sum, 'Einsum': _einsum,
-    'Sin': torch.sin, 'Cos': torch.cos, 'Less': torch.lt, 'Equal': torch.eq,
-    'Where': torch.where,
-    'Expand': lambda x, shape: x.expand(torch.broadcast_shapes(x.shape, tuple(_ints(shape)))),
-    'BatchNormalization': lambda x, w, b, m, v, *, epsilon=1e-5, **_: F.batch_norm(
-        x, m, v, w, b, training=False, eps=epsilon),
-    'Flatten': lambda x, *, axis=1: x.reshape(int(np.prod(x.shape[:axis])), -1),
-    'Transpose': lambda x, *, perm=None: x.permute(*(perm or reversed(range(x.dim())))),
-    'Concat': lambda *xs, axis: torch.cat(xs, dim=axis),
-    'Cast': lambda x, *, to, **_: x.to(_DTYPES[to]),
-    'ConstantOfShape': lambda s, *, value=None: torch.full(
-        _ints(s), 0.0 if value is None else numpy_helper.to_array(value).item(),
-        dtype=torch.float32 if value is None else _DTYPES[value.data_type]),
-    'Unsqueeze': lambda x, axes: x.reshape(_unsqueezed(x.shape, _ints(axes))),
-    'Squeeze': lambda x, axes=None: (x.squeeze() if axes is None
-                                     else x.squeeze(tuple(_ints(axes)))),
-    'Shape': lambda x, **_: torch.tensor(x.shape, dtype=torch.int64),
-    'Gather': lambda x, i, *, axis=0: torch.index_select(x, axis, i.reshape(-1)).reshape(
-        x.shape[:axis] + i.shape + x.shape[axis + 1:]),
-}
-
-
-def _unsqueezed(shape, axes):
-    out = list(shape)
-    for a in sorted(a % (len(shape) + len(axes)) for a in axes):
-        out.insert(a, 1)
-    return out
-
-
-class OnnxGraph(nn.Module):
-    """The ONNX model's graph as a torch module (frozen initializers, eval semantics)."""
-
-    def __init__(self, proto: onnx.ModelProto):
-        super().__init__()
-        g = proto.graph
-        unknown = sorted({n.op_type for n in g.node} - set(_OPS) - {'Constant'})
-        if unknown:
-            raise ValueError(f'the model uses ONNX operators calibrate cannot run: {unknown}')
-        self.consts: dict[str, torch.Tensor] = {}
-        for i, init in enumerate(g.initializer):
-            name = f'init_{i}'
-            self.register_buffer(name, torch.from_numpy(numpy_helper.to_array(init).copy()))
-            self.consts[init.name] = name
-        self.nodes = [(n.op_type, list(n.input), list(n.output), _attrs(n)) for n in g.node]
-        self.input_name = g.input[0].name
-        self.output_name = g.output[0].name
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Run the graph on ``x``; returns its first output."""
-        env = {k: getattr(self, v) for k, v in self.consts.items()}
-        env[self.input_name] = x
-        for op, ins, outs, attrs in self.nodes:
-            if op == 'Constant':
-                env[outs[0]] = torch.from_numpy(numpy_helper.to_array(attrs['value']).copy())
-                continue
-            args = [env[i] if i else None for i in ins]
-            while args and args[-1] is None:
-                args.pop()
-            env[outs[0]] = _OPS[op](*args, **attrs)
-        return env[self.output_name]
+    AUTO = 'auto'
+    INPUT = 'input'
+    FRAME = 'frame'
+    BOTH = 'frame+input'
 
 
 class InputCorrection(nn.Module):
@@ -220,6 +87,67 @@ class InputCorrection(nn.Module):
             return (torch.exp(self.log_gain).numpy().astype(np.float32),
                     (self.offset * self.scale).numpy().astype(np.float32))
 
+    def penalty(self) -> torch.Tensor:
+        """Squared distance from identity."""
+        return self.log_gain.square().sum() + self.offset.square().sum()
+
+
+class FrameCorrection(nn.Module):
+    """Rotation of the station curvature ``[N, K, 2]`` by ``θ0 + θ1 u``.
+
+    u = 0 at the base, 1 at the tip; radians; identity at the start.
+    """
+
+    def __init__(self, stations: int):
+        super().__init__()
+        self.angle = nn.Parameter(torch.zeros(2))
+        self.register_buffer('u', torch.linspace(0.0, 1.0, stations))
+
+    def rotations(self) -> torch.Tensor:
+        """``[K, 2, 2]`` rotation matrices, one per station."""
+        th = self.angle[0] + self.angle[1] * self.u
+        c, s = torch.cos(th), torch.sin(th)
+        return torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)
+
+    def forward(self, kappa: torch.Tensor) -> torch.Tensor:
+        """Rotated curvature, same shape as ``kappa``."""
+        return torch.einsum('kcd,nkd->nkc', self.rotations(), kappa)
+
+    def penalty(self) -> torch.Tensor:
+        """Squared distance from identity (rad²)."""
+        return self.angle.square().sum()
+
+    def degrees(self) -> tuple[float, float]:
+        """(rotation at the base, at the tip) in degrees."""
+        a = self.angle.detach().numpy().astype(float)
+        return float(np.degrees(a[0])), float(np.degrees(a[0] + a[1]))
+
+
+def curvature_tensor(proto: onnx.ModelProto) -> tuple[str, int] | None:
+    """(name, K) of the graph's station-curvature tensor ``[N, K, 2]``, or None without one."""
+    inits = {i.name: i for i in proto.graph.initializer}
+    for node in proto.graph.node:
+        attrs = {a.name: helper.get_attribute_value(a) for a in node.attribute}
+        eq = attrs.get('equation', b'')
+        if (node.op_type == 'Einsum' and len(node.input) == 2 and node.input[0] in inits
+                and (eq.decode() if isinstance(eq, bytes) else eq) == CURVATURE_EINSUM):
+            return node.input[1], int(inits[node.input[0]].dims[1])
+    return None
+
+
+def resolve_correction(proto: onnx.ModelProto, correction: Correction | str
+                       ) -> tuple[Correction, tuple[str, int] | None]:
+    """The concrete correction for ``proto`` and its curvature tensor (None: input only)."""
+    correction = Correction(correction)
+    found = curvature_tensor(proto)
+    if correction in (Correction.FRAME, Correction.BOTH) and found is None:
+        raise ValueError(f"correction '{correction.value}' needs a model that predicts "
+                         'curvature along the fiber (target scaling curvature_bishop); this '
+                         "one does not: use 'input'")
+    if correction is Correction.AUTO:
+        correction = Correction.INPUT if found is None else Correction.BOTH
+    return correction, (None if correction is Correction.INPUT else found)
+
 
 @dataclass
 class CalibrationConfig:
@@ -230,14 +158,17 @@ class CalibrationConfig:
     holdout: float = 0.2
     """Tail fraction of the (time-ordered) recording held out for the before/after line and
     the choice of the best step."""
+    correction: Correction = Correction.AUTO
+    """What is fitted (`Correction`)."""
     steps: int = 300
-    """Optimizer steps (Adam)."""
+    """Optimizer steps (Adam, cosine-annealed step size)."""
     batch: int = 64
-    lr: float = 0.05
-    """Adam step size; on the twin's setup 2 with the shipped CNN, 80 steps x 32 took the
-    held-out tail from 290 to 24 mm (lr 0.01 needs several times more steps)."""
+    lr: float = 0.01
+    """Adam's initial step size (per-bin log gain and offset; radians for the frame). On
+    the 24-setup curvature CNN, 0.05 made every step worse than none on the held-out tail
+    (best step 0); 0.01 took never-seen setups 24/25 from 57.8 to 27.6 mm with 30 s."""
     l2: float = 1e-3
-    """Pull toward identity: ``l2 * (|log_gain|² + |offset|²)`` added to the loss (mm²)."""
+    """Pull toward identity: ``l2 * penalty`` of each correction added to the loss (mm²)."""
     eval_every: int = 25
     """Steps between held-out evaluations."""
     seed: int = 0
@@ -272,34 +203,63 @@ def select_seconds(ds, max_seconds: float | None) -> tuple[np.ndarray, float]:
     return order, len(order) * period
 
 
-def _tip_median_mm(model: nn.Module, spectra: np.ndarray, points: np.ndarray) -> float:
-    with torch.no_grad():
-        pred = torch.cat([model(torch.from_numpy(spectra[k:k + 512]))
-                          for k in range(0, len(spectra), 512)]).numpy()
-    err = np.linalg.norm(pred[:, -1] - points[:, -1], axis=-1) * 1e3
-    return float(np.nanmedian(err))
+class CalibratedModel(nn.Module):
+    """The frozen base graph with the corrections in place (either may be None)."""
+
+    def __init__(self, graph: OnnxGraph, inp: InputCorrection | None,
+                 frame: FrameCorrection | None, curvature: str | None):
+        super().__init__()
+        self.graph, self.inp, self.frame, self.curvature = graph, inp, frame, curvature
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Marker positions ``[N, 21, 3]`` (m) of spectra ``x [N, 3, 125]``."""
+        x = x if self.inp is None else self.inp(x)
+        taps = {} if self.frame is None else {self.curvature: self.frame}
+        return self.graph(x, taps)
+
+    def penalty(self) -> torch.Tensor:
+        """Sum of the corrections' distances from identity."""
+        return sum((c.penalty() for c in (self.inp, self.frame) if c is not None),
+                   torch.zeros(()))
+
+    def tip_median_mm(self, spectra: np.ndarray, points: np.ndarray) -> float:
+        """Median tip error (mm) on ``spectra``/``points``."""
+        with torch.no_grad():
+            pred = torch.cat([self(torch.from_numpy(spectra[k:k + 512]))
+                              for k in range(0, len(spectra), 512)]).numpy()
+        return float(np.nanmedian(np.linalg.norm(pred[:, -1] - points[:, -1], axis=-1)) * 1e3)
 
 
 @dataclass
 class CalibrationResult:
     """What :func:`calibrate` fitted and measured."""
 
-    gain: np.ndarray
-    offset: np.ndarray
+    correction: Correction
     seconds: float
     fit_samples: int
     holdout_samples: int
     before_mm: float
     after_mm: float
     best_step: int
+    gain: np.ndarray | None = None
+    """Per-bin gain ``[125]`` (``input``), else None."""
+    offset: np.ndarray | None = None
+    """Per-bin offset in counts ``[125]`` (``input``), else None."""
+    rotations: np.ndarray | None = None
+    """``[K, 2, 2]`` station-curvature rotations (``frame``), else None."""
+    frame_deg: tuple[float, float] | None = None
+    """The frame rotation at the base and at the tip (degrees), else None."""
+    curvature: str | None = field(default=None, repr=False)
+    """Name of the tensor the rotations apply to."""
 
 
 def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None,
               progress: bool = True) -> CalibrationResult:
-    """Fit the input correction of ``base`` on data set ``ds`` (spectra and mocap markers)."""
+    """Fit the corrections of ``base`` on data set ``ds`` (spectra and mocap markers)."""
     cfg = config or CalibrationConfig()
     if not 0.0 < cfg.holdout < 1.0:
         raise ValueError(f'holdout must be in (0, 1), got {cfg.holdout}')
+    correction, found = resolve_correction(base, cfg.correction)
     idx, seconds = select_seconds(ds, cfg.max_seconds)
     spectra = np.asarray(ds.spectra, np.float32)[idx]
     points = np.asarray(ds.points, np.float32)[idx]
@@ -308,62 +268,94 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
         raise ValueError(f'{len(idx)} calibration samples are too few (need >= 15); '
                          'record or allow more seconds')
     torch.manual_seed(cfg.seed)
-    net = OnnxGraph(base).eval()
-    for p in net.parameters():
+    graph = OnnxGraph(base).eval()
+    for p in graph.parameters():
         p.requires_grad_(False)
-    corr = InputCorrection(scale=float(spectra[:n_fit].std()))
-    model = nn.Sequential(corr, net)
+    inp = (None if correction is Correction.FRAME
+           else InputCorrection(scale=float(spectra[:n_fit].std())))
+    frame = None if found is None else FrameCorrection(found[1])
+    model = CalibratedModel(graph, inp, frame, None if found is None else found[0])
     x_fit, y_fit = torch.from_numpy(spectra[:n_fit]), torch.from_numpy(points[:n_fit])
     mask = torch.isfinite(y_fit)
     y_fit = torch.nan_to_num(y_fit)
     x_val, y_val = spectra[n_fit:], points[n_fit:]
-    before = best = _tip_median_mm(model, x_val, y_val)
-    best_state, best_step = {k: v.clone() for k, v in corr.state_dict().items()}, 0
-    opt = torch.optim.Adam(corr.parameters(), lr=cfg.lr)
+    params = [p for p in model.parameters() if p.requires_grad]
+    before = best = model.tip_median_mm(x_val, y_val)
+    best_state, best_step = _state(model), 0
+    opt = torch.optim.Adam(params, lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.steps)
     gen = torch.Generator().manual_seed(cfg.seed)
     bar = tqdm(range(1, cfg.steps + 1), desc='calibrate', unit='step', disable=not progress)
     for step in bar:
         b = torch.randint(0, n_fit, (min(cfg.batch, n_fit),), generator=gen)
         diff = (model(x_fit[b]) - y_fit[b]) * 1e3 * mask[b]
-        loss = (F.huber_loss(diff, torch.zeros_like(diff), delta=1.0)
-                + cfg.l2 * (corr.log_gain.square().sum() + corr.offset.square().sum()))
+        loss = F.huber_loss(diff, torch.zeros_like(diff), delta=1.0) + cfg.l2 * model.penalty()
         opt.zero_grad()
         loss.backward()
         opt.step()
+        sched.step()
         if step % cfg.eval_every == 0 or step == cfg.steps:
-            tip = _tip_median_mm(model, x_val, y_val)
+            tip = model.tip_median_mm(x_val, y_val)
             if tip < best:
-                best, best_step = tip, step
-                best_state = {k: v.clone() for k, v in corr.state_dict().items()}
+                best, best_step, best_state = tip, step, _state(model)
             bar.set_postfix(loss=f'{loss.item():.3f}', tail_mm=f'{tip:.1f}')
-    corr.load_state_dict(best_state)
-    gain, offset = corr.arrays()
-    return CalibrationResult(gain, offset, seconds, n_fit, len(idx) - n_fit, before, best,
-                             best_step)
+    model.load_state_dict(best_state, strict=False)
+    res = CalibrationResult(correction, seconds, n_fit, len(idx) - n_fit, before, best,
+                            best_step)
+    if inp is not None:
+        res.gain, res.offset = inp.arrays()
+    if frame is not None:
+        with torch.no_grad():
+            res.rotations = frame.rotations().numpy().astype(np.float32)
+        res.frame_deg, res.curvature = frame.degrees(), found[0]
+    return res
 
 
-def splice_correction(base: onnx.ModelProto, gain: np.ndarray, offset: np.ndarray
-                      ) -> onnx.ModelProto:
-    """``base`` with ``spectra * gain + offset`` (per bin) in front of its graph."""
+def _state(model: nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in model.state_dict().items() if not k.startswith('graph.')}
+
+
+def _rewire(graph: onnx.GraphProto, old: str, new: str) -> None:
+    for node in graph.node:
+        node.input[:] = [new if i == old else i for i in node.input]
+
+
+def splice_correction(base: onnx.ModelProto, result: CalibrationResult) -> onnx.ModelProto:
+    """``base`` with the fitted corrections of ``result`` inside its graph.
+
+    ``input``: ``spectra * gain + offset`` (per bin) in front; ``frame``: an Einsum rotating
+    the station curvature right after the node that computes it.
+    """
     model = onnx.ModelProto()
     model.CopyFrom(base)
     g = model.graph
-    inner = 'calibrate/corrected_spectra'
-    for node in g.node:
-        node.input[:] = [inner if i == MODEL_INPUT else i for i in node.input]
-    g.initializer.extend([numpy_helper.from_array(gain.astype(np.float32), 'calibrate/gain'),
-                          numpy_helper.from_array(offset.astype(np.float32),
-                                                  'calibrate/offset')])
-    front = [helper.make_node('Mul', [MODEL_INPUT, 'calibrate/gain'], ['calibrate/scaled'],
-                              name='calibrate/Mul'),
-             helper.make_node('Add', ['calibrate/scaled', 'calibrate/offset'], [inner],
-                              name='calibrate/Add')]
-    nodes = front + list(g.node)
-    del g.node[:]
-    g.node.extend(nodes)
     if g.output[0].name != MODEL_OUTPUT:
         raise ValueError(f"the base model's output is {g.output[0].name!r}, not "
                          f"'{MODEL_OUTPUT}'")
+    nodes = list(g.node)
+    if result.rotations is not None:
+        rotated = 'calibrate/rotated_curvature'
+        _rewire(g, result.curvature, rotated)
+        g.initializer.append(numpy_helper.from_array(result.rotations.astype(np.float32),
+                                                     'calibrate/rotations'))
+        nodes = list(g.node)
+        at = next(k for k, n in enumerate(nodes) if result.curvature in n.output) + 1
+        nodes.insert(at, helper.make_node('Einsum', ['calibrate/rotations', result.curvature],
+                                          [rotated], equation='kcd,nkd->nkc',
+                                          name='calibrate/Rotate'))
+    if result.gain is not None:
+        inner = 'calibrate/corrected_spectra'
+        for node in nodes:
+            node.input[:] = [inner if i == MODEL_INPUT else i for i in node.input]
+        g.initializer.extend([
+            numpy_helper.from_array(result.gain.astype(np.float32), 'calibrate/gain'),
+            numpy_helper.from_array(result.offset.astype(np.float32), 'calibrate/offset')])
+        nodes = [helper.make_node('Mul', [MODEL_INPUT, 'calibrate/gain'], ['calibrate/scaled'],
+                                  name='calibrate/Mul'),
+                 helper.make_node('Add', ['calibrate/scaled', 'calibrate/offset'], [inner],
+                                  name='calibrate/Add')] + nodes
+    del g.node[:]
+    g.node.extend(nodes)
     return model
 
 
@@ -387,14 +379,20 @@ def calibrate_file(model_path: str | Path, ds, out_path: str | Path, data_id: st
     if len(base.graph.input) != 1 or base.graph.input[0].name != MODEL_INPUT:
         raise ValueError(f"{model_path}: expected one input named '{MODEL_INPUT}'")
     result = calibrate(base, ds, cfg, progress)
-    out = splice_correction(base, result.gain, result.offset)
+    out = splice_correction(base, result)
     meta = {p.key: p.value for p in out.metadata_props}
+    fitted = {'input': 'gain+offset per bin' if result.gain is not None else None,
+              'frame_deg': (None if result.frame_deg is None
+                            else {'base': round(result.frame_deg[0], 3),
+                                  'tip': round(result.frame_deg[1], 3)})}
     meta[METADATA_PREFIX + 'calibrated_on'] = json.dumps({
         'data': data_id, 'hash': ds.hash, 'seconds': round(result.seconds, 3),
         'fit_samples': result.fit_samples, 'holdout_samples': result.holdout_samples,
         'holdout_tip_median_mm': {'before': round(result.before_mm, 3),
                                   'after': round(result.after_mm, 3)},
-        'method': 'input gain+offset per bin', 'config': asdict(cfg)}, separators=(',', ':'))
+        'best_step': result.best_step, 'method': result.correction.value, 'fitted': fitted,
+        'config': {**asdict(cfg), 'correction': Correction(cfg.correction).value}},
+        separators=(',', ':'))
     meta[METADATA_PREFIX + 'base_model'] = model_id(model_path)
     del out.metadata_props[:]
     for k, v in meta.items():

@@ -1,0 +1,187 @@
+"""An ONNX model's graph executed with torch operators, so gradients flow through it.
+
+The ONNX file is self-describing (architecture in its metadata, weights as initializers), so
+`edgefbg calibrate` needs no training run: `OnnxGraph` runs the file's own graph with torch
+operators (initializers as frozen buffers, eval semantics), which gives gradients through
+any exported architecture built from the operators in ``_OPS``. ``onnx2torch`` does this too
+but requires torchvision, which pins torch to another version than the project's.
+
+``OnnxGraph.forward`` takes optional *taps*: a function per intermediate tensor name that
+replaces the tensor when it is computed (how calibration inserts a correction inside the
+graph, e.g. on the predicted curvature before the integrator).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+
+import numpy as np
+import onnx
+import torch
+import torch.nn.functional as F
+from onnx import helper, numpy_helper
+from torch import nn
+
+_DTYPES = {1: torch.float32, 6: torch.int32, 7: torch.int64, 9: torch.bool, 11: torch.float64}
+
+
+def _attrs(node) -> dict:
+    return {a.name: helper.get_attribute_value(a) for a in node.attribute}
+
+
+def _ints(t) -> list[int]:
+    return [int(v) for v in t.reshape(-1).tolist()]
+
+
+def _pad(x, pads, value=None, axes=None, *, mode=b'constant'):
+    if axes is not None or mode not in (b'constant', 'constant'):
+        raise ValueError('Pad with axes or a non-constant mode is not supported')
+    p = _ints(pads)
+    r = len(p) // 2
+    torch_pads = [v for d in reversed(range(r)) for v in (p[d], p[d + r])]
+    return F.pad(x, torch_pads, value=0.0 if value is None else float(value))
+
+
+def _slice(x, starts, ends, axes=None, steps=None):
+    axes = range(len(starts)) if axes is None else _ints(axes)
+    steps = [1] * len(starts) if steps is None else _ints(steps)
+    for a, s, e, st in zip(axes, _ints(starts), _ints(ends), steps):
+        keep = list(range(x.shape[a]))[slice(s, e, st)]
+        x = torch.index_select(x, a, torch.tensor(keep, dtype=torch.int64))
+    return x
+
+
+def _conv(x, w, b=None, *, dilations=(1,), group=1, pads=None, strides=(1,),
+          auto_pad=b'NOTSET', **_):
+    rank = w.dim() - 2
+    dilations, strides = list(dilations), list(strides)
+    if auto_pad in (b'SAME_UPPER', b'SAME_LOWER', 'SAME_UPPER', 'SAME_LOWER'):
+        pads = [0] * (2 * rank)
+        for d in range(rank):
+            size, k = x.shape[2 + d], w.shape[2 + d]
+            out = -(-size // strides[d])
+            total = max((out - 1) * strides[d] + (k - 1) * dilations[d] + 1 - size, 0)
+            low = total // 2 if auto_pad in (b'SAME_UPPER', 'SAME_UPPER') else total - total // 2
+            pads[d], pads[d + rank] = low, total - low
+    pads = [0] * (2 * rank) if pads is None else list(pads)
+    if pads[:rank] != pads[rank:]:
+        x = F.pad(x, [v for d in reversed(range(rank)) for v in (pads[d], pads[d + rank])])
+        pads = [0] * (2 * rank)
+    conv = (F.conv1d, F.conv2d)[rank - 1]
+    return conv(x, w, b, stride=strides, padding=pads[:rank], dilation=dilations,
+                groups=group)
+
+
+def _maxpool(x, *, kernel_shape, strides=None, pads=None, ceil_mode=0, **_):
+    rank = len(kernel_shape)
+    pool = (F.max_pool1d, F.max_pool2d)[rank - 1]
+    pads = [0] * (2 * rank) if pads is None else list(pads)
+    return pool(x, list(kernel_shape), list(strides or kernel_shape), padding=pads[:rank],
+                ceil_mode=bool(ceil_mode))
+
+
+def _gemm(a, b, c=None, *, alpha=1.0, beta=1.0, transA=0, transB=0):  # noqa: N803
+    y = alpha * ((a.T if transA else a) @ (b.T if transB else b))
+    return y if c is None else y + beta * c
+
+
+def _reshape(x, shape, *, allowzero=0):
+    s = _ints(shape)
+    s = [x.shape[i] if v == 0 and not allowzero else v for i, v in enumerate(s)]
+    return x.reshape(s)
+
+
+def _reduce_sum(x, axes=None, *, keepdims=1, noop_with_empty_axes=0):
+    if axes is None or not len(_ints(axes)):
+        return x if noop_with_empty_axes else x.sum().reshape([1] * x.dim() if keepdims else [])
+    return x.sum(dim=tuple(_ints(axes)), keepdim=bool(keepdims))
+
+
+def _einsum(*xs, equation):
+    return torch.einsum(equation.decode() if isinstance(equation, bytes) else equation, *xs)
+
+
+def _cumsum(x, axis, *, exclusive=0, reverse=0):
+    if exclusive or reverse:
+        raise ValueError('CumSum with exclusive/reverse is not supported')
+    return torch.cumsum(x, int(axis))
+
+
+_OPS = {
+    'Add': lambda a, b: a + b, 'Sub': lambda a, b: a - b, 'Mul': lambda a, b: a * b,
+    'Div': lambda a, b: a / b, 'MatMul': torch.matmul, 'Sigmoid': torch.sigmoid,
+    'Relu': torch.relu, 'Tanh': torch.tanh, 'Exp': torch.exp, 'Neg': torch.neg,
+    'Identity': lambda x: x, 'Sqrt': torch.sqrt,
+    'Conv': _conv, 'MaxPool': _maxpool, 'Gemm': _gemm, 'Pad': _pad, 'Slice': _slice,
+    'Reshape': _reshape, 'CumSum': _cumsum, 'ReduceSum': _reduce_sum, 'Einsum': _einsum,
+    'Sin': torch.sin, 'Cos': torch.cos, 'Less': torch.lt, 'Equal': torch.eq,
+    'Where': torch.where,
+    'Expand': lambda x, shape: x.expand(torch.broadcast_shapes(x.shape, tuple(_ints(shape)))),
+    'BatchNormalization': lambda x, w, b, m, v, *, epsilon=1e-5, **_: F.batch_norm(
+        x, m, v, w, b, training=False, eps=epsilon),
+    'Flatten': lambda x, *, axis=1: x.reshape(int(np.prod(x.shape[:axis])), -1),
+    'Transpose': lambda x, *, perm=None: x.permute(*(perm or reversed(range(x.dim())))),
+    'Concat': lambda *xs, axis: torch.cat(xs, dim=axis),
+    'Cast': lambda x, *, to, **_: x.to(_DTYPES[to]),
+    'ConstantOfShape': lambda s, *, value=None: torch.full(
+        _ints(s), 0.0 if value is None else numpy_helper.to_array(value).item(),
+        dtype=torch.float32 if value is None else _DTYPES[value.data_type]),
+    'Unsqueeze': lambda x, axes: x.reshape(_unsqueezed(x.shape, _ints(axes))),
+    'Squeeze': lambda x, axes=None: (x.squeeze() if axes is None
+                                     else x.squeeze(tuple(_ints(axes)))),
+    'Shape': lambda x, **_: torch.tensor(x.shape, dtype=torch.int64),
+    'Gather': lambda x, i, *, axis=0: torch.index_select(x, axis, i.reshape(-1)).reshape(
+        x.shape[:axis] + i.shape + x.shape[axis + 1:]),
+}
+
+
+def _unsqueezed(shape, axes):
+    out = list(shape)
+    for a in sorted(a % (len(shape) + len(axes)) for a in axes):
+        out.insert(a, 1)
+    return out
+
+
+class OnnxGraph(nn.Module):
+    """The ONNX model's graph as a torch module (frozen initializers, eval semantics)."""
+
+    def __init__(self, proto: onnx.ModelProto):
+        super().__init__()
+        g = proto.graph
+        unknown = sorted({n.op_type for n in g.node} - set(_OPS) - {'Constant'})
+        if unknown:
+            raise ValueError(f'the model uses ONNX operators calibrate cannot run: {unknown}')
+        self.consts: dict[str, torch.Tensor] = {}
+        for i, init in enumerate(g.initializer):
+            name = f'init_{i}'
+            self.register_buffer(name, torch.from_numpy(numpy_helper.to_array(init).copy()))
+            self.consts[init.name] = name
+        self.nodes = [(n.op_type, list(n.input), list(n.output), _attrs(n)) for n in g.node]
+        self.input_name = g.input[0].name
+        self.output_name = g.output[0].name
+        self.tensor_names = {o for n in g.node for o in n.output}
+
+    def forward(self, x: torch.Tensor,
+                taps: Mapping[str, Callable[[torch.Tensor], torch.Tensor]] | None = None
+                ) -> torch.Tensor:
+        """Run the graph on ``x``; returns its first output.
+
+        ``taps``: tensor name -> function applied to that tensor where it is computed.
+        """
+        taps = taps or {}
+        unknown = sorted(set(taps) - self.tensor_names)
+        if unknown:
+            raise ValueError(f'the graph has no tensor(s) {unknown} to tap')
+        env = {k: getattr(self, v) for k, v in self.consts.items()}
+        env[self.input_name] = x
+        for op, ins, outs, attrs in self.nodes:
+            if op == 'Constant':
+                env[outs[0]] = torch.from_numpy(numpy_helper.to_array(attrs['value']).copy())
+                continue
+            args = [env[i] if i else None for i in ins]
+            while args and args[-1] is None:
+                args.pop()
+            env[outs[0]] = _OPS[op](*args, **attrs)
+            if outs[0] in taps:
+                env[outs[0]] = taps[outs[0]](env[outs[0]])
+        return env[self.output_name]
