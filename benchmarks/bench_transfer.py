@@ -38,10 +38,8 @@ from edgefbg_ros.evaluate.compare import tukey_table
 from edgefbg_ros.learn.calibrate import (
     CalibrationConfig,
     CalibrationResult,
-    Correction,
     calibrate,
     select_seconds,
-    splice_correction,
 )
 from edgefbg_ros.runtime.model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
@@ -54,7 +52,7 @@ def calibrated_predict(base: onnx.ModelProto, result: CalibrationResult,
     """The adapted model file's output (onnxruntime), as `edgefbg calibrate` writes it."""
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / 'adapted.onnx'
-        onnx.save(splice_correction(base, result), str(path))
+        onnx.save(result.adapted(base), str(path))
         return ShapeModel(path, intra_op_threads=1).predict(spectra)
 
 
@@ -65,8 +63,8 @@ def main():
     ap.add_argument('--new-setups', nargs='+', type=int, default=[2])
     ap.add_argument('--lengths', nargs='+', type=float, default=[0, 5, 15, 30, 60])
     ap.add_argument('--corrections', nargs='+', default=['auto'],
-                    choices=[c.value for c in Correction],
-                    help='what calibrate fits; one row per model and correction')
+                    help="what calibrate fits ('auto', or e.g. bn, frame+input); one row per "
+                    'model and correction')
     ap.add_argument('--steps', type=int, default=60)
     ap.add_argument('--batch', type=int, default=16)
     ap.add_argument('--lr', type=float, default=CalibrationConfig.lr)
@@ -116,13 +114,14 @@ def main():
                     cfg = dataclasses.replace(CalibrationConfig(), max_seconds=L / 0.8,
                                               steps=args.steps, batch=args.batch,
                                               lr=args.lr, eval_every=max(args.steps // 6, 1),
-                                              correction=Correction(corr))
+                                              correction=corr)
                     res = calibrate(base, cal, cfg, progress=False)
                     pred = calibrated_predict(base, res, test['spectra'])
                     frame = ('' if res.frame_deg is None else
                              ', frame {:+.1f}° base {:+.1f}° tip'.format(*res.frame_deg))
-                    print(f'setup {u} {row} L={L:g}s: held-out tail {res.before_mm:.1f} -> '
-                          f'{res.after_mm:.1f} mm, best step {res.best_step}{frame}, '
+                    print(f'setup {u} {row} ({res.method}) L={L:g}s: held-out tail '
+                          f'{res.before_mm:.1f} -> {res.after_mm:.1f} mm, best step '
+                          f'{res.best_step}{frame}, '
                           f'{time.perf_counter() - t_start:.0f} s', flush=True)
                     errs[row][L].append(tip_errors(pred, test['points']))
     print(f'\nNew setups {args.new_setups}: test recording {args.test_seconds:g} s each '

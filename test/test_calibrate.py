@@ -15,16 +15,8 @@ from onnx import TensorProto, helper, numpy_helper
 from edgefbg_ros.cli import main
 from edgefbg_ros.contract import METADATA_PREFIX
 from edgefbg_ros.data.dataset import Dataset, save_dataset
-from edgefbg_ros.learn.calibrate import (
-    CalibrationConfig,
-    CalibrationResult,
-    Correction,
-    FrameCorrection,
-    calibrate_file,
-    curvature_tensor,
-    select_seconds,
-    splice_correction,
-)
+from edgefbg_ros.learn.calibrate import CalibrationConfig, calibrate_file, select_seconds
+from edgefbg_ros.learn.corrections import FrameCorrection, curvature_tensor, splice
 from edgefbg_ros.learn.onnx_graph import OnnxGraph
 from edgefbg_ros.runtime.model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
@@ -90,7 +82,7 @@ def shifted(tmp_path_factory):
 
 def _tip_mm(path, spectra, points):
     pred = ShapeModel(path).predict(spectra)
-    return float(np.median(np.linalg.norm(pred[:, -1] - points[:, -1], axis=-1)) * 1e3)
+    return float(np.nanmedian(np.linalg.norm(pred[:, -1] - points[:, -1], axis=-1)) * 1e3)
 
 
 def test_calibration_undoes_a_shifted_setup_and_passes_the_contract(shifted):
@@ -165,9 +157,7 @@ def test_frame_calibration_finds_the_days_twist_of_a_curvature_model(tmp_path):
         truth.angle.copy_(torch.tensor([0.2, -0.15]))
         rot = truth.rotations().numpy()
     turned = tmp_path / 'turned.onnx'
-    onnx.save(splice_correction(base, CalibrationResult(
-        Correction.FRAME, 0.0, 0, 0, 0.0, 0.0, 0, rotations=rot, curvature=found[0])),
-        str(turned))
+    onnx.save(splice(base, rotations=rot, curvature=found[0]), str(turned))
     d = simulate_dataset('paper', sessions=1, seconds=2.0, seed=5)
     points = ShapeModel(turned).predict(d['spectra'])
     arrays = {**{k: d[k] for k in ('wavelengths', 'stamp_ns', 'session', 'setup', 'meta',
@@ -183,3 +173,53 @@ def test_frame_calibration_finds_the_days_twist_of_a_curvature_model(tmp_path):
     before = _tip_mm(base_path, d['spectra'], points)
     assert before > 5.0 and _tip_mm(out, d['spectra'], points) < 0.1 * before
     assert main(['check', 'model', str(out)]) == 0
+
+
+def _recording(seconds, seed, setup):
+    d = simulate_dataset('paper', sessions=1, seconds=seconds, seed=seed, first_setup=setup)
+    return Dataset(**{k: d[k] for k in ('spectra', 'wavelengths', 'points', 'stamp_ns',
+                                        'session', 'setup')})
+
+
+def test_bn_statistics_are_the_days_and_kept_only_where_the_tail_improves(tmp_path):
+    """AdaBN on a never-seen setup's spectra. Where it helps (setup 25, 30 s: the held-out
+    tail improves, 64 -> 37 mm) the written file's BatchNorms hold the statistics their inputs have on
+    the fitted part under the adapted layers before them (a fixed point); where it hurts
+    (setup 30, 30 s: 39 -> 79 mm) calibrate drops it and the file is the shipped model. A recording
+    without tip markers is refused, whatever is asked."""
+    base_path = REPO / 'models' / 'edgefbg_cnn.onnx'
+    shipped = {i.name: numpy_helper.to_array(i)
+               for i in onnx.load(str(base_path)).graph.initializer}
+    day = _recording(30.0, 41, 25)
+    out = tmp_path / 'bn.onnx'
+    res = calibrate_file(base_path, day, out, 'day', CalibrationConfig(correction='bn'),
+                         progress=False)
+    assert res.method == 'bn' and res.bn_tail_mm == res.after_mm < res.before_mm
+    cal = json.loads(ShapeModel(out).metadata['calibrated_on'])
+    assert cal['method'] == 'bn' and cal['fitted']['batchnorm_layers'] == 7
+    adapted = onnx.load(str(out))
+    fit = day.spectra[np.linspace(0, res.fit_samples - 1, 2000).astype(int)]
+    stats = {}
+    with torch.no_grad():
+        OnnxGraph(adapted)(torch.from_numpy(fit), batch_statistics=stats)
+    stored = {i.name: numpy_helper.to_array(i) for i in adapted.graph.initializer}
+    assert len(stats) == 14
+    for name, value in stats.items():
+        np.testing.assert_allclose(stored[name], value.numpy(), rtol=1e-3, atol=1e-4)
+    assert any(np.abs(stored[n] - shipped[n]).max() > 0.1 * np.abs(shipped[n]).max()
+               for n in stats)
+    assert main(['check', 'model', str(out)]) == 0
+
+    other = _recording(30.0, 41, 30)
+    res = calibrate_file(base_path, other, tmp_path / 'kept_out.onnx', 'other',
+                         CalibrationConfig(correction='bn'), progress=False)
+    assert res.bn_tail_mm > res.before_mm == res.after_mm and res.batchnorm is None
+    assert res.method == 'none'
+    kept_out = {i.name: numpy_helper.to_array(i)
+                for i in onnx.load(str(tmp_path / 'kept_out.onnx')).graph.initializer}
+    assert all(np.array_equal(kept_out[n], shipped[n]) for n in stats)
+
+    other.points[:, -1] = np.nan
+    with pytest.raises(ValueError, match='no mocap markers of the tip'):
+        calibrate_file(base_path, other, tmp_path / 'x.onnx', 'x',
+                       CalibrationConfig(correction='bn'), progress=False)

@@ -4,13 +4,14 @@
 
     edgefbg calibrate --model M.onnx --data today.npz|BAG... -o today.onnx [--max-seconds 30]
 
-The recording needs mocap markers. A per-bin gain and offset in front of the frozen network
-and, for a model that predicts curvature along the fiber, a rotation of that curvature's
-frame (the day's twist of the fiber in its tube) are fitted on the first part of it
+The network's BatchNorm statistics are adapted to the day's spectra; with mocap markers, a
+per-bin gain and offset in front of the frozen network and, for a model that predicts
+curvature along the fiber, a rotation of that curvature's frame (the day's twist of the
+fiber in its tube) are fitted on the first part of the recording
 (:mod:`edgefbg_ros.learn.calibrate`); the last ``--holdout`` part gives the before/after
-line. The output is a docs/design.md §4 model
-file with ``edgefbg.calibrated_on`` and ``edgefbg.base_model``, which ``infer`` and
-``evaluate`` take unchanged.
+line. The BatchNorm statistics are kept only where they lower that tail's error. The output
+is a docs/design.md §4 model file with ``edgefbg.calibrated_on`` and
+``edgefbg.base_model``, which ``infer`` and ``evaluate`` take unchanged.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ import time
 from pathlib import Path
 
 from edgefbg_ros.data.dataset import DatasetError, load_dataset
-from edgefbg_ros.learn.calibrate import CalibrationConfig, Correction, calibrate_file
+from edgefbg_ros.learn.calibrate import CalibrationConfig, calibrate_file
+from edgefbg_ros.learn.corrections import AUTO, Correction
 
 
 def add_parser(subparsers) -> None:
@@ -37,10 +39,11 @@ def add_parser(subparsers) -> None:
                    help='use at most the first S seconds of the recording (default: all)')
     p.add_argument('--holdout', type=float, default=None,
                    help='tail fraction held out for the before/after line (default 0.2)')
-    p.add_argument('--correction', default=None, choices=[c.value for c in Correction],
-                   help="what is fitted: 'input' (per-bin gain and offset), 'frame' (rotation "
-                   "of the predicted curvature), both, or 'auto' (default: both where the "
-                   'model predicts curvature, else input)')
+    p.add_argument('--correction', default=None, metavar='WHAT',
+                   help=f"'{AUTO}' (default: all the model supports) or a '+'-joined list of "
+                   f"{[c.value for c in Correction]}: 'bn' BatchNorm statistics of the day's "
+                   "spectra (kept where they help), 'input' per-bin gain and offset, 'frame' "
+                   'rotation of the predicted curvature')
     p.add_argument('--steps', type=int, default=None, help='optimizer steps (default 300)')
     p.add_argument('--lr', type=float, default=None, help='Adam step size (default 0.01)')
     p.add_argument('--l2', type=float, default=None,
@@ -78,9 +81,12 @@ def run(args: argparse.Namespace) -> int:
         return fail(str(exc))
     frame = ('' if res.frame_deg is None else
              ', frame rotated {:+.1f}° at the base, {:+.1f}° at the tip'.format(*res.frame_deg))
-    print(f'calibrated {model.name} ({res.correction.value}) on {res.seconds:.1f} s '
+    bn = ('' if res.bn_tail_mm is None else
+          f", BatchNorm statistics alone {res.bn_tail_mm:.2f} mm: "
+          f"{'kept' if res.batchnorm is not None else 'not kept'}")
+    tail = (f'held-out tail tip median {res.before_mm:.2f} mm before -> {res.after_mm:.2f} mm '
+            f'after (best step {res.best_step}{frame}{bn})')
+    print(f'calibrated {model.name} ({res.method}) on {res.seconds:.1f} s '
           f'({res.fit_samples} samples fitted, {res.holdout_samples} held out) in '
-          f'{time.perf_counter() - t0:.0f} s; held-out tail tip median {res.before_mm:.2f} mm '
-          f'before -> {res.after_mm:.2f} mm after (best step {res.best_step}{frame}) -> '
-          f'{args.output}')
+          f'{time.perf_counter() - t0:.0f} s; {tail} -> {args.output}')
     return 0

@@ -8,7 +8,10 @@ but requires torchvision, which pins torch to another version than the project's
 
 ``OnnxGraph.forward`` takes optional *taps*: a function per intermediate tensor name that
 replaces the tensor when it is computed (how calibration inserts a correction inside the
-graph, e.g. on the predicted curvature before the integrator).
+graph, e.g. on the predicted curvature before the integrator), and can normalize every
+BatchNormalization with the statistics of the batch it is given instead of the stored ones,
+reporting them (AdaBN, Li et al. 2016: how calibration adapts to a new day's spectra
+without labels).
 """
 
 from __future__ import annotations
@@ -162,11 +165,15 @@ class OnnxGraph(nn.Module):
         self.tensor_names = {o for n in g.node for o in n.output}
 
     def forward(self, x: torch.Tensor,
-                taps: Mapping[str, Callable[[torch.Tensor], torch.Tensor]] | None = None
+                taps: Mapping[str, Callable[[torch.Tensor], torch.Tensor]] | None = None,
+                batch_statistics: dict[str, torch.Tensor] | None = None
                 ) -> torch.Tensor:
         """Run the graph on ``x``; returns its first output.
 
         ``taps``: tensor name -> function applied to that tensor where it is computed.
+        ``batch_statistics``: when given (a dict, filled here), each BatchNormalization
+        normalizes with its input's per-channel mean and (biased) variance over this batch,
+        stored under the names of the node's mean and variance initializers.
         """
         taps = taps or {}
         unknown = sorted(set(taps) - self.tensor_names)
@@ -181,6 +188,11 @@ class OnnxGraph(nn.Module):
             args = [env[i] if i else None for i in ins]
             while args and args[-1] is None:
                 args.pop()
+            if op == 'BatchNormalization' and batch_statistics is not None:
+                dims = [d for d in range(args[0].dim()) if d != 1]
+                var, mean = torch.var_mean(args[0], dim=dims, correction=0)
+                batch_statistics[ins[3]], batch_statistics[ins[4]] = mean, var
+                args[3:5] = mean, var
             env[outs[0]] = _OPS[op](*args, **attrs)
             if outs[0] in taps:
                 env[outs[0]] = taps[outs[0]](env[outs[0]])

@@ -1,0 +1,236 @@
+"""The corrections `edgefbg calibrate` fits for a new day, and how they enter the ONNX graph.
+
+A new setup (fiber re-routed, connectors re-mated: docs/design.md §5) changes, on the twin,
+each grating line's height (polarization state of lead fiber and connector, connector loss),
+the continuum (back-reflection), slightly the wavelength calibration, and the fiber's twist
+in its tube: a base twist (s.d. 15°) and a uniform twist rate (s.d. 30°/m), physics §1d. The
+twist rotates the bend direction each plane's gratings read (``sim.optics.plane_curvature``):
+the spectra see the curvature in the fiber's material frame, the markers move in the Bishop
+frame, and which rotation links them is a property of the day that no spectrum shows.
+
+- ``bn`` (spectra only, no mocap): every BatchNormalization of the network normalizes with
+  the statistics of the new day's spectra instead of the training ones (AdaBN, Li et al.
+  2016, "Revisiting Batch Normalization for Practical Domain Adaptation"); one pass over the
+  recording, in which each layer sees the already adapted layers before it.
+- ``input``: a per-bin gain and offset in front of the network, ``x' = x exp(g) + o scale``
+  (250 numbers): a line's height change is a gain on its bins, the continuum an offset, a
+  sub-bin line shift mostly a gain/offset pattern across its flanks.
+- ``frame`` (models that predict Bishop curvature at K stations, target scaling
+  ``curvature_bishop``): the station curvature at u in [0, 1] (base to tip) is rotated by
+  ``θ(u) = θ0 + θ1 u`` before the integrator, what a base twist and a uniform twist rate do
+  (2 numbers).
+
+``input`` and ``frame`` start at identity and are fitted through the frozen graph on the
+recording's markers (`calibrate.calibrate`); `splice` writes all three into a copy of the
+model's graph, so the adapted file needs nothing but onnxruntime.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from enum import Enum
+
+import numpy as np
+import onnx
+import torch
+from onnx import helper, numpy_helper
+from torch import nn
+
+from edgefbg_ros.contract import BINS, MODEL_INPUT, MODEL_OUTPUT
+
+from .onnx_graph import OnnxGraph
+
+CURVATURE_EINSUM = 'mk,nkc->nmc'
+"""Equation of the exported `integrator.CurvatureDecoder` step that interpolates the
+station curvature ``[N, K, 2]`` (its second input) to the integration segments."""
+AUTO = 'auto'
+"""Every correction the model supports."""
+
+
+class Correction(str, Enum):
+    """One correction (module docstring); `parse` reads ``auto`` or ``a+b`` lists."""
+
+    BN = 'bn'
+    INPUT = 'input'
+    FRAME = 'frame'
+
+    @staticmethod
+    def parse(text: str) -> frozenset[Correction] | None:
+        """``'frame+input'`` -> the set; ``'auto'`` -> None (`resolve` picks)."""
+        if text == AUTO:
+            return None
+        names = [t.strip() for t in str(text).split('+')]
+        valid = [c.value for c in Correction]
+        bad = [n for n in names if n not in valid]
+        if bad or not names:
+            raise ValueError(f"unknown correction {text!r}: give '{AUTO}' or a '+'-joined "
+                             f'list of {valid}')
+        return frozenset(Correction(n) for n in names)
+
+
+def describe(corrections: Iterable[Correction]) -> str:
+    """``'bn+frame+input'``: a set in a fixed order."""
+    return '+'.join(c.value for c in Correction if c in set(corrections))
+
+
+def curvature_tensor(proto: onnx.ModelProto) -> tuple[str, int] | None:
+    """(name, K) of the graph's station-curvature tensor ``[N, K, 2]``, or None without one."""
+    inits = {i.name: i for i in proto.graph.initializer}
+    for node in proto.graph.node:
+        attrs = {a.name: helper.get_attribute_value(a) for a in node.attribute}
+        eq = attrs.get('equation', b'')
+        if (node.op_type == 'Einsum' and len(node.input) == 2 and node.input[0] in inits
+                and (eq.decode() if isinstance(eq, bytes) else eq) == CURVATURE_EINSUM):
+            return node.input[1], int(inits[node.input[0]].dims[1])
+    return None
+
+
+def has_batchnorm(proto: onnx.ModelProto) -> bool:
+    """Whether the graph has a BatchNormalization node to adapt."""
+    return any(n.op_type == 'BatchNormalization' for n in proto.graph.node)
+
+
+def resolve(proto: onnx.ModelProto, spec: str) -> frozenset[Correction]:
+    """The corrections ``spec`` names for ``proto``; ``auto``: all that it supports."""
+    able = {Correction.INPUT}
+    if curvature_tensor(proto) is not None:
+        able.add(Correction.FRAME)
+    if has_batchnorm(proto):
+        able.add(Correction.BN)
+    wanted = Correction.parse(spec)
+    if wanted is None:
+        return frozenset(able)
+    if Correction.FRAME in wanted - able:
+        raise ValueError("correction 'frame' needs a model that predicts curvature along the "
+                         'fiber (target scaling curvature_bishop); this one does not')
+    if Correction.BN in wanted - able:
+        raise ValueError("correction 'bn' needs a model with BatchNormalization layers; this "
+                         'one has none')
+    return wanted
+
+
+class InputCorrection(nn.Module):
+    """``x * exp(log_gain) + offset * scale`` per wavelength bin (identity at the start)."""
+
+    def __init__(self, scale: float):
+        super().__init__()
+        self.log_gain = nn.Parameter(torch.zeros(BINS))
+        self.offset = nn.Parameter(torch.zeros(BINS))
+        self.scale = float(scale)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Corrected counts, same shape as ``x`` ``[N, 3, 125]``."""
+        return x * torch.exp(self.log_gain) + self.offset * self.scale
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(gain, offset in counts), float32 ``[125]`` each."""
+        with torch.no_grad():
+            return (torch.exp(self.log_gain).numpy().astype(np.float32),
+                    (self.offset * self.scale).numpy().astype(np.float32))
+
+    def penalty(self) -> torch.Tensor:
+        """Squared distance from identity."""
+        return self.log_gain.square().sum() + self.offset.square().sum()
+
+
+class FrameCorrection(nn.Module):
+    """Rotation of the station curvature ``[N, K, 2]`` by ``θ0 + θ1 u``.
+
+    u = 0 at the base, 1 at the tip; radians; identity at the start.
+    """
+
+    def __init__(self, stations: int):
+        super().__init__()
+        self.angle = nn.Parameter(torch.zeros(2))
+        self.register_buffer('u', torch.linspace(0.0, 1.0, stations))
+
+    def rotations(self) -> torch.Tensor:
+        """``[K, 2, 2]`` rotation matrices, one per station."""
+        th = self.angle[0] + self.angle[1] * self.u
+        c, s = torch.cos(th), torch.sin(th)
+        return torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)
+
+    def forward(self, kappa: torch.Tensor) -> torch.Tensor:
+        """Rotated curvature, same shape as ``kappa``."""
+        return torch.einsum('kcd,nkd->nkc', self.rotations(), kappa)
+
+    def penalty(self) -> torch.Tensor:
+        """Squared distance from identity (rad²)."""
+        return self.angle.square().sum()
+
+    def degrees(self) -> tuple[float, float]:
+        """(rotation at the base, at the tip) in degrees."""
+        a = self.angle.detach().numpy().astype(float)
+        return float(np.degrees(a[0])), float(np.degrees(a[0] + a[1]))
+
+
+def batchnorm_statistics(proto: onnx.ModelProto, spectra: np.ndarray
+                         ) -> dict[str, np.ndarray]:
+    """AdaBN: initializer name -> the new day's BatchNorm mean / variance (float32).
+
+    One pass of ``spectra [N, 3, 125]`` as a single batch, each layer normalized with the
+    statistics of its input over it (so later layers see adapted earlier ones).
+    """
+    if len(spectra) < 2:
+        raise ValueError('BatchNorm statistics need at least two spectra')
+    stats: dict[str, torch.Tensor] = {}
+    with torch.no_grad():
+        OnnxGraph(proto).eval()(torch.from_numpy(np.asarray(spectra, np.float32)),
+                                batch_statistics=stats)
+    return {k: v.numpy().astype(np.float32) for k, v in stats.items()}
+
+
+def with_initializers(proto: onnx.ModelProto, values: dict[str, np.ndarray]
+                      ) -> onnx.ModelProto:
+    """A copy of ``proto`` whose initializers named in ``values`` hold those arrays."""
+    model = onnx.ModelProto()
+    model.CopyFrom(proto)
+    inits = {i.name: i for i in model.graph.initializer}
+    for name, value in values.items():
+        old = numpy_helper.to_array(inits[name])
+        if old.shape != value.shape:
+            raise ValueError(f'initializer {name}: shape {value.shape}, expected {old.shape}')
+        inits[name].CopyFrom(numpy_helper.from_array(value.astype(old.dtype), name))
+    return model
+
+
+def splice(base: onnx.ModelProto, *, batchnorm: dict[str, np.ndarray] | None = None,
+           gain: np.ndarray | None = None, offset: np.ndarray | None = None,
+           rotations: np.ndarray | None = None, curvature: str | None = None
+           ) -> onnx.ModelProto:
+    """``base`` with the given corrections inside its graph.
+
+    ``batchnorm``: new BatchNorm statistics (`batchnorm_statistics`); ``gain``/``offset``:
+    ``spectra * gain + offset`` (per bin) in front; ``rotations`` ``[K, 2, 2]``: an Einsum
+    rotating the station curvature ``curvature`` right after the node that computes it.
+    """
+    if base.graph.output[0].name != MODEL_OUTPUT:
+        raise ValueError(f"the base model's output is {base.graph.output[0].name!r}, not "
+                         f"'{MODEL_OUTPUT}'")
+    model = with_initializers(base, batchnorm or {})
+    g = model.graph
+    nodes = list(g.node)
+    if rotations is not None:
+        rotated = 'calibrate/rotated_curvature'
+        for node in nodes:
+            node.input[:] = [rotated if i == curvature else i for i in node.input]
+        g.initializer.append(numpy_helper.from_array(rotations.astype(np.float32),
+                                                     'calibrate/rotations'))
+        at = next(k for k, n in enumerate(nodes) if curvature in n.output) + 1
+        nodes.insert(at, helper.make_node('Einsum', ['calibrate/rotations', curvature],
+                                          [rotated], equation='kcd,nkd->nkc',
+                                          name='calibrate/Rotate'))
+    if gain is not None:
+        inner = 'calibrate/corrected_spectra'
+        for node in nodes:
+            node.input[:] = [inner if i == MODEL_INPUT else i for i in node.input]
+        g.initializer.extend([
+            numpy_helper.from_array(gain.astype(np.float32), 'calibrate/gain'),
+            numpy_helper.from_array(offset.astype(np.float32), 'calibrate/offset')])
+        nodes = [helper.make_node('Mul', [MODEL_INPUT, 'calibrate/gain'], ['calibrate/scaled'],
+                                  name='calibrate/Mul'),
+                 helper.make_node('Add', ['calibrate/scaled', 'calibrate/offset'], [inner],
+                                  name='calibrate/Add')] + nodes
+    del g.node[:]
+    g.node.extend(nodes)
+    return model
