@@ -16,7 +16,13 @@ from edgefbg_ros.cli import main
 from edgefbg_ros.contract import METADATA_PREFIX
 from edgefbg_ros.data.dataset import Dataset, save_dataset
 from edgefbg_ros.learn.calibrate import CalibrationConfig, calibrate_file, select_seconds
-from edgefbg_ros.learn.corrections import FrameCorrection, curvature_tensor, splice
+from edgefbg_ros.learn.corrections import (
+    Correction,
+    FrameCorrection,
+    curvature_tensor,
+    resolve,
+    splice,
+)
 from edgefbg_ros.learn.onnx_graph import OnnxGraph
 from edgefbg_ros.runtime.model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
@@ -182,11 +188,11 @@ def _recording(seconds, seed, setup):
 
 
 def test_bn_statistics_are_the_days_and_kept_only_where_the_tail_improves(tmp_path):
-    """AdaBN on a never-seen setup's spectra. Where it helps (setup 25, 30 s: the held-out
-    tail improves, 64 -> 37 mm) the written file's BatchNorms hold the statistics their inputs have on
-    the fitted part under the adapted layers before them (a fixed point); where it hurts
-    (setup 30, 30 s: 39 -> 79 mm) calibrate drops it and the file is the shipped model. A recording
-    without tip markers is refused, whatever is asked."""
+    """AdaBN on a never-seen setup's spectra. Where it helps (setup 25, 30 s: the
+    held-out tail improves, 64 -> 37 mm) the written file's BatchNorms hold the statistics
+    their inputs have on the fitted part under the adapted layers before them (a fixed
+    point); where it hurts (setup 30, 30 s: 39 -> 79 mm) calibrate drops it and the file is
+    the shipped model. A recording without tip markers is refused, whatever is asked."""
     base_path = REPO / 'models' / 'edgefbg_cnn.onnx'
     shipped = {i.name: numpy_helper.to_array(i)
                for i in onnx.load(str(base_path)).graph.initializer}
@@ -223,3 +229,16 @@ def test_bn_statistics_are_the_days_and_kept_only_where_the_tail_improves(tmp_pa
     with pytest.raises(ValueError, match='no mocap markers of the tip'):
         calibrate_file(base_path, other, tmp_path / 'x.onnx', 'x',
                        CalibrationConfig(correction='bn'), progress=False)
+
+
+def test_auto_picks_what_the_model_supports_and_bad_names_are_refused(shifted):
+    model, _, _ = shifted
+    shipped = onnx.load(str(REPO / 'models' / 'edgefbg_cnn.onnx'))
+    dummy = onnx.load(str(model))
+    assert resolve(shipped, 'auto') == {Correction.INPUT, Correction.FRAME}
+    assert resolve(dummy, 'auto') == {Correction.INPUT}
+    assert resolve(shipped, 'frame+bn') == {Correction.FRAME, Correction.BN}
+    with pytest.raises(ValueError, match="'bn' needs a model with BatchNormalization"):
+        resolve(dummy, 'bn')
+    with pytest.raises(ValueError, match=r"unknown correction 'frame\+gain'"):
+        resolve(shipped, 'frame+gain')

@@ -4,13 +4,14 @@
 
     edgefbg calibrate --model M.onnx --data today.npz|BAG... -o today.onnx [--max-seconds 30]
 
-The network's BatchNorm statistics are adapted to the day's spectra; with mocap markers, a
-per-bin gain and offset in front of the frozen network and, for a model that predicts
-curvature along the fiber, a rotation of that curvature's frame (the day's twist of the
-fiber in its tube) are fitted on the first part of the recording
+The recording needs mocap markers. A per-bin gain and offset in front of the frozen network
+and, for a model that predicts curvature along the fiber, a rotation of that curvature's
+frame (the day's twist of the fiber in its tube) are fitted on the first part of it
 (:mod:`edgefbg_ros.learn.calibrate`); the last ``--holdout`` part gives the before/after
-line. The BatchNorm statistics are kept only where they lower that tail's error. The output
-is a docs/design.md §4 model file with ``edgefbg.calibrated_on`` and
+line and picks the best step. ``--correction bn`` (also) adapts the network's BatchNorm
+statistics to the day's spectra, kept only where that lowers the tail's error. Use at least
+15 s (shorter was worse than none on the twin; a warning says so). The output is a
+docs/design.md §4 model file with ``edgefbg.calibrated_on`` and
 ``edgefbg.base_model``, which ``infer`` and ``evaluate`` take unchanged.
 """
 
@@ -24,7 +25,7 @@ from pathlib import Path
 
 from edgefbg_ros.data.dataset import DatasetError, load_dataset
 from edgefbg_ros.learn.calibrate import CalibrationConfig, calibrate_file
-from edgefbg_ros.learn.corrections import AUTO, Correction
+from edgefbg_ros.learn.corrections import AUTO, MIN_RECOMMENDED_S, Correction
 
 
 def add_parser(subparsers) -> None:
@@ -40,7 +41,8 @@ def add_parser(subparsers) -> None:
     p.add_argument('--holdout', type=float, default=None,
                    help='tail fraction held out for the before/after line (default 0.2)')
     p.add_argument('--correction', default=None, metavar='WHAT',
-                   help=f"'{AUTO}' (default: all the model supports) or a '+'-joined list of "
+                   help=f"'{AUTO}' (default: input, and frame where the model predicts "
+                   "curvature) or a '+'-joined list of "
                    f"{[c.value for c in Correction]}: 'bn' BatchNorm statistics of the day's "
                    "spectra (kept where they help), 'input' per-bin gain and offset, 'frame' "
                    'rotation of the predicted curvature')
@@ -86,6 +88,10 @@ def run(args: argparse.Namespace) -> int:
           f"{'kept' if res.batchnorm is not None else 'not kept'}")
     tail = (f'held-out tail tip median {res.before_mm:.2f} mm before -> {res.after_mm:.2f} mm '
             f'after (best step {res.best_step}{frame}{bn})')
+    if res.seconds < MIN_RECOMMENDED_S:
+        print(f'edgefbg calibrate: warning: {res.seconds:.1f} s of recording; below '
+              f'{MIN_RECOMMENDED_S:g} s a calibration was worse than none on the twin '
+              '(models/README.md): record longer', file=sys.stderr)
     print(f'calibrated {model.name} ({res.method}) on {res.seconds:.1f} s '
           f'({res.fit_samples} samples fitted, {res.holdout_samples} held out) in '
           f'{time.perf_counter() - t0:.0f} s; {tail} -> {args.output}')

@@ -44,7 +44,13 @@ CURVATURE_EINSUM = 'mk,nkc->nmc'
 """Equation of the exported `integrator.CurvatureDecoder` step that interpolates the
 station curvature ``[N, K, 2]`` (its second input) to the integration segments."""
 AUTO = 'auto'
-"""Every correction the model supports."""
+"""``input``, and ``frame`` where the model supports it. Not ``bn``: on never-seen setups
+24–26 with 30 s (benchmarks/bench_transfer.py) ``bn+frame+input`` tied ``frame+input`` (34.3
+vs 31.5 mm, p = 0.59), and where ``bn`` was kept the markers' fit could no longer improve on
+it (setup 25: 36.7 mm against 31.6 without ``bn``)."""
+MIN_RECOMMENDED_S = 15.0
+"""Below this many seconds of recording a calibration was worse than none on the twin (5 s:
+73.7 mm against 62.6 uncalibrated on setups 24–26; the 1-s held-out tail could not tell)."""
 
 
 class Correction(str, Enum):
@@ -91,7 +97,7 @@ def has_batchnorm(proto: onnx.ModelProto) -> bool:
 
 
 def resolve(proto: onnx.ModelProto, spec: str) -> frozenset[Correction]:
-    """The corrections ``spec`` names for ``proto``; ``auto``: all that it supports."""
+    """The corrections ``spec`` names for ``proto`` (``auto``: see `AUTO`)."""
     able = {Correction.INPUT}
     if curvature_tensor(proto) is not None:
         able.add(Correction.FRAME)
@@ -99,7 +105,7 @@ def resolve(proto: onnx.ModelProto, spec: str) -> frozenset[Correction]:
         able.add(Correction.BN)
     wanted = Correction.parse(spec)
     if wanted is None:
-        return frozenset(able)
+        return frozenset(able - {Correction.BN})
     if Correction.FRAME in wanted - able:
         raise ValueError("correction 'frame' needs a model that predicts curvature along the "
                          'fiber (target scaling curvature_bishop); this one does not')
