@@ -1,25 +1,25 @@
 """New-setup error against calibration length (issue 13 item 2; docs/design.md §8 calibrate).
 
-For each never-seen setup of the ``paper`` twin (setup indices the shipped models' data never
-held: it has setups 0 and 1), two recordings are simulated with different seeds: a
-calibration recording and a test recording. Each shipped model is calibrated
-(`edgefbg_ros.learn.calibrate`) on the first L seconds of the calibration recording (its last
-``holdout`` part picks the best step) and scored on the whole test recording; L = 0 is the
-shipped model itself. The classical mode-field method is scored on the same test, fitted
-(a) on recordings of the known setups (``--known-setups``, what the models saw) and (b) on the
-same L seconds of the new setup (the classical per-day calibration). Tukey HSD (per-sample
-tip errors; consecutive samples are correlated, so p-values are optimistic) compares the
-30-s rows. Prints a markdown table; the benchmark reads no ``truth_`` key.
+For each never-seen setup of the ``paper`` twin (``--new-setups``: indices the models' data
+never held; the shipped model has setups 0–23), two recordings are simulated with different
+seeds: a calibration recording and a test recording. Each model is calibrated
+(`edgefbg_ros.learn.calibrate`, once per ``--corrections`` entry) on the first L seconds of
+the calibration recording (its last ``holdout`` part picks the best step), written as
+`edgefbg calibrate` writes it, and scored (onnxruntime) on the whole test recording; L = 0 is
+the model itself. The classical mode-field method is scored on the same test, fitted (a) on
+recordings of the known setups (``--known-setups``, what the models saw) and (b) on the same
+L seconds of the new setup (the classical per-day calibration). Tukey HSD (per-sample tip
+errors; consecutive samples are correlated, so p-values are optimistic) compares the 30-s
+rows. Prints a markdown table; the benchmark reads no ``truth_`` key.
 
     .venv/bin/python benchmarks/bench_transfer.py [--new-setups 2] [--lengths 0 5 15 30 60]
-        [--steps 60] [--test-seconds 10] [--models [NAME=]models/edgefbg_cnn.onnx ...]
+        [--corrections auto bn frame+input] [--steps 60] [--batch 16] [--lr 0.01]
+        [--test-seconds 10] [--models [NAME=]models/edgefbg_cnn.onnx ...]
 
-The defaults are reduced to fit ~6 min on a loaded 2-core machine (one new setup, 60 steps
-of 16 samples per calibration, which has not converged: the best step is the last in 7 of
-8 runs); the first run (2026-12-16, load ~16) gave, tip median in mm: shipped CNN 203 /
-202 / 127 / 78 / 59 at 0 / 5 / 15 / 30 / 60 s, Siamese 205 / 186 / 110 / 66 / 85,
-classical fitted on the known setups 233, classical fitted on the new setup's own L
-seconds – / 89 / 23 / 14 / 19.
+Session 8, the shipped 24-setup CNN on setups 24–26 (``--known-setups 24 --known-sessions 2
+--corrections bn frame+input bn+frame+input input --steps 200 --batch 32 --threads 2``,
+1778 s): 62.6 mm uncalibrated, 31.5 mm after 30 s with the default corrections, the
+classical method on the same 30 s 53.0 mm (tables in models/README.md).
 """
 
 import argparse
@@ -34,6 +34,7 @@ import torch
 from bench_tables import as_dataset, named_models, print_error_table, tip_errors
 
 from edgefbg_ros.baselines import fit_baseline
+from edgefbg_ros.contract import SHIPPED_MODEL
 from edgefbg_ros.evaluate.compare import tukey_table
 from edgefbg_ros.learn.calibrate import (
     CalibrationConfig,
@@ -58,22 +59,21 @@ def calibrated_predict(base: onnx.ModelProto, result: CalibrationResult,
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--models', nargs='+', default=[str(REPO / 'models/edgefbg_cnn.onnx'),
-                                                    str(REPO / 'models/edgefbg_siamese.onnx')])
-    ap.add_argument('--new-setups', nargs='+', type=int, default=[2])
+    ap.add_argument('--models', nargs='+', default=[f'shipped={REPO / SHIPPED_MODEL}'])
+    ap.add_argument('--new-setups', nargs='+', type=int, default=[24])
     ap.add_argument('--lengths', nargs='+', type=float, default=[0, 5, 15, 30, 60])
     ap.add_argument('--corrections', nargs='+', default=['auto'],
                     help="what calibrate fits ('auto', or e.g. bn, frame+input); one row per "
                     'model and correction')
-    ap.add_argument('--steps', type=int, default=60)
-    ap.add_argument('--batch', type=int, default=16)
+    ap.add_argument('--steps', type=int, default=200)
+    ap.add_argument('--batch', type=int, default=32)
     ap.add_argument('--lr', type=float, default=CalibrationConfig.lr)
     ap.add_argument('--test-seconds', type=float, default=10.0)
-    ap.add_argument('--known-sessions', type=int, default=20,
+    ap.add_argument('--known-sessions', type=int, default=2,
                     help='sessions per known setup for the classical fit (a), 2 s each')
-    ap.add_argument('--known-setups', type=int, default=2,
-                    help='the known setups 0..N-1 (those the models were trained on; default 2, '
-                    'the shipped models\' data until session 6)')
+    ap.add_argument('--known-setups', type=int, default=24,
+                    help='the known setups 0..N-1 (those the models were trained on; default 24, '
+                    'the shipped model\'s; 2 for the models before session 7)')
     ap.add_argument('--threads', type=int, default=1)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)

@@ -13,9 +13,11 @@ spliced in, with the docs/design.md §4 metadata ``edgefbg.calibrated_on`` and
 The recording is split in time: the first ``1 - holdout`` part fits, the tail reports the
 before/after error and picks the best step (early stopping on held-out data of the new day).
 
-Measured (benchmarks/bench_transfer.py; tables in models/README.md): the input correction
-at step size 0.05 never improved the held-out tail for the 24-setup curvature CNN (best step
-0 at every length); at 0.01 it took never-seen setups 24/25 from 57.8 to 27.6 mm with 30 s.
+Measured (benchmarks/bench_transfer.py; tables in models/README.md), the shipped 24-setup
+curvature CNN on never-seen setups 24–26, scored on another recording of the day: 62.6 mm
+uncalibrated, 31.5 mm after 30 s with the default corrections (input + frame; its
+known-setup figure is 29.9 mm), 73.7 mm after 5 s (worse than none: `MIN_RECOMMENDED_S`).
+At step size 0.05 the input correction never beat step 0 on the held-out tail.
 """
 
 from __future__ import annotations
