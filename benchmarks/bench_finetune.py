@@ -3,15 +3,16 @@
 A user's fiber is not the twin's: its gratings differ (the twin's *sensor* level,
 ``simulate --sensors`` / ``--first-sensor``). The shipped CNN (``models/edgefbg_cnn.onnx``,
 trained on sensor 0) is fine-tuned on the first L minutes of recordings of another sensor
-(``edgefbg train --init-from models/edgefbg_cnn.onnx``: the same ``paper`` configuration, the
-regressor's weights taken from the file's initializers, scalers refitted on the new data), and
+(``edgefbg train --init-from models/edgefbg_cnn.onnx``: the shipped model's own configuration
+``models/configs/cnn24_stage1.yaml``, the regressor's weights taken from the file's
+initializers, scalers refitted on the new data), and
 the same configuration is trained from random weights on the same recordings for the same
 epochs. Both are scored on held-out sessions of that sensor (other seeds, the same setups), by
 tip error per sample; Tukey HSD compares the two at each length (consecutive samples are
 correlated, so the p-values are optimistic). The benchmark reads no ``truth_`` key.
 
     .venv/bin/python benchmarks/bench_finetune.py [--sensor 3] [--minutes 1 2 5] [--epochs 4]
-        [--stride 2] [--threads 2] [--config paper] [--model models/edgefbg_cnn.onnx]
+        [--stride 2] [--threads 2] [--config CONFIG.yaml] [--model models/edgefbg_cnn.onnx]
 
 ``--stride`` keeps every k-th frame of the recordings for training (100 Hz frames overlap by
 two spectra; this bounds the CPU time). The last 15 % of each training recording (in time) is
@@ -28,7 +29,8 @@ from bench_tables import as_dataset, print_error_table
 from edgefbg_ros.data.dataset import Dataset
 from edgefbg_ros.evaluate.compare import tukey_table
 from edgefbg_ros.evaluate.metrics import per_sample_errors
-from edgefbg_ros.learn import fit, preset
+from edgefbg_ros.learn import fit
+from edgefbg_ros.learn.config import load_config
 from edgefbg_ros.learn.model import predict_points
 from edgefbg_ros.sim import simulate_dataset
 
@@ -48,10 +50,14 @@ def time_split(ds: Dataset, val_fraction: float, stride: int) -> tuple[Dataset, 
     return ds.subset(np.concatenate(train)), ds.subset(np.concatenate(val))
 
 
-def main():
+def parser() -> argparse.ArgumentParser:
+    """This benchmark's options (bench_new_day.py reuses them)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--model', default=str(REPO / 'models/edgefbg_cnn.onnx'))
-    ap.add_argument('--config', default='paper', help='training preset (the model\'s own)')
+    ap.add_argument('--config', default=str(REPO / 'models/configs/cnn24_stage1.yaml'),
+                    help='training configuration, YAML or preset name (default: the shipped '
+                    'model\'s own architecture and target space; another one re-initializes '
+                    'what does not fit, e.g. the head)')
     ap.add_argument('--sensor', type=int, default=3, help='the never-seen sensor')
     ap.add_argument('--setups', type=int, default=1, help='setups of that sensor recorded')
     ap.add_argument('--minutes', nargs='+', type=float, default=[1, 2, 5])
@@ -61,7 +67,11 @@ def main():
     ap.add_argument('--test-seconds', type=float, default=30.0)
     ap.add_argument('--threads', type=int, default=2)
     ap.add_argument('--out', default='runs/bench_finetune')
-    args = ap.parse_args()
+    return ap
+
+
+def finetune_errors(args: argparse.Namespace) -> dict[str, dict[float, np.ndarray]]:
+    """Per-sample test tip errors: ``{'fine-tuned'|'from scratch': {minutes: errors}}``."""
     t0 = time.perf_counter()
     sessions = int(np.ceil(max(args.minutes)))
     record = as_dataset(simulate_dataset('paper', sessions=sessions, seconds=SESSION_S, seed=51,
@@ -80,7 +90,7 @@ def main():
                                         if list(order).index(s) % sessions < per_setup])
         train, val = time_split(record.subset(np.flatnonzero(keep)), 0.15, args.stride)
         for name, init in (('fine-tuned', args.model), ('from scratch', None)):
-            cfg = preset(args.config)
+            cfg = load_config(args.config)
             cfg.epochs, cfg.init_from, cfg.threads = args.epochs, init, args.threads
             res = fit(cfg, train, val, run_dir=Path(args.out) / f'{name[:4]}_{minutes:g}min',
                       progress=False)
@@ -90,6 +100,13 @@ def main():
                   f'{res.best_epoch}/{args.epochs}, val {res.best_val_rmse_mm:.1f} mm RMSE, '
                   f'test tip median {np.nanmedian(errs[name][minutes]):.1f} mm, '
                   f'{time.perf_counter() - t0:.0f} s', flush=True)
+    return errs
+
+
+def main():
+    args = parser().parse_args()
+    t0 = time.perf_counter()
+    errs = finetune_errors(args)
     print(f'\nNever-seen sensor {args.sensor} of the `paper` twin ({args.setups} setup(s)); '
           f'{args.config}, {args.epochs} epochs, stride {args.stride}; base model '
           f'{Path(args.model).name}. Test tip error median [mm] (mean):\n')

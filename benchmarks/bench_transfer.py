@@ -57,7 +57,8 @@ def calibrated_predict(base: onnx.ModelProto, result: CalibrationResult,
         return ShapeModel(path, intra_op_threads=1).predict(spectra)
 
 
-def main():
+def parser() -> argparse.ArgumentParser:
+    """This benchmark's options (bench_new_day.py reuses them)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--models', nargs='+', default=[f'shipped={REPO / SHIPPED_MODEL}'])
     ap.add_argument('--new-setups', nargs='+', type=int, default=[24])
@@ -75,7 +76,12 @@ def main():
                     help='the known setups 0..N-1 (those the models were trained on; default 24, '
                     'the shipped model\'s; 2 for the models before session 7)')
     ap.add_argument('--threads', type=int, default=1)
-    args = ap.parse_args()
+    return ap
+
+
+def transfer_errors(args: argparse.Namespace) -> tuple[dict[str, dict[float, list]],
+                                                       dict[str, list[str]]]:
+    """Per-sample tip errors by row and length, and each model's row names."""
     torch.set_num_threads(args.threads)
     t_start = time.perf_counter()
     cal_len = max(args.lengths)
@@ -124,6 +130,14 @@ def main():
                           f'{res.best_step}{frame}, '
                           f'{time.perf_counter() - t_start:.0f} s', flush=True)
                     errs[row][L].append(tip_errors(pred, test['points']))
+    return errs, rows
+
+
+def main():
+    args = parser().parse_args()
+    t_start = time.perf_counter()
+    errs, rows = transfer_errors(args)
+    names = list(rows)
     print(f'\nNew setups {args.new_setups}: test recording {args.test_seconds:g} s each '
           f'(seed 42), calibration recording seed 41; calibration {args.steps} steps x '
           f'batch {args.batch}. Tip error median [mm] (mean):\n')

@@ -191,7 +191,7 @@ def test_siamese_with_genuine_partners_from_other_sessions(parts):
     assert preset('paper_siamese_xsess').siamese.genuine_from == 'other_sessions'
 
 
-def test_init_from_a_run_or_its_exported_model_copies_its_weights(tmp_path, parts):
+def test_init_from_a_run_or_its_exported_model_copies_its_weights(tmp_path, parts, capsys):
     """``train --init-from`` takes a run directory or a model file (a user may have only the
     shipped ``.onnx``): every tensor of the source's regressor lands in the new model."""
     import onnx
@@ -213,8 +213,15 @@ def test_init_from_a_run_or_its_exported_model_copies_its_weights(tmp_path, part
         got = trainer.task.regressor().state_dict()
         # the run's model.pt also holds BatchNorm's num_batches_tracked, the graph does not
         assert trainer.info['init_from']['tensors'] >= len(want)
+        assert trainer.info['init_from']['not_fitting'] == []
         for name, value in want.items():
             np.testing.assert_array_equal(got[name].numpy(), value, err_msg=name)
+    assert 'warning' not in capsys.readouterr().err
+    head = preset('tiny')                       # another target space: a new head, said aloud
+    head.init_from, head.target_scaling = str(onnx_path), 'curvature_bishop'
+    skipped = Trainer(head, train, val).info['init_from']['not_fitting']
+    assert skipped and set(skipped) < set(want)
+    assert f'{len(skipped)} of its {len(want)} tensors do not fit' in capsys.readouterr().err
     other = preset('tiny')
     other.init_from = str(onnx_path)
     other.arch.conv = [dataclasses.replace(c, channels=c.channels + 1) for c in other.arch.conv]

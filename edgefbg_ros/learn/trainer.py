@@ -18,6 +18,7 @@ Determinism: each epoch's shuffling, pair sampling and dropout draw from generat
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -122,10 +123,12 @@ def _source_state(source: str) -> dict[str, torch.Tensor]:
             for i in proto.graph.initializer if i.name.startswith(EXPORTED_REGRESSOR)}
 
 
-def _init_from(model: torch.nn.Module, source: str) -> int:
+def _init_from(model: torch.nn.Module, source: str) -> tuple[int, list[str]]:
     """Copy matching tensors from another run's best regressor or an exported model.
 
-    Returns how many; none matching is an error (the source has another architecture).
+    Returns how many, and the source's tensors that did not fit (warned on stderr: e.g. a
+    configuration with another target space re-initializes the head, which a user who meant
+    to fine-tune the whole model must hear). None matching is an error.
     """
     state = _source_state(source)
     target = model.state_dict()
@@ -135,9 +138,16 @@ def _init_from(model: torch.nn.Module, source: str) -> int:
     if not copied:
         raise ValueError(f'init_from {source}: none of its {len(state)} tensors fits this '
                          'configuration\'s architecture (train with the same arch as the source)')
+    skipped = sorted(k for k in state if prefix + k not in copied)
+    if skipped:
+        print(f'edgefbg train: warning: init_from {source}: {len(skipped)} of its '
+              f'{len(state)} tensors do not fit this configuration and start fresh '
+              f'({", ".join(skipped[:4])}{", ..." if len(skipped) > 4 else ""}); train with '
+              "the source's architecture and target_scaling to fine-tune all of it",
+              file=sys.stderr)
     target.update(copied)
     model.load_state_dict(target)
-    return len(copied)
+    return len(copied), skipped
 
 
 def _to_tensor(a: np.ndarray, device) -> torch.Tensor:
@@ -178,8 +188,9 @@ class Trainer:
             'train': dataset_id(train), 'val': dataset_id(val),
             'parameters': sum(p.numel() for p in self.model.parameters()), **self.task.stats()}
         if config.init_from:
-            self.info['init_from'] = {'run': str(config.init_from),
-                                      'tensors': _init_from(self.model, config.init_from)}
+            copied, skipped = _init_from(self.model, config.init_from)
+            self.info['init_from'] = {'run': str(config.init_from), 'tensors': copied,
+                                      'not_fitting': skipped}
         self.model.to(self.device)
         self.inverse = TargetInverse(self.out_scale).to(self.device)
         self.optimizer = make_optimizer(config.optim, self.model.parameters())
