@@ -16,6 +16,11 @@ the p-values are optimistic). Reads no ``truth_`` key.
 
     .venv/bin/python benchmarks/bench_new_day.py [--new-setups 24 25 26] [--known 0 8 16]
         [--minutes 5] [--epochs 4] [--stride 4] [--threads 2]
+
+Session 8 (2 cores, 489 s, with ``--known 0 8 16``): no calibration 62.6 mm vs classical
+129.4 (met); after 30 s 31.5 mm vs the known setups' 22.8 (1.38x; 26.0 over all 24 known
+setups: 1.21x; not met); fine-tuned on 5 min 75.8 vs from scratch 119.0 mm, −36.0 [−37.5,
+−34.5] (met).
 """
 
 import argparse
@@ -46,8 +51,9 @@ def _ci(r: dict) -> str:
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--new-setups', nargs='+', type=int, default=[24, 25, 26])
-    ap.add_argument('--known', nargs='+', type=int, default=[0, 8, 16],
-                    help='setups the model was trained on, for the known-setup figure')
+    ap.add_argument('--known', nargs='+', type=int, default=list(range(24)),
+                    help='setups the model was trained on, for the known-setup figure (default '
+                    'all 24 of the shipped model: per setup it ranges 14-86 mm)')
     ap.add_argument('--minutes', type=float, default=5.0)
     ap.add_argument('--epochs', type=int, default=4)
     ap.add_argument('--stride', type=int, default=4)

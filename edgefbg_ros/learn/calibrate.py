@@ -14,9 +14,10 @@ The recording is split in time: the first ``1 - holdout`` part fits, the tail re
 before/after error and picks the best step (early stopping on held-out data of the new day).
 
 Measured (benchmarks/bench_transfer.py; tables in models/README.md), the shipped 24-setup
-curvature CNN on never-seen setups 24–26, scored on another recording of the day: 62.6 mm
-uncalibrated, 31.5 mm after 30 s with the default corrections (input + frame; its
-known-setup figure is 29.9 mm), 73.7 mm after 5 s (worse than none: `MIN_RECOMMENDED_S`).
+curvature CNN on never-seen setups 24–29, scored on another recording of the day: 66.5 mm
+uncalibrated, 31.8 mm after 30 s with the defaults (input + frame; 26.0 mm on its own
+setups measured the same way), and on setups 24–26 73.7 mm after 5 s against 62.6
+uncalibrated (worse than none: `corrections.MIN_RECOMMENDED_S`).
 At step size 0.05 the input correction never beat step 0 on the held-out tail.
 """
 
