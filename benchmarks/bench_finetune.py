@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from bench_tables import as_dataset, print_error_table
 
+from edgefbg_ros.contract import SHIPPED_MODEL
 from edgefbg_ros.data.dataset import Dataset
 from edgefbg_ros.evaluate.compare import tukey_table
 from edgefbg_ros.evaluate.metrics import per_sample_errors
@@ -53,7 +54,7 @@ def time_split(ds: Dataset, val_fraction: float, stride: int) -> tuple[Dataset, 
 def parser() -> argparse.ArgumentParser:
     """This benchmark's options (bench_new_day.py reuses them)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--model', default=str(REPO / 'models/edgefbg_cnn.onnx'))
+    ap.add_argument('--model', default=str(REPO / SHIPPED_MODEL))
     ap.add_argument('--config', default=str(REPO / 'models/configs/cnn24_stage1.yaml'),
                     help='training configuration, YAML or preset name (default: the shipped '
                     'model\'s own architecture and target space; another one re-initializes '

@@ -30,7 +30,7 @@ import bench_finetune
 import bench_transfer
 import numpy as np
 import torch
-from bench_tables import tip_errors
+from bench_tables import named_models, tip_errors
 
 from edgefbg_ros.evaluate.compare import tukey_table
 from edgefbg_ros.runtime.model import ShapeModel
@@ -63,9 +63,9 @@ def main():
     transfer = bench_transfer.parser().parse_args(
         ['--new-setups', *map(str, args.new_setups), '--lengths', '0', f'{CAL_S:g}',
          '--threads', str(args.threads)])
-    model = transfer.models[0].split('=', 1)[-1]
+    (name, model), = named_models(transfer.models).items()
     errs, rows = bench_transfer.transfer_errors(transfer)
-    row = rows['shipped'][0]
+    row = rows[name][0]
     plain, calibrated = (np.concatenate(errs[row][L]) for L in (0.0, CAL_S))
     classical = np.concatenate(errs['classical (a)'][0.0])
     torch.set_num_threads(args.threads)

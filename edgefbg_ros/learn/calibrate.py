@@ -192,29 +192,28 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
         if not np.isfinite(y[:, -1]).all(axis=-1).any():
             raise ValueError(f"the recording's {part} has no mocap markers of the tip: "
                              'calibration fits and checks itself on them')
-    before = tip_median_mm(OnnxGraph(base).eval(), x_val, y_val)
+    graph = OnnxGraph(base).eval()
+    before = tip_median_mm(graph, x_val, y_val)
     res = CalibrationResult(chosen, seconds, n_fit, len(idx) - n_fit, before, before, 0)
     proto = base
     if Correction.BN in chosen:
         pick = np.unique(np.linspace(0, n_fit - 1, min(cfg.bn_samples, n_fit)).astype(int))
-        stats = corrections.batchnorm_statistics(base, spectra[pick])
+        stats = corrections.batchnorm_statistics(graph, spectra[pick])
         adapted = corrections.with_initializers(base, stats)
-        res.bn_tail_mm = tip_median_mm(OnnxGraph(adapted).eval(), x_val, y_val)
+        adapted_graph = OnnxGraph(adapted).eval()
+        res.bn_tail_mm = tip_median_mm(adapted_graph, x_val, y_val)
         if res.bn_tail_mm < before:
-            res.batchnorm, proto = stats, adapted
+            res.batchnorm, proto, graph = stats, adapted, adapted_graph
+            res.after_mm = res.bn_tail_mm
         else:
             res.corrections = chosen - {Correction.BN}
     graded = chosen - {Correction.BN}
     torch.manual_seed(cfg.seed)
-    graph = OnnxGraph(proto).eval()
-    for p in graph.parameters():
-        p.requires_grad_(False)
     found = corrections.curvature_tensor(proto) if Correction.FRAME in chosen else None
     inp = (InputCorrection(scale=float(spectra[:n_fit].std()))
            if Correction.INPUT in chosen else None)
     frame = None if found is None else FrameCorrection(found[1])
     model = CalibratedModel(graph, inp, frame, None if found is None else found[0])
-    res.after_mm = tip_median_mm(model, x_val, y_val)
     if graded:
         res.best_step, res.after_mm = _fit(model, spectra[:n_fit], points[:n_fit], x_val,
                                            y_val, res.after_mm, cfg, progress)

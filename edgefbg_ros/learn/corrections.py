@@ -170,19 +170,18 @@ class FrameCorrection(nn.Module):
         return float(np.degrees(a[0])), float(np.degrees(a[0] + a[1]))
 
 
-def batchnorm_statistics(proto: onnx.ModelProto, spectra: np.ndarray
-                         ) -> dict[str, np.ndarray]:
+def batchnorm_statistics(graph: OnnxGraph, spectra: np.ndarray) -> dict[str, np.ndarray]:
     """AdaBN: initializer name -> the new day's BatchNorm mean / variance (float32).
 
-    One pass of ``spectra [N, 3, 125]`` as a single batch, each layer normalized with the
-    statistics of its input over it (so later layers see adapted earlier ones).
+    One pass of ``spectra [N, 3, 125]`` through the model's ``graph`` as a single batch, each
+    layer normalized with the statistics of its input over it (so later layers see adapted
+    earlier ones).
     """
     if len(spectra) < 2:
         raise ValueError('BatchNorm statistics need at least two spectra')
     stats: dict[str, torch.Tensor] = {}
     with torch.no_grad():
-        OnnxGraph(proto).eval()(torch.from_numpy(np.asarray(spectra, np.float32)),
-                                batch_statistics=stats)
+        graph(torch.from_numpy(np.asarray(spectra, np.float32)), batch_statistics=stats)
     return {k: v.numpy().astype(np.float32) for k, v in stats.items()}
 
 
@@ -198,6 +197,12 @@ def with_initializers(proto: onnx.ModelProto, values: dict[str, np.ndarray]
             raise ValueError(f'initializer {name}: shape {value.shape}, expected {old.shape}')
         inits[name].CopyFrom(numpy_helper.from_array(value.astype(old.dtype), name))
     return model
+
+
+def _rewire(nodes: Iterable[onnx.NodeProto], old: str, new: str) -> None:
+    """Make every node that reads tensor ``old`` read ``new``."""
+    for node in nodes:
+        node.input[:] = [new if i == old else i for i in node.input]
 
 
 def splice(base: onnx.ModelProto, *, batchnorm: dict[str, np.ndarray] | None = None,
@@ -218,8 +223,7 @@ def splice(base: onnx.ModelProto, *, batchnorm: dict[str, np.ndarray] | None = N
     nodes = list(g.node)
     if rotations is not None:
         rotated = 'calibrate/rotated_curvature'
-        for node in nodes:
-            node.input[:] = [rotated if i == curvature else i for i in node.input]
+        _rewire(nodes, curvature, rotated)
         g.initializer.append(numpy_helper.from_array(rotations.astype(np.float32),
                                                      'calibrate/rotations'))
         at = next(k for k, n in enumerate(nodes) if curvature in n.output) + 1
@@ -228,8 +232,7 @@ def splice(base: onnx.ModelProto, *, batchnorm: dict[str, np.ndarray] | None = N
                                           name='calibrate/Rotate'))
     if gain is not None:
         inner = 'calibrate/corrected_spectra'
-        for node in nodes:
-            node.input[:] = [inner if i == MODEL_INPUT else i for i in node.input]
+        _rewire(nodes, MODEL_INPUT, inner)
         g.initializer.extend([
             numpy_helper.from_array(gain.astype(np.float32), 'calibrate/gain'),
             numpy_helper.from_array(offset.astype(np.float32), 'calibrate/offset')])
