@@ -12,10 +12,13 @@ stops the node at start with one line instead of a spinning timer or an ``RCLErr
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import os
 import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -190,36 +193,68 @@ def spin_node(name: str, make_node: Callable[[], object],
     except Exception as exc:  # rclpy raises RCLError (not importable as a type) for bad args
         print(f'{name}: cannot start: {_one_line(exc)}', file=sys.stderr)
         return 2
-    stop: list[int] = []
-    previous = {s: signal.signal(s, lambda signum, _frame: stop.append(signum))
-                for s in (signal.SIGINT, signal.SIGTERM)}
-    node = None
-    try:
+    with stop_signals() as stop:
+        node = None
         try:
-            node = make_node()
-        except (ParameterError, *refused) as exc:
-            print(f'{name}: cannot start: {_one_line(exc)}', file=sys.stderr)
-            return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        try:
-            while not stop:
-                executor.spin_once(timeout_sec=0.1)
-        except Exception as exc:
-            print(f'{name}: stopped by an error: {type(exc).__name__}: {_one_line(exc)}',
-                  file=sys.stderr)
-            return 1
+            try:
+                node = make_node()
+            except (ParameterError, *refused) as exc:
+                print(f'{name}: cannot start: {_one_line(exc)}', file=sys.stderr)
+                return 2
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            try:
+                while not stop.is_set():
+                    executor.spin_once(timeout_sec=0.1)
+            except Exception as exc:
+                print(f'{name}: stopped by an error: {type(exc).__name__}: {_one_line(exc)}',
+                      file=sys.stderr)
+                return 1
+            finally:
+                if hasattr(node, 'stop'):
+                    node.stop()
+                executor.shutdown()
+            return 0
         finally:
-            if hasattr(node, 'stop'):
-                node.stop()
-            executor.shutdown()
-        return 0
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
+
+
+@contextlib.contextmanager
+def stop_signals(signals=(signal.SIGINT, signal.SIGTERM)) -> Iterator[threading.Event]:
+    """An event that SIGINT or SIGTERM sets, for as long as the ``with`` block runs.
+
+    The handler itself takes no lock: it writes a byte to a pipe, and a watcher thread sets
+    the event. A Python handler runs on the main thread between two bytecodes, possibly while
+    that thread is inside ``Event.wait`` holding the event's lock; ``Event.set`` called there
+    waits for that lock forever (the signal module's documentation: no locks in handlers;
+    python/cpython#126434); the player once hung so on SIGINT, in CI.
+    The previous handlers are restored on exit.
+    """
+    stop = threading.Event()
+    read_fd, write_fd = os.pipe()
+    os.set_blocking(write_fd, False)
+
+    def watch() -> None:
+        while os.read(read_fd, 1):
+            stop.set()
+
+    def handler(_signum, _frame) -> None:
+        with contextlib.suppress(BlockingIOError):
+            os.write(write_fd, b'!')
+
+    watcher = threading.Thread(target=watch, name='stop-signals', daemon=True)
+    watcher.start()
+    previous = {s: signal.signal(s, handler) for s in signals}
+    try:
+        yield stop
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        for s, old in previous.items():
+            signal.signal(s, old)
+        os.close(write_fd)
+        watcher.join()
+        os.close(read_fd)
 
 
 def _one_line(exc: BaseException) -> str:

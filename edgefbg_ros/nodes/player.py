@@ -19,7 +19,6 @@ transport does not promise delivery order or timing (ros2/rosbag2#1254).
 
 from __future__ import annotations
 
-import signal
 import sys
 import threading
 import time
@@ -32,7 +31,7 @@ from rosgraph_msgs.msg import Clock
 
 from edgefbg_ros.data.play import PlayerConfig, open_source, schedule
 from edgefbg_ros.data.qos import player_qos
-from edgefbg_ros.nodes.common import ParameterError, declare_config
+from edgefbg_ros.nodes.common import ParameterError, declare_config, stop_signals
 from edgefbg_ros.nodes.raw_topics import message_class, rclpy_qos
 
 
@@ -157,38 +156,33 @@ def main(args=None) -> int:
     """Console script ``player``: play the bag, then exit (or loop until SIGINT/SIGTERM).
 
     rclpy's signal handlers are off (as in :func:`edgefbg_ros.nodes.common.spin_node`): a
-    signal sets the node's ``stopping`` event, the loop ends, the node is destroyed and only
-    then rclpy is shut down.
+    signal sets the node's ``stopping`` event (:func:`~edgefbg_ros.nodes.common.stop_signals`),
+    the loop ends, the node is destroyed and only then rclpy is shut down.
     """
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # rclpy raises RCLError (not importable as a type) for bad args
         print(f'player: cannot start: {exc}', file=sys.stderr)
         return 2
-    stop = threading.Event()
-    previous = {s: signal.signal(s, lambda _signum, _frame: stop.set())
-                for s in (signal.SIGINT, signal.SIGTERM)}
-    node = None
-    try:
+    with stop_signals() as stop:
+        node = None
         try:
-            node = PlayerNode()
-        except (ParameterError, ValueError, OSError) as exc:  # BagError is a ValueError
-            print(f'player: cannot start: {exc}', file=sys.stderr)
-            return 2
-        node.stopping = stop
-        try:
-            node.play()
-        except (SubscribersMissing, ValueError) as exc:  # BagError: damage found while playing
-            print(f'player: error: {exc}', file=sys.stderr)
-            return 1
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-
+            try:
+                node = PlayerNode()
+            except (ParameterError, ValueError, OSError) as exc:  # BagError is a ValueError
+                print(f'player: cannot start: {exc}', file=sys.stderr)
+                return 2
+            node.stopping = stop
+            try:
+                node.play()
+            except (SubscribersMissing, ValueError) as exc:  # BagError: damage while playing
+                print(f'player: error: {exc}', file=sys.stderr)
+                return 1
+            return 0
+        finally:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
 
 if __name__ == '__main__':
     sys.exit(main())
