@@ -1,6 +1,5 @@
 """SIGINT/SIGTERM stop the nodes without deadlock, wherever the main thread is."""
 
-import signal
 import subprocess
 import sys
 import textwrap
