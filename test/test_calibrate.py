@@ -20,8 +20,10 @@ from edgefbg_ros.learn.corrections import (
     Correction,
     FrameCorrection,
     curvature_tensor,
+    head_layer,
     resolve,
     splice,
+    with_initializers,
 )
 from edgefbg_ros.learn.onnx_graph import OnnxGraph
 from edgefbg_ros.runtime.model import ShapeModel
@@ -238,7 +240,42 @@ def test_auto_picks_what_the_model_supports_and_bad_names_are_refused(shifted):
     assert resolve(shipped, 'auto') == {Correction.INPUT, Correction.FRAME}
     assert resolve(dummy, 'auto') == {Correction.INPUT}
     assert resolve(shipped, 'frame+bn') == {Correction.FRAME, Correction.BN}
+    assert resolve(shipped, 'head') == {Correction.HEAD}
+    with pytest.raises(ValueError, match="'head' needs a model whose last dense layer"):
+        resolve(dummy, 'input+head')
     with pytest.raises(ValueError, match="'bn' needs a model with BatchNormalization"):
         resolve(dummy, 'bn')
     with pytest.raises(ValueError, match=r"unknown correction 'frame\+gain'"):
         resolve(shipped, 'frame+gain')
+
+
+def test_head_calibration_retrains_the_last_layer_toward_the_days_truth(tmp_path):
+    """A day on which the shipped model's last dense layer is off: the markers are the
+    shipped model's output, the model calibrated is the same file with that layer's weights
+    and bias perturbed. ``head`` must bring the error down by far, changing that layer's
+    weights and no other initializer."""
+    base_path = REPO / 'models' / 'edgefbg_cnn.onnx'
+    base = onnx.load(str(base_path))
+    weight, bias = head_layer(base)
+    shipped = {i.name: numpy_helper.to_array(i) for i in base.graph.initializer}
+    rng = np.random.default_rng(3)
+    off = {n: shipped[n] + rng.normal(0, 0.3 * shipped[n].std(), shipped[n].shape)
+           .astype(np.float32) for n in (weight, bias)}
+    wrong = tmp_path / 'wrong.onnx'
+    onnx.save(with_initializers(base, off), str(wrong))
+    d = simulate_dataset('paper', sessions=1, seconds=3.0, seed=6)
+    points = ShapeModel(base_path).predict(d['spectra'])
+    arrays = {**{k: d[k] for k in ('wavelengths', 'stamp_ns', 'session', 'setup', 'meta',
+                                   'spectra')}, 'points': points}
+    data = save_dataset(tmp_path / 'day.npz', arrays)
+    out = tmp_path / 'adapted.onnx'
+    assert main(['calibrate', '--model', str(wrong), '--data', str(data), '-o', str(out),
+                 '--correction', 'head', '--steps', '150', '--quiet']) == 0
+    cal = json.loads(ShapeModel(out).metadata['calibrated_on'])
+    assert cal['method'] == 'head' and cal['fitted']['head'] == sorted([weight, bias])
+    before = _tip_mm(wrong, d['spectra'], points)
+    assert before > 5.0 and _tip_mm(out, d['spectra'], points) < 0.3 * before
+    got = {i.name: numpy_helper.to_array(i) for i in onnx.load(str(out)).graph.initializer}
+    assert not np.array_equal(got[weight], off[weight])
+    assert all(np.array_equal(got[n], shipped[n]) for n in shipped if n not in (weight, bias))
+    assert main(['check', 'model', str(out)]) == 0

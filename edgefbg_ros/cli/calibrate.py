@@ -45,7 +45,7 @@ def add_parser(subparsers) -> None:
                    "curvature) or a '+'-joined list of "
                    f"{[c.value for c in Correction]}: 'bn' BatchNorm statistics of the day's "
                    "spectra (kept where they help), 'input' per-bin gain and offset, 'frame' "
-                   'rotation of the predicted curvature')
+                   "rotation of the predicted curvature, 'head' the last dense layer re-trained")
     p.add_argument('--steps', type=int, default=None, help='optimizer steps (default 300)')
     p.add_argument('--lr', type=float, default=None, help='Adam step size (default 0.01)')
     p.add_argument('--l2', type=float, default=None,

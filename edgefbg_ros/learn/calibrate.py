@@ -38,7 +38,7 @@ from tqdm import tqdm
 from edgefbg_ros.contract import METADATA_PREFIX, MODEL_INPUT
 
 from . import corrections
-from .corrections import Correction, FrameCorrection, InputCorrection
+from .corrections import Correction, FrameCorrection, HeadCorrection, InputCorrection
 from .onnx_graph import OnnxGraph
 
 
@@ -101,22 +101,25 @@ def select_seconds(ds, max_seconds: float | None) -> tuple[np.ndarray, float]:
 
 
 class CalibratedModel(nn.Module):
-    """The frozen base graph with the corrections in place (either may be None)."""
+    """The frozen base graph with the corrections in place (any may be None)."""
 
     def __init__(self, graph: OnnxGraph, inp: InputCorrection | None,
-                 frame: FrameCorrection | None, curvature: str | None):
+                 frame: FrameCorrection | None, curvature: str | None,
+                 head: HeadCorrection | None = None):
         super().__init__()
         self.graph, self.inp, self.frame, self.curvature = graph, inp, frame, curvature
+        self.head = head
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Marker positions ``[N, 21, 3]`` (m) of spectra ``x [N, 3, 125]``."""
         x = x if self.inp is None else self.inp(x)
         taps = {} if self.frame is None else {self.curvature: self.frame}
-        return self.graph(x, taps)
+        return self.graph(x, taps, initializers=(None if self.head is None
+                                                 else self.head.initializers()))
 
     def penalty(self) -> torch.Tensor:
         """Sum of the corrections' distances from identity."""
-        return sum((c.penalty() for c in (self.inp, self.frame) if c is not None),
+        return sum((c.penalty() for c in (self.inp, self.frame, self.head) if c is not None),
                    torch.zeros(()))
 
 
@@ -155,6 +158,10 @@ class CalibrationResult:
     """The frame rotation at the base and at the tip (degrees)."""
     curvature: str | None = field(default=None, repr=False)
     """Name of the tensor the rotations apply to."""
+    head: dict[str, np.ndarray] | None = field(default=None, repr=False)
+    """The last dense layer's new weights by initializer name (``head``, where it helped)."""
+    head_best_step: int | None = None
+    """Best step of the ``head`` stage (fitted after the others; 0: dropped)."""
 
     @property
     def method(self) -> str:
@@ -163,7 +170,8 @@ class CalibrationResult:
 
     def adapted(self, base: onnx.ModelProto) -> onnx.ModelProto:
         """``base`` with these corrections spliced into its graph."""
-        return corrections.splice(base, batchnorm=self.batchnorm, gain=self.gain,
+        return corrections.splice(base, initializers={**(self.batchnorm or {}),
+                                                      **(self.head or {})}, gain=self.gain,
                                   offset=self.offset, rotations=self.rotations,
                                   curvature=self.curvature)
 
@@ -213,17 +221,34 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
     inp = (InputCorrection(scale=float(spectra[:n_fit].std()))
            if Correction.INPUT in chosen else None)
     frame = None if found is None else FrameCorrection(found[1])
-    model = CalibratedModel(graph, inp, frame, None if found is None else found[0])
-    if graded:
-        res.best_step, res.after_mm = _fit(model, spectra[:n_fit], points[:n_fit], x_val,
-                                           y_val, res.after_mm, cfg, progress)
+    head = (HeadCorrection(corrections.head_layer(proto), graph)
+            if Correction.HEAD in chosen else None)
+    model = CalibratedModel(graph, inp, frame, None if found is None else found[0], head)
+    fit = (spectra[:n_fit], points[:n_fit], x_val, y_val)
+    if graded - {Correction.HEAD}:
+        _train_only(model, (inp, frame))
+        res.best_step, res.after_mm = _fit(model, *fit, res.after_mm, cfg, progress)
+    if head is not None:
+        _train_only(model, (head,))
+        res.head_best_step, res.after_mm = _fit(model, *fit, res.after_mm, cfg, progress)
+        if res.head_best_step == 0:
+            head, res.corrections = None, res.corrections - {Correction.HEAD}
     if inp is not None:
         res.gain, res.offset = inp.arrays()
+    if head is not None:
+        res.head = head.arrays()
     if frame is not None:
         with torch.no_grad():
             res.rotations = frame.rotations().numpy().astype(np.float32)
         res.frame_deg, res.curvature = frame.degrees(), found[0]
     return res
+
+
+def _train_only(model: CalibratedModel, parts: tuple[nn.Module | None, ...]) -> None:
+    """Make only the corrections ``parts`` trainable."""
+    keep = {id(p) for m in parts if m is not None for p in m.parameters()}
+    for p in model.parameters():
+        p.requires_grad_(id(p) in keep)
 
 
 def _fit(model: CalibratedModel, x_fit: np.ndarray, y_fit: np.ndarray, x_val: np.ndarray,
@@ -288,6 +313,7 @@ def calibrate_file(model_path: str | Path, ds, out_path: str | Path, data_id: st
     fitted = {'batchnorm_layers': (None if result.batchnorm is None
                                    else len(result.batchnorm) // 2),
               'input': 'gain+offset per bin' if result.gain is not None else None,
+              'head': None if result.head is None else sorted(result.head),
               'frame_deg': (None if result.frame_deg is None
                             else {'base': round(result.frame_deg[0], 3),
                                   'tip': round(result.frame_deg[1], 3)})}
@@ -297,7 +323,8 @@ def calibrate_file(model_path: str | Path, ds, out_path: str | Path, data_id: st
         'holdout_tip_median_mm': {
             'before': round(result.before_mm, 3), 'after': round(result.after_mm, 3),
             'bn_alone': None if result.bn_tail_mm is None else round(result.bn_tail_mm, 3)},
-        'best_step': result.best_step, 'method': result.method, 'fitted': fitted,
+        'best_step': result.best_step, 'head_best_step': result.head_best_step,
+        'method': result.method, 'fitted': fitted,
         'config': asdict(cfg)}, separators=(',', ':'))
     meta[METADATA_PREFIX + 'base_model'] = model_id(model_path)
     del out.metadata_props[:]

@@ -20,7 +20,12 @@ frame, and which rotation links them is a property of the day that no spectrum s
   ``θ(u) = θ0 + θ1 u`` before the integrator, what a base twist and a uniform twist rate do
   (2 numbers).
 
-``input`` and ``frame`` start at identity and are fitted through the frozen graph on the
+- ``head``: the network's last dense layer (the last Gemm: for curvature models the map
+  from features to the station curvature) re-trained, its weights pulled toward the
+  shipped ones: "the last layers" of issue 13, for what the day changes that neither a
+  per-bin input correction nor a rotation expresses.
+
+``input``, ``frame`` and ``head`` start at identity and are fitted through the frozen graph on the
 recording's markers (`calibrate.calibrate`); `splice` writes all three into a copy of the
 model's graph, so the adapted file needs nothing but onnxruntime.
 """
@@ -59,6 +64,7 @@ class Correction(str, Enum):
     BN = 'bn'
     INPUT = 'input'
     FRAME = 'frame'
+    HEAD = 'head'
 
     @staticmethod
     def parse(text: str) -> frozenset[Correction] | None:
@@ -91,6 +97,16 @@ def curvature_tensor(proto: onnx.ModelProto) -> tuple[str, int] | None:
     return None
 
 
+def head_layer(proto: onnx.ModelProto) -> tuple[str, str | None] | None:
+    """(weight, bias or None) initializer names of the graph's last Gemm, or None."""
+    inits = {i.name for i in proto.graph.initializer}
+    gemms = [n for n in proto.graph.node if n.op_type == 'Gemm' and n.input[1] in inits]
+    if not gemms:
+        return None
+    ins = list(gemms[-1].input)
+    return ins[1], ins[2] if len(ins) > 2 and ins[2] in inits else None
+
+
 def has_batchnorm(proto: onnx.ModelProto) -> bool:
     """Whether the graph has a BatchNormalization node to adapt."""
     return any(n.op_type == 'BatchNormalization' for n in proto.graph.node)
@@ -103,15 +119,20 @@ def resolve(proto: onnx.ModelProto, spec: str) -> frozenset[Correction]:
         able.add(Correction.FRAME)
     if has_batchnorm(proto):
         able.add(Correction.BN)
+    if head_layer(proto) is not None:
+        able.add(Correction.HEAD)
     wanted = Correction.parse(spec)
     if wanted is None:
-        return frozenset(able - {Correction.BN})
+        return frozenset(able - {Correction.BN, Correction.HEAD})
     if Correction.FRAME in wanted - able:
         raise ValueError("correction 'frame' needs a model that predicts curvature along the "
                          'fiber (target scaling curvature_bishop); this one does not')
     if Correction.BN in wanted - able:
         raise ValueError("correction 'bn' needs a model with BatchNormalization layers; this "
                          'one has none')
+    if Correction.HEAD in wanted - able:
+        raise ValueError("correction 'head' needs a model whose last dense layer is a Gemm "
+                         'with stored weights; this one has none')
     return wanted
 
 
@@ -170,6 +191,38 @@ class FrameCorrection(nn.Module):
         return float(np.degrees(a[0])), float(np.degrees(a[0] + a[1]))
 
 
+class HeadCorrection(nn.Module):
+    """A change of the last dense layer's weights, in units of their spread (zero at first).
+
+    ``weight + delta * spread``: with Adam's step in those units, one step moves every
+    weight by about ``lr`` of the layer's typical weight, whatever its fan-in.
+    """
+
+    def __init__(self, names: tuple[str, str | None], graph: OnnxGraph):
+        super().__init__()
+        self.names = names
+        base = [getattr(graph, graph.consts[n]) for n in names if n is not None]
+        for k, b in enumerate(base):
+            self.register_buffer(f'base_{k}', b.detach().clone())
+        self.spread = float(base[0].std())
+        self.delta = nn.ParameterList(nn.Parameter(torch.zeros_like(b)) for b in base)
+
+    def initializers(self) -> dict[str, torch.Tensor]:
+        """Initializer name -> its corrected value."""
+        names = [n for n in self.names if n is not None]
+        return {n: getattr(self, f'base_{k}') + d * self.spread
+                for k, (n, d) in enumerate(zip(names, self.delta))}
+
+    def penalty(self) -> torch.Tensor:
+        """Sum of the squared changes, in units of the weights' spread."""
+        return sum((d.square().sum() for d in self.delta), torch.zeros(()))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Initializer name -> corrected value (float32), for `with_initializers`."""
+        with torch.no_grad():
+            return {n: v.numpy().astype(np.float32) for n, v in self.initializers().items()}
+
+
 def batchnorm_statistics(graph: OnnxGraph, spectra: np.ndarray) -> dict[str, np.ndarray]:
     """AdaBN: initializer name -> the new day's BatchNorm mean / variance (float32).
 
@@ -205,20 +258,21 @@ def _rewire(nodes: Iterable[onnx.NodeProto], old: str, new: str) -> None:
         node.input[:] = [new if i == old else i for i in node.input]
 
 
-def splice(base: onnx.ModelProto, *, batchnorm: dict[str, np.ndarray] | None = None,
+def splice(base: onnx.ModelProto, *, initializers: dict[str, np.ndarray] | None = None,
            gain: np.ndarray | None = None, offset: np.ndarray | None = None,
            rotations: np.ndarray | None = None, curvature: str | None = None
            ) -> onnx.ModelProto:
     """``base`` with the given corrections inside its graph.
 
-    ``batchnorm``: new BatchNorm statistics (`batchnorm_statistics`); ``gain``/``offset``:
+    ``initializers``: new values by name (BatchNorm statistics from `batchnorm_statistics`,
+    the head's weights); ``gain``/``offset``:
     ``spectra * gain + offset`` (per bin) in front; ``rotations`` ``[K, 2, 2]``: an Einsum
     rotating the station curvature ``curvature`` right after the node that computes it.
     """
     if base.graph.output[0].name != MODEL_OUTPUT:
         raise ValueError(f"the base model's output is {base.graph.output[0].name!r}, not "
                          f"'{MODEL_OUTPUT}'")
-    model = with_initializers(base, batchnorm or {})
+    model = with_initializers(base, initializers or {})
     g = model.graph
     nodes = list(g.node)
     if rotations is not None:

@@ -166,11 +166,13 @@ class OnnxGraph(nn.Module):
 
     def forward(self, x: torch.Tensor,
                 taps: Mapping[str, Callable[[torch.Tensor], torch.Tensor]] | None = None,
-                batch_statistics: dict[str, torch.Tensor] | None = None
-                ) -> torch.Tensor:
+                batch_statistics: dict[str, torch.Tensor] | None = None,
+                initializers: Mapping[str, torch.Tensor] | None = None) -> torch.Tensor:
         """Run the graph on ``x``; returns its first output.
 
         ``taps``: tensor name -> function applied to that tensor where it is computed.
+        ``initializers``: initializer name -> the value used instead of the stored one (how
+        calibration trains a layer's weights through the graph).
         ``batch_statistics``: when given (a dict, filled here), each BatchNormalization
         normalizes with its input's per-channel mean and (biased) variance over this batch,
         stored under the names of the node's mean and variance initializers.
@@ -179,7 +181,11 @@ class OnnxGraph(nn.Module):
         unknown = sorted(set(taps) - self.tensor_names)
         if unknown:
             raise ValueError(f'the graph has no tensor(s) {unknown} to tap')
+        unknown = sorted(set(initializers or {}) - set(self.consts))
+        if unknown:
+            raise ValueError(f'the graph has no initializer(s) {unknown}')
         env = {k: getattr(self, v) for k, v in self.consts.items()}
+        env.update(initializers or {})
         env[self.input_name] = x
         for op, ins, outs, attrs in self.nodes:
             if op == 'Constant':
