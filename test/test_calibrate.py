@@ -14,7 +14,7 @@ from onnx import TensorProto, helper, numpy_helper
 
 from edgefbg_ros.cli import main
 from edgefbg_ros.contract import METADATA_PREFIX
-from edgefbg_ros.data.dataset import Dataset, save_dataset
+from edgefbg_ros.data.dataset import Dataset, load_dataset, save_dataset
 from edgefbg_ros.learn.calibrate import CalibrationConfig, calibrate_file, select_seconds
 from edgefbg_ros.learn.corrections import (
     Correction,
@@ -118,7 +118,6 @@ def test_calibration_undoes_a_shifted_setup_and_passes_the_contract(shifted):
 
 def test_max_seconds_uses_the_start_of_the_recording(shifted, tmp_path):
     model, data, _ = shifted
-    from edgefbg_ros.data.dataset import load_dataset
 
     ds = load_dataset(data)
     idx, seconds = select_seconds(ds, 1.5)
@@ -253,7 +252,8 @@ def test_head_calibration_retrains_the_last_layer_toward_the_days_truth(tmp_path
     """A day on which the shipped model's last dense layer is off: the markers are the
     shipped model's output, the model calibrated is the same file with that layer's weights
     and bias perturbed. ``head`` must bring the error down by far, changing that layer's
-    weights and no other initializer."""
+    weights and no other initializer. On the unperturbed model no step can help: the layer
+    is dropped and the file keeps the shipped weights."""
     base_path = REPO / 'models' / 'edgefbg_cnn.onnx'
     base = onnx.load(str(base_path))
     weight, bias = head_layer(base)
@@ -279,3 +279,11 @@ def test_head_calibration_retrains_the_last_layer_toward_the_days_truth(tmp_path
     assert not np.array_equal(got[weight], off[weight])
     assert all(np.array_equal(got[n], shipped[n]) for n in shipped if n not in (weight, bias))
     assert main(['check', 'model', str(out)]) == 0
+
+    ds = load_dataset(data)
+    res = calibrate_file(base_path, ds, tmp_path / 'same.onnx', 'same',
+                         CalibrationConfig(correction='head', steps=50), progress=False)
+    assert res.head_best_step == 0 and res.head is None and res.method == 'none'
+    same = {i.name: numpy_helper.to_array(i)
+            for i in onnx.load(str(tmp_path / 'same.onnx')).graph.initializer}
+    assert all(np.array_equal(same[n], shipped[n]) for n in shipped)

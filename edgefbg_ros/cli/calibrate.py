@@ -9,7 +9,8 @@ and, for a model that predicts curvature along the fiber, a rotation of that cur
 frame (the day's twist of the fiber in its tube) are fitted on the first part of it
 (:mod:`edgefbg_ros.learn.calibrate`); the last ``--holdout`` part gives the before/after
 line and picks the best step. ``--correction bn`` (also) adapts the network's BatchNorm
-statistics to the day's spectra, kept only where that lowers the tail's error. Use at least
+statistics to the day's spectra, kept only where that lowers the tail's error; ``head``
+re-trains the network's last dense layer after the others, kept likewise. Use at least
 15 s (shorter was worse than none on the twin; a warning says so). The output is a
 docs/design.md §4 model file with ``edgefbg.calibrated_on`` and
 ``edgefbg.base_model``, which ``infer`` and ``evaluate`` take unchanged.
@@ -86,8 +87,11 @@ def run(args: argparse.Namespace) -> int:
     bn = ('' if res.bn_tail_mm is None else
           f", BatchNorm statistics alone {res.bn_tail_mm:.2f} mm: "
           f"{'kept' if res.batchnorm is not None else 'not kept'}")
+    head = ('' if res.head_best_step is None else
+            f", last layer: {'kept' if res.head is not None else 'not kept'} "
+            f'(best step {res.head_best_step})')
     tail = (f'held-out tail tip median {res.before_mm:.2f} mm before -> {res.after_mm:.2f} mm '
-            f'after (best step {res.best_step}{frame}{bn})')
+            f'after (best step {res.best_step}{frame}{bn}{head})')
     if res.seconds < MIN_RECOMMENDED_S:
         print(f'edgefbg calibrate: warning: {res.seconds:.1f} s of recording; below '
               f'{MIN_RECOMMENDED_S:g} s a calibration was worse than none on the twin '

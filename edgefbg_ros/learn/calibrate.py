@@ -6,7 +6,8 @@ the predicted curvature, the day's twist of the fiber in its tube), are in
 `edgefbg_ros.learn.corrections`. `calibrate` first adapts the BatchNorm statistics on the
 spectra, then fits ``input`` and ``frame`` by gradient descent through the frozen graph (run
 in torch, `onnx_graph.OnnxGraph`, so no training run is needed) on the recording's markers,
-with an L2 pull toward identity. The adapted model is the base graph with the corrections
+with an L2 pull toward identity, and then (if asked) the last dense layer (``head``) on top of
+them. The adapted model is the base graph with the corrections
 spliced in, with the docs/design.md §4 metadata ``edgefbg.calibrated_on`` and
 ``edgefbg.base_model`` added.
 

@@ -23,7 +23,9 @@ frame, and which rotation links them is a property of the day that no spectrum s
 - ``head``: the network's last dense layer (the last Gemm: for curvature models the map
   from features to the station curvature) re-trained, its weights pulled toward the
   shipped ones: "the last layers" of issue 13, for what the day changes that neither a
-  per-bin input correction nor a rotation expresses.
+  per-bin input correction nor a rotation expresses. Fitted after the others, kept only
+  where it lowers the held-out tail; not in ``auto``: on setups 24–29 at 30 s it tied (31.5
+  vs 31.8 mm; alone 30.7, Tukey p = 0.36; models/README.md).
 
 ``input``, ``frame`` and ``head`` start at identity and are fitted through the frozen graph on the
 recording's markers (`calibrate.calibrate`); `splice` writes all three into a copy of the
