@@ -150,6 +150,15 @@ def test_bad_input_is_one_line_and_exit_2(shifted, tmp_path, capsys):
         select_seconds(empty, None)
 
 
+def _marked_by(model_path, tmp_path, *, seconds, seed):
+    """A twin recording whose markers are ``model_path``'s output: (arrays, points, file)."""
+    d = simulate_dataset('paper', sessions=1, seconds=seconds, seed=seed)
+    points = ShapeModel(model_path).predict(d['spectra'])
+    arrays = {**{k: d[k] for k in ('wavelengths', 'stamp_ns', 'session', 'setup', 'meta',
+                                   'spectra')}, 'points': points}
+    return d, points, save_dataset(tmp_path / 'day.npz', arrays)
+
+
 def test_frame_calibration_finds_the_days_twist_of_a_curvature_model(tmp_path):
     """A new day whose fiber sits twisted in its tube: the markers are the shipped curvature
     model's own output with its station curvature turned by a known frame (11.5° at the
@@ -165,11 +174,7 @@ def test_frame_calibration_finds_the_days_twist_of_a_curvature_model(tmp_path):
         rot = truth.rotations().numpy()
     turned = tmp_path / 'turned.onnx'
     onnx.save(splice(base, rotations=rot, curvature=found[0]), str(turned))
-    d = simulate_dataset('paper', sessions=1, seconds=2.0, seed=5)
-    points = ShapeModel(turned).predict(d['spectra'])
-    arrays = {**{k: d[k] for k in ('wavelengths', 'stamp_ns', 'session', 'setup', 'meta',
-                                   'spectra')}, 'points': points}
-    data = save_dataset(tmp_path / 'day.npz', arrays)
+    d, points, data = _marked_by(turned, tmp_path, seconds=2.0, seed=5)
     out = tmp_path / 'adapted.onnx'
     assert main(['calibrate', '--model', str(base_path), '--data', str(data), '-o', str(out),
                  '--correction', 'frame', '--steps', '100', '--lr', '0.03', '--quiet']) == 0
@@ -263,11 +268,7 @@ def test_head_calibration_retrains_the_last_layer_toward_the_days_truth(tmp_path
            .astype(np.float32) for n in (weight, bias)}
     wrong = tmp_path / 'wrong.onnx'
     onnx.save(with_initializers(base, off), str(wrong))
-    d = simulate_dataset('paper', sessions=1, seconds=3.0, seed=6)
-    points = ShapeModel(base_path).predict(d['spectra'])
-    arrays = {**{k: d[k] for k in ('wavelengths', 'stamp_ns', 'session', 'setup', 'meta',
-                                   'spectra')}, 'points': points}
-    data = save_dataset(tmp_path / 'day.npz', arrays)
+    d, points, data = _marked_by(base_path, tmp_path, seconds=3.0, seed=6)
     out = tmp_path / 'adapted.onnx'
     assert main(['calibrate', '--model', str(wrong), '--data', str(data), '-o', str(out),
                  '--correction', 'head', '--steps', '150', '--quiet']) == 0
