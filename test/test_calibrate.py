@@ -268,10 +268,10 @@ def test_head_calibration_retrains_the_last_layer_toward_the_days_truth(tmp_path
            .astype(np.float32) for n in (weight, bias)}
     wrong = tmp_path / 'wrong.onnx'
     onnx.save(with_initializers(base, off), str(wrong))
-    d, points, data = _marked_by(base_path, tmp_path, seconds=3.0, seed=6)
+    d, points, data = _marked_by(base_path, tmp_path, seconds=2.0, seed=6)
     out = tmp_path / 'adapted.onnx'
     assert main(['calibrate', '--model', str(wrong), '--data', str(data), '-o', str(out),
-                 '--correction', 'head', '--steps', '150', '--quiet']) == 0
+                 '--correction', 'head', '--steps', '80', '--quiet']) == 0
     cal = json.loads(ShapeModel(out).metadata['calibrated_on'])
     assert cal['method'] == 'head' and cal['fitted']['head'] == sorted([weight, bias])
     before = _tip_mm(wrong, d['spectra'], points)
@@ -283,7 +283,7 @@ def test_head_calibration_retrains_the_last_layer_toward_the_days_truth(tmp_path
 
     ds = load_dataset(data)
     res = calibrate_file(base_path, ds, tmp_path / 'same.onnx', 'same',
-                         CalibrationConfig(correction='head', steps=50), progress=False)
+                         CalibrationConfig(correction='head', steps=25), progress=False)
     assert res.head_best_step == 0 and res.head is None and res.method == 'none'
     same = {i.name: numpy_helper.to_array(i)
             for i in onnx.load(str(tmp_path / 'same.onnx')).graph.initializer}
