@@ -11,8 +11,9 @@ frame (the day's twist of the fiber in its tube) are fitted on the first part of
 line and picks the best step. ``--correction bn`` (also) adapts the network's BatchNorm
 statistics to the day's spectra, kept only where that lowers the tail's error; ``head``
 re-trains the network's last dense layer after the others, kept likewise. Use at least
-15 s (shorter was worse than none on the twin; a warning says so). The output is a
-docs/design.md §4 model file with ``edgefbg.calibrated_on`` and
+15 s (shorter was worse than none on the twin; a warning says so). The tail is part of the
+calibration recording and flatters: judge the output on another recording of the day. The
+output is a docs/design.md §4 model file with ``edgefbg.calibrated_on`` and
 ``edgefbg.base_model``, which ``infer`` and ``evaluate`` take unchanged.
 """
 
