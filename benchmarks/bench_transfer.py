@@ -123,13 +123,13 @@ def transfer_errors(args: argparse.Namespace) -> tuple[dict[str, dict[float, lis
                                               correction=corr)
                     res = calibrate(base, cal, cfg, progress=False)
                     pred = calibrated_predict(base, res, test['spectra'])
-                    frame = ('' if res.frame_deg is None else
-                             ', frame {:+.1f}° base {:+.1f}° tip'.format(*res.frame_deg))
+                    fitted = ('' if res.frame_deg is None else
+                              ', frame {:+.1f}° base {:+.1f}° tip'.format(*res.frame_deg))
                     if res.head_best_step is not None:
-                        frame += f', head best step {res.head_best_step}'
+                        fitted += f', head best step {res.head_best_step}'
                     print(f'setup {u} {row} ({res.method}) L={L:g}s: held-out tail '
                           f'{res.before_mm:.1f} -> {res.after_mm:.1f} mm, best step '
-                          f'{res.best_step}{frame}, '
+                          f'{res.best_step}{fitted}, '
                           f'{time.perf_counter() - t_start:.0f} s', flush=True)
                     errs[row][L].append(tip_errors(pred, test['points']))
     return errs, rows

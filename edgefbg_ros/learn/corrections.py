@@ -202,18 +202,17 @@ class HeadCorrection(nn.Module):
 
     def __init__(self, names: tuple[str, str | None], graph: OnnxGraph):
         super().__init__()
-        self.names = names
-        base = [getattr(graph, graph.consts[n]) for n in names if n is not None]
+        self.names = [n for n in names if n is not None]
+        base = [graph.initializer(n).detach().clone() for n in self.names]
         for k, b in enumerate(base):
-            self.register_buffer(f'base_{k}', b.detach().clone())
+            self.register_buffer(f'base_{k}', b)
         self.spread = float(base[0].std())
         self.delta = nn.ParameterList(nn.Parameter(torch.zeros_like(b)) for b in base)
 
     def initializers(self) -> dict[str, torch.Tensor]:
         """Initializer name -> its corrected value."""
-        names = [n for n in self.names if n is not None]
         return {n: getattr(self, f'base_{k}') + d * self.spread
-                for k, (n, d) in enumerate(zip(names, self.delta))}
+                for k, (n, d) in enumerate(zip(self.names, self.delta))}
 
     def penalty(self) -> torch.Tensor:
         """Sum of the squared changes, in units of the weights' spread."""

@@ -164,6 +164,10 @@ class OnnxGraph(nn.Module):
         self.output_name = g.output[0].name
         self.tensor_names = {o for n in g.node for o in n.output}
 
+    def initializer(self, name: str) -> torch.Tensor:
+        """The stored value of initializer ``name``."""
+        return getattr(self, self.consts[name])
+
     def forward(self, x: torch.Tensor,
                 taps: Mapping[str, Callable[[torch.Tensor], torch.Tensor]] | None = None,
                 batch_statistics: dict[str, torch.Tensor] | None = None,
