@@ -1,11 +1,19 @@
 """Siamese pair labelling (§2.4) against brute force on a tiny set."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from helpers_learn import synthetic_dataset
 
 from edgefbg_ros.learn.config import SiameseConfig
-from edgefbg_ros.learn.pairs import build_pairs, estimate_thresholds, shape_vectors
+from edgefbg_ros.learn.pairs import (
+    GROUP_KEY,
+    build_pairs,
+    estimate_thresholds,
+    pair_groups,
+    shape_vectors,
+)
 
 
 def _rmse_matrix(points):
@@ -79,11 +87,13 @@ def test_fixed_thresholds_label_another_set(pts):
     assert (partners[genuine] == np.arange(30)[genuine]).all()   # self as RMSE-0 fallback
 
 
-def test_genuine_partners_from_other_sessions_only(pts):
+@pytest.mark.parametrize('mode, key', sorted(GROUP_KEY.items()))
+def test_genuine_partners_from_other_groups_only(pts, mode, key):
     n = len(pts)
     sessions = np.arange(n) % 7
-    cfg = SiameseConfig(genuine_k=5, genuine_from='other_sessions')
-    pool = build_pairs(pts, cfg, np.random.default_rng(1), sessions=sessions)
+    cfg = SiameseConfig(genuine_k=5, genuine_from=mode)
+    data = SimpleNamespace(**{key: sessions})
+    pool = build_pairs(pts, cfg, np.random.default_rng(1), groups=pair_groups(cfg, data))
     full = _rmse_matrix(pts)
     for i in range(n):
         g = pool.genuine[i, :pool.genuine_count[i]]
@@ -98,5 +108,6 @@ def test_genuine_partners_from_other_sessions_only(pts):
     same = build_pairs(pts, SiameseConfig(genuine_k=5), np.random.default_rng(1))
     assert any((sessions[same.genuine[i, :same.genuine_count[i]]] == sessions[i]).any()
                for i in range(n))
-    with pytest.raises(ValueError, match='session id'):
+    assert pair_groups(SiameseConfig(), data) is None
+    with pytest.raises(ValueError, match=f'{key} id'):
         build_pairs(pts, cfg, np.random.default_rng(1))

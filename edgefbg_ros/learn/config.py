@@ -182,11 +182,13 @@ class SiameseConfig:
     genuine_k: int = 8
     """Nearest neighbours per sample searched (KD-tree) for genuine partners."""
     genuine_from: str = 'any'
-    """Where a genuine partner may come from: ``any`` sample (the paper), or only
-    ``other_sessions`` (recordings other than the anchor's). Below the 1st percentile, the
+    """Where a genuine partner may come from: ``any`` sample (the paper), only
+    ``other_sessions`` (recordings other than the anchor's), or only ``other_setups`` (lab
+    days other than the anchor's; needs several setups). Below the 1st percentile, the
     nearest shapes of a sample are its own recording's neighbours 10 ms away, so with ``any``
     the contrastive term learns what is constant within a recording; ``other_sessions`` asks
-    the encoder to map one shape to one feature whatever the recording's nuisances."""
+    the encoder to map one shape to one feature whatever the recording's nuisances, and
+    ``other_setups`` whatever the day's routing and connectors (issue 15 item 3)."""
     imposter_tries: int = 200
     """Random partners drawn per sample when searching imposters in the band."""
 
@@ -213,7 +215,7 @@ class CurvatureConfig:
 
 
 LR_SCHEDULES = ('constant', 'plateau')
-GENUINE_FROM = ('any', 'other_sessions')
+GENUINE_FROM = ('any', 'other_sessions', 'other_setups')
 
 
 @dataclass

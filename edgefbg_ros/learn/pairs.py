@@ -10,8 +10,8 @@ finds genuine pairs without the N² matrix.
   distribution, estimated from a large random sample of distinct pairs of the training set
   (all N² pairs of ~40k samples would be ~10^9).
 - Genuine (label 0): RMSE below the lower threshold; up to ``genuine_k`` nearest neighbours per
-  sample; with ``genuine_from='other_sessions'`` only neighbours from other recordings (one
-  KD-tree per recording over the rest of the set).
+  sample; with ``genuine_from='other_sessions'`` only neighbours from other recordings, with
+  ``'other_setups'`` only from other setups (one KD-tree per group over the rest of the set).
 - Imposter (label 1): RMSE within ±``band`` (relative, i.e. ±1 %) of the upper threshold,
   found by drawing ``imposter_tries`` random partners per sample.
 
@@ -62,6 +62,16 @@ def estimate_thresholds(vectors: np.ndarray, cfg: SiameseConfig,
     return float(low), float(high)
 
 
+GROUP_KEY = {'other_sessions': 'session', 'other_setups': 'setup'}
+"""The data-set column (docs/design.md §5) a genuine partner must differ in."""
+
+
+def pair_groups(cfg: SiameseConfig, data) -> np.ndarray | None:
+    """The ``groups`` argument of :func:`build_pairs` for a data set (None for ``any``)."""
+    key = GROUP_KEY.get(cfg.genuine_from)
+    return None if key is None else np.asarray(getattr(data, key))
+
+
 @dataclass
 class PairPool:
     """Candidate partners per sample: ``genuine[n, :genuine_count[n]]`` etc."""
@@ -97,20 +107,23 @@ class PairPool:
 
 def build_pairs(points: np.ndarray, cfg: SiameseConfig, rng: np.random.Generator,
                 thresholds: tuple[float, float] | None = None,
-                sessions: np.ndarray | None = None) -> PairPool:
+                groups: np.ndarray | None = None) -> PairPool:
     """Label pairs within ``points``.
 
     The thresholds are estimated here unless given (e.g. the training set's, when labelling
-    the validation set). ``sessions`` (recording id per sample) is needed when
-    ``cfg.genuine_from`` is ``other_sessions``.
+    the validation set). ``groups`` (per sample: the recording id for
+    ``genuine_from='other_sessions'``, the setup id for ``'other_setups'``; see
+    :func:`pair_groups`) is needed unless ``cfg.genuine_from`` is ``any``: a genuine partner
+    then comes from another group.
     """
     v = shape_vectors(points)
     n = len(v)
     low, high = thresholds if thresholds is not None else estimate_thresholds(v, cfg, rng)
-    if cfg.genuine_from == 'other_sessions':
-        if sessions is None or len(sessions) != n:
-            raise ValueError('genuine_from=other_sessions needs a session id per sample')
-        genuine, genuine_count = _genuine_across(v, np.asarray(sessions), cfg.genuine_k, low)
+    if cfg.genuine_from != 'any':
+        if groups is None or len(groups) != n:
+            raise ValueError(f'genuine_from={cfg.genuine_from} needs a '
+                             f'{GROUP_KEY[cfg.genuine_from]} id per sample')
+        genuine, genuine_count = _genuine_across(v, np.asarray(groups), cfg.genuine_k, low)
     else:
         genuine, genuine_count = _genuine(v, np.arange(n), v, cfg.genuine_k + 1, low,
                                           np.arange(n))
@@ -148,14 +161,14 @@ def _genuine(v: np.ndarray, candidates: np.ndarray, queries: np.ndarray, k: int,
     return _pack(np.where(found, glob, -1), found)
 
 
-def _genuine_across(v: np.ndarray, sessions: np.ndarray, k: int, low: float):
-    """Genuine partners of every sample from recordings other than its own."""
+def _genuine_across(v: np.ndarray, groups: np.ndarray, k: int, low: float):
+    """Genuine partners of every sample from groups (recordings, setups) other than its own."""
     n = len(v)
     genuine = np.full((n, k), -1, np.int64)
     count = np.zeros(n, np.int64)
-    for s in np.unique(sessions):
-        inside = np.flatnonzero(sessions == s)
-        g, c = _genuine(v, np.flatnonzero(sessions != s), v[inside], k, low)
+    for s in np.unique(groups):
+        inside = np.flatnonzero(groups == s)
+        g, c = _genuine(v, np.flatnonzero(groups != s), v[inside], k, low)
         genuine[inside, :g.shape[1]] = g
         count[inside] = c
     width = max(1, int(count.max()))

@@ -13,7 +13,7 @@ import torch
 from .config import TrainConfig
 from .losses import regression_loss, siamese_loss
 from .model import ShapeRegressor
-from .pairs import PairPool, build_pairs
+from .pairs import PairPool, build_pairs, pair_groups
 from .siamese import SiameseNet
 
 
@@ -69,9 +69,9 @@ class SiameseTask:
         self.cfg, self.x, self.y, self.xv, self.yv = cfg, x, y, xv, yv
         rng = np.random.default_rng([cfg.seed, 1])
         self.pool: PairPool = build_pairs(train.points, cfg.siamese, rng,
-                                          sessions=train.session)
+                                          groups=pair_groups(cfg.siamese, train))
         val_pool = build_pairs(val.points, cfg.siamese, rng, (self.pool.low, self.pool.high),
-                               sessions=val.session)
+                               groups=pair_groups(cfg.siamese, val))
         anchors = np.arange(len(val.points))
         partners, labels = val_pool.sample(anchors, rng)
         dev = x.device
@@ -95,7 +95,8 @@ class SiameseTask:
         self.x, self.y = x, y
         rng = np.random.default_rng([self.cfg.seed, 3, epoch])
         self.pool = build_pairs(train.points, self.cfg.siamese, rng,
-                                (self.pool.low, self.pool.high), sessions=train.session)
+                                (self.pool.low, self.pool.high),
+                                groups=pair_groups(self.cfg.siamese, train))
 
     def batches(self, epoch: int):
         """(anchor, partner, label) batches of one epoch."""
