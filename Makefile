@@ -34,7 +34,7 @@ lint: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q test
+	$(BIN)/python -m pytest -q --durations=20 test
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

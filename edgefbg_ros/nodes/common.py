@@ -176,17 +176,18 @@ def take_pending(sub, limit: int) -> Iterator:
         yield taken[0]
 
 
-def spin_node(name: str, make_node: Callable[[], object],
-              refused: tuple[type[Exception], ...], args=None) -> int:
-    """Console script of one node: spin until SIGINT or SIGTERM, then shut down in order.
+def run_node(name: str, make_node: Callable[[], object],
+             refused: tuple[type[Exception], ...],
+             body: Callable[[object, threading.Event], int], args=None) -> int:
+    """A node's whole life in a console script: init, build, ``body``, destroy, shut down.
 
     An exception of a ``refused`` type (or :class:`ParameterError`, or a ROS argument rclpy
     cannot parse) while the node is built is printed as ``NAME: cannot start: ...``: exit 2.
-    rclpy's own signal handlers are off: they shut the context down at once, while the
-    node's threads may still publish (``RCLError: publisher's context is invalid``). Here a
-    signal only sets a flag; the executor finishes its callback, the node's ``stop()`` (if it
-    has one) joins its threads, then the node is destroyed and rclpy shut down: exit 0. A
-    callback that raises ends the node with one line and exit 1.
+    Otherwise ``body(node, stop)`` runs and its return value is the exit status; ``stop`` is
+    set by SIGINT or SIGTERM (:func:`stop_signals`). rclpy's own signal handlers are off:
+    they shut the context down at once, while the node's threads may still publish
+    (``RCLError: publisher's context is invalid``). The node is destroyed, and only then
+    rclpy shut down, however ``body`` ends.
     """
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -201,24 +202,38 @@ def spin_node(name: str, make_node: Callable[[], object],
             except (ParameterError, *refused) as exc:
                 print(f'{name}: cannot start: {_one_line(exc)}', file=sys.stderr)
                 return 2
-            executor = SingleThreadedExecutor()
-            executor.add_node(node)
-            try:
-                while not stop.is_set():
-                    executor.spin_once(timeout_sec=0.1)
-            except Exception as exc:
-                print(f'{name}: stopped by an error: {type(exc).__name__}: {_one_line(exc)}',
-                      file=sys.stderr)
-                return 1
-            finally:
-                if hasattr(node, 'stop'):
-                    node.stop()
-                executor.shutdown()
-            return 0
+            return body(node, stop)
         finally:
             if node is not None:
                 node.destroy_node()
             rclpy.try_shutdown()
+
+
+def spin_node(name: str, make_node: Callable[[], object],
+              refused: tuple[type[Exception], ...], args=None) -> int:
+    """Console script of one node: spin until SIGINT or SIGTERM, then shut down in order.
+
+    As :func:`run_node`; the executor finishes its callback, the node's ``stop()`` (if it
+    has one) joins its threads: exit 0. A callback that raises ends the node with one line
+    and exit 1.
+    """
+    def spin(node, stop: threading.Event) -> int:
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        try:
+            while not stop.is_set():
+                executor.spin_once(timeout_sec=0.1)
+        except Exception as exc:
+            print(f'{name}: stopped by an error: {type(exc).__name__}: {_one_line(exc)}',
+                  file=sys.stderr)
+            return 1
+        finally:
+            if hasattr(node, 'stop'):
+                node.stop()
+            executor.shutdown()
+        return 0
+
+    return run_node(name, make_node, refused, spin, args)
 
 
 @contextlib.contextmanager

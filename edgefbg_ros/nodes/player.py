@@ -23,15 +23,13 @@ import sys
 import threading
 import time
 
-import rclpy
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
 from edgefbg_ros.data.play import PlayerConfig, open_source, schedule
 from edgefbg_ros.data.qos import player_qos
-from edgefbg_ros.nodes.common import ParameterError, declare_config, stop_signals
+from edgefbg_ros.nodes.common import declare_config, run_node
 from edgefbg_ros.nodes.raw_topics import message_class, rclpy_qos
 
 
@@ -152,37 +150,25 @@ class PlayerNode(Node):
               file=sys.stderr, flush=True)
 
 
+def _play(node: PlayerNode, stop: threading.Event) -> int:
+    node.stopping = stop
+    try:
+        node.play()
+    except (SubscribersMissing, ValueError) as exc:  # BagError: damage while playing
+        print(f'player: error: {exc}', file=sys.stderr)
+        return 1
+    return 0
+
+
 def main(args=None) -> int:
     """Console script ``player``: play the bag, then exit (or loop until SIGINT/SIGTERM).
 
-    rclpy's signal handlers are off (as in :func:`edgefbg_ros.nodes.common.spin_node`): a
-    signal sets the node's ``stopping`` event (:func:`~edgefbg_ros.nodes.common.stop_signals`),
-    the loop ends, the node is destroyed and only then rclpy is shut down.
+    :func:`edgefbg_ros.nodes.common.run_node`: a signal sets the node's ``stopping`` event,
+    the loop ends, the node is destroyed and only then rclpy is shut down; a bag that cannot
+    be opened is refused with exit 2 (``BagError`` is a ``ValueError``).
     """
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # rclpy raises RCLError (not importable as a type) for bad args
-        print(f'player: cannot start: {exc}', file=sys.stderr)
-        return 2
-    with stop_signals() as stop:
-        node = None
-        try:
-            try:
-                node = PlayerNode()
-            except (ParameterError, ValueError, OSError) as exc:  # BagError is a ValueError
-                print(f'player: cannot start: {exc}', file=sys.stderr)
-                return 2
-            node.stopping = stop
-            try:
-                node.play()
-            except (SubscribersMissing, ValueError) as exc:  # BagError: damage while playing
-                print(f'player: error: {exc}', file=sys.stderr)
-                return 1
-            return 0
-        finally:
-            if node is not None:
-                node.destroy_node()
-            rclpy.try_shutdown()
+    return run_node('player', PlayerNode, (ValueError, OSError), _play, args)
+
 
 if __name__ == '__main__':
     sys.exit(main())
