@@ -1,6 +1,7 @@
 """Simulated data sets: contract, ids, timing, determinism, presets, CLI, live twin."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -9,6 +10,7 @@ from helpers_contract import assert_honours_contract
 from edgefbg_ros.contract import DATASET_KEYS, POINTS, wavelength_grid
 from edgefbg_ros.sim import get_preset, simulate_dataset
 from edgefbg_ros.sim.live import LiveTwin
+from edgefbg_ros.sim.shapes import REAL_LIKE
 
 
 @pytest.fixture(scope='module')
@@ -68,6 +70,9 @@ def test_presets_and_overrides():
     ideal, paper, harsh = (get_preset(n) for n in ('ideal', 'paper', 'harsh'))
     assert ideal.nuisance.base_twist_deg == 0 and ideal.source.degree_of_polarization == 0
     assert harsh.nuisance.session_polarization_deg > paper.nuisance.session_polarization_deg
+    real = get_preset('real_shapes')
+    assert real.shape == REAL_LIKE != paper.shape and real.name == 'real_shapes'
+    assert replace(real, name='paper', shape=paper.shape) == paper
     cfg = get_preset('paper', optics__sensitivity_scale=5.0, **{'mocap.noise': 1e-4})
     assert cfg.optics.sensitivity_scale == 5.0 and cfg.mocap.noise == 1e-4
     with pytest.raises(ValueError, match='unknown simulator preset'):

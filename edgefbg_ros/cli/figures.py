@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from edgefbg_ros.sim import PRESETS
 from edgefbg_ros.sim.figures import render_all
 
 
@@ -10,7 +11,7 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser('figures', help='render figures of the digital twin',
                               description=__doc__.splitlines()[0])
     p.add_argument('-o', '--output', required=True, help='output directory')
-    p.add_argument('--preset', default='paper', help='ideal | paper | harsh (default paper)')
+    p.add_argument('--preset', default='paper', help=f'{" | ".join(PRESETS)} (default paper)')
     p.set_defaults(func=run)
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from edgefbg_ros.data.dataset import save_dataset
 from edgefbg_ros.data.session_bags import write_calibration_bags
-from edgefbg_ros.sim import simulate_dataset
+from edgefbg_ros.sim import PRESETS, simulate_dataset
 
 
 def _override(text: str) -> tuple[str, object]:
@@ -45,7 +45,7 @@ def add_parser(subparsers) -> None:
     """Register ``simulate``."""
     p = subparsers.add_parser('simulate', help='simulate sessions of the digital twin',
                               description=__doc__.splitlines()[0])
-    p.add_argument('--preset', default='paper', help='ideal | paper | harsh (default paper)')
+    p.add_argument('--preset', default='paper', help=f'{" | ".join(PRESETS)} (default paper)')
     p.add_argument('--sessions', type=int, default=2, help='sessions per setup (default 2)')
     p.add_argument('--seconds', type=float, default=10.0, help='seconds per session')
     p.add_argument('--rate', type=float, default=100.0, help='frame rate in Hz (default 100)')

@@ -1,14 +1,20 @@
-"""Named simulator presets: ``ideal``, ``paper`` (default) and ``harsh`` (issue 2 §2).
+"""Named simulator presets: ``ideal``, ``paper`` (default), ``harsh``, ``real_shapes``.
 
 ``paper`` is the central values of the physics notes (`config.py` defaults). ``ideal``
 switches every nuisance off and lowers the noise: what a perfectly repeatable lab would
 record, used to separate the method's own limits from the nuisances'. ``harsh`` widens the
-nuisances toward the pessimistic end of the notes' ranges.
+nuisances toward the pessimistic end of the notes' ranges (issue 2 §2). ``real_shapes``
+(issue 15 item 1) is ``paper`` with the shape prior `shapes.REAL_LIKE`, whose structure
+between the sensing planes is the real recordings' (plane oracle ~45 mm against ~5 mm on
+``paper``'s smooth shapes): the twin on which accuracy predicts a real fiber's. ``paper``
+stays the default because the shipped models, their card and the CI bags are ``paper``
+recordings.
 """
 
 from __future__ import annotations
 
 from .config import SimConfig, with_overrides
+from .shapes import REAL_LIKE
 
 _IDEAL = {
     'fiber__azimuth_spread_deg': 0.0, 'fiber__bragg_spread_nm': 0.0,
@@ -46,7 +52,7 @@ _HARSH = {
     'nuisance__session_wavelength_offset_nm': 0.03, 'nuisance__wavelength_drift_nm': 0.03,
 }
 
-PRESETS = ('ideal', 'paper', 'harsh')
+PRESETS = ('ideal', 'paper', 'harsh', 'real_shapes')
 
 
 def get_preset(name: str = 'paper', **overrides) -> SimConfig:
@@ -57,6 +63,8 @@ def get_preset(name: str = 'paper', **overrides) -> SimConfig:
         cfg = with_overrides(SimConfig(name='ideal'), **_IDEAL)
     elif name == 'harsh':
         cfg = with_overrides(SimConfig(name='harsh'), **_HARSH)
+    elif name == 'real_shapes':
+        cfg = SimConfig(name='real_shapes', shape=REAL_LIKE)
     else:
         raise ValueError(f'unknown simulator preset {name!r}; choose one of {", ".join(PRESETS)}')
     return with_overrides(cfg, **overrides) if overrides else cfg
