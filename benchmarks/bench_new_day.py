@@ -14,8 +14,8 @@
 Tip medians in mm; Tukey HSD on per-sample tip errors (consecutive samples are correlated, so
 the p-values are optimistic). Reads no ``truth_`` key.
 
-    .venv/bin/python benchmarks/bench_new_day.py [--new-setups 24 25 26] [--known 0 8 16]
-        [--minutes 5] [--epochs 4] [--stride 4] [--threads 2]
+    .venv/bin/python benchmarks/bench_new_day.py [--model M.onnx] [--new-setups 24 25 26]
+        [--known 0 8 16] [--minutes 5] [--epochs 4] [--stride 4] [--threads 2]
 
 Session 8 (2 cores, 489 s, with ``--known 0 8 16``): no calibration 62.6 mm vs classical
 129.4 (met); after 30 s 31.5 mm vs the known setups' 22.8 (1.38x; 26.0 over all 24 known
@@ -50,6 +50,8 @@ def _ci(r: dict) -> str:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--model', default=None,
+                    help='NAME=MODEL.onnx, or a path (default the shipped model)')
     ap.add_argument('--new-setups', nargs='+', type=int, default=[24, 25, 26])
     ap.add_argument('--known', nargs='+', type=int, default=list(range(24)),
                     help='setups the model was trained on, for the known-setup figure (default '
@@ -62,7 +64,7 @@ def main():
     t0 = time.perf_counter()
     transfer = bench_transfer.parser().parse_args(
         ['--new-setups', *map(str, args.new_setups), '--lengths', '0', f'{CAL_S:g}',
-         '--threads', str(args.threads)])
+         '--threads', str(args.threads), *(['--models', args.model] if args.model else [])])
     (name, model), = named_models(transfer.models).items()
     errs, rows = bench_transfer.transfer_errors(transfer)
     row = rows[name][0]
