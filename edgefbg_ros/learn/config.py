@@ -173,6 +173,11 @@ class SiameseConfig:
 
     margin: float = 0.5
     alpha: float = 0.7
+    """Weight of the contrastive term; the regression term gets ``1 - alpha``. The two are in
+    different units: the contrastive term lies in [0, 1] (~0.25 in training), the regression
+    term in the target's loss units, mm for ``curvature_bishop`` (~12 for two arms). There the
+    paper's 0.7 leaves the contrastive term ~3 % of the loss and 0.2 and 0.6 train alike
+    (session 10); ~0.98 weighs the two terms about equally."""
     delta: float = 2.2
     low_pct: float = 1.0
     high_pct: float = 25.0
