@@ -82,7 +82,7 @@ def main():
     finetune = bench_finetune.parser().parse_args(
         ['--minutes', f'{args.minutes:g}', '--epochs', str(args.epochs), '--stride',
          str(args.stride), '--threads', str(args.threads), '--model', model,
-         '--out', 'runs/bench_new_day'])
+         '--out', f'runs/bench_new_day/{name}'])
     ft = bench_finetune.finetune_errors(finetune)
     tuned, scratch = ft['fine-tuned'][args.minutes], ft['from scratch'][args.minutes]
 
