@@ -82,7 +82,8 @@ def test_cli_scores_held_out_test_data_into_the_run_and_the_exported_card(tmp_pa
     trained_on = json.loads(ShapeModel(onnx).metadata['trained_on'])
     assert trained_on['train_source'] == {'source': 'sim:paper', 'sessions_per_setup': 2,
                                           'seconds': 0.3, 'setups': [0, 1],
-                                          'new_setups': False, 'seeds': [11, 12]}
+                                          'new_setups': False, 'known_setups': 0,
+                                          'seeds': [11, 12]}
     # a test set that training would draw, and --test without --val, are refused
     assert edgefbg(common + ['--sim-seed', '8', '--test', str(test),
                              '-o', str(tmp_path / 'leak')]) == 2
@@ -109,3 +110,25 @@ def test_new_setups_every_epoch_draw_setups_no_epoch_drew_and_refuse_a_drawn_hel
     with pytest.raises(ValueError, match=r'hold setups \[14\], which training draws'):
         src.check_held_out(held, epochs=3)
     EpochRecordings('paper', setups=2, first_setup=10).check_held_out(held, epochs=3)
+
+
+def test_known_setups_join_every_new_setup_epoch_and_stay_shareable_with_held_out_data():
+    src = EpochRecordings('paper', sessions=1, setups=2, seconds=0.2, seed=500,
+                          first_setup=10, new_setups=True, known_setups=3)
+    one, two = src(1), src(2)
+    assert sorted(set(one.setup.tolist())) == [0, 1, 2, 10, 11]
+    assert sorted(set(two.setup.tolist())) == [0, 1, 2, 12, 13]
+    assert len(set(two.session.tolist())) == 5
+    # the known setups' recordings are new motion every epoch, not a replay
+    known = np.isin(one.setup, [0, 1, 2])
+    assert not np.allclose(one.spectra[known], two.spectra[np.isin(two.setup, [0, 1, 2])])
+    fixed = EpochRecordings('paper', sessions=1, setups=3, seconds=0.2, seed=501)
+    np.testing.assert_array_equal(fixed(1).spectra, two.spectra[np.isin(two.setup, [0, 1, 2])])
+    held = dataset_from_arrays(simulate_dataset('paper', sessions=1, seconds=0.2, seed=7,
+                                                setups=2, first_setup=1))
+    src.check_held_out(held, epochs=3)
+    assert src.describe(2)['known_setups'] == 3
+    with pytest.raises(ValueError, match='overlap the new ones'):
+        EpochRecordings(setups=2, first_setup=2, new_setups=True, known_setups=3)
+    with pytest.raises(ValueError, match='needs new_setups'):
+        EpochRecordings(known_setups=3)

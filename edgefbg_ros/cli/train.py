@@ -77,6 +77,10 @@ def add_parser(subparsers) -> None:
     p.add_argument('--sim-new-setups', action='store_true',
                    help='with sim:PRESET: new setups in every epoch (domain randomization of '
                    'the lab day), indices from --sim-first-setup on')
+    p.add_argument('--sim-known-setups', type=int, default=sim.known_setups, metavar='K',
+                   help='with --sim-new-setups: also new recordings of setups 0..K-1 in every '
+                   'epoch, so a continued model keeps the setups it knew (default '
+                   f'{sim.known_setups})')
     p.set_defaults(func=run)
 
 
@@ -131,7 +135,8 @@ def _run_on_fresh_recordings(args, config, common: dict, kwargs: dict, test) -> 
     source = EpochRecordings(args.data[0][len(SIM_PREFIX):], sessions=args.sim_sessions,
                              setups=args.sim_setups, seconds=args.sim_seconds,
                              seed=args.sim_seed, first_setup=args.sim_first_setup,
-                             new_setups=args.sim_new_setups)
+                             new_setups=args.sim_new_setups,
+                             known_setups=args.sim_known_setups)
     val = load_dataset(args.val, **kwargs)
     source.check_held_out(val, config.epochs)
     if test is not None:

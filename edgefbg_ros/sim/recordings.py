@@ -13,14 +13,17 @@ With ``new_setups`` (domain randomization of the lab day) every epoch also draws
 epoch drew before: epoch ``e`` simulates setup indices ``first_setup + (e - 1) * setups ..``,
 so training never meets the same fiber routing and connectors twice and a held-out setup is
 one more draw of the same distribution; held-out data must then lie outside the indices
-training draws (``check_held_out`` refuses them too).
+training draws (``check_held_out`` refuses them too). ``known_setups`` adds new recordings of
+setups ``0 .. known_setups - 1`` to every such epoch: a model continued from one trained on
+those setups then learns new days without forgetting them (session 10: 90 min of new setups
+alone cost the shipped model's setups 10-13 mm). Those setups are shared like fixed ones.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from edgefbg_ros.data.npz import Dataset, dataset_from_arrays
+from edgefbg_ros.data.npz import Dataset, concat_datasets, dataset_from_arrays
 from edgefbg_ros.sim.simulate import simulate_dataset
 
 SIM_PREFIX = 'sim:'
@@ -43,6 +46,20 @@ class EpochRecordings:
     """Index of the first setup (of epoch 1 with ``new_setups``)."""
     new_setups: bool = False
     """Draw ``setups`` setups never drawn before in every epoch (see the module docstring)."""
+    known_setups: int = 0
+    """With ``new_setups``: also draw ``sessions`` new recordings of each of setups
+    ``0 .. known_setups - 1`` in every epoch (``first_setup`` must lie above them)."""
+
+    def __post_init__(self):
+        if self.known_setups < 0:
+            raise ValueError(f'known_setups must be >= 0, got {self.known_setups}')
+        if self.known_setups and not self.new_setups:
+            raise ValueError('known_setups mixes fixed setups into new ones: it needs '
+                             'new_setups (without it, setups are fixed already)')
+        if self.known_setups > self.first_setup:
+            raise ValueError(f'the known setups 0..{self.known_setups - 1} overlap the new '
+                             f'ones from first_setup {self.first_setup}: start the new ones at '
+                             f'{self.known_setups} or above')
 
     def seeds(self, epochs: int) -> range:
         """The session seeds of epochs 1..``epochs``."""
@@ -61,20 +78,26 @@ class EpochRecordings:
         setups, seeds = self.setup_indices(epochs), self.seeds(epochs)
         return {'source': f'{SIM_PREFIX}{self.preset}', 'sessions_per_setup': self.sessions,
                 'seconds': self.seconds, 'setups': [setups.start, setups.stop - 1],
-                'new_setups': self.new_setups, 'seeds': [seeds.start, seeds.stop - 1]}
+                'new_setups': self.new_setups, 'known_setups': self.known_setups,
+                'seeds': [seeds.start, seeds.stop - 1]}
 
     def __call__(self, epoch: int) -> Dataset:
         if epoch < 1:
             raise ValueError(f'epochs count from 1, got {epoch}')
-        arrays = simulate_dataset(self.preset, sessions=self.sessions, seconds=self.seconds,
-                                  seed=self.seed + epoch - 1, setups=self.setups,
-                                  first_setup=self._first_setup(epoch))
-        return dataset_from_arrays(arrays, source=f'{SIM_PREFIX}{self.preset} epoch {epoch}')
+        draws = [(self.setups, self._first_setup(epoch))]
+        if self.known_setups:
+            draws.append((self.known_setups, 0))
+        return concat_datasets([
+            dataset_from_arrays(simulate_dataset(self.preset, sessions=self.sessions,
+                                                 seconds=self.seconds, seed=self.seed + epoch - 1,
+                                                 setups=n, first_setup=first),
+                                source=f'{SIM_PREFIX}{self.preset} epoch {epoch}')
+            for n, first in draws])
 
     def check_held_out(self, held_out: Dataset, epochs: int, what: str = 'validation') -> None:
         """ValueError when ``held_out`` shares a session seed or a drawn setup with training.
 
-        Setups count only with ``new_setups``; fixed setups are meant to be shared.
+        Setups count only with ``new_setups``; fixed and known setups are meant to be shared.
         """
         seed = held_out.meta.get('seed')
         if not held_out.meta.get('preset'):
