@@ -69,7 +69,8 @@ def test_cli_scores_held_out_test_data_into_the_run_and_the_exported_card(tmp_pa
               '--sim-seconds', '0.3', '--config', 'tiny', '--epochs', '2', '--no-progress',
               '--val', str(val)]
     run = tmp_path / 'run'
-    assert edgefbg(common + ['--sim-seed', '11', '--test', str(test), '-o', str(run)]) == 0
+    assert edgefbg(common + ['--sim-seed', '11', '--test', str(test), '-o', str(run),
+                             '--sim-set', 'shape.envelope_sigma=1.2']) == 0
     assert 'test (held-out): tip {"median"' in capsys.readouterr().out
     metrics = json.loads((run / 'test_metrics.json').read_text())
     assert metrics['split'] == 'held-out' and metrics['data'] == [str(test)]
@@ -83,7 +84,8 @@ def test_cli_scores_held_out_test_data_into_the_run_and_the_exported_card(tmp_pa
     assert trained_on['train_source'] == {'source': 'sim:paper', 'sessions_per_setup': 2,
                                           'seconds': 0.3, 'setups': [0, 1],
                                           'new_setups': False, 'known_setups': 0,
-                                          'seeds': [11, 12]}
+                                          'seeds': [11, 12],
+                                          'overrides': {'shape.envelope_sigma': 1.2}}
     # a test set that training would draw, and --test without --val, are refused
     assert edgefbg(common + ['--sim-seed', '8', '--test', str(test),
                              '-o', str(tmp_path / 'leak')]) == 2
@@ -132,3 +134,19 @@ def test_known_setups_join_every_new_setup_epoch_and_stay_shareable_with_held_ou
         EpochRecordings(setups=2, first_setup=2, new_setups=True, known_setups=3)
     with pytest.raises(ValueError, match='needs new_setups'):
         EpochRecordings(known_setups=3)
+
+
+def test_simulator_overrides_change_the_training_draws_only_and_bad_names_fail_at_once():
+    from edgefbg_ros.sim.config import ShapeConfig
+    rms = ShapeConfig().curvature_rms
+    base = EpochRecordings('paper', sessions=2, setups=1, seconds=0.2, seed=500)
+    wide = EpochRecordings('paper', sessions=2, setups=1, seconds=0.2, seed=500,
+                           overrides=(('shape.curvature_rms', 2 * rms),))
+
+    def lateral_tip_mm(ds):
+        return 1e3 * np.linalg.norm(ds.points[:, -1, 1:], axis=-1).mean()
+    assert lateral_tip_mm(wide(1)) > 1.3 * lateral_tip_mm(base(1))
+    assert wide.describe(1)['overrides'] == {'shape.curvature_rms': 2 * rms}
+    assert 'overrides' not in base.describe(1)
+    with pytest.raises(ValueError, match="unknown simulator setting 'shape.nope'"):
+        EpochRecordings(overrides=(('shape.nope', 1),))

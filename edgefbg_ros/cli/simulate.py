@@ -16,7 +16,8 @@ from edgefbg_ros.data.session_bags import write_calibration_bags
 from edgefbg_ros.sim import PRESETS, simulate_dataset
 
 
-def _override(text: str) -> tuple[str, object]:
+def sim_override(text: str) -> tuple[str, object]:
+    """``--set SECTION__FIELD=VALUE`` (a JSON value, else the text) as a key-value pair."""
     if '=' not in text:
         raise argparse.ArgumentTypeError(f'expected SECTION.FIELD=VALUE, got {text!r}')
     key, value = text.split('=', 1)
@@ -60,7 +61,7 @@ def add_parser(subparsers) -> None:
     p.add_argument('--real-shapes', metavar='DIR|NAME', default=None,
                    help='drive the twin with real recorded shapes: label.txt[.gz] files, or a '
                         'recording shipped with the package (1606_3min_first, 1606_3min_second)')
-    p.add_argument('--set', dest='overrides', action='append', type=_override, default=[],
+    p.add_argument('--set', dest='overrides', action='append', type=sim_override, default=[],
                    metavar='SECTION.FIELD=VALUE', help='override a simulator constant')
     p.add_argument('-o', '--output', required=True, type=_output,
                    help='OUT.npz (one data set) or a directory name without suffix (bags)')

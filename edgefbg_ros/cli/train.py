@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from edgefbg_ros.cli.simulate import sim_override
 from edgefbg_ros.data.dataset import load_dataset
 from edgefbg_ros.data.splits import SPLIT_CHOICES
 from edgefbg_ros.learn.config import PRECISIONS, load_config
@@ -81,6 +82,9 @@ def add_parser(subparsers) -> None:
                    help='with --sim-new-setups: also new recordings of setups 0..K-1 in every '
                    'epoch, so a continued model keeps the setups it knew (default '
                    f'{sim.known_setups})')
+    p.add_argument('--sim-set', dest='sim_overrides', action='append', type=sim_override,
+                   default=[], metavar='SECTION.FIELD=VALUE',
+                   help='with sim:PRESET: override a simulator constant (as simulate --set)')
     p.set_defaults(func=run)
 
 
@@ -136,7 +140,8 @@ def _run_on_fresh_recordings(args, config, common: dict, kwargs: dict, test) -> 
                              setups=args.sim_setups, seconds=args.sim_seconds,
                              seed=args.sim_seed, first_setup=args.sim_first_setup,
                              new_setups=args.sim_new_setups,
-                             known_setups=args.sim_known_setups)
+                             known_setups=args.sim_known_setups,
+                             overrides=tuple(args.sim_overrides))
     val = load_dataset(args.val, **kwargs)
     source.check_held_out(val, config.epochs)
     if test is not None:

@@ -24,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from edgefbg_ros.data.npz import Dataset, concat_datasets, dataset_from_arrays
+from edgefbg_ros.sim.presets import get_preset
 from edgefbg_ros.sim.simulate import simulate_dataset
 
 SIM_PREFIX = 'sim:'
@@ -49,8 +50,12 @@ class EpochRecordings:
     known_setups: int = 0
     """With ``new_setups``: also draw ``sessions`` new recordings of each of setups
     ``0 .. known_setups - 1`` in every epoch (``first_setup`` must lie above them)."""
+    overrides: tuple[tuple[str, object], ...] = ()
+    """``(section__field, value)`` settings on top of the preset (``simulate --set``), e.g. a
+    heavier-tailed motion prior for training than the one held-out data are simulated with."""
 
     def __post_init__(self):
+        get_preset(self.preset, **dict(self.overrides))
         if self.known_setups < 0:
             raise ValueError(f'known_setups must be >= 0, got {self.known_setups}')
         if self.known_setups and not self.new_setups:
@@ -79,7 +84,8 @@ class EpochRecordings:
         return {'source': f'{SIM_PREFIX}{self.preset}', 'sessions_per_setup': self.sessions,
                 'seconds': self.seconds, 'setups': [setups.start, setups.stop - 1],
                 'new_setups': self.new_setups, 'known_setups': self.known_setups,
-                'seeds': [seeds.start, seeds.stop - 1]}
+                'seeds': [seeds.start, seeds.stop - 1],
+                **({'overrides': dict(self.overrides)} if self.overrides else {})}
 
     def __call__(self, epoch: int) -> Dataset:
         if epoch < 1:
@@ -90,7 +96,8 @@ class EpochRecordings:
         return concat_datasets([
             dataset_from_arrays(simulate_dataset(self.preset, sessions=self.sessions,
                                                  seconds=self.seconds, seed=self.seed + epoch - 1,
-                                                 setups=n, first_setup=first),
+                                                 setups=n, first_setup=first,
+                                                 **dict(self.overrides)),
                                 source=f'{SIM_PREFIX}{self.preset} epoch {epoch}')
             for n, first in draws])
 
