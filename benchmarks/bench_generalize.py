@@ -16,8 +16,11 @@ part), the median tip error on
   (first 60 s).
 
 and the plane-curvature oracle (``bench_oracle``; reads ``truth_kappa``, which only a
-benchmark may). Tukey HSD on the per-sample tip errors of each column (consecutive samples
-are correlated, so p-values are optimistic). Prints markdown.
+benchmark may). The errors are also binned by the true mean curvature at the planes
+(``CURVATURE_BINS``, 1/m), beside the share of ``--data``'s training part in each bin: where
+learned models fail is where training saw few shapes (models/README.md, session 11). Tukey
+HSD on the per-sample tip errors of each column (consecutive samples are correlated, so
+p-values are optimistic). Prints markdown.
 
     .venv/bin/python benchmarks/bench_generalize.py --data runs/s6/paper_40x24x055_s7.npz \\
         --models siamese=models/edgefbg_siamese.onnx cnn=models/edgefbg_cnn.onnx
@@ -47,6 +50,34 @@ CLASSICAL = 'classical'
 OWN_DAY = 'classical, own day'
 ORACLE = 'plane oracle'
 STRETCH_S = 10.0
+CURVATURE_BINS = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, np.inf)
+"""Bins of the mean Bishop curvature magnitude over the 5 planes (1/m)."""
+
+
+def curvature_bin(d: Dataset) -> np.ndarray:
+    """Index into ``CURVATURE_BINS`` of each sample's true mean plane curvature."""
+    mean = np.linalg.norm(d.truth['kappa'], axis=-1).mean(axis=1)
+    return np.digitize(mean, CURVATURE_BINS[1:-1])
+
+
+def print_by_curvature(train: Dataset, columns: dict, sets: dict, rows: list[str]) -> None:
+    """Tip median per curvature bin of each column with truth, and the training share."""
+    names = [f'{lo:g}-{hi:g}' for lo, hi in zip(CURVATURE_BINS[:-1], CURVATURE_BINS[1:])]
+    share = np.bincount(curvature_bin(train), minlength=len(names)) / len(train)
+    print('\nTip median [mm] by the true mean curvature at the planes [1/m] (n per bin below):\n')
+    print('| column | method | ' + ' | '.join(names) + ' |')
+    print('|---|---|' + '---:|' * len(names))
+    print('| training part | share of samples | '
+          + ' | '.join(f'{100 * v:.1f} %' for v in share) + ' |')
+    for col, d in sets.items():
+        idx = curvature_bin(d)
+        counts = np.bincount(idx, minlength=len(names))
+        print(f'| {col} | n | ' + ' | '.join(str(c) for c in counts) + ' |')
+        for r in rows:
+            if r in columns[col]:
+                cells = [f'{np.nanmedian(columns[col][r][idx == i]):.1f}' if counts[i] >= 20
+                         else '–' for i in range(len(names))]
+                print(f'| {col} | {r} | ' + ' | '.join(cells) + ' |')
 
 
 def test_sets(ds: Dataset, args) -> tuple[dict[str, Dataset], Dataset]:
@@ -116,6 +147,9 @@ def main() -> int:
     for r in list(models) + [CLASSICAL, ORACLE]:
         parts = [np.nanmedian(long[r][i:i + k]) for i in range(0, len(long[r]), k)]
         print(f'- {r}: ' + ', '.join(f'{p:.1f}' for p in parts))
+    with_kappa = {c: d for c, d in {'sessions': test, **sets}.items() if 'kappa' in d.truth}
+    if 'kappa' in train.truth and with_kappa:
+        print_by_curvature(train, columns, with_kappa, list(models) + [CLASSICAL, ORACLE])
     print('\nTukey HSD on the tip error (A - B, mean mm [95 % CI], p):')
     for col, errs in columns.items():
         groups = {r: errs[r] for r in rows if r in errs and r != ORACLE}

@@ -150,3 +150,16 @@ def test_simulator_overrides_change_the_training_draws_only_and_bad_names_fail_a
     assert 'overrides' not in base.describe(1)
     with pytest.raises(ValueError, match="unknown simulator setting 'shape.nope'"):
         EpochRecordings(overrides=(('shape.nope', 1),))
+
+
+def test_every_sim_option_of_train_reaches_the_epoch_source():
+    from edgefbg_ros.cli import _build_parser
+    from edgefbg_ros.cli.train import epoch_recordings
+    args = _build_parser('train').parse_args(
+        ['train', '--data', 'sim:harsh', '--val', 'v.npz', '--config', 'tiny', '-o', 'r',
+         '--sim-sessions', '3', '--sim-setups', '5', '--sim-seconds', '0.4', '--sim-seed', '77',
+         '--sim-new-setups', '--sim-first-setup', '40', '--sim-known-setups', '6',
+         '--sim-set', 'shape.curvature_rms=8', '--sim-set', 'shape.burn_in=2.5'])
+    assert epoch_recordings(args) == EpochRecordings(
+        'harsh', sessions=3, setups=5, seconds=0.4, seed=77, first_setup=40, new_setups=True,
+        known_setups=6, overrides=(('shape.curvature_rms', 8), ('shape.burn_in', 2.5)))

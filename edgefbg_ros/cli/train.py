@@ -131,17 +131,21 @@ def _print_result(args, res, metrics: dict | None) -> None:
               f'RMSE {json.dumps(metrics["rmse_mm"])}')
 
 
+def epoch_recordings(args: argparse.Namespace) -> EpochRecordings:
+    """The ``--data sim:PRESET`` source that the ``--sim-*`` options describe."""
+    return EpochRecordings(args.data[0][len(SIM_PREFIX):], sessions=args.sim_sessions,
+                           setups=args.sim_setups, seconds=args.sim_seconds,
+                           seed=args.sim_seed, first_setup=args.sim_first_setup,
+                           new_setups=args.sim_new_setups, known_setups=args.sim_known_setups,
+                           overrides=tuple(args.sim_overrides))
+
+
 def _run_on_fresh_recordings(args, config, common: dict, kwargs: dict, test) -> int:
     """``--data sim:PRESET``: new recordings every epoch, early stopping on ``--val``."""
     if len(args.data) != 1 or not args.val:
         raise ValueError(f'--data {SIM_PREFIX}PRESET stands alone and needs --val (held-out '
                          'recordings, e.g. simulated with another seed)')
-    source = EpochRecordings(args.data[0][len(SIM_PREFIX):], sessions=args.sim_sessions,
-                             setups=args.sim_setups, seconds=args.sim_seconds,
-                             seed=args.sim_seed, first_setup=args.sim_first_setup,
-                             new_setups=args.sim_new_setups,
-                             known_setups=args.sim_known_setups,
-                             overrides=tuple(args.sim_overrides))
+    source = epoch_recordings(args)
     val = load_dataset(args.val, **kwargs)
     source.check_held_out(val, config.epochs)
     if test is not None:
