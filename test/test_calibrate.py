@@ -194,15 +194,18 @@ def _recording(seconds, seed, setup):
 
 
 def test_bn_statistics_are_the_days_and_kept_only_where_the_tail_improves(tmp_path):
-    """AdaBN on a never-seen setup's spectra. Where it helps (setup 25, 30 s: the
-    held-out tail improves, 64 -> 37 mm) the written file's BatchNorms hold the statistics
-    their inputs have on the fitted part under the adapted layers before them (a fixed
-    point); where it hurts (setup 30, 30 s: 39 -> 79 mm) calibrate drops it and the file is
-    the shipped model. A recording without tip markers is refused, whatever is asked."""
+    """AdaBN on a never-seen setup's spectra. Where it helps (setup 25, 30 s, on a day whose
+    source is 1.5x brighter: the held-out tail improves, 75 -> 46 mm with session 11's
+    default) the written file's BatchNorms hold the statistics their inputs have on the
+    fitted part under the adapted layers before them (a fixed point); where it hurts (the
+    same setup as simulated: 38 -> 55 mm; the session-11 default's statistics, from 400+
+    setups, beat one day's on all ten setups tried) calibrate drops it and the file is the
+    shipped model. A recording without tip markers is refused, whatever is asked."""
     base_path = REPO / 'models' / 'edgefbg_cnn.onnx'
     shipped = {i.name: numpy_helper.to_array(i)
                for i in onnx.load(str(base_path)).graph.initializer}
     day = _recording(30.0, 41, 25)
+    day.spectra[:] = 1.5 * day.spectra
     out = tmp_path / 'bn.onnx'
     res = calibrate_file(base_path, day, out, 'day', CalibrationConfig(correction='bn'),
                          progress=False)
@@ -222,7 +225,7 @@ def test_bn_statistics_are_the_days_and_kept_only_where_the_tail_improves(tmp_pa
                for n in stats)
     assert main(['check', 'model', str(out)]) == 0
 
-    other = _recording(30.0, 41, 30)
+    other = _recording(30.0, 41, 25)
     res = calibrate_file(base_path, other, tmp_path / 'kept_out.onnx', 'other',
                          CalibrationConfig(correction='bn'), progress=False)
     assert res.bn_tail_mm > res.before_mm == res.after_mm and res.batchnorm is None
