@@ -51,7 +51,7 @@ class EpochRecordings:
     """With ``new_setups``: also draw ``sessions`` new recordings of each of setups
     ``0 .. known_setups - 1`` in every epoch (``first_setup`` must lie above them)."""
     overrides: tuple[tuple[str, object], ...] = ()
-    """``(section__field, value)`` settings on top of the preset (``simulate --set``), e.g. a
+    """``(section.field, value)`` settings on top of the preset (``simulate --set``), e.g. a
     heavier-tailed motion prior for training than the one held-out data are simulated with."""
 
     def __post_init__(self):
