@@ -17,7 +17,7 @@ from edgefbg_ros.sim import PRESETS, simulate_dataset
 
 
 def sim_override(text: str) -> tuple[str, object]:
-    """``--set SECTION.FIELD=VALUE`` (or ``SECTION__FIELD``; a JSON value, else the text) as a pair."""
+    """``--set SECTION.FIELD=VALUE`` (or ``SECTION__FIELD``; a JSON value, else text)."""
     if '=' not in text:
         raise argparse.ArgumentTypeError(f'expected SECTION.FIELD=VALUE, got {text!r}')
     key, value = text.split('=', 1)
