@@ -191,6 +191,50 @@ def test_siamese_with_genuine_partners_from_other_sessions(parts):
     assert preset('paper_siamese_xsess').siamese.genuine_from == 'other_sessions'
 
 
+def test_init_from_an_exported_curvature_model_starts_as_that_model(tmp_path, parts):
+    """Fine-tuning the shipped ``.onnx`` must start from the shipped model: its input scaling
+    (not one refitted on the new data) and the curvature decoder's marker offsets and base
+    rotation, which the exporter folds into anonymous constants and ``init_from`` recovers
+    from the graph's output. Session 12: without either, the shipped model started 24 mm
+    (RMSE) worse than itself."""
+    from edgefbg_ros.learn.model import ShapeNet
+    from edgefbg_ros.learn.trainer import Trainer
+    from edgefbg_ros.runtime.model import ShapeModel
+    train, val, test = parts
+    cfg = preset('tiny')
+    cfg.epochs, cfg.target_scaling, cfg.optim.lr = 1, 'curvature_bishop', 1e-6
+    fit(cfg, train, val, run_dir=tmp_path / 'src', progress=False)
+    state = torch.load(tmp_path / 'src' / 'model.pt', weights_only=True)
+    gen = torch.Generator().manual_seed(5)     # a fitted decoder: markers off-axis, base turned
+    state['decoder.offset'] = 2e-3 * torch.randn(state['decoder.offset'].shape, generator=gen)
+    state['decoder.base_rotvec'] = torch.tensor([0.01, -0.05, 0.02])
+    torch.save(state, tmp_path / 'src' / 'model.pt')
+    onnx_path = export_onnx(tmp_path / 'src', tmp_path / 'src.onnx')
+    rng = np.random.default_rng(0)
+    probe = (test.spectra * rng.uniform(0.3, 1.7, (len(test), 1, 125))).astype(np.float32)
+    want = ShapeModel(onnx_path).predict(probe)   # near one shape: the decoder places it
+    src_scaled = Trainer(dataclasses.replace(cfg, epochs=1), train, val).in_scale.transform(probe)
+    tilt = np.linspace(1.0, 2.0, train.spectra.shape[-1], dtype=np.float32)
+    brighter = dataclasses.replace(train, spectra=train.spectra * tilt)   # not a z-score's affine
+    for source in (onnx_path, tmp_path / 'src'):
+        again = preset('tiny')
+        again.target_scaling, again.init_from = 'curvature_bishop', str(source)
+        trainer = Trainer(again, brighter, val)
+        info = trainer.info['init_from']
+        assert info['input_scaling'] == 'source'
+        np.testing.assert_allclose(trainer.in_scale.transform(probe), src_scaled,  # the inputs
+                                   rtol=1e-5, atol=1e-5)
+        net = ShapeNet(trainer.task.regressor(), trainer.in_scale, trainer.out_scale).eval()
+        with torch.no_grad():
+            got = net(torch.as_tensor(probe)).numpy()
+        assert np.abs(got - want).max() * 1e3 < 0.01, source
+    assert info.get('recovered') is None                       # a run directory has them all
+    exported = Trainer(dataclasses.replace(again, init_from=str(onnx_path)), brighter, val)
+    recovered = exported.info['init_from']['recovered']
+    assert set(recovered) == {'decoder.offset', 'decoder.base_rotvec'}
+    assert exported.info['init_from']['recovered_max_mm'] < 0.01
+
+
 def test_init_from_a_run_or_its_exported_model_copies_its_weights(tmp_path, parts, capsys):
     """``train --init-from`` takes a run directory or a model file (a user may have only the
     shipped ``.onnx``): every tensor of the source's regressor lands in the new model."""

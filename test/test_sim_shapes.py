@@ -172,3 +172,22 @@ def test_real_like_prior_keeps_the_real_statistics(real_like, real):
     np.testing.assert_allclose(sim_k, real_k, rtol=0.25)
     assert abs(sim_tip / real_tip - 1) < 0.3
     assert np.abs(np.stack([g[0] for g in real_like])).max() <= REAL_LIKE.max_curvature
+
+
+def test_session_scale_mixes_gentle_and_vigorous_recordings():
+    """``session_scale_sd`` draws one factor per recording on ``curvature_rms``: recordings'
+    curvature levels spread (a mixture prior), the mean level stays, and 0 (every preset)
+    leaves the draws exactly as they were."""
+    fib = FiberConfig()
+
+    def levels(shape):
+        return np.array([np.sqrt(np.mean(ShapeGenerator(shape, fib, 100.0, np.random.default_rng(
+            [9, k])).next(50) ** 2)) for k in range(80)])
+
+    plain, mixed = levels(ShapeConfig()), levels(ShapeConfig(session_scale_sd=0.6))
+    assert np.std(np.log(mixed)) > 1.3 * np.std(np.log(plain))
+    assert 0.7 < np.mean(mixed) / np.mean(plain) < 1.3
+    rng_a, rng_b = np.random.default_rng(4), np.random.default_rng(4)
+    np.testing.assert_array_equal(ShapeGenerator(ShapeConfig(), fib, 100.0, rng_a).next(20),
+                                  ShapeGenerator(ShapeConfig(session_scale_sd=0.0), fib, 100.0,
+                                                 rng_b).next(20))

@@ -18,7 +18,6 @@ Determinism: each epoch's shuffling, pair sampling and dropout draw from generat
 from __future__ import annotations
 
 import math
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -26,9 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import onnx
 import torch
-from onnx import numpy_helper
 
 from .callbacks import (
     Callback,
@@ -39,15 +36,18 @@ from .callbacks import (
     TimeBudget,
 )
 from .config import CURVATURE_TARGET, TrainConfig
+from .init_source import describe, init_weights, load_init_source, recover_folded
 from .integrator import CurvatureDecoder
 from .model import ShapeNet, ShapeRegressor, TargetInverse
 from .optim import make_optimizer
 from .precision import resolve_precision
-from .run_files import RunArtefacts, RunFileError, dataset_id, load_torch_file
+from .run_files import RunArtefacts, dataset_id
 from .scaling import InputScaling, TargetScaling
 from .tasks import epoch_seed, make_task
 
 VAL_BATCH = 1024
+RECOVERY_SAMPLES = 512
+"""Training samples on which an exported source's folded parameters are recovered."""
 
 
 @dataclass
@@ -99,57 +99,6 @@ def _init_output_bias(regressor: ShapeRegressor, y: torch.Tensor) -> None:
         regressor.head[-1].bias.copy_(torch.nan_to_num(mean.to(regressor.head[-1].bias)))
 
 
-EXPORTED_REGRESSOR = 'regressor.'
-"""Prefix of the regressor's weights among an exported model's initializers (``ShapeNet``)."""
-
-
-def _source_state(source: str) -> dict[str, torch.Tensor]:
-    """The regressor tensors of a run directory (its ``model.pt``) or of a model file.
-
-    An exported ``.onnx`` keeps the weights as named initializers (docs/design.md §4), so a
-    user with only the shipped file can fine-tune from it.
-    """
-    path = Path(source)
-    if path.suffix != '.onnx':
-        return load_torch_file(path / 'model.pt')
-    try:
-        proto = onnx.load(str(path))
-    except FileNotFoundError:
-        raise
-    except Exception as exc:  # protobuf's DecodeError, truncated files
-        raise RunFileError(f'{path}: not a readable ONNX model ({type(exc).__name__})') from None
-    n = len(EXPORTED_REGRESSOR)
-    return {i.name[n:]: torch.from_numpy(numpy_helper.to_array(i).copy())
-            for i in proto.graph.initializer if i.name.startswith(EXPORTED_REGRESSOR)}
-
-
-def _init_from(model: torch.nn.Module, source: str) -> tuple[int, list[str]]:
-    """Copy matching tensors from another run's best regressor or an exported model.
-
-    Returns how many, and the source's tensors that did not fit (warned on stderr: e.g. a
-    configuration with another target space re-initializes the head, which a user who meant
-    to fine-tune the whole model must hear). None matching is an error.
-    """
-    state = _source_state(source)
-    target = model.state_dict()
-    prefix = 'arm.' if any(k.startswith('arm.') for k in target) else ''
-    copied = {prefix + k: v for k, v in state.items()
-              if prefix + k in target and target[prefix + k].shape == v.shape}
-    if not copied:
-        raise ValueError(f'init_from {source}: none of its {len(state)} tensors fits this '
-                         'configuration\'s architecture (train with the same arch as the source)')
-    skipped = sorted(k for k in state if prefix + k not in copied)
-    if skipped:
-        print(f'edgefbg train: warning: init_from {source}: {len(skipped)} of its '
-              f'{len(state)} tensors do not fit this configuration and start fresh '
-              f'({", ".join(skipped[:4])}{", ..." if len(skipped) > 4 else ""}); train with '
-              "the source's architecture and target_scaling to fine-tune all of it",
-              file=sys.stderr)
-    target.update(copied)
-    model.load_state_dict(target)
-    return len(copied), skipped
-
-
 def _to_tensor(a: np.ndarray, device) -> torch.Tensor:
     return torch.as_tensor(np.ascontiguousarray(a, np.float32), device=device)
 
@@ -176,6 +125,8 @@ class Trainer:
         self.config, self.device = config, torch.device(device)
         self.callbacks = list(callbacks)
         self.train_source = train_source
+        self.source = (load_init_source(config.init_from, config.input_scaling)
+                       if config.init_from else None)
         self._fit_scalers(train, val)
         torch.manual_seed(config.seed)
         decoder = (CurvatureDecoder.fitted(train.points, config.curvature)
@@ -187,10 +138,8 @@ class Trainer:
         self.info: dict[str, Any] = {
             'train': dataset_id(train), 'val': dataset_id(val),
             'parameters': sum(p.numel() for p in self.model.parameters()), **self.task.stats()}
-        if config.init_from:
-            copied, skipped = _init_from(self.model, config.init_from)
-            self.info['init_from'] = {'run': str(config.init_from), 'tensors': copied,
-                                      'not_fitting': skipped}
+        if self.source is not None:
+            self._start_from_source(train)
         self.model.to(self.device)
         self.inverse = TargetInverse(self.out_scale).to(self.device)
         self.optimizer = make_optimizer(config.optim, self.model.parameters())
@@ -211,9 +160,28 @@ class Trainer:
         self.precision, self.precision_why = resolve_precision(config.precision, self.device)
         self.info['precision'] = {'used': self.precision, 'why': self.precision_why}
 
+    def _start_from_source(self, train) -> None:
+        """Copy ``init_from``'s weights; recover what an exported graph folded away.
+
+        Only when every source tensor fitted: otherwise this is not the source's model (a new
+        head, another target space) and its new parameters start fresh.
+        """
+        copied, skipped = init_weights(self.model, self.source)
+        arm = self.task.regressor()
+        missing = sorted(n for n, _ in arm.named_parameters() if n not in self.source.state)
+        residual = None
+        if missing and self.source.exported and not skipped:
+            idx = np.linspace(0, len(train.spectra) - 1,
+                              min(RECOVERY_SAMPLES, len(train.spectra))).astype(int)
+            residual = recover_folded(arm, missing, self.source, train.spectra[idx],
+                                      self.x[idx], TargetInverse(self.out_scale))
+        self.info['init_from'] = describe(self.source, copied, skipped, missing, residual)
+
     def _fit_scalers(self, train, val) -> None:
         dev, cfg = self.device, self.config
-        self.in_scale = InputScaling(cfg.input_scaling).fit(train.spectra)
+        self.in_scale = (self.source.input_scaling
+                         if self.source is not None and self.source.input_scaling is not None
+                         else InputScaling(cfg.input_scaling).fit(train.spectra))
         self.out_scale = TargetScaling(cfg.target_scaling).fit(train.points)
         (self.x, self.y), (self.xv, self.yv) = self._scaled(train), self._scaled(val)
         self.truth_val = _to_tensor(val.points, dev)

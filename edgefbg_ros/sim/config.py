@@ -192,6 +192,10 @@ class ShapeConfig:
     """Typical curvature per component (1/m) before the log-normal envelope."""
     envelope_sigma: float = 1.0
     """Log-normal amplitude envelope (s.d. of log) giving the real heavy tail (p99/median)."""
+    session_scale_sd: float = 0.0
+    """S.d. of the log of a per-recording factor on ``curvature_rms``: recordings differ in how
+    hard the fiber is bent (a mixture of gentle and vigorous sessions, for training draws).
+    0 (every preset) draws no factor, so the presets' recordings do not change."""
     time_constant: float = 1.2
     """Time constant (s) of each of the 3 cascaded low-pass stages driving the coefficients."""
     envelope_time_constant: float = 2.5

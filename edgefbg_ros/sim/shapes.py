@@ -72,6 +72,10 @@ class ShapeGenerator:
                  rng: np.random.Generator):
         self.cfg = shape
         self.rng_weights, self.rng_envelope = rng.spawn(2)
+        self.scale = shape.curvature_rms
+        if shape.session_scale_sd:
+            sd = shape.session_scale_sd
+            self.scale *= np.exp(sd * rng.spawn(1)[0].standard_normal() - 0.5 * sd**2)
         dt = 1.0 / rate_hz
         n = shape.n_control
         centres = np.linspace(0.0, fiber.length, n)
@@ -91,7 +95,7 @@ class ShapeGenerator:
         w = w.reshape(n_frames, n, 2)
         h = self.envelope(self.rng_envelope.standard_normal((n_frames, n)))
         env = np.exp(c.envelope_sigma * h - c.envelope_sigma**2)
-        coeff = w * env[..., None] * c.curvature_rms
+        coeff = w * env[..., None] * self.scale
         kappa = np.einsum('tcd,cm->tmd', coeff, self.basis)
         mag = np.linalg.norm(kappa, axis=-1, keepdims=True)
         bounded = c.max_curvature * np.tanh(mag / c.max_curvature)

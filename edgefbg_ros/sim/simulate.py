@@ -55,6 +55,20 @@ def _session_arrays(stream: SessionStream, n_frames: int, rate_hz: float, start_
     }
 
 
+def real_shape_sources(real_shapes, cfg: SimConfig, n_frames: int,
+                       rate_hz: float) -> list[np.ndarray]:
+    """Curvature fields ``[T, M, 2]`` at ``rate_hz`` of each real recording, at most ``n_frames``.
+
+    The fitted curvature of its markers (`shapes.kappa_from_markers`), resampled in time.
+    ``real_shapes``: a path or name (`shapes.load_real_labels`) or a list of ``[T, K, 3]``
+    marker arrays (m).
+    """
+    labels = real_shapes if isinstance(real_shapes, list) else load_real_labels(real_shapes)
+    rows = int(np.ceil(n_frames * REAL_ROWS_HZ / rate_hz)) + 1
+    return [resample_in_time(kappa_from_markers(lab[:rows], cfg.fiber), REAL_ROWS_HZ, rate_hz)
+            for lab in labels]
+
+
 def simulate_dataset(preset: str | SimConfig = 'paper', sessions: int = 2, seconds: float = 10.0,
                      rate_hz: float = 100.0, seed: int = 0, setups: int | None = None, *,
                      first_setup: int = 0, sensors: int = 1, first_sensor: int = 0,
@@ -101,13 +115,8 @@ def simulate_dataset(preset: str | SimConfig = 'paper', sessions: int = 2, secon
     if not seconds > 0 or not rate_hz > 0:
         raise ValueError(f'seconds and rate_hz must be positive, got {seconds}, {rate_hz}')
     n_frames = int(round(seconds * rate_hz)) + SPECTRA_PER_SAMPLE - 1
-    sources = None
-    if real_shapes is not None:
-        labels = (load_real_labels(real_shapes) if not isinstance(real_shapes, list)
-                  else real_shapes)
-        rows = int(np.ceil(n_frames * REAL_ROWS_HZ / rate_hz)) + 1
-        sources = [resample_in_time(kappa_from_markers(lab[:rows], cfg.fiber), REAL_ROWS_HZ,
-                                    rate_hz) for lab in labels]
+    sources = (None if real_shapes is None
+               else real_shape_sources(real_shapes, cfg, n_frames, rate_hz))
     sensor_slots = cfg.sensor.setups_per_sensor * 10000
     parts, ids = [], []
     for sensor in range(first_sensor, first_sensor + sensors):

@@ -44,6 +44,18 @@ class Frames:
     """float32 [T] temperature offset (K)."""
 
 
+@dataclass
+class State:
+    """What a recording's frames are computed from (`SessionStream.advance`)."""
+
+    kappa: np.ndarray
+    """float [T, M, 2] Bishop curvature at the segment midpoints (1/m)."""
+    drift: np.ndarray
+    """float [T, 5] the within-session drifts (`sessions.Drifts.next`)."""
+    wl_jitter: np.ndarray
+    """float [T] per-frame wavelength jitter (nm)."""
+
+
 class Twin:
     """Fixed constants of physical sensor ``sensor``, drawn from ``cfg.hardware_seed``.
 
@@ -148,9 +160,12 @@ class SessionStream:
         """Frames left when driven by a finite (real) shape sequence, else None."""
         return None if self.kappa_source is None else len(self.kappa_source) - self.pos
 
-    def next(self, n: int) -> Frames:
-        """The next ``n`` frames."""
-        cfg = self.twin.cfg
+    def advance(self, n: int) -> State:
+        """The true state of the next ``n`` frames, without optics, readout or mocap.
+
+        `next` is this plus the spectra and markers; a benchmark that needs the state behind
+        each spectrum (the information limit, benchmarks/bench_spectral_limit.py) calls it.
+        """
         if self.shapes is not None:
             kappa = self.shapes.next(n)
         else:
@@ -159,8 +174,15 @@ class SessionStream:
                 raise ValueError(f'real shape sequence exhausted ({self.remaining()} left)')
             self.pos += n
         drift = self.drifts.next(n)
-        jitter = self.rng_jitter.normal(0, cfg.spectrometer.wavelength_jitter_nm, n)
-        expected = self.twin.expected_spectra(kappa, self.session, drift, jitter)
+        jitter = self.rng_jitter.normal(0, self.twin.cfg.spectrometer.wavelength_jitter_nm, n)
+        return State(kappa, drift, jitter)
+
+    def next(self, n: int) -> Frames:
+        """The next ``n`` frames."""
+        cfg = self.twin.cfg
+        state = self.advance(n)
+        kappa, drift = state.kappa, state.drift
+        expected = self.twin.expected_spectra(kappa, self.session, drift, state.wl_jitter)
         spectra = self.twin.spectrometer.read_out(expected, self.rng_noise, self.dark_ref)
         markers, _ = markers_from_kappa(kappa, cfg.fiber, cfg.mocap)
         observed = mocap_observe(markers, cfg.mocap, self.rng_mocap, self.rng_dropout)

@@ -1,0 +1,176 @@
+"""Where a training run starts from: another run directory or an exported model (``init_from``).
+
+Fine-tuning continues a model, so the new run must see inputs as the source's weights learned
+them and must start from the source's whole regressor:
+
+- **input scaling**: the source's own (a run's ``scalers.npz``, an exported model's ``scale_in``
+  initializers) is adopted instead of one refitted on the new data, when its kind matches the
+  configuration's. A refit shifts every input the pretrained filters see.
+- **weights**: tensors are matched by name and shape (`init_weights`). An exported graph keeps
+  most weights as named initializers (docs/design.md §4), but the exporter folds a parameter
+  that only feeds constant arithmetic into anonymous constants: the curvature decoder's marker
+  offsets and base rotation (`integrator.CurvatureDecoder`) are such parameters, and starting
+  them from zero put the shipped model 24 mm (RMSE) off before its first step (session 12).
+  `recover_folded` fits the missing parameters so the torch model reproduces the exported
+  graph's output on training spectra (everything else is copied, so the fit is exact to fp32).
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import onnx
+import torch
+from onnx import numpy_helper
+
+from .run_files import RunFileError, load_scalers, load_torch_file
+from .scaling import InputScaling
+
+EXPORTED_REGRESSOR = 'regressor.'
+"""Prefix of the regressor's weights among an exported model's initializers (``ShapeNet``)."""
+EXPORTED_INPUT = 'scale_in.'
+"""Prefix of the input scaler's initializers (``InputScaler``: ``mean``, ``matrix_t``)."""
+RECOVERY_TOLERANCE_MM = 1e-2
+"""A recovered parameter set that leaves the torch model further than this from the exported
+graph (max over markers and samples) is reported as a warning."""
+
+
+@dataclass
+class InitSource:
+    """A run directory's or an exported model's regressor tensors and input scaling."""
+
+    path: Path
+    state: dict[str, torch.Tensor]
+    input_scaling: InputScaling | None = None
+    """The source's input scaling where it has one of the configured kind, else None."""
+    exported: bool = False
+    info: dict = field(default_factory=dict)
+
+
+def _exported(path: Path, kind: str) -> InitSource:
+    try:
+        proto = onnx.load(str(path))
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # protobuf's DecodeError, truncated files
+        raise RunFileError(f'{path}: not a readable ONNX model ({type(exc).__name__})') from None
+    inits = {i.name: numpy_helper.to_array(i) for i in proto.graph.initializer}
+    n = len(EXPORTED_REGRESSOR)
+    state = {k[n:]: torch.from_numpy(v.copy()) for k, v in inits.items()
+             if k.startswith(EXPORTED_REGRESSOR)}
+    meta = {p.key: p.value for p in proto.metadata_props}
+    scaling = None
+    mean, mat_t = inits.get(EXPORTED_INPUT + 'mean'), inits.get(EXPORTED_INPUT + 'matrix_t')
+    if meta.get('edgefbg.input_scaling') == kind and mean is not None and mat_t is not None:
+        scaling = InputScaling.from_state(kind, {'input_mean': mean, 'input_matrix': mat_t.T})
+    return InitSource(path, state, scaling, exported=True)
+
+
+def _run_dir(path: Path, kind: str) -> InitSource:
+    state = load_torch_file(path / 'model.pt')
+    scaling = None
+    config = path / 'config.yaml'
+    if (path / 'scalers.npz').exists() and config.exists():
+        import yaml
+
+        saved = yaml.safe_load(config.read_text()) or {}
+        if saved.get('input_scaling') == kind:
+            scaling = InputScaling.from_state(kind, load_scalers(path / 'scalers.npz'))
+    return InitSource(path, state, scaling)
+
+
+def load_init_source(source: str | Path, input_kind: str) -> InitSource:
+    """The tensors and input scaling of a run directory (``model.pt``) or a ``.onnx`` file."""
+    path = Path(source)
+    return _exported(path, input_kind) if path.suffix == '.onnx' else _run_dir(path, input_kind)
+
+
+def init_weights(model: torch.nn.Module, source: InitSource) -> tuple[int, list[str]]:
+    """Copy the source's tensors that fit ``model`` (by name and shape).
+
+    Returns how many, and the source's tensors that did not fit (warned on stderr: e.g. a
+    configuration with another target space re-initializes the head, which a user who meant to
+    fine-tune the whole model must hear). None fitting is an error.
+    """
+    target = model.state_dict()
+    prefix = 'arm.' if any(k.startswith('arm.') for k in target) else ''
+    copied = {prefix + k: v for k, v in source.state.items()
+              if prefix + k in target and target[prefix + k].shape == v.shape}
+    if not copied:
+        raise ValueError(f'init_from {source.path}: none of its {len(source.state)} tensors '
+                         "fits this configuration's architecture (train with the same arch as "
+                         'the source)')
+    skipped = sorted(k for k in source.state if prefix + k not in copied)
+    if skipped:
+        print(f'edgefbg train: warning: init_from {source.path}: {len(skipped)} of its '
+              f'{len(source.state)} tensors do not fit this configuration and start fresh '
+              f'({", ".join(skipped[:4])}{", ..." if len(skipped) > 4 else ""}); train with '
+              "the source's architecture and target_scaling to fine-tune all of it",
+              file=sys.stderr)
+    target.update(copied)
+    model.load_state_dict(target)
+    return len(copied), skipped
+
+
+def recover_folded(regressor: torch.nn.Module, names: list[str], source: InitSource,
+                   spectra: np.ndarray, scaled: torch.Tensor, inverse: torch.nn.Module) -> float:
+    """Fit ``regressor``'s parameters ``names`` so that it reproduces the exported graph.
+
+    ``spectra [N, 3, 125]`` raw counts go through the exported model (onnxruntime) and, scaled
+    with the source's own input scaling (``scaled``), through ``inverse(regressor(.))``; the
+    named parameters are fitted by L-BFGS on the squared difference in mm, all others fixed.
+    Returns the largest remaining difference (mm).
+    """
+    from edgefbg_ros.runtime.model import ShapeModel
+
+    want = torch.as_tensor(ShapeModel(source.path).predict(spectra), dtype=torch.float32)
+    params = dict(regressor.named_parameters())
+    free = [params[n] for n in names]
+    was_training = regressor.training
+    regressor.eval()
+    frozen = [(p, p.requires_grad) for p in regressor.parameters()]
+    for p, _ in frozen:
+        p.requires_grad_(False)
+    for p in free:
+        p.requires_grad_(True)
+    opt = torch.optim.LBFGS(free, lr=1.0, max_iter=200, tolerance_grad=1e-12,
+                            tolerance_change=1e-14, line_search_fn='strong_wolfe')
+
+    def closure():
+        opt.zero_grad()
+        loss = ((1e3 * (inverse(regressor(scaled)) - want)) ** 2).mean()
+        loss.backward()
+        return loss
+
+    for _ in range(3):
+        opt.step(closure)
+    with torch.no_grad():
+        worst = float((1e3 * (inverse(regressor(scaled)) - want)).abs().max())
+    for p, flag in frozen:
+        p.requires_grad_(flag)
+    regressor.train(was_training)
+    if worst > RECOVERY_TOLERANCE_MM:
+        print(f'edgefbg train: warning: init_from {source.path}: {", ".join(names)} are not in '
+              f'the graph as named tensors; recovered from its output to within {worst:.3g} '
+              f'mm only', file=sys.stderr)
+    return worst
+
+
+def describe(source: InitSource, copied: int, skipped: list[str], recovered: list[str],
+             residual_mm: float | None) -> dict:
+    """``info['init_from']`` of a run (what ``edgefbg.trained_on`` cites).
+
+    ``recovered``: the regressor's parameters the source lacks, fitted by `recover_folded`
+    when ``residual_mm`` is given, else started fresh.
+    """
+    out = {'run': str(source.path), 'tensors': copied, 'not_fitting': skipped,
+           'input_scaling': 'source' if source.input_scaling is not None else 'refitted'}
+    if recovered and residual_mm is None:
+        out['fresh'] = recovered
+    elif recovered:
+        out['recovered'] = recovered
+        out['recovered_max_mm'] = residual_mm
+    return out
