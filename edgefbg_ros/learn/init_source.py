@@ -131,6 +131,11 @@ def recover_folded(regressor: torch.nn.Module, names: list[str], source: InitSou
     free = [params[n] for n in names]
     was_training = regressor.training
     regressor.eval()
+    model, inputs = regressor, scaled
+    decoder = getattr(regressor, 'decoder', None)
+    if decoder is not None and all(n.startswith('decoder.') for n in names):
+        with torch.no_grad():                    # the network before the decoder is fixed
+            model, inputs = decoder, regressor.head(regressor.features(scaled))
     frozen = [(p, p.requires_grad) for p in regressor.parameters()]
     for p, _ in frozen:
         p.requires_grad_(False)
@@ -141,14 +146,14 @@ def recover_folded(regressor: torch.nn.Module, names: list[str], source: InitSou
 
     def closure():
         opt.zero_grad()
-        loss = ((1e3 * (inverse(regressor(scaled)) - want)) ** 2).mean()
+        loss = ((1e3 * (inverse(model(inputs)) - want)) ** 2).mean()
         loss.backward()
         return loss
 
     for _ in range(3):
         opt.step(closure)
     with torch.no_grad():
-        worst = float((1e3 * (inverse(regressor(scaled)) - want)).abs().max())
+        worst = float((1e3 * (inverse(model(inputs)) - want)).abs().max())
     for p, flag in frozen:
         p.requires_grad_(flag)
     regressor.train(was_training)
