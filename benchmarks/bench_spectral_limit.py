@@ -1,0 +1,258 @@
+"""The information limit of the spectra: how well can any estimator read the planes from them?
+
+``bench_oracle`` gives the error of a model that knows the 5 plane curvatures exactly; this
+gives the error of the best model that reads them from three noisy spectra, so a target can be
+judged against what the sensor's light carries (issue 15 item 1: "how much more the spectra
+carry"). **Benchmark only: it uses the twin's forward model, its constants and the true state
+behind every frame**, which nothing downstream of the simulator may (docs/design.md §5).
+
+Method: the Cramér–Rao bound of the plane curvatures, per frame.
+
+- Parameters: the 10 plane curvatures (2 Bishop components at 5 planes) as a natural-spline
+  perturbation of the true curvature field through the planes (so the bend loss and the
+  polarization of the whole fiber follow it), and the 5 drifts of `sessions.Drifts`
+  (temperature, twist, source power, SLED centre, wavelength calibration).
+- Jacobian ``[125, 15]`` of the noise-free counts (`Twin.expected_spectra`) by central
+  differences at the true state (`SessionStream.advance`).
+- Noise per bin from the readout model (`Spectrometer.read_out`): shot and read noise, ADC
+  rounding, the dark reference's error; a saturated bin carries nothing. Checked here against
+  ``read_out`` itself (``noise model check``).
+- Fisher information of a sample's three spectra: 3 x the newest frame's (10 ms apart the
+  shape and drifts hardly move). Bounds, each estimating more alongside the planes (the Schur
+  complement): drifts **known**; drifts **estimated**; and the **session's polarization**
+  (the lead's small per-recording turn, 3 angles, with its prior spread
+  ``nuisance.session_polarization_deg`` as prior information: what a memoryless model
+  trained on the setup can know of it); and the **setup constants** with no prior (the lead's
+  polarization, analyser angle, twist rate, back-reflection level: a never-seen setup before
+  any calibration).
+- The bound's covariance is drawn as an error on the true plane curvatures; the plane oracle
+  (`shapes.plane_oracle`) integrates them to markers; the tip error against the noise-free
+  markers is what an efficient unbiased estimator of the planes would make.
+
+It bounds unbiased estimators that know what each column says they know; a prior over shapes
+(what training teaches) can do better where the spectra are ambiguous. The
+columns are those of ``bench_generalize`` (same seeds and setups, every ``--stride``-th frame)::
+
+    .venv/bin/python benchmarks/bench_spectral_limit.py [--stride 10] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import numpy as np
+
+from edgefbg_ros.sim.optics import _su2_mul
+from edgefbg_ros.sim.presets import get_preset
+from edgefbg_ros.sim.sessions import Session
+from edgefbg_ros.sim.shapes import markers_from_kappa, plane_oracle, spline_curvature
+from edgefbg_ros.sim.simulate import real_shape_sources
+from edgefbg_ros.sim.twin import SessionStream, Twin
+
+RATE_HZ = 100.0
+SPECTRA_PER_SAMPLE = 3
+KAPPA_STEP = 0.02
+"""Central-difference step of a plane curvature (1/m)."""
+DRIFT_STEPS = np.array([0.02, 1e-3, 1e-3, 5e-3, 5e-4])
+"""Central-difference steps of the drifts: K, rad, relative power, nm, nm."""
+CHUNK = 40
+
+
+def plane_basis(twin: Twin) -> tuple[np.ndarray, np.ndarray]:
+    """Curvature fields ``[10, M, 2]`` of unit plane-curvature perturbations, and the matrix
+    ``[10, 10]`` that maps each onto the planes as the twin reads them (`Frames.truth_kappa`)."""
+    cfg, gr = twin.cfg, twin.gratings
+    n = len(gr.plane_s)
+    unit = np.eye(2 * n).reshape(2 * n, n, 2)
+    fields = spline_curvature(unit, gr.plane_s, cfg.fiber)
+    return fields, np.stack([planes_of(twin, f[None])[0].ravel() for f in fields], axis=1)
+
+
+def planes_of(twin: Twin, kappa: np.ndarray) -> np.ndarray:
+    """The curvature ``[T, 5, 2]`` at the planes as `SessionStream.next` reports it."""
+    seg = twin.gratings.plane_segment
+    return 0.5 * (kappa[:, seg] + kappa[:, np.maximum(seg - 1, 0)])
+
+
+def noise_variance(twin: Twin, expected: np.ndarray) -> np.ndarray:
+    """Variance (counts^2) of each bin of a dark-subtracted spectrum (`Spectrometer.read_out`);
+    infinite where the ADC saturates."""
+    spec, sp = twin.cfg.spectrometer, twin.spectrometer
+    e = spec.electrons_per_count
+    read = (spec.read_noise_e / e) ** 2
+    var = np.maximum(expected, 0) / e + read * (1 + 1 / spec.dark_reference_frames) + 1 / 12
+    return np.where(expected + sp.dark >= sp.full_scale, np.inf, var)
+
+
+def _lead_turned(session: Session, axis: int, angle: float) -> Session:
+    """``session`` with its lead's polarization transform turned by ``angle`` about a
+    Poincaré-sphere axis (`sessions._random_su2`'s parametrization)."""
+    n = np.eye(3)[axis]
+    h = 0.5 * angle
+    pa, pb = np.cos(h) - 1j * np.sin(h) * n[0], np.sin(h) * (n[2] - 1j * n[1])
+    return dataclasses.replace(session, lead=_su2_mul(*session.lead, pa, pb))
+
+
+def _setup_changed(session: Session, field: str, step: float) -> Session:
+    setup = session.setup
+    return dataclasses.replace(session, setup=dataclasses.replace(
+        setup, **{field: getattr(setup, field) + step}))
+
+
+CONSTANT_STEPS = (('lead polarization x', 1e-3), ('lead polarization y', 1e-3),
+                  ('lead polarization z', 1e-3), ('analyser_angle', 1e-3),
+                  ('twist_rate', 1e-3), ('back_reflection', 1e-3))
+"""The session's and setup's constants estimated in the last tier, and their steps (rad,
+rad, rad, rad, rad/m, relative level)."""
+
+
+def _constant_variants(session: Session):
+    for j, (name, step) in enumerate(CONSTANT_STEPS):
+        if name.startswith('lead'):
+            yield _lead_turned(session, j, step), _lead_turned(session, j, -step), step
+        else:
+            yield _setup_changed(session, name, step), _setup_changed(session, name, -step), step
+
+
+def fisher(twin: Twin, session, state, fields: np.ndarray) -> np.ndarray:
+    """Fisher information ``[T, 21, 21]`` of one frame: 10 plane curvatures, 5 drifts, then
+    the 6 constants of ``CONSTANT_STEPS``."""
+    kappa, drift, jitter = state.kappa, state.drift, state.wl_jitter
+    t, p = len(kappa), len(fields)
+    k_list, d_list = [], []
+    for j in range(p):
+        for sign in (1.0, -1.0):
+            k_list.append(kappa + sign * KAPPA_STEP * fields[j])
+            d_list.append(drift)
+    for j in range(len(DRIFT_STEPS)):
+        for sign in (1.0, -1.0):
+            d = drift.copy()
+            d[:, j] += sign * DRIFT_STEPS[j]
+            k_list.append(kappa)
+            d_list.append(d)
+    v = len(k_list)
+    out = twin.expected_spectra(np.concatenate(k_list), session, np.concatenate(d_list),
+                                np.tile(jitter, v)).reshape(v // 2, 2, t, -1)
+    steps = np.r_[np.full(p, KAPPA_STEP), DRIFT_STEPS]
+    jac = (out[:, 0] - out[:, 1]) / (2 * steps[:, None, None])          # [15, T, 125]
+    extra = [(twin.expected_spectra(kappa, plus, drift, jitter)
+              - twin.expected_spectra(kappa, minus, drift, jitter)) / (2 * step)
+             for plus, minus, step in _constant_variants(session)]
+    jac = np.concatenate([jac, np.stack(extra)])
+    expected = twin.expected_spectra(kappa, session, drift, jitter)
+    w = 1.0 / noise_variance(twin, expected)
+    return np.einsum('ptb,tb,qtb->tpq', jac, w, jac)
+
+
+def _tip_mm(twin: Twin, planes: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Tip error [mm] of the plane oracle fed ``planes`` against the markers ``truth``."""
+    cfg = twin.cfg
+    pred = plane_oracle(planes, twin.gratings.plane_s, cfg.fiber, cfg.mocap)
+    return 1e3 * np.linalg.norm(pred[:, -1] - truth[:, -1], axis=-1)
+
+
+def bound_errors(twin: Twin, session, state, rng, stride: int) -> dict[str, np.ndarray]:
+    """Tip errors [mm] of the plane oracle and of the bound's draws, every ``stride``-th frame."""
+    cfg = twin.cfg
+    fields, to_planes = plane_basis(twin)
+    keep = np.arange(SPECTRA_PER_SAMPLE - 1, len(state.kappa), stride)
+    out: dict[str, list] = {'plane oracle': []}
+    sd: dict[str, list] = {}
+    for lo in range(0, len(keep), CHUNK):
+        idx = keep[lo:lo + CHUNK]
+        sub = type(state)(state.kappa[idx], state.drift[idx], state.wl_jitter[idx])
+        info = SPECTRA_PER_SAMPLE * fisher(twin, session, sub, fields)
+        p = len(fields)
+        q = p + len(DRIFT_STEPS)
+        pol = q + 3
+        with_prior = info[:, :pol, :pol].copy()
+        sd_axis = np.deg2rad(cfg.nuisance.session_polarization_deg) / np.sqrt(3)
+        with_prior[:, q:pol, q:pol] += np.eye(3) / sd_axis**2
+        cov = {'known': np.linalg.inv(info[:, :p, :p]),
+               'estimated': np.linalg.inv(info[:, :q, :q])[:, :p, :p],
+               'and session polarization estimated': np.linalg.inv(with_prior)[:, :p, :p],
+               'and setup constants estimated': np.linalg.inv(info)[:, :p, :p]}
+        truth_planes = planes_of(twin, sub.kappa)
+        truth = markers_from_kappa(sub.kappa, cfg.fiber, cfg.mocap)[0]
+        out['plane oracle'].append(_tip_mm(twin, truth_planes, truth))
+        for name, c in cov.items():
+            c = to_planes @ c @ to_planes.T
+            c = 0.5 * (c + np.swapaxes(c, 1, 2))
+            vals, vecs = np.linalg.eigh(c)
+            draw = np.einsum('tij,tj->ti', vecs, np.sqrt(np.clip(vals, 0, None))
+                             * rng.standard_normal(vals.shape))
+            out.setdefault(f'spectra, drifts {name}', []).append(
+                _tip_mm(twin, truth_planes + draw.reshape(-1, 5, 2), truth))
+            sd.setdefault(name, []).append(np.sqrt(np.trace(c, axis1=1, axis2=2) / p))
+    res = {k: np.concatenate(v) for k, v in out.items()}
+    res.update({f'plane sd, drifts {k} [1/m]': np.concatenate(v) for k, v in sd.items()})
+    return res
+
+
+def columns(cfg) -> dict[str, list[tuple[int, int, int, float, object]]]:
+    """``bench_generalize``'s columns as (setup, seed, session, seconds, real shapes) runs."""
+    return {
+        'sessions (setups 0-23, seed 7)': [(s, 7, k, 0.55, None) for s in range(24)
+                                           for k in range(2)],
+        'new setups 24-26 (seed 4242)': [(s, 4242, k, 5.0, None) for s in range(24, 27)
+                                         for k in range(4)],
+        '60 s, setup 0 (seed 7)': [(0, 7, 0, 60.0, None)],
+        'real shapes, setup 0': [(0, 7, 0, 60.0, '1606_3min_first')],
+    }
+
+
+def noise_check(twin: Twin, rng) -> float:
+    """Median ratio of ``read_out``'s empirical variance to `noise_variance` (1 = the model)."""
+    stream = SessionStream(twin, 0, 7, 0, RATE_HZ)
+    state = stream.advance(1)
+    expected = twin.expected_spectra(state.kappa, stream.session, state.drift, state.wl_jitter)
+    reps = np.repeat(expected, 4000, axis=0)
+    darks = np.stack([twin.spectrometer.dark_reference(rng) for _ in range(len(reps))])
+    draws = np.stack([twin.spectrometer.read_out(r[None], rng, d)[0]
+                      for r, d in zip(reps[:4000], darks[:4000])])
+    return float(np.median(draws.var(axis=0) / noise_variance(twin, expected)[0]))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--preset', default='paper')
+    ap.add_argument('--stride', type=int, default=10, help='every n-th frame (default 10)')
+    ap.add_argument('--seed', type=int, default=0, help='seed of the bound draws')
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    cfg = get_preset(args.preset)
+    twin = Twin(cfg)
+    rng = np.random.default_rng(args.seed)
+    print(f'noise model check (read_out variance / modelled, median over bins): '
+          f'{noise_check(twin, rng):.3f}')
+    stride = max(1, args.stride)
+    rows = []
+    for name, runs in columns(cfg).items():
+        parts = []
+        for setup, seed, k, seconds, real in runs:
+            n = int(round(seconds * RATE_HZ)) + SPECTRA_PER_SAMPLE - 1
+            src = None if real is None else real_shape_sources(real, cfg, n, RATE_HZ)[0]
+            stream = SessionStream(twin, twin.setup_id(setup), seed, k, RATE_HZ,
+                                   kappa_source=src)
+            state = stream.advance(n if src is None else min(n, len(src)))
+            step = stride if seconds > 1 else max(1, stride // 5)
+            parts.append(bound_errors(twin, stream.session, state, rng, step))
+        r = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+        rows.append((name, len(r['plane oracle']), {key: np.median(v) for key, v in r.items()}))
+    keys = [k for k in rows[0][2] if not k.startswith('plane sd')]
+    print('\ntip median [mm] against the noise-free markers (plane-curvature s.d. of the bound, '
+          '1/m, in brackets)\n')
+    print('| column | n | ' + ' | '.join(keys) + ' |')
+    print('|---|---:|' + '---:|' * len(keys))
+    for name, n, med in rows:
+        cells = [f'{med[k]:.1f}' + (f' ({med[sdk]:.2f})' if (sdk := 'plane sd, drifts '
+                 + k.removeprefix('spectra, drifts ') + ' [1/m]') in med else '') for k in keys]
+        print(f'| {name} | {n} | ' + ' | '.join(cells) + ' |')
+    print(f'\n{time.perf_counter() - t0:.0f} s')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
