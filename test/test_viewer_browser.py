@@ -109,7 +109,9 @@ class Proc:
                 self.p.wait(30)
 
 
-def wait_for(cond, timeout, what, procs=()):
+def wait_for(cond, timeout, what, procs=(), state=None):
+    """``cond()``'s first truthy value; on timeout a failure that says what was seen
+    (``state()``) and the processes' last output, so a slow CI run can be told from a hang."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         value = cond()
@@ -118,7 +120,9 @@ def wait_for(cond, timeout, what, procs=()):
         for proc in procs:
             assert proc.p.poll() is None, f'a process exited early:\n{proc.output()}'
         time.sleep(0.1)
-    pytest.fail(f'timed out after {timeout:g} s waiting for {what}')
+    seen = f'; seen: {state()}' if state is not None else ''
+    tails = ''.join(f'\n--- {proc.p.args[0]}:\n{proc.output()[-1500:]}' for proc in procs)
+    pytest.fail(f'timed out after {timeout:g} s waiting for {what}{seen}{tails}')
 
 
 def shown(page):
@@ -145,7 +149,10 @@ def test_page_shows_the_live_pipeline_and_its_silence():
                 page.open(url)
                 wait_for(lambda: (s := shown(page)) and s['status'] == 'live'
                          and len(watcher.tips) > 300, START_TIMEOUT_S,
-                         'the page to show live shapes', procs)
+                         'the page to show live shapes', procs,
+                         state=lambda: {'page': (shown(page) or {}).get('status'),
+                                        'shapes at the test subscriber': len(watcher.tips),
+                                        'driver reports': len(watcher.driver_counts)})
                 time.sleep(2.5)                 # let the 2 s rate window fill with live data
                 check_live_page(page, watcher)
                 png = page.screenshot(ARTIFACTS / 'viewer_browser.png')

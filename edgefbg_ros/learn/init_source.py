@@ -26,6 +26,7 @@ import onnx
 import torch
 from onnx import numpy_helper
 
+from .config import load_config
 from .run_files import RunFileError, load_scalers, load_torch_file
 from .scaling import InputScaling
 
@@ -74,10 +75,7 @@ def _run_dir(path: Path, kind: str) -> InitSource:
     scaling = None
     config = path / 'config.yaml'
     if (path / 'scalers.npz').exists() and config.exists():
-        import yaml
-
-        saved = yaml.safe_load(config.read_text()) or {}
-        if saved.get('input_scaling') == kind:
+        if load_config(config).input_scaling == kind:
             scaling = InputScaling.from_state(kind, load_scalers(path / 'scalers.npz'))
     return InitSource(path, state, scaling)
 
