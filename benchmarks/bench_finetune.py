@@ -5,7 +5,9 @@ A user's fiber is not the twin's: its gratings differ (the twin's *sensor* level
 trained on sensor 0) is fine-tuned on the first L minutes of recordings of another sensor
 (``edgefbg train --init-from models/edgefbg_cnn.onnx``: the shipped model's own configuration
 ``models/configs/cnn24_stage1.yaml``, the regressor's weights taken from the file's
-initializers, scalers refitted on the new data), and
+initializers, its input scaling kept and its folded decoder parameters recovered:
+``learn.init_source``; until session 12 the scalers were refitted and the decoder's marker
+offsets and base rotation started from zero), and
 the same configuration is trained from random weights on the same recordings for the same
 epochs. Both are scored on held-out sessions of that sensor (other seeds, the same setups), by
 tip error per sample; Tukey HSD compares the two at each length (consecutive samples are
