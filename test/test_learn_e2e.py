@@ -195,8 +195,8 @@ def test_init_from_an_exported_curvature_model_starts_as_that_model(tmp_path, pa
     """Fine-tuning the shipped ``.onnx`` must start from the shipped model: its input scaling
     (not one refitted on the new data) and the curvature decoder's marker offsets and base
     rotation, which the exporter folds into anonymous constants and ``init_from`` recovers
-    from the graph's output. Session 12: without either, the shipped model started 24 mm
-    (RMSE) worse than itself."""
+    from the graph's output. Session 12: without them the shipped model started at 122.9 mm
+    validation RMSE instead of its own 28.7."""
     from edgefbg_ros.learn.model import ShapeNet
     from edgefbg_ros.learn.trainer import Trainer
     from edgefbg_ros.runtime.model import ShapeModel

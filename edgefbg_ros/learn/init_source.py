@@ -10,7 +10,8 @@ them and must start from the source's whole regressor:
   most weights as named initializers (docs/design.md §4), but the exporter folds a parameter
   that only feeds constant arithmetic into anonymous constants: the curvature decoder's marker
   offsets and base rotation (`integrator.CurvatureDecoder`) are such parameters, and starting
-  them from zero put the shipped model 24 mm (RMSE) off before its first step (session 12).
+  them from zero put the shipped model at 122.9 mm validation RMSE before its first step
+  (itself: 28.7 mm; session 12).
   `recover_folded` fits the missing parameters so the torch model reproduces the exported
   graph's output on training spectra (everything else is copied, so the fit is exact to fp32).
 """
