@@ -163,3 +163,25 @@ def test_every_sim_option_of_train_reaches_the_epoch_source():
     assert epoch_recordings(args) == EpochRecordings(
         'harsh', sessions=3, setups=5, seconds=0.4, seed=77, first_setup=40, new_setups=True,
         known_setups=6, overrides=(('shape.curvature_rms', 8), ('shape.burn_in', 2.5)))
+
+
+def test_new_setups_end_the_run_where_the_sensor_runs_out_of_setups(tmp_path, capsys):
+    """A sensor has ``setups_per_sensor`` setup indices: a run that draws new ones every
+    epoch ends, with its results written, at the last epoch that still has new ones (session
+    12: a 45-min run died at epoch 38 on index 1011 and wrote no result)."""
+    assert EpochRecordings(setups=2, first_setup=995, new_setups=True).max_epochs() == 2
+    assert EpochRecordings(setups=2, first_setup=10).max_epochs() is None
+    val = save_dataset(tmp_path / 'val.npz',
+                       simulate_dataset('paper', sessions=1, seconds=0.3, seed=7, setups=2))
+    run = tmp_path / 'run'
+    assert edgefbg(['train', '--data', 'sim:paper', '--sim-setups', '2', '--sim-sessions', '1',
+                    '--sim-seconds', '0.3', '--sim-new-setups', '--sim-first-setup', '995',
+                    '--config', 'tiny', '--epochs', '5', '--no-progress', '--val', str(val),
+                    '-o', str(run)]) == 0
+    assert 'epochs capped at 2' in capsys.readouterr().err
+    assert (run / 'result.json').is_file()
+    assert len((run / 'history.csv').read_text().splitlines()) == 1 + 2
+    assert edgefbg(['train', '--data', 'sim:paper', '--sim-setups', '2', '--sim-new-setups',
+                    '--sim-first-setup', '999', '--config', 'tiny', '--val', str(val),
+                    '-o', str(tmp_path / 'none')]) == 2
+    assert 'leaves no room' in capsys.readouterr().err

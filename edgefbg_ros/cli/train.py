@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from edgefbg_ros.cli.simulate import sim_override
 from edgefbg_ros.data.dataset import load_dataset
@@ -146,6 +147,16 @@ def _run_on_fresh_recordings(args, config, common: dict, kwargs: dict, test) -> 
         raise ValueError(f'--data {SIM_PREFIX}PRESET stands alone and needs --val (held-out '
                          'recordings, e.g. simulated with another seed)')
     source = epoch_recordings(args)
+    most = source.max_epochs()
+    if most is not None and most < 1:
+        raise ValueError(f'--sim-first-setup {source.first_setup} leaves no room for '
+                         f'{source.setups} new setups per epoch (sensor.setups_per_sensor)')
+    if most is not None and config.epochs > most:
+        print(f'edgefbg train: {SIM_PREFIX}{source.preset} has never-drawn setups for {most} '
+              f'epochs of {source.setups} (indices {source.first_setup}..'
+              f'{source.first_setup + most * source.setups - 1}): epochs capped at {most}',
+              file=sys.stderr)
+        config.epochs = most
     val = load_dataset(args.val, **kwargs)
     source.check_held_out(val, config.epochs)
     if test is not None:

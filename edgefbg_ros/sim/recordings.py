@@ -66,6 +66,16 @@ class EpochRecordings:
                              f'ones from first_setup {self.first_setup}: start the new ones at '
                              f'{self.known_setups} or above')
 
+    def max_epochs(self) -> int | None:
+        """How many epochs can draw setups never drawn before; None when unbounded.
+
+        With ``new_setups`` the indices end at ``sensor.setups_per_sensor - 1``.
+        """
+        if not self.new_setups:
+            return None
+        stride = get_preset(self.preset, **dict(self.overrides)).sensor.setups_per_sensor
+        return max(0, (stride - self.first_setup) // self.setups)
+
     def seeds(self, epochs: int) -> range:
         """The session seeds of epochs 1..``epochs``."""
         return range(self.seed, self.seed + epochs)
