@@ -233,6 +233,10 @@ def test_init_from_an_exported_curvature_model_starts_as_that_model(tmp_path, pa
     recovered = exported.info['init_from']['recovered']
     assert set(recovered) == {'decoder.offset', 'decoder.base_rotvec'}
     assert exported.info['init_from']['recovered_max_mm'] < 0.01
+    other = Trainer(dataclasses.replace(again, init_from=str(onnx_path),
+                                        input_scaling='zscore_multi'), brighter, val)
+    assert other.info['init_from']['input_scaling'] == 'refitted'   # another kind: refitted,
+    assert other.info['init_from']['recovered_max_mm'] < 0.01        # recovered with its own
 
 
 def test_init_from_a_run_or_its_exported_model_copies_its_weights(tmp_path, parts, capsys):

@@ -48,6 +48,8 @@ class InitSource:
     state: dict[str, torch.Tensor]
     input_scaling: InputScaling | None = None
     """The source's input scaling where it has one of the configured kind, else None."""
+    own_scaling: InputScaling | None = None
+    """The source's input scaling whatever its kind (what its graph computes with)."""
     exported: bool = False
     info: dict = field(default_factory=dict)
 
@@ -64,21 +66,22 @@ def _exported(path: Path, kind: str) -> InitSource:
     state = {k[n:]: torch.from_numpy(v.copy()) for k, v in inits.items()
              if k.startswith(EXPORTED_REGRESSOR)}
     meta = {p.key: p.value for p in proto.metadata_props}
-    scaling = None
+    own = None
     mean, mat_t = inits.get(EXPORTED_INPUT + 'mean'), inits.get(EXPORTED_INPUT + 'matrix_t')
-    if meta.get('edgefbg.input_scaling') == kind and mean is not None and mat_t is not None:
-        scaling = InputScaling.from_state(kind, {'input_mean': mean, 'input_matrix': mat_t.T})
-    return InitSource(path, state, scaling, exported=True)
+    src_kind = meta.get('edgefbg.input_scaling')
+    if src_kind in ('zscore1d', 'zscore_multi') and mean is not None and mat_t is not None:
+        own = InputScaling.from_state(src_kind, {'input_mean': mean, 'input_matrix': mat_t.T})
+    return InitSource(path, state, own if src_kind == kind else None, own, exported=True)
 
 
 def _run_dir(path: Path, kind: str) -> InitSource:
     state = load_torch_file(path / 'model.pt')
-    scaling = None
+    own = None
     config = path / 'config.yaml'
     if (path / 'scalers.npz').exists() and config.exists():
-        if load_config(config).input_scaling == kind:
-            scaling = InputScaling.from_state(kind, load_scalers(path / 'scalers.npz'))
-    return InitSource(path, state, scaling)
+        own = InputScaling.from_state(load_config(config).input_scaling,
+                                      load_scalers(path / 'scalers.npz'))
+    return InitSource(path, state, own if own is not None and own.kind == kind else None, own)
 
 
 def load_init_source(source: str | Path, input_kind: str) -> InitSource:
@@ -115,17 +118,21 @@ def init_weights(model: torch.nn.Module, source: InitSource) -> tuple[int, list[
 
 
 def recover_folded(regressor: torch.nn.Module, names: list[str], source: InitSource,
-                   spectra: np.ndarray, scaled: torch.Tensor, inverse: torch.nn.Module) -> float:
+                   spectra: np.ndarray, inverse: torch.nn.Module) -> float:
     """Fit ``regressor``'s parameters ``names`` so that it reproduces the exported graph.
 
     ``spectra [N, 3, 125]`` raw counts go through the exported model (onnxruntime) and, scaled
-    with the source's own input scaling (``scaled``), through ``inverse(regressor(.))``; the
+    with the source's own input scaling (whatever the new run's), through
+    ``inverse(regressor(.))``; the
     named parameters are fitted by L-BFGS on the squared difference in mm, all others fixed.
     Returns the largest remaining difference (mm).
     """
     from edgefbg_ros.runtime.model import ShapeModel
 
     want = torch.as_tensor(ShapeModel(source.path).predict(spectra), dtype=torch.float32)
+    if source.own_scaling is None:
+        raise ValueError(f'{source.path}: no input scaling in the graph to recover with')
+    scaled = torch.as_tensor(source.own_scaling.transform(spectra))
     params = dict(regressor.named_parameters())
     free = [params[n] for n in names]
     was_training = regressor.training

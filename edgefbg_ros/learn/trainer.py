@@ -170,11 +170,11 @@ class Trainer:
         arm = self.task.regressor()
         missing = sorted(n for n, _ in arm.named_parameters() if n not in self.source.state)
         residual = None
-        if missing and self.source.exported and not skipped:
+        if missing and self.source.exported and not skipped and self.source.own_scaling:
             idx = np.linspace(0, len(train.spectra) - 1,
                               min(RECOVERY_SAMPLES, len(train.spectra))).astype(int)
             residual = recover_folded(arm, missing, self.source, train.spectra[idx],
-                                      self.x[idx], TargetInverse(self.out_scale))
+                                      TargetInverse(self.out_scale))
         self.info['init_from'] = describe(self.source, copied, skipped, missing, residual)
 
     def _fit_scalers(self, train, val) -> None:
