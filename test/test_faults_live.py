@@ -378,7 +378,9 @@ def test_a_slow_model_under_a_burst_drops_to_the_budget(models, tmp_path):
             assert spin_until(ex, feeder.connected)
             per_sample = node.runner.cost.b
             assert per_sample > 0
-            n = max(100, int(0.1 / per_sample))    # more frames than one budget can hold
+            # more frames than one budget can hold, fewer than the subscription's depth
+            n = min(900, max(100, int(0.1 / per_sample)))
+            assert n * per_sample > 0.02, f'the slow model is not slow here ({per_sample:.2e} s)'
             for k in range(n):
                 feeder.pub.publish(image_msg(spectra(k % 50), time.time_ns()))
             assert spin_until(ex, lambda: node.idle() and node.input_rate.total == n, 60)

@@ -86,11 +86,16 @@ def test_killed_tune_resumes_and_reaches_the_trial_count(inputs, tmp_path):
     cmd = tune_cmd(inputs, out, '--study', 'resume', '--trials', '5', '--max-epochs', '5')
     proc = popen(cmd, tmp_path / 'first.log')
     try:
-        killed = _wait_mid_trial(out / 'study.db', 'resume', proc)
+        _wait_mid_trial(out / 'study.db', 'resume', proc)
         proc.send_signal(signal.SIGKILL)
     finally:
         proc.kill()
         proc.wait(timeout=30)
+    # the trial the kill hit (a fast CPU may have finished the one seen running just before)
+    before = optuna.load_study(study_name='resume', storage=_sqlite(out / 'study.db')).trials
+    running = [t.number for t in before if t.state == TrialState.RUNNING]
+    assert len(running) == 1, [t.state for t in before]
+    killed = running[0]
     second = subprocess.run(cmd, capture_output=True, text=True, timeout=280)
     assert second.returncode == 0, second.stdout[-2000:] + second.stderr[-3000:]
     study = optuna.load_study(study_name='resume', storage=_sqlite(out / 'study.db'))

@@ -19,13 +19,15 @@ them and must start from the source's whole regressor:
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import onnx
 import torch
 from onnx import numpy_helper
+
+from edgefbg_ros.runtime.model import ShapeModel
 
 from .config import load_config
 from .run_files import RunFileError, load_scalers, load_torch_file
@@ -51,7 +53,6 @@ class InitSource:
     own_scaling: InputScaling | None = None
     """The source's input scaling whatever its kind (what its graph computes with)."""
     exported: bool = False
-    info: dict = field(default_factory=dict)
 
 
 def _exported(path: Path, kind: str) -> InitSource:
@@ -127,8 +128,6 @@ def recover_folded(regressor: torch.nn.Module, names: list[str], source: InitSou
     named parameters are fitted by L-BFGS on the squared difference in mm, all others fixed.
     Returns the largest remaining difference (mm).
     """
-    from edgefbg_ros.runtime.model import ShapeModel
-
     want = torch.as_tensor(ShapeModel(source.path).predict(spectra), dtype=torch.float32)
     if source.own_scaling is None:
         raise ValueError(f'{source.path}: no input scaling in the graph to recover with')
