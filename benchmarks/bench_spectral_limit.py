@@ -49,7 +49,7 @@ from edgefbg_ros.sim.presets import get_preset
 from edgefbg_ros.sim.sessions import Session
 from edgefbg_ros.sim.shapes import markers_from_kappa, plane_oracle, spline_curvature
 from edgefbg_ros.sim.simulate import real_shape_sources
-from edgefbg_ros.sim.twin import SessionStream, Twin
+from edgefbg_ros.sim.twin import SessionStream, State, Twin
 
 RATE_HZ = 100.0
 SPECTRA_PER_SAMPLE = 3
@@ -62,18 +62,12 @@ CHUNK = 40
 
 def plane_basis(twin: Twin) -> tuple[np.ndarray, np.ndarray]:
     """Curvature fields ``[10, M, 2]`` of unit plane-curvature perturbations, and the matrix
-    ``[10, 10]`` that maps each onto the planes as the twin reads them (`Frames.truth_kappa`)."""
+    ``[10, 10]`` that maps each onto the planes as the twin reads them (`Twin.planes_of`)."""
     cfg, gr = twin.cfg, twin.gratings
     n = len(gr.plane_s)
     unit = np.eye(2 * n).reshape(2 * n, n, 2)
     fields = spline_curvature(unit, gr.plane_s, cfg.fiber)
-    return fields, np.stack([planes_of(twin, f[None])[0].ravel() for f in fields], axis=1)
-
-
-def planes_of(twin: Twin, kappa: np.ndarray) -> np.ndarray:
-    """The curvature ``[T, 5, 2]`` at the planes as `SessionStream.next` reports it."""
-    seg = twin.gratings.plane_segment
-    return 0.5 * (kappa[:, seg] + kappa[:, np.maximum(seg - 1, 0)])
+    return fields, np.stack([twin.planes_of(f[None])[0].ravel() for f in fields], axis=1)
 
 
 def noise_variance(twin: Twin, expected: np.ndarray) -> np.ndarray:
@@ -153,16 +147,17 @@ def _tip_mm(twin: Twin, planes: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return 1e3 * np.linalg.norm(pred[:, -1] - truth[:, -1], axis=-1)
 
 
-def bound_errors(twin: Twin, session, state, rng, stride: int) -> dict[str, np.ndarray]:
-    """Tip errors [mm] of the plane oracle and of the bound's draws, every ``stride``-th frame."""
+def bound_errors(twin: Twin, session, state, basis, rng, stride: int) -> dict[str, np.ndarray]:
+    """Tip errors [mm] of the plane oracle and of the bound's draws, every ``stride``-th frame;
+    ``basis``: `plane_basis` of ``twin``."""
     cfg = twin.cfg
-    fields, to_planes = plane_basis(twin)
+    fields, to_planes = basis
     keep = np.arange(SPECTRA_PER_SAMPLE - 1, len(state.kappa), stride)
     out: dict[str, list] = {'plane oracle': []}
     sd: dict[str, list] = {}
     for lo in range(0, len(keep), CHUNK):
         idx = keep[lo:lo + CHUNK]
-        sub = type(state)(state.kappa[idx], state.drift[idx], state.wl_jitter[idx])
+        sub = State(state.kappa[idx], state.drift[idx], state.wl_jitter[idx])
         info = SPECTRA_PER_SAMPLE * fisher(twin, session, sub, fields)
         p = len(fields)
         q = p + len(DRIFT_STEPS)
@@ -174,7 +169,7 @@ def bound_errors(twin: Twin, session, state, rng, stride: int) -> dict[str, np.n
                'estimated': np.linalg.inv(info[:, :q, :q])[:, :p, :p],
                'and session polarization estimated': np.linalg.inv(with_prior)[:, :p, :p],
                'and setup constants estimated': np.linalg.inv(info)[:, :p, :p]}
-        truth_planes = planes_of(twin, sub.kappa)
+        truth_planes = twin.planes_of(sub.kappa)
         truth = markers_from_kappa(sub.kappa, cfg.fiber, cfg.mocap)[0]
         out['plane oracle'].append(_tip_mm(twin, truth_planes, truth))
         for name, c in cov.items():
@@ -191,7 +186,7 @@ def bound_errors(twin: Twin, session, state, rng, stride: int) -> dict[str, np.n
     return res
 
 
-def columns(cfg) -> dict[str, list[tuple[int, int, int, float, object]]]:
+def columns() -> dict[str, list[tuple[int, int, int, float, object]]]:
     """``bench_generalize``'s columns as (setup, seed, session, seconds, real shapes) runs."""
     return {
         'sessions (setups 0-23, seed 7)': [(s, 7, k, 0.55, None) for s in range(24)
@@ -208,10 +203,9 @@ def noise_check(twin: Twin, rng) -> float:
     stream = SessionStream(twin, 0, 7, 0, RATE_HZ)
     state = stream.advance(1)
     expected = twin.expected_spectra(state.kappa, stream.session, state.drift, state.wl_jitter)
-    reps = np.repeat(expected, 4000, axis=0)
-    darks = np.stack([twin.spectrometer.dark_reference(rng) for _ in range(len(reps))])
-    draws = np.stack([twin.spectrometer.read_out(r[None], rng, d)[0]
-                      for r, d in zip(reps[:4000], darks[:4000])])
+    sp = twin.spectrometer               # a new dark reference per draw: its error is noise
+    draws = np.stack([sp.read_out(expected, rng, sp.dark_reference(rng))[0]
+                      for _ in range(4000)])
     return float(np.median(draws.var(axis=0) / noise_variance(twin, expected)[0]))
 
 
@@ -229,7 +223,8 @@ def main() -> int:
           f'{noise_check(twin, rng):.3f}')
     stride = max(1, args.stride)
     rows = []
-    for name, runs in columns(cfg).items():
+    basis = plane_basis(twin)
+    for name, runs in columns().items():
         parts = []
         for setup, seed, k, seconds, real in runs:
             n = int(round(seconds * RATE_HZ)) + SPECTRA_PER_SAMPLE - 1
@@ -238,7 +233,7 @@ def main() -> int:
                                    kappa_source=src)
             state = stream.advance(n if src is None else min(n, len(src)))
             step = stride if seconds > 1 else max(1, stride // 5)
-            parts.append(bound_errors(twin, stream.session, state, rng, step))
+            parts.append(bound_errors(twin, stream.session, state, basis, rng, step))
         r = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
         rows.append((name, len(r['plane oracle']), {key: np.median(v) for key, v in r.items()}))
     keys = [k for k in rows[0][2] if not k.startswith('plane sd')]

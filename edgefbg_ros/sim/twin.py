@@ -99,6 +99,14 @@ class Twin:
         out = self.expected_spectra(flat, session or self.neutral_session(), drift)
         return out.reshape(kappa.shape[:-2] + (out.shape[-1],))
 
+    def planes_of(self, kappa: np.ndarray) -> np.ndarray:
+        """Bishop curvature ``[T, 5, 2]`` at the planes of a field ``[T, M, 2]``.
+
+        The mean of the two segments around each plane: what ``truth_kappa`` reports.
+        """
+        seg = self.gratings.plane_segment
+        return 0.5 * (kappa[:, seg] + kappa[:, np.maximum(seg - 1, 0)])
+
     def line_areas(self, spectra: np.ndarray, half_bins: int = 3) -> np.ndarray:
         """Counts summed over the ``2 half_bins + 1`` bins around each Bragg line ``[..., 15]``.
 
@@ -186,7 +194,6 @@ class SessionStream:
         spectra = self.twin.spectrometer.read_out(expected, self.rng_noise, self.dark_ref)
         markers, _ = markers_from_kappa(kappa, cfg.fiber, cfg.mocap)
         observed = mocap_observe(markers, cfg.mocap, self.rng_mocap, self.rng_dropout)
-        seg = self.twin.gratings.plane_segment
-        k_planes = 0.5 * (kappa[:, seg] + kappa[:, np.maximum(seg - 1, 0)])
+        k_planes = self.twin.planes_of(kappa)
         return Frames(spectra, observed.astype(np.float32), markers.astype(np.float32),
                       k_planes.astype(np.float32), drift[:, 0].astype(np.float32))
