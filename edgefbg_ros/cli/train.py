@@ -148,9 +148,6 @@ def _run_on_fresh_recordings(args, config, common: dict, kwargs: dict, test) -> 
                          'recordings, e.g. simulated with another seed)')
     source = epoch_recordings(args)
     most = source.max_epochs()
-    if most is not None and most < 1:
-        raise ValueError(f'--sim-first-setup {source.first_setup} leaves no room for '
-                         f'{source.setups} new setups per epoch (sensor.setups_per_sensor)')
     if most is not None and config.epochs > most:
         print(f'edgefbg train: {SIM_PREFIX}{source.preset} has never-drawn setups for {most} '
               f'epochs of {source.setups} (indices {source.first_setup}..'

@@ -48,14 +48,16 @@ class InitSource:
 
     path: Path
     state: dict[str, torch.Tensor]
-    input_scaling: InputScaling | None = None
-    """The source's input scaling where it has one of the configured kind, else None."""
-    own_scaling: InputScaling | None = None
-    """The source's input scaling whatever its kind (what its graph computes with)."""
+    scaling: InputScaling | None = None
+    """The source's own input scaling (what its weights learned on), None if it has none."""
     exported: bool = False
 
+    def scaling_for(self, kind: str) -> InputScaling | None:
+        """The source's scaling where it is of ``kind`` (a run adopts it), else None."""
+        return self.scaling if self.scaling is not None and self.scaling.kind == kind else None
 
-def _exported(path: Path, kind: str) -> InitSource:
+
+def _exported(path: Path) -> InitSource:
     try:
         proto = onnx.load(str(path))
     except FileNotFoundError:
@@ -72,23 +74,23 @@ def _exported(path: Path, kind: str) -> InitSource:
     src_kind = meta.get('edgefbg.input_scaling')
     if src_kind in ('zscore1d', 'zscore_multi') and mean is not None and mat_t is not None:
         own = InputScaling.from_state(src_kind, {'input_mean': mean, 'input_matrix': mat_t.T})
-    return InitSource(path, state, own if src_kind == kind else None, own, exported=True)
+    return InitSource(path, state, own, exported=True)
 
 
-def _run_dir(path: Path, kind: str) -> InitSource:
+def _run_dir(path: Path) -> InitSource:
     state = load_torch_file(path / 'model.pt')
     own = None
     config = path / 'config.yaml'
     if (path / 'scalers.npz').exists() and config.exists():
         own = InputScaling.from_state(load_config(config).input_scaling,
                                       load_scalers(path / 'scalers.npz'))
-    return InitSource(path, state, own if own is not None and own.kind == kind else None, own)
+    return InitSource(path, state, own)
 
 
-def load_init_source(source: str | Path, input_kind: str) -> InitSource:
+def load_init_source(source: str | Path) -> InitSource:
     """The tensors and input scaling of a run directory (``model.pt``) or a ``.onnx`` file."""
     path = Path(source)
-    return _exported(path, input_kind) if path.suffix == '.onnx' else _run_dir(path, input_kind)
+    return _exported(path) if path.suffix == '.onnx' else _run_dir(path)
 
 
 def init_weights(model: torch.nn.Module, source: InitSource) -> tuple[int, list[str]]:
@@ -129,9 +131,9 @@ def recover_folded(regressor: torch.nn.Module, names: list[str], source: InitSou
     Returns the largest remaining difference (mm).
     """
     want = torch.as_tensor(ShapeModel(source.path).predict(spectra), dtype=torch.float32)
-    if source.own_scaling is None:
+    if source.scaling is None:
         raise ValueError(f'{source.path}: no input scaling in the graph to recover with')
-    scaled = torch.as_tensor(source.own_scaling.transform(spectra))
+    scaled = torch.as_tensor(source.scaling.transform(spectra))
     params = dict(regressor.named_parameters())
     free = [params[n] for n in names]
     was_training = regressor.training
@@ -169,15 +171,16 @@ def recover_folded(regressor: torch.nn.Module, names: list[str], source: InitSou
     return worst
 
 
-def describe(source: InitSource, copied: int, skipped: list[str], recovered: list[str],
-             residual_mm: float | None) -> dict:
+def describe(source: InitSource, adopted: bool, copied: int, skipped: list[str],
+             recovered: list[str], residual_mm: float | None) -> dict:
     """``info['init_from']`` of a run (what ``edgefbg.trained_on`` cites).
 
-    ``recovered``: the regressor's parameters the source lacks, fitted by `recover_folded`
-    when ``residual_mm`` is given, else started fresh.
+    ``adopted``: the run uses the source's input scaling; ``recovered``: the regressor's
+    parameters the source lacks, fitted by `recover_folded` when ``residual_mm`` is given, else
+    started fresh.
     """
     out = {'run': str(source.path), 'tensors': copied, 'not_fitting': skipped,
-           'input_scaling': 'source' if source.input_scaling is not None else 'refitted'}
+           'input_scaling': 'source' if adopted else 'refitted'}
     if recovered and residual_mm is None:
         out['fresh'] = recovered
     elif recovered:

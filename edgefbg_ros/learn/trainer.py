@@ -125,8 +125,7 @@ class Trainer:
         self.config, self.device = config, torch.device(device)
         self.callbacks = list(callbacks)
         self.train_source = train_source
-        self.source = (load_init_source(config.init_from, config.input_scaling)
-                       if config.init_from else None)
+        self.source = load_init_source(config.init_from) if config.init_from else None
         self._fit_scalers(train, val)
         torch.manual_seed(config.seed)
         decoder = (CurvatureDecoder.fitted(train.points, config.curvature)
@@ -170,18 +169,19 @@ class Trainer:
         arm = self.task.regressor()
         missing = sorted(n for n, _ in arm.named_parameters() if n not in self.source.state)
         residual = None
-        if missing and self.source.exported and not skipped and self.source.own_scaling:
+        if missing and self.source.exported and not skipped and self.source.scaling:
             idx = np.linspace(0, len(train.spectra) - 1,
                               min(RECOVERY_SAMPLES, len(train.spectra))).astype(int)
             residual = recover_folded(arm, missing, self.source, train.spectra[idx],
                                       TargetInverse(self.out_scale))
-        self.info['init_from'] = describe(self.source, copied, skipped, missing, residual)
+        adopted = self.source.scaling_for(self.config.input_scaling) is not None
+        self.info['init_from'] = describe(self.source, adopted, copied, skipped, missing,
+                                          residual)
 
     def _fit_scalers(self, train, val) -> None:
         dev, cfg = self.device, self.config
-        self.in_scale = (self.source.input_scaling
-                         if self.source is not None and self.source.input_scaling is not None
-                         else InputScaling(cfg.input_scaling).fit(train.spectra))
+        adopted = self.source.scaling_for(cfg.input_scaling) if self.source else None
+        self.in_scale = adopted or InputScaling(cfg.input_scaling).fit(train.spectra)
         self.out_scale = TargetScaling(cfg.target_scaling).fit(train.points)
         (self.x, self.y), (self.xv, self.yv) = self._scaled(train), self._scaled(val)
         self.truth_val = _to_tensor(val.points, dev)

@@ -61,6 +61,9 @@ class EpochRecordings:
         if self.known_setups and not self.new_setups:
             raise ValueError('known_setups mixes fixed setups into new ones: it needs '
                              'new_setups (without it, setups are fixed already)')
+        if self.max_epochs() == 0:
+            raise ValueError(f'first_setup {self.first_setup} leaves no room for {self.setups} '
+                             'new setups per epoch (sensor.setups_per_sensor)')
         if self.known_setups > self.first_setup:
             raise ValueError(f'the known setups 0..{self.known_setups - 1} overlap the new '
                              f'ones from first_setup {self.first_setup}: start the new ones at '
