@@ -105,7 +105,12 @@ class Feeder(Node):
         return status_values(self.diags[-1]) if self.diags else {}
 
     def connected(self) -> bool:
+        """Both ends of every topic matched: our writer sees the node's spectra reader, *and*
+        the node's reader has matched our writer (its ``spectra_publishers`` diagnostic). DDS
+        matches each end on its own; a best-effort burst sent before the reader matched is
+        dropped whole, so the node would see only its tail."""
         return (self.pub.get_subscription_count() > 0
+                and int(self.last_diag().get('spectra_publishers', 0)) > 0
                 and self.sub_shape.get_publisher_count() > 0
                 and self.sub_path.get_publisher_count() > 0)
 

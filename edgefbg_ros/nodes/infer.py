@@ -263,6 +263,7 @@ class InferNode(Node):
             'processing_p50_ms': proc['p50'], 'processing_p99_ms': proc['p99'],
             'model_call_p50_ms': model['p50'], 'model_call_p99_ms': model['p99'],
             'received': self.input_rate.total,
+            'spectra_publishers': self.sub_spectra.get_publisher_count(),
             'lost_in_transport': self.stamps.lost,
             'published': self.published,
             'rejected': sum(self.rejected.values()),
