@@ -9,7 +9,7 @@ import onnxruntime as ort
 import pytest
 import torch
 from helpers_contract import run_referee
-from helpers_onnx import build_dummy_model, dummy_points
+from helpers_onnx import DEFAULT_METADATA, build_dummy_model, dummy_points
 from onnx import TensorProto, helper, numpy_helper
 
 from edgefbg_ros.cli import main
@@ -19,13 +19,17 @@ from edgefbg_ros.learn.calibrate import CalibrationConfig, calibrate_file, selec
 from edgefbg_ros.learn.corrections import (
     Correction,
     FrameCorrection,
+    InputCorrection,
     curvature_tensor,
     head_layer,
+    input_bin_scale,
     resolve,
     splice,
     with_initializers,
 )
+from edgefbg_ros.learn.init_source import exported_input_scaling
 from edgefbg_ros.learn.onnx_graph import OnnxGraph
+from edgefbg_ros.learn.scaling import InputScaling
 from edgefbg_ros.runtime.model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
 
@@ -114,6 +118,71 @@ def test_calibration_undoes_a_shifted_setup_and_passes_the_contract(shifted):
     assert all(meta[k.removeprefix(METADATA_PREFIX)] == v for k, v in base_meta.items())
     assert main(['check', 'model', str(out)]) == 0
     run_referee('model', out)
+
+
+def _scaled_linear_model(path, clean, kind='zscore_multi'):
+    """A linear model behind the exporter's input scaling (``scale_in``) of ``kind``, fitted
+    on ``clean`` spectra; returns (path, its markers for ``clean``)."""
+    scaling = InputScaling(kind).fit(clean)
+    rng = np.random.default_rng(2)
+    weights = rng.normal(0.0, 3e-4, (3 * 125, 63)).astype(np.float32)
+    weights[:, :3] = 0.0                                       # the clamped base marker
+    line = np.zeros((21, 3), np.float32)
+    line[:, 2] = np.linspace(0.0, 0.3, 21)
+    inits = [numpy_helper.from_array(scaling.mean.astype(np.float32), 'scale_in.mean'),
+             numpy_helper.from_array(scaling.matrix.T.astype(np.float32), 'scale_in.matrix_t'),
+             numpy_helper.from_array(np.array([-1, 375], np.int64), 'flat'),
+             numpy_helper.from_array(weights, 'A'),
+             numpy_helper.from_array(line.reshape(63), 'b'),
+             numpy_helper.from_array(np.array([-1, 21, 3], np.int64), 'out')]
+    nodes = [helper.make_node('Sub', ['spectra', 'scale_in.mean'], ['centred']),
+             helper.make_node('MatMul', ['centred', 'scale_in.matrix_t'], ['z']),
+             helper.make_node('Reshape', ['z', 'flat'], ['zf']),
+             helper.make_node('MatMul', ['zf', 'A'], ['za']),
+             helper.make_node('Add', ['za', 'b'], ['p']),
+             helper.make_node('Reshape', ['p', 'out'], ['points'])]
+    graph = helper.make_graph(
+        nodes, 'whitened', [helper.make_tensor_value_info('spectra', TensorProto.FLOAT,
+                                                          ['N', 3, 125])],
+        [helper.make_tensor_value_info('points', TensorProto.FLOAT, ['N', 21, 3])], inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid('', 17)])
+    model.ir_version = 8
+    helper.set_model_props(model, {f'{METADATA_PREFIX}{k}': v for k, v in
+                                   {**DEFAULT_METADATA, 'input_scaling': kind}.items()})
+    onnx.save(model, str(path))
+    return path, ShapeModel(path).predict(clean)
+
+
+@pytest.mark.parametrize('kind', ['zscore1d', 'zscore_multi'])
+def test_an_input_correction_step_moves_what_the_network_sees_alike_in_every_bin(kind, shifted,
+                                                                               tmp_path):
+    """A step ``d`` of a bin's offset moves the scaled input by ``d``, of its log gain by
+    ``d x / scale``, for either scaling kind. In raw counts a whitening model (every bin >10x
+    as sensitive as when z-scored, up to 330x for session 12's CNN) saw 10–300x larger
+    steps, which left that CNN at its uncalibrated error on 5 of 6 new setups."""
+    ds = load_dataset(shifted[1])
+    model, _ = _scaled_linear_model(tmp_path / 'm.onnx', ds.spectra, kind)
+    proto = onnx.load(str(model))
+    scaling = exported_input_scaling(proto)
+    scale = float(ds.spectra.std())
+    if kind == 'zscore_multi':
+        assert input_bin_scale(proto).max() < 0.1 * scale
+    x = torch.from_numpy(ds.spectra[:50].astype(np.float64))   # steps below float32 counts
+    corr = InputCorrection(scale, input_bin_scale(proto))
+    z0 = scaling.transform(x.numpy())
+    d = 1e-3
+    for part in ('offset', 'log_gain'):
+        moved = []
+        for b in (3, 40, 62, 100):
+            with torch.no_grad():
+                getattr(corr, part).zero_()
+                getattr(corr, part)[b] = d
+                dz = scaling.transform(corr(x).numpy()) - z0
+            unit = d if part == 'offset' else d * x[:, :, b].numpy().astype(np.float64) / scale
+            moved.append(np.linalg.norm(dz, axis=-1) / unit)
+        assert np.allclose(moved, 1.0, rtol=0.02), (part, np.round(moved, 3))
+        with torch.no_grad():
+            getattr(corr, part).zero_()
 
 
 def test_max_seconds_uses_the_start_of_the_recording(shifted, tmp_path):

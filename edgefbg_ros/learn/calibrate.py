@@ -219,7 +219,7 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
     graded = chosen - {Correction.BN}
     torch.manual_seed(cfg.seed)
     found = corrections.curvature_tensor(proto) if Correction.FRAME in chosen else None
-    inp = (InputCorrection(scale=float(spectra[:n_fit].std()))
+    inp = (InputCorrection(float(spectra[:n_fit].std()), corrections.input_bin_scale(proto))
            if Correction.INPUT in chosen else None)
     frame = None if found is None else FrameCorrection(found[1])
     head = (HeadCorrection(corrections.head_layer(proto), graph)

@@ -12,9 +12,17 @@ frame, and which rotation links them is a property of the day that no spectrum s
   the statistics of the new day's spectra instead of the training ones (AdaBN, Li et al.
   2016, "Revisiting Batch Normalization for Practical Domain Adaptation"); one pass over the
   recording, in which each layer sees the already adapted layers before it.
-- ``input``: a per-bin gain and offset in front of the network, ``x' = x exp(g) + o scale``
-  (250 numbers): a line's height change is a gain on its bins, the continuum an offset, a
-  sub-bin line shift mostly a gain/offset pattern across its flanks.
+- ``input``: a per-bin gain and offset in front of the network (250 numbers): a line's height
+  change is a gain on its bins, the continuum an offset, a sub-bin line shift mostly a
+  gain/offset pattern across its flanks. Each bin's two numbers are in the units of the
+  model's own input scaling (`input_bin_scale`), so one optimizer step moves what the network
+  sees by the same amount in every bin and for either scaling kind: a whitening model
+  (``zscore_multi``) is 30–330x more sensitive to a count than a z-scored one, and steps sized
+  for the latter left session 12's whitening CNN at its uncalibrated error (best step 0 on
+  five of six new setups 24–29, 37.7 mm after 30 s); in these units it reaches 26.9 mm (best
+  step 0 on two), the z-scored shipped model 28.5 (session 13, benchmarks/bench_transfer.py).
+  On a *linear* whitening model the raw-count steps converge faster (a convex fit); the
+  network's nonlinearity is what the smaller steps are for.
 - ``frame`` (models that predict Bishop curvature at K stations, target scaling
   ``curvature_bishop``): the station curvature at u in [0, 1] (base to tip) is rotated by
   ``θ(u) = θ0 + θ1 u`` before the integrator, what a base twist and a uniform twist rate do
@@ -45,6 +53,7 @@ from torch import nn
 
 from edgefbg_ros.contract import BINS, MODEL_INPUT, MODEL_OUTPUT
 
+from .init_source import exported_input_scaling
 from .onnx_graph import OnnxGraph
 
 CURVATURE_EINSUM = 'mk,nkc->nmc'
@@ -138,24 +147,49 @@ def resolve(proto: onnx.ModelProto, spec: str) -> frozenset[Correction]:
     return wanted
 
 
-class InputCorrection(nn.Module):
-    """``x * exp(log_gain) + offset * scale`` per wavelength bin (identity at the start)."""
+def input_bin_scale(proto: onnx.ModelProto) -> np.ndarray | None:
+    """Counts per unit of the network's scaled input, per bin ``[125]``, or None.
 
-    def __init__(self, scale: float):
+    For the graph's input scaling ``z = W (x - μ)`` (`scaling.InputScaling`) a change of ``d``
+    counts in bin b moves ``z`` by ``d ||W[:, b]||``; this is ``1 / ||W[:, b]||``: the
+    training spectra's standard deviation in every bin for ``zscore1d``, each bin's whitened
+    spread for ``zscore_multi``. None for a graph without the exporter's ``scale_in``.
+    """
+    scaling = exported_input_scaling(proto)
+    if scaling is None:
+        return None
+    return 1.0 / np.maximum(np.linalg.norm(scaling.matrix, axis=0), np.finfo(np.float64).tiny)
+
+
+class InputCorrection(nn.Module):
+    """``x exp(g c) + o e`` per wavelength bin, identity at the start.
+
+    ``e`` [125]: counts per unit of the model's scaled input (`input_bin_scale`; ``scale``
+    in every bin where the graph does not say); ``c = e / scale``, so a log gain step moves
+    the scaled input by ``x / scale`` in every bin, what it does for a z-scored model.
+    ``scale``: the overall standard deviation of the day's spectra (counts).
+    """
+
+    def __init__(self, scale: float, bin_scale: np.ndarray | None = None):
         super().__init__()
         self.log_gain = nn.Parameter(torch.zeros(BINS))
         self.offset = nn.Parameter(torch.zeros(BINS))
-        self.scale = float(scale)
+        e = np.full(BINS, float(scale)) if bin_scale is None else np.asarray(bin_scale)
+        self.register_buffer('offset_unit', torch.as_tensor(e, dtype=torch.float32))
+        self.register_buffer('gain_unit', torch.as_tensor(e / float(scale), dtype=torch.float32))
+
+    def _gain(self) -> torch.Tensor:
+        return torch.exp(self.log_gain * self.gain_unit)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Corrected counts, same shape as ``x`` ``[N, 3, 125]``."""
-        return x * torch.exp(self.log_gain) + self.offset * self.scale
+        return x * self._gain() + self.offset * self.offset_unit
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """(gain, offset in counts), float32 ``[125]`` each."""
         with torch.no_grad():
-            return (torch.exp(self.log_gain).numpy().astype(np.float32),
-                    (self.offset * self.scale).numpy().astype(np.float32))
+            return (self._gain().numpy().astype(np.float32),
+                    (self.offset * self.offset_unit).numpy().astype(np.float32))
 
     def penalty(self) -> torch.Tensor:
         """Squared distance from identity."""

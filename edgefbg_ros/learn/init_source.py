@@ -27,6 +27,7 @@ import onnx
 import torch
 from onnx import numpy_helper
 
+from edgefbg_ros.contract import METADATA_PREFIX
 from edgefbg_ros.runtime.model import ShapeModel
 
 from .config import load_config
@@ -64,17 +65,24 @@ def _exported(path: Path) -> InitSource:
         raise
     except Exception as exc:  # protobuf's DecodeError, truncated files
         raise RunFileError(f'{path}: not a readable ONNX model ({type(exc).__name__})') from None
-    inits = {i.name: numpy_helper.to_array(i) for i in proto.graph.initializer}
     n = len(EXPORTED_REGRESSOR)
-    state = {k[n:]: torch.from_numpy(v.copy()) for k, v in inits.items()
-             if k.startswith(EXPORTED_REGRESSOR)}
-    meta = {p.key: p.value for p in proto.metadata_props}
-    own = None
-    mean, mat_t = inits.get(EXPORTED_INPUT + 'mean'), inits.get(EXPORTED_INPUT + 'matrix_t')
-    src_kind = meta.get('edgefbg.input_scaling')
-    if src_kind in ('zscore1d', 'zscore_multi') and mean is not None and mat_t is not None:
-        own = InputScaling.from_state(src_kind, {'input_mean': mean, 'input_matrix': mat_t.T})
-    return InitSource(path, state, own, exported=True)
+    state = {i.name[n:]: torch.from_numpy(numpy_helper.to_array(i).copy())
+             for i in proto.graph.initializer if i.name.startswith(EXPORTED_REGRESSOR)}
+    return InitSource(path, state, exported_input_scaling(proto), exported=True)
+
+
+def exported_input_scaling(proto: onnx.ModelProto) -> InputScaling | None:
+    """The input scaling inside an exported graph, None where the graph has none.
+
+    Read from its ``scale_in`` initializers and the ``edgefbg.input_scaling`` metadata.
+    """
+    inits = {i.name: i for i in proto.graph.initializer
+             if i.name in (EXPORTED_INPUT + 'mean', EXPORTED_INPUT + 'matrix_t')}
+    kind = {p.key: p.value for p in proto.metadata_props}.get(METADATA_PREFIX + 'input_scaling')
+    if kind not in ('zscore1d', 'zscore_multi') or len(inits) != 2:
+        return None
+    mean, mat_t = (numpy_helper.to_array(inits[EXPORTED_INPUT + k]) for k in ('mean', 'matrix_t'))
+    return InputScaling.from_state(kind, {'input_mean': mean, 'input_matrix': mat_t.T})
 
 
 def _run_dir(path: Path) -> InitSource:
