@@ -60,6 +60,9 @@ def main():
     ap.add_argument('--epochs', type=int, default=4)
     ap.add_argument('--stride', type=int, default=4)
     ap.add_argument('--threads', type=int, default=2)
+    ap.add_argument('--config', default=None,
+                    help="the model's training configuration for the fine-tuning row "
+                    "(default bench_finetune's: the shipped model's)")
     args = ap.parse_args()
     t0 = time.perf_counter()
     transfer = bench_transfer.parser().parse_args(
@@ -82,6 +85,7 @@ def main():
     finetune = bench_finetune.parser().parse_args(
         ['--minutes', f'{args.minutes:g}', '--epochs', str(args.epochs), '--stride',
          str(args.stride), '--threads', str(args.threads), '--model', model,
+         *(['--config', args.config] if args.config else []),
          '--out', f'runs/bench_new_day/{name}'])
     ft = bench_finetune.finetune_errors(finetune)
     tuned, scratch = ft['fine-tuned'][args.minutes], ft['from scratch'][args.minutes]

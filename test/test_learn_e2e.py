@@ -191,7 +191,7 @@ def test_siamese_with_genuine_partners_from_other_sessions(parts):
     assert preset('paper_siamese_xsess').siamese.genuine_from == 'other_sessions'
 
 
-def test_init_from_an_exported_curvature_model_starts_as_that_model(tmp_path, parts):
+def test_init_from_an_exported_curvature_model_starts_as_that_model(tmp_path, parts, capsys):
     """Fine-tuning the shipped ``.onnx`` must start from the shipped model: its input scaling
     (not one refitted on the new data) and the curvature decoder's marker offsets and base
     rotation, which the exporter folds into anonymous constants and ``init_from`` recovers
@@ -233,10 +233,12 @@ def test_init_from_an_exported_curvature_model_starts_as_that_model(tmp_path, pa
     recovered = exported.info['init_from']['recovered']
     assert set(recovered) == {'decoder.offset', 'decoder.base_rotvec'}
     assert exported.info['init_from']['recovered_max_mm'] < 0.01
+    assert 'input scaling' not in capsys.readouterr().err
     other = Trainer(dataclasses.replace(again, init_from=str(onnx_path),
                                         input_scaling='zscore_multi'), brighter, val)
     assert other.info['init_from']['input_scaling'] == 'refitted'   # another kind: refitted,
     assert other.info['init_from']['recovered_max_mm'] < 0.01        # recovered with its own
+    assert 'its input scaling is zscore1d' in capsys.readouterr().err   # and the user told
 
 
 def test_init_from_a_run_or_its_exported_model_copies_its_weights(tmp_path, parts, capsys):

@@ -18,6 +18,7 @@ Determinism: each epoch's shuffling, pair sampling and dropout draw from generat
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -175,6 +176,12 @@ class Trainer:
             residual = recover_folded(arm, missing, self.source, train.spectra[idx],
                                       TargetInverse(self.out_scale))
         adopted = self.source.scaling_for(self.config.input_scaling) is not None
+        if self.source.scaling is not None and not adopted:
+            print(f'edgefbg train: warning: init_from {self.source.path}: its input scaling is '
+                  f'{self.source.scaling.kind}, this configuration\'s '
+                  f'{self.config.input_scaling}: the copied weights see inputs scaled unlike '
+                  f'those they learned on; set input_scaling: {self.source.scaling.kind} to '
+                  'fine-tune it', file=sys.stderr)
         self.info['init_from'] = describe(self.source, adopted, copied, skipped, missing,
                                           residual)
 
