@@ -61,6 +61,9 @@ def parser() -> argparse.ArgumentParser:
                     help='training configuration, YAML or preset name (default: the shipped '
                     'model\'s own architecture and target space; another one re-initializes '
                     'what does not fit, e.g. the head)')
+    ap.add_argument('--init-scaling', choices=('source', 'refit'), default='source',
+                    help="the fine-tuned run's input scaling: the model's own or refitted on "
+                    "the new sensor's recordings (train --init-scaling)")
     ap.add_argument('--sensor', type=int, default=3, help='the never-seen sensor')
     ap.add_argument('--setups', type=int, default=1, help='setups of that sensor recorded')
     ap.add_argument('--minutes', nargs='+', type=float, default=[1, 2, 5])
@@ -95,6 +98,7 @@ def finetune_errors(args: argparse.Namespace) -> dict[str, dict[float, np.ndarra
         for name, init in (('fine-tuned', args.model), ('from scratch', None)):
             cfg = load_config(args.config)
             cfg.epochs, cfg.init_from, cfg.threads = args.epochs, init, args.threads
+            cfg.init_scaling = args.init_scaling
             res = fit(cfg, train, val, run_dir=Path(args.out) / f'{name[:4]}_{minutes:g}min',
                       progress=False)
             pred = predict_points(res.model, test['spectra'])
@@ -111,7 +115,8 @@ def main():
     t0 = time.perf_counter()
     errs = finetune_errors(args)
     print(f'\nNever-seen sensor {args.sensor} of the `paper` twin ({args.setups} setup(s)); '
-          f'{args.config}, {args.epochs} epochs, stride {args.stride}; base model '
+          f'{args.config}, {args.epochs} epochs, stride {args.stride}, input scaling '
+          f'{args.init_scaling}; base model '
           f'{Path(args.model).name}. Test tip error median [mm] (mean):\n')
     print_error_table({k: {m: [e] for m, e in per.items()} for k, per in errs.items()},
                       args.minutes, 'min')

@@ -63,6 +63,8 @@ def main():
     ap.add_argument('--config', default=None,
                     help="the model's training configuration for the fine-tuning row "
                     "(default bench_finetune's: the shipped model's)")
+    ap.add_argument('--init-scaling', choices=('source', 'refit'), default='source',
+                    help='the fine-tuning row\'s input scaling (bench_finetune.py)')
     args = ap.parse_args()
     t0 = time.perf_counter()
     transfer = bench_transfer.parser().parse_args(
@@ -86,6 +88,7 @@ def main():
         ['--minutes', f'{args.minutes:g}', '--epochs', str(args.epochs), '--stride',
          str(args.stride), '--threads', str(args.threads), '--model', model,
          *(['--config', args.config] if args.config else []),
+         '--init-scaling', args.init_scaling,
          '--out', f'runs/bench_new_day/{name}'])
     ft = bench_finetune.finetune_errors(finetune)
     tuned, scratch = ft['fine-tuned'][args.minutes], ft['from scratch'][args.minutes]
@@ -97,7 +100,7 @@ def main():
     ratio = med['calibrated'] / med['known']
     print(f"\nIssue 13 targets, model {model}; new setups {args.new_setups} (10-s tests, "
           f"seed 42), known setups {args.known}; sensor {finetune.sensor}, {args.minutes:g} "
-          f"min, {args.epochs} epochs. Tip median [mm]:\n")
+          f"min, {args.epochs} epochs, input scaling {args.init_scaling}. Tip median [mm]:\n")
     print('| case | model | reference | target | met |')
     print('|---|---:|---:|---|---|')
     met = {True: 'yes', False: 'no'}

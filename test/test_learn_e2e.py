@@ -239,6 +239,15 @@ def test_init_from_an_exported_curvature_model_starts_as_that_model(tmp_path, pa
     assert other.info['init_from']['input_scaling'] == 'refitted'   # another kind: refitted,
     assert other.info['init_from']['recovered_max_mm'] < 0.01        # recovered with its own
     assert 'its input scaling is zscore1d' in capsys.readouterr().err   # and the user told
+    refit = Trainer(dataclasses.replace(again, init_from=str(onnx_path), init_scaling='refit'),
+                    brighter, val)                           # a new sensor: its own scaling
+    assert refit.info['init_from']['input_scaling'] == 'refitted'
+    np.testing.assert_allclose(refit.in_scale.mean, brighter.spectra.mean(), rtol=1e-4)
+    assert not np.allclose(refit.in_scale.transform(probe), src_scaled, rtol=1e-2, atol=1e-2)
+    assert refit.info['init_from']['recovered_max_mm'] < 0.01
+    assert 'input scaling' not in capsys.readouterr().err
+    with pytest.raises(ValueError, match='init_scaling must be one of'):
+        dataclasses.replace(again, init_scaling='keep').validate()
 
 
 def test_init_from_a_run_or_its_exported_model_copies_its_weights(tmp_path, parts, capsys):

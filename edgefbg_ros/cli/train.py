@@ -30,7 +30,7 @@ import sys
 from edgefbg_ros.cli.simulate import sim_override
 from edgefbg_ros.data.dataset import load_dataset
 from edgefbg_ros.data.splits import SPLIT_CHOICES
-from edgefbg_ros.learn.config import PRECISIONS, load_config
+from edgefbg_ros.learn.config import INIT_SCALINGS, PRECISIONS, load_config
 from edgefbg_ros.learn.experiment import score_test, train_on_split
 from edgefbg_ros.learn.trainer import fit
 from edgefbg_ros.sim.recordings import SIM_PREFIX, EpochRecordings
@@ -58,6 +58,10 @@ def add_parser(subparsers) -> None:
     p.add_argument('--init-from', metavar='RUN_DIR|MODEL.onnx', default=None,
                    help='initialise matching weights from another run (e.g. Siamese from CNN) '
                    'or from an exported model such as models/edgefbg_cnn.onnx')
+    p.add_argument('--init-scaling', choices=INIT_SCALINGS, default=None,
+                   help="with --init-from: keep the source's input scaling (source, the "
+                   "default: more data of the same sensor) or refit it on --data (refit: a "
+                   'new sensor, e.g. your own fiber)')
     p.add_argument('--threads', type=int, default=None, help='torch intra-op threads')
     p.add_argument('--precision', choices=PRECISIONS, default=None,
                    help='training precision; auto (the presets\' default): bf16 only where the '
@@ -92,7 +96,7 @@ def add_parser(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     """Train, print the best validation score (and the test metrics of a split or --test)."""
     config = load_config(args.config)
-    for name in ('epochs', 'init_from', 'threads', 'device', 'precision'):
+    for name in ('epochs', 'init_from', 'init_scaling', 'threads', 'device', 'precision'):
         value = getattr(args, name)
         if value is not None:
             setattr(config, name, value)

@@ -220,6 +220,7 @@ class CurvatureConfig:
 
 
 LR_SCHEDULES = ('constant', 'plateau')
+INIT_SCALINGS = ('source', 'refit')
 GENUINE_FROM = ('any', 'other_sessions', 'other_setups')
 
 
@@ -264,6 +265,13 @@ class TrainConfig:
     """Run directory whose best weights initialise the feature extractor (e.g. Siamese
     fine-tuning from a plain CNN), or an exported ``.onnx`` model (fine-tuning the shipped
     model on another fiber); matching tensors are copied, the rest stay random."""
+    init_scaling: str = 'source'
+    """With ``init_from``: ``source`` (default) keeps the source's input scaling where it is of
+    the configured kind, so the run starts as the source model (more data of the *same*
+    sensor); ``refit`` fits it on the new training data, what a *new sensor* needs: fine-tuning
+    session 12's whitening CNN on 5 min of never-seen sensor 3, its own whitening gave 133.1 mm
+    (tip median), a refitted one 61.2; the z-scored shipped model 58.8 and 48.2 (one run each,
+    benchmarks/bench_finetune.py, session 13)."""
 
     def validate(self) -> TrainConfig:
         """Raise ValueError naming the first invalid field."""
@@ -279,6 +287,9 @@ class TrainConfig:
                              f'got {self.lr_schedule!r}')
         if not 0.0 < self.lr_factor < 1.0 or self.lr_patience < 0:
             raise ValueError('lr_factor must be in (0, 1) and lr_patience >= 0')
+        if self.init_scaling not in INIT_SCALINGS:
+            raise ValueError(f'init_scaling must be one of {INIT_SCALINGS}, '
+                             f'got {self.init_scaling!r}')
         if self.precision not in PRECISIONS:
             raise ValueError(f'precision must be one of {PRECISIONS}, got {self.precision!r}')
         if self.epochs < 1 or self.batch_size < 1 or self.patience < 1:

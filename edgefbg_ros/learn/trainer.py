@@ -175,8 +175,9 @@ class Trainer:
                               min(RECOVERY_SAMPLES, len(train.spectra))).astype(int)
             residual = recover_folded(arm, missing, self.source, train.spectra[idx],
                                       TargetInverse(self.out_scale))
-        adopted = self.source.scaling_for(self.config.input_scaling) is not None
-        if self.source.scaling is not None and not adopted:
+        adopted = self._source_scaling() is not None
+        if (self.source.scaling is not None and not adopted
+                and self.config.init_scaling == 'source'):
             print(f'edgefbg train: warning: init_from {self.source.path}: its input scaling is '
                   f'{self.source.scaling.kind}, this configuration\'s '
                   f'{self.config.input_scaling}: the copied weights see inputs scaled unlike '
@@ -185,9 +186,15 @@ class Trainer:
         self.info['init_from'] = describe(self.source, adopted, copied, skipped, missing,
                                           residual)
 
+    def _source_scaling(self) -> InputScaling | None:
+        """The ``init_from`` source's input scaling where the run keeps it (``init_scaling``)."""
+        if self.source is None or self.config.init_scaling != 'source':
+            return None
+        return self.source.scaling_for(self.config.input_scaling)
+
     def _fit_scalers(self, train, val) -> None:
         dev, cfg = self.device, self.config
-        adopted = self.source.scaling_for(cfg.input_scaling) if self.source else None
+        adopted = self._source_scaling()
         self.in_scale = adopted or InputScaling(cfg.input_scaling).fit(train.spectra)
         self.out_scale = TargetScaling(cfg.target_scaling).fit(train.points)
         (self.x, self.y), (self.xv, self.yv) = self._scaled(train), self._scaled(val)
