@@ -75,3 +75,46 @@ def test_a_stopped_run_resumes_as_stopped(data, tmp_path):
     again = Trainer(cfg, *data, run_dir=tmp_path / 'r', callbacks=[EarlyStopping(1), rec]).run()
     assert again.stopped == 'early_stopping' and rec.epochs == []
     assert again.history == first.history and again.best_epoch == first.best_epoch
+
+
+class Killed(Exception):
+    pass
+
+
+class KillAt(Recorder):
+    """Dies at batch ``n`` (mid-epoch), as a run killed for its time or its data would."""
+
+    def __init__(self, n):
+        super().__init__()
+        self.n = n
+
+    def on_batch_end(self, trainer):
+        super().on_batch_end(trainer)
+        if self.batches >= self.n:
+            raise Killed
+
+
+def test_an_interrupted_run_exports_naming_its_data_and_one_that_cannot_is_refused(
+        data, tmp_path, capsys):
+    """The default model of session 12 came from a killed run: no result.json, so its
+    ``edgefbg.trained_on`` said nothing. Every checkpoint now keeps what the run trained on."""
+    from edgefbg_ros.learn.export import export_onnx
+    from edgefbg_ros.learn.run_files import RunFileError
+    from edgefbg_ros.runtime.model import ShapeModel
+    cfg = preset('tiny')
+    cfg.epochs = 5
+    run = tmp_path / 'r'
+    trainer = Trainer(cfg, *data, run_dir=run, callbacks=[KillAt(7)])   # 3 batches per epoch
+    with pytest.raises(Killed):
+        trainer.run()
+    assert not (run / 'result.json').exists()
+    trained_on = json.loads(ShapeModel(export_onnx(run, tmp_path / 'm.onnx')).metadata[
+        'trained_on'])
+    assert trained_on['train'] == trainer.info['train'] and trained_on['train']['sha256']
+    assert trained_on['val'] == trainer.info['val']
+    assert 'interrupted at epoch 2' in capsys.readouterr().err
+    ck = torch.load(Checkpoint(run).path, weights_only=True)
+    del ck['info']                                    # a checkpoint of an earlier version
+    torch.save(ck, Checkpoint(run).path)
+    with pytest.raises(RunFileError, match='cannot say what it was trained on'):
+        export_onnx(run, tmp_path / 'n.onnx')

@@ -38,6 +38,7 @@ from edgefbg_ros.contract import (
 from .config import TrainConfig
 from .model import ShapeNet, predict_points
 from .predictor import load_shape_model
+from .run_files import run_info
 
 OPSET = 17
 
@@ -49,8 +50,6 @@ def _run_metrics(run: Path | None, result_info: dict[str, Any]) -> dict[str, Any
     """
     if run is not None and (run / 'test_metrics.json').exists():
         return json.loads((run / 'test_metrics.json').read_text())
-    if run is not None and (run / 'result.json').exists():
-        result_info = json.loads((run / 'result.json').read_text())
     return {'split': 'validation', 'rmse_mm': {'global': result_info.get('best_val_rmse_mm')}}
 
 
@@ -85,8 +84,7 @@ def export_onnx(run_dir_or_result, out_path: str | Path,
     else:
         run = Path(run_dir_or_result)
         model, config = load_shape_model(run)
-        info = json.loads((run / 'result.json').read_text()) if (
-            run / 'result.json').exists() else {}
+        info = run_info(run)
     out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     model = model.cpu().eval()

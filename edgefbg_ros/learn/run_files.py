@@ -13,6 +13,7 @@ import csv
 import hashlib
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -108,7 +109,8 @@ class Checkpoint:
                     'scheduler': sched.state_dict() if sched is not None else {},
                     'best_state': trainer.best_state, 'best_val': trainer.best_val,
                     'best_epoch': trainer.best_epoch, 'bad_epochs': trainer.bad_epochs,
-                    'history': trainer.history, 'epoch': trainer.epoch}, self.path)
+                    'history': trainer.history, 'epoch': trainer.epoch,
+                    'info': trainer.provenance()}, self.path)
 
     def load(self, trainer) -> None:
         """Restore the trainer's state; the next epoch is the one after the saved one."""
@@ -121,6 +123,29 @@ class Checkpoint:
         trainer.best_val, trainer.best_epoch = ck['best_val'], ck['best_epoch']
         trainer.bad_epochs, trainer.history = ck['bad_epochs'], ck['history']
         trainer.epoch = ck['epoch']
+
+
+def run_info(run_dir: str | Path) -> dict[str, Any]:
+    """A run's ``result.json``; for an interrupted run, the same facts from its last checkpoint.
+
+    A run killed before it finished (out of time, out of fresh setups) has no ``result.json``
+    but its checkpoint keeps what it was trained on (`Trainer.provenance`); that is said on
+    stderr. A run with neither cannot name its data: RunFileError (an exported model must, in
+    ``edgefbg.trained_on``; docs/design.md §4).
+    """
+    run = Path(run_dir)
+    if (run / 'result.json').exists():
+        return json.loads((run / 'result.json').read_text())
+    ck = Checkpoint(run)
+    saved = load_torch_file(ck.path) if ck.exists() else {}
+    if not saved.get('info'):
+        raise RunFileError(f'{run}: no result.json and no checkpoint that names the training '
+                           'data (checkpoints of earlier versions kept none): its model '
+                           'cannot say what it was trained on')
+    print(f'{run}: no result.json (interrupted at epoch {saved["epoch"]}); what it was trained '
+          'on is taken from its last checkpoint', file=sys.stderr)
+    return {'best_val_rmse_mm': saved['best_val'], 'best_epoch': saved['best_epoch'],
+            'stopped': 'interrupted', 'epochs_run': len(saved['history']), **saved['info']}
 
 
 class RunArtefacts:

@@ -295,14 +295,23 @@ class Trainer:
             cb.on_train_end(self)
         return self._result(stopped)
 
+    def provenance(self) -> dict[str, Any]:
+        """What the run was trained on so far: ``info``, the data stream's description, the time.
+
+        ``result.json``'s facts, also kept in every checkpoint so that an interrupted run
+        still names its data (``edgefbg.trained_on``).
+        """
+        info = {**self.info, 'wall_s': time.monotonic() - self.t_start}
+        describe = getattr(self.train_source, 'describe', None)
+        if describe is not None:
+            info['train_source'] = describe(len(self.history))
+        return info
+
     def _result(self, stopped: str) -> FitResult:
         regressor = self.task.regressor()
         regressor.load_state_dict(self.best_state)
         net = ShapeNet(regressor, self.in_scale, self.out_scale).cpu().eval()
-        self.info['wall_s'] = time.monotonic() - self.t_start
-        describe = getattr(self.train_source, 'describe', None)
-        if describe is not None:
-            self.info['train_source'] = describe(len(self.history))
+        self.info = self.provenance()
         run = self.artefacts.dir if self.artefacts is not None else None
         result = FitResult(self.best_val, self.best_epoch, self.history, run, net,
                            self.config, stopped, self.info)
