@@ -36,6 +36,15 @@ from edgefbg_ros.sim import simulate_dataset
 REPO = Path(__file__).resolve().parents[1]
 
 
+def _spectra_to_points(nodes, inits) -> onnx.ModelProto:
+    """A model of ``nodes`` from ``spectra [N, 3, 125]`` to ``points [N, 21, 3]``."""
+    graph = helper.make_graph(
+        nodes, 'test', [helper.make_tensor_value_info('spectra', TensorProto.FLOAT,
+                                                      ['N', 3, 125])],
+        [helper.make_tensor_value_info('points', TensorProto.FLOAT, ['N', 21, 3])], inits)
+    return helper.make_model(graph, opset_imports=[helper.make_opsetid('', 17)])
+
+
 @pytest.mark.parametrize('name', ['edgefbg_cnn.onnx', 'edgefbg_siamese.onnx'])
 def test_onnx_graph_in_torch_matches_onnxruntime(name):
     path = REPO / 'models' / name
@@ -59,11 +68,7 @@ def test_same_padded_conv_and_odd_kernels_match_onnxruntime(tmp_path):
              helper.make_node('Flatten', ['c'], ['f']),
              helper.make_node('Gemm', ['f', 'g'], ['h'], transB=1),
              helper.make_node('Reshape', ['h', 'shape'], ['points'])]
-    graph = helper.make_graph(
-        nodes, 'same', [helper.make_tensor_value_info('spectra', TensorProto.FLOAT,
-                                                      ['N', 3, 125])],
-        [helper.make_tensor_value_info('points', TensorProto.FLOAT, ['N', 21, 3])], inits)
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid('', 17)])
+    model = _spectra_to_points(nodes, inits)
     x = rng.uniform(100, 40000, (3, 3, 125)).astype(np.float32)
     want = ort.InferenceSession(model.SerializeToString(),
                                 providers=['CPUExecutionProvider']).run(None, {'spectra': x})[0]
@@ -141,11 +146,7 @@ def _scaled_linear_model(path, clean, kind='zscore_multi'):
              helper.make_node('MatMul', ['zf', 'A'], ['za']),
              helper.make_node('Add', ['za', 'b'], ['p']),
              helper.make_node('Reshape', ['p', 'out'], ['points'])]
-    graph = helper.make_graph(
-        nodes, 'whitened', [helper.make_tensor_value_info('spectra', TensorProto.FLOAT,
-                                                          ['N', 3, 125])],
-        [helper.make_tensor_value_info('points', TensorProto.FLOAT, ['N', 21, 3])], inits)
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid('', 17)])
+    model = _spectra_to_points(nodes, inits)
     model.ir_version = 8
     helper.set_model_props(model, {f'{METADATA_PREFIX}{k}': v for k, v in
                                    {**DEFAULT_METADATA, 'input_scaling': kind}.items()})
