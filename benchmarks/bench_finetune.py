@@ -4,10 +4,11 @@ A user's fiber is not the twin's: its gratings differ (the twin's *sensor* level
 ``simulate --sensors`` / ``--first-sensor``). The shipped CNN (``models/edgefbg_cnn.onnx``,
 trained on sensor 0) is fine-tuned on the first L minutes of recordings of another sensor
 (``edgefbg train --init-from models/edgefbg_cnn.onnx``: the shipped model's own configuration
-``models/configs/cnn24_stage1.yaml``, the regressor's weights taken from the file's
-initializers, its input scaling kept and its folded decoder parameters recovered:
-``learn.init_source``; until session 12 the scalers were refitted and the decoder's marker
-offsets and base rotation started from zero), and
+``models/configs/cnn24_multi.yaml`` (session 13's default; ``cnn24_stage1.yaml`` for the
+z-scored models before it), the regressor's weights taken from the file's initializers, its
+folded decoder parameters recovered (``learn.init_source``; until session 12 they started
+from zero), and its input scaling kept or, ``--init-scaling refit``, refitted on the new
+sensor's recordings), and
 the same configuration is trained from random weights on the same recordings for the same
 epochs. Both are scored on held-out sessions of that sensor (other seeds, the same setups), by
 tip error per sample; Tukey HSD compares the two at each length (consecutive samples are
@@ -57,7 +58,7 @@ def parser() -> argparse.ArgumentParser:
     """This benchmark's options (bench_new_day.py reuses them)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--model', default=str(REPO / SHIPPED_MODEL))
-    ap.add_argument('--config', default=str(REPO / 'models/configs/cnn24_stage1.yaml'),
+    ap.add_argument('--config', default=str(REPO / 'models/configs/cnn24_multi.yaml'),
                     help='training configuration, YAML or preset name (default: the shipped '
                     'model\'s own architecture and target space; another one re-initializes '
                     'what does not fit, e.g. the head)')

@@ -265,17 +265,19 @@ def _recording(seconds, seed, setup):
 
 def test_bn_statistics_are_the_days_and_kept_only_where_the_tail_improves(tmp_path):
     """AdaBN on a never-seen setup's spectra. Where it helps (setup 25, 30 s, on a day whose
-    source is 1.5x brighter: the held-out tail improves, 75 -> 46 mm with session 11's
-    default) the written file's BatchNorms hold the statistics their inputs have on the
+    source spectrum is tilted, 0.7x to 1.3x across the band: the held-out tail improves,
+    204 -> 75 mm with session 13's default; a 1.5x brighter day, which session 11's z-scored
+    default needed it for, 75 -> 46 mm, costs the whitening default only 34 mm and AdaBN does
+    not help it) the written file's BatchNorms hold the statistics their inputs have on the
     fitted part under the adapted layers before them (a fixed point); where it hurts (the
-    same setup as simulated: 38 -> 55 mm; the session-11 default's statistics, from 400+
-    setups, beat one day's on all ten setups tried) calibrate drops it and the file is the
-    shipped model. A recording without tip markers is refused, whatever is asked."""
+    same setup as simulated: 18 -> 24 mm; the shipped statistics, from 400+ setups, beat one
+    day's) calibrate drops it and the file is the shipped model. A recording without tip
+    markers is refused, whatever is asked."""
     base_path = REPO / 'models' / 'edgefbg_cnn.onnx'
     shipped = {i.name: numpy_helper.to_array(i)
                for i in onnx.load(str(base_path)).graph.initializer}
     day = _recording(30.0, 41, 25)
-    day.spectra[:] = 1.5 * day.spectra
+    day.spectra[:] = day.spectra * np.linspace(0.7, 1.3, 125, dtype=np.float32)
     out = tmp_path / 'bn.onnx'
     res = calibrate_file(base_path, day, out, 'day', CalibrationConfig(correction='bn'),
                          progress=False)

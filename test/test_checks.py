@@ -118,6 +118,8 @@ def test_models_good_and_broken(tmp_path, capsys):
     cases = {
         build_dummy_model(tmp_path / 'nometa.onnx', metrics=None): "lack 'edgefbg.metrics'",
         build_dummy_model(tmp_path / 'bins.onnx', bins=124): '[N, 3, 125]',
+        build_dummy_model(tmp_path / 'anon.onnx', trained_on=json.dumps(
+            {'train': None, 'val': None})): 'names no training data',
         build_dummy_model(tmp_path / 'fixed.onnx', batch=1): 'dynamic batch',
         _failing_at_run(tmp_path / 'fails.onnx', good): 'fails when run',
         tmp_path / 'missing.onnx': 'no such model file',

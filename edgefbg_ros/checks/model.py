@@ -97,6 +97,20 @@ def _json(md: Mapping, key: str, out: list[str]) -> None:
         out.append(f'edgefbg.{key} is not JSON: {exc}')
 
 
+def _names_its_data(trained_on: str) -> bool:
+    """Whether ``edgefbg.trained_on`` names a data set.
+
+    A plain id, or JSON whose ``train`` or ``train_source`` (a simulated stream) is given.
+    """
+    try:
+        value = json.loads(trained_on)
+    except json.JSONDecodeError:
+        return bool(trained_on.strip())
+    if isinstance(value, dict):
+        return any(value.get(k) for k in ('train', 'train_source'))
+    return bool(value)
+
+
 def metadata_violations(custom: Mapping[str, str]) -> list[str]:
     """Rules on ``metadata_props`` (the ``edgefbg.*`` keys, all strings)."""
     md = {k[len(METADATA_PREFIX):]: v for k, v in custom.items() if k.startswith(METADATA_PREFIX)}
@@ -120,6 +134,9 @@ def metadata_violations(custom: Mapping[str, str]) -> list[str]:
                    f'{TARGET_SCALINGS}')
     for key in ('architecture', 'metrics'):
         _json(md, key, out)
+    if not _names_its_data(md['trained_on']):
+        out.append(f"edgefbg.trained_on {md['trained_on'][:80]!r} names no training data (a "
+                   'data set id and hash, docs/design.md §4)')
     calibrated = [k in md for k in ('calibrated_on', 'base_model')]
     if any(calibrated) and not all(calibrated):
         out.append('a calibrated model carries both edgefbg.calibrated_on and '
