@@ -30,6 +30,20 @@ def test_predict_matches_reference_and_batches(good):
         m.predict(np.zeros((2, 3, 124), np.float32))
 
 
+def test_a_large_input_runs_in_chunks_with_the_same_result(good, monkeypatch):
+    """52,800 samples in one onnxruntime call took 23 GB for the shipped CNN."""
+    from edgefbg_ros.runtime import model as runtime_model
+    monkeypatch.setattr(runtime_model, 'PREDICT_CHUNK', 16)
+    m = ShapeModel(good)
+    calls = []
+    run = m.session.run
+    monkeypatch.setattr(m.session, 'run', lambda *a: calls.append(len(a[1]['spectra'])) or run(*a))
+    x = np.random.default_rng(4).uniform(0, 40000, (50, 3, 125)).astype(np.float32)
+    y = m.predict(x)
+    assert calls == [16, 16, 16, 2]
+    np.testing.assert_allclose(y, dummy_points(x), atol=1e-6)
+
+
 def test_metadata_and_id(good):
     m = ShapeModel(good)
     assert m.metadata['input_scaling'] == 'zscore1d'

@@ -74,6 +74,12 @@ def resolve_providers(requested: list[str] | tuple[str, ...] | str | None) -> li
     return chosen
 
 
+PREDICT_CHUNK = 2048
+"""`ShapeModel.predict` runs at most this many samples per onnxruntime call: the shipped CNN's
+activations take ~0.45 MB per sample, so one call on a 52,800-sample data set took 23 GB and
+was killed for memory (session 13)."""
+
+
 class ShapeModel:
     """An ONNX shape model: ``predict(spectra [N,3,125] counts) -> points [N,21,3] m``.
 
@@ -152,13 +158,22 @@ class ShapeModel:
         return None
 
     def predict(self, spectra: np.ndarray) -> np.ndarray:
-        """Run the model: float32 ``[N, 3, 125]`` raw counts -> float32 ``[N, 21, 3]`` m."""
+        """Run the model: float32 ``[N, 3, 125]`` raw counts -> float32 ``[N, 21, 3]`` m.
+
+        Any N: more than `PREDICT_CHUNK` samples run in chunks of that size.
+        """
         x = np.ascontiguousarray(spectra, dtype=np.float32)
         if x.ndim == 2:
             x = x[None]
         if x.ndim != 3 or x.shape[1:] != (SPECTRA_PER_SAMPLE, BINS):
             raise ValueError(f'spectra must be [N, {SPECTRA_PER_SAMPLE}, {BINS}], '
                              f'got {list(x.shape)}')
+        if len(x) > PREDICT_CHUNK:
+            return np.concatenate([self._run(x[i:i + PREDICT_CHUNK])
+                                   for i in range(0, len(x), PREDICT_CHUNK)])
+        return self._run(x)
+
+    def _run(self, x: np.ndarray) -> np.ndarray:
         y = self.session.run(self._output_names, {MODEL_INPUT: x}, self._run_options)[0]
         if y.shape != (x.shape[0], POINTS, 3):
             n = x.shape[0]
