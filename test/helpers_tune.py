@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -118,3 +119,23 @@ def popen(cmd: list[str], log: Path) -> subprocess.Popen:
     """Start ``cmd`` with stdout/stderr to ``log`` (one core per worker)."""
     env = dict(os.environ, OMP_NUM_THREADS='1', MKL_NUM_THREADS='1')
     return subprocess.Popen(cmd, stdout=open(log, 'w'), stderr=subprocess.STDOUT, env=env)
+
+
+def kill_inside_a_trial(victim: subprocess.Popen, wait_mid_trial, holds_a_trial,
+                        tries: int = 5) -> None:
+    """SIGKILL ``victim`` while it holds a RUNNING trial.
+
+    ``wait_mid_trial()`` returns once the study shows the victim inside a trial;
+    ``holds_a_trial()`` says whether it still does. Between that look and the signal the victim
+    may end its trial (pruned or complete) and sit between two trials, leaving nothing RUNNING
+    (clean-clone CI runs did, on PostgreSQL and on SQLite): it is frozen with SIGSTOP first, so
+    the state read is the state it dies in, and let go to try again if its trial has ended.
+    """
+    for _ in range(tries):
+        wait_mid_trial()
+        victim.send_signal(signal.SIGSTOP)
+        if holds_a_trial():
+            victim.send_signal(signal.SIGKILL)
+            return
+        victim.send_signal(signal.SIGCONT)
+    raise AssertionError(f'the victim was never caught inside a trial in {tries} tries')

@@ -26,6 +26,7 @@ from helpers_tune import (
     assert_joined_once,
     at_once,
     join_at_once,
+    kill_inside_a_trial,
     popen,
     run_all,
     tiny_inputs,
@@ -177,26 +178,17 @@ def _wait_mid_trial(storage, study_name, victim, timeout=200):
     raise AssertionError('the victim never got to the middle of a trial after a trained one')
 
 
-def _kill_mid_trial(storage, study_name, victim, tries=5):
-    """SIGKILL the victim while it holds a RUNNING trial.
-
-    Between the check and the signal the victim may end its trial (pruned or complete) and sit
-    between two trials, leaving nothing RUNNING (a clean-clone CI run did): it is frozen with
-    SIGSTOP first, so the state read is the state it dies in, and let go to try again if its
-    trial has ended.
-    """
+def _kill_mid_trial(storage, study_name, victim):
+    """SIGKILL the victim while it holds a RUNNING trial (`helpers_tune.kill_inside_a_trial`)."""
     mine = f':{victim.pid}'
-    for _ in range(tries):
-        _wait_mid_trial(storage, study_name, victim)
-        victim.send_signal(signal.SIGSTOP)
-        running = [t for t in optuna.load_study(study_name=study_name, storage=storage)
-                   .get_trials(deepcopy=False, states=(TrialState.RUNNING,))
-                   if str(t.user_attrs.get(WORKER_ATTR, '')).endswith(mine)]
-        if running:
-            victim.send_signal(signal.SIGKILL)
-            return
-        victim.send_signal(signal.SIGCONT)
-    raise AssertionError(f'the victim was never caught inside a trial in {tries} tries')
+
+    def holds_a_trial():
+        return any(str(t.user_attrs.get(WORKER_ATTR, '')).endswith(mine)
+                   for t in optuna.load_study(study_name=study_name, storage=storage)
+                   .get_trials(deepcopy=False, states=(TrialState.RUNNING,)))
+
+    kill_inside_a_trial(victim, lambda: _wait_mid_trial(storage, study_name, victim),
+                        holds_a_trial)
 
 
 def test_workers_set_up_at_the_same_instant_on_one_fresh_database(postgres, tmp_path):

@@ -1,14 +1,21 @@
 """Several ``edgefbg tune`` processes on one study; killing one and starting it again."""
 
 import json
-import signal
 import subprocess
 import time
 
 import optuna
 import pytest
 import sqlalchemy
-from helpers_tune import assert_joined_once, join_at_once, popen, run_all, tiny_inputs, tune_cmd
+from helpers_tune import (
+    assert_joined_once,
+    join_at_once,
+    kill_inside_a_trial,
+    popen,
+    run_all,
+    tiny_inputs,
+    tune_cmd,
+)
 from optuna.storages import RetryHeartbeatStaleTrialCallback
 from optuna.storages.journal import JournalFileBackend, JournalStorage
 from optuna.trial import TrialState
@@ -57,28 +64,36 @@ def test_workers_set_up_at_the_same_instant_on_one_fresh_sqlite_file(tmp_path):
     assert_joined_once(_sqlite(db))
 
 
-def _sqlite(db):
+def _sqlite(db, timeout: float = 60):
     return optuna.storages.RDBStorage(f'sqlite:///{db}',
-                                      engine_kwargs={'connect_args': {'timeout': 60}})
+                                      engine_kwargs={'connect_args': {'timeout': timeout}})
 
 
-def _wait_mid_trial(db, study_name, proc, timeout=200):
-    """The number of a RUNNING trial that has reported an epoch, after one trained trial."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end and proc.poll() is None:
-        try:
-            study = optuna.load_study(study_name=study_name, storage=_sqlite(db))
-            trials = study.get_trials(deepcopy=False)
-        except (KeyError, ValueError, optuna.exceptions.StorageInternalError,
-                sqlalchemy.exc.OperationalError):
-            trials = []                 # not created yet, or the worker holds the write lock
-        if any(is_trained(t) for t in trials):
-            running = [t for t in trials
-                       if t.state == TrialState.RUNNING and t.intermediate_values]
-            if running:
-                return running[0].number
-        time.sleep(0.05)
-    raise AssertionError('the worker never got to the middle of a second trial')
+def _running_after_a_trained_one(db, study_name, timeout: float = 60) -> bool:
+    """Whether a trial that has reported an epoch is RUNNING, after one trained trial."""
+    try:
+        study = optuna.load_study(study_name=study_name, storage=_sqlite(db, timeout))
+        trials = study.get_trials(deepcopy=False)
+    except (KeyError, ValueError, optuna.exceptions.StorageInternalError,
+            sqlalchemy.exc.OperationalError):
+        return False                    # not created yet, or the worker holds the write lock
+    return (any(is_trained(t) for t in trials)
+            and any(t.state == TrialState.RUNNING and t.intermediate_values for t in trials))
+
+
+def _kill_mid_trial(db, study_name, proc, timeout=200) -> None:
+    """SIGKILL the worker in the middle of a trial after a trained one
+    (`helpers_tune.kill_inside_a_trial`; the frozen worker may hold the write lock, so that
+    look gives up after 2 s and lets it go on)."""
+    def wait_mid_trial():
+        end = time.monotonic() + timeout
+        while not _running_after_a_trained_one(db, study_name):
+            if time.monotonic() > end or proc.poll() is not None:
+                raise AssertionError('the worker never got to the middle of a second trial')
+            time.sleep(0.05)
+
+    kill_inside_a_trial(proc, wait_mid_trial,
+                        lambda: _running_after_a_trained_one(db, study_name, timeout=2))
 
 
 def test_killed_tune_resumes_and_reaches_the_trial_count(inputs, tmp_path):
@@ -86,12 +101,10 @@ def test_killed_tune_resumes_and_reaches_the_trial_count(inputs, tmp_path):
     cmd = tune_cmd(inputs, out, '--study', 'resume', '--trials', '5', '--max-epochs', '5')
     proc = popen(cmd, tmp_path / 'first.log')
     try:
-        _wait_mid_trial(out / 'study.db', 'resume', proc)
-        proc.send_signal(signal.SIGKILL)
+        _kill_mid_trial(out / 'study.db', 'resume', proc)
     finally:
         proc.kill()
         proc.wait(timeout=30)
-    # the trial the kill hit (a fast CPU may have finished the one seen running just before)
     before = optuna.load_study(study_name='resume', storage=_sqlite(out / 'study.db')).trials
     running = [t.number for t in before if t.state == TrialState.RUNNING]
     assert len(running) == 1, [t.state for t in before]
