@@ -34,7 +34,7 @@ from edgefbg_ros.data.dataset import Dataset
 from edgefbg_ros.evaluate.compare import tukey_table
 from edgefbg_ros.evaluate.metrics import per_sample_errors
 from edgefbg_ros.learn import fit
-from edgefbg_ros.learn.config import load_config
+from edgefbg_ros.learn.config import INIT_SCALINGS, load_config
 from edgefbg_ros.learn.model import predict_points
 from edgefbg_ros.sim import simulate_dataset
 
@@ -62,7 +62,7 @@ def parser() -> argparse.ArgumentParser:
                     help='training configuration, YAML or preset name (default: the shipped '
                     'model\'s own architecture and target space; another one re-initializes '
                     'what does not fit, e.g. the head)')
-    ap.add_argument('--init-scaling', choices=('source', 'refit'), default='source',
+    ap.add_argument('--init-scaling', choices=INIT_SCALINGS, default='source',
                     help="the fine-tuned run's input scaling: the model's own or refitted on "
                     "the new sensor's recordings (train --init-scaling)")
     ap.add_argument('--sensor', type=int, default=3, help='the never-seen sensor')

@@ -27,7 +27,7 @@ from bench_tables import tip_errors
 from edgefbg_ros.contract import SHIPPED_MODEL
 from edgefbg_ros.evaluate.compare import tukey_table
 from edgefbg_ros.runtime.model import ShapeModel
-from edgefbg_ros.sim.recordings import SIM_PREFIX, EpochRecordings
+from edgefbg_ros.sim.recordings import EpochRecordings
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -36,18 +36,11 @@ def stream_of(model: ShapeModel, seed: int | None = None) -> tuple[EpochRecordin
     """The training stream that ``model``'s ``trained_on`` names and its number of epochs
     (session seeds from ``seed`` instead, where given)."""
     src = json.loads(model.metadata['trained_on']).get('train_source')
-    if not src or not str(src.get('source', '')).startswith(SIM_PREFIX):
+    try:
+        return EpochRecordings.described(src or {}, seed)
+    except ValueError:
         raise SystemExit(f'{model.path.name} was not trained on a sim: stream '
-                         f'(trained_on: {model.metadata["trained_on"][:120]})')
-    epochs = src['seeds'][1] - src['seeds'][0] + 1
-    span = src['setups'][1] - src['setups'][0] + 1
-    stream = EpochRecordings(
-        src['source'][len(SIM_PREFIX):], sessions=src['sessions_per_setup'],
-        setups=span // epochs if src['new_setups'] else span, seconds=src['seconds'],
-        seed=src['seeds'][0] if seed is None else seed, first_setup=src['setups'][0],
-        new_setups=src['new_setups'], known_setups=src.get('known_setups', 0),
-        overrides=tuple(src.get('overrides', {}).items()))
-    return stream, epochs
+                         f'(trained_on: {model.metadata["trained_on"][:120]})') from None
 
 
 def main() -> int:

@@ -33,6 +33,7 @@ import torch
 from bench_tables import named_models, tip_errors
 
 from edgefbg_ros.evaluate.compare import tukey_table
+from edgefbg_ros.learn.config import INIT_SCALINGS
 from edgefbg_ros.runtime.model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
 
@@ -63,7 +64,7 @@ def main():
     ap.add_argument('--config', default=None,
                     help="the model's training configuration for the fine-tuning row "
                     "(default bench_finetune's: the shipped model's)")
-    ap.add_argument('--init-scaling', choices=('source', 'refit'), default='source',
+    ap.add_argument('--init-scaling', choices=INIT_SCALINGS, default='source',
                     help='the fine-tuning row\'s input scaling (bench_finetune.py)')
     args = ap.parse_args()
     t0 = time.perf_counter()

@@ -185,3 +185,17 @@ def test_new_setups_end_the_run_where_the_sensor_runs_out_of_setups(tmp_path, ca
                     '--sim-first-setup', '999', '--config', 'tiny', '--val', str(val),
                     '-o', str(tmp_path / 'none')]) == 2
     assert 'leaves no room' in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('stream', [
+    EpochRecordings('paper', sessions=30, setups=8, seed=6100, first_setup=400, new_setups=True,
+                    known_setups=24, overrides=(('shape.curvature_rms', 7.0),)),
+    EpochRecordings('paper', sessions=5, setups=3, seconds=0.4, seed=7)])
+def test_a_described_stream_is_rebuilt_as_it_was(stream):
+    """`describe` goes into an exported model's trained_on; `described` reads it back, so a
+    benchmark can rebuild the recordings a model trained on (bench_memorization.py)."""
+    assert EpochRecordings.described(stream.describe(12)) == (stream, 12)
+    other, _ = EpochRecordings.described(stream.describe(12), seed=9000)
+    assert other.seed == 9000 and other.first_setup == stream.first_setup
+    with pytest.raises(ValueError, match='not a sim:PRESET stream'):
+        EpochRecordings.described({'source': 'runs/x.npz'})

@@ -27,7 +27,7 @@ import onnx
 import torch
 from onnx import numpy_helper
 
-from edgefbg_ros.contract import METADATA_PREFIX
+from edgefbg_ros.contract import INPUT_SCALINGS, METADATA_PREFIX
 from edgefbg_ros.runtime.model import ShapeModel
 
 from .config import load_config
@@ -79,7 +79,7 @@ def exported_input_scaling(proto: onnx.ModelProto) -> InputScaling | None:
     inits = {i.name: i for i in proto.graph.initializer
              if i.name in (EXPORTED_INPUT + 'mean', EXPORTED_INPUT + 'matrix_t')}
     kind = {p.key: p.value for p in proto.metadata_props}.get(METADATA_PREFIX + 'input_scaling')
-    if kind not in ('zscore1d', 'zscore_multi') or len(inits) != 2:
+    if kind not in INPUT_SCALINGS or len(inits) != 2:
         return None
     mean, mat_t = (numpy_helper.to_array(inits[EXPORTED_INPUT + k]) for k in ('mean', 'matrix_t'))
     return InputScaling.from_state(kind, {'input_mean': mean, 'input_matrix': mat_t.T})
@@ -134,8 +134,8 @@ def recover_folded(regressor: torch.nn.Module, names: list[str], source: InitSou
 
     ``spectra [N, 3, 125]`` raw counts go through the exported model (onnxruntime) and, scaled
     with the source's own input scaling (whatever the new run's), through
-    ``inverse(regressor(.))``; the
-    named parameters are fitted by L-BFGS on the squared difference in mm, all others fixed.
+    ``inverse(regressor(.))``; the named parameters are fitted by L-BFGS on the squared
+    difference in mm, all others fixed.
     Returns the largest remaining difference (mm).
     """
     want = torch.as_tensor(ShapeModel(source.path).predict(spectra), dtype=torch.float32)

@@ -100,6 +100,25 @@ class EpochRecordings:
                 'seeds': [seeds.start, seeds.stop - 1],
                 **({'overrides': dict(self.overrides)} if self.overrides else {})}
 
+    @classmethod
+    def described(cls, desc: dict, seed: int | None = None) -> tuple[EpochRecordings, int]:
+        """The stream and epoch count that `describe` wrote.
+
+        ``desc``: ``edgefbg.trained_on``'s ``train_source``; ``seed``: session seeds from
+        there instead, where given.
+        """
+        if not str(desc.get('source', '')).startswith(SIM_PREFIX):
+            raise ValueError(f'not a {SIM_PREFIX}PRESET stream: {desc!r}')
+        epochs = desc['seeds'][1] - desc['seeds'][0] + 1
+        span = desc['setups'][1] - desc['setups'][0] + 1
+        stream = cls(desc['source'][len(SIM_PREFIX):], sessions=desc['sessions_per_setup'],
+                     setups=span // epochs if desc['new_setups'] else span,
+                     seconds=desc['seconds'], seed=desc['seeds'][0] if seed is None else seed,
+                     first_setup=desc['setups'][0], new_setups=desc['new_setups'],
+                     known_setups=desc.get('known_setups', 0),
+                     overrides=tuple(desc.get('overrides', {}).items()))
+        return stream, epochs
+
     def __call__(self, epoch: int) -> Dataset:
         if epoch < 1:
             raise ValueError(f'epochs count from 1, got {epoch}')
