@@ -116,6 +116,20 @@ def test_real_shape_mode_drives_the_simulator(real):
     assert 0.1 < np.median(tip) < 0.3
 
 
+def test_real_shape_sessions_tile_the_recording(real):
+    labels = real[:200]
+    whole = simulate_dataset('paper', sessions=1, seconds=2.0, seed=0, real_shapes=[labels])
+    tiled = simulate_dataset('paper', sessions=2, seconds=1.0, seed=0, setups=2,
+                             real_shapes=[labels])
+    assert len(np.unique(tiled['session'])) == 4
+    for setup in np.unique(tiled['setup']):
+        mine = tiled['setup'] == setup
+        np.testing.assert_array_equal(tiled['truth_kappa'][mine], whole['truth_kappa'])
+        np.testing.assert_array_equal(tiled['truth_points'][mine], whole['truth_points'])
+    with pytest.raises(ValueError, match='6.0 s: too short for 4 sessions of 2 s'):
+        simulate_dataset('paper', sessions=4, seconds=2.0, seed=0, real_shapes=[labels])
+
+
 def test_real_loader_refuses_shuffled_rows(tmp_path):
     rng = np.random.default_rng(0)
     rows = rng.normal(0, 100, size=(50, 60))

@@ -60,7 +60,9 @@ def add_parser(subparsers) -> None:
     p.add_argument('--seed', type=int, default=0, help='session seed (default 0)')
     p.add_argument('--real-shapes', metavar='DIR|NAME', default=None,
                    help='drive the twin with real recorded shapes: label.txt[.gz] files, or a '
-                        'recording shipped with the package (1606_3min_first, 1606_3min_second)')
+                        'recording shipped with the package (1606_3min_first, 1606_3min_second); '
+                        'each recording gives every setup --sessions consecutive stretches of '
+                        '--seconds')
     p.add_argument('--set', dest='overrides', action='append', type=sim_override, default=[],
                    metavar='SECTION.FIELD=VALUE', help='override a simulator constant')
     p.add_argument('-o', '--output', required=True, type=_output,

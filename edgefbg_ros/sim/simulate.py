@@ -69,6 +69,26 @@ def real_shape_sources(real_shapes, cfg: SimConfig, n_frames: int,
             for lab in labels]
 
 
+def real_shape_windows(real_shapes, cfg: SimConfig, sessions: int, n_frames: int,
+                       rate_hz: float) -> list[np.ndarray]:
+    """Each recording's ``sessions`` consecutive stretches of ``n_frames`` frames, in order.
+
+    Consecutive stretches share the two frames that a sample's three spectra span
+    (``SPECTRA_PER_SAMPLE``), so their samples tile the recording without a gap or a
+    repeat. The last stretch may be shorter; a recording that cannot give every stretch at
+    least one sample is refused, naming its length.
+    """
+    step = n_frames - (SPECTRA_PER_SAMPLE - 1)
+    needed = (sessions - 1) * step + n_frames
+    windows = []
+    for r, src in enumerate(real_shape_sources(real_shapes, cfg, needed, rate_hz)):
+        if len(src) < (sessions - 1) * step + SPECTRA_PER_SAMPLE:
+            raise ValueError(f'real-shape recording {r} holds {len(src) / rate_hz:.1f} s: too '
+                             f'short for {sessions} sessions of {step / rate_hz:g} s')
+        windows += [src[w * step:w * step + n_frames] for w in range(sessions)]
+    return windows
+
+
 def simulate_dataset(preset: str | SimConfig = 'paper', sessions: int = 2, seconds: float = 10.0,
                      rate_hz: float = 100.0, seed: int = 0, setups: int | None = None, *,
                      first_setup: int = 0, sensors: int = 1, first_sensor: int = 0,
@@ -89,7 +109,9 @@ def simulate_dataset(preset: str | SimConfig = 'paper', sessions: int = 2, secon
             the preset's reference fiber (`twin.Twin`).
         first_sensor: id of the first sensor.
         real_shapes: a path (see `shapes.load_real_labels`) or a list of ``[T, K, 3]`` marker
-            arrays (m); each recording drives one session per setup instead of random shapes.
+            arrays (m) that drive the sessions instead of random shapes: each recording gives
+            every setup ``sessions`` sessions, its consecutive stretches of ``seconds`` (the
+            last may be shorter; a recording too short for all of them is refused).
         **overrides: ``section__field=value`` settings on top of the preset.
 
     Returns the docs/design.md §5 keys (``sensor`` only when a sensor other than 0 is in the
@@ -116,15 +138,14 @@ def simulate_dataset(preset: str | SimConfig = 'paper', sessions: int = 2, secon
         raise ValueError(f'seconds and rate_hz must be positive, got {seconds}, {rate_hz}')
     n_frames = int(round(seconds * rate_hz)) + SPECTRA_PER_SAMPLE - 1
     sources = (None if real_shapes is None
-               else real_shape_sources(real_shapes, cfg, n_frames, rate_hz))
+               else real_shape_windows(real_shapes, cfg, sessions, n_frames, rate_hz))
     sensor_slots = cfg.sensor.setups_per_sensor * 10000
     parts, ids = [], []
     for sensor in range(first_sensor, first_sensor + sensors):
         twin = Twin(cfg, sensor)
         for j in range(first_setup, first_setup + n_setups):
             setup_id = twin.setup_id(j)
-            runs = range(sessions) if sources is None else range(len(sources))
-            for k in runs:
+            for k in range(sessions if sources is None else len(sources)):
                 src = None if sources is None else sources[k]
                 stream = SessionStream(twin, setup_id, seed, k, rate_hz, kappa_source=src)
                 frames = n_frames if src is None else min(n_frames, len(src))
