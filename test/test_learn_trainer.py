@@ -118,3 +118,36 @@ def test_an_interrupted_run_exports_naming_its_data_and_one_that_cannot_is_refus
     torch.save(ck, Checkpoint(run).path)
     with pytest.raises(RunFileError, match='cannot say what it was trained on'):
         export_onnx(run, tmp_path / 'n.onnx')
+
+
+class LearningRates(Callback):
+    """The rate each optimizer step used."""
+
+    def __init__(self):
+        self.rates = []
+
+    def on_batch_end(self, trainer):
+        self.rates.append(trainer.optimizer.param_groups[0]['lr'])
+
+
+def test_warm_up_raises_the_rate_linearly_and_a_resumed_run_continues_it(data, tmp_path):
+    cfg = preset('tiny')
+    cfg.epochs, cfg.warmup_steps = 3, 6                      # 3 batches per epoch
+    lr = cfg.optim.lr
+    want = [lr * k / 6 for k in range(1, 7)] + [lr] * 3
+    whole = LearningRates()
+    Trainer(cfg, *data, callbacks=[whole]).run()
+    np.testing.assert_allclose(whole.rates, want, rtol=1e-12)
+
+    run = tmp_path / 'r'
+    first, second = LearningRates(), LearningRates()
+    cfg.epochs = 1
+    Trainer(cfg, *data, run_dir=run, callbacks=[first]).run()
+    cfg.epochs = 3
+    resumed = Trainer(cfg, *data, run_dir=run, callbacks=[second])
+    assert resumed.steps == 3
+    resumed.run()
+    np.testing.assert_allclose(first.rates + second.rates, want, rtol=1e-12)
+    cfg.warmup_steps = -1
+    with pytest.raises(ValueError, match='warmup_steps'):
+        cfg.validate()

@@ -250,6 +250,14 @@ class TrainConfig:
     lr_factor: float = 0.5
     lr_patience: int = 3
     min_lr: float = 1e-6
+    warmup_steps: int = 0
+    """Linear learning-rate warm-up over the run's first ``warmup_steps`` optimizer steps
+    (``optim.lr`` x k / ``warmup_steps`` at step k; 0: none). A fresh Adam's bias-corrected
+    first steps move every weight by about ``lr`` (its moment ratio starts at ±1, several
+    times its steady value), which jolts a model started with ``init_from``: each such
+    continuation here lost ~2 mm of validation RMSE in its first epoch (28.35 -> 30.51,
+    27.19 -> 29.07). Warm-up overrides ``lr_schedule`` while it lasts; a resumed run
+    continues it."""
     seed: int = 0
     device: str = 'cpu'
     max_minutes: float | None = None
@@ -282,6 +290,8 @@ class TrainConfig:
         for name, value, allowed in checks:
             if value not in allowed:
                 raise ValueError(f'{name} must be one of {allowed}, got {value!r}')
+        if self.warmup_steps < 0:
+            raise ValueError(f'warmup_steps must be >= 0, got {self.warmup_steps}')
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f'lr_schedule must be one of {LR_SCHEDULES}, '
                              f'got {self.lr_schedule!r}')

@@ -109,7 +109,7 @@ class Checkpoint:
                     'scheduler': sched.state_dict() if sched is not None else {},
                     'best_state': trainer.best_state, 'best_val': trainer.best_val,
                     'best_epoch': trainer.best_epoch, 'bad_epochs': trainer.bad_epochs,
-                    'history': trainer.history, 'epoch': trainer.epoch,
+                    'history': trainer.history, 'epoch': trainer.epoch, 'steps': trainer.steps,
                     'info': trainer.provenance()}, self.path)
 
     def load(self, trainer) -> None:
@@ -123,6 +123,7 @@ class Checkpoint:
         trainer.best_val, trainer.best_epoch = ck['best_val'], ck['best_epoch']
         trainer.bad_epochs, trainer.history = ck['bad_epochs'], ck['history']
         trainer.epoch = ck['epoch']
+        trainer.steps = ck.get('steps', trainer.config.warmup_steps)
 
 
 def run_info(run_dir: str | Path) -> dict[str, Any]:

@@ -108,8 +108,9 @@ class Trainer:
     """One training run; ``run()`` returns a ``FitResult``. See the module docstring.
 
     State that callbacks and the checkpoint read: ``epoch`` (last finished), ``history``,
-    ``best_val``, ``best_epoch``, ``bad_epochs`` (epochs since the best), ``best_state``,
-    ``model``, ``optimizer``, ``scheduler``, ``precision``; ``finished`` set by a callback's
+    ``steps`` (optimizer steps taken), ``best_val``, ``best_epoch``, ``bad_epochs`` (epochs
+    since the best), ``best_state``, ``model``, ``optimizer``, ``scheduler``,
+    ``precision``; ``finished`` set by a callback's
     ``on_train_start`` ends the run before the first epoch (a resumed run that had stopped).
     """
 
@@ -146,6 +147,7 @@ class Trainer:
         self.scheduler = _make_scheduler(config, self.optimizer)
         self.history: list[dict[str, float]] = []
         self.best_val, self.best_epoch, self.bad_epochs, self.epoch = math.inf, 0, 0, 0
+        self.steps = 0
         self.best_state = self._regressor_state()
         self.finished = ''
         self.artefacts = RunArtefacts(run_dir) if run_dir is not None else None
@@ -234,6 +236,7 @@ class Trainer:
             with autocast:
                 loss = self.task.loss(*batch)
             loss.backward()
+            self._warm_up()
             self.optimizer.step()
             total += float(loss.detach()) * len(batch[0])
             count += len(batch[0])
@@ -241,6 +244,14 @@ class Trainer:
             if reason:
                 return total / max(count, 1), count, reason
         return total / max(count, 1), count, None
+
+    def _warm_up(self) -> None:
+        """Count the step; during ``config.warmup_steps`` set its linearly rising rate."""
+        n = self.config.warmup_steps
+        if self.steps < n:
+            for group in self.optimizer.param_groups:
+                group['lr'] = self.config.optim.lr * (self.steps + 1) / n
+        self.steps += 1
 
     @torch.inference_mode()
     def validate(self) -> tuple[float, float, float]:
