@@ -252,12 +252,13 @@ class TrainConfig:
     min_lr: float = 1e-6
     warmup_steps: int = 0
     """Linear learning-rate warm-up over the run's first ``warmup_steps`` optimizer steps
-    (``optim.lr`` x k / ``warmup_steps`` at step k; 0: none). A fresh Adam's bias-corrected
-    first steps move every weight by about ``lr`` (its moment ratio starts at ±1, several
-    times its steady value), which jolts a model started with ``init_from``: each such
-    continuation here lost ~2 mm of validation RMSE in its first epoch (28.35 -> 30.51,
-    27.19 -> 29.07). Warm-up overrides ``lr_schedule`` while it lasts; a resumed run
-    continues it."""
+    (``optim.lr`` x k / ``warmup_steps`` at step k; 0: none), for runs started with
+    ``init_from``: a fresh Adam's bias-corrected first steps move every weight by about
+    ``lr``. Measured (session 14, the default's stream continued at 3e-5 from a state annealed
+    to 1e-6, validation RMSE 27.19 mm): 500 steps of warm-up gave 28.53 / 28.70 mm after
+    epochs 1 / 2 against 29.07 / 28.68 without, so most of such a continuation's first-epoch
+    loss comes from the higher rate itself, not from the optimizer's start. Warm-up
+    overrides ``lr_schedule`` while it lasts; a resumed run continues it."""
     seed: int = 0
     device: str = 'cpu'
     max_minutes: float | None = None
