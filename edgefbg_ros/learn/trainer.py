@@ -109,9 +109,9 @@ class Trainer:
 
     State that callbacks and the checkpoint read: ``epoch`` (last finished), ``history``,
     ``steps`` (optimizer steps taken), ``best_val``, ``best_epoch``, ``bad_epochs`` (epochs
-    since the best), ``best_state``, ``model``, ``optimizer``, ``scheduler``,
-    ``precision``; ``finished`` set by a callback's
-    ``on_train_start`` ends the run before the first epoch (a resumed run that had stopped).
+    since the best), ``best_state``, ``model``, ``optimizer``, ``scheduler``, ``precision``;
+    ``finished`` set by a callback's ``on_train_start`` ends the run before the first epoch
+    (a resumed run that had stopped).
     """
 
     def __init__(self, config: TrainConfig, train, val, *, run_dir: str | Path | None = None,
