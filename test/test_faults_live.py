@@ -326,7 +326,9 @@ def test_a_frame_older_than_the_budget_is_dropped_not_published(infer_node):
 
 def test_burst_with_oversized_frames_reconciles(models, tmp_path):
     """2,000 frames in a burst on a 1 ms stamp grid, three 10-MB frames among them, into a
-    best-effort depth-5 reader: what is not received is counted lost, nothing is unaccounted."""
+    best-effort depth-5 reader: what is not received is counted lost, nothing is counted
+    twice, and only frames before the first one received (nothing before it shows them
+    missing; at most those before the first shape) go unaccounted."""
     proc = start([script('infer'), '--ros-args', '-p', f"model_path:={models['ok']}",
                   '-p', 'diagnostics_period:=0.2'], tmp_path, 'policy')
     big = np.zeros((3, 125 * 7000), np.float32)
@@ -354,13 +356,17 @@ def test_burst_with_oversized_frames_reconciles(models, tmp_path):
             spin_until(ex, lambda: False, 1.0)
             assert spin_until(ex, settled, 20), feeder.last_diag()
             d = feeder.last_diag()
+            first = round((min((stamp_ns(s.header) for s in feeder.shapes), default=t0) - t0)
+                          / period)
             ex.shutdown()
             feeder.destroy_node()
     finally:
         rc, out = stop(proc)
     assert rc == 0
     received, lost = int(d['received']), int(d['lost_in_transport'])
-    assert received < n and abs(received + lost - n) <= n // 100, d   # an estimate (stamps.py)
+    unaccounted = n - (received + lost)
+    assert received < n and first < n // 4, (first, d)
+    assert -n // 100 <= unaccounted <= first + n // 100, (first, d)   # an estimate (stamps.py)
     assert int(d['rejected']) == int(d['rejected_width']) <= 3
     assert int(d['published']) > 0
 
