@@ -12,7 +12,7 @@ ratio. ``--epoch`` must not exceed the exported state's best epoch (later epochs
 saw); epoch 1 is always safe. Reads no ``truth_`` key.
 
     .venv/bin/python benchmarks/bench_memorization.py [--model models/edgefbg_cnn.onnx]
-        [--epoch 27] [--other-seed 9100] [--batch 2000]
+        [--epoch 27] [--other-seed 9100]
 """
 
 import argparse
@@ -26,6 +26,7 @@ from bench_tables import tip_errors
 
 from edgefbg_ros.contract import SHIPPED_MODEL
 from edgefbg_ros.evaluate.compare import tukey_table
+from edgefbg_ros.evaluate.predictors import predict
 from edgefbg_ros.runtime.model import ShapeModel
 from edgefbg_ros.sim.recordings import EpochRecordings
 
@@ -50,7 +51,6 @@ def main() -> int:
                     help="the training epoch whose recordings are rebuilt (<= the model's best)")
     ap.add_argument('--other-seed', type=int, default=9100,
                     help='session seed of the never-seen draw (its epoch uses seed + epoch - 1)')
-    ap.add_argument('--batch', type=int, default=2000)
     args = ap.parse_args()
     t0 = time.perf_counter()
     model = ShapeModel(args.model)
@@ -63,9 +63,7 @@ def main() -> int:
     errs = {}
     for name, stream in (('trained on', seen_stream), ('never seen', other)):
         ds = stream(args.epoch)
-        pred = np.concatenate([model.predict(ds.spectra[i:i + args.batch])
-                               for i in range(0, len(ds.spectra), args.batch)])
-        errs[name] = tip_errors(pred, ds.points)
+        errs[name] = tip_errors(predict(model, ds.spectra), ds.points)
     a, b = errs['trained on'], errs['never seen']
     print(f'{Path(args.model).name}: epoch {args.epoch} of its stream (seed '
           f'{seen_stream.seed + args.epoch - 1}) against the same setups with seed '

@@ -148,7 +148,7 @@ def simulate_dataset(preset: str | SimConfig = 'paper', sessions: int = 2, secon
             for k in range(sessions if sources is None else len(sources)):
                 src = None if sources is None else sources[k]
                 stream = SessionStream(twin, setup_id, seed, k, rate_hz, kappa_source=src)
-                frames = n_frames if src is None else min(n_frames, len(src))
+                frames = n_frames if src is None else len(src)
                 if frames < SPECTRA_PER_SAMPLE:
                     raise ValueError(f'session {k} too short: {frames} frames')
                 sid = stream.session.session_id
