@@ -6,11 +6,12 @@ same model, batch size and optimizer), and reports inference samples/s of the to
 of the exported ONNX model (onnxruntime). Prints numbers; asserts nothing.
 
     .venv/bin/python benchmarks/bench_train.py [--samples 4096] [--batch 128] [--threads 2]
-        [--model cnn|siamese] [--epochs 2] [--precision auto|fp32|bf16]
+        [--model cnn|siamese] [--epochs 2] [--precision auto|fp32|bf16] [--partner-no-grad]
 
 ``--precision`` applies to both loops (bf16 autocast where it resolves to bf16; ``auto`` means
 bf16 only on a CPU with native bf16, see ``learn.precision``): run it with ``fp32`` and ``bf16``
-to see what emulated bf16 costs on a CPU without it.
+to see what emulated bf16 costs on a CPU without it. ``--partner-no-grad`` (Siamese only) runs
+the partner forward without backward (``SiameseConfig.partner_grad = False``).
 """
 
 import argparse
@@ -44,7 +45,7 @@ def bare_loop(cfg, batch, steps, bf16=False):
         s = cfg.siamese
 
         def loss_fn():
-            ya, yb, sim = net(x, x2)
+            ya, yb, sim = net(x, x2, s.partner_grad)
             return siamese_loss(sim, t, ya, y, yb, y, alpha=s.alpha, delta=s.delta,
                                 margin=s.margin)
     else:
@@ -74,11 +75,13 @@ def main():
     ap.add_argument('--epochs', type=int, default=2)
     ap.add_argument('--model', choices=('cnn', 'siamese'), default='cnn')
     ap.add_argument('--precision', choices=('auto', 'fp32', 'bf16'), default='fp32')
+    ap.add_argument('--partner-no-grad', action='store_true')
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cfg = preset('paper' if args.model == 'cnn' else 'paper_siamese')
     cfg.batch_size, cfg.epochs, cfg.patience = args.batch, args.epochs, args.epochs
     cfg.precision = args.precision
+    cfg.siamese.partner_grad = not args.partner_no_grad
     precision, why = resolve_precision(args.precision, 'cpu')
     ds = synthetic_dataset(args.samples + 512, 4, seed=0)
     train, val = ds.subset(np.arange(args.samples)), ds.subset(np.arange(args.samples, len(ds)))
@@ -106,7 +109,8 @@ def main():
         predict_points(res.model, x)
         torch_sps = len(x) / (time.perf_counter() - t0)
     unit = 'pairs' if args.model == 'siamese' else 'samples'
-    print(f'model {args.model}, batch {args.batch}, threads {args.threads}, '
+    partner = ', partner forward only' if args.model == 'siamese' and args.partner_no_grad else ''
+    print(f'model {args.model}{partner}, batch {args.batch}, threads {args.threads}, '
           f'{args.samples} training samples, precision {precision} ({why})')
     print(f'bare torch loop (fwd+bwd+step, one batch): {bare:8.1f} {unit}/s')
     print(f'learn.fit epochs (best of {len(res.history)}):       {loop:8.1f} {unit}/s  '

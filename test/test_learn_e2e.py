@@ -182,12 +182,15 @@ def test_plateau_schedule_halves_the_rate_after_a_plateau(parts):
         cfg.validate()
 
 
-def test_siamese_with_genuine_partners_from_other_sessions(parts):
+@pytest.mark.parametrize('partner_grad', [True, False])
+def test_siamese_with_genuine_partners_from_other_sessions(parts, partner_grad):
     train, val, _ = parts
     cfg = preset('tiny_siamese')
-    cfg.epochs, cfg.siamese.genuine_from = 1, 'other_sessions'
+    cfg.epochs, cfg.siamese.genuine_from = 2, 'other_sessions'
+    cfg.siamese.partner_grad = partner_grad
     res = fit(cfg, train, val, progress=False)
-    assert len(res.history) == 1 and np.isfinite(res.best_val_rmse_mm)
+    assert len(res.history) == 2 and np.isfinite(res.best_val_rmse_mm)
+    assert res.history[-1]['train_loss'] < res.history[0]['train_loss']
     assert preset('paper_siamese_xsess').siamese.genuine_from == 'other_sessions'
 
 
@@ -292,3 +295,32 @@ def test_init_from_a_run_or_its_exported_model_copies_its_weights(tmp_path, part
     junk.init_from = str(tmp_path / 'junk.onnx')
     with pytest.raises(ValueError, match='junk.onnx: not a readable ONNX model'):
         Trainer(junk, train, val)
+
+
+@pytest.mark.parametrize('name, op', [('relu', 'Relu'), ('silu', 'Mul')])
+def test_another_activation_trains_exports_and_runs_in_every_runtime(tmp_path, parts, name, op):
+    """``arch.activation`` replaces the regressor's Sigmoids; its ONNX file keeps parity and runs
+    in ``onnx_graph`` (what ``calibrate`` differentiates) as in onnxruntime."""
+    import onnx
+    import onnxruntime as ort
+
+    from edgefbg_ros.learn.onnx_graph import OnnxGraph
+    train, val, test = parts
+    cfg = preset('tiny')
+    cfg.epochs, cfg.target_scaling, cfg.arch.head_hidden = 1, 'curvature_bishop', 16
+    cfg.arch.activation = name
+    res = fit(cfg, train, val, run_dir=tmp_path / 'r', progress=False)
+    kinds = {type(m).__name__ for m in res.model.modules()}
+    assert 'Sigmoid' not in kinds and {'ReLU': 'relu', 'SiLU': 'silu'}.keys() & kinds
+    out = export_onnx(res, tmp_path / 'm.onnx')
+    proto = onnx.load(str(out))
+    ops = [n.op_type for n in proto.graph.node]
+    assert ops.count(op) >= len(cfg.arch.conv) + 1          # every conv block and the head
+    arch = json.loads({p.key: p.value for p in proto.metadata_props}['edgefbg.architecture'])
+    assert arch['activation'] == name
+    assert parity_mm(res.model, out, test.spectra) < 1e-3
+    want = ort.InferenceSession(str(out), providers=['CPUExecutionProvider']).run(
+        None, {'spectra': test.spectra})[0]
+    with torch.no_grad():
+        got = OnnxGraph(proto)(torch.from_numpy(test.spectra)).numpy()
+    assert np.abs(got - want).max() < 1e-6

@@ -72,6 +72,36 @@ def test_shared_weights_identical_inputs_give_identical_arms():
     torch.testing.assert_close(ya, yb)
 
 
+def _grads(net, loss_of, partner_grad):
+    net.zero_grad()
+    gen = torch.Generator().manual_seed(3)
+    xa, xb = torch.randn(4, 3, 125, generator=gen), torch.randn(4, 3, 125, generator=gen)
+    loss = loss_of(*net(xa, xb, partner_grad))
+    if loss.requires_grad:
+        loss.backward()
+    return [p.grad.clone() if p.grad is not None else torch.zeros_like(p)
+            for p in net.parameters()]
+
+
+def test_partner_without_backward_trains_through_the_anchor_only():
+    """``partner_grad=False``: the partner's outputs are constants; what reaches the weights is
+    exactly the anchor's part of the gradient (eval mode: no batch statistics in the way)."""
+    net = SiameseNet(preset('tiny_siamese').arch).eval()
+    ya, yb, s = net(torch.randn(4, 3, 125), torch.randn(4, 3, 125), partner_grad=False)
+    assert ya.requires_grad and s.requires_grad and not yb.requires_grad
+    on_anchor = _grads(net, lambda ya, yb, s: ya.square().sum(), True)
+    torch.testing.assert_close(_grads(net, lambda ya, yb, s: ya.square().sum(), False),
+                               on_anchor)
+    assert any(g.abs().sum() > 0 for g in on_anchor)
+    on_partner = _grads(net, lambda ya, yb, s: yb.square().sum(), True)
+    assert any(g.abs().sum() > 0 for g in on_partner)
+    assert all((g == 0).all() for g in _grads(net, lambda ya, yb, s: yb.square().sum(), False))
+    full = _grads(net, lambda ya, yb, s: s.sum(), True)
+    half = _grads(net, lambda ya, yb, s: s.sum(), False)
+    conv = 0      # the first conv weight: both arms' paths to the distance run through it
+    assert 0 < half[conv].abs().sum() and not torch.allclose(half[conv], full[conv])
+
+
 def test_validate_rejects_shrinking_configurations():
     arch = ArchSpec(conv=[ConvLayer(8, 3, 3)] * 7, pool_padding='valid')
     with pytest.raises(ValueError, match='below 1'):
@@ -153,3 +183,14 @@ def test_sgdw_update_differs_from_coupled_l2():
         want = want - lr * buf
     torch.testing.assert_close(w.detach(), want)
     assert not torch.allclose(w.detach(), coupled.detach())
+
+
+def test_activation_is_validated_and_used():
+    with pytest.raises(ValueError, match='activation must be one of'):
+        ArchSpec(activation='tanh').validate()
+    arch = ArchSpec(conv=[ConvLayer(4, 3, 2), ConvLayer(4, 3, 0)], head_hidden=8,
+                    activation='relu')
+    kinds = [type(m).__name__ for m in ShapeRegressor(arch).modules()]
+    assert kinds.count('ReLU') == 3 and 'Sigmoid' not in kinds
+    paper = [type(m).__name__ for m in ShapeRegressor(ArchSpec()).modules()]
+    assert paper.count('Sigmoid') == 7 and 'ReLU' not in paper

@@ -44,11 +44,17 @@ LOSSES = ('mae', 'mse', 'msle', 'huber', 'mape', 'cosine')
 PADDINGS = ('same', 'valid')
 MODELS = ('cnn', 'siamese')
 PRECISIONS = ('auto', 'fp32', 'bf16')
+ACTIVATIONS = ('sigmoid', 'relu', 'silu')
+"""Nonlinearities of the conv blocks and the hidden head layer: the paper's Sigmoid, ReLU, and
+SiLU (x·sigmoid(x), Ramachandran et al. 2017). Each exports to ONNX operators that
+``onnx_graph`` runs (Sigmoid; Relu; Sigmoid and Mul)."""
 
 
 @dataclass
 class ConvLayer:
-    """One Conv1D block: Conv1D(channels, kernel) -> Sigmoid -> BatchNorm [-> MaxPool(pool)].
+    """One Conv1D block: Conv1D(channels, kernel) -> Sigmoid (or ``ArchSpec.activation``) -> BN.
+
+    BatchNorm is followed by MaxPool(pool) where ``pool`` > 1.
 
     ``pool`` 0 or 1 means no pooling after this layer (Table A1's per-layer "choice of max
     pooling").
@@ -74,6 +80,8 @@ class ArchSpec:
     followed by Sigmoid then BatchNorm, dropout, then a linear layer to 21 x 3.
     ``head_hidden`` > 0 inserts Dense(head_hidden) + Sigmoid before the output layer (the
     Siamese regression arm of Fig. 5 uses 1344).
+    ``activation`` replaces every Sigmoid of the regressor (``ACTIVATIONS``); the Siamese
+    similarity arm keeps its Sigmoid (it is a probability).
     """
 
     conv: list[ConvLayer] = field(default_factory=_paper_layers)
@@ -86,6 +94,9 @@ class ArchSpec:
     in_channels: int = SPECTRA_PER_SAMPLE
     length: int = BINS
     outputs: int = POINTS * 3
+    activation: str = 'sigmoid'
+    """The paper's Sigmoid; a saturating unit after every conv slows training of a deep stack,
+    which ``relu`` and ``silu`` do not (models/README.md, session 15's ablation)."""
 
     def lengths(self) -> list[int]:
         """Sequence length after each conv block (after its pooling), without validating."""
@@ -113,6 +124,8 @@ class ArchSpec:
         if self.conv_padding not in PADDINGS or self.pool_padding not in PADDINGS:
             raise ValueError(f'padding must be one of {PADDINGS}, got conv '
                              f'{self.conv_padding!r}, pool {self.pool_padding!r}')
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f'activation must be one of {ACTIVATIONS}, got {self.activation!r}')
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f'dropout must be in [0, 1), got {self.dropout}')
         if self.head_hidden < 0:
@@ -196,6 +209,11 @@ class SiameseConfig:
     ``other_setups`` whatever the day's routing and connectors (issue 15 item 3)."""
     imposter_tries: int = 200
     """Random partners drawn per sample when searching imposters in the band."""
+    partner_grad: bool = True
+    """Backpropagate through the partner's arm too (the paper's Siamese: a step costs two
+    samples' forward and backward). ``False`` runs the partner forward only, as a fixed
+    reference the anchor's features are pulled to or pushed from: a step costs ~1.3 CNN steps
+    instead of ~2, and the partner's regression term no longer trains (the anchors' does)."""
 
 
 @dataclass

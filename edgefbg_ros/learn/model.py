@@ -2,9 +2,10 @@
 
 ``ShapeRegressor(arch, decoder=None)``: Conv1D blocks (Conv -> Sigmoid -> BatchNorm
 [-> MaxPool]) over the three spectra as channels, flatten, dropout, optional Dense(head_hidden)
-+ Sigmoid (the Siamese arm of Fig. 5), and a linear layer to the 63 scaled target values; with
-a ``decoder`` (``integrator.CurvatureDecoder``) the linear layer predicts its curvature inputs
-and the decoder integrates them into the 63 values, for any architecture.
++ Sigmoid (the Siamese arm of Fig. 5), and a linear layer to the 63 scaled target values
+(``arch.activation`` may replace every Sigmoid); with a ``decoder``
+(``integrator.CurvatureDecoder``) the linear layer predicts its curvature inputs and the
+decoder integrates them into the 63 values, for any architecture.
 
 ``ShapeNet`` chains ``InputScaler`` -> regressor -> ``TargetInverse``: raw counts in,
 absolute points in metres out — the graph that is exported to ONNX (docs/design.md §4).
@@ -20,6 +21,13 @@ from edgefbg_ros.contract import POINTS
 
 from .config import ArchSpec
 from .scaling import InputScaling, TargetScaling
+
+_ACTIVATIONS = {'sigmoid': nn.Sigmoid, 'relu': nn.ReLU, 'silu': nn.SiLU}
+
+
+def activation(arch: ArchSpec) -> nn.Module:
+    """A fresh module of ``arch.activation``."""
+    return _ACTIVATIONS[arch.activation]()
 
 
 class ConvFeatures(nn.Module):
@@ -38,7 +46,7 @@ class ConvFeatures(nn.Module):
                 layers.append(nn.ConstantPad1d(((spec.kernel - 1) // 2, spec.kernel // 2), 0.0))
                 padding = 0
             layers += [nn.Conv1d(channels, spec.channels, spec.kernel, padding=padding),
-                       nn.Sigmoid(), nn.BatchNorm1d(spec.channels)]
+                       activation(arch), nn.BatchNorm1d(spec.channels)]
             if spec.pool > 1:
                 layers.append(nn.MaxPool1d(spec.pool, ceil_mode=arch.pool_padding == 'same'))
             channels = spec.channels
@@ -59,7 +67,7 @@ class ShapeRegressor(nn.Module):
         head: list[nn.Module] = [nn.Dropout(arch.dropout)] if arch.dropout > 0 else []
         width = self.features.dim
         if arch.head_hidden:
-            head += [nn.Linear(width, arch.head_hidden), nn.Sigmoid()]
+            head += [nn.Linear(width, arch.head_hidden), activation(arch)]
             width = arch.head_hidden
         head.append(nn.Linear(width, decoder.inputs if decoder is not None else arch.outputs))
         self.head = nn.Sequential(*head)

@@ -24,11 +24,22 @@ class SiameseNet(nn.Module):
         self.arm = ShapeRegressor(arch, decoder)
         self.similarity = nn.Sequential(nn.BatchNorm1d(1), nn.Linear(1, 1), nn.Sigmoid())
 
-    def forward(self, x_a: torch.Tensor, x_b: torch.Tensor):
-        """Both arms in one batched pass (one BatchNorm statistic over both inputs' batch)."""
-        n = len(x_a)
-        features = self.arm.features(torch.cat([x_a, x_b]))
-        y = self.arm.output(features)
-        f_a, f_b = features[:n], features[n:]
+    def forward(self, x_a: torch.Tensor, x_b: torch.Tensor, partner_grad: bool = True):
+        """Both arms in one batched pass (one BatchNorm statistic over both inputs' batch).
+
+        With ``partner_grad=False`` the partner runs in a pass of its own without autograd
+        (``SiameseConfig.partner_grad``): its features are a constant of the step.
+        """
+        if partner_grad:
+            n = len(x_a)
+            features = self.arm.features(torch.cat([x_a, x_b]))
+            y = self.arm.output(features)
+            f_a, f_b, y_a, y_b = features[:n], features[n:], y[:n], y[n:]
+        else:
+            with torch.no_grad():
+                f_b = self.arm.features(x_b)
+                y_b = self.arm.output(f_b)
+            f_a = self.arm.features(x_a)
+            y_a = self.arm.output(f_a)
         distance = torch.linalg.vector_norm(f_a - f_b, dim=1, keepdim=True)
-        return y[:n], y[n:], self.similarity(distance).squeeze(1)
+        return y_a, y_b, self.similarity(distance).squeeze(1)

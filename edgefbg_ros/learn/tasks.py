@@ -112,7 +112,8 @@ class SiameseTask:
                 yield a[k:k + bs], b[k:k + bs], t[k:k + bs]
 
     def _pair_loss(self, x, y, a, b, t) -> torch.Tensor:
-        ya, yb, s = (v.float() for v in self.model(x[a], x[b]))
+        grad = self.cfg.siamese.partner_grad or not torch.is_grad_enabled()
+        ya, yb, s = (v.float() for v in self.model(x[a], x[b], grad))
         return siamese_loss(s, t, ya, y[a], yb, y[b], **self.kw)
 
     def loss(self, a, b, t) -> torch.Tensor:
