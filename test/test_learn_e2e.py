@@ -324,3 +324,12 @@ def test_another_activation_trains_exports_and_runs_in_every_runtime(tmp_path, p
     with torch.no_grad():
         got = OnnxGraph(proto)(torch.from_numpy(test.spectra)).numpy()
     assert np.abs(got - want).max() < 1e-6
+    from edgefbg_ros.learn.trainer import Trainer
+    for source in (out, tmp_path / 'r'):             # fine-tuning needs the same function
+        again = dataclasses.replace(cfg, init_from=str(source))
+        assert Trainer(again, train, val).info['init_from']
+        other = dataclasses.replace(again, arch=dataclasses.replace(cfg.arch,
+                                                                    activation='sigmoid'))
+        with pytest.raises(ValueError, match=f"activation '{name}', this configuration "
+                                             "'sigmoid'"):
+            Trainer(other, train, val)

@@ -18,6 +18,7 @@ them and must start from the source's whole regressor:
 
 from __future__ import annotations
 
+import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,6 +53,9 @@ class InitSource:
     scaling: InputScaling | None = None
     """The source's own input scaling (what its weights learned on), None if it has none."""
     exported: bool = False
+    activation: str | None = None
+    """The source regressor's ``ArchSpec.activation`` (files from before it existed: the
+    paper's Sigmoid), None where the source does not say (e.g. a foreign ONNX file)."""
 
     def scaling_for(self, kind: str) -> InputScaling | None:
         """The source's scaling where it is of ``kind`` (a run adopts it), else None."""
@@ -68,7 +72,19 @@ def _exported(path: Path) -> InitSource:
     n = len(EXPORTED_REGRESSOR)
     state = {i.name[n:]: torch.from_numpy(numpy_helper.to_array(i).copy())
              for i in proto.graph.initializer if i.name.startswith(EXPORTED_REGRESSOR)}
-    return InitSource(path, state, exported_input_scaling(proto), exported=True)
+    return InitSource(path, state, exported_input_scaling(proto), exported=True,
+                      activation=_exported_activation(proto))
+
+
+def _exported_activation(proto: onnx.ModelProto) -> str | None:
+    meta = {p.key: p.value for p in proto.metadata_props}
+    try:
+        arch = json.loads(meta.get(METADATA_PREFIX + 'architecture', ''))
+    except ValueError:
+        return None
+    if not isinstance(arch, dict) or 'conv' not in arch:
+        return None
+    return arch.get('activation', 'sigmoid')
 
 
 def exported_input_scaling(proto: onnx.ModelProto) -> InputScaling | None:
@@ -87,12 +103,14 @@ def exported_input_scaling(proto: onnx.ModelProto) -> InputScaling | None:
 
 def _run_dir(path: Path) -> InitSource:
     state = load_torch_file(path / 'model.pt')
-    own = None
+    own, activation = None, None
     config = path / 'config.yaml'
-    if (path / 'scalers.npz').exists() and config.exists():
-        own = InputScaling.from_state(load_config(config).input_scaling,
-                                      load_scalers(path / 'scalers.npz'))
-    return InitSource(path, state, own)
+    if config.exists():
+        cfg = load_config(config)
+        activation = cfg.arch.activation
+        if (path / 'scalers.npz').exists():
+            own = InputScaling.from_state(cfg.input_scaling, load_scalers(path / 'scalers.npz'))
+    return InitSource(path, state, own, activation=activation)
 
 
 def load_init_source(source: str | Path) -> InitSource:
@@ -101,13 +119,21 @@ def load_init_source(source: str | Path) -> InitSource:
     return _exported(path) if path.suffix == '.onnx' else _run_dir(path)
 
 
-def init_weights(model: torch.nn.Module, source: InitSource) -> tuple[int, list[str]]:
+def init_weights(model: torch.nn.Module, source: InitSource,
+                 activation: str | None = None) -> tuple[int, list[str]]:
     """Copy the source's tensors that fit ``model`` (by name and shape).
+
+    ``activation`` (``model``'s ``ArchSpec.activation``) other than the source's is refused:
+    the same weights under another nonlinearity are not the source's network.
 
     Returns how many, and the source's tensors that did not fit (warned on stderr: e.g. a
     configuration with another target space re-initializes the head, which a user who meant to
     fine-tune the whole model must hear). None fitting is an error.
     """
+    if None not in (source.activation, activation) and source.activation != activation:
+        raise ValueError(f'init_from {source.path}: its network uses activation '
+                         f'{source.activation!r}, this configuration {activation!r}: its weights '
+                         'would compute another function (set arch.activation to the source\'s)')
     target = model.state_dict()
     prefix = 'arm.' if any(k.startswith('arm.') for k in target) else ''
     copied = {prefix + k: v for k, v in source.state.items()

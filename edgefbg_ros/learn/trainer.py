@@ -168,7 +168,7 @@ class Trainer:
         Only when every source tensor fitted: otherwise this is not the source's model (a new
         head, another target space) and its new parameters start fresh.
         """
-        copied, skipped = init_weights(self.model, self.source)
+        copied, skipped = init_weights(self.model, self.source, self.config.arch.activation)
         arm = self.task.regressor()
         missing = sorted(n for n, _ in arm.named_parameters() if n not in self.source.state)
         residual = None
