@@ -193,3 +193,15 @@ def test_as_siamese_keeps_layers_and_preprocessing():
     assert (cfg.input_scaling, cfg.target_scaling) == ('zscore_multi', 'M2')
     assert (cfg.optim.name, cfg.optim.lr) == ('rmsprop', ss.SIAMESE_LR)
     cfg.validate()
+
+
+@pytest.mark.parametrize('stage', ['layers', 'training', 'siamese'])
+def test_every_stage_keeps_the_bases_activation(stage):
+    """Tables A1–A3 do not search the nonlinearity: a base with ``activation: silu`` gives
+    SiLU networks in every stage (``edgefbg tune --base``)."""
+    base = preset('tiny')
+    base.arch.activation = 'silu'
+    for _, cfg in _sample(stage, base, 5, seed=3):
+        assert cfg.arch.activation == 'silu'
+        kinds = {type(m).__name__ for m in _forward(cfg).modules()}
+        assert 'SiLU' in kinds and 'Sigmoid' not in kinds
