@@ -18,6 +18,8 @@
     saturation_counts: 62000.0
     max_saturated_bins: 0
     min_peak_counts: 2000.0   # a spectrum peaking below this has no light; 0 = off
+    smoothing_ms: 0.0         # causal low-pass on the shapes (lag ~ this); 0 = raw per frame
+    smoothing_reset_ms: 100.0 # a gap longer than this restarts the filter from the new shape
     diagnostics_period: 1.0
     log_throttle_s: 2.0
     # /fbg/spectra is taken best effort, depth 5 (sensor data, docs/design.md §3). At ~1 kHz on a

@@ -131,3 +131,41 @@ def test_parameters_from_yaml_apply(model, tmp_path):
             ex.shutdown()
             node.destroy_node()
             feeder.destroy_node()
+
+
+def test_smoothing_blends_consecutive_shapes_and_restarts_after_a_gap(model):
+    """``smoothing_ms``: the second of two frames 10 ms apart is published as the first moved
+    ``1 - exp(-10 / tau)`` toward it; a rejected frame changes nothing; after a gap longer than
+    ``smoothing_reset_ms`` a shape is published as the model gave it."""
+    from rclpy.parameter import Parameter
+    tau = 20.0
+    with ros_context() as ctx:
+        node = InferNode(context=ctx, parameter_overrides=[
+            Parameter('model_path', value=str(model)), Parameter('smoothing_ms', value=tau),
+            Parameter('smoothing_reset_ms', value=50.0)])
+        feeder = Feeder(ctx)
+        ex = make_executor(ctx, node, feeder)
+        try:
+            assert spin_until(ex, feeder.connected)
+            xa, xb, xc = spectra(1), spectra(2), spectra(3)
+            pa, pb, pc = (dummy_points(x[None])[0] for x in (xa, xb, xc))
+            send_and_wait(node, feeder, ex, image_msg(xa, T0))
+            np.testing.assert_allclose(positions(feeder.shapes[-1].poses), pa, atol=1e-6)
+            bad = xb.copy()
+            bad[0, 7] = np.nan
+            send_and_wait(node, feeder, ex, image_msg(bad, T0 + 5_000_000))
+            assert node.rejected['nonfinite'] == 1 and len(feeder.shapes) == 1
+            send_and_wait(node, feeder, ex, image_msg(xb, T0 + 10_000_000))
+            a = 1 - np.exp(-10 / tau)
+            got = positions(feeder.shapes[-1].poses)
+            np.testing.assert_allclose(got, pa + a * (pb - pa), atol=1e-6)
+            assert np.abs(got - pb).max() > 1e-4                    # not the raw shape
+            np.testing.assert_allclose(positions([p.pose for p in feeder.paths[-1].poses]), got,
+                                       atol=1e-6)
+            send_and_wait(node, feeder, ex, image_msg(xc, T0 + 200_000_000))
+            np.testing.assert_allclose(positions(feeder.shapes[-1].poses), pc, atol=1e-6)
+            assert node.diagnostics_values()['smoothing_restarts'] == 1
+        finally:
+            ex.shutdown()
+            node.destroy_node()
+            feeder.destroy_node()

@@ -64,6 +64,7 @@ from edgefbg_ros.runtime.batching import LATE_POLICIES, POLICIES, BatchConfig, B
 from edgefbg_ros.runtime.frames import FrameLimits, RejectReason, check_image
 from edgefbg_ros.runtime.model import ModelContractError, ShapeModel
 from edgefbg_ros.runtime.poses import tangent_quaternions
+from edgefbg_ros.runtime.smoothing import ShapeSmoother, SmoothingConfig
 from edgefbg_ros.runtime.stamps import STAMP_REJECTIONS, StampTracker, StampVerdict
 from edgefbg_ros.runtime.stats import LatencyStats, RateMeter, RecentCounts
 
@@ -112,6 +113,13 @@ class InferConfig:
         'clipped bins tolerated per frame', ge=0))
     min_peak_counts: float = field(default=FrameLimits.min_peak_counts, metadata=_doc(
         'reject a frame whose spectrum peak is below this (no light); 0 = off', ge=0.0))
+    smoothing_ms: float = field(default=SmoothingConfig.tau_ms, metadata=_doc(
+        'time constant of a causal low-pass filter on the published shapes (the shape at a '
+        "stamp lags the fiber by about this); 0 = each frame's shape as the model gave it",
+        ge=0.0))
+    smoothing_reset_ms: float = field(default=SmoothingConfig.reset_ms, metadata=_doc(
+        'a gap between frames longer than this (lost frames, a paused replay) restarts the '
+        'filter from the new shape', gt=0.0))
     diagnostics_period: float = field(default=1.0, metadata=_doc(
         'seconds between /diagnostics', gt=0.0))
     log_throttle_s: float = field(default=2.0, metadata=_doc(
@@ -147,6 +155,7 @@ class InferNode(Node):
         self.get_logger().info(f'model {self.model.model_id} ({path}) on '
                                f'{",".join(self.model.providers)}; policy {cfg.overload_policy}')
         self.cdr = ShapeCdr(cfg.frame_id)
+        self.smoother = ShapeSmoother(SmoothingConfig(cfg.smoothing_ms, cfg.smoothing_reset_ms))
         self.latency = LatencyStats()
         self.processing = LatencyStats()
         self.input_rate = RateMeter()
@@ -233,6 +242,7 @@ class InferNode(Node):
             points, stamps, received = points[valid], stamps[valid], received[valid]
         if len(points) == 0:
             return
+        points = self.smoother.apply(points, stamps)
         quats = tangent_quaternions(points)
         clock = self.get_clock()
         for k in range(len(points)):
@@ -276,6 +286,8 @@ class InferNode(Node):
             'frame_period_ms': (self.stamps.period_ns or float('nan')) * 1e-6,
             'stamp_resets': self.stamps.resets,
             'stream_pauses': self.stamps.pauses,
+            'smoothing_ms': self.config.smoothing_ms,
+            'smoothing_restarts': self.smoother.restarts,
             'pending': r.pending,
             'model_calls': r.calls,
             'mean_batch': r.processed / r.calls if r.calls else 0.0,
