@@ -22,6 +22,10 @@ learned models fail is where training saw few shapes (models/README.md, session 
 HSD on the per-sample tip errors of each column (consecutive samples are correlated, so
 p-values are optimistic). Prints markdown.
 
+``--smooth-ms TAU`` passes every method's predictions (learned and classical; not the oracle)
+through the inference node's causal filter (``runtime.smoothing``, ``infer`` parameter
+``smoothing_ms``), recording by recording: what the node would publish with it.
+
     .venv/bin/python benchmarks/bench_generalize.py --data runs/s6/paper_40x24x055_s7.npz \\
         --models siamese=models/edgefbg_siamese.onnx cnn=models/edgefbg_cnn.onnx
 """
@@ -41,6 +45,7 @@ from edgefbg_ros.data.dataset import Dataset, dataset_from_arrays, load_dataset
 from edgefbg_ros.data.splits import split_indices
 from edgefbg_ros.evaluate.compare import tukey_table
 from edgefbg_ros.runtime.model import ShapeModel
+from edgefbg_ros.runtime.smoothing import SmoothingConfig, smooth_recording
 from edgefbg_ros.sim import simulate_dataset
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -101,6 +106,12 @@ def test_sets(ds: Dataset, args) -> tuple[dict[str, Dataset], Dataset]:
     return sets, own_day
 
 
+def smoothed(d: Dataset, pred: np.ndarray, smoothing: SmoothingConfig) -> np.ndarray:
+    """``pred`` as the node would publish it with ``smoothing``, recording by recording."""
+    recording = d.setup.astype(np.int64) * (int(d.session.max()) + 1) + d.session
+    return smooth_recording(pred, d.stamp_ns, recording, smoothing)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--data', nargs='+', required=True, help='the data set the models saw')
@@ -111,7 +122,10 @@ def main() -> int:
     ap.add_argument('--seconds', type=float, default=5.0, help='seconds per new-setup recording')
     ap.add_argument('--new-seed', type=int, default=4242)
     ap.add_argument('--long-seed', type=int, default=7)
+    ap.add_argument('--smooth-ms', type=float, default=0.0,
+                    help="the node's smoothing_ms applied to every method (0 = off)")
     args = ap.parse_args()
+    smoothing = SmoothingConfig(tau_ms=args.smooth_ms)
     t0 = time.perf_counter()
     models = {name: ShapeModel(path) for name, path in named_models(args.models).items()}
     ds = load_dataset(args.data, with_truth=True)
@@ -122,10 +136,12 @@ def main() -> int:
     own_day_fit = fit_baseline('modefield', own_day)
     columns: dict[str, dict[str, np.ndarray]] = {}
     for col, d in {'sessions': test, **sets}.items():
-        errs = {name: tip_errors(m.predict(d.spectra), d.points) for name, m in models.items()}
-        errs[CLASSICAL] = tip_errors(classical.predict(d.spectra), d.points)
+        predictors = {**{name: m.predict for name, m in models.items()},
+                      CLASSICAL: classical.predict}
         if col == 'new setups':
-            errs[OWN_DAY] = tip_errors(own_day_fit.predict(d.spectra), d.points)
+            predictors[OWN_DAY] = own_day_fit.predict
+        errs = {name: tip_errors(smoothed(d, f(d.spectra), smoothing), d.points)
+                for name, f in predictors.items()}
         if 'kappa' in d.truth:
             errs[ORACLE] = tip_errors(oracle_points(d), d.points)
         columns[col] = errs
@@ -134,7 +150,8 @@ def main() -> int:
     print(f'\n{ds.meta.get("id", args.data)}: {len(train)} training samples, '
           f'{len(set(ds.setup.tolist()))} setups; new setups {args.new_setups} x '
           f'{args.new_sessions} x {args.seconds:g} s (seed {args.new_seed}), long and real-shape '
-          f'recordings seed {args.long_seed}. Tip median [mm] (mean):\n')
+          f'recordings seed {args.long_seed}; smoothing_ms {args.smooth_ms:g}. '
+          'Tip median [mm] (mean):\n')
     print('| method | ' + ' | '.join(f'{c} (n={n[c]})' for c in columns) + ' |')
     print('|---|' + '---:|' * len(columns))
     for r in rows:
