@@ -95,8 +95,9 @@ class ArchSpec:
     length: int = BINS
     outputs: int = POINTS * 3
     activation: str = 'sigmoid'
-    """The paper's Sigmoid; a saturating unit after every conv slows training of a deep stack,
-    which ``relu`` and ``silu`` do not (models/README.md, session 15's ablation)."""
+    """The paper's Sigmoid by default. It saturates after every conv; with ``silu`` the
+    default's configuration learned faster at equal steps and cost (models/README.md, session
+    15's ablation: 34.6 against 38.7 mm validation RMSE after 30 min)."""
 
     def lengths(self) -> list[int]:
         """Sequence length after each conv block (after its pooling), without validating."""
@@ -212,8 +213,9 @@ class SiameseConfig:
     partner_grad: bool = True
     """Backpropagate through the partner's arm too (the paper's Siamese: a step costs two
     samples' forward and backward). ``False`` runs the partner forward only, as a fixed
-    reference the anchor's features are pulled to or pushed from: a step costs ~1.3 CNN steps
-    instead of ~2, and the partner's regression term no longer trains (the anchors' does)."""
+    reference the anchor's features are pulled to or pushed from: a step cost 1.4 CNN steps
+    instead of 1.9 (models/README.md, session 15), and the partner's regression term no longer
+    trains (the anchor's does)."""
 
 
 @dataclass
