@@ -108,8 +108,7 @@ def test_sets(ds: Dataset, args) -> tuple[dict[str, Dataset], Dataset]:
 
 def smoothed(d: Dataset, pred: np.ndarray, smoothing: SmoothingConfig) -> np.ndarray:
     """``pred`` as the node would publish it with ``smoothing``, recording by recording."""
-    recording = d.setup.astype(np.int64) * (int(d.session.max()) + 1) + d.session
-    return smooth_recording(pred, d.stamp_ns, recording, smoothing)
+    return smooth_recording(pred, d.stamp_ns, np.stack([d.setup, d.session], 1), smoothing)
 
 
 def main() -> int:

@@ -133,3 +133,24 @@ def test_onnx_model_is_scored_like_its_numpy_twin(data, tmp_path):
     got = _metrics(rep)
     assert got['n'] == len(ds)
     assert got['tip_mm']['median'] == pytest.approx(expected['tip_mm']['median'], rel=1e-4)
+
+
+def test_smooth_ms_scores_the_shapes_as_the_node_would_publish_them(data, tmp_path):
+    """``--smooth-ms``: each session filtered on its own with the node's filter, then scored."""
+    from helpers_onnx import build_dummy_model, dummy_points
+
+    from edgefbg_ros.evaluate.metrics import shape_metrics
+    from edgefbg_ros.runtime.smoothing import SmoothingConfig, smooth_recording
+
+    _, path, ds = data
+    model = build_dummy_model(tmp_path / 'dummy.onnx')
+    rep = tmp_path / 'rep'
+    assert main(['evaluate', '--model', str(model), '--data', str(path), '--smooth-ms', '30',
+                 '-o', str(rep)]) == 0
+    pred = dummy_points(ds.spectra)
+    want = shape_metrics(smooth_recording(pred, ds.stamp_ns, np.stack([ds.setup, ds.session], 1),
+                                          SmoothingConfig(30.0)), ds.points)
+    raw = shape_metrics(pred, ds.points)
+    got = _metrics(rep)
+    assert got['tip_mm']['median'] == pytest.approx(want['tip_mm']['median'], rel=1e-4)
+    assert abs(got['tip_mm']['median'] - raw['tip_mm']['median']) > 1e-3

@@ -68,6 +68,9 @@ def test_a_recording_is_smoothed_per_session_and_in_stamp_order():
     out = smooth_recording(points, stamps, sessions, SmoothingConfig(tau_ms=20))
     np.testing.assert_array_equal(out[0::2], 1.0)
     np.testing.assert_array_equal(out[1::2], -1.0)
+    by_setup = np.stack([sessions, np.zeros(10, int)], 1)    # (setup, session): rows name one
+    np.testing.assert_array_equal(
+        smooth_recording(points, stamps, by_setup, SmoothingConfig(tau_ms=20)), out)
     order = np.array([4, 0, 3, 1, 2])
     step = np.concatenate([_shapes(1), _shapes(4, 1.0)])
     want = smooth_recording(step, np.arange(5) * 10 * MS, np.zeros(5), SmoothingConfig(20))

@@ -6,6 +6,7 @@
     edgefbg evaluate --model M --data all.npz --split sessions --part test -o REPORT
     edgefbg evaluate --data BAG --recorded -o REPORT        # score /fbg/shape as recorded live
     edgefbg evaluate --data test.npz --compare cnn=model.onnx classical=modefield.json -o REPORT
+    edgefbg evaluate --model M --data BAG... --smooth-ms 30 -o REPORT  # as infer smoothing_ms:=30
 
 With ``--model`` the report (metrics.json, report.md, figures) goes to REPORT itself; every
 ``--compare NAME=MODEL`` gets its own report in ``REPORT/NAME`` and the comparison (Fig. A3,
@@ -29,6 +30,7 @@ from edgefbg_ros.evaluate.predictors import load_model, model_kind, predict
 from edgefbg_ros.evaluate.recorded import recorded_shapes
 from edgefbg_ros.evaluate.report import load_errors, write_report
 from edgefbg_ros.runtime.model import ModelContractError
+from edgefbg_ros.runtime.smoothing import SmoothingConfig, smooth_recording
 
 PARTS = ('train', 'val', 'test')
 
@@ -53,6 +55,9 @@ def add_parser(subparsers) -> None:
     p.add_argument('--tolerance-ms', type=float, default=None,
                    help='stamp pairing tolerance for bags (default: the pairing module\'s)')
     p.add_argument('--batch', type=int, default=2048, help='samples per predict call')
+    p.add_argument('--smooth-ms', type=float, default=0.0, metavar='TAU',
+                   help="score the shapes as infer publishes them with smoothing_ms TAU "
+                        '(each recording filtered on its own; default 0: off)')
     p.set_defaults(func=run)
 
 
@@ -82,11 +87,16 @@ def _load_data(args):
     return ds, desc
 
 
-def _evaluate_model(path: str, name: str, ds, desc: str, out: Path, batch: int) -> dict:
+def _evaluate_model(path: str, name: str, ds, desc: str, out: Path, batch: int,
+                    smoothing: SmoothingConfig) -> dict:
 
     model = load_model(path)
     pred = predict(model, ds.spectra, batch=batch)
     info = {'model': f'{path} ({model_kind(path)})', 'data': desc}
+    if smoothing.enabled:
+        pred = smooth_recording(pred, ds.stamp_ns, np.stack([ds.setup, ds.session], 1),
+                                smoothing)
+        info['smoothing_ms'] = smoothing.tau_ms
     write_report(out, name, pred, ds.points, info=info)
     return _errors_of(out)
 
@@ -126,11 +136,12 @@ def _run(args: argparse.Namespace) -> int:
     others = _parse_compare(args.compare)
     if not args.model and not others:
         raise ValueError('give --model, --compare NAME=MODEL ... or --recorded')
+    smoothing = SmoothingConfig(tau_ms=args.smooth_ms)
     ds, desc = _load_data(args)
     errors: dict[str, dict] = {}
     if args.model:
         name = args.name or Path(args.model.rstrip('/')).name
-        errors[name] = _evaluate_model(args.model, name, ds, desc, out, args.batch)
+        errors[name] = _evaluate_model(args.model, name, ds, desc, out, args.batch, smoothing)
     for name, path in others.items():
         if name in errors:
             raise ValueError(f'--compare name {name!r} is already the --model name')
@@ -141,7 +152,8 @@ def _run(args: argparse.Namespace) -> int:
                 raise ValueError(f'report {p} holds {len(errors[name]["tip_mm"])} samples, '
                                  f'the data {len(ds)}: not the same test set')
         else:
-            errors[name] = _evaluate_model(path, name, ds, desc, out / name, args.batch)
+            errors[name] = _evaluate_model(path, name, ds, desc, out / name, args.batch,
+                                           smoothing)
     for name, e in errors.items():
         tip = e['tip_mm']
         print(f'{name}: median tip {np.nanmedian(tip):.2f} mm, median RMSE '

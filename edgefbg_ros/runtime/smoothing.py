@@ -79,15 +79,21 @@ class ShapeSmoother:
         return np.stack([self.update(p, s) for p, s in zip(points, stamps_ns)])
 
 
-def smooth_recording(points: np.ndarray, stamps_ns: np.ndarray, sessions: np.ndarray,
+def smooth_recording(points: np.ndarray, stamps_ns: np.ndarray, recordings: np.ndarray,
                      config: SmoothingConfig) -> np.ndarray:
-    """What the node would publish for a data set's predictions: each session on its own."""
+    """What the node would publish for a data set's predictions: each recording on its own.
+
+    ``recordings`` ``[N]`` or ``[N, k]`` names each sample's recording (a row of several ids,
+    e.g. setup and session, names one together).
+    """
     out = np.array(points, np.float32, copy=True)
     if not config.enabled:
         return out
-    sessions = np.asarray(sessions)
-    for s in np.unique(sessions):
-        idx = np.flatnonzero(sessions == s)
+    keys = np.asarray(recordings)
+    _, which = np.unique(keys.reshape(len(keys), -1), axis=0, return_inverse=True)
+    which = which.reshape(-1)
+    for s in np.unique(which):
+        idx = np.flatnonzero(which == s)
         idx = idx[np.argsort(stamps_ns[idx], kind='stable')]
         out[idx] = ShapeSmoother(config).apply(out[idx], stamps_ns[idx])
     return out
