@@ -12,7 +12,8 @@ thread runs the model (one batch over everything pending, or only the newest) an
 serialized shapes (:class:`~edgefbg_ros.nodes.shape_cdr.ShapeCdr`) with the spectra's stamp
 copied. Under overload, batches are sized to ``latency_budget_ms`` from the model's measured
 cost; frames that cannot make it are dropped (newest wins) and counted, so no shape is
-published long after its spectra.
+published long after its spectra. With ``smoothing_ms`` > 0 the shapes pass a causal low-pass
+filter first (:mod:`edgefbg_ros.runtime.smoothing`; off by default).
 
 Every frame received is, in the end, published, rejected (per reason), dropped or lost to
 a failed model call: ``received = published + rejected + dropped + model_failed (+ pending)``,
