@@ -44,8 +44,9 @@ from edgefbg_ros.baselines import fit_baseline
 from edgefbg_ros.data.dataset import Dataset, dataset_from_arrays, load_dataset
 from edgefbg_ros.data.splits import split_indices
 from edgefbg_ros.evaluate.compare import tukey_table
+from edgefbg_ros.evaluate.predictors import smoothed
 from edgefbg_ros.runtime.model import ShapeModel
-from edgefbg_ros.runtime.smoothing import SmoothingConfig, smooth_recording
+from edgefbg_ros.runtime.smoothing import SmoothingConfig
 from edgefbg_ros.sim import simulate_dataset
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -104,11 +105,6 @@ def test_sets(ds: Dataset, args) -> tuple[dict[str, Dataset], Dataset]:
     own_day = sim(sessions=2, seconds=30.0, seed=args.new_seed + 1, setups=args.new_setups,
                   first_setup=first_new)
     return sets, own_day
-
-
-def smoothed(d: Dataset, pred: np.ndarray, smoothing: SmoothingConfig) -> np.ndarray:
-    """``pred`` as the node would publish it with ``smoothing``, recording by recording."""
-    return smooth_recording(pred, d.stamp_ns, np.stack([d.setup, d.session], 1), smoothing)
 
 
 def main() -> int:

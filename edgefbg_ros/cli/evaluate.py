@@ -26,11 +26,11 @@ import numpy as np
 from edgefbg_ros.data.dataset import load_dataset
 from edgefbg_ros.data.splits import SPLIT_CHOICES, split_indices
 from edgefbg_ros.evaluate.compare import compare_methods
-from edgefbg_ros.evaluate.predictors import load_model, model_kind, predict
+from edgefbg_ros.evaluate.predictors import load_model, model_kind, predict, smoothed
 from edgefbg_ros.evaluate.recorded import recorded_shapes
 from edgefbg_ros.evaluate.report import load_errors, write_report
 from edgefbg_ros.runtime.model import ModelContractError
-from edgefbg_ros.runtime.smoothing import SmoothingConfig, smooth_recording
+from edgefbg_ros.runtime.smoothing import SmoothingConfig
 
 PARTS = ('train', 'val', 'test')
 
@@ -94,8 +94,7 @@ def _evaluate_model(path: str, name: str, ds, desc: str, out: Path, batch: int,
     pred = predict(model, ds.spectra, batch=batch)
     info = {'model': f'{path} ({model_kind(path)})', 'data': desc}
     if smoothing.enabled:
-        pred = smooth_recording(pred, ds.stamp_ns, np.stack([ds.setup, ds.session], 1),
-                                smoothing)
+        pred = smoothed(ds, pred, smoothing)
         info['smoothing_ms'] = smoothing.tau_ms
     write_report(out, name, pred, ds.points, info=info)
     return _errors_of(out)

@@ -20,7 +20,9 @@ import numpy as np
 
 from edgefbg_ros.baselines import load_predictor
 from edgefbg_ros.contract import POINTS
+from edgefbg_ros.data.dataset import Dataset
 from edgefbg_ros.runtime.model import ShapeModel
+from edgefbg_ros.runtime.smoothing import SmoothingConfig, smooth_recording
 
 DEFAULT_BATCH = 2048
 """Samples per ``predict`` call: bounds memory on large test sets, keeps calls vectorised."""
@@ -77,3 +79,11 @@ def predict(model: Predictor, spectra: np.ndarray, batch: int = DEFAULT_BATCH) -
     if out.shape[0] != spectra.shape[0]:
         raise ValueError(f'model returned {out.shape[0]} shapes for {spectra.shape[0]} inputs')
     return out
+
+
+def smoothed(ds: Dataset, pred: np.ndarray, config: SmoothingConfig) -> np.ndarray:
+    """``pred`` on ``ds`` as ``infer`` publishes it with ``config``.
+
+    Each recording (setup, session) is filtered on its own, in stamp order.
+    """
+    return smooth_recording(pred, ds.stamp_ns, np.stack([ds.setup, ds.session], 1), config)

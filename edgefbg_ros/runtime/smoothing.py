@@ -92,8 +92,7 @@ def smooth_recording(points: np.ndarray, stamps_ns: np.ndarray, recordings: np.n
     keys = np.asarray(recordings)
     _, which = np.unique(keys.reshape(len(keys), -1), axis=0, return_inverse=True)
     which = which.reshape(-1)
-    for s in np.unique(which):
-        idx = np.flatnonzero(which == s)
-        idx = idx[np.argsort(stamps_ns[idx], kind='stable')]
+    order = np.lexsort((stamps_ns, which))             # by recording, then stamp (stable)
+    for idx in np.split(order, np.flatnonzero(np.diff(which[order])) + 1):
         out[idx] = ShapeSmoother(config).apply(out[idx], stamps_ns[idx])
     return out
