@@ -4,7 +4,8 @@ A user's fiber is not the twin's: its gratings differ (the twin's *sensor* level
 ``simulate --sensors`` / ``--first-sensor``). The shipped CNN (``models/edgefbg_cnn.onnx``,
 trained on sensor 0) is fine-tuned on the first L minutes of recordings of another sensor
 (``edgefbg train --init-from models/edgefbg_cnn.onnx``: the shipped model's own configuration
-``models/configs/cnn24_multi.yaml`` (session 13's default; ``cnn24_stage1.yaml`` for the
+``models/configs/cnn24_multi_silu.yaml`` (session 16's default; ``cnn24_multi.yaml`` for
+session 13's sigmoid net, ``cnn24_stage1.yaml`` for the
 z-scored models before it), the regressor's weights taken from the file's initializers, its
 folded decoder parameters recovered (``learn.init_source``; until session 12 they started
 from zero), and its input scaling kept or, ``--init-scaling refit``, refitted on the new
@@ -58,7 +59,7 @@ def parser() -> argparse.ArgumentParser:
     """This benchmark's options (bench_new_day.py reuses them)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--model', default=str(REPO / SHIPPED_MODEL))
-    ap.add_argument('--config', default=str(REPO / 'models/configs/cnn24_multi.yaml'),
+    ap.add_argument('--config', default=str(REPO / 'models/configs/cnn24_multi_silu.yaml'),
                     help='training configuration, YAML or preset name (default: the shipped '
                     'model\'s own architecture and target space; another one re-initializes '
                     'what does not fit, e.g. the head)')
