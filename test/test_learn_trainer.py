@@ -151,3 +151,58 @@ def test_warm_up_raises_the_rate_linearly_and_a_resumed_run_continues_it(data, t
     cfg.warmup_steps = -1
     with pytest.raises(ValueError, match='warmup_steps'):
         cfg.validate()
+
+
+class RawWeights(Callback):
+    """The raw (optimized) regressor weights after every optimizer step."""
+
+    def __init__(self):
+        self.steps = []
+
+        self.averages = []
+
+    def on_batch_end(self, trainer):
+        self.steps.append({k: v.detach().clone()
+                           for k, v in trainer.task.regressor().state_dict().items()})
+
+    def on_epoch_end(self, trainer, record):
+        self.averages.append({k: v.detach().clone()
+                              for k, v in trainer.ema.module.state_dict().items()})
+
+
+def test_the_weight_average_is_the_exponential_one_and_is_what_the_run_keeps(data, tmp_path):
+    cfg = preset('tiny')
+    cfg.epochs, cfg.optim.lr, cfg.ema_decay = 3, 0.3, 0.6
+    raw = RawWeights()
+    trainer = Trainer(cfg, *data, run_dir=tmp_path / 'r', callbacks=[raw])
+    start = {k: v.detach().clone() for k, v in trainer.task.regressor().state_dict().items()}
+    res = trainer.run()
+    assert len(raw.steps) == 9                                 # 3 batches per epoch
+    want = {k: v for k, v in start.items() if v.is_floating_point()}    # BatchNorm's too
+    for w in raw.steps:
+        want = {k: 0.6 * want[k] + 0.4 * w[k] for k in want}
+    got = trainer.ema.module.state_dict()
+    for k in want:
+        torch.testing.assert_close(got[k], want[k], rtol=1e-5, atol=1e-6)
+    assert not torch.allclose(got['head.1.weight'], raw.steps[-1]['head.1.weight'], atol=1e-3)
+    assert all(h['val_rmse_raw_mm'] != h['val_rmse_mm'] for h in res.history)
+    assert trainer.validate()[1] == pytest.approx(res.history[-1]['val_rmse_mm'])
+    best = torch.load(tmp_path / 'r' / 'model.pt', weights_only=True)
+    for k in want:
+        torch.testing.assert_close(best[k], raw.averages[res.best_epoch - 1][k])
+    cfg.ema_decay = 1.0
+    with pytest.raises(ValueError, match='ema_decay'):
+        cfg.validate()
+
+
+def test_a_resumed_run_continues_its_weight_average(data, tmp_path):
+    cfg = preset('tiny')
+    cfg.epochs, cfg.optim.lr, cfg.ema_decay = 3, 0.3, 0.8
+    whole = Trainer(cfg, *data).run()
+    cfg.epochs = 1
+    Trainer(cfg, *data, run_dir=tmp_path / 'r').run()
+    cfg.epochs = 3
+    resumed = Trainer(cfg, *data, run_dir=tmp_path / 'r').run()
+    for a, b in zip(whole.history, resumed.history):
+        assert a['val_rmse_mm'] == pytest.approx(b['val_rmse_mm'], rel=1e-6)
+        assert a['val_rmse_raw_mm'] == pytest.approx(b['val_rmse_raw_mm'], rel=1e-6)

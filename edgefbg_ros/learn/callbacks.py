@@ -99,9 +99,12 @@ class ProgressBar(Callback):
         self.bar.update(1)
         self.bar.set_postfix(loss=f'{r["train_loss"]:.4g}', val_rmse_mm=f'{r["val_rmse_mm"]:.3f}',
                              best=f'{trainer.best_val:.3f}')
+        raw = (f' (raw weights {r["val_rmse_raw_mm"]:.3f} mm)' if 'val_rmse_raw_mm' in r
+               else '')
         self.bar.write(f'epoch {r["epoch"]}: train_loss {r["train_loss"]:.5g} val_loss '
-                       f'{r["val_loss"]:.5g} val_rmse {r["val_rmse_mm"]:.3f} mm val_tip_median '
-                       f'{r["val_tip_median_mm"]:.3f} mm ({r["samples_per_s"]:.0f} samples/s)')
+                       f'{r["val_loss"]:.5g} val_rmse {r["val_rmse_mm"]:.3f} mm{raw} '
+                       f'val_tip_median {r["val_tip_median_mm"]:.3f} mm '
+                       f'({r["samples_per_s"]:.0f} samples/s)')
 
     def on_train_end(self, trainer):
         if self.bar is not None:

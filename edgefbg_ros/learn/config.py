@@ -279,6 +279,16 @@ class TrainConfig:
     epochs 1 / 2 against 29.07 / 28.68 without, so most of such a continuation's first-epoch
     loss comes from the higher rate itself, not from the optimizer's start. Warm-up
     overrides ``lr_schedule`` while it lasts; a resumed run continues it."""
+    ema_decay: float = 0.0
+    """Polyak averaging of the regressor's weights (``torch.optim.swa_utils.AveragedModel``
+    with an exponential average): after every optimizer step ``avg = d * avg + (1 - d) * w``;
+    validation, the best state, ``model.pt`` and the export use the average, the optimizer
+    keeps stepping the raw weights (``val_rmse_raw_mm`` in the history scores those). 0
+    (default): off. Why: at lr 3e-5 the default's validation RMSE moved by up to 3 mm from one
+    epoch to the next (session 16's continuation: 27.0, 27.6, 28.8, 28.8, 25.7 mm), the
+    weights wander around a minimum and a test scores wherever the last epoch stopped; the
+    average sits nearer its centre. 0.999 averages over about 1,000 steps (2.4 epochs of the
+    default's stream)."""
     seed: int = 0
     device: str = 'cpu'
     max_minutes: float | None = None
@@ -311,6 +321,8 @@ class TrainConfig:
         for name, value, allowed in checks:
             if value not in allowed:
                 raise ValueError(f'{name} must be one of {allowed}, got {value!r}')
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ValueError(f'ema_decay must be in [0, 1), got {self.ema_decay}')
         if self.warmup_steps < 0:
             raise ValueError(f'warmup_steps must be >= 0, got {self.warmup_steps}')
         if self.lr_schedule not in LR_SCHEDULES:

@@ -107,6 +107,7 @@ class Checkpoint:
         _save_atomically({'model': trainer.model.state_dict(),
                     'optimizer': trainer.optimizer.state_dict(),
                     'scheduler': sched.state_dict() if sched is not None else {},
+                    'average': trainer.ema.state_dict() if trainer.ema is not None else {},
                     'best_state': trainer.best_state, 'best_val': trainer.best_val,
                     'best_epoch': trainer.best_epoch, 'bad_epochs': trainer.bad_epochs,
                     'history': trainer.history, 'epoch': trainer.epoch, 'steps': trainer.steps,
@@ -119,6 +120,8 @@ class Checkpoint:
         trainer.optimizer.load_state_dict(ck['optimizer'])
         if trainer.scheduler is not None and ck.get('scheduler'):
             trainer.scheduler.load_state_dict(ck['scheduler'])
+        if trainer.ema is not None and ck.get('average'):
+            trainer.ema.load_state_dict(ck['average'])
         trainer.best_state = ck['best_state']
         trainer.best_val, trainer.best_epoch = ck['best_val'], ck['best_epoch']
         trainer.bad_epochs, trainer.history = ck['bad_epochs'], ck['history']

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from .callbacks import (
     Callback,
@@ -88,6 +89,16 @@ def _make_scheduler(config: TrainConfig, optimizer):
         min_lr=config.min_lr)
 
 
+def _make_average(config: TrainConfig, regressor: ShapeRegressor) -> AveragedModel | None:
+    """The exponential average of ``regressor``'s weights (``config.ema_decay``), None if off."""
+    if config.ema_decay <= 0.0:
+        return None
+    avg = AveragedModel(regressor, multi_avg_fn=get_ema_multi_avg_fn(config.ema_decay),
+                        use_buffers=True)
+    avg.update_parameters(regressor)
+    return avg
+
+
 def _init_output_bias(regressor: ShapeRegressor, y: torch.Tensor) -> None:
     """Start the output layer at the mean scaled target.
 
@@ -143,6 +154,7 @@ class Trainer:
             self._start_from_source(train)
         self.model.to(self.device)
         self.inverse = TargetInverse(self.out_scale).to(self.device)
+        self.ema = _make_average(config, self.task.regressor())
         self.optimizer = make_optimizer(config.optim, self.model.parameters())
         self.scheduler = _make_scheduler(config, self.optimizer)
         self.history: list[dict[str, float]] = []
@@ -214,8 +226,12 @@ class Trainer:
         d = self.train_source(epoch)
         self.task.refresh(*self._scaled(d), d, epoch)
 
+    def scored(self) -> ShapeRegressor:
+        """The weights validation scores and the run keeps: the average where one is kept."""
+        return self.ema.module if self.ema is not None else self.task.regressor()
+
     def _regressor_state(self) -> dict[str, torch.Tensor]:
-        return {k: v.detach().clone() for k, v in self.task.regressor().state_dict().items()}
+        return {k: v.detach().clone() for k, v in self.scored().state_dict().items()}
 
     def _stop_reason(self, hook: str, *args) -> str | None:
         for cb in self.callbacks:
@@ -238,6 +254,8 @@ class Trainer:
             loss.backward()
             self._warm_up()
             self.optimizer.step()
+            if self.ema is not None:
+                self.ema.update_parameters(self.task.regressor())
             total += float(loss.detach()) * len(batch[0])
             count += len(batch[0])
             reason = self._stop_reason('on_batch_end')
@@ -254,10 +272,12 @@ class Trainer:
         self.steps += 1
 
     @torch.inference_mode()
-    def validate(self) -> tuple[float, float, float]:
-        """(validation loss, RMSE mm, median tip error mm) of the current weights."""
+    def validate(self, reg: ShapeRegressor | None = None) -> tuple[float, float, float]:
+        """(validation loss, RMSE mm, median tip error mm) of ``reg`` (default ``scored()``)."""
         self.model.eval()
-        reg, xv = self.task.regressor(), self.xv
+        reg = reg if reg is not None else self.scored()
+        reg.eval()
+        xv = self.xv
         pred = torch.cat([reg(xv[k:k + VAL_BATCH]) for k in range(0, len(xv), VAL_BATCH)])
         rmse, tip = val_scores_mm(self.inverse(pred), self.truth_val)
         return self.task.val_loss(pred), rmse, tip
@@ -297,6 +317,8 @@ class Trainer:
                       'val_rmse_mm': val_rmse, 'val_tip_median_mm': val_tip,
                       'lr': self.optimizer.param_groups[0]['lr'], 'seconds': seconds,
                       'samples_per_s': count / max(seconds, 1e-9)}
+            if self.ema is not None:
+                record['val_rmse_raw_mm'] = self.validate(self.task.regressor())[1]
             self._end_epoch(record)
             reason = self._stop_reason('on_epoch_end', record) or batch_stop
             if reason:
