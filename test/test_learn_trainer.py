@@ -206,3 +206,41 @@ def test_a_resumed_run_continues_its_weight_average(data, tmp_path):
     for a, b in zip(whole.history, resumed.history):
         assert a['val_rmse_mm'] == pytest.approx(b['val_rmse_mm'], rel=1e-6)
         assert a['val_rmse_raw_mm'] == pytest.approx(b['val_rmse_raw_mm'], rel=1e-6)
+
+
+@pytest.mark.parametrize('name,ema', [('tiny', 0.0), ('tiny', 0.7), ('tiny_siamese', 0.0)])
+def test_the_last_weights_export_as_the_run_ended_and_say_so(data, tmp_path, name, ema):
+    """``edgefbg export --weights last``: the last epoch's weights (their average where kept,
+    the Siamese network's arm otherwise), named in the metadata; a best-weights test score is
+    not put on them."""
+    from edgefbg_ros.learn.export import export_onnx
+    from edgefbg_ros.learn.predictor import load_shape_model
+    from edgefbg_ros.runtime.model import ShapeModel
+    cfg = preset(name)
+    cfg.epochs, cfg.optim.lr, cfg.ema_decay = 3, 0.3, ema
+    run = tmp_path / 'r'
+    class Final(Callback):
+        def on_train_end(self, trainer):               # before the best weights come back
+            self.state = {k: v.clone() for k, v in trainer.scored().state_dict().items()}
+
+    final = Final()
+    trainer = Trainer(cfg, *data, run_dir=run, callbacks=[final])
+    trainer.run()
+    want = final.state
+    last, _ = load_shape_model(run, 'last')
+    best, _ = load_shape_model(run, 'best')
+    for k, v in last.regressor.state_dict().items():
+        torch.testing.assert_close(v, want[k])
+    assert any(not torch.equal(v, best.regressor.state_dict()[k])
+               for k, v in last.regressor.state_dict().items()) or trainer.best_epoch == 3
+    (run / 'test_metrics.json').write_text(json.dumps({'split': 'sessions', 'tip_mm': {}}))
+    meta = ShapeModel(export_onnx(run, tmp_path / 'm.onnx', weights='last')).metadata
+    assert json.loads(meta['trained_on'])['weights'] == {'state': 'last', 'epoch': 3}
+    metrics = json.loads(meta['metrics'])
+    assert metrics['split'] == 'validation' and metrics['weights'] == 'last'
+    assert metrics['rmse_mm']['global'] == pytest.approx(trainer.history[-1]['val_rmse_mm'])
+    meta = ShapeModel(export_onnx(run, tmp_path / 'b.onnx')).metadata
+    assert json.loads(meta['metrics'])['split'] == 'sessions'
+    assert 'weights' not in json.loads(meta['trained_on'])
+    with pytest.raises(ValueError, match='weights must be one of'):
+        load_shape_model(run, 'final')

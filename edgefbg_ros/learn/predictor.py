@@ -20,9 +20,40 @@ from .model import ShapeNet, ShapeRegressor, predict_points
 from .run_files import load_scalers, load_torch_file
 from .scaling import InputScaling, TargetScaling
 
+WEIGHTS = ('best', 'last')
+"""Which weights of a run: ``best`` (``model.pt``, the epoch with the best validation RMSE) or
+``last`` (the last finished epoch's, from ``checkpoint.pt``: its weight average where the run
+kept one, else the optimizer's weights). Session 17: validation RMSE kept epoch 1 of a
+continuation whose last epoch scored 2–3 mm lower on never-seen sessions (models/README.md)."""
 
-def load_shape_model(run_dir: str | Path) -> tuple[ShapeNet, TrainConfig]:
-    """(``ShapeNet`` in eval mode on CPU, its ``TrainConfig``) from a run directory."""
+
+def last_weights(run_dir: str | Path, keys) -> tuple[dict, int]:
+    """(the regressor's ``state_dict`` after the last finished epoch, that epoch) of a run.
+
+    ``keys``: the regressor's tensor names; the checkpoint's model is the task's (the Siamese
+    network holds the regressor as ``arm``), its average is the regressor's own (``module.``).
+    """
+    path = Path(run_dir) / 'checkpoint.pt'
+    if not path.exists():
+        raise FileNotFoundError(f'{path} is missing: a run\'s last weights are in its checkpoint')
+    ck = load_torch_file(path)
+    average = {k.removeprefix('module.'): v for k, v in ck.get('average', {}).items()
+               if k.startswith('module.')}
+    if average:
+        return average, int(ck['epoch'])
+    for prefix in ('', 'arm.'):
+        if all(prefix + k in ck['model'] for k in keys):
+            return {k: ck['model'][prefix + k] for k in keys}, int(ck['epoch'])
+    raise ValueError(f'{path}: its model holds no regressor of this run\'s configuration')
+
+
+def load_shape_model(run_dir: str | Path, weights: str = 'best') -> tuple[ShapeNet, TrainConfig]:
+    """(``ShapeNet`` in eval mode on CPU, its ``TrainConfig``) from a run directory.
+
+    ``weights``: one of ``WEIGHTS``.
+    """
+    if weights not in WEIGHTS:
+        raise ValueError(f'weights must be one of {WEIGHTS}, got {weights!r}')
     run = Path(run_dir)
     missing = [n for n in ('config.yaml', 'scalers.npz', 'model.pt') if not (run / n).exists()]
     if missing:
@@ -33,10 +64,12 @@ def load_shape_model(run_dir: str | Path) -> tuple[ShapeNet, TrainConfig]:
     decoder = (CurvatureDecoder(config.curvature) if config.target_scaling == CURVATURE_TARGET
                else None)
     regressor = ShapeRegressor(config.arch, decoder)
+    source = run / ('model.pt' if weights == 'best' else 'checkpoint.pt')
     try:
-        regressor.load_state_dict(load_torch_file(run / 'model.pt'))
+        regressor.load_state_dict(load_torch_file(source) if weights == 'best' else
+                                  last_weights(run, regressor.state_dict())[0])
     except RuntimeError as exc:  # torch names every missing/unexpected/mis-shaped tensor
-        raise ValueError(f"{run / 'model.pt'} does not fit the network of "
+        raise ValueError(f"{source} does not fit the network of "
                          f"{run / 'config.yaml'} ({str(exc).splitlines()[0]} ...); was the "
                          'configuration edited or damaged?') from None
     model = ShapeNet(regressor, InputScaling.from_state(config.input_scaling, state),
