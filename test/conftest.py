@@ -1,8 +1,15 @@
 """Session-wide test environment.
 
 Every test run gets its own ROS_DOMAIN_ID (so parallel CI jobs on one host never meet) and
-localhost-only discovery; subprocesses inherit both. AMENT_PREFIX_PATH points at the venv so
-``get_package_share_directory('edgefbg_ros')`` works in a pip install.
+localhost-only discovery; subprocesses inherit both. Fast DDS runs on UDP only
+(``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``): the suite SIGKILLs nodes on purpose (crash and fault
+tests), and a participant killed while holding a shared-memory port can leave later readers
+of the same domain without data (eProsima/Fast-DDS#5469, #1144: "shared-memory is corrupted and
+the next execution or already running processes can be affected"). The browser test saw it
+once in two clean-clone runs of session 17: 1 shape in 180 s from an `infer` whose driver
+published throughout; it passes alone. Users' nodes keep Fast DDS's default transports.
+AMENT_PREFIX_PATH points at the venv so ``get_package_share_directory('edgefbg_ros')`` works
+in a pip install.
 """
 
 import os
@@ -13,6 +20,7 @@ from helpers_contract import REFEREE_SKIPPED, referee_available
 
 os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+os.environ.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 os.environ.setdefault('MPLBACKEND', 'Agg')
 
