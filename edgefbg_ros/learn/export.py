@@ -37,26 +37,28 @@ from edgefbg_ros.contract import (
 
 from .config import TrainConfig
 from .model import ShapeNet, predict_points
-from .predictor import load_shape_model
-from .run_files import load_torch_file, run_info
+from .predictor import load_run_weights
+from .run_files import run_info
 
 OPSET = 17
 
 
 def _run_metrics(run: Path | None, result_info: dict[str, Any],
-                 weights: str = 'best') -> dict[str, Any]:
-    """Test metrics of a run's ``weights``, else their validation score, labelled with the split.
+                 last: dict[str, float] | None = None) -> dict[str, Any]:
+    """Test metrics of a run's weights, else their validation score, labelled with the split.
 
+    ``last``: the history record of the last epoch where its weights are exported, else None.
     ``test_metrics.json`` is written by ``edgefbg train`` when it holds out a test split, for
     the best weights; it speaks for the last ones only where its ``weights`` says ``last``.
     """
+    weights = 'best' if last is None else 'last'
     if run is not None and (run / 'test_metrics.json').exists():
         metrics = json.loads((run / 'test_metrics.json').read_text())
         if metrics.get('weights', 'best') == weights:
             return metrics
-    if weights == 'last':
-        last = (result_info.get('history') or [{}])[-1].get('val_rmse_mm')
-        return {'split': 'validation', 'weights': 'last', 'rmse_mm': {'global': last}}
+    if last is not None:
+        return {'split': 'validation', 'weights': 'last',
+                'rmse_mm': {'global': last['val_rmse_mm']}}
     return {'split': 'validation', 'rmse_mm': {'global': result_info.get('best_val_rmse_mm')}}
 
 
@@ -92,13 +94,11 @@ def export_onnx(run_dir_or_result, out_path: str | Path,
         model, config = run_dir_or_result.model, run_dir_or_result.config
         run, info = run_dir_or_result.run_dir, run_dir_or_result.info
         info = {**info, 'best_val_rmse_mm': run_dir_or_result.best_val_rmse_mm}
-        weights = 'best'
+        last = None
     else:
         run = Path(run_dir_or_result)
-        model, config = load_shape_model(run, weights)
+        model, config, last = load_run_weights(run, weights)
         info = run_info(run)
-        if weights == 'last':
-            info['history'] = load_torch_file(run / 'checkpoint.pt')['history']
     out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     model = model.cpu().eval()
@@ -115,9 +115,9 @@ def export_onnx(run_dir_or_result, out_path: str | Path,
         trained_on['train_source'] = info['train_source']
     if info.get('init_from'):
         trained_on['init_from'] = {'run': info['init_from']['run']}
-    if weights == 'last':
-        trained_on['weights'] = {'state': 'last', 'epoch': len(info['history'])}
-    meta = model_metadata(config, trained_on, _run_metrics(run, info, weights), metadata_extra)
+    if last is not None:
+        trained_on['weights'] = {'state': 'last', 'epoch': int(last['epoch'])}
+    meta = model_metadata(config, trained_on, _run_metrics(run, info, last), metadata_extra)
     del proto.metadata_props[:]
     for key, value in meta.items():
         proto.metadata_props.add(key=key, value=value)

@@ -27,8 +27,8 @@ kept one, else the optimizer's weights). Session 17: validation RMSE kept epoch 
 continuation whose last epoch scored 2–3 mm lower on never-seen sessions (models/README.md)."""
 
 
-def last_weights(run_dir: str | Path, keys) -> tuple[dict, int]:
-    """(the regressor's ``state_dict`` after the last finished epoch, that epoch) of a run.
+def last_weights(run_dir: str | Path, keys) -> tuple[dict, dict[str, float]]:
+    """(regressor ``state_dict``, history record) of a run's last finished epoch.
 
     ``keys``: the regressor's tensor names; the checkpoint's model is the task's (the Siamese
     network holds the regressor as ``arm``), its average is the regressor's own (``module.``).
@@ -40,10 +40,10 @@ def last_weights(run_dir: str | Path, keys) -> tuple[dict, int]:
     average = {k.removeprefix('module.'): v for k, v in ck.get('average', {}).items()
                if k.startswith('module.')}
     if average:
-        return average, int(ck['epoch'])
+        return average, ck['history'][-1]
     for prefix in ('', 'arm.'):
         if all(prefix + k in ck['model'] for k in keys):
-            return {k: ck['model'][prefix + k] for k in keys}, int(ck['epoch'])
+            return {k: ck['model'][prefix + k] for k in keys}, ck['history'][-1]
     raise ValueError(f'{path}: its model holds no regressor of this run\'s configuration')
 
 
@@ -51,6 +51,16 @@ def load_shape_model(run_dir: str | Path, weights: str = 'best') -> tuple[ShapeN
     """(``ShapeNet`` in eval mode on CPU, its ``TrainConfig``) from a run directory.
 
     ``weights``: one of ``WEIGHTS``.
+    """
+    model, config, _ = load_run_weights(run_dir, weights)
+    return model, config
+
+
+def load_run_weights(run_dir: str | Path, weights: str = 'best'
+                     ) -> tuple[ShapeNet, TrainConfig, dict[str, float] | None]:
+    """``load_shape_model`` plus the history record of the weights' epoch (``last``).
+
+    None for ``best``; for ``last`` one read of the checkpoint gives weights and record.
     """
     if weights not in WEIGHTS:
         raise ValueError(f'weights must be one of {WEIGHTS}, got {weights!r}')
@@ -64,17 +74,20 @@ def load_shape_model(run_dir: str | Path, weights: str = 'best') -> tuple[ShapeN
     decoder = (CurvatureDecoder(config.curvature) if config.target_scaling == CURVATURE_TARGET
                else None)
     regressor = ShapeRegressor(config.arch, decoder)
-    source = run / ('model.pt' if weights == 'best' else 'checkpoint.pt')
+    source, record = run / ('model.pt' if weights == 'best' else 'checkpoint.pt'), None
     try:
-        regressor.load_state_dict(load_torch_file(source) if weights == 'best' else
-                                  last_weights(run, regressor.state_dict())[0])
+        if weights == 'best':
+            regressor.load_state_dict(load_torch_file(source))
+        else:
+            last, record = last_weights(run, regressor.state_dict())
+            regressor.load_state_dict(last)
     except RuntimeError as exc:  # torch names every missing/unexpected/mis-shaped tensor
         raise ValueError(f"{source} does not fit the network of "
                          f"{run / 'config.yaml'} ({str(exc).splitlines()[0]} ...); was the "
                          'configuration edited or damaged?') from None
     model = ShapeNet(regressor, InputScaling.from_state(config.input_scaling, state),
                      TargetScaling.from_state(config.target_scaling, state))
-    return model.eval(), config
+    return model.eval(), config, record
 
 
 class RunPredictor:
