@@ -244,3 +244,48 @@ def test_the_last_weights_export_as_the_run_ended_and_say_so(data, tmp_path, nam
     assert 'weights' not in json.loads(meta['trained_on'])
     with pytest.raises(ValueError, match='weights must be one of'):
         load_shape_model(run, 'final')
+
+
+@pytest.mark.parametrize('select_on,best,lr_cut', [('rmse', 1, True), ('tip_median', 2, False)])
+def test_the_selection_score_picks_the_best_epoch_and_drives_the_schedule(data, select_on, best,
+                                                                        lr_cut):
+    """``select_on``: an epoch whose RMSE rose while its tip error fell is the best one only
+    when selecting on the tip; the plateau schedule counts bad epochs on the same score."""
+    cfg = preset('tiny')
+    cfg.select_on, cfg.lr_schedule, cfg.lr_patience = select_on, 'plateau', 0
+    trainer = Trainer(cfg, *data)
+    lr = trainer.optimizer.param_groups[0]['lr']
+    for epoch, rmse, tip in [(1, 10.0, 9.0), (2, 11.0, 8.0)]:
+        trainer._end_epoch({'epoch': epoch, 'val_rmse_mm': rmse, 'val_tip_median_mm': tip})
+    assert trainer.best_epoch == best and trainer.bad_epochs == 2 - best
+    assert trainer.best_val == {'rmse': 10.0, 'tip_median': 8.0}[select_on]
+    assert trainer.best_val_rmse() == {1: 10.0, 2: 11.0}[best]
+    assert (trainer.optimizer.param_groups[0]['lr'] < lr) == lr_cut
+    trainer._end_epoch({'epoch': 3, 'val_rmse_mm': 9.0, 'val_tip_median_mm': float('nan')})
+    assert trainer.best_epoch == (3 if select_on == 'rmse' else 2)   # no tip: not a best epoch
+
+
+def test_a_run_selected_on_the_tip_keeps_that_epoch_and_reports_its_rmse(data, tmp_path):
+    cfg = preset('tiny')
+    cfg.epochs, cfg.optim.lr, cfg.select_on = 4, 0.3, 'tip_median'
+
+    class States(Callback):
+        def __init__(self):
+            self.states = []
+
+        def on_epoch_end(self, trainer, record):
+            self.states.append({k: v.clone() for k, v in trainer.scored().state_dict().items()})
+
+    states = States()
+    res = Trainer(cfg, *data, run_dir=tmp_path / 'r', callbacks=[states]).run()
+    tips = [h['val_tip_median_mm'] for h in res.history]
+    assert res.best_epoch == 1 + int(np.argmin(tips))
+    assert res.best_val_rmse_mm == res.history[res.best_epoch - 1]['val_rmse_mm']
+    saved = torch.load(tmp_path / 'r' / 'model.pt', weights_only=True)
+    for k, v in states.states[res.best_epoch - 1].items():
+        torch.testing.assert_close(saved[k], v)
+    result = json.loads((tmp_path / 'r' / 'result.json').read_text())
+    assert result['best_val_rmse_mm'] == pytest.approx(res.best_val_rmse_mm)
+    cfg.select_on = 'loss'
+    with pytest.raises(ValueError, match='select_on'):
+        cfg.validate()

@@ -71,7 +71,7 @@ class TimeBudget(Callback):
 
 
 class EarlyStopping(Callback):
-    """Stop after ``patience`` epochs without a better validation RMSE."""
+    """Stop after ``patience`` epochs without a better validation score (``select_on``)."""
 
     def __init__(self, patience: int):
         self.patience = patience
@@ -98,7 +98,7 @@ class ProgressBar(Callback):
     def on_epoch_end(self, trainer, r):
         self.bar.update(1)
         self.bar.set_postfix(loss=f'{r["train_loss"]:.4g}', val_rmse_mm=f'{r["val_rmse_mm"]:.3f}',
-                             best=f'{trainer.best_val:.3f}')
+                             **{f'best_{trainer.config.select_on}': f'{trainer.best_val:.3f}'})
         raw = (f' (raw weights {r["val_rmse_raw_mm"]:.3f} mm)' if 'val_rmse_raw_mm' in r
                else '')
         self.bar.write(f'epoch {r["epoch"]}: train_loss {r["train_loss"]:.5g} val_loss '

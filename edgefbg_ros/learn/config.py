@@ -240,6 +240,8 @@ class CurvatureConfig:
 
 
 LR_SCHEDULES = ('constant', 'plateau')
+SELECT_ON = {'rmse': 'val_rmse_mm', 'tip_median': 'val_tip_median_mm'}
+"""``TrainConfig.select_on`` names and the history column each one reads."""
 INIT_SCALINGS = ('source', 'refit')
 GENUINE_FROM = ('any', 'other_sessions', 'other_setups')
 
@@ -262,11 +264,22 @@ class TrainConfig:
     epochs: int = 100
     batch_size: int = 128
     patience: int = 10
-    """Early stopping: epochs without a better validation RMSE (mm) before stopping."""
+    """Early stopping: epochs without a better validation score (``select_on``) before
+    stopping."""
+    select_on: str = 'rmse'
+    """The validation score that picks the best epoch (``model.pt``), counts early stopping's
+    and the plateau schedule's bad epochs: ``rmse`` (default; the paper's Hyperband objective,
+    the global RMSE over markers 1..20 in mm) or ``tip_median`` (the median tip error in mm,
+    the figure the product is judged by). Why: continuing the default (session 17) the
+    validation RMSE rose 25.70 -> 27.50 mm over 11 epochs while the validation tip median fell
+    25.26 -> 23.32 mm, and the test sets followed the tip median; selecting on the RMSE kept
+    epoch 1 and halved the learning rate twice (epochs 6, 10) while the tip still improved.
+    ``result.json``'s ``best_val_rmse_mm`` stays the RMSE of the selected epoch."""
     lr_schedule: str = 'constant'
     """``constant`` or ``plateau``: multiply the learning rate by ``lr_factor`` after
-    ``lr_patience`` epochs without a better validation RMSE (Keras' ReduceLROnPlateau, the
-    usual companion of EarlyStopping; the paper does not name a schedule)."""
+    ``lr_patience`` epochs without a better validation score (``select_on``; Keras'
+    ReduceLROnPlateau, the usual companion of EarlyStopping; the paper does not name a
+    schedule)."""
     lr_factor: float = 0.5
     lr_patience: int = 3
     min_lr: float = 1e-6
@@ -325,6 +338,9 @@ class TrainConfig:
             raise ValueError(f'ema_decay must be in [0, 1), got {self.ema_decay}')
         if self.warmup_steps < 0:
             raise ValueError(f'warmup_steps must be >= 0, got {self.warmup_steps}')
+        if self.select_on not in SELECT_ON:
+            raise ValueError(f'select_on must be one of {tuple(SELECT_ON)}, '
+                             f'got {self.select_on!r}')
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f'lr_schedule must be one of {LR_SCHEDULES}, '
                              f'got {self.lr_schedule!r}')

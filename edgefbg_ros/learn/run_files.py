@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -129,6 +130,15 @@ class Checkpoint:
         trainer.steps = ck.get('steps', trainer.config.warmup_steps)
 
 
+def best_record_rmse(history: list[dict[str, float]], best_epoch: int) -> float:
+    """The validation RMSE (mm) that ``history`` records for ``best_epoch``; inf if none.
+
+    Not the checkpoint's ``best_val``: that is the ``select_on`` score, the tip median where
+    a run selects on it.
+    """
+    return next((r['val_rmse_mm'] for r in history if int(r['epoch']) == best_epoch), math.inf)
+
+
 def run_info(run_dir: str | Path) -> dict[str, Any]:
     """A run's ``result.json``; for an interrupted run, the same facts from its last checkpoint.
 
@@ -148,7 +158,8 @@ def run_info(run_dir: str | Path) -> dict[str, Any]:
                            'cannot say what it was trained on')
     print(f'{run}: no result.json (interrupted at epoch {saved["epoch"]}); what it was trained '
           'on is taken from its last checkpoint', file=sys.stderr)
-    return {'best_val_rmse_mm': saved['best_val'], 'best_epoch': saved['best_epoch'],
+    rmse = best_record_rmse(saved['history'], saved['best_epoch'])
+    return {'best_val_rmse_mm': rmse, 'best_epoch': saved['best_epoch'],
             'stopped': 'interrupted', 'epochs_run': len(saved['history']), **saved['info']}
 
 

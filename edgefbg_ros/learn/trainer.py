@@ -2,11 +2,12 @@
 
 ``Trainer(config, train, val, ...)`` fits the scalers on ``train`` only, keeps every array as a
 tensor in memory (batches are index gathers, no per-sample Python) and ``run()`` trains with
-early stopping on the validation RMSE in mm (after inverse target scaling, so runs with
-different losses and scalings compare, as the paper's Hyperband objective does), then restores
-the best weights. One epoch is ``train_epoch`` then ``validate``; what to train on each batch
-is the task's (``tasks.py``), when to stop is the callbacks' (``callbacks.py``), and the run
-directory's files are ``run_files.RunArtefacts`` and ``run_files.Checkpoint``.
+early stopping on a validation score in mm (after inverse target scaling, so runs with
+different losses and scalings compare): the global RMSE, the paper's Hyperband objective, or the
+median tip error (``TrainConfig.select_on``), then restores the best weights. One epoch is
+``train_epoch`` then ``validate``; what to train on each batch is the task's (``tasks.py``),
+when to stop is the callbacks' (``callbacks.py``), and the run directory's files are
+``run_files.RunArtefacts`` and ``run_files.Checkpoint``.
 
 ``fit(config, train, val, ...)`` is the stable entry point (``edgefbg train``, ``compare``,
 ``tune``): it builds the default callbacks from its arguments and runs a ``Trainer``.
@@ -37,13 +38,13 @@ from .callbacks import (
     StopOnDivergence,
     TimeBudget,
 )
-from .config import CURVATURE_TARGET, TrainConfig
+from .config import CURVATURE_TARGET, SELECT_ON, TrainConfig
 from .init_source import describe, init_weights, load_init_source, recover_folded
 from .integrator import CurvatureDecoder
 from .model import ShapeNet, ShapeRegressor, TargetInverse
 from .optim import make_optimizer
 from .precision import resolve_precision
-from .run_files import RunArtefacts, dataset_id
+from .run_files import RunArtefacts, best_record_rmse, dataset_id
 from .scaling import InputScaling, TargetScaling
 from .tasks import epoch_seed, make_task
 
@@ -119,8 +120,9 @@ class Trainer:
     """One training run; ``run()`` returns a ``FitResult``. See the module docstring.
 
     State that callbacks and the checkpoint read: ``epoch`` (last finished), ``history``,
-    ``steps`` (optimizer steps taken), ``best_val``, ``best_epoch``, ``bad_epochs`` (epochs
-    since the best), ``best_state``, ``model``, ``optimizer``, ``scheduler``, ``precision``;
+    ``steps`` (optimizer steps taken), ``best_val`` (the best epoch's ``select_on`` score),
+    ``best_epoch``, ``bad_epochs`` (epochs since the best), ``best_state``, ``model``,
+    ``optimizer``, ``scheduler``, ``precision``;
     ``finished`` set by a callback's ``on_train_start`` ends the run before the first epoch
     (a resumed run that had stopped).
     """
@@ -285,19 +287,29 @@ class Trainer:
     def _end_epoch(self, record: dict[str, float]) -> None:
         self.history.append(record)
         self.epoch = int(record['epoch'])
-        val_rmse = record['val_rmse_mm']
-        if val_rmse < self.best_val:
-            self.best_val, self.best_epoch, self.bad_epochs = val_rmse, self.epoch, 0
+        score = self.selection_score(record)
+        if score < self.best_val:
+            self.best_val, self.best_epoch, self.bad_epochs = score, self.epoch, 0
             self.best_state = self._regressor_state()
             if self.artefacts is not None:
                 self.artefacts.save_best(self.best_state)
         else:
             self.bad_epochs += 1
-        if self.scheduler is not None and math.isfinite(val_rmse):
-            self.scheduler.step(val_rmse)
+        if self.scheduler is not None and math.isfinite(score):
+            self.scheduler.step(score)
         if self.artefacts is not None:
             self.artefacts.checkpoint.save(self)
             self.artefacts.write_history(self.history)
+
+    def selection_score(self, record: dict[str, float]) -> float:
+        """The ``select_on`` score of an epoch's record; inf for a diverged or empty one."""
+        score = record[SELECT_ON[self.config.select_on]]
+        finite = math.isfinite(record['val_rmse_mm']) and math.isfinite(score)
+        return score if finite else math.inf
+
+    def best_val_rmse(self) -> float:
+        """The validation RMSE (mm) of the best epoch; inf before any finished epoch."""
+        return best_record_rmse(self.history, self.best_epoch)
 
     def run(self) -> FitResult:
         """Train until a callback stops it or ``config.epochs`` are done."""
@@ -346,7 +358,7 @@ class Trainer:
         net = ShapeNet(regressor, self.in_scale, self.out_scale).cpu().eval()
         self.info = self.provenance()
         run = self.artefacts.dir if self.artefacts is not None else None
-        result = FitResult(self.best_val, self.best_epoch, self.history, run, net,
+        result = FitResult(self.best_val_rmse(), self.best_epoch, self.history, run, net,
                            self.config, stopped, self.info)
         if self.artefacts is not None:
             self.artefacts.finish(result, self.best_state)
