@@ -14,7 +14,7 @@ from helpers_contract import assert_honours_contract
 from helpers_tune import edgefbg, tiny_inputs
 
 from edgefbg_ros.learn import search_space as ss
-from edgefbg_ros.learn.config import load_config
+from edgefbg_ros.learn.config import load_config, save_config
 from edgefbg_ros.learn.trial_state import trial_config
 from edgefbg_ros.learn.tune import tune
 from edgefbg_ros.learn.tune_plan import TuneOptions
@@ -163,3 +163,25 @@ def test_training_and_siamese_stages_run_from_the_cli(tiny_study, tmp_path):
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     stage3 = load_config(out3 / 'best_config.yaml')
     assert stage3.model == 'siamese' and stage3.arch.conv == stage2.arch.conv
+
+
+def test_a_base_selecting_on_the_tip_makes_the_tip_the_objective(tmp_path):
+    """``select_on: tip_median`` in the base configuration: every Hyperband report and the
+    trial's value are the validation tip median of its epochs, not their RMSE."""
+    paths = tiny_inputs(tmp_path, batch_size=8)
+    cfg = load_config(paths['base'])
+    cfg.select_on = 'tip_median'
+    base = tmp_path / 'base_tip.yaml'
+    save_config(cfg, base)
+    opts = TuneOptions(stage='layers', data=[str(paths['data'])], run_dir=tmp_path / 'run',
+                       study='tip', trials=1, max_epochs=2, threads=1, from_config=str(base),
+                       space=str(paths['space']), reference=False, progress=False)
+    tune(opts)
+    study = optuna.load_study(study_name='tip', storage=f'sqlite:///{tmp_path}/run/study.db')
+    trial, = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert trial_config(trial).select_on == 'tip_median'
+    history = list(csv.DictReader(open(Path(trial.user_attrs['run_dir']) / 'history.csv')))
+    tips = {int(r['epoch']): float(r['val_tip_median_mm']) for r in history}
+    rmse = {int(r['epoch']): float(r['val_rmse_mm']) for r in history}
+    assert trial.intermediate_values == pytest.approx(tips) and tips != pytest.approx(rmse)
+    assert trial.value == pytest.approx(min(tips.values()))

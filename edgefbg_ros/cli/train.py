@@ -128,8 +128,11 @@ def _score_held_out(args, res, test) -> dict | None:
 
 
 def _print_result(args, res, metrics: dict | None) -> None:
-    print(f'best validation RMSE {res.best_val_rmse_mm:.3f} mm at epoch {res.best_epoch} '
-          f'({len(res.history)} epochs, stopped: {res.stopped}, '
+    best = next((r for r in res.history if r['epoch'] == res.best_epoch), {})
+    tip = best.get('val_tip_median_mm', float('nan'))
+    print(f'best epoch {res.best_epoch} (on the validation {res.config.select_on}): RMSE '
+          f'{res.best_val_rmse_mm:.3f} mm, tip median {tip:.3f} mm ({len(res.history)} epochs, '
+          f'stopped: {res.stopped}, '
           f'{res.info["wall_s"] / 60:.1f} min) -> {args.output}')
     if metrics is not None:
         print(f'test ({metrics["split"]}): tip {json.dumps(metrics["tip_mm"])}; '

@@ -10,16 +10,17 @@ The only package of the project that imports torch. Its stable API (used by ``ed
     cfg = preset('paper')                       # or 'paper_siamese', 'tiny', 'tiny_siamese'
     cfg.arch.validate()                         # ValueError if pooling/conv shrink below 1
     res = fit(cfg, train_ds, val_ds, run_dir='runs/x', device='cpu',
-              on_epoch=lambda epoch, val_rmse_mm: False, max_minutes=None)
+              on_epoch=lambda epoch, score_mm: False, max_minutes=None)
     res.best_val_rmse_mm, res.best_epoch, res.history, res.run_dir   # + res.model (torch)
     export_onnx(res, 'model.onnx', metadata_extra=None)   # or export_onnx('runs/x', ...)
     load_run_predictor('runs/x').predict(spectra)          # [N,3,125] counts -> [N,21,3] m
 
 - ``fit(config, train, val, *, run_dir=None, device='cpu', on_epoch=None, max_minutes=None,
   resume=True, progress=True)``: ``train``/``val`` are ``edgefbg_ros.data.dataset.Dataset``
-  (anything with ``spectra`` and ``points``). ``on_epoch(epoch, val_rmse_mm)`` runs after each
+  (anything with ``spectra`` and ``points``). ``on_epoch(epoch, score_mm)`` runs after each
   epoch; returning True stops training; its exceptions (``optuna.TrialPruned``) propagate.
-  The score is the validation RMSE in mm over markers 1..20 (after inverse target scaling).
+  The score is the validation RMSE in mm over markers 1..20 (after inverse target scaling),
+  or the median tip error where ``config.select_on`` is ``tip_median``.
 - ``save_config(config, path)`` / ``load_config(path_or_preset)``: YAML round trip;
   ``TrainConfig.to_dict()/from_dict()`` for plain dicts; unknown keys raise ValueError.
 - ``ArchSpec``: ``conv`` (list of ``ConvLayer(channels, kernel, pool)``, pool 0 = none),

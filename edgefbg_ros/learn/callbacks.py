@@ -41,7 +41,10 @@ class StopOnDivergence(Callback):
 
 
 class EpochHook(Callback):
-    """The caller's ``on_epoch(epoch, val_rmse_mm) -> stop?``.
+    """The caller's ``on_epoch(epoch, score_mm) -> stop?``.
+
+    ``score_mm``: the epoch's ``select_on`` score (``Trainer.selection_score``; the validation
+    RMSE by default, inf if diverged).
 
     Its exceptions propagate (Optuna's ``TrialPruned``).
     """
@@ -50,7 +53,8 @@ class EpochHook(Callback):
         self.fn = fn
 
     def on_epoch_end(self, trainer, record):
-        return 'callback' if self.fn(int(record['epoch']), record['val_rmse_mm']) else None
+        score = trainer.selection_score(record)
+        return 'callback' if self.fn(int(record['epoch']), score) else None
 
 
 class TimeBudget(Callback):

@@ -67,6 +67,9 @@ class FitResult:
     """Why training ended: ``early_stopping``, ``epochs``, ``max_minutes``, ``callback``,
     ``diverged``."""
     info: dict[str, Any] = field(default_factory=dict)
+    best_score_mm: float = math.nan
+    """The best epoch's ``config.select_on`` score (the RMSE again where it selects on it):
+    what ``edgefbg tune`` minimizes."""
 
 
 def val_scores_mm(pred: torch.Tensor, truth: torch.Tensor) -> tuple[float, float]:
@@ -359,7 +362,7 @@ class Trainer:
         self.info = self.provenance()
         run = self.artefacts.dir if self.artefacts is not None else None
         result = FitResult(self.best_val_rmse(), self.best_epoch, self.history, run, net,
-                           self.config, stopped, self.info)
+                           self.config, stopped, self.info, self.best_val)
         if self.artefacts is not None:
             self.artefacts.finish(result, self.best_state)
         return result
@@ -372,7 +375,8 @@ def fit(config: TrainConfig, train, val, *, run_dir: str | Path | None = None,
     """Train ``config`` on ``train``, early-stop on ``val``; see the module docstring.
 
     ``train``/``val`` are data sets with ``spectra [N,3,125]`` and ``points [N,21,3]`` (DATA's
-    ``Dataset``). ``on_epoch(epoch, val_rmse_mm)`` is called after every epoch; returning True
+    ``Dataset``). ``on_epoch(epoch, score_mm)`` is called after every epoch with its
+    ``config.select_on`` score (the validation RMSE by default); returning True
     stops training, and exceptions it raises (Optuna's ``TrialPruned``) propagate.
     ``max_minutes`` (or ``config.max_minutes``) bounds the wall time, checked every batch.
     An existing ``run_dir/checkpoint.pt`` of the same configuration is resumed.

@@ -1,8 +1,10 @@
 """One trial of the Hyperband search: sample, train with per-epoch reports, measure the cost.
 
 Objective: the best validation RMSE in mm after inverse target scaling (``fit`` computes it),
-so scores compare across losses and scalings; on the ``sessions`` split by default
-(``random`` reproduces the paper's 80/10/10). The test part of the split is never touched.
+so scores compare across losses and scalings (the base configuration's ``select_on:
+tip_median`` makes it, and each epoch's Hyperband report, the median tip error instead); on
+the ``sessions`` split by default (``random`` reproduces the paper's 80/10/10). The test part
+of the split is never touched.
 
 Every trial stores ``macs`` (``search_space.arch_macs``) and, when it trained the full budget,
 ``ort_ms`` (``tune_latency``) of its exported ONNX model (``export_onnx``).
@@ -55,7 +57,7 @@ class Objective:
         self.space = search_space.load_space(opts.space)
 
     def __call__(self, trial: optuna.Trial) -> float:
-        """Train one sampled configuration; return its best validation RMSE (mm)."""
+        """Train one sampled configuration; return its best validation score (mm)."""
         trial.set_user_attr(WORKER_ATTR, worker_id())
         cfg = search_space.suggest(self.opts.stage, trial, self.plan.base, self.space)
         trial.set_user_attr('config', cfg.to_dict())
@@ -68,10 +70,10 @@ class Objective:
 
         scores: list[float] = []
 
-        def on_epoch(epoch: int, val_rmse_mm: float) -> bool:
-            trial.report(float(val_rmse_mm), epoch)
+        def on_epoch(epoch: int, score_mm: float) -> bool:
+            trial.report(float(score_mm), epoch)
             trial.set_user_attr('epochs', epoch)
-            scores.append(float(val_rmse_mm))
+            scores.append(float(score_mm))
             if not reference and trial.should_prune():
                 if epoch >= cfg.epochs:
                     self._measure(trial, run_dir, run_dir)
@@ -88,10 +90,11 @@ class Objective:
             raise
         finally:
             trial.set_user_attr('train_s', round(time.monotonic() - t0, 2))
-        value = float(result.best_val_rmse_mm)
+        value = float(result.best_score_mm)
         trial.set_user_attr('epochs', len(result.history))
         if not np.isfinite(value):
-            trial.set_user_attr(DIVERGED_ATTR, f'validation RMSE {value} ({result.stopped})')
+            trial.set_user_attr(DIVERGED_ATTR, f'validation {cfg.select_on} {value} '
+                                f'({result.stopped})')
             raise optuna.TrialPruned(f'trial {trial.number} diverged')
         trial.set_user_attr('best_epoch', int(result.best_epoch))
         self._measure(trial, result, run_dir)
