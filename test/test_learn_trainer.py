@@ -289,3 +289,41 @@ def test_a_run_selected_on_the_tip_keeps_that_epoch_and_reports_its_rmse(data, t
     cfg.select_on = 'loss'
     with pytest.raises(ValueError, match='select_on'):
         cfg.validate()
+
+
+def test_validation_scores_known_and_new_setups_apart(tmp_path):
+    """Validation data holding setups training has and setups it has not: the history keeps
+    each group's tip median beside the pooled one; one group alone adds no columns."""
+    from edgefbg_ros.learn.trainer import setup_groups, val_scores_mm
+    ds = synthetic_dataset(320, 8, seed=3, setups=4)           # sessions 2k, 2k+1: setup k
+    train = ds.subset(np.flatnonzero(np.isin(ds.session, [0, 2, 4])))     # setups 0, 1, 2
+    val = ds.subset(np.flatnonzero(np.isin(ds.session, [1, 6, 7])))       # setups 0, 3, 3
+    groups = setup_groups(train, val)
+    assert groups['known_setups'].sum() == 40 and groups['new_setups'].sum() == 80
+    assert not setup_groups(train, ds.subset(np.flatnonzero(ds.session == 1)))
+    cfg = preset('tiny')
+    cfg.epochs = 2
+    trainer = Trainer(cfg, train, val, run_dir=tmp_path / 'r')
+    res = trainer.run()
+    reg = trainer.scored().eval()                        # the best epoch's weights again
+    with torch.inference_mode():
+        pts = trainer.inverse(reg(trainer.xv))
+    best = res.history[res.best_epoch - 1]
+    for name, mask in groups.items():
+        want = val_scores_mm(pts[torch.as_tensor(mask)], trainer.truth_val[mask])[1]
+        assert best[f'val_tip_median_{name}_mm'] == pytest.approx(want, rel=1e-5)
+    assert best['val_tip_median_known_setups_mm'] != best['val_tip_median_new_setups_mm']
+    header = (tmp_path / 'r' / 'history.csv').read_text().splitlines()[0]
+    assert 'val_tip_median_known_setups_mm' in header and 'val_tip_median_new_setups_mm' in header
+    plain = Trainer(cfg, train, ds.subset(np.flatnonzero(ds.session == 1))).run()
+    assert not any('setups' in k for k in plain.history[-1])
+
+
+def test_a_history_whose_later_epochs_have_more_columns_is_written_whole(tmp_path):
+    """A run resumed by a version that records more per epoch keeps its earlier rows."""
+    from edgefbg_ros.learn.run_files import RunArtefacts
+    history = [{'epoch': 1, 'val_rmse_mm': 3.0},
+               {'epoch': 2, 'val_rmse_mm': 2.0, 'val_tip_median_new_setups_mm': 4.0}]
+    RunArtefacts(tmp_path).write_history(history)
+    rows = (tmp_path / 'history.csv').read_text().splitlines()
+    assert rows == ['epoch,val_rmse_mm,val_tip_median_new_setups_mm', '1,3.0,', '2,2.0,4.0']

@@ -14,6 +14,8 @@ from collections.abc import Callable
 
 from tqdm import tqdm
 
+from .config import SETUP_GROUPS
+
 
 class Callback:
     """Base class: every hook does nothing."""
@@ -105,9 +107,11 @@ class ProgressBar(Callback):
                              **{f'best_{trainer.config.select_on}': f'{trainer.best_val:.3f}'})
         raw = (f' (raw weights {r["val_rmse_raw_mm"]:.3f} mm)' if 'val_rmse_raw_mm' in r
                else '')
+        groups = ''.join(f', {g.replace("_", " ")} {r[f"val_tip_median_{g}_mm"]:.3f}'
+                         for g in SETUP_GROUPS if f'val_tip_median_{g}_mm' in r)
         self.bar.write(f'epoch {r["epoch"]}: train_loss {r["train_loss"]:.5g} val_loss '
                        f'{r["val_loss"]:.5g} val_rmse {r["val_rmse_mm"]:.3f} mm{raw} '
-                       f'val_tip_median {r["val_tip_median_mm"]:.3f} mm '
+                       f'val_tip_median {r["val_tip_median_mm"]:.3f} mm{groups} '
                        f'({r["samples_per_s"]:.0f} samples/s)')
 
     def on_train_end(self, trainer):

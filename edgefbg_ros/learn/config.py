@@ -242,6 +242,9 @@ class CurvatureConfig:
 LR_SCHEDULES = ('constant', 'plateau')
 SELECT_ON = {'rmse': 'val_rmse_mm', 'tip_median': 'val_tip_median_mm'}
 """``TrainConfig.select_on`` names and the history column each one reads."""
+SETUP_GROUPS = ('known_setups', 'new_setups')
+"""History columns ``val_tip_median_<group>_mm`` (``trainer.setup_groups``): validation
+samples of setups that epoch 1's training data hold, and of the others."""
 INIT_SCALINGS = ('source', 'refit')
 GENUINE_FROM = ('any', 'other_sessions', 'other_setups')
 

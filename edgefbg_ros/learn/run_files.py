@@ -193,11 +193,16 @@ class RunArtefacts:
         _save_atomically(state, self.dir / 'model.pt')
 
     def write_history(self, history: list[dict[str, float]]) -> None:
-        """``history.csv``, one row per epoch."""
+        """``history.csv``, one row per epoch.
+
+        A column that only later epochs have (a run resumed by a newer version) is left
+        empty in the earlier rows.
+        """
         if not history:
             return
+        columns = list(dict.fromkeys(k for record in history for k in record))
         with open(self.dir / 'history.csv', 'w', newline='') as fh:
-            writer = csv.DictWriter(fh, fieldnames=list(history[0]))
+            writer = csv.DictWriter(fh, fieldnames=columns)
             writer.writeheader()
             writer.writerows(history)
 

@@ -38,7 +38,7 @@ from .callbacks import (
     StopOnDivergence,
     TimeBudget,
 )
-from .config import CURVATURE_TARGET, SELECT_ON, TrainConfig
+from .config import CURVATURE_TARGET, SELECT_ON, SETUP_GROUPS, TrainConfig
 from .init_source import describe, init_weights, load_init_source, recover_folded
 from .integrator import CurvatureDecoder
 from .model import ShapeNet, ShapeRegressor, TargetInverse
@@ -82,6 +82,26 @@ def val_scores_mm(pred: torch.Tensor, truth: torch.Tensor) -> tuple[float, float
     tip = torch.sqrt(d2[:, -1][mask[:, -1]])
     tip_med = tip.median() if len(tip) else torch.tensor(float('nan'))
     return 1e3 * float(rmse), 1e3 * float(tip_med)
+
+
+def setup_groups(train, val) -> dict[str, np.ndarray]:
+    """Boolean masks over ``val`` by whether a sample's (sensor, setup) is in ``train``.
+
+    Empty when every validation sample is of one group (a random or sessions split, or data
+    without setup ids): then the pooled tip median says it all. Why: a continuation trades
+    the setups it keeps seeing for new ones (session 17), which a pooled score hides.
+    """
+    def ids(d) -> np.ndarray:
+        sensor = getattr(d, 'sensor', None)
+        sensor = np.zeros(len(d.setup), np.int64) if sensor is None else np.asarray(sensor)
+        return np.asarray(d.setup, np.int64) + (sensor.astype(np.int64) << 32)
+
+    if getattr(train, 'setup', None) is None or getattr(val, 'setup', None) is None:
+        return {}
+    known = np.isin(ids(val), np.unique(ids(train)))
+    if known.all() or not known.any():
+        return {}
+    return dict(zip(SETUP_GROUPS, (known, ~known)))
 
 
 def _make_scheduler(config: TrainConfig, optimizer):
@@ -218,6 +238,8 @@ class Trainer:
         self.out_scale = TargetScaling(cfg.target_scaling).fit(train.points)
         (self.x, self.y), (self.xv, self.yv) = self._scaled(train), self._scaled(val)
         self.truth_val = _to_tensor(val.points, dev)
+        self.val_groups = {k: torch.as_tensor(m, device=dev)
+                           for k, m in setup_groups(train, val).items()}
 
     def _scaled(self, d) -> tuple[torch.Tensor, torch.Tensor]:
         """``(inputs, flattened targets)`` of a data set in the fitted scalings."""
@@ -277,15 +299,23 @@ class Trainer:
         self.steps += 1
 
     @torch.inference_mode()
-    def validate(self, reg: ShapeRegressor | None = None) -> tuple[float, float, float]:
-        """(validation loss, RMSE mm, median tip error mm) of ``reg`` (default ``scored()``)."""
+    def validate(self, reg: ShapeRegressor | None = None
+                 ) -> tuple[float, float, float, dict[str, float]]:
+        """Validation scores of ``reg`` (default ``scored()``).
+
+        (loss, RMSE mm, median tip error mm, ``{val_tip_median_<group>_mm: mm}`` of the
+        `setup_groups`).
+        """
         self.model.eval()
         reg = reg if reg is not None else self.scored()
         reg.eval()
         xv = self.xv
         pred = torch.cat([reg(xv[k:k + VAL_BATCH]) for k in range(0, len(xv), VAL_BATCH)])
-        rmse, tip = val_scores_mm(self.inverse(pred), self.truth_val)
-        return self.task.val_loss(pred), rmse, tip
+        points = self.inverse(pred)
+        rmse, tip = val_scores_mm(points, self.truth_val)
+        groups = {f'val_tip_median_{k}_mm': val_scores_mm(points[m], self.truth_val[m])[1]
+                  for k, m in self.val_groups.items()}
+        return self.task.val_loss(pred), rmse, tip, groups
 
     def _end_epoch(self, record: dict[str, float]) -> None:
         self.history.append(record)
@@ -324,12 +354,12 @@ class Trainer:
             if self.train_source is not None and epoch > 1:
                 self._refresh(epoch)
             train_loss, count, batch_stop = self.train_epoch(epoch)
-            val_loss, val_rmse, val_tip = self.validate()
+            val_loss, val_rmse, val_tip, val_groups = self.validate()
             if not math.isfinite(val_rmse) or not math.isfinite(train_loss):
                 val_rmse = math.inf
             seconds = time.monotonic() - t0
             record = {'epoch': epoch, 'train_loss': train_loss, 'val_loss': val_loss,
-                      'val_rmse_mm': val_rmse, 'val_tip_median_mm': val_tip,
+                      'val_rmse_mm': val_rmse, 'val_tip_median_mm': val_tip, **val_groups,
                       'lr': self.optimizer.param_groups[0]['lr'], 'seconds': seconds,
                       'samples_per_s': count / max(seconds, 1e-9)}
             if self.ema is not None:
