@@ -32,6 +32,7 @@ from edgefbg_ros.data.dataset import load_dataset
 from edgefbg_ros.data.splits import SPLIT_CHOICES
 from edgefbg_ros.learn.config import INIT_SCALINGS, PRECISIONS, load_config
 from edgefbg_ros.learn.experiment import score_test, train_on_split
+from edgefbg_ros.learn.run_files import epoch_record
 from edgefbg_ros.learn.trainer import fit
 from edgefbg_ros.sim.recordings import SIM_PREFIX, EpochRecordings
 
@@ -128,8 +129,7 @@ def _score_held_out(args, res, test) -> dict | None:
 
 
 def _print_result(args, res, metrics: dict | None) -> None:
-    best = next((r for r in res.history if r['epoch'] == res.best_epoch), {})
-    tip = best.get('val_tip_median_mm', float('nan'))
+    tip = epoch_record(res.history, res.best_epoch).get('val_tip_median_mm', float('nan'))
     print(f'best epoch {res.best_epoch} (on the validation {res.config.select_on}): RMSE '
           f'{res.best_val_rmse_mm:.3f} mm, tip median {tip:.3f} mm ({len(res.history)} epochs, '
           f'stopped: {res.stopped}, '

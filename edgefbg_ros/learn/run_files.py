@@ -130,13 +130,18 @@ class Checkpoint:
         trainer.steps = ck.get('steps', trainer.config.warmup_steps)
 
 
+def epoch_record(history: list[dict[str, float]], epoch: int) -> dict[str, float]:
+    """The ``history`` record of ``epoch``; empty if there is none (no epoch finished)."""
+    return next((r for r in history if int(r['epoch']) == epoch), {})
+
+
 def best_record_rmse(history: list[dict[str, float]], best_epoch: int) -> float:
     """The validation RMSE (mm) that ``history`` records for ``best_epoch``; inf if none.
 
     Not the checkpoint's ``best_val``: that is the ``select_on`` score, the tip median where
     a run selects on it.
     """
-    return next((r['val_rmse_mm'] for r in history if int(r['epoch']) == best_epoch), math.inf)
+    return epoch_record(history, best_epoch).get('val_rmse_mm', math.inf)
 
 
 def run_info(run_dir: str | Path) -> dict[str, Any]:

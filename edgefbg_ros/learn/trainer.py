@@ -92,11 +92,10 @@ def setup_groups(train, val) -> dict[str, np.ndarray]:
     the setups it keeps seeing for new ones (session 17), which a pooled score hides.
     """
     def ids(d) -> np.ndarray:
-        sensor = getattr(d, 'sensor', None)
-        sensor = np.zeros(len(d.setup), np.int64) if sensor is None else np.asarray(sensor)
-        return np.asarray(d.setup, np.int64) + (sensor.astype(np.int64) << 32)
+        sensor = np.asarray(getattr(d, 'sensor', 0), np.int64)
+        return np.asarray(d.setup, np.int64) + (sensor << 32)
 
-    if getattr(train, 'setup', None) is None or getattr(val, 'setup', None) is None:
+    if not (hasattr(train, 'setup') and hasattr(val, 'setup')):
         return {}
     known = np.isin(ids(val), np.unique(ids(train)))
     if known.all() or not known.any():
