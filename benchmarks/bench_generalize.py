@@ -6,10 +6,14 @@ part), the median tip error on
 - ``sessions``: the test part of the ``sessions`` split of ``--data`` (whole recordings of the
   known setups that training and early stopping never saw);
 - ``new setups``: recordings of setups the data set does not hold (indices above its
-  highest), ``--new-setups`` of them; the classical method is scored twice there: with its
-  training calibration (the nearest known setup) and calibrated on another recording of
-  each new setup (``classical, own day``: the classical per-day practice, which the learned
-  models get only through ``edgefbg calibrate``);
+  highest), ``--new-setups`` of them (default 12; 3 until session 18, whose 12 ranged from
+  15 to 95 mm per setup for one model: three were an easy draw); the classical method is
+  scored twice there: with its training calibration (the nearest known setup) and
+  calibrated on another recording of each new setup (``classical, own day``: the classical
+  per-day practice, which the learned models get only through ``edgefbg calibrate``); also
+  per setup, with a Wilcoxon test over the setups (``print_by_setup``). For the shipped
+  lineage, setups 30-53 are its validation set's (early stopping saw other sessions of them);
+  none of 24-29 or 54-59 was used anywhere;
 - ``60 s known setup``: one 60-s recording of setup 0 (``--long-seed``; with the data's own
   seed it is its first session continued, the issue's case), also per 10-s stretch;
 - ``real shapes``: the same setup driven by the vendored real recording ``1606_3min_first``
@@ -39,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 from bench_tables import named_models, tip_errors
+from scipy.stats import wilcoxon
 
 from edgefbg_ros.baselines import fit_baseline
 from edgefbg_ros.data.dataset import Dataset, dataset_from_arrays, load_dataset
@@ -107,12 +112,40 @@ def test_sets(ds: Dataset, args) -> tuple[dict[str, Dataset], Dataset]:
     return sets, own_day
 
 
+def print_by_setup(d: Dataset, errs: dict[str, np.ndarray], rows: list[str]) -> None:
+    """Tip median of each new setup, and per pair of models the setups where the second wins.
+
+    The new-setups column is a few setups, and setups differ far more than samples of one
+    setup (session 18: 15 to 95 mm per setup for one model), so a sample-level Tukey HSD there
+    is very optimistic; the Wilcoxon signed-rank test on the per-setup means is the honest one.
+    """
+    setups = np.unique(d.setup)
+    print('\nNew setups, tip median (mean) per setup [mm]:\n')
+    print('| setup | ' + ' | '.join(rows) + ' |')
+    print('|---|' + '---:|' * len(rows))
+    means = {r: np.array([np.nanmean(errs[r][d.setup == s]) for s in setups]) for r in rows}
+    for s in setups:
+        e = {r: errs[r][d.setup == s] for r in rows}
+        print(f'| {s} | ' + ' | '.join(f'{np.nanmedian(e[r]):.1f} ({np.nanmean(e[r]):.1f})'
+                                      for r in rows) + ' |')
+    if len(setups) < 6:
+        return
+    print('\nPer-setup mean tip error, A - B (Wilcoxon signed-rank over the setups):')
+    for i, a in enumerate(rows):
+        for b in rows[i + 1:]:
+            diff = means[a] - means[b]
+            p = wilcoxon(diff).pvalue
+            print(f'- {a} - {b}: median {np.median(diff):+.1f} mm, B better on '
+                  f'{int((diff > 0).sum())} of {len(diff)} setups, p = {p:.2g}')
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--data', nargs='+', required=True, help='the data set the models saw')
     ap.add_argument('--models', nargs='+', required=True, metavar='NAME=MODEL.onnx')
     ap.add_argument('--seed', type=int, default=0, help='split seed (as training)')
-    ap.add_argument('--new-setups', type=int, default=3)
+    ap.add_argument('--new-setups', type=int, default=12,
+                    help='never-seen setups simulated (cards up to session 17 used 3)')
     ap.add_argument('--new-sessions', type=int, default=4, help='test recordings per new setup')
     ap.add_argument('--seconds', type=float, default=5.0, help='seconds per new-setup recording')
     ap.add_argument('--new-seed', type=int, default=4242)
@@ -159,6 +192,7 @@ def main() -> int:
     for r in list(models) + [CLASSICAL, ORACLE]:
         parts = [np.nanmedian(long[r][i:i + k]) for i in range(0, len(long[r]), k)]
         print(f'- {r}: ' + ', '.join(f'{p:.1f}' for p in parts))
+    print_by_setup(sets['new setups'], columns['new setups'], list(models) + [CLASSICAL, OWN_DAY])
     with_kappa = {c: d for c, d in {'sessions': test, **sets}.items() if 'kappa' in d.truth}
     if 'kappa' in train.truth and with_kappa:
         print_by_curvature(train, columns, with_kappa, list(models) + [CLASSICAL, ORACLE])
