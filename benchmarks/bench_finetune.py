@@ -1,9 +1,10 @@
 """Fine-tuning the shipped model on a never-seen sensor vs training from scratch (issue 13 item 3).
 
 A user's fiber is not the twin's: its gratings differ (the twin's *sensor* level,
-``simulate --sensors`` / ``--first-sensor``). The shipped CNN (``models/edgefbg_cnn.onnx``,
-trained on sensor 0) is fine-tuned on the first L minutes of recordings of another sensor
-(``edgefbg train --init-from models/edgefbg_cnn.onnx``: the shipped model's own configuration
+``simulate --sensors`` / ``--first-sensor``). The shipped model
+(``models/edgefbg_siamese.onnx``, the paper CNN trained on sensor 0) is fine-tuned on the first L
+minutes of recordings of another sensor
+(``edgefbg train --init-from models/edgefbg_siamese.onnx``: the shipped model's own configuration
 ``models/configs/cnn24_multi_silu.yaml`` (session 16's default; ``cnn24_multi.yaml`` for
 session 13's sigmoid net, ``cnn24_stage1.yaml`` for the
 z-scored models before it), the regressor's weights taken from the file's initializers, its
@@ -16,7 +17,7 @@ tip error per sample; Tukey HSD compares the two at each length (consecutive sam
 correlated, so the p-values are optimistic). The benchmark reads no ``truth_`` key.
 
     .venv/bin/python benchmarks/bench_finetune.py [--sensor 3] [--minutes 1 2 5] [--epochs 4]
-        [--stride 2] [--threads 2] [--config CONFIG.yaml] [--model models/edgefbg_cnn.onnx]
+        [--stride 2] [--threads 2] [--config CONFIG.yaml] [--model models/edgefbg_siamese.onnx]
 
 ``--stride`` keeps every k-th frame of the recordings for training (100 Hz frames overlap by
 two spectra; this bounds the CPU time). The last 15 % of each training recording (in time) is

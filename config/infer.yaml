@@ -2,7 +2,7 @@
 # ros2 run edgefbg_ros infer --ros-args --params-file config/infer.yaml
 /**:
   ros__parameters:
-    model_path: ""            # "" = the shipped models/edgefbg_cnn.onnx
+    model_path: ""            # "" = the shipped models/edgefbg_siamese.onnx
     providers: "cpu"          # e.g. "tensorrt,cuda,cpu"; unavailable ones are skipped
     intra_op_threads: 1       # onnxruntime threads; 0 = one per core
     frame_id: "fbg_base"      # PoseArray, Path and every pose in it

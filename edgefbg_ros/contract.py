@@ -19,9 +19,10 @@ POINTS = 21
 FRAME_ID = 'fbg_base'
 """Sensor base frame: origin at the clamped base, x along the base tangent, z up (§2)."""
 
-SHIPPED_MODEL = 'models/edgefbg_cnn.onnx'
+SHIPPED_MODEL = 'models/edgefbg_siamese.onnx'
 """The model ``infer`` and ``edgefbg demo`` run when none is named: the repository-relative
-path, also the path under the installed share directory (models/README.md is its card)."""
+path, also the path under the installed share directory (models/README.md is its card). The
+Siamese arm since session 18; ``models/edgefbg_cnn.onnx`` is the plain CNN beside it."""
 
 TOPIC_SPECTRA = '/fbg/spectra'
 TOPIC_WAVELENGTHS = '/fbg/wavelengths'

@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 12996373631
+    nanoseconds: 13000224579
   starting_time:
-    nanoseconds_since_epoch: 1797911673831110835
-  message_count: 1678
+    nanoseconds_since_epoch: 1797930776235639058
+  message_count: 1679
   topics_with_message_count:
   - topic_metadata:
       name: /diagnostics
@@ -28,7 +28,7 @@ rosbag2_bagfile_information:
           nsec: 854775807
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
-    message_count: 77
+    message_count: 78
   - topic_metadata:
       name: /fbg/path
       type: nav_msgs/msg/Path
@@ -146,9 +146,9 @@ rosbag2_bagfile_information:
   files:
   - path: live_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797911673831110835
+      nanoseconds_since_epoch: 1797930776235639058
     duration:
-      nanoseconds: 12996373631
-    message_count: 1678
+      nanoseconds: 13000224579
+    message_count: 1679
   custom_data: null
   ros_distro: jazzy

@@ -12,7 +12,7 @@ Each node spins its own SingleThreadedExecutor on its own thread: rclpy's
 MultiThreadedExecutor rebuilds one wait set for all entities and dispatches through futures,
 which costs more than the work here (the measurement is in benchmarks/README.md).
 
-Without a shipped model (``models/edgefbg_cnn.onnx``) the demo warns and uses the
+Without a shipped model (``models/edgefbg_siamese.onnx``) the demo warns and uses the
 untrained linear stand-in of :mod:`edgefbg_ros.runtime.dummy`; its shapes are not predictions.
 """
 

@@ -79,7 +79,7 @@ class InferConfig:
     """Parameters of the inference node (``config/infer.yaml`` holds the same defaults)."""
 
     model_path: str = field(default='', metadata=_doc(
-        "ONNX model; '' = the shipped models/edgefbg_cnn.onnx (share dir or source tree)"))
+        "ONNX model; '' = the shipped models/edgefbg_siamese.onnx (share dir or source tree)"))
     providers: str = field(default='cpu', metadata=_doc(
         'execution providers in order, comma separated: cpu, cuda, tensorrt (CPU fallback)'))
     intra_op_threads: int = field(default=1, metadata=_doc(
