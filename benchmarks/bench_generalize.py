@@ -11,9 +11,9 @@ part), the median tip error on
   scored twice there: with its training calibration (the nearest known setup) and
   calibrated on another recording of each new setup (``classical, own day``: the classical
   per-day practice, which the learned models get only through ``edgefbg calibrate``); also
-  per setup, with a Wilcoxon test over the setups (``print_by_setup``). For the shipped
-  lineage, setups 30-53 are its validation set's (early stopping saw other sessions of them);
-  none of 24-29 or 54-59 was used anywhere;
+  per setup, with a Wilcoxon test over the setups (``bench_tables.print_by_setup``). For the
+  shipped lineage, setups 30-53 are its validation set's (early stopping saw other sessions of
+  them); none of 24-29 or 54-59 was used anywhere;
 - ``60 s known setup``: one 60-s recording of setup 0 (``--long-seed``; with the data's own
   seed it is its first session continued, the issue's case), also per 10-s stretch;
 - ``real shapes``: the same setup driven by the vendored real recording ``1606_3min_first``
@@ -29,6 +29,8 @@ p-values are optimistic). Prints markdown.
 ``--smooth-ms TAU`` passes every method's predictions (learned and classical; not the oracle)
 through the inference node's causal filter (``runtime.smoothing``, ``infer`` parameter
 ``smoothing_ms``), recording by recording: what the node would publish with it.
+``--ensemble NAME=A,B`` adds a row with the mean of the points that models A and B predict
+(a probe of what averaging two trained models gives; the node runs one file).
 
     .venv/bin/python benchmarks/bench_generalize.py --data runs/s6/paper_40x24x055_s7.npz \\
         --models siamese=models/edgefbg_siamese.onnx cnn=models/edgefbg_cnn.onnx
@@ -42,8 +44,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_tables import named_models, tip_errors
-from scipy.stats import wilcoxon
+from bench_tables import named_models, print_by_setup, tip_errors
 
 from edgefbg_ros.baselines import fit_baseline
 from edgefbg_ros.data.dataset import Dataset, dataset_from_arrays, load_dataset
@@ -112,33 +113,6 @@ def test_sets(ds: Dataset, args) -> tuple[dict[str, Dataset], Dataset]:
     return sets, own_day
 
 
-def print_by_setup(d: Dataset, errs: dict[str, np.ndarray], rows: list[str]) -> None:
-    """Tip median of each new setup, and per pair of models the setups where the second wins.
-
-    The new-setups column is a few setups, and setups differ far more than samples of one
-    setup (session 18: 15 to 95 mm per setup for one model), so a sample-level Tukey HSD there
-    is very optimistic; the Wilcoxon signed-rank test on the per-setup means is the honest one.
-    """
-    setups = np.unique(d.setup)
-    print('\nNew setups, tip median (mean) per setup [mm]:\n')
-    print('| setup | ' + ' | '.join(rows) + ' |')
-    print('|---|' + '---:|' * len(rows))
-    means = {r: np.array([np.nanmean(errs[r][d.setup == s]) for s in setups]) for r in rows}
-    for s in setups:
-        e = {r: errs[r][d.setup == s] for r in rows}
-        print(f'| {s} | ' + ' | '.join(f'{np.nanmedian(e[r]):.1f} ({np.nanmean(e[r]):.1f})'
-                                      for r in rows) + ' |')
-    if len(setups) < 6:
-        return
-    print('\nPer-setup mean tip error, A - B (Wilcoxon signed-rank over the setups):')
-    for i, a in enumerate(rows):
-        for b in rows[i + 1:]:
-            diff = means[a] - means[b]
-            p = wilcoxon(diff).pvalue
-            print(f'- {a} - {b}: median {np.median(diff):+.1f} mm, B better on '
-                  f'{int((diff > 0).sum())} of {len(diff)} setups, p = {p:.2g}')
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--data', nargs='+', required=True, help='the data set the models saw')
@@ -150,12 +124,20 @@ def main() -> int:
     ap.add_argument('--seconds', type=float, default=5.0, help='seconds per new-setup recording')
     ap.add_argument('--new-seed', type=int, default=4242)
     ap.add_argument('--long-seed', type=int, default=7)
+    ap.add_argument('--ensemble', nargs='+', default=[], metavar='NAME=A,B',
+                    help='a row with the mean of the points that the named --models predict')
     ap.add_argument('--smooth-ms', type=float, default=0.0,
                     help="the node's smoothing_ms applied to every method (0 = off)")
     args = ap.parse_args()
     smoothing = SmoothingConfig(tau_ms=args.smooth_ms)
     t0 = time.perf_counter()
     models = {name: ShapeModel(path) for name, path in named_models(args.models).items()}
+    ensembles = {name: members.split(',') for name, members in
+                 (e.split('=', 1) for e in args.ensemble)}
+    unknown = {m for members in ensembles.values() for m in members} - set(models)
+    if unknown:
+        raise SystemExit(f'--ensemble names models not in --models: {sorted(unknown)}')
+    learned = list(models) + list(ensembles)
     ds = load_dataset(args.data, with_truth=True)
     split = split_indices(ds, 'sessions', seed=args.seed)
     train, test = ds.subset(split.train), ds.subset(split.test)
@@ -164,16 +146,18 @@ def main() -> int:
     own_day_fit = fit_baseline('modefield', own_day)
     columns: dict[str, dict[str, np.ndarray]] = {}
     for col, d in {'sessions': test, **sets}.items():
-        predictors = {**{name: m.predict for name, m in models.items()},
-                      CLASSICAL: classical.predict}
+        preds = {name: m.predict(d.spectra) for name, m in models.items()}
+        preds |= {name: np.mean([preds[m] for m in members], axis=0)
+                  for name, members in ensembles.items()}
+        preds[CLASSICAL] = classical.predict(d.spectra)
         if col == 'new setups':
-            predictors[OWN_DAY] = own_day_fit.predict
-        errs = {name: tip_errors(smoothed(d, f(d.spectra), smoothing), d.points)
-                for name, f in predictors.items()}
+            preds[OWN_DAY] = own_day_fit.predict(d.spectra)
+        errs = {name: tip_errors(smoothed(d, p, smoothing), d.points)
+                for name, p in preds.items()}
         if 'kappa' in d.truth:
             errs[ORACLE] = tip_errors(oracle_points(d), d.points)
         columns[col] = errs
-    rows = list(models) + [CLASSICAL, OWN_DAY, ORACLE]
+    rows = learned + [CLASSICAL, OWN_DAY, ORACLE]
     n = {col: len(next(iter(e.values()))) for col, e in columns.items()}
     print(f'\n{ds.meta.get("id", args.data)}: {len(train)} training samples, '
           f'{len(set(ds.setup.tolist()))} setups; new setups {args.new_setups} x '
@@ -189,18 +173,21 @@ def main() -> int:
     long = columns['60 s known setup']
     k = int(STRETCH_S * 100)
     print(f'\n60 s known setup, tip median per {STRETCH_S:g} s [mm]:\n')
-    for r in list(models) + [CLASSICAL, ORACLE]:
+    for r in learned + [CLASSICAL, ORACLE]:
         parts = [np.nanmedian(long[r][i:i + k]) for i in range(0, len(long[r]), k)]
         print(f'- {r}: ' + ', '.join(f'{p:.1f}' for p in parts))
-    print_by_setup(sets['new setups'], columns['new setups'], list(models) + [CLASSICAL, OWN_DAY])
+    new = sets['new setups']
+    setups = np.unique(new.setup)
+    print_by_setup(setups, {r: [columns['new setups'][r][new.setup == s] for s in setups]
+                            for r in learned + [CLASSICAL, OWN_DAY]}, 'New setups')
     with_kappa = {c: d for c, d in {'sessions': test, **sets}.items() if 'kappa' in d.truth}
     if 'kappa' in train.truth and with_kappa:
-        print_by_curvature(train, columns, with_kappa, list(models) + [CLASSICAL, ORACLE])
+        print_by_curvature(train, columns, with_kappa, learned + [CLASSICAL, ORACLE])
     print('\nTukey HSD on the tip error (A - B, mean mm [95 % CI], p):')
     for col, errs in columns.items():
         groups = {r: errs[r] for r in rows if r in errs and r != ORACLE}
         for t in tukey_table(groups):
-            if t['a'] in models or t['b'] in models:
+            if t['a'] in learned or t['b'] in learned:
                 print(f"- {col}: {t['a']} - {t['b']}: {t['mean_diff_mm']:+.1f} "
                       f"[{t['ci_low_mm']:+.1f}, {t['ci_high_mm']:+.1f}], p = {t['pvalue']:.2g}")
     print(f'\nwall {time.perf_counter() - t0:.0f} s')

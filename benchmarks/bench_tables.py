@@ -6,6 +6,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import wilcoxon
 
 from edgefbg_ros.data.dataset import Dataset
 from edgefbg_ros.evaluate.metrics import per_sample_errors
@@ -47,3 +48,32 @@ def print_error_table(errors: Mapping[str, Mapping[float, Sequence[np.ndarray]]]
             e = np.concatenate(list(per[c]))
             cells.append(f'{np.nanmedian(e):.1f} ({np.nanmean(e):.1f})')
         print(f'| {name} | ' + ' | '.join(cells) + ' |')
+
+
+def print_by_setup(setups: Sequence[int], errors: Mapping[str, Sequence[np.ndarray]],
+                   what: str) -> None:
+    """Markdown: tip median (mean) of each setup per method, then per pair of methods the
+    setups where the second wins and a Wilcoxon signed-rank test over the setups' means.
+
+    ``errors[method][i]`` holds the per-sample errors of ``setups[i]``. Setups differ far more
+    than samples of one setup (session 18: 15 to 95 mm per setup for one model), so a
+    sample-level Tukey HSD over a few setups is very optimistic; the test over setups is the
+    honest one (it needs six setups or more).
+    """
+    rows = list(errors)
+    print(f'\n{what}, tip median (mean) per setup [mm]:\n')
+    print('| setup | ' + ' | '.join(rows) + ' |')
+    print('|---|' + '---:|' * len(rows))
+    for i, s in enumerate(setups):
+        print(f'| {s} | ' + ' | '.join(f'{np.nanmedian(errors[r][i]):.1f} '
+                                      f'({np.nanmean(errors[r][i]):.1f})' for r in rows) + ' |')
+    if len(setups) < 6:
+        return
+    means = {r: np.array([np.nanmean(e) for e in errors[r]]) for r in rows}
+    print('\nPer-setup mean tip error, A - B (Wilcoxon signed-rank over the setups):')
+    for i, a in enumerate(rows):
+        for b in rows[i + 1:]:
+            diff = means[a] - means[b]
+            print(f'- {a} - {b}: median {np.median(diff):+.1f} mm, B better on '
+                  f'{int((diff > 0).sum())} of {len(diff)} setups, '
+                  f'p = {wilcoxon(diff).pvalue:.2g}')

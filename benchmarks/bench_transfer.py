@@ -10,7 +10,8 @@ the model itself. The classical mode-field method is scored on the same test, fi
 recordings of the known setups (``--known-setups``, what the models saw) and (b) on the same
 L seconds of the new setup (the classical per-day calibration). Tukey HSD (per-sample tip
 errors; consecutive samples are correlated, so p-values are optimistic) compares the 30-s
-rows. Prints a markdown table; the benchmark reads no ``truth_`` key.
+rows; a per-setup table with a Wilcoxon test over the setups compares them setup by setup
+(``bench_tables.print_by_setup``). Prints a markdown table; the benchmark reads no ``truth_`` key.
 
     .venv/bin/python benchmarks/bench_transfer.py [--new-setups 2] [--lengths 0 5 15 30 60]
         [--corrections auto bn frame+input] [--steps 60] [--batch 16] [--lr 0.01]
@@ -31,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import onnx
 import torch
-from bench_tables import as_dataset, named_models, print_error_table, tip_errors
+from bench_tables import as_dataset, named_models, print_by_setup, print_error_table, tip_errors
 
 from edgefbg_ros.baselines import fit_baseline
 from edgefbg_ros.contract import SHIPPED_MODEL
@@ -152,6 +153,10 @@ def main():
         for r in tukey_table(groups):
             print(f"- {r['a']} - {r['b']}: {r['mean_diff_mm']:+.1f} "
                   f"[{r['ci_low_mm']:+.1f}, {r['ci_high_mm']:+.1f}], p = {r['pvalue']:.2g}")
+        per_setup = {f'{k} 30 s': errs[k][30.0] for k in errs if errs[k][30.0]}
+        per_setup |= {f'{name} 0 s': errs[rows[name][0]][0.0] for name in names
+                      if 0.0 in args.lengths}
+        print_by_setup(args.new_setups, per_setup, 'New setups')
     print(f'\nwall {time.perf_counter() - t_start:.0f} s')
 
 
