@@ -14,7 +14,7 @@
 Tip medians in mm; Tukey HSD on per-sample tip errors (consecutive samples are correlated, so
 the p-values are optimistic). Reads no ``truth_`` key.
 
-    .venv/bin/python benchmarks/bench_new_day.py [--model M.onnx] [--new-setups 24 25 26]
+    .venv/bin/python benchmarks/bench_new_day.py [--model M.onnx] [--new-setups 24 ... 35]
         [--known 0 8 16] [--minutes 5] [--epochs 4] [--stride 4] [--threads 2]
 
 Session 8 (2 cores, 489 s, with ``--known 0 8 16``): no calibration 62.6 mm vs classical
@@ -53,7 +53,9 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--model', default=None,
                     help='NAME=MODEL.onnx, or a path (default the shipped model)')
-    ap.add_argument('--new-setups', nargs='+', type=int, default=[24, 25, 26])
+    ap.add_argument('--new-setups', nargs='+', type=int, default=list(range(24, 36)),
+                    help='never-seen setups (default 24-35; cards up to session 18 used 24-26 '
+                    'or 24-29: per setup the uncalibrated error ranges 14-91 mm)')
     ap.add_argument('--known', nargs='+', type=int, default=list(range(24)),
                     help='setups the model was trained on, for the known-setup figure (default '
                     'all 24 of the shipped model: per setup it ranges 14-86 mm)')

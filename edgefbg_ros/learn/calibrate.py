@@ -14,11 +14,12 @@ spliced in, with the docs/design.md §4 metadata ``edgefbg.calibrated_on`` and
 The recording is split in time: the first ``1 - holdout`` part fits, the tail reports the
 before/after error and picks the best step (early stopping on held-out data of the new day).
 
-Measured (benchmarks/bench_transfer.py; tables in models/README.md), the shipped 24-setup
-curvature CNN on never-seen setups 24–29, scored on another recording of the day: 66.5 mm
-uncalibrated, 31.8 mm after 30 s with the defaults (input + frame; 26.0 mm on its own
-setups measured the same way), and on setups 24–26 73.7 mm after 5 s against 62.6
-uncalibrated (worse than none: `corrections.MIN_RECOMMENDED_S`).
+Measured (benchmarks/bench_transfer.py; tables in models/README.md), the shipped model of
+session 18 on never-seen setups 24–35, scored on another recording of the day: 35.0 mm
+uncalibrated (14–91 mm per setup), 17.6 mm after 30 s with the defaults (input + frame;
+15.5–20.0 per setup; 16.9 mm on its own setups measured the same way); session 7's CNN on
+setups 24–26: 73.7 mm after 5 s against 62.6 uncalibrated (worse than none:
+`corrections.MIN_RECOMMENDED_S`).
 At step size 0.05 the input correction never beat step 0 on the held-out tail.
 """
 
