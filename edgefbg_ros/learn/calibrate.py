@@ -17,7 +17,7 @@ before/after error and picks the best step (early stopping on held-out data of t
 Measured (benchmarks/bench_transfer.py; tables in models/README.md), the shipped model of
 session 18 on never-seen setups 24–35, scored on another recording of the day: 35.0 mm
 uncalibrated (14–91 mm per setup), 17.6 mm after 30 s with the defaults (input + frame;
-15.5–20.0 per setup; 16.9 mm on its own setups measured the same way); session 7's CNN on
+15.5–20.0 per setup; 16.9 mm on its own setups measured the same way); in session 8, on
 setups 24–26: 73.7 mm after 5 s against 62.6 uncalibrated (worse than none:
 `corrections.MIN_RECOMMENDED_S`).
 At step size 0.05 the input correction never beat step 0 on the held-out tail.
