@@ -241,7 +241,8 @@ def test_the_last_weights_export_as_the_run_ended_and_say_so(data, tmp_path, nam
     assert metrics['rmse_mm']['global'] == pytest.approx(trainer.history[-1]['val_rmse_mm'])
     meta = ShapeModel(export_onnx(run, tmp_path / 'b.onnx')).metadata
     assert json.loads(meta['metrics'])['split'] == 'sessions'
-    assert 'weights' not in json.loads(meta['trained_on'])
+    assert json.loads(meta['trained_on'])['weights'] == {
+        'state': 'best', 'epoch': trainer.best_epoch, 'select_on': 'rmse'}
     with pytest.raises(ValueError, match='weights must be one of'):
         load_shape_model(run, 'final')
 

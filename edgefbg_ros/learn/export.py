@@ -87,13 +87,16 @@ def export_onnx(run_dir_or_result, out_path: str | Path,
                 metadata_extra: dict[str, Any] | None = None, weights: str = 'best') -> Path:
     """Write the ONNX file for a run directory or a ``FitResult``; returns ``out_path``.
 
-    ``weights`` (a run directory only): ``best`` or ``last`` (``predictor.WEIGHTS``); the last
-    are named in ``edgefbg.trained_on`` with their epoch.
+    ``weights`` (a run directory only): ``best`` or ``last`` (``predictor.WEIGHTS``);
+    ``edgefbg.trained_on`` names them with their epoch (and for ``best`` the ``select_on``
+    score that chose it): ``train_source`` describes the run's whole stream, of which the
+    weights saw the epochs up to theirs.
     """
     if hasattr(run_dir_or_result, 'model') and run_dir_or_result.model is not None:
         model, config = run_dir_or_result.model, run_dir_or_result.config
         run, info = run_dir_or_result.run_dir, run_dir_or_result.info
-        info = {**info, 'best_val_rmse_mm': run_dir_or_result.best_val_rmse_mm}
+        info = {**info, 'best_val_rmse_mm': run_dir_or_result.best_val_rmse_mm,
+                'best_epoch': run_dir_or_result.best_epoch}
         last = None
     else:
         run = Path(run_dir_or_result)
@@ -117,6 +120,9 @@ def export_onnx(run_dir_or_result, out_path: str | Path,
         trained_on['init_from'] = {'run': info['init_from']['run']}
     if last is not None:
         trained_on['weights'] = {'state': 'last', 'epoch': int(last['epoch'])}
+    elif info.get('best_epoch'):
+        trained_on['weights'] = {'state': 'best', 'epoch': int(info['best_epoch']),
+                                 'select_on': config.select_on}
     meta = model_metadata(config, trained_on, _run_metrics(run, info, last), metadata_extra)
     del proto.metadata_props[:]
     for key, value in meta.items():
