@@ -122,6 +122,9 @@ def test_curvature_target_trains_exports_and_matches_onnx(tmp_path, config):
     assert np.abs(gaps - gaps.mean(0)).max() < 1e-3
     out = export_onnx(tmp_path / 'r', tmp_path / 'm.onnx')
     assert parity_mm(res.model, out, val.spectra) <= 1e-3
+    arch = json.loads(ShapeModel(out).metadata['architecture'])
+    assert arch['curvature'] == {'stations': cfg.curvature.stations,
+                                 'segments': cfg.curvature.segments}
     # calibrate runs the exported graph in torch (every operator of the integrator) and
     # differentiates through it
     x = torch.from_numpy(val.spectra[:16].astype(np.float32)).requires_grad_()

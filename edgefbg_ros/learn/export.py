@@ -35,7 +35,7 @@ from edgefbg_ros.contract import (
     WAVELENGTH_MIN_NM,
 )
 
-from .config import TrainConfig
+from .config import CURVATURE_TARGET, TrainConfig
 from .model import ShapeNet, predict_points
 from .predictor import load_run_weights
 from .run_files import run_info
@@ -64,9 +64,15 @@ def _run_metrics(run: Path | None, result_info: dict[str, Any],
 
 def model_metadata(config: TrainConfig, trained_on: Any, metrics: dict[str, Any],
                    extra: dict[str, Any] | None = None) -> dict[str, str]:
-    """The docs/design.md §4 ``metadata_props`` (prefixed keys, string values)."""
+    """The docs/design.md §4 ``metadata_props`` (prefixed keys, string values).
+
+    ``edgefbg.architecture`` holds the network's layers and, for the ``curvature_bishop``
+    target, its stations and segments, so that the file alone rebuilds the configuration.
+    """
     arch = {'model': config.model, 'exported': 'regression arm',
             **dataclasses.asdict(config.arch)}
+    if config.target_scaling == CURVATURE_TARGET:
+        arch['curvature'] = dataclasses.asdict(config.curvature)
     meta = {'format_version': MODEL_FORMAT_VERSION, 'wavelength_min_nm': str(WAVELENGTH_MIN_NM),
             'wavelength_max_nm': str(WAVELENGTH_MAX_NM), 'bins': str(BINS),
             'spectra_per_sample': str(SPECTRA_PER_SAMPLE), 'points': str(POINTS),
