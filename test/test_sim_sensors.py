@@ -5,6 +5,7 @@ import pytest
 
 from edgefbg_ros.cli import main
 from edgefbg_ros.sim import get_preset, simulate_dataset
+from edgefbg_ros.sim.recordings import EpochRecordings
 from edgefbg_ros.sim.sessions import draw_setup
 from edgefbg_ros.sim.twin import Twin
 
@@ -110,3 +111,22 @@ def test_every_setup_index_gets_int64_stamps_and_low_indices_keep_theirs():
     assert stamps.dtype == np.int64 and np.all(stamps > cfg.start_ns)
     for s in np.unique(high['session']):
         assert np.all(np.diff(stamps[high['session'] == s]) == 10**7)    # 100 Hz
+
+
+def test_more_setups_per_sensor_keep_sensor_zeros_recordings_and_open_new_indices():
+    """``sensor.setups_per_sensor`` bounds the setup indices a training stream may draw
+    (``--sim-new-setups``); raising it (the hint of ``edgefbg train``'s cap message) must leave
+    every recording of sensor 0 as it was, so models and data of earlier sessions stay valid."""
+    wide = {'sensor__setups_per_sensor': 20000}
+    for setup in (0, 999):
+        a = simulate_dataset('paper', sessions=1, seconds=0.1, seed=3, first_setup=setup)
+        b = simulate_dataset('paper', sessions=1, seconds=0.1, seed=3, first_setup=setup, **wide)
+        for k in ('spectra', 'stamp_ns', 'session', 'setup', 'truth_kappa'):
+            np.testing.assert_array_equal(a[k], b[k])
+        np.testing.assert_array_equal(a['points'], b['points'])     # NaN where dropped alike
+    new = simulate_dataset('paper', sessions=1, seconds=0.1, seed=3, first_setup=1500, **wide)
+    assert set(new['setup'].tolist()) == {1500}
+    assert EpochRecordings(setups=24, first_setup=1000, new_setups=True,
+                           overrides=(('sensor.setups_per_sensor', 20000),)).max_epochs() == 791
+    with pytest.raises(ValueError, match='setups_per_sensor'):
+        simulate_dataset('paper', sessions=1, seconds=0.1, seed=3, first_setup=1500)

@@ -34,7 +34,7 @@ from edgefbg_ros.learn.config import INIT_SCALINGS, PRECISIONS, load_config
 from edgefbg_ros.learn.experiment import score_test, train_on_split
 from edgefbg_ros.learn.run_files import epoch_record
 from edgefbg_ros.learn.trainer import fit
-from edgefbg_ros.sim.recordings import SIM_PREFIX, EpochRecordings
+from edgefbg_ros.sim.recordings import SETUPS_PER_SENSOR, SIM_PREFIX, EpochRecordings
 
 
 def add_parser(subparsers) -> None:
@@ -156,10 +156,12 @@ def _run_on_fresh_recordings(args, config, common: dict, kwargs: dict, test) -> 
     source = epoch_recordings(args)
     most = source.max_epochs()
     if most is not None and config.epochs > most:
+        end = source.first_setup + most * source.setups
+        wider = end + source.setups
         print(f'edgefbg train: {SIM_PREFIX}{source.preset} has never-drawn setups for {most} '
-              f'epochs of {source.setups} (indices {source.first_setup}..'
-              f'{source.first_setup + most * source.setups - 1}): epochs capped at {most}',
-              file=sys.stderr)
+              f'epochs of {source.setups} (indices {source.first_setup}..{end - 1}): epochs '
+              f'capped at {most} (more: --sim-set {SETUPS_PER_SENSOR}=N, N >= {wider}; '
+              "sensor 0's setups keep their recordings)", file=sys.stderr)
         config.epochs = most
     val = load_dataset(args.val, **kwargs)
     source.check_held_out(val, config.epochs)

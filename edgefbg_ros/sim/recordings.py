@@ -29,6 +29,8 @@ from edgefbg_ros.sim.simulate import simulate_dataset
 
 SIM_PREFIX = 'sim:'
 """``--data sim:PRESET`` selects this source."""
+SETUPS_PER_SENSOR = 'sensor.setups_per_sensor'
+"""The setting that bounds the setup indices of a ``new_setups`` stream (`max_epochs`)."""
 
 
 @dataclass(frozen=True)
@@ -63,7 +65,9 @@ class EpochRecordings:
                              'new_setups (without it, setups are fixed already)')
         if self.max_epochs() == 0:
             raise ValueError(f'first_setup {self.first_setup} leaves no room for {self.setups} '
-                             'new setups per epoch (sensor.setups_per_sensor)')
+                             f'new setups per epoch ({SETUPS_PER_SENSOR}; raise it with '
+                             f'--sim-set {SETUPS_PER_SENSOR}=N: sensor 0\'s setups keep their '
+                             'recordings)')
         if self.known_setups > self.first_setup:
             raise ValueError(f'the known setups 0..{self.known_setups - 1} overlap the new '
                              f'ones from first_setup {self.first_setup}: start the new ones at '
