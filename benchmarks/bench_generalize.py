@@ -44,7 +44,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_tables import named_models, print_by_setup, tip_errors
+from bench_tables import bin_labels, binned_medians, named_models, print_by_setup, tip_errors
 
 from edgefbg_ros.baselines import fit_baseline
 from edgefbg_ros.data.dataset import Dataset, dataset_from_arrays, load_dataset
@@ -74,7 +74,7 @@ def curvature_bin(d: Dataset) -> np.ndarray:
 
 def print_by_curvature(train: Dataset, columns: dict, sets: dict, rows: list[str]) -> None:
     """Tip median per curvature bin of each column with truth, and the training share."""
-    names = [f'{lo:g}-{hi:g}' for lo, hi in zip(CURVATURE_BINS[:-1], CURVATURE_BINS[1:])]
+    names = bin_labels(CURVATURE_BINS)
     share = np.bincount(curvature_bin(train), minlength=len(names)) / len(train)
     print('\nTip median [mm] by the true mean curvature at the planes [1/m] (n per bin below):\n')
     print('| column | method | ' + ' | '.join(names) + ' |')
@@ -87,8 +87,7 @@ def print_by_curvature(train: Dataset, columns: dict, sets: dict, rows: list[str
         print(f'| {col} | n | ' + ' | '.join(str(c) for c in counts) + ' |')
         for r in rows:
             if r in columns[col]:
-                cells = [f'{np.nanmedian(columns[col][r][idx == i]):.1f}' if counts[i] >= 20
-                         else '–' for i in range(len(names))]
+                cells = binned_medians(columns[col][r], idx, len(names))
                 print(f'| {col} | {r} | ' + ' | '.join(cells) + ' |')
 
 

@@ -77,3 +77,19 @@ def print_by_setup(setups: Sequence[int], errors: Mapping[str, Sequence[np.ndarr
             print(f'- {a} - {b}: median {np.median(diff):+.1f} mm, B better on '
                   f'{int((diff > 0).sum())} of {len(diff)} setups, '
                   f'p = {wilcoxon(diff).pvalue:.2g}')
+
+
+MIN_BIN_SAMPLES = 20
+"""A bin with fewer samples shows "–" in `binned_medians`."""
+
+
+def bin_labels(edges: Sequence[float], sep: str = '-') -> list[str]:
+    """``lo<sep>hi`` labels of the bins between consecutive ``edges``."""
+    return [f'{lo:g}{sep}{hi:g}' for lo, hi in zip(edges[:-1], edges[1:])]
+
+
+def binned_medians(errors: np.ndarray, idx: np.ndarray, bins: int) -> list[str]:
+    """Median of ``errors`` in each bin ``0..bins-1`` of ``idx`` (mm, one decimal), "–" where
+    a bin holds fewer than `MIN_BIN_SAMPLES`."""
+    return [f'{np.nanmedian(errors[idx == i]):.1f}'
+            if np.count_nonzero(idx == i) >= MIN_BIN_SAMPLES else '–' for i in range(bins)]

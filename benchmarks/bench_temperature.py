@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_tables import named_models, tip_errors
+from bench_tables import bin_labels, binned_medians, named_models, tip_errors
 
 from edgefbg_ros.baselines import fit_baseline
 from edgefbg_ros.contract import SHIPPED_MODEL
@@ -42,11 +42,6 @@ TEMPERATURE_BINS = (-np.inf, -9.0, -6.0, -4.5, -3.0, -1.5, 1.5, 3.0, 4.5, 6.0, 9
 """Bins of the true temperature offset (K); ±1.5 K is one s.d. of the training's sessions."""
 CLASSICAL = 'classical'
 ORACLE = 'plane oracle'
-
-
-def bin_names() -> list[str]:
-    """``lo..hi`` labels of ``TEMPERATURE_BINS``."""
-    return [f'{lo:g}..{hi:g}' for lo, hi in zip(TEMPERATURE_BINS[:-1], TEMPERATURE_BINS[1:])]
 
 
 def main() -> int:
@@ -75,7 +70,7 @@ def main() -> int:
     errs[ORACLE] = tip_errors(oracle_points(test), test.points)
     offset = test.truth['temperature'].reshape(len(test), -1).mean(axis=1)
     idx = np.digitize(offset, TEMPERATURE_BINS[1:-1])
-    names = bin_names()
+    names = bin_labels(TEMPERATURE_BINS, '..')
     counts = np.bincount(idx, minlength=len(names))
     print(f'\nKnown setups 0-{args.setups - 1} x {args.sessions} x {args.seconds:g} s (seed '
           f'{args.seed}), session temperature s.d. {args.sd:g} K (training 1.5 K); the '
@@ -85,8 +80,7 @@ def main() -> int:
     print('|---|---:|' + '---:|' * len(names))
     print(f'| n | {len(test)} | ' + ' | '.join(str(c) for c in counts) + ' |')
     for name, e in errs.items():
-        cells = [f'{np.nanmedian(e[idx == i]):.1f}' if counts[i] >= 20 else '–'
-                 for i in range(len(names))]
+        cells = binned_medians(e, idx, len(names))
         print(f'| {name} | {np.nanmedian(e):.1f} | ' + ' | '.join(cells) + ' |')
     print(f'\nwall {time.perf_counter() - t0:.0f} s')
     return 0

@@ -146,16 +146,13 @@ def main():
           f'batch {args.batch}. Tip error median [mm] (mean):\n')
     print_error_table(errs, args.lengths, 's')
     if 30.0 in args.lengths:
-        groups = {f'{k} 30 s': np.concatenate(errs[k][30.0]) for k in errs if errs[k][30.0]}
-        groups |= {f'{name} 0 s': np.concatenate(errs[rows[name][0]][0.0]) for name in names
-                   if 0.0 in args.lengths}
-        print('\nTukey HSD on the tip error (A - B, mm; alpha 0.05):')
-        for r in tukey_table(groups):
-            print(f"- {r['a']} - {r['b']}: {r['mean_diff_mm']:+.1f} "
-                  f"[{r['ci_low_mm']:+.1f}, {r['ci_high_mm']:+.1f}], p = {r['pvalue']:.2g}")
         per_setup = {f'{k} 30 s': errs[k][30.0] for k in errs if errs[k][30.0]}
         per_setup |= {f'{name} 0 s': errs[rows[name][0]][0.0] for name in names
                       if 0.0 in args.lengths}
+        print('\nTukey HSD on the tip error (A - B, mm; alpha 0.05):')
+        for r in tukey_table({k: np.concatenate(v) for k, v in per_setup.items()}):
+            print(f"- {r['a']} - {r['b']}: {r['mean_diff_mm']:+.1f} "
+                  f"[{r['ci_low_mm']:+.1f}, {r['ci_high_mm']:+.1f}], p = {r['pvalue']:.2g}")
         print_by_setup(args.new_setups, per_setup, 'New setups')
     print(f'\nwall {time.perf_counter() - t_start:.0f} s')
 

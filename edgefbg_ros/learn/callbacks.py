@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 from tqdm import tqdm
 
-from .config import SETUP_GROUPS
+from .config import SETUP_GROUPS, setup_group_column
 
 
 class Callback:
@@ -107,8 +107,8 @@ class ProgressBar(Callback):
                              **{f'best_{trainer.config.select_on}': f'{trainer.best_val:.3f}'})
         raw = (f' (raw weights {r["val_rmse_raw_mm"]:.3f} mm)' if 'val_rmse_raw_mm' in r
                else '')
-        groups = ''.join(f', {g.replace("_", " ")} {r[f"val_tip_median_{g}_mm"]:.3f}'
-                         for g in SETUP_GROUPS if f'val_tip_median_{g}_mm' in r)
+        groups = ''.join(f', {g.replace("_", " ")} {r[setup_group_column(g)]:.3f}'
+                         for g in SETUP_GROUPS if setup_group_column(g) in r)
         self.bar.write(f'epoch {r["epoch"]}: train_loss {r["train_loss"]:.5g} val_loss '
                        f'{r["val_loss"]:.5g} val_rmse {r["val_rmse_mm"]:.3f} mm{raw} '
                        f'val_tip_median {r["val_tip_median_mm"]:.3f} mm{groups} '

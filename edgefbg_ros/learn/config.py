@@ -245,6 +245,11 @@ SELECT_ON = {'rmse': 'val_rmse_mm', 'tip_median': 'val_tip_median_mm'}
 SETUP_GROUPS = ('known_setups', 'new_setups')
 """History columns ``val_tip_median_<group>_mm`` (``trainer.setup_groups``): validation
 samples of setups that epoch 1's training data hold, and of the others."""
+
+
+def setup_group_column(group: str) -> str:
+    """The history column of a `SETUP_GROUPS` group's validation tip median (mm)."""
+    return f'val_tip_median_{group}_mm'
 INIT_SCALINGS = ('source', 'refit')
 GENUINE_FROM = ('any', 'other_sessions', 'other_setups')
 

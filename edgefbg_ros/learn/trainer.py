@@ -38,7 +38,7 @@ from .callbacks import (
     StopOnDivergence,
     TimeBudget,
 )
-from .config import CURVATURE_TARGET, SELECT_ON, SETUP_GROUPS, TrainConfig
+from .config import CURVATURE_TARGET, SELECT_ON, SETUP_GROUPS, TrainConfig, setup_group_column
 from .init_source import describe, init_weights, load_init_source, recover_folded
 from .integrator import CurvatureDecoder
 from .model import ShapeNet, ShapeRegressor, TargetInverse
@@ -312,7 +312,7 @@ class Trainer:
         pred = torch.cat([reg(xv[k:k + VAL_BATCH]) for k in range(0, len(xv), VAL_BATCH)])
         points = self.inverse(pred)
         rmse, tip = val_scores_mm(points, self.truth_val)
-        groups = {f'val_tip_median_{k}_mm': val_scores_mm(points[m], self.truth_val[m])[1]
+        groups = {setup_group_column(k): val_scores_mm(points[m], self.truth_val[m])[1]
                   for k, m in self.val_groups.items()}
         return self.task.val_loss(pred), rmse, tip, groups
 
