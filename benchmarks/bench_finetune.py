@@ -4,10 +4,12 @@ A user's fiber is not the twin's: its gratings differ (the twin's *sensor* level
 ``simulate --sensors`` / ``--first-sensor``). The shipped model
 (``models/edgefbg_siamese.onnx``, the paper CNN trained on sensor 0) is fine-tuned on the first L
 minutes of recordings of another sensor
-(``edgefbg train --init-from models/edgefbg_siamese.onnx``: the shipped model's own configuration
-``models/configs/cnn24_multi_silu.yaml`` (session 16's default; ``cnn24_multi.yaml`` for
-session 13's sigmoid net, ``cnn24_stage1.yaml`` for the
-z-scored models before it), the regressor's weights taken from the file's initializers, its
+(``edgefbg train --init-from models/edgefbg_siamese.onnx``: by default the configuration that
+command takes without ``--config``, the file's own network with the ``finetune`` preset's
+training settings, which for both shipped files is ``models/configs/cnn24_multi_silu.yaml``;
+cards up to session 18 passed that YAML; ``cnn24_multi.yaml`` for session 13's sigmoid net,
+``cnn24_stage1.yaml`` for the z-scored models before it), the regressor's weights taken from
+the file's initializers, its
 folded decoder parameters recovered (``learn.init_source``; until session 12 they started
 from zero), and its input scaling kept or, ``--init-scaling refit``, refitted on the new
 sensor's recordings), and
@@ -37,6 +39,7 @@ from edgefbg_ros.evaluate.compare import tukey_table
 from edgefbg_ros.evaluate.metrics import per_sample_errors
 from edgefbg_ros.learn import fit
 from edgefbg_ros.learn.config import INIT_SCALINGS, load_config
+from edgefbg_ros.learn.init_source import config_from_source
 from edgefbg_ros.learn.model import predict_points
 from edgefbg_ros.sim import simulate_dataset
 
@@ -60,10 +63,10 @@ def parser() -> argparse.ArgumentParser:
     """This benchmark's options (bench_new_day.py reuses them)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--model', default=str(REPO / SHIPPED_MODEL))
-    ap.add_argument('--config', default=str(REPO / 'models/configs/cnn24_multi_silu.yaml'),
-                    help='training configuration, YAML or preset name (default: the shipped '
-                    'model\'s own architecture and target space; another one re-initializes '
-                    'what does not fit, e.g. the head)')
+    ap.add_argument('--config', default=None,
+                    help="training configuration, YAML or preset name (default: --model's own "
+                    "network with the finetune preset's settings, as train --init-from without "
+                    '--config; another one re-initializes what does not fit, e.g. the head)')
     ap.add_argument('--init-scaling', choices=INIT_SCALINGS, default='source',
                     help="the fine-tuned run's input scaling: the model's own or refitted on "
                     "the new sensor's recordings (train --init-scaling)")
@@ -99,7 +102,8 @@ def finetune_errors(args: argparse.Namespace) -> dict[str, dict[float, np.ndarra
                                         if list(order).index(s) % sessions < per_setup])
         train, val = time_split(record.subset(np.flatnonzero(keep)), 0.15, args.stride)
         for name, init in (('fine-tuned', args.model), ('from scratch', None)):
-            cfg = load_config(args.config)
+            cfg = (load_config(args.config) if args.config
+                   else config_from_source(args.model)[0])
             cfg.epochs, cfg.init_from, cfg.threads = args.epochs, init, args.threads
             cfg.init_scaling = args.init_scaling
             res = fit(cfg, train, val, run_dir=Path(args.out) / f'{name[:4]}_{minutes:g}min',
@@ -117,8 +121,9 @@ def main():
     args = parser().parse_args()
     t0 = time.perf_counter()
     errs = finetune_errors(args)
+    config = args.config or "the model's own network, finetune preset"
     print(f'\nNever-seen sensor {args.sensor} of the `paper` twin ({args.setups} setup(s)); '
-          f'{args.config}, {args.epochs} epochs, stride {args.stride}, input scaling '
+          f'{config}, {args.epochs} epochs, stride {args.stride}, input scaling '
           f'{args.init_scaling}; base model '
           f'{Path(args.model).name}. Test tip error median [mm] (mean):\n')
     print_error_table({k: {m: [e] for m, e in per.items()} for k, per in errs.items()},

@@ -65,7 +65,7 @@ def main():
     ap.add_argument('--threads', type=int, default=2)
     ap.add_argument('--config', default=None,
                     help="the model's training configuration for the fine-tuning row "
-                    "(default bench_finetune's: the shipped model's)")
+                    "(default bench_finetune's: the model's own network, finetune preset)")
     ap.add_argument('--init-scaling', choices=INIT_SCALINGS, default='source',
                     help='the fine-tuning row\'s input scaling (bench_finetune.py)')
     args = ap.parse_args()

@@ -333,3 +333,59 @@ def test_another_activation_trains_exports_and_runs_in_every_runtime(tmp_path, p
         with pytest.raises(ValueError, match=f"activation '{name}', this configuration "
                                              "'sigmoid'"):
             Trainer(other, train, val)
+
+
+def test_train_without_config_takes_the_network_of_its_init_source(tmp_path, data_path, parts,
+                                                                   capsys):
+    """``train --init-from MODEL.onnx`` without ``--config``: the file's own network (layers,
+    activation, head, scalings, curvature stations from its metadata) with the ``finetune``
+    preset's training settings; a run directory gives its own config.yaml. A file whose
+    metadata do not describe its weights is refused, not guessed."""
+    import onnx
+
+    from edgefbg_ros.learn.config import load_config
+    from edgefbg_ros.learn.init_source import config_from_source
+    train, val, _ = parts
+    cfg = preset('tiny_siamese')
+    cfg.epochs, cfg.arch.activation, cfg.input_scaling = 1, 'relu', 'zscore_multi'
+    cfg.target_scaling, cfg.curvature.stations = 'curvature_bishop', 5
+    fit(cfg, train, val, run_dir=tmp_path / 'src', progress=False)
+    onnx_path = export_onnx(tmp_path / 'src', tmp_path / 'src.onnx')
+    got, where = config_from_source(onnx_path)
+    assert 'finetune' in where
+    want = preset('finetune')
+    want.arch, want.input_scaling, want.target_scaling = cfg.arch, cfg.input_scaling, \
+        cfg.target_scaling
+    want.curvature = cfg.curvature
+    assert got.to_dict() == want.to_dict()                    # a plain regression of the arm
+    assert config_from_source(tmp_path / 'src')[0].to_dict() == cfg.to_dict()
+    # the shipped files describe the configuration the card fine-tunes them with
+    shipped = load_config('models/configs/cnn24_multi_silu.yaml').to_dict()
+    for name in ('models/edgefbg_siamese.onnx', 'models/edgefbg_cnn.onnx'):
+        assert config_from_source(name)[0].to_dict() == shipped, name
+    assert edgefbg(['train', '--data', str(data_path), '--init-from', str(onnx_path), '-o',
+                    str(tmp_path / 'ft'), '--epochs', '1', '--no-progress']) == 0
+    err = capsys.readouterr().err
+    assert "'finetune' preset" in err and 'warning' not in err
+    assert load_config(tmp_path / 'ft' / 'config.yaml').arch == cfg.arch
+    assert edgefbg(['train', '--data', str(data_path), '-o', str(tmp_path / 'none')]) == 2
+    assert 'train needs --config' in capsys.readouterr().err
+
+    def edited(name: str, value: str):
+        proto = onnx.load(str(onnx_path))
+        for p in proto.metadata_props:
+            if p.key == 'edgefbg.' + name:
+                p.value = value
+        out = tmp_path / f'{name}.onnx'
+        onnx.save(proto, str(out))
+        return out
+
+    arch = json.loads(next(p.value for p in onnx.load(str(onnx_path)).metadata_props
+                           if p.key == 'edgefbg.architecture'))
+    wider = {**arch, 'head_hidden': arch['head_hidden'] + 1}
+    with pytest.raises(ValueError, match='does not hold its weights'):
+        config_from_source(edited('architecture', json.dumps(wider)))
+    for name, value in (('architecture', '{"name": "foreign"}'), ('architecture', 'not json'),
+                        ('target_scaling', 'M9')):
+        with pytest.raises(ValueError, match='do not describe a network'):
+            config_from_source(edited(name, value))

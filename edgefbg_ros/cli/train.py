@@ -6,9 +6,14 @@
     edgefbg train --data all.npz --config paper_siamese --split sessions -o RUN_DIR
     edgefbg train --data BAG... --config tiny -o RUN_DIR --max-minutes 5 --device cuda
     edgefbg train --data sim:paper --sim-setups 24 --val val.npz --config paper -o RUN_DIR
+    edgefbg train --data MY_FIBER/ --init-from models/edgefbg_siamese.onnx -o RUN_DIR
 
 ``--config`` is a YAML written by ``edgefbg tune`` / ``save_config`` or a preset name
-(``paper``, ``paper_siamese``, ``tiny``, ``tiny_siamese``). With a single ``--data`` and no
+(``paper``, ``paper_siamese``, ``tiny``, ``tiny_siamese``, ``finetune``). Without it
+``--init-from`` supplies the network: an exported model's own (from its metadata) with the
+``finetune`` preset's training settings, or a run directory's ``config.yaml``; so
+``edgefbg train --data MY_FIBER/ --init-from models/edgefbg_siamese.onnx --init-scaling refit
+-o RUN_DIR`` fine-tunes the shipped model on a user's recordings. With a single ``--data`` and no
 ``--val`` the data are split by ``--split`` (default ``sessions``: whole recordings held out for
 validation and test) and the test part is scored into ``RUN_DIR/test_metrics.json``. Running
 the same command again on the same RUN_DIR resumes an interrupted run. With ``--val``,
@@ -32,6 +37,7 @@ from edgefbg_ros.data.dataset import load_dataset
 from edgefbg_ros.data.splits import SPLIT_CHOICES
 from edgefbg_ros.learn.config import INIT_SCALINGS, PRECISIONS, load_config
 from edgefbg_ros.learn.experiment import score_test, train_on_split
+from edgefbg_ros.learn.init_source import config_from_source
 from edgefbg_ros.learn.run_files import epoch_record
 from edgefbg_ros.learn.trainer import fit
 from edgefbg_ros.sim.recordings import SETUPS_PER_SENSOR, SIM_PREFIX, EpochRecordings
@@ -48,7 +54,10 @@ def add_parser(subparsers) -> None:
     p.add_argument('--test', nargs='+', metavar='PATH',
                    help='with --val: held-out test data, scored into RUN_DIR/test_metrics.json '
                    '(which export copies into the model card)')
-    p.add_argument('--config', required=True, help='CONFIG.yaml or a preset name')
+    p.add_argument('--config', default=None,
+                   help='CONFIG.yaml or a preset name; without it, --init-from\'s own: an '
+                   "exported model's network with the finetune preset's training settings, or a "
+                   "run directory's config.yaml")
     p.add_argument('-o', '--output', required=True, metavar='RUN_DIR')
     p.add_argument('--max-minutes', type=float, default=None, help='wall-time budget')
     p.add_argument('--device', default=None, help='cpu | cuda (default: the config\'s)')
@@ -96,7 +105,14 @@ def add_parser(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Train, print the best validation score (and the test metrics of a split or --test)."""
-    config = load_config(args.config)
+    if args.config is not None:
+        config = load_config(args.config)
+    elif args.init_from is not None:
+        config, where = config_from_source(args.init_from)
+        print(f'config: {where}', file=sys.stderr)
+    else:
+        raise ValueError('train needs --config (a YAML or a preset name) or --init-from (a '
+                         'model or run whose network to continue)')
     for name in ('epochs', 'init_from', 'init_scaling', 'threads', 'device', 'precision'):
         value = getattr(args, name)
         if value is not None:

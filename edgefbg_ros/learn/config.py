@@ -511,13 +511,26 @@ def _tiny_siamese() -> TrainConfig:
     return cfg
 
 
+def _finetune() -> TrainConfig:
+    """Training settings for continuing a trained model on new recordings.
+
+    A new fiber, more days: AdamW at 3e-4, the rate the shipped CNN lineage trained at
+    (``models/configs/cnn24_multi_silu.yaml``), halved on a plateau, no early stopping before
+    the epochs or ``--max-minutes`` end. ``train --init-from MODEL.onnx`` without ``--config``
+    puts the file's own network into it (``init_source.config_from_source``); alone it is the
+    paper's network with these settings.
+    """
+    return TrainConfig(optim=OptimConfig(name='adamw', lr=3e-4, weight_decay=1e-4,
+                                         momentum=0.0), patience=100, lr_schedule='plateau')
+
+
 PRESETS = {'paper': _paper, 'paper_siamese': _paper_siamese,
            'paper_siamese_xsess': _paper_siamese_xsess, 'tiny': _tiny,
-           'tiny_siamese': _tiny_siamese}
+           'tiny_siamese': _tiny_siamese, 'finetune': _finetune}
 
 
 def preset(name: str) -> TrainConfig:
-    """A named configuration: ``paper`` (plain CNN), ``paper_siamese``, ``tiny[_siamese]``."""
+    """A named configuration (``PRESETS``): ``paper`` (plain CNN), ``paper_siamese``, ...."""
     if name not in PRESETS:
         raise ValueError(f'unknown preset {name!r}; choose one of {", ".join(PRESETS)}')
     return PRESETS[name]().validate()

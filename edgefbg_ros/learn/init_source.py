@@ -31,7 +31,7 @@ from onnx import numpy_helper
 from edgefbg_ros.contract import INPUT_SCALINGS, METADATA_PREFIX
 from edgefbg_ros.runtime.model import ShapeModel
 
-from .config import load_config
+from .config import CURVATURE_TARGET, TrainConfig, load_config, preset
 from .run_files import RunFileError, load_scalers, load_torch_file
 from .scaling import InputScaling
 
@@ -39,6 +39,8 @@ EXPORTED_REGRESSOR = 'regressor.'
 """Prefix of the regressor's weights among an exported model's initializers (``ShapeNet``)."""
 EXPORTED_INPUT = 'scale_in.'
 """Prefix of the input scaler's initializers (``InputScaler``: ``mean``, ``matrix_t``)."""
+FINETUNE_PRESET = 'finetune'
+"""The preset whose training settings continue an exported model (``config_from_source``)."""
 RECOVERY_TOLERANCE_MM = 1e-2
 """A recovered parameter set that leaves the torch model further than this from the exported
 graph (max over markers and samples) is reported as a warning."""
@@ -85,6 +87,67 @@ def _exported_activation(proto: onnx.ModelProto) -> str | None:
     if not isinstance(arch, dict) or 'conv' not in arch:
         return None
     return arch.get('activation', 'sigmoid')
+
+
+def config_from_source(source: str | Path) -> tuple[TrainConfig, str]:
+    """The configuration continuing ``source`` where ``train`` has no ``--config``; and whence.
+
+    A run directory: its own ``config.yaml`` (the run continued as configured). An exported
+    ``.onnx``: the ``finetune`` preset's training settings with the file's network, read from
+    its docs/design.md §4 metadata (``edgefbg.architecture``: layers, activation and curvature
+    stations; ``edgefbg.input_scaling``, ``edgefbg.target_scaling``), trained as a plain
+    regression: the file holds the regression arm only, not a Siamese similarity arm. Why: a
+    user fine-tuning the shipped model on their fiber has the file, not the YAML it was
+    trained from. A file whose metadata do not describe its network, or describe one that
+    does not hold every regressor tensor of the file, is refused (ValueError naming the
+    problem): a guessed network would silently re-initialize what it does not fit.
+    """
+    path = Path(source)
+    if path.suffix != '.onnx':
+        config = path / 'config.yaml'
+        if not config.is_file():
+            raise FileNotFoundError(f'{path}: no config.yaml to continue the run with '
+                                    '(pass --config)')
+        return load_config(config), f'{config} (the run continued as configured)'
+    try:
+        proto = onnx.load(str(path))
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # protobuf's DecodeError, truncated files
+        raise RunFileError(f'{path}: not a readable ONNX model ({type(exc).__name__})') from None
+    meta = {p.key.removeprefix(METADATA_PREFIX): p.value for p in proto.metadata_props}
+    base = preset(FINETUNE_PRESET).to_dict()
+    try:
+        arch = json.loads(meta.get('architecture', ''))
+        curvature = arch.pop('curvature', base['curvature'])
+        for key in ('model', 'exported'):
+            arch.pop(key, None)
+        arch.setdefault('activation', 'sigmoid')        # files from before it was recorded
+        config = TrainConfig.from_dict({
+            **base, 'arch': arch, 'curvature': curvature,
+            'input_scaling': meta.get('input_scaling'),
+            'target_scaling': meta.get('target_scaling')}).validate()
+    except (ValueError, TypeError, AttributeError) as exc:
+        raise ValueError(f'{path}: its metadata do not describe a network this trainer builds '
+                         f'({METADATA_PREFIX}architecture, input_scaling, target_scaling: '
+                         f'{exc}); pass --config') from None
+    _check_fits(config, _exported(path))
+    return config, (f"{path}'s network ({METADATA_PREFIX}architecture) with the "
+                    f"{FINETUNE_PRESET!r} preset's training settings")
+
+
+def _check_fits(config: TrainConfig, source: InitSource) -> None:
+    """ValueError unless ``config``'s regressor has every tensor of ``source`` (name, shape)."""
+    from .integrator import CurvatureDecoder
+    from .model import ShapeRegressor
+    decoder = (CurvatureDecoder(config.curvature) if config.target_scaling == CURVATURE_TARGET
+               else None)
+    want = ShapeRegressor(config.arch, decoder).state_dict()
+    bad = sorted(k for k, v in source.state.items() if k not in want or want[k].shape != v.shape)
+    if bad or not source.state:
+        raise ValueError(f'{source.path}: the network its metadata describe does not hold its '
+                         f'weights ({", ".join(bad[:4]) or "no regressor tensors"}); pass '
+                         '--config')
 
 
 def exported_input_scaling(proto: onnx.ModelProto) -> InputScaling | None:
