@@ -110,3 +110,33 @@ def test_bad_inputs_are_named():
         InputScaling('zscore1d').fit(np.full((2, 3, 125), np.nan))
     with pytest.raises(RuntimeError, match='before fit'):
         TargetScaling('M1').transform(np.zeros((1, 21, 3)))
+
+
+def test_noise_floor_keeps_the_signal_and_quiets_directions_of_noise_alone():
+    """``noise_floor`` c: a rank-3 signal shared by a sample's consecutive spectra plus white
+    noise of variance s². The noise is estimated from the frames' differences (not given), the
+    signal's directions keep nearly unit variance ((λ + s²) / (λ + s² + c s²)), every
+    direction of noise alone drops to 1 / (1 + c); c = 0 is Eq. 1 exactly."""
+    rng = np.random.default_rng(4)
+    n, s = 20000, 30.0
+    basis = np.linalg.qr(rng.normal(size=(125, 3)))[0]              # orthonormal signal plane
+    sd = np.array([2000.0, 900.0, 400.0])
+    signal = (rng.normal(size=(n, 3)) * sd) @ basis.T
+    x = 5000.0 + signal[:, None, :] + s * rng.normal(size=(n, 3, 125))
+    plain = InputScaling('zscore_multi').fit(x)
+    np.testing.assert_array_equal(InputScaling('zscore_multi', noise_floor=0.0).fit(x).matrix,
+                                  plain.matrix)
+    quiet = InputScaling('zscore_multi', noise_floor=3.0).fit(x)
+    assert quiet.noise_variance == pytest.approx(s ** 2, rel=0.03)
+    z = quiet.transform(x).reshape(-1, 125)
+    on_signal = np.var(z @ basis, axis=0)
+    noise_dirs = np.linalg.svd(np.eye(125) - basis @ basis.T)[0][:, :122]
+    off_signal = np.var(z @ noise_dirs, axis=0)
+    total = sd ** 2 + s ** 2
+    np.testing.assert_allclose(on_signal, total / (total + 3.0 * s ** 2), rtol=0.01)
+    np.testing.assert_allclose(off_signal, 1.0 / 4.0, rtol=0.05)
+    assert np.var(plain.transform(x).reshape(-1, 125) @ noise_dirs, axis=0).min() > 0.95
+    with pytest.raises(ValueError, match='noise_floor must be >= 0'):
+        InputScaling('zscore_multi', noise_floor=-1.0)
+    with pytest.raises(ValueError, match='consecutive spectra'):
+        InputScaling('zscore_multi', noise_floor=1.0).fit(x[:, :1])

@@ -265,6 +265,11 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     siamese: SiameseConfig = field(default_factory=SiameseConfig)
     input_scaling: str = 'zscore1d'
+    input_noise_floor: float = 0.0
+    """``zscore_multi`` only: c of the regularized whitening ``U (D + c σ²)^-1/2 U^T``, σ² the
+    spectra's noise variance estimated from consecutive spectra (``scaling.py``); 0 (default):
+    the paper's Eq. 1. A direction of the spectra that carries noise alone is scaled to
+    variance 1 / (1 + c) instead of 1."""
     target_scaling: str = 'M4'
     """``M1``..``M4`` (the paper's) or ``curvature_bishop`` (curvature integrated in the
     graph, settings in ``curvature``)."""
@@ -344,6 +349,8 @@ class TrainConfig:
                 raise ValueError(f'{name} must be one of {allowed}, got {value!r}')
         if not 0.0 <= self.ema_decay < 1.0:
             raise ValueError(f'ema_decay must be in [0, 1), got {self.ema_decay}')
+        if not self.input_noise_floor >= 0.0:
+            raise ValueError(f'input_noise_floor must be >= 0, got {self.input_noise_floor}')
         if self.warmup_steps < 0:
             raise ValueError(f'warmup_steps must be >= 0, got {self.warmup_steps}')
         if self.select_on not in SELECT_ON:

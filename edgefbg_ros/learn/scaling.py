@@ -12,6 +12,13 @@ Input (spectra ``[N, 3, 125]`` raw counts):
   wavelength elements, so each of a sample's three spectra is one 125-d observation and the
   same whitening is applied to all three rows. Eigenvalues below ``eig_floor`` x the largest are
   raised to that floor so dark, constant bins are not amplified without bound.
+  ``noise_floor`` c > 0 regularizes it (ZCA with an epsilon, Krizhevsky 2009 App. A;
+  Coates & Ng 2011): ``Z = U (D + c σ²)^-1/2 U^T (X - μ)`` with σ² the spectra's noise
+  variance per bin estimated from the data alone, half the variance of the difference of a
+  sample's consecutive spectra (10 ms apart the shape hardly moves), median over bins. Why: of
+  the 125 directions of the twin's spectra about 100 carry noise only (their variance equals
+  that noise estimate, session 19), and the plain whitening brings each to unit variance like
+  the signal's; with c σ² added a direction of noise alone keeps a variance 1 / (1 + c).
 
 Targets (points ``[N, 21, 3]`` m) — appendix "Point Cloud Rescaling":
 
@@ -51,14 +58,36 @@ def _sym_power(cov: np.ndarray, power: float, eig_floor: float) -> np.ndarray:
     return (u * d[..., None, :] ** power) @ np.swapaxes(u, -1, -2)
 
 
+def frame_noise_variance(spectra: np.ndarray) -> float:
+    """Noise variance per bin (counts²) of samples ``[N, k >= 2, 125]`` of consecutive spectra.
+
+    The median over bins of half the variance of consecutive spectra's differences.
+    """
+    x = np.asarray(spectra, np.float64)
+    if x.ndim != 3 or x.shape[1] < 2:
+        raise ValueError(f'input scaling: a noise estimate needs samples of consecutive '
+                         f'spectra [N, k >= 2, {BINS}], got {x.shape}')
+    diff = np.diff(x, axis=1).reshape(-1, x.shape[-1])
+    var = float(np.median(diff.var(axis=0)) / 2.0)
+    if not var > 0:
+        raise ValueError('input scaling: consecutive spectra are identical (no noise to '
+                         'estimate the noise floor from)')
+    return var
+
+
 class InputScaling:
     """Affine input scaling ``z = W (x - μ)`` applied to each 125-bin spectrum."""
 
-    def __init__(self, kind: str, eig_floor: float = 1e-6):
+    def __init__(self, kind: str, eig_floor: float = 1e-6, noise_floor: float = 0.0):
         if kind not in ('zscore1d', 'zscore_multi'):
             raise ValueError(f'unknown input scaling {kind!r} (zscore1d | zscore_multi)')
+        if not noise_floor >= 0.0:
+            raise ValueError(f'input scaling: noise_floor must be >= 0, got {noise_floor}')
         self.kind = kind
         self.eig_floor = eig_floor
+        self.noise_floor = noise_floor
+        self.noise_variance: float | None = None
+        """The noise estimate σ² (counts²) a regularized whitening was fitted with."""
         self.mean: np.ndarray | None = None
         self.matrix: np.ndarray | None = None
 
@@ -77,7 +106,11 @@ class InputScaling:
             if len(x) < 2:
                 raise ValueError('input scaling: need at least two spectra for a covariance')
             self.mean = x.mean(axis=0)
-            self.matrix = _sym_power(np.cov(x, rowvar=False), -0.5, self.eig_floor)
+            cov = np.cov(x, rowvar=False)
+            if self.noise_floor > 0:
+                self.noise_variance = frame_noise_variance(spectra)
+                cov = cov + self.noise_floor * self.noise_variance * np.eye(BINS)
+            self.matrix = _sym_power(cov, -0.5, self.eig_floor)
         return self
 
     def transform(self, spectra: np.ndarray) -> np.ndarray:

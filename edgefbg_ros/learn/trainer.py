@@ -233,7 +233,8 @@ class Trainer:
     def _fit_scalers(self, train, val) -> None:
         dev, cfg = self.device, self.config
         adopted = self._source_scaling()
-        self.in_scale = adopted or InputScaling(cfg.input_scaling).fit(train.spectra)
+        self.in_scale = adopted or InputScaling(
+            cfg.input_scaling, noise_floor=cfg.input_noise_floor).fit(train.spectra)
         self.out_scale = TargetScaling(cfg.target_scaling).fit(train.points)
         (self.x, self.y), (self.xv, self.yv) = self._scaled(train), self._scaled(val)
         self.truth_val = _to_tensor(val.points, dev)
