@@ -64,13 +64,17 @@ class InitSource:
         return self.scaling if self.scaling is not None and self.scaling.kind == kind else None
 
 
-def _exported(path: Path) -> InitSource:
+def _read_model(path: Path) -> onnx.ModelProto:
     try:
-        proto = onnx.load(str(path))
+        return onnx.load(str(path))
     except FileNotFoundError:
         raise
     except Exception as exc:  # protobuf's DecodeError, truncated files
         raise RunFileError(f'{path}: not a readable ONNX model ({type(exc).__name__})') from None
+
+
+def _exported(path: Path, proto: onnx.ModelProto | None = None) -> InitSource:
+    proto = proto if proto is not None else _read_model(path)
     n = len(EXPORTED_REGRESSOR)
     state = {i.name[n:]: torch.from_numpy(numpy_helper.to_array(i).copy())
              for i in proto.graph.initializer if i.name.startswith(EXPORTED_REGRESSOR)}
@@ -109,12 +113,7 @@ def config_from_source(source: str | Path) -> tuple[TrainConfig, str]:
             raise FileNotFoundError(f'{path}: no config.yaml to continue the run with '
                                     '(pass --config)')
         return load_config(config), f'{config} (the run continued as configured)'
-    try:
-        proto = onnx.load(str(path))
-    except FileNotFoundError:
-        raise
-    except Exception as exc:  # protobuf's DecodeError, truncated files
-        raise RunFileError(f'{path}: not a readable ONNX model ({type(exc).__name__})') from None
+    proto = _read_model(path)
     meta = {p.key.removeprefix(METADATA_PREFIX): p.value for p in proto.metadata_props}
     base = preset(FINETUNE_PRESET).to_dict()
     try:
@@ -131,7 +130,7 @@ def config_from_source(source: str | Path) -> tuple[TrainConfig, str]:
         raise ValueError(f'{path}: its metadata do not describe a network this trainer builds '
                          f'({METADATA_PREFIX}architecture, input_scaling, target_scaling: '
                          f'{exc}); pass --config') from None
-    _check_fits(config, _exported(path))
+    _check_fits(config, _exported(path, proto))
     return config, (f"{path}'s network ({METADATA_PREFIX}architecture) with the "
                     f"{FINETUNE_PRESET!r} preset's training settings")
 
