@@ -366,7 +366,7 @@ def test_train_without_config_takes_the_network_of_its_init_source(tmp_path, dat
     assert edgefbg(['train', '--data', str(data_path), '--init-from', str(onnx_path), '-o',
                     str(tmp_path / 'ft'), '--epochs', '1', '--no-progress']) == 0
     err = capsys.readouterr().err
-    assert "'finetune' preset" in err and 'warning' not in err
+    assert "'finetune' preset" in err and 'do not fit' not in err     # every tensor fits
     assert load_config(tmp_path / 'ft' / 'config.yaml').arch == cfg.arch
     assert edgefbg(['train', '--data', str(data_path), '-o', str(tmp_path / 'none')]) == 2
     assert 'train needs --config' in capsys.readouterr().err

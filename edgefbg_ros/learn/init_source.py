@@ -32,6 +32,8 @@ from edgefbg_ros.contract import INPUT_SCALINGS, METADATA_PREFIX
 from edgefbg_ros.runtime.model import ShapeModel
 
 from .config import CURVATURE_TARGET, TrainConfig, load_config, preset
+from .integrator import CurvatureDecoder
+from .model import ShapeRegressor
 from .run_files import RunFileError, load_scalers, load_torch_file
 from .scaling import InputScaling
 
@@ -137,8 +139,6 @@ def config_from_source(source: str | Path) -> tuple[TrainConfig, str]:
 
 def _check_fits(config: TrainConfig, source: InitSource) -> None:
     """ValueError unless ``config``'s regressor has every tensor of ``source`` (name, shape)."""
-    from .integrator import CurvatureDecoder
-    from .model import ShapeRegressor
     decoder = (CurvatureDecoder(config.curvature) if config.target_scaling == CURVATURE_TARGET
                else None)
     want = ShapeRegressor(config.arch, decoder).state_dict()
