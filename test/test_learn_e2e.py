@@ -370,6 +370,16 @@ def test_train_without_config_takes_the_network_of_its_init_source(tmp_path, dat
     assert load_config(tmp_path / 'ft' / 'config.yaml').arch == cfg.arch
     assert edgefbg(['train', '--data', str(data_path), '-o', str(tmp_path / 'none')]) == 2
     assert 'train needs --config' in capsys.readouterr().err
+    # input_noise_floor: whitening only, and a kept source scaling is not silently floored
+    from edgefbg_ros.learn.trainer import Trainer
+    with pytest.raises(ValueError, match='zscore_multi only'):
+        dataclasses.replace(preset('tiny'), input_noise_floor=1.0).validate()
+    floored = dataclasses.replace(got, input_noise_floor=3.0, init_from=str(onnx_path), epochs=1)
+    assert Trainer(floored, train, val).in_scale.noise_variance is None
+    assert 'input_noise_floor 3 does not apply' in capsys.readouterr().err
+    refit = Trainer(dataclasses.replace(floored, init_scaling='refit'), train, val)
+    assert refit.in_scale.noise_variance > 0
+    assert 'does not apply' not in capsys.readouterr().err
 
     def edited(name: str, value: str):
         proto = onnx.load(str(onnx_path))

@@ -351,6 +351,9 @@ class TrainConfig:
             raise ValueError(f'ema_decay must be in [0, 1), got {self.ema_decay}')
         if not self.input_noise_floor >= 0.0:
             raise ValueError(f'input_noise_floor must be >= 0, got {self.input_noise_floor}')
+        if self.input_noise_floor > 0 and self.input_scaling != 'zscore_multi':
+            raise ValueError(f'input_noise_floor applies to input_scaling zscore_multi only, '
+                             f'not {self.input_scaling!r}')
         if self.warmup_steps < 0:
             raise ValueError(f'warmup_steps must be >= 0, got {self.warmup_steps}')
         if self.select_on not in SELECT_ON:

@@ -233,6 +233,11 @@ class Trainer:
     def _fit_scalers(self, train, val) -> None:
         dev, cfg = self.device, self.config
         adopted = self._source_scaling()
+        if adopted is not None and cfg.input_noise_floor > 0:
+            print(f'edgefbg train: warning: init_from {self.source.path}: its input scaling is '
+                  f'kept (init_scaling source), so input_noise_floor {cfg.input_noise_floor:g} '
+                  'does not apply; --init-scaling refit fits the floored whitening',
+                  file=sys.stderr)
         self.in_scale = adopted or InputScaling(
             cfg.input_scaling, noise_floor=cfg.input_noise_floor).fit(train.spectra)
         self.out_scale = TargetScaling(cfg.target_scaling).fit(train.points)
