@@ -38,7 +38,7 @@ from edgefbg_ros.data.dataset import Dataset
 from edgefbg_ros.evaluate.compare import tukey_table
 from edgefbg_ros.evaluate.metrics import per_sample_errors
 from edgefbg_ros.learn import fit
-from edgefbg_ros.learn.config import INIT_SCALINGS, load_config
+from edgefbg_ros.learn.config import INIT_SCALINGS, TrainConfig, load_config
 from edgefbg_ros.learn.init_source import config_from_source
 from edgefbg_ros.learn.model import predict_points
 from edgefbg_ros.sim import simulate_dataset
@@ -95,6 +95,7 @@ def finetune_errors(args: argparse.Namespace) -> dict[str, dict[float, np.ndarra
           f'{args.test_sessions} x {args.test_seconds:g} s (other seed), '
           f'{time.perf_counter() - t0:.0f} s', flush=True)
     order = np.unique(record.session)
+    base = load_config(args.config) if args.config else config_from_source(args.model)[0]
     errs: dict[str, dict[float, np.ndarray]] = {'fine-tuned': {}, 'from scratch': {}}
     for minutes in args.minutes:
         per_setup = int(round(minutes * 60.0 / SESSION_S))
@@ -102,8 +103,7 @@ def finetune_errors(args: argparse.Namespace) -> dict[str, dict[float, np.ndarra
                                         if list(order).index(s) % sessions < per_setup])
         train, val = time_split(record.subset(np.flatnonzero(keep)), 0.15, args.stride)
         for name, init in (('fine-tuned', args.model), ('from scratch', None)):
-            cfg = (load_config(args.config) if args.config
-                   else config_from_source(args.model)[0])
+            cfg = TrainConfig.from_dict(base.to_dict())
             cfg.epochs, cfg.init_from, cfg.threads = args.epochs, init, args.threads
             cfg.init_scaling = args.init_scaling
             res = fit(cfg, train, val, run_dir=Path(args.out) / f'{name[:4]}_{minutes:g}min',

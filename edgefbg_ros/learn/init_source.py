@@ -31,9 +31,8 @@ from onnx import numpy_helper
 from edgefbg_ros.contract import INPUT_SCALINGS, METADATA_PREFIX
 from edgefbg_ros.runtime.model import ShapeModel
 
-from .config import CURVATURE_TARGET, TrainConfig, load_config, preset
-from .integrator import CurvatureDecoder
-from .model import ShapeRegressor
+from .config import TrainConfig, load_config, preset
+from .predictor import regressor_for
 from .run_files import RunFileError, load_scalers, load_torch_file
 from .scaling import InputScaling
 
@@ -84,7 +83,12 @@ def _exported(path: Path, proto: onnx.ModelProto | None = None) -> InitSource:
                       activation=_exported_activation(proto))
 
 
-def _exported_activation(proto: onnx.ModelProto) -> str | None:
+def _exported_architecture(proto: onnx.ModelProto) -> dict | None:
+    """The file's ``edgefbg.architecture`` where it describes a CNN of this package.
+
+    ``activation`` is the paper's Sigmoid for files from before it was recorded; None where
+    the metadata are missing, foreign (no ``conv`` layers) or unreadable.
+    """
     meta = {p.key: p.value for p in proto.metadata_props}
     try:
         arch = json.loads(meta.get(METADATA_PREFIX + 'architecture', ''))
@@ -92,7 +96,12 @@ def _exported_activation(proto: onnx.ModelProto) -> str | None:
         return None
     if not isinstance(arch, dict) or 'conv' not in arch:
         return None
-    return arch.get('activation', 'sigmoid')
+    return {'activation': 'sigmoid', **arch}
+
+
+def _exported_activation(proto: onnx.ModelProto) -> str | None:
+    arch = _exported_architecture(proto)
+    return None if arch is None else arch['activation']
 
 
 def config_from_source(source: str | Path) -> tuple[TrainConfig, str]:
@@ -119,11 +128,10 @@ def config_from_source(source: str | Path) -> tuple[TrainConfig, str]:
     meta = {p.key.removeprefix(METADATA_PREFIX): p.value for p in proto.metadata_props}
     base = preset(FINETUNE_PRESET).to_dict()
     try:
-        arch = json.loads(meta.get('architecture', ''))
+        arch = _exported_architecture(proto)
         curvature = arch.pop('curvature', base['curvature'])
         for key in ('model', 'exported'):
             arch.pop(key, None)
-        arch.setdefault('activation', 'sigmoid')        # files from before it was recorded
         config = TrainConfig.from_dict({
             **base, 'arch': arch, 'curvature': curvature,
             'input_scaling': meta.get('input_scaling'),
@@ -139,9 +147,7 @@ def config_from_source(source: str | Path) -> tuple[TrainConfig, str]:
 
 def _check_fits(config: TrainConfig, source: InitSource) -> None:
     """ValueError unless ``config``'s regressor has every tensor of ``source`` (name, shape)."""
-    decoder = (CurvatureDecoder(config.curvature) if config.target_scaling == CURVATURE_TARGET
-               else None)
-    want = ShapeRegressor(config.arch, decoder).state_dict()
+    want = regressor_for(config).state_dict()
     bad = sorted(k for k, v in source.state.items() if k not in want or want[k].shape != v.shape)
     if bad or not source.state:
         raise ValueError(f'{source.path}: the network its metadata describe does not hold its '

@@ -47,6 +47,16 @@ def last_weights(run_dir: str | Path, keys) -> tuple[dict, dict[str, float]]:
     raise ValueError(f'{path}: its model holds no regressor of this run\'s configuration')
 
 
+def regressor_for(config: TrainConfig) -> ShapeRegressor:
+    """An untrained regressor of ``config``'s network, curvature decoder unfitted.
+
+    It has the tensor names and shapes of the network's trained weights.
+    """
+    decoder = (CurvatureDecoder(config.curvature) if config.target_scaling == CURVATURE_TARGET
+               else None)
+    return ShapeRegressor(config.arch, decoder)
+
+
 def load_shape_model(run_dir: str | Path, weights: str = 'best') -> tuple[ShapeNet, TrainConfig]:
     """(``ShapeNet`` in eval mode on CPU, its ``TrainConfig``) from a run directory.
 
@@ -71,9 +81,7 @@ def load_run_weights(run_dir: str | Path, weights: str = 'best'
                                 f'{", ".join(missing)})')
     config = load_config(run / 'config.yaml')
     state = load_scalers(run / 'scalers.npz')
-    decoder = (CurvatureDecoder(config.curvature) if config.target_scaling == CURVATURE_TARGET
-               else None)
-    regressor = ShapeRegressor(config.arch, decoder)
+    regressor = regressor_for(config)
     source, record = run / ('model.pt' if weights == 'best' else 'checkpoint.pt'), None
     try:
         if weights == 'best':

@@ -221,6 +221,11 @@ class Trainer:
                   f'{self.config.input_scaling}: the copied weights see inputs scaled unlike '
                   f'those they learned on; set input_scaling: {self.source.scaling.kind} to '
                   'fine-tune it', file=sys.stderr)
+        if adopted and self.config.input_noise_floor > 0:
+            print(f'edgefbg train: warning: init_from {self.source.path}: its input scaling is '
+                  f'kept (init_scaling source), so input_noise_floor '
+                  f'{self.config.input_noise_floor:g} does not apply; --init-scaling refit '
+                  'fits the floored whitening', file=sys.stderr)
         self.info['init_from'] = describe(self.source, adopted, copied, skipped, missing,
                                           residual)
 
@@ -233,11 +238,6 @@ class Trainer:
     def _fit_scalers(self, train, val) -> None:
         dev, cfg = self.device, self.config
         adopted = self._source_scaling()
-        if adopted is not None and cfg.input_noise_floor > 0:
-            print(f'edgefbg train: warning: init_from {self.source.path}: its input scaling is '
-                  f'kept (init_scaling source), so input_noise_floor {cfg.input_noise_floor:g} '
-                  'does not apply; --init-scaling refit fits the floored whitening',
-                  file=sys.stderr)
         self.in_scale = adopted or InputScaling(
             cfg.input_scaling, noise_floor=cfg.input_noise_floor).fit(train.spectra)
         self.out_scale = TargetScaling(cfg.target_scaling).fit(train.points)
