@@ -49,7 +49,8 @@ def recordings(preset: str, setups: int, sessions: int, seconds: float, seed: in
             state = stream.advance(n)
             expected = twin.expected_spectra(state.kappa, stream.session, state.drift,
                                              state.wl_jitter)
-            read = twin.spectrometer.read_out(expected, stream.rng_noise, stream.dark_ref)
+            read = twin.spectrometer.read_out(expected, stream.rng_noise, stream.dark_ref,
+                                                stream.session.noise_scale)
             truth = markers_from_kappa(state.kappa, cfg.fiber, cfg.mocap)[0]
             yield expected, read, truth[SPECTRA_PER_SAMPLE - 1:]
 

@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
-from edgefbg_ros.sim.config import MocapConfig
+from edgefbg_ros.sim.config import MocapConfig, with_overrides
 from edgefbg_ros.sim.presets import get_preset
+from edgefbg_ros.sim.sessions import draw_session, draw_setup
 from edgefbg_ros.sim.shapes import mocap_observe
-from edgefbg_ros.sim.twin import Twin
+from edgefbg_ros.sim.twin import SessionStream, Twin
 
 
 @pytest.fixture(scope='module')
@@ -79,3 +80,32 @@ def test_session_drifts_follow_their_scales():
     want = [nz.temperature_drift_k, np.deg2rad(
         nz.twist_drift_deg), src.power_drift, src.center_drift_nm, nz.wavelength_drift_nm]
     np.testing.assert_allclose(sd, want, rtol=0.2)
+
+
+def test_session_noise_factor_scales_the_read_out_and_nothing_else():
+    base = get_preset('paper')
+    noisy_cfg = with_overrides(base, nuisance__session_noise_log_sd=0.5)
+    twin = Twin(base)
+    setup = draw_setup(base, 3)
+    plain = [draw_session(base, setup, twin.gratings, 5, i) for i in range(400)]
+    varied = [draw_session(noisy_cfg, setup, twin.gratings, 5, i) for i in range(400)]
+    assert all(s.noise_scale == 1.0 for s in plain)
+    # the factor is drawn last: every other session constant is the default's
+    for a, b in zip(plain, varied):
+        assert (a.gain, a.twist_offset, a.wavelength_offset) == (
+            b.gain, b.twist_offset, b.wavelength_offset)
+    log_k = np.log([s.noise_scale for s in varied])
+    np.testing.assert_allclose(log_k.std(), 0.5, rtol=0.1)
+    assert abs(log_k.mean()) < 0.1
+    # a recording's noise (half the variance of consecutive frames' differences, above the
+    # signal's change) follows its factor; the noise-free counts are the default's
+    noisy_twin = Twin(noisy_cfg)
+    ratios = []
+    for index in range(6):
+        a = SessionStream(twin, setup.setup_id, 5, index, 100.0).next(400).spectra
+        stream = SessionStream(noisy_twin, setup.setup_id, 5, index, 100.0)
+        b = stream.next(400).spectra
+        noise_a = np.median(np.diff(a, axis=0).var(axis=0))
+        noise_b = np.median(np.diff(b, axis=0).var(axis=0))
+        ratios.append(noise_b / noise_a / stream.session.noise_scale ** 2)
+    np.testing.assert_allclose(ratios, 1.0, rtol=0.15)

@@ -259,6 +259,12 @@ class NuisanceConfig:
     """S.d. of the session's change of that offset (nm): the bench has warmed or cooled."""
     wavelength_drift_nm: float = 0.01
     """S.d. of the wavelength-calibration random walk over 60 s within a session (nm)."""
+    session_noise_log_sd: float = 0.0
+    """Log-normal s.d. of the session's read-out noise factor (the random part of
+    `Spectrometer.read_out` times ``exp(N(0, s.d.))``): a spectrometer unit's read noise and the
+    user's integration time or scans to average differ between recordings, which
+    benchmarks/bench_noise.py's ``k`` models. 0 (the default): every recording has the
+    spectrometer's own noise, and no random number is drawn for it."""
 
 
 @dataclass(frozen=True)

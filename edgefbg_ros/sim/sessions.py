@@ -48,6 +48,8 @@ class Session:
     gain: float
     wavelength_offset: float
     """Wavelength-calibration offset at the session's start (nm): the setup's plus a change."""
+    noise_scale: float = 1.0
+    """Factor on the read-out's random part (`NuisanceConfig.session_noise_log_sd`)."""
 
 
 def global_setup_id(cfg: SimConfig, sensor: int, index: int) -> int:
@@ -106,6 +108,8 @@ def draw_session(cfg: SimConfig, setup: Setup, gr: Gratings, seed: int, index: i
         twist_offset=setup.base_twist + np.deg2rad(rng.normal(0, nz.session_twist_deg)),
         gain=setup.connector_gain * (1 + rng.normal(0, nz.session_gain)),
         wavelength_offset=setup.wavelength_offset + rng.normal(0, nz.session_wavelength_offset_nm),
+        noise_scale=(float(np.exp(rng.normal(0, nz.session_noise_log_sd)))
+                     if nz.session_noise_log_sd > 0 else 1.0),
     )
 
 

@@ -92,11 +92,15 @@ class Spectrometer:
         return (lines + bg) * self.prnu
 
     def read_out(self, expected: np.ndarray, rng: np.random.Generator,
-                 dark_ref: np.ndarray) -> np.ndarray:
-        """Shot and read noise, dark offset, ADC rounding and saturation, dark subtraction."""
+                 dark_ref: np.ndarray, noise_scale: float = 1.0) -> np.ndarray:
+        """Shot and read noise, dark offset, ADC rounding and saturation, dark subtraction.
+
+        ``noise_scale`` multiplies the shot and read noise (a session's
+        `sessions.Session.noise_scale`); the dark reference's error is its own measurement's.
+        """
         spec = self.cfg.spectrometer
         e = spec.electrons_per_count
-        sd = np.sqrt(np.maximum(expected, 0) / e + (spec.read_noise_e / e) ** 2)
+        sd = noise_scale * np.sqrt(np.maximum(expected, 0) / e + (spec.read_noise_e / e) ** 2)
         raw = expected + self.dark + sd * rng.standard_normal(expected.shape)
         adc = np.clip(np.rint(raw), 0, self.full_scale)
         return (adc - dark_ref).astype(np.float32)

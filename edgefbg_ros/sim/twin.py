@@ -191,7 +191,8 @@ class SessionStream:
         state = self.advance(n)
         kappa, drift = state.kappa, state.drift
         expected = self.twin.expected_spectra(kappa, self.session, drift, state.wl_jitter)
-        spectra = self.twin.spectrometer.read_out(expected, self.rng_noise, self.dark_ref)
+        spectra = self.twin.spectrometer.read_out(expected, self.rng_noise, self.dark_ref,
+                                                  self.session.noise_scale)
         markers, _ = markers_from_kappa(kappa, cfg.fiber, cfg.mocap)
         observed = mocap_observe(markers, cfg.mocap, self.rng_mocap, self.rng_dropout)
         k_planes = self.twin.planes_of(kappa)
