@@ -35,6 +35,7 @@ import torch
 from bench_tables import as_dataset, named_models, print_by_setup, print_error_table, tip_errors
 
 from edgefbg_ros.baselines import fit_baseline
+from edgefbg_ros.cli.simulate import sim_override
 from edgefbg_ros.contract import SHIPPED_MODEL
 from edgefbg_ros.evaluate.compare import tukey_table
 from edgefbg_ros.learn.calibrate import (
@@ -76,6 +77,11 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--known-setups', type=int, default=24,
                     help='the known setups 0..N-1 (those the models were trained on; default 24, '
                     'the shipped model\'s; 2 for the models before session 7)')
+    ap.add_argument('--sim-set', dest='sim_overrides', action='append', type=sim_override,
+                    default=[], metavar='SECTION.FIELD=VALUE',
+                    help="the new day's recordings (calibration and test) with this simulator "
+                    'constant changed, e.g. a noisier spectrometer; the known setups keep the '
+                    "preset's")
     ap.add_argument('--threads', type=int, default=1)
     return ap
 
@@ -95,11 +101,12 @@ def transfer_errors(args: argparse.Namespace) -> tuple[dict[str, dict[float, lis
     errs: dict[str, dict[float, list]] = {
         k: {L: [] for L in args.lengths}
         for k in sum(rows.values(), []) + ['classical (a)', 'classical (b)']}
+    day = dict(args.sim_overrides)
     for u in args.new_setups:
         cal = as_dataset(simulate_dataset('paper', sessions=1, seconds=cal_len / 0.8 + 1,
-                                          seed=41, first_setup=u), 'bench_transfer')
+                                          seed=41, first_setup=u, **day), 'bench_transfer')
         test = simulate_dataset('paper', sessions=1, seconds=args.test_seconds, seed=42,
-                                first_setup=u)
+                                first_setup=u, **day)
         a = tip_errors(classical_known.predict(test['spectra']), test['points'])
         for L in args.lengths:
             errs['classical (a)'][L].append(a)
@@ -141,9 +148,10 @@ def main():
     t_start = time.perf_counter()
     errs, rows = transfer_errors(args)
     names = list(rows)
+    changed = ''.join(f', {k}={v}' for k, v in args.sim_overrides)
     print(f'\nNew setups {args.new_setups}: test recording {args.test_seconds:g} s each '
-          f'(seed 42), calibration recording seed 41; calibration {args.steps} steps x '
-          f'batch {args.batch}. Tip error median [mm] (mean):\n')
+          f'(seed 42), calibration recording seed 41{changed}; calibration {args.steps} '
+          f'steps x batch {args.batch}. Tip error median [mm] (mean):\n')
     print_error_table(errs, args.lengths, 's')
     if 30.0 in args.lengths:
         per_setup = {f'{k} 30 s': errs[k][30.0] for k in errs if errs[k][30.0]}
