@@ -44,12 +44,18 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_tables import bin_labels, binned_medians, named_models, print_by_setup, tip_errors
+from bench_tables import (
+    bin_labels,
+    binned_medians,
+    named_models,
+    print_by_setup,
+    print_tukey,
+    tip_errors,
+)
 
 from edgefbg_ros.baselines import fit_baseline
 from edgefbg_ros.data.dataset import Dataset, dataset_from_arrays, load_dataset
 from edgefbg_ros.data.splits import split_indices
-from edgefbg_ros.evaluate.compare import tukey_table
 from edgefbg_ros.evaluate.predictors import smoothed
 from edgefbg_ros.runtime.model import ShapeModel
 from edgefbg_ros.runtime.smoothing import SmoothingConfig
@@ -184,11 +190,7 @@ def main() -> int:
         print_by_curvature(train, columns, with_kappa, learned + [CLASSICAL, ORACLE])
     print('\nTukey HSD on the tip error (A - B, mean mm [95 % CI], p):')
     for col, errs in columns.items():
-        groups = {r: errs[r] for r in rows if r in errs and r != ORACLE}
-        for t in tukey_table(groups):
-            if t['a'] in learned or t['b'] in learned:
-                print(f"- {col}: {t['a']} - {t['b']}: {t['mean_diff_mm']:+.1f} "
-                      f"[{t['ci_low_mm']:+.1f}, {t['ci_high_mm']:+.1f}], p = {t['pvalue']:.2g}")
+        print_tukey({r: errs[r] for r in rows if r in errs and r != ORACLE}, col, learned)
     print(f'\nwall {time.perf_counter() - t0:.0f} s')
     return 0
 

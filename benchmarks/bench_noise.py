@@ -26,7 +26,7 @@ import sys
 import time
 
 import numpy as np
-from bench_tables import named_models
+from bench_tables import named_models, print_tukey
 
 from edgefbg_ros.runtime.model import ShapeModel
 from edgefbg_ros.sim.presets import get_preset
@@ -94,6 +94,10 @@ def main() -> int:
         cells = [np.concatenate(errs[name, k]) for k in args.scales]
         print(f'| {name} | ' + ' | '.join(f'{np.median(c):.1f} ({np.mean(c):.1f})'
                                           for c in cells) + ' |')
+    if len(models) > 1:
+        print('\nTukey HSD on the tip error (A - B, mean mm [95 % CI], p):')
+        for k in args.scales:
+            print_tukey({name: np.concatenate(errs[name, k]) for name in models}, f'k = {k:g}')
     print(f'\nwall {time.perf_counter() - t0:.0f} s')
     return 0
 

@@ -9,6 +9,7 @@ import numpy as np
 from scipy.stats import wilcoxon
 
 from edgefbg_ros.data.dataset import Dataset
+from edgefbg_ros.evaluate.compare import tukey_table
 from edgefbg_ros.evaluate.metrics import per_sample_errors
 
 
@@ -48,6 +49,18 @@ def print_error_table(errors: Mapping[str, Mapping[float, Sequence[np.ndarray]]]
             e = np.concatenate(list(per[c]))
             cells.append(f'{np.nanmedian(e):.1f} ({np.nanmean(e):.1f})')
         print(f'| {name} | ' + ' | '.join(cells) + ' |')
+
+
+def print_tukey(groups: Mapping[str, np.ndarray], label: str = '',
+                keep: Sequence[str] | None = None) -> None:
+    """Markdown bullets of Tukey's HSD on per-sample errors (mm): ``- label: A - B: diff [95 %
+    CI], p``; only pairs with a member of ``keep`` when given. Consecutive samples are
+    correlated, so the p-values are optimistic."""
+    lead = f'{label}: ' if label else ''
+    for t in tukey_table(groups):
+        if keep is None or t['a'] in keep or t['b'] in keep:
+            print(f"- {lead}{t['a']} - {t['b']}: {t['mean_diff_mm']:+.1f} "
+                  f"[{t['ci_low_mm']:+.1f}, {t['ci_high_mm']:+.1f}], p = {t['pvalue']:.2g}")
 
 
 def print_by_setup(setups: Sequence[int], errors: Mapping[str, Sequence[np.ndarray]],

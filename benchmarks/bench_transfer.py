@@ -32,12 +32,18 @@ from pathlib import Path
 import numpy as np
 import onnx
 import torch
-from bench_tables import as_dataset, named_models, print_by_setup, print_error_table, tip_errors
+from bench_tables import (
+    as_dataset,
+    named_models,
+    print_by_setup,
+    print_error_table,
+    print_tukey,
+    tip_errors,
+)
 
 from edgefbg_ros.baselines import fit_baseline
 from edgefbg_ros.cli.simulate import sim_override
 from edgefbg_ros.contract import SHIPPED_MODEL
-from edgefbg_ros.evaluate.compare import tukey_table
 from edgefbg_ros.learn.calibrate import (
     CalibrationConfig,
     CalibrationResult,
@@ -158,9 +164,7 @@ def main():
         per_setup |= {f'{name} 0 s': errs[rows[name][0]][0.0] for name in names
                       if 0.0 in args.lengths}
         print('\nTukey HSD on the tip error (A - B, mm; alpha 0.05):')
-        for r in tukey_table({k: np.concatenate(v) for k, v in per_setup.items()}):
-            print(f"- {r['a']} - {r['b']}: {r['mean_diff_mm']:+.1f} "
-                  f"[{r['ci_low_mm']:+.1f}, {r['ci_high_mm']:+.1f}], p = {r['pvalue']:.2g}")
+        print_tukey({k: np.concatenate(v) for k, v in per_setup.items()})
         print_by_setup(args.new_setups, per_setup, 'New setups')
     print(f'\nwall {time.perf_counter() - t_start:.0f} s')
 
