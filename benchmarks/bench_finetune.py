@@ -106,8 +106,10 @@ def finetune_errors(args: argparse.Namespace) -> dict[str, dict[float, np.ndarra
             cfg = TrainConfig.from_dict(base.to_dict())
             cfg.epochs, cfg.init_from, cfg.threads = args.epochs, init, args.threads
             cfg.init_scaling = args.init_scaling
+            # resume=False: a run directory left by an earlier invocation (of another model
+            # file at the same path, say) must not stand in for this one's training
             res = fit(cfg, train, val, run_dir=Path(args.out) / f'{name[:4]}_{minutes:g}min',
-                      progress=False)
+                      progress=False, resume=False)
             pred = predict_points(res.model, test['spectra'])
             errs[name][minutes] = per_sample_errors(pred, test['points'])[0]
             print(f'{minutes:g} min, {name}: {len(train)} training samples, best epoch '
