@@ -15,6 +15,7 @@ from edgefbg_ros.data.splits import split_indices
 from edgefbg_ros.learn import export_onnx, fit, load_run_predictor, preset
 from edgefbg_ros.learn.export import parity_mm
 from edgefbg_ros.learn.predictor import load_shape_model
+from edgefbg_ros.learn.trainer import Trainer
 from edgefbg_ros.sim import simulate_dataset
 
 
@@ -371,7 +372,6 @@ def test_train_without_config_takes_the_network_of_its_init_source(tmp_path, dat
     assert edgefbg(['train', '--data', str(data_path), '-o', str(tmp_path / 'none')]) == 2
     assert 'train needs --config' in capsys.readouterr().err
     # input_noise_floor: whitening only, and a kept source scaling is not silently floored
-    from edgefbg_ros.learn.trainer import Trainer
     with pytest.raises(ValueError, match='zscore_multi only'):
         dataclasses.replace(preset('tiny'), input_noise_floor=1.0).validate()
     floored = dataclasses.replace(got, input_noise_floor=3.0, init_from=str(onnx_path), epochs=1)

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from edgefbg_ros.learn.scaling import frame_noise_variance
 from edgefbg_ros.sim.config import MocapConfig, with_overrides
 from edgefbg_ros.sim.presets import get_preset
 from edgefbg_ros.sim.sessions import draw_session, draw_setup
@@ -97,7 +98,7 @@ def test_session_noise_factor_scales_the_read_out_and_nothing_else():
     log_k = np.log([s.noise_scale for s in varied])
     np.testing.assert_allclose(log_k.std(), 0.5, rtol=0.1)
     assert abs(log_k.mean()) < 0.1
-    # a recording's noise (half the variance of consecutive frames' differences, above the
+    # a recording's noise (the training's estimate from consecutive frames, above the
     # signal's change) follows its factor; the noise-free counts are the default's
     noisy_twin = Twin(noisy_cfg)
     ratios = []
@@ -105,7 +106,6 @@ def test_session_noise_factor_scales_the_read_out_and_nothing_else():
         a = SessionStream(twin, setup.setup_id, 5, index, 100.0).next(400).spectra
         stream = SessionStream(noisy_twin, setup.setup_id, 5, index, 100.0)
         b = stream.next(400).spectra
-        noise_a = np.median(np.diff(a, axis=0).var(axis=0))
-        noise_b = np.median(np.diff(b, axis=0).var(axis=0))
+        noise_a, noise_b = frame_noise_variance(a[None]), frame_noise_variance(b[None])
         ratios.append(noise_b / noise_a / stream.session.noise_scale ** 2)
     np.testing.assert_allclose(ratios, 1.0, rtol=0.15)
