@@ -95,6 +95,34 @@ def test_resume_continues_exactly_and_is_deterministic(tmp_path, parts):
         fit(other, train, val, run_dir=tmp_path / 'full', progress=False)
 
 
+def test_resume_refuses_other_data_or_a_replaced_init_file(tmp_path, parts):
+    """The configuration names data and ``init_from`` by path: the same command after the
+    data were re-simulated, or after the source file was replaced (a new shipped default),
+    must not continue the old run as if it had trained on the new inputs."""
+    train, val, _ = parts
+    cfg = preset('tiny')
+    cfg.epochs = 1
+    fit(cfg, train, val, run_dir=tmp_path / 'a', progress=False)
+    fit(dataclasses.replace(cfg, seed=99), train, val, run_dir=tmp_path / 'b', progress=False)
+    src = tmp_path / 'src.onnx'
+    export_onnx(tmp_path / 'a', src)
+    tune = dataclasses.replace(cfg, init_from=str(src), epochs=1)
+    first = fit(tune, train, val, run_dir=tmp_path / 'tune', progress=False)
+    again = dataclasses.replace(tune, epochs=2)
+    assert fit(again, train, val, run_dir=tmp_path / 'tune', progress=False).info[
+        'resumed_at_epoch'] == 2                          # the same inputs resume as before
+    other_train = train.subset(np.arange(len(train.spectra) - 10))
+    with pytest.raises(ValueError, match=r'other inputs \(train differ\)'):
+        fit(again, other_train, val, run_dir=tmp_path / 'tune', progress=False)
+    export_onnx(tmp_path / 'b', src)                      # the file replaced at the same path
+    with pytest.raises(ValueError, match=r'init_from \(weights '
+                       + first.info['init_from']['sha256']):
+        fit(again, train, val, run_dir=tmp_path / 'tune', progress=False)
+    fresh = fit(again, train, val, run_dir=tmp_path / 'tune', progress=False, resume=False)
+    assert fresh.info['init_from']['sha256'] != first.info['init_from']['sha256']
+    assert 'resumed_at_epoch' not in fresh.info
+
+
 def test_callback_stops_or_raises_and_budget(parts):
     train, val, _ = parts
     cfg = preset('tiny')

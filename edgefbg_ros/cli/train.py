@@ -16,7 +16,9 @@
 -o RUN_DIR`` fine-tunes the shipped model on a user's recordings. With a single ``--data`` and no
 ``--val`` the data are split by ``--split`` (default ``sessions``: whole recordings held out for
 validation and test) and the test part is scored into ``RUN_DIR/test_metrics.json``. Running
-the same command again on the same RUN_DIR resumes an interrupted run. With ``--val``,
+the same command again on the same RUN_DIR resumes an interrupted run; it is refused when the
+data or the ``--init-from`` file's weights changed since (a re-simulated set, a replaced model
+file). With ``--val``,
 ``--test`` names held-out data that the final model is scored on instead.
 
 ``--data sim:PRESET`` trains on new twin recordings in every epoch

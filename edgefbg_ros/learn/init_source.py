@@ -18,6 +18,7 @@ them and must start from the source's whole regressor:
 
 from __future__ import annotations
 
+import hashlib
 import json
 import sys
 from dataclasses import dataclass
@@ -59,6 +60,21 @@ class InitSource:
     activation: str | None = None
     """The source regressor's ``ArchSpec.activation`` (files from before it existed: the
     paper's Sigmoid), None where the source does not say (e.g. a foreign ONNX file)."""
+
+    def digest(self) -> str:
+        """A hash of the source's tensors and input scaling: what a resumed run must match.
+
+        The path alone does not say what a run started from: a model file replaced at the same
+        path (a new shipped default) is another source.
+        """
+        h = hashlib.sha256()
+        arrays = {name: t.detach().cpu().numpy() for name, t in self.state.items()}
+        if self.scaling is not None:
+            arrays.update(self.scaling.state())
+        for name in sorted(arrays):
+            h.update(name.encode())
+            h.update(np.ascontiguousarray(arrays[name], np.float32).tobytes())
+        return h.hexdigest()[:16]
 
     def scaling_for(self, kind: str) -> InputScaling | None:
         """The source's scaling where it is of ``kind`` (a run adopts it), else None."""
@@ -281,7 +297,8 @@ def describe(source: InitSource, adopted: bool, copied: int, skipped: list[str],
     parameters the source lacks, fitted by `recover_folded` when ``residual_mm`` is given, else
     started fresh.
     """
-    out = {'run': str(source.path), 'tensors': copied, 'not_fitting': skipped,
+    out = {'run': str(source.path), 'sha256': source.digest(), 'tensors': copied,
+           'not_fitting': skipped,
            'input_scaling': 'source' if adopted else 'refitted'}
     if recovered and residual_mm is None:
         out['fresh'] = recovered

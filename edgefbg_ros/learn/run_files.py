@@ -115,8 +115,13 @@ class Checkpoint:
                     'info': trainer.provenance()}, self.path)
 
     def load(self, trainer) -> None:
-        """Restore the trainer's state; the next epoch is the one after the saved one."""
+        """Restore the trainer's state; the next epoch is the one after the saved one.
+
+        RunFileError, before anything is restored, when the checkpoint was trained on other
+        data or started from another ``init_from`` source than ``trainer`` (`check_same_inputs`).
+        """
         ck = load_torch_file(self.path, map_location=trainer.device)
+        check_same_inputs(self.path, ck.get('info') or {}, trainer.info)
         trainer.model.load_state_dict(ck['model'])
         trainer.optimizer.load_state_dict(ck['optimizer'])
         if trainer.scheduler is not None and ck.get('scheduler'):
@@ -128,6 +133,30 @@ class Checkpoint:
         trainer.bad_epochs, trainer.history = ck['bad_epochs'], ck['history']
         trainer.epoch = ck['epoch']
         trainer.steps = ck.get('steps', trainer.config.warmup_steps)
+
+
+RESUME_INPUTS = ('train', 'val')
+"""``info`` entries (`dataset_id`) whose ``n`` and ``sha256`` a resumed run must match."""
+
+
+def check_same_inputs(path: Path, saved: dict[str, Any], now: dict[str, Any]) -> None:
+    """RunFileError when a checkpoint's run saw other data or another ``init_from`` source.
+
+    The configuration names its data and source by path only (`RunArtefacts.check_resume`);
+    the same command after the data set was re-simulated, or after the ``init_from`` file was
+    replaced, would otherwise continue the old run and export it as if trained on the new.
+    Checkpoints that predate an entry are not refused for lacking it.
+    """
+    differ = [name for name in RESUME_INPUTS if name in saved and name in now
+              and any(saved[name].get(k) != now[name].get(k) for k in ('n', 'sha256'))]
+    old, new = (saved.get('init_from') or {}).get('sha256'), (now.get('init_from') or {}).get(
+        'sha256')
+    if old is not None and old != new:
+        differ.append(f'init_from (weights {old}, now {new})')
+    if differ:
+        raise RunFileError(f'{path}: the checkpoint\'s run was trained on other inputs '
+                           f'({", ".join(differ)} differ): it cannot be resumed with these; '
+                           'use a new run directory')
 
 
 def epoch_record(history: list[dict[str, float]], epoch: int) -> dict[str, float]:
