@@ -121,6 +121,11 @@ def test_resume_refuses_other_data_or_a_replaced_init_file(tmp_path, parts):
     fresh = fit(again, train, val, run_dir=tmp_path / 'tune', progress=False, resume=False)
     assert fresh.info['init_from']['sha256'] != first.info['init_from']['sha256']
     assert 'resumed_at_epoch' not in fresh.info
+    import onnx
+    meta = {p.key: p.value for p in onnx.load(str(export_onnx(
+        tmp_path / 'tune', tmp_path / 'tuned.onnx'))).metadata_props}
+    assert json.loads(meta['edgefbg.trained_on'])['init_from'] == {
+        'run': str(src), 'sha256': fresh.info['init_from']['sha256']}
 
 
 def test_callback_stops_or_raises_and_budget(parts):

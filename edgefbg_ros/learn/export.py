@@ -123,7 +123,8 @@ def export_onnx(run_dir_or_result, out_path: str | Path,
     if info.get('train_source'):
         trained_on['train_source'] = info['train_source']
     if info.get('init_from'):
-        trained_on['init_from'] = {'run': info['init_from']['run']}
+        trained_on['init_from'] = {k: info['init_from'][k] for k in ('run', 'sha256')
+                                   if k in info['init_from']}
     if last is not None:
         trained_on['weights'] = {'state': 'last', 'epoch': int(last['epoch'])}
     elif info.get('best_epoch'):
