@@ -42,7 +42,7 @@ from bench_tables import (
 )
 
 from edgefbg_ros.baselines import fit_baseline
-from edgefbg_ros.cli.simulate import sim_override
+from edgefbg_ros.cli.simulate import add_sim_set
 from edgefbg_ros.contract import SHIPPED_MODEL
 from edgefbg_ros.learn.calibrate import (
     CalibrationConfig,
@@ -83,9 +83,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--known-setups', type=int, default=24,
                     help='the known setups 0..N-1 (those the models were trained on; default 24, '
                     'the shipped model\'s; 2 for the models before session 7)')
-    ap.add_argument('--sim-set', dest='sim_overrides', action='append', type=sim_override,
-                    default=[], metavar='SECTION.FIELD=VALUE',
-                    help="the new day's recordings (calibration and test) with this simulator "
+    add_sim_set(ap, "the new day's recordings (calibration and test) with this simulator "
                     'constant changed, e.g. a noisier spectrometer; the known setups keep the '
                     "preset's")
     ap.add_argument('--threads', type=int, default=1)

@@ -27,6 +27,15 @@ def sim_override(text: str) -> tuple[str, object]:
         return key, value
 
 
+def add_sim_set(parser: argparse.ArgumentParser, help: str) -> None:
+    """``--sim-set SECTION.FIELD=VALUE``, repeatable, into ``args.sim_overrides``.
+
+    The option by which a command that simulates recordings itself changes a constant.
+    """
+    parser.add_argument('--sim-set', dest='sim_overrides', action='append', type=sim_override,
+                        default=[], metavar='SECTION.FIELD=VALUE', help=help)
+
+
 def _output(text: str) -> Path:
     """``-o``: ``OUT.npz`` or a bag directory name; any other file suffix is refused.
 

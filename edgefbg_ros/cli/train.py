@@ -34,7 +34,7 @@ import argparse
 import json
 import sys
 
-from edgefbg_ros.cli.simulate import sim_override
+from edgefbg_ros.cli.simulate import add_sim_set
 from edgefbg_ros.data.dataset import load_dataset
 from edgefbg_ros.data.splits import SPLIT_CHOICES
 from edgefbg_ros.learn.config import INIT_SCALINGS, PRECISIONS, load_config
@@ -99,9 +99,7 @@ def add_parser(subparsers) -> None:
                    help='with --sim-new-setups: also new recordings of setups 0..K-1 in every '
                    'epoch, so a continued model keeps the setups it knew (default '
                    f'{sim.known_setups})')
-    p.add_argument('--sim-set', dest='sim_overrides', action='append', type=sim_override,
-                   default=[], metavar='SECTION.FIELD=VALUE',
-                   help='with sim:PRESET: override a simulator constant (as simulate --set)')
+    add_sim_set(p, 'with sim:PRESET: override a simulator constant (as simulate --set)')
     p.set_defaults(func=run)
 
 
