@@ -20,6 +20,7 @@
     min_peak_counts: 2000.0   # a spectrum peaking below this has no light; 0 = off
     smoothing_ms: 0.0         # causal low-pass on the shapes (lag ~ this); 0 = raw per frame
     smoothing_reset_ms: 100.0 # a gap longer than this restarts the filter from the new shape
+    noise_warn_ratio: 1.5     # WARN when the spectra's noise s.d. exceeds this x the model's training's; 0 = off
     diagnostics_period: 1.0
     log_throttle_s: 2.0
     # /fbg/spectra is taken best effort, depth 5 (sensor data, docs/design.md §3). At ~1 kHz on a

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from edgefbg_ros.learn.scaling import frame_noise_variance
+from edgefbg_ros.runtime.noise import frame_noise_variance
 from edgefbg_ros.sim.config import MocapConfig, with_overrides
 from edgefbg_ros.sim.presets import get_preset
 from edgefbg_ros.sim.sessions import draw_session, draw_setup

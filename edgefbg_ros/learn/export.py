@@ -34,6 +34,7 @@ from edgefbg_ros.contract import (
     WAVELENGTH_MAX_NM,
     WAVELENGTH_MIN_NM,
 )
+from edgefbg_ros.runtime.noise import METADATA_KEY as NOISE_METADATA_KEY
 
 from .config import CURVATURE_TARGET, TrainConfig
 from .model import ShapeNet, predict_points
@@ -130,7 +131,10 @@ def export_onnx(run_dir_or_result, out_path: str | Path,
     elif info.get('best_epoch'):
         trained_on['weights'] = {'state': 'best', 'epoch': int(info['best_epoch']),
                                  'select_on': config.select_on}
-    meta = model_metadata(config, trained_on, _run_metrics(run, info, last), metadata_extra)
+    extra = dict(metadata_extra or {})
+    if info.get(NOISE_METADATA_KEY):
+        extra.setdefault(NOISE_METADATA_KEY, f'{float(info[NOISE_METADATA_KEY]):.6g}')
+    meta = model_metadata(config, trained_on, _run_metrics(run, info, last), extra)
     del proto.metadata_props[:]
     for key, value in meta.items():
         proto.metadata_props.add(key=key, value=value)

@@ -46,6 +46,7 @@ from __future__ import annotations
 import numpy as np
 
 from edgefbg_ros.contract import BINS, POINTS
+from edgefbg_ros.runtime.noise import frame_noise_variance
 
 from .config import CURVATURE_TARGET, TARGET_SPACES
 
@@ -56,23 +57,6 @@ def _sym_power(cov: np.ndarray, power: float, eig_floor: float) -> np.ndarray:
     top = np.maximum(d.max(axis=-1, keepdims=True), np.finfo(np.float64).tiny)
     d = np.maximum(d, eig_floor * top)
     return (u * d[..., None, :] ** power) @ np.swapaxes(u, -1, -2)
-
-
-def frame_noise_variance(spectra: np.ndarray) -> float:
-    """Noise variance per bin (counts²) of samples ``[N, k >= 2, 125]`` of consecutive spectra.
-
-    The median over bins of half the variance of consecutive spectra's differences.
-    """
-    x = np.asarray(spectra, np.float64)
-    if x.ndim != 3 or x.shape[1] < 2:
-        raise ValueError(f'input scaling: a noise estimate needs samples of consecutive '
-                         f'spectra [N, k >= 2, {BINS}], got {x.shape}')
-    diff = np.diff(x, axis=1).reshape(-1, x.shape[-1])
-    var = float(np.median(diff.var(axis=0)) / 2.0)
-    if not var > 0:
-        raise ValueError('input scaling: consecutive spectra are identical (no noise to '
-                         'estimate the noise floor from)')
-    return var
 
 
 class InputScaling:

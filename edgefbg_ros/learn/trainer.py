@@ -30,6 +30,9 @@ import numpy as np
 import torch
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
+from edgefbg_ros.runtime.noise import METADATA_KEY as NOISE_METADATA_KEY
+from edgefbg_ros.runtime.noise import frame_noise_variance
+
 from .callbacks import (
     Callback,
     EarlyStopping,
@@ -49,6 +52,8 @@ from .scaling import InputScaling, TargetScaling
 from .tasks import epoch_seed, make_task
 
 VAL_BATCH = 1024
+NOISE_SAMPLES = 20000
+"""Training samples (evenly spaced) whose read-out noise the exported model cites."""
 RECOVERY_SAMPLES = 512
 """Training samples on which an exported source's folded parameters are recovered."""
 
@@ -174,6 +179,9 @@ class Trainer:
         self.info: dict[str, Any] = {
             'train': dataset_id(train), 'val': dataset_id(val),
             'parameters': sum(p.numel() for p in self.model.parameters()), **self.task.stats()}
+        noise = _recordings_noise(train.spectra)
+        if noise is not None:
+            self.info[NOISE_METADATA_KEY] = noise
         if self.source is not None:
             self._start_from_source(train)
         self.model.to(self.device)
@@ -401,6 +409,20 @@ class Trainer:
         if self.artefacts is not None:
             self.artefacts.finish(result, self.best_state)
         return result
+
+
+def _recordings_noise(spectra: np.ndarray) -> float | None:
+    """The training spectra's read-out noise (counts², `runtime.noise.frame_noise_variance`).
+
+    The level the model learned at, which ``infer`` compares the live stream's with.
+
+    None where it cannot be estimated (one spectrum per sample, or frames repeated).
+    """
+    idx = np.linspace(0, len(spectra) - 1, min(NOISE_SAMPLES, len(spectra))).astype(int)
+    try:
+        return frame_noise_variance(spectra[idx])
+    except ValueError:
+        return None
 
 
 def fit(config: TrainConfig, train, val, *, run_dir: str | Path | None = None,

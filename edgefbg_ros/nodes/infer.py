@@ -64,6 +64,7 @@ from edgefbg_ros.nodes.shape_cdr import ShapeCdr
 from edgefbg_ros.runtime.batching import LATE_POLICIES, POLICIES, BatchConfig, BatchRunner
 from edgefbg_ros.runtime.frames import FrameLimits, RejectReason, check_image
 from edgefbg_ros.runtime.model import ModelContractError, ShapeModel
+from edgefbg_ros.runtime.noise import NoiseMonitor, training_noise
 from edgefbg_ros.runtime.poses import tangent_quaternions
 from edgefbg_ros.runtime.smoothing import ShapeSmoother, SmoothingConfig
 from edgefbg_ros.runtime.stamps import STAMP_REJECTIONS, StampTracker, StampVerdict
@@ -121,6 +122,11 @@ class InferConfig:
     smoothing_reset_ms: float = field(default=SmoothingConfig.reset_ms, metadata=_doc(
         'a gap between frames longer than this (lost frames, a paused replay) restarts the '
         'filter from the new shape', gt=0.0))
+    noise_warn_ratio: float = field(default=1.5, metadata=_doc(
+        "/diagnostics warns while the spectra's read-out noise (standard deviation, last 200 "
+        "frames) exceeds this times the noise the model was trained at (its "
+        'edgefbg.input_noise_counts2; the shipped model\'s error doubles at 2x); 0 = off',
+        ge=0.0))
     diagnostics_period: float = field(default=1.0, metadata=_doc(
         'seconds between /diagnostics', gt=0.0))
     log_throttle_s: float = field(default=2.0, metadata=_doc(
@@ -157,6 +163,7 @@ class InferNode(Node):
                                f'{",".join(self.model.providers)}; policy {cfg.overload_policy}')
         self.cdr = ShapeCdr(cfg.frame_id)
         self.smoother = ShapeSmoother(SmoothingConfig(cfg.smoothing_ms, cfg.smoothing_reset_ms))
+        self.noise = NoiseMonitor(training_noise(self.model.metadata))
         self.latency = LatencyStats()
         self.processing = LatencyStats()
         self.input_rate = RateMeter()
@@ -223,6 +230,7 @@ class InferNode(Node):
         if not check.ok:
             self._reject(check.reason.value, check.detail)
             return
+        self.noise.add(check.spectra)
         self.runner.submit(check.spectra, stamp, received,
                            self.stamps.age_ns(stamp, arrival_ns) * 1e-9)
 
@@ -289,6 +297,9 @@ class InferNode(Node):
             'stream_pauses': self.stamps.pauses,
             'smoothing_ms': self.config.smoothing_ms,
             'smoothing_restarts': self.smoother.restarts,
+            'input_noise_counts2': self.noise.estimate(),
+            'trained_noise_counts2': self.noise.reference or float('nan'),
+            'noise_ratio': self.noise.ratio(),
             'pending': r.pending,
             'model_calls': r.calls,
             'mean_batch': r.processed / r.calls if r.calls else 0.0,
@@ -310,7 +321,8 @@ class InferNode(Node):
         """``(level, text)`` of /diagnostics from the recent window, not lifetime totals.
 
         ERROR while the wavelengths mismatch or model calls failed in the window, WARN while
-        frames were rejected or dropped in it, else OK (docs/design.md §3).
+        frames were rejected or dropped in it, or while the spectra are noisier than the model
+        was trained for (``noise_warn_ratio``), else OK (docs/design.md §3).
         """
         recent = self.recent.update(now, {k: values[k] for k in (
             'rejected', 'dropped', 'model_errors', 'budget_misses', 'lost_in_transport')})
@@ -324,6 +336,12 @@ class InferNode(Node):
                             f"{recent['budget_misses']} over budget, "
                             f"{recent['lost_in_transport']} lost in transport in the last "
                             f'{self.recent.window_s:g} s')
+        ratio, limit = values['noise_ratio'], self.config.noise_warn_ratio
+        if limit and ratio > limit:
+            return 'warn', (f'read-out noise {ratio:.2f}x that of the model\'s training '
+                            f"({values['input_noise_counts2']:.0f} against "
+                            f"{values['trained_noise_counts2']:.0f} counts²): expect larger "
+                            'shape errors; fine-tune at these spectrometer settings')
         return 'ok', f"{values['output_rate_hz']:.0f} Hz"
 
     def _publish_diagnostics(self) -> None:
