@@ -16,7 +16,7 @@ from edgefbg_ros.learn import export_onnx, fit, load_run_predictor, preset
 from edgefbg_ros.learn.export import parity_mm
 from edgefbg_ros.learn.predictor import load_shape_model
 from edgefbg_ros.learn.trainer import Trainer
-from edgefbg_ros.runtime.noise import frame_noise_variance
+from edgefbg_ros.runtime.noise import typical_noise
 from edgefbg_ros.sim import simulate_dataset
 
 
@@ -59,8 +59,9 @@ def test_train_export_evaluate(tmp_path, data_path, parts, config):
     assert json.loads(meta['edgefbg.metrics'])['tip_mm'] == test_metrics['tip_mm']
     assert json.loads(meta['edgefbg.architecture'])['model'] == cfg.model
     # the training recordings' read-out noise, which infer compares the live stream's with
-    assert float(meta['edgefbg.input_noise_counts2']) == pytest.approx(
-        frame_noise_variance(parts[0].spectra), rel=1e-5)
+    train = parts[0]
+    assert float(meta['edgefbg.input_noise_fano']) == pytest.approx(typical_noise(
+        train.spectra, np.stack([train.sensor, train.setup, train.session], 1)), rel=1e-5)
 
     reports = {}
     for kind, model_path in (('run', run), ('onnx', onnx_path)):

@@ -16,6 +16,7 @@ from helpers_nodes import (
 from helpers_onnx import build_dummy_model, dummy_points
 
 from edgefbg_ros.nodes.infer import InferNode
+from edgefbg_ros.runtime.noise import noise_fano
 from edgefbg_ros.runtime.poses import tangent_quaternions
 
 T0 = 1_700_000_000_000_000_000
@@ -172,14 +173,15 @@ def test_smoothing_blends_consecutive_shapes_and_restarts_after_a_gap(model):
 
 
 def test_diagnostics_warn_when_the_spectra_are_noisier_than_the_training(tmp_path):
-    """A model file that cites its training noise (``edgefbg.input_noise_counts2``): the node
+    """A model file that cites its training noise (``edgefbg.input_noise_fano``): the node
     serves every frame but warns on /diagnostics while the stream's noise is over
     ``noise_warn_ratio`` times it, and is OK again once the stream is as quiet as training."""
-    model = build_dummy_model(tmp_path / 'noisy.onnx', input_noise_counts2='900')
     base = np.repeat(spectra(7)[:1], 3, axis=0)      # a still fiber: frames differ by noise
     rng = np.random.default_rng(0)
+    trained = noise_fano(base + rng.normal(0, 30.0, (400, *base.shape)))
+    model = build_dummy_model(tmp_path / 'noisy.onnx', input_noise_fano=f'{trained:.6g}')
     with running_infer(model, diagnostics_period=0.1) as (node, feeder, ex):
-        assert node.noise.reference == 900.0
+        assert node.noise.reference == pytest.approx(trained, rel=1e-5)
         for sd, k0 in ((60.0, 0), (30.0, 40), (30.0, 240)):   # 2x the training's, then 1x
             for k in range(k0, k0 + (40 if k0 == 0 else 200)):
                 noisy = base + rng.normal(0, sd, base.shape).astype(np.float32)
@@ -188,7 +190,7 @@ def test_diagnostics_warn_when_the_spectra_are_noisier_than_the_training(tmp_pat
                 values = node.diagnostics_values()
                 assert values['noise_ratio'] == pytest.approx(2.0, rel=0.15)
                 level, text = node.diagnostics_level(values, 0.0)
-                assert level == 'warn' and 'read-out noise ' in text and '900 counts' in text, text
+                assert level == 'warn' and f'against {trained:.3g} counts' in text, text
                 assert spin_until(ex, lambda: feeder.diags and
                                   feeder.diags[-1].status[0].level == b'\x01')
         values = node.diagnostics_values()

@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 10200173594
+    nanoseconds: 9846043211
   starting_time:
-    nanoseconds_since_epoch: 1797957682132501164
-  message_count: 1662
+    nanoseconds_since_epoch: 1798037844141848388
+  message_count: 1659
   topics_with_message_count:
   - topic_metadata:
       name: /diagnostics
@@ -28,7 +28,7 @@ rosbag2_bagfile_information:
           nsec: 854775807
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
-    message_count: 61
+    message_count: 58
   - topic_metadata:
       name: /fbg/path
       type: nav_msgs/msg/Path
@@ -142,13 +142,13 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   relative_file_paths:
-  - live_0.mcap
+  - live_session703_0.mcap
   files:
-  - path: live_0.mcap
+  - path: live_session703_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797957682132501164
+      nanoseconds_since_epoch: 1798037844141848388
     duration:
-      nanoseconds: 10200173594
-    message_count: 1662
+      nanoseconds: 9846043211
+    message_count: 1659
   custom_data: null
   ros_distro: jazzy

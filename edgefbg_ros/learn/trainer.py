@@ -31,7 +31,7 @@ import torch
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from edgefbg_ros.runtime.noise import METADATA_KEY as NOISE_METADATA_KEY
-from edgefbg_ros.runtime.noise import frame_noise_variance
+from edgefbg_ros.runtime.noise import typical_noise
 
 from .callbacks import (
     Callback,
@@ -52,8 +52,6 @@ from .scaling import InputScaling, TargetScaling
 from .tasks import epoch_seed, make_task
 
 VAL_BATCH = 1024
-NOISE_SAMPLES = 20000
-"""Training samples (evenly spaced) whose read-out noise the exported model cites."""
 RECOVERY_SAMPLES = 512
 """Training samples on which an exported source's folded parameters are recovered."""
 
@@ -179,7 +177,7 @@ class Trainer:
         self.info: dict[str, Any] = {
             'train': dataset_id(train), 'val': dataset_id(val),
             'parameters': sum(p.numel() for p in self.model.parameters()), **self.task.stats()}
-        noise = _recordings_noise(train.spectra)
+        noise = _recordings_noise(train)
         if noise is not None:
             self.info[NOISE_METADATA_KEY] = noise
         if self.source is not None:
@@ -411,16 +409,17 @@ class Trainer:
         return result
 
 
-def _recordings_noise(spectra: np.ndarray) -> float | None:
-    """The training spectra's read-out noise (counts², `runtime.noise.frame_noise_variance`).
+def _recordings_noise(train) -> float | None:
+    """The training recordings' read-out noise (`runtime.noise.typical_noise`).
 
-    The level the model learned at, which ``infer`` compares the live stream's with.
-
-    None where it cannot be estimated (one spectrum per sample, or frames repeated).
+    The level the model learned at, which ``infer`` compares the live stream's with. None
+    where it cannot be estimated (one spectrum per sample).
     """
-    idx = np.linspace(0, len(spectra) - 1, min(NOISE_SAMPLES, len(spectra))).astype(int)
+    ids = [getattr(train, name) for name in ('sensor', 'setup', 'session')
+           if getattr(train, name, None) is not None]
+    recordings = np.stack(ids, axis=1) if ids else np.zeros(len(train.spectra))
     try:
-        return frame_noise_variance(spectra[idx])
+        return typical_noise(train.spectra, recordings)
     except ValueError:
         return None
 

@@ -123,9 +123,9 @@ class InferConfig:
         'a gap between frames longer than this (lost frames, a paused replay) restarts the '
         'filter from the new shape', gt=0.0))
     noise_warn_ratio: float = field(default=1.5, metadata=_doc(
-        "/diagnostics warns while the spectra's read-out noise (standard deviation, last 200 "
-        "frames) exceeds this times the noise the model was trained at (its "
-        'edgefbg.input_noise_counts2; the shipped model\'s error doubles at 2x); 0 = off',
+        "/diagnostics warns while the spectra's read-out noise (standard deviation relative to "
+        'the light, last 200 frames) exceeds this times the noise the model was trained at '
+        "(its edgefbg.input_noise_fano; the shipped model's error doubles at 2x); 0 = off",
         ge=0.0))
     diagnostics_period: float = field(default=1.0, metadata=_doc(
         'seconds between /diagnostics', gt=0.0))
@@ -297,8 +297,8 @@ class InferNode(Node):
             'stream_pauses': self.stamps.pauses,
             'smoothing_ms': self.config.smoothing_ms,
             'smoothing_restarts': self.smoother.restarts,
-            'input_noise_counts2': self.noise.estimate(),
-            'trained_noise_counts2': self.noise.reference or float('nan'),
+            'input_noise_fano': self.noise.estimate(),
+            'trained_noise_fano': self.noise.reference or float('nan'),
             'noise_ratio': self.noise.ratio(),
             'pending': r.pending,
             'model_calls': r.calls,
@@ -339,8 +339,8 @@ class InferNode(Node):
         ratio, limit = values['noise_ratio'], self.config.noise_warn_ratio
         if limit and ratio > limit:
             return 'warn', (f'read-out noise {ratio:.2f}x that of the model\'s training '
-                            f"({values['input_noise_counts2']:.0f} against "
-                            f"{values['trained_noise_counts2']:.0f} counts²): expect larger "
+                            f"(Fano factor {values['input_noise_fano']:.3g} against "
+                            f"{values['trained_noise_fano']:.3g} counts): expect larger "
                             'shape errors; fine-tune at these spectrometer settings')
         return 'ok', f"{values['output_rate_hz']:.0f} Hz"
 

@@ -4,13 +4,17 @@ A learned model reads the spectra at the noise level of its training recordings:
 the twin's read-out noise the shipped model's tip error doubles (models/README.md,
 ``bench_noise.py``), while a spectrometer's noise changes with its unit, integration time and
 scans to average. The exported model carries its training recordings' noise
-(``edgefbg.input_noise_counts2``, written by ``learn.export``); the inference node estimates
-the live stream's with the same estimator (`frame_noise_variance`) and says on
-``/diagnostics`` when it is well above (`NoiseMonitor`).
+(``edgefbg.input_noise_fano``, written by ``learn.export``); the inference node estimates
+the live stream's with the same estimator (`noise_fano`) and says on ``/diagnostics`` when
+it is well above (`NoiseMonitor`).
 
-The estimator: half the variance of the difference of consecutive spectra (10 ms apart the
-shape hardly moves, so the difference is mostly the two frames' noise), median over the 125
-bins (physics note §1(f): Poisson shot and read noise, independent between frames).
+The noise of a frame is half the variance of the difference of consecutive spectra (10 ms
+apart the shape hardly moves, so the difference is mostly the two frames' noise:
+`frame_noise_variance`, which the input scaling's noise floor also uses). Shot noise grows
+with the light (physics note §1(f): Poisson shot noise plus read noise, independent between
+frames), and bending changes the light: over 2-s windows of one twin recording that variance
+ranged 528–1023 counts². `noise_fano` divides each bin's variance by its mean counts first
+(a Fano factor, in counts) and takes the median over bins: 0.79–0.99 over the same windows.
 """
 
 from __future__ import annotations
@@ -19,8 +23,8 @@ import math
 
 import numpy as np
 
-METADATA_KEY = 'input_noise_counts2'
-"""``edgefbg.`` metadata key (without the prefix): the training recordings' noise, counts²."""
+METADATA_KEY = 'input_noise_fano'
+"""``edgefbg.`` metadata key (without the prefix): the training recordings' `noise_fano`."""
 MIN_FRAMES = 20
 """Frames before the live estimate is reported (fewer give a median of few differences)."""
 
@@ -42,8 +46,36 @@ def frame_noise_variance(spectra: np.ndarray) -> float:
     return var
 
 
+def noise_fano(spectra: np.ndarray) -> float:
+    """Noise of samples ``[N, k >= 2, bins]`` of consecutive spectra relative to their light.
+
+    The median over bins of half the variance of consecutive spectra's differences divided by
+    the bin's mean counts (floored at 1 count): for shot noise alone the detector's counts per
+    electron, whatever the light level.
+    """
+    x = np.asarray(spectra, np.float64)
+    if x.ndim != 3 or x.shape[1] < 2:
+        raise ValueError(f'noise estimate: needs samples of consecutive spectra '
+                         f'[N, k >= 2, bins], got {x.shape}')
+    var = np.diff(x, axis=1).reshape(-1, x.shape[-1]).var(axis=0) / 2.0
+    light = np.maximum(x.reshape(-1, x.shape[-1]).mean(axis=0), 1.0)
+    return float(np.median(var / light))
+
+
+def typical_noise(spectra: np.ndarray, recordings: np.ndarray) -> float:
+    """The median over recordings of each one's `noise_fano`: a typical training recording's.
+
+    ``recordings`` ``[N, ...]``: the recording of each sample (e.g. its sensor, setup and
+    session); a pooled estimate would weigh a noisier recording by its variance.
+    """
+    _, which = np.unique(np.asarray(recordings).reshape(len(spectra), -1), axis=0,
+                         return_inverse=True)
+    which = which.reshape(-1)
+    return float(np.median([noise_fano(spectra[which == k]) for k in range(which.max() + 1)]))
+
+
 def training_noise(metadata: dict[str, str]) -> float | None:
-    """The model's training noise (counts²) from its metadata (keys without the prefix).
+    """The model's training noise (`noise_fano`, counts) from its metadata (no key prefix).
 
     None if the file does not say (files exported before session 22) or says nonsense.
     """
@@ -55,33 +87,31 @@ def training_noise(metadata: dict[str, str]) -> float | None:
 
 
 class NoiseMonitor:
-    """The noise of the last ``frames`` accepted frames ``[k, bins]``, against ``reference``.
+    """The `noise_fano` of the last ``frames`` accepted frames against the model's.
 
-    ``add`` keeps each frame's consecutive differences in a ring buffer (no per-frame
-    statistics); `estimate` computes the median over bins of their variance on demand, once
-    per diagnostics period.
+    ``add`` keeps each frame in a ring buffer (no per-frame statistics); `estimate` computes
+    the statistic on demand, once per diagnostics period.
     """
 
-    def __init__(self, reference_counts2: float | None, frames: int = 200,
+    def __init__(self, reference: float | None, frames: int = 200,
                  spectra: int = 3, bins: int = 125):
         if frames < MIN_FRAMES:
             raise ValueError(f'noise monitor: frames must be >= {MIN_FRAMES}, got {frames}')
-        self.reference = reference_counts2
-        self._diffs = np.zeros((frames, spectra - 1, bins))
+        self.reference = reference
+        self._frames = np.zeros((frames, spectra, bins))
         self._count = 0
 
     def add(self, frame: np.ndarray) -> None:
         """One accepted frame ``[k, bins]`` (already checked finite)."""
-        self._diffs[self._count % len(self._diffs)] = np.diff(frame, axis=0)
+        self._frames[self._count % len(self._frames)] = frame
         self._count += 1
 
     def estimate(self) -> float:
-        """Noise variance per bin (counts²) of the recent frames; nan before `MIN_FRAMES`."""
-        n = min(self._count, len(self._diffs))
+        """`noise_fano` of the recent frames (counts); nan before `MIN_FRAMES`."""
+        n = min(self._count, len(self._frames))
         if n < MIN_FRAMES:
             return math.nan
-        diff = self._diffs[:n].reshape(-1, self._diffs.shape[-1])
-        return float(np.median(diff.var(axis=0)) / 2.0)
+        return noise_fano(self._frames[:n])
 
     def ratio(self) -> float:
         """The recent noise's standard deviation over the training's; nan if either is unknown."""
