@@ -149,8 +149,7 @@ def check_same_inputs(path: Path, saved: dict[str, Any], now: dict[str, Any]) ->
     """
     differ = [name for name in RESUME_INPUTS if name in saved and name in now
               and any(saved[name].get(k) != now[name].get(k) for k in ('n', 'sha256'))]
-    old, new = (saved.get('init_from') or {}).get('sha256'), (now.get('init_from') or {}).get(
-        'sha256')
+    old, new = ((info.get('init_from') or {}).get('sha256') for info in (saved, now))
     if old is not None and old != new:
         differ.append(f'init_from (weights {old}, now {new})')
     if differ:

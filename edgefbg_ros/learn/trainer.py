@@ -415,11 +415,9 @@ def _recordings_noise(train) -> float | None:
     The level the model learned at, which ``infer`` compares the live stream's with. None
     where it cannot be estimated (one spectrum per sample).
     """
-    ids = [getattr(train, name) for name in ('sensor', 'setup', 'session')
-           if getattr(train, name, None) is not None]
-    recordings = np.stack(ids, axis=1) if ids else np.zeros(len(train.spectra))
     try:
-        return typical_noise(train.spectra, recordings)
+        return typical_noise(train.spectra, np.stack([train.sensor, train.setup, train.session],
+                                                     axis=1))
     except ValueError:
         return None
 

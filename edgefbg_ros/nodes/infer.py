@@ -275,6 +275,7 @@ class InferNode(Node):
         proc = self.processing.summary_ms()
         model = self.runner.model_latency.summary_ms()
         r = self.runner
+        noise = self.noise.estimate()
         values = {
             'input_rate_hz': self.input_rate.rate(),
             'output_rate_hz': self.output_rate.rate(),
@@ -297,9 +298,9 @@ class InferNode(Node):
             'stream_pauses': self.stamps.pauses,
             'smoothing_ms': self.config.smoothing_ms,
             'smoothing_restarts': self.smoother.restarts,
-            'input_noise_fano': self.noise.estimate(),
+            'input_noise_fano': noise,
             'trained_noise_fano': self.noise.reference or float('nan'),
-            'noise_ratio': self.noise.ratio(),
+            'noise_ratio': self.noise.ratio(noise),
             'pending': r.pending,
             'model_calls': r.calls,
             'mean_batch': r.processed / r.calls if r.calls else 0.0,

@@ -29,17 +29,24 @@ MIN_FRAMES = 20
 """Frames before the live estimate is reported (fewer give a median of few differences)."""
 
 
-def frame_noise_variance(spectra: np.ndarray) -> float:
-    """Noise variance per bin (counts²) of samples ``[N, k >= 2, bins]`` of consecutive spectra.
+def _frame_noise(spectra: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(x, var)``: the samples as float64 and each bin's half variance of differences.
 
-    The median over bins of half the variance of consecutive spectra's differences.
+    ``spectra`` ``[N, k >= 2, bins]`` of consecutive spectra; the two estimators' common part.
     """
     x = np.asarray(spectra, np.float64)
     if x.ndim != 3 or x.shape[1] < 2:
         raise ValueError(f'noise estimate: needs samples of consecutive spectra '
                          f'[N, k >= 2, bins], got {x.shape}')
-    diff = np.diff(x, axis=1).reshape(-1, x.shape[-1])
-    var = float(np.median(diff.var(axis=0)) / 2.0)
+    return x, np.diff(x, axis=1).reshape(-1, x.shape[-1]).var(axis=0) / 2.0
+
+
+def frame_noise_variance(spectra: np.ndarray) -> float:
+    """Noise variance per bin (counts²) of samples ``[N, k >= 2, bins]`` of consecutive spectra.
+
+    The median over bins of half the variance of consecutive spectra's differences.
+    """
+    var = float(np.median(_frame_noise(spectra)[1]))
     if not var > 0:
         raise ValueError('noise estimate: consecutive spectra are identical (no noise to '
                          'estimate from)')
@@ -53,11 +60,7 @@ def noise_fano(spectra: np.ndarray) -> float:
     the bin's mean counts (floored at 1 count): for shot noise alone the detector's counts per
     electron, whatever the light level.
     """
-    x = np.asarray(spectra, np.float64)
-    if x.ndim != 3 or x.shape[1] < 2:
-        raise ValueError(f'noise estimate: needs samples of consecutive spectra '
-                         f'[N, k >= 2, bins], got {x.shape}')
-    var = np.diff(x, axis=1).reshape(-1, x.shape[-1]).var(axis=0) / 2.0
+    x, var = _frame_noise(spectra)
     light = np.maximum(x.reshape(-1, x.shape[-1]).mean(axis=0), 1.0)
     return float(np.median(var / light))
 
@@ -113,9 +116,12 @@ class NoiseMonitor:
             return math.nan
         return noise_fano(self._frames[:n])
 
-    def ratio(self) -> float:
-        """The recent noise's standard deviation over the training's; nan if either is unknown."""
-        var = self.estimate()
+    def ratio(self, estimate: float | None = None) -> float:
+        """The recent noise's standard deviation over the training's; nan if either is unknown.
+
+        ``estimate``: `estimate`'s value where the caller has it already (computed otherwise).
+        """
+        var = self.estimate() if estimate is None else estimate
         if self.reference is None or not math.isfinite(var):
             return math.nan
         return math.sqrt(var / self.reference)
