@@ -57,7 +57,7 @@ def main(argv=None) -> int:
     from rclpy.node import Node
     from rclpy.qos import QoSProfile
 
-    from edgefbg_ros.data.bag_reader import bag_topics
+    from edgefbg_ros.data.bag.reader import bag_topics
 
     n = bag_topics(args.calib)['/fbg/spectra'].message_count
     rclpy.init()

@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from edgefbg_ros.baselines import fit_baseline
-from edgefbg_ros.data.dataset import load_dataset
-from edgefbg_ros.data.splits import split_indices
+from edgefbg_ros.data.dataset.load import load_dataset
+from edgefbg_ros.data.dataset.splits import split_indices
 from edgefbg_ros.evaluate.metrics import per_sample_errors
 from edgefbg_ros.evaluate.predictors import load_model, predict
 

@@ -24,9 +24,9 @@ from edgefbg_ros.contract import (
     TYPE_SHAPE,
     TYPE_SPECTRA,
 )
-from edgefbg_ros.data import messages as m
-from edgefbg_ros.data.bag_reader import read_messages
-from edgefbg_ros.data.bag_writer import BagWriter
+from edgefbg_ros.data.bag import messages as m
+from edgefbg_ros.data.bag.reader import read_messages
+from edgefbg_ros.data.bag.writer import BagWriter
 
 
 def main():

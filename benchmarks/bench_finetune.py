@@ -34,13 +34,13 @@ import numpy as np
 from bench_tables import as_dataset, print_error_table
 
 from edgefbg_ros.contract import SHIPPED_MODEL
-from edgefbg_ros.data.dataset import Dataset
-from edgefbg_ros.evaluate.compare import tukey_table
+from edgefbg_ros.data.dataset.load import Dataset
+from edgefbg_ros.evaluate.method_comparison import tukey_table
 from edgefbg_ros.evaluate.metrics import per_sample_errors
 from edgefbg_ros.learn import fit
-from edgefbg_ros.learn.config import INIT_SCALINGS, TrainConfig, load_config
 from edgefbg_ros.learn.init_source import config_from_source
-from edgefbg_ros.learn.model import predict_points
+from edgefbg_ros.learn.network import predict_points
+from edgefbg_ros.learn.train_config import INIT_SCALINGS, TrainConfig, load_config
 from edgefbg_ros.sim import simulate_dataset
 
 REPO = Path(__file__).resolve().parents[1]

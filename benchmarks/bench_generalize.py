@@ -54,10 +54,10 @@ from bench_tables import (
 )
 
 from edgefbg_ros.baselines import fit_baseline
-from edgefbg_ros.data.dataset import Dataset, dataset_from_arrays, load_dataset
-from edgefbg_ros.data.splits import split_indices
+from edgefbg_ros.data.dataset.load import Dataset, dataset_from_arrays, load_dataset
+from edgefbg_ros.data.dataset.splits import split_indices
 from edgefbg_ros.evaluate.predictors import smoothed
-from edgefbg_ros.runtime.model import ShapeModel
+from edgefbg_ros.runtime.onnx_model import ShapeModel
 from edgefbg_ros.runtime.smoothing import SmoothingConfig
 from edgefbg_ros.sim import simulate_dataset
 

@@ -25,9 +25,9 @@ import numpy as np
 from bench_tables import tip_errors
 
 from edgefbg_ros.contract import SHIPPED_MODEL
-from edgefbg_ros.evaluate.compare import tukey_table
+from edgefbg_ros.evaluate.method_comparison import tukey_table
 from edgefbg_ros.evaluate.predictors import predict
-from edgefbg_ros.runtime.model import ShapeModel
+from edgefbg_ros.runtime.onnx_model import ShapeModel
 from edgefbg_ros.sim.recordings import EpochRecordings
 
 REPO = Path(__file__).resolve().parents[1]

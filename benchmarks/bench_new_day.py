@@ -32,9 +32,9 @@ import numpy as np
 import torch
 from bench_tables import named_models, tip_errors
 
-from edgefbg_ros.evaluate.compare import tukey_table
-from edgefbg_ros.learn.config import INIT_SCALINGS
-from edgefbg_ros.runtime.model import ShapeModel
+from edgefbg_ros.evaluate.method_comparison import tukey_table
+from edgefbg_ros.learn.train_config import INIT_SCALINGS
+from edgefbg_ros.runtime.onnx_model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
 
 CAL_S = 30.0

@@ -28,7 +28,7 @@ import time
 import numpy as np
 from bench_tables import named_models, print_tukey
 
-from edgefbg_ros.runtime.model import ShapeModel
+from edgefbg_ros.runtime.onnx_model import ShapeModel
 from edgefbg_ros.sim.presets import get_preset
 from edgefbg_ros.sim.shapes import markers_from_kappa
 from edgefbg_ros.sim.twin import SessionStream, Twin

@@ -33,11 +33,10 @@ import numpy as np
 from sklearn.linear_model import Ridge
 from sklearn.neighbors import KNeighborsRegressor
 
-from edgefbg_ros.data.dataset import load_dataset
-from edgefbg_ros.data.npz import DatasetError
-from edgefbg_ros.data.splits import split_indices
+from edgefbg_ros.data.dataset.arrays import DatasetError
+from edgefbg_ros.data.dataset.load import load_dataset
+from edgefbg_ros.data.dataset.splits import split_indices
 from edgefbg_ros.evaluate.metrics import per_sample_errors
-from edgefbg_ros.sim.config import FiberConfig, MocapConfig, ShapeConfig
 from edgefbg_ros.sim.presets import get_preset
 from edgefbg_ros.sim.shapes import (
     REAL_LIKE,
@@ -51,6 +50,7 @@ from edgefbg_ros.sim.shapes import (
 )
 from edgefbg_ros.sim.simulate import REAL_ROWS_HZ
 from edgefbg_ros.sim.twin import Twin
+from edgefbg_ros.sim.twin_config import FiberConfig, MocapConfig, ShapeConfig
 
 
 def _row(name, pred, truth):

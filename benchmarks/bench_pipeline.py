@@ -52,14 +52,16 @@ from edgefbg_ros.contract import (
     TOPIC_SHAPE,
     wavelength_grid,
 )
-from edgefbg_ros.data.dataset import save_dataset
+from edgefbg_ros.data.dataset.load import save_dataset
 from edgefbg_ros.nodes.common import take_pending
 from edgefbg_ros.nodes.diagnostics import status_values
 from edgefbg_ros.runtime.dummy import build_dummy_model
-from edgefbg_ros.viewer.browser import HeadlessPage
 from edgefbg_ros.viewer.process import ViewerProcess
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / 'test'))   # the headless-Chromium driver lives with the tests
+from helpers_browser import HeadlessPage  # noqa: E402
+
 SHIPPED = REPO / SHIPPED_MODEL
 RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE,
                'best_effort': ReliabilityPolicy.BEST_EFFORT}

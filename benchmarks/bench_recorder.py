@@ -34,8 +34,8 @@ from std_msgs.msg import Float32MultiArray
 
 from edgefbg_ros.cli import main as cli
 from edgefbg_ros.contract import TOPIC_SPECTRA, TOPIC_WAVELENGTHS, wavelength_grid
-from edgefbg_ros.data import messages as m
-from edgefbg_ros.data.bag_reader import read_messages
+from edgefbg_ros.data.bag import messages as m
+from edgefbg_ros.data.bag.reader import read_messages
 from edgefbg_ros.nodes.common import SPECTRA_PUB_QOS, WAVELENGTHS_QOS
 
 

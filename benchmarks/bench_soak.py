@@ -36,7 +36,7 @@ import numpy as np
 from bench_pipeline import Subscriber, bench_session, exe, fixed_set
 from diagnostic_msgs.msg import DiagnosticArray
 
-from edgefbg_ros.data.dataset import save_dataset
+from edgefbg_ros.data.dataset.load import save_dataset
 from edgefbg_ros.nodes.diagnostics import status_values
 
 

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import wilcoxon
 
-from edgefbg_ros.data.dataset import Dataset
-from edgefbg_ros.evaluate.compare import tukey_table
+from edgefbg_ros.data.dataset.load import Dataset
+from edgefbg_ros.evaluate.method_comparison import tukey_table
 from edgefbg_ros.evaluate.metrics import per_sample_errors
 
 

@@ -30,8 +30,8 @@ from bench_tables import bin_labels, binned_medians, named_models, tip_errors
 
 from edgefbg_ros.baselines import fit_baseline
 from edgefbg_ros.contract import SHIPPED_MODEL
-from edgefbg_ros.data.dataset import dataset_from_arrays
-from edgefbg_ros.runtime.model import ShapeModel
+from edgefbg_ros.data.dataset.load import dataset_from_arrays
+from edgefbg_ros.runtime.onnx_model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

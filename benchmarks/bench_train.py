@@ -28,7 +28,7 @@ from helpers_learn import synthetic_dataset  # noqa: E402
 
 from edgefbg_ros.learn import export_onnx, fit, preset  # noqa: E402
 from edgefbg_ros.learn.losses import regression_loss, siamese_loss  # noqa: E402
-from edgefbg_ros.learn.model import ShapeRegressor, predict_points  # noqa: E402
+from edgefbg_ros.learn.network import ShapeRegressor, predict_points  # noqa: E402
 from edgefbg_ros.learn.optim import make_optimizer  # noqa: E402
 from edgefbg_ros.learn.precision import resolve_precision  # noqa: E402
 from edgefbg_ros.learn.siamese import SiameseNet  # noqa: E402

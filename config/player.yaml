@@ -1,4 +1,4 @@
-# Parameters of the player node (edgefbg_ros.data.play.PlayerConfig documents each).
+# Parameters of the player node (edgefbg_ros.data.bag.play.PlayerConfig documents each).
 # ros2 run edgefbg_ros player --ros-args --params-file config/player.yaml -p bag:=BAG
 /**:
   ros__parameters:

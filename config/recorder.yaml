@@ -1,4 +1,4 @@
-# Parameters of the recorder node (edgefbg_ros.data.record.RecorderConfig documents each).
+# Parameters of the recorder node (edgefbg_ros.data.bag.record.RecorderConfig documents each).
 # ros2 run edgefbg_ros recorder --ros-args --params-file config/recorder.yaml -p output:=BAG
 /**:
   ros__parameters:

@@ -1,4 +1,4 @@
-# Parameters of the viewer node (edgefbg_ros.viewer.config.ViewerConfig documents each).
+# Parameters of the viewer node (edgefbg_ros.viewer.viewer_config.ViewerConfig documents each).
 # ros2 run edgefbg_ros viewer --ros-args --params-file config/viewer.yaml
 /**:
   ros__parameters:

@@ -10,7 +10,7 @@ import json
 import numpy as np
 
 from edgefbg_ros.contract import wavelength_grid
-from edgefbg_ros.data.dataset import Dataset
+from edgefbg_ros.data.dataset.load import Dataset
 from edgefbg_ros.geometry import integrate_bishop
 
 PLANES = np.array([0.03, 0.09, 0.15, 0.21, 0.27])
@@ -71,7 +71,7 @@ def linear_sensor(n, seed=0, noise=0.0, gain=0.02, amplitude=12.0):
 
 def save(ds, path):
     """Write a Dataset as a docs/design.md §5 npz (through the data module's validation)."""
-    from edgefbg_ros.data.dataset import save_dataset
+    from edgefbg_ros.data.dataset.load import save_dataset
 
     arrays = ds.arrays()
     arrays['meta'] = json.dumps(ds.meta)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from edgefbg_ros.contract import POINTS, wavelength_grid
-from edgefbg_ros.data.dataset import Dataset
+from edgefbg_ros.data.dataset.load import Dataset
 
 
 def arc_points(kappa: np.ndarray, phi: np.ndarray, length: float = 0.3) -> np.ndarray:

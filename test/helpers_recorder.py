@@ -33,9 +33,9 @@ from edgefbg_ros.contract import (
     TYPE_WAVELENGTHS,
     wavelength_grid,
 )
-from edgefbg_ros.data import messages as m
-from edgefbg_ros.data.bag_writer import BagWriter
-from edgefbg_ros.data.qos import QOS_RELIABLE, QOS_TRANSIENT_LOCAL
+from edgefbg_ros.data.bag import messages as m
+from edgefbg_ros.data.bag.qos import QOS_RELIABLE, QOS_TRANSIENT_LOCAL
+from edgefbg_ros.data.bag.writer import BagWriter
 from edgefbg_ros.nodes.common import SHAPE_QOS, SPECTRA_PUB_QOS, WAVELENGTHS_QOS
 from edgefbg_ros.nodes.raw_topics import message_class
 

@@ -12,8 +12,8 @@ import optuna
 import yaml
 from helpers_learn import synthetic_dataset
 
-from edgefbg_ros.data.dataset import save_dataset
-from edgefbg_ros.learn.config import preset, save_config
+from edgefbg_ros.data.dataset.load import save_dataset
+from edgefbg_ros.learn.train_config import preset, save_config
 
 NARROW_SPACE = {'kernel': [2, 5], 'channels': [8, 16, 8], 'lr': [0.01, 0.001],
                 'layer_optimizers': ['adamw']}
@@ -95,7 +95,7 @@ JOINED_STUDY, JOINED_DATA = 'at-once', 'one data hash'
 def join_at_once(storage: str, run_dir: Path, ready: Path, n: int) -> list[str]:
     """A worker's set-up alone (``tune_plan.join_studies``: storage, study, its attributes, the
     reference trial) for study ``JOINED_STUDY``, started together with ``n - 1`` others."""
-    imports = ('from edgefbg_ros.learn.tune_plan import TuneOptions, join_studies\n'
+    imports = ('from edgefbg_ros.tune.plan import TuneOptions, join_studies\n'
                f'JOINED_STUDY, JOINED_DATA = {JOINED_STUDY!r}, {JOINED_DATA!r}')
     return python_at_once(imports, _JOIN, ready, n, storage, run_dir)
 

@@ -4,7 +4,7 @@
   mode-field-dislocation method (docs/physics.md §2);
 - :class:`~edgefbg_ros.baselines.ridge.RidgeBaseline` — ridge regression on the full spectra.
 
-Both are fitted from a :class:`edgefbg_ros.data.dataset.Dataset` and offer
+Both are fitted from a :class:`edgefbg_ros.data.dataset.load.Dataset` and offer
 ``predict(spectra [N, 3, 125]) -> points [N, 21, 3]`` (m), like every predictor.
 """
 

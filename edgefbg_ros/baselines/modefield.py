@@ -126,7 +126,7 @@ class ModeFieldBaseline:
     # ----------------------------------------------------------------------- fitting
     @classmethod
     def fit(cls, ds, config: ModeFieldConfig | None = None) -> ModeFieldBaseline:
-        """Fit on a :class:`edgefbg_ros.data.dataset.Dataset` (spectra and markers only)."""
+        """Fit on a :class:`edgefbg_ros.data.dataset.load.Dataset` (spectra and markers only)."""
         cfg = config or ModeFieldConfig()
         if cfg.reference not in ('setup', 'pooled'):
             raise ValueError(f"reference must be 'setup' or 'pooled', got {cfg.reference!r}")

@@ -29,9 +29,9 @@ from edgefbg_ros.contract import (
     TOPIC_WAVELENGTHS,
     wavelength_grid,
 )
-from edgefbg_ros.data.bag_format import BagError
-from edgefbg_ros.data.bag_reader import bag_topics, read_messages, read_metadata
-from edgefbg_ros.data.messages import MessageError, deserialize
+from edgefbg_ros.data.bag.format import BagError
+from edgefbg_ros.data.bag.messages import MessageError, deserialize
+from edgefbg_ros.data.bag.reader import bag_topics, read_messages, read_metadata
 
 REQUIRED_TOPICS = (TOPIC_SPECTRA, TOPIC_WAVELENGTHS, TOPIC_MOCAP)
 """Topics every calibration session records (§6)."""

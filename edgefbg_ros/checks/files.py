@@ -7,7 +7,7 @@ from pathlib import Path
 
 from .bag import check_bag
 from .dataset import check_dataset
-from .model import check_model
+from .model_file import check_model
 
 
 class Kind(str, enum.Enum):

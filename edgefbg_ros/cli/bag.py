@@ -4,7 +4,7 @@
 summary, so a torn file is reported instead of trusted, and then reads every message
 (decompression and chunk CRCs) and counts them, so a damaged chunk is an error (exit 1), not a
 bag reported fine; ``--quick`` skips that read and says the bag is unverified. ``repair``
-rebuilds a bag whose recorder was killed (:mod:`edgefbg_ros.data.repair`).
+rebuilds a bag whose recorder was killed (:mod:`edgefbg_ros.data.bag.repair`).
 """
 
 from __future__ import annotations
@@ -14,21 +14,21 @@ import json
 import os
 from pathlib import Path
 
-from edgefbg_ros.data.bag_format import BagError
-from edgefbg_ros.data.bag_reader import (
+from edgefbg_ros.data.bag.format import BagError
+from edgefbg_ros.data.bag.reader import (
     bag_files,
     bag_topics,
     open_mcap,
     read_messages,
     read_metadata,
 )
-from edgefbg_ros.data.repair import repair_bag
+from edgefbg_ros.data.bag.repair import repair_bag
 
 
 def _file_summary(path: Path) -> dict:
     """Message count and time span from one file's MCAP summary; BagError if it is torn.
 
-    The summary is read through :func:`edgefbg_ros.data.bag_reader.open_mcap`, which checks the
+    The summary is read through :func:`edgefbg_ros.data.bag.reader.open_mcap`, which checks the
     footer's summary CRC and the statistics' consistency before they are reported.
     """
     try:

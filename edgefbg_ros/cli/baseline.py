@@ -19,8 +19,8 @@ import json
 import time
 
 from edgefbg_ros.baselines import METHODS, fit_baseline, save_predictor
-from edgefbg_ros.data.dataset import load_dataset
-from edgefbg_ros.data.splits import SPLIT_CHOICES, split_indices
+from edgefbg_ros.data.dataset.load import load_dataset
+from edgefbg_ros.data.dataset.splits import SPLIT_CHOICES, split_indices
 
 
 def add_parser(subparsers) -> None:

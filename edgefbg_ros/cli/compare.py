@@ -16,8 +16,9 @@ Tables 1 and 2 and scores them on the same test part:
 - ``classical`` (mode-field dislocation) and ``ridge`` baselines (``edgefbg_ros.baselines``).
 
 It writes, per split, ``DIR/<split>/`` with the tip-error box plot (Fig. A3), Tukey's HSD and
-the tables (``edgefbg_ros.evaluate.compare.compare_methods``), and ``DIR/report.md`` with all
-of it plus the ratio of median tip errors on held-out sessions (setups) to the random split.
+the tables (``edgefbg_ros.evaluate.method_comparison.compare_methods``), and
+``DIR/report.md`` with all of it plus the ratio of median tip errors on held-out sessions
+(setups) to the random split.
 Training runs live in ``DIR/runs/<split>/<method>`` and resume when the command is repeated.
 
 Scales: ``full`` is the paper's CNN (and §3 Siamese settings) with up to 100 epochs
@@ -40,13 +41,13 @@ from pathlib import Path
 import numpy as np
 
 from edgefbg_ros.baselines import fit_baseline
-from edgefbg_ros.data.dataset import load_dataset
-from edgefbg_ros.data.splits import split_indices
-from edgefbg_ros.evaluate.compare import compare_methods
+from edgefbg_ros.data.dataset.load import load_dataset
+from edgefbg_ros.data.dataset.splits import split_indices
+from edgefbg_ros.evaluate.method_comparison import compare_methods
 from edgefbg_ros.evaluate.metrics import per_sample_errors
 from edgefbg_ros.evaluate.predictors import predict
-from edgefbg_ros.learn.config import PRECISIONS, OptimConfig, preset
-from edgefbg_ros.learn.model import predict_points
+from edgefbg_ros.learn.network import predict_points
+from edgefbg_ros.learn.train_config import PRECISIONS, OptimConfig, preset
 from edgefbg_ros.learn.trainer import fit
 
 METHODS = ('1d-M1', 'multi-M1', '1d-M2', '1d-M3', '1d-M4', 'siamese-1d-M4', '1d-M4-cont')

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from edgefbg_ros.data.dataset import load_dataset, save_dataset
-from edgefbg_ros.data.pairing import dataset_from_bags
-from edgefbg_ros.data.splits import split_indices
+from edgefbg_ros.data.dataset.load import load_dataset, save_dataset
+from edgefbg_ros.data.dataset.pairing import dataset_from_bags
+from edgefbg_ros.data.dataset.splits import split_indices
 
 
 def _build(args) -> int:

@@ -35,9 +35,9 @@ from edgefbg_ros.contract import (
     TOPIC_TYPES,
     TOPIC_WAVELENGTHS,
 )
-from edgefbg_ros.data.bag_writer import BagWriter
-from edgefbg_ros.data.messages import posearray_cdr_to_points
-from edgefbg_ros.data.qos import QOS_RELIABLE, QOS_TRANSIENT_LOCAL
+from edgefbg_ros.data.bag.messages import posearray_cdr_to_points
+from edgefbg_ros.data.bag.qos import QOS_RELIABLE, QOS_TRANSIENT_LOCAL
+from edgefbg_ros.data.bag.writer import BagWriter
 from edgefbg_ros.nodes.common import WAVELENGTHS_QOS, find_share_file
 from edgefbg_ros.nodes.driver import DriverConfig, DriverNode
 from edgefbg_ros.nodes.infer import InferConfig, InferNode

@@ -23,13 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from edgefbg_ros.data.dataset import load_dataset
-from edgefbg_ros.data.splits import SPLIT_CHOICES, split_indices
-from edgefbg_ros.evaluate.compare import compare_methods
+from edgefbg_ros.data.dataset.load import load_dataset
+from edgefbg_ros.data.dataset.splits import SPLIT_CHOICES, split_indices
+from edgefbg_ros.evaluate.method_comparison import compare_methods
 from edgefbg_ros.evaluate.predictors import load_model, model_kind, predict, smoothed
 from edgefbg_ros.evaluate.recorded import recorded_shapes
 from edgefbg_ros.evaluate.report import load_errors, write_report
-from edgefbg_ros.runtime.model import ModelContractError
+from edgefbg_ros.runtime.onnx_model import ModelContractError
 from edgefbg_ros.runtime.smoothing import SmoothingConfig
 
 PARTS = ('train', 'val', 'test')
@@ -47,7 +47,8 @@ def add_parser(subparsers) -> None:
     p.add_argument('--recorded', action='store_true',
                    help='score the /fbg/shape messages recorded in the bag(s) instead of a model')
     p.add_argument('--split', choices=SPLIT_CHOICES,
-                   help='evaluate on one part of a split of the data (edgefbg_ros.data.splits)')
+                   help='evaluate on one part of a split of the data '
+                        '(edgefbg_ros.data.dataset.splits)')
     p.add_argument('--part', choices=PARTS, default='test', help='split part (default: test)')
     p.add_argument('--seed', type=int, default=0, help='split seed (default: 0)')
     p.add_argument('--compare', nargs='+', default=[], metavar='NAME=MODEL',

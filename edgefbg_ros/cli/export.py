@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import argparse
 
-from edgefbg_ros.data.dataset import load_dataset
+from edgefbg_ros.data.dataset.load import load_dataset
 from edgefbg_ros.learn.export import export_onnx, parity
-from edgefbg_ros.learn.predictor import WEIGHTS, load_shape_model
+from edgefbg_ros.learn.run_predictor import WEIGHTS, load_shape_model
 
 
 def add_parser(subparsers) -> None:

@@ -11,8 +11,8 @@ import json
 import time
 from pathlib import Path
 
-from edgefbg_ros.data.dataset import save_dataset
-from edgefbg_ros.data.session_bags import write_calibration_bags
+from edgefbg_ros.data.dataset.load import save_dataset
+from edgefbg_ros.data.dataset.session_bags import write_calibration_bags
 from edgefbg_ros.sim import PRESETS, simulate_dataset
 
 

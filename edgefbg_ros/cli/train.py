@@ -35,12 +35,12 @@ import json
 import sys
 
 from edgefbg_ros.cli.simulate import add_sim_set
-from edgefbg_ros.data.dataset import load_dataset
-from edgefbg_ros.data.splits import SPLIT_CHOICES
-from edgefbg_ros.learn.config import INIT_SCALINGS, PRECISIONS, load_config
+from edgefbg_ros.data.dataset.load import load_dataset
+from edgefbg_ros.data.dataset.splits import SPLIT_CHOICES
 from edgefbg_ros.learn.experiment import score_test, train_on_split
 from edgefbg_ros.learn.init_source import config_from_source
 from edgefbg_ros.learn.run_files import epoch_record
+from edgefbg_ros.learn.train_config import INIT_SCALINGS, PRECISIONS, load_config
 from edgefbg_ros.learn.trainer import fit
 from edgefbg_ros.sim.recordings import SETUPS_PER_SENSOR, SIM_PREFIX, EpochRecordings
 

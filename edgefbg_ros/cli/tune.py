@@ -10,10 +10,10 @@ import argparse
 import json
 from pathlib import Path
 
-from edgefbg_ros.learn import search_space
-from edgefbg_ros.learn.tune import tune
-from edgefbg_ros.learn.tune_plan import TuneOptions
-from edgefbg_ros.learn.tune_sampler import SAMPLERS
+from edgefbg_ros.tune import space as search_space
+from edgefbg_ros.tune.plan import TuneOptions
+from edgefbg_ros.tune.run import tune
+from edgefbg_ros.tune.sampler import SAMPLERS
 
 
 def _preprocessing(text: str) -> list[tuple[str, str]]:

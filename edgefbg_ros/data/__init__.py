@@ -1,26 +1,32 @@
-"""Data set and bag I/O, ROS-free (docs/design.md §5–§6).
+"""Data I/O, ROS-free (docs/design.md §5–§6), in two packages.
 
-Modules in the order they depend on each other (each imports only those before it):
-``messages`` numpy ↔ CDR for the project's topics; ``qos`` offered QoS of bag topics and the
-recorder's and player's rules; ``bag_format`` what the bag modules share; ``bag_writer`` and
-``repair`` writing and recovering rosbag2 MCAP bags; ``bag_reader`` reading them; ``npz`` the
-data set arrays and ``.npz`` files; ``session_bags`` recordings ↔ calibration bags and their
-ids; ``pairing`` bags → data sets; ``dataset`` the loader of any source; ``splits``
-train/val/test splits; ``record`` and ``play`` the ROS-free cores of the recorder and the
-player nodes.
+- :mod:`edgefbg_ros.data.bag` — rosbag2 MCAP bags: the messages (numpy ↔ CDR), their QoS, the
+  on-disk format, the reader, the writer, repair of a cut bag, and the ROS-free loops of the
+  recorder and the player;
+- :mod:`edgefbg_ros.data.dataset` — data sets: the arrays and their ``.npz`` files, loading
+  from any source, pairing bags into data sets, recordings ↔ bags, train/val/test splits.
+
+``dataset`` uses ``bag``, never the reverse. This package's own names (``Dataset``,
+``load_dataset``, ...) are the data-set API kept where users import it; they load on first use,
+so importing :mod:`edgefbg_ros.data.bag.messages` (the inference node does) does not pull in
+the bag reader's dependencies.
 """
 
-from edgefbg_ros.data.dataset import (
-    Dataset,
-    DatasetError,
-    dataset_hash,
-    load_dataset,
-    save_dataset,
-    validate_arrays,
-)
-from edgefbg_ros.data.splits import Split, SplitKind, split_indices
+from __future__ import annotations
 
-__all__ = [
-    'Dataset', 'DatasetError', 'Split', 'SplitKind', 'dataset_hash', 'load_dataset',
-    'save_dataset', 'split_indices', 'validate_arrays',
-]
+import importlib
+
+_EXPORTS = {
+    'Dataset': 'load', 'DatasetError': 'load', 'dataset_hash': 'load', 'load_dataset': 'load',
+    'save_dataset': 'load', 'validate_arrays': 'load',
+    'Split': 'splits', 'SplitKind': 'splits', 'split_indices': 'splits',
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    """The data-set API, imported on first use."""
+    if name not in _EXPORTS:
+        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+    return getattr(importlib.import_module(f'{__name__}.dataset.{_EXPORTS[name]}'), name)

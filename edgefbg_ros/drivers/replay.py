@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from edgefbg_ros.contract import wavelength_grid
-from edgefbg_ros.data.dataset import load_dataset
+from edgefbg_ros.data.dataset.load import load_dataset
 from edgefbg_ros.drivers.acquisition import now_ns
 from edgefbg_ros.drivers.base import Backend, Pacer, Sample
 

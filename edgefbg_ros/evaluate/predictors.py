@@ -6,7 +6,7 @@ A predictor is any object with ``predict(spectra float32 [N, 3, 125] counts) -> 
 - ``*.onnx`` — the shipped model format, run by :class:`edgefbg_ros.runtime.ShapeModel`
   (onnxruntime; validates docs/design.md §4 at load);
 - ``*.json`` — a fitted baseline (:func:`edgefbg_ros.baselines.load_predictor`);
-- a directory — a training run, loaded by ``edgefbg_ros.learn.predictor.load_run_predictor``.
+- a directory — a training run, loaded by ``edgefbg_ros.learn.run_predictor.load_run_predictor``.
   It is imported only here and only then, so evaluating ONNX files and baselines never pulls
   in torch (brief: only ``learn/`` imports torch).
 """
@@ -20,8 +20,8 @@ import numpy as np
 
 from edgefbg_ros.baselines import load_predictor
 from edgefbg_ros.contract import POINTS
-from edgefbg_ros.data.dataset import Dataset
-from edgefbg_ros.runtime.model import ShapeModel
+from edgefbg_ros.data.dataset.load import Dataset
+from edgefbg_ros.runtime.onnx_model import ShapeModel
 from edgefbg_ros.runtime.smoothing import SmoothingConfig, smooth_recording
 
 DEFAULT_BATCH = 2048
@@ -60,7 +60,7 @@ def load_model(path: str | Path) -> Predictor:
     if kind == 'baseline':
         return load_predictor(path)
     try:
-        from edgefbg_ros.learn.predictor import load_run_predictor
+        from edgefbg_ros.learn.run_predictor import load_run_predictor
     except ImportError as exc:
         raise ValueError(f'model {path} is a training run directory, but the training code '
                          f'cannot be imported ({exc}); install the [train] extra or export the '

@@ -3,8 +3,8 @@
 A live bag holds ``/fbg/shape`` (PoseArray, stamped with the stamp of the spectra it was
 computed from, docs/design.md §3) next to ``/mocap/markers``. Each shape is paired with the mocap
 frame nearest in header stamp, within the same tolerance and with the same helpers that pair
-spectra with mocap for a data set (:mod:`edgefbg_ros.data.pairing`), so the recorded result and
-``edgefbg evaluate --model`` on the same bag score the very same samples.
+spectra with mocap for a data set (:mod:`edgefbg_ros.data.dataset.pairing`), so the recorded
+result and ``edgefbg evaluate --model`` on the same bag score the very same samples.
 """
 
 from __future__ import annotations
@@ -14,7 +14,11 @@ from pathlib import Path
 import numpy as np
 
 from edgefbg_ros.contract import POINTS, TOPIC_MOCAP, TOPIC_SHAPE
-from edgefbg_ros.data.pairing import DEFAULT_TOLERANCE_MS, nearest_by_stamp, read_posearray_topic
+from edgefbg_ros.data.dataset.pairing import (
+    DEFAULT_TOLERANCE_MS,
+    nearest_by_stamp,
+    read_posearray_topic,
+)
 
 
 def recorded_shapes(bags, tolerance_ms: float = DEFAULT_TOLERANCE_MS

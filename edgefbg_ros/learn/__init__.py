@@ -16,7 +16,7 @@ The only package of the project that imports torch. Its stable API (used by ``ed
     load_run_predictor('runs/x').predict(spectra)          # [N,3,125] counts -> [N,21,3] m
 
 - ``fit(config, train, val, *, run_dir=None, device='cpu', on_epoch=None, max_minutes=None,
-  resume=True, progress=True)``: ``train``/``val`` are ``edgefbg_ros.data.dataset.Dataset``
+  resume=True, progress=True)``: ``train``/``val`` are ``edgefbg_ros.data.dataset.load.Dataset``
   (anything with ``spectra`` and ``points``). ``on_epoch(epoch, score_mm)`` runs after each
   epoch; returning True stops training; its exceptions (``optuna.TrialPruned``) propagate.
   The score is the validation RMSE in mm over markers 1..20 (after inverse target scaling),
@@ -48,12 +48,13 @@ from __future__ import annotations
 import importlib
 
 _EXPORTS = {
-    'TrainConfig': 'config', 'ArchSpec': 'config', 'ConvLayer': 'config',
-    'OptimConfig': 'config', 'LossConfig': 'config', 'SiameseConfig': 'config',
-    'preset': 'config', 'load_config': 'config', 'save_config': 'config', 'PRESETS': 'config',
+    'TrainConfig': 'train_config', 'ArchSpec': 'train_config', 'ConvLayer': 'train_config',
+    'OptimConfig': 'train_config', 'LossConfig': 'train_config', 'SiameseConfig': 'train_config',
+    'preset': 'train_config', 'load_config': 'train_config', 'save_config': 'train_config',
+    'PRESETS': 'train_config',
     'fit': 'trainer', 'FitResult': 'trainer',
     'export_onnx': 'export',
-    'load_run_predictor': 'predictor',
+    'load_run_predictor': 'run_predictor',
 }
 
 __all__ = sorted(_EXPORTS)

@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 from tqdm import tqdm
 
-from .config import SETUP_GROUPS, setup_group_column
+from .train_config import SETUP_GROUPS, setup_group_column
 
 
 class Callback:

@@ -1,7 +1,7 @@
 """One training experiment on a data set: split, fit, score on the held-out test part.
 
 Shared by ``edgefbg train`` (single ``--data``) and ``edgefbg compare``. The split comes from
-``edgefbg_ros.data.splits.split_indices`` (``random`` is the paper's 80/10/10; ``sessions``
+``edgefbg_ros.data.dataset.splits.split_indices`` (``random`` is the paper's 80/10/10; ``sessions``
 and ``setups`` hold out whole recordings / lab days); the test part is never seen by training
 or early stopping. ``run_dir/split.json`` names the sessions of each part and
 ``run_dir/test_metrics.json`` holds the docs/design.md §8 metrics on the test part (which the ONNX
@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from edgefbg_ros.data.splits import split_indices
+from edgefbg_ros.data.dataset.splits import split_indices
 from edgefbg_ros.evaluate.metrics import shape_metrics
 
-from .config import TrainConfig
-from .model import predict_points
+from .network import predict_points
+from .train_config import TrainConfig
 from .trainer import FitResult, fit
 
 

@@ -36,10 +36,10 @@ from edgefbg_ros.contract import (
 )
 from edgefbg_ros.runtime.noise import METADATA_KEY as NOISE_METADATA_KEY
 
-from .config import CURVATURE_TARGET, TrainConfig
-from .model import ShapeNet, predict_points
-from .predictor import load_run_weights
+from .network import ShapeNet, predict_points
 from .run_files import run_info
+from .run_predictor import load_run_weights
+from .train_config import CURVATURE_TARGET, TrainConfig
 
 OPSET = 17
 

@@ -30,12 +30,12 @@ import torch
 from onnx import numpy_helper
 
 from edgefbg_ros.contract import INPUT_SCALINGS, METADATA_PREFIX
-from edgefbg_ros.runtime.model import ShapeModel
+from edgefbg_ros.runtime.onnx_model import ShapeModel
 
-from .config import TrainConfig, load_config, preset
-from .predictor import regressor_for
 from .run_files import RunFileError, load_scalers, load_torch_file
+from .run_predictor import regressor_for
 from .scaling import InputScaling
+from .train_config import TrainConfig, load_config, preset
 
 EXPORTED_REGRESSOR = 'regressor.'
 """Prefix of the regressor's weights among an exported model's initializers (``ShapeNet``)."""

@@ -37,7 +37,7 @@ from torch import nn
 from edgefbg_ros.contract import POINTS
 from edgefbg_ros.geometry import discrete_curvature
 
-from .config import CurvatureConfig
+from .train_config import CurvatureConfig
 
 SERIES_BELOW_RAD = 0.02
 """Below this angle ``sin θ / θ`` uses its Taylor series."""

@@ -14,7 +14,7 @@ from collections.abc import Iterable
 
 import torch
 
-from .config import OptimConfig
+from .train_config import OptimConfig
 
 
 def _decoupled(base: type[torch.optim.Optimizer]) -> type[torch.optim.Optimizer]:

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .config import SiameseConfig
+from .train_config import SiameseConfig
 
 
 def shape_vectors(points: np.ndarray) -> np.ndarray:

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from ..checks.dataset import read_npz
-from .config import TrainConfig, load_config, save_config
+from .train_config import TrainConfig, load_config, save_config
 
 RESUME_IGNORED = ('epochs', 'max_minutes', 'device', 'threads', 'patience', 'precision')
 """Config fields that may change between an interrupted run and its resumption."""

@@ -48,7 +48,7 @@ import numpy as np
 from edgefbg_ros.contract import BINS, POINTS
 from edgefbg_ros.runtime.noise import frame_noise_variance
 
-from .config import CURVATURE_TARGET, TARGET_SPACES
+from .train_config import CURVATURE_TARGET, TARGET_SPACES
 
 
 def _sym_power(cov: np.ndarray, power: float, eig_floor: float) -> np.ndarray:

@@ -12,8 +12,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .config import ArchSpec
-from .model import ShapeRegressor
+from .network import ShapeRegressor
+from .train_config import ArchSpec
 
 
 class SiameseNet(nn.Module):

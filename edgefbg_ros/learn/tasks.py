@@ -10,11 +10,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .config import TrainConfig
 from .losses import regression_loss, siamese_loss
-from .model import ShapeRegressor
+from .network import ShapeRegressor
 from .pairs import PairPool, build_pairs, pair_groups
 from .siamese import SiameseNet
+from .train_config import TrainConfig
 
 
 def epoch_seed(seed: int, epoch: int) -> int:

@@ -41,15 +41,21 @@ from .callbacks import (
     StopOnDivergence,
     TimeBudget,
 )
-from .config import CURVATURE_TARGET, SELECT_ON, SETUP_GROUPS, TrainConfig, setup_group_column
 from .init_source import describe, init_weights, load_init_source, recover_folded
 from .integrator import CurvatureDecoder
-from .model import ShapeNet, ShapeRegressor, TargetInverse
+from .network import ShapeNet, ShapeRegressor, TargetInverse
 from .optim import make_optimizer
 from .precision import resolve_precision
 from .run_files import RunArtefacts, best_record_rmse, dataset_id
 from .scaling import InputScaling, TargetScaling
 from .tasks import epoch_seed, make_task
+from .train_config import (
+    CURVATURE_TARGET,
+    SELECT_ON,
+    SETUP_GROUPS,
+    TrainConfig,
+    setup_group_column,
+)
 
 VAL_BATCH = 1024
 RECOVERY_SAMPLES = 512

@@ -45,7 +45,7 @@ from edgefbg_ros.contract import (
     TOPIC_SPECTRA,
     TOPIC_WAVELENGTHS,
 )
-from edgefbg_ros.data.messages import time_to_ns
+from edgefbg_ros.data.bag.messages import time_to_ns
 from edgefbg_ros.nodes.common import (
     DIAGNOSTICS_QOS,
     SHAPE_QOS,
@@ -63,8 +63,8 @@ from edgefbg_ros.nodes.diagnostics import diagnostic_array
 from edgefbg_ros.nodes.shape_cdr import ShapeCdr
 from edgefbg_ros.runtime.batching import LATE_POLICIES, POLICIES, BatchConfig, BatchRunner
 from edgefbg_ros.runtime.frames import FrameLimits, RejectReason, check_image
-from edgefbg_ros.runtime.model import ModelContractError, ShapeModel
 from edgefbg_ros.runtime.noise import NoiseMonitor, training_noise
+from edgefbg_ros.runtime.onnx_model import ModelContractError, ShapeModel
 from edgefbg_ros.runtime.poses import tangent_quaternions
 from edgefbg_ros.runtime.smoothing import ShapeSmoother, SmoothingConfig
 from edgefbg_ros.runtime.stamps import STAMP_REJECTIONS, StampTracker, StampVerdict

@@ -3,10 +3,10 @@
 ``ros2 run edgefbg_ros player --ros-args -p bag:=BAG [-p rate:=2.0 -p loop:=true ...]``.
 Messages go out as the CDR bytes stored in the bag (rclpy's ``Publisher.publish`` takes
 ``bytes`` and sends them with ``publish_raw``), so nothing is deserialized on the way.
-Publishers offer the QoS :func:`edgefbg_ros.data.qos.player_qos` derives from what the bag
+Publishers offer the QoS :func:`edgefbg_ros.data.bag.qos.player_qos` derives from what the bag
 recorded (transient local kept for ``/fbg/wavelengths``, so a subscriber that starts late
 still gets the axis). Timing follows the log times divided by ``rate``
-(:func:`edgefbg_ros.data.play.schedule`); ``start_offset`` skips the first seconds but still
+(:func:`edgefbg_ros.data.bag.play.schedule`); ``start_offset`` skips the first seconds but still
 sends the last message of each latched topic before the offset. ``clock`` > 0 publishes
 ``/clock`` (rosgraph_msgs/Clock) at that rate with the bag's time, for ``use_sim_time``. A
 damaged bag (truncated file, torn summary) plays its complete chunks, with a warning.
@@ -27,8 +27,8 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from edgefbg_ros.data.play import PlayerConfig, open_source, schedule
-from edgefbg_ros.data.qos import player_qos
+from edgefbg_ros.data.bag.play import PlayerConfig, open_source, schedule
+from edgefbg_ros.data.bag.qos import player_qos
 from edgefbg_ros.nodes.common import declare_config, run_node
 from edgefbg_ros.nodes.raw_topics import message_class, rclpy_qos
 

@@ -1,6 +1,6 @@
 """rclpy side of recording and playing raw topics: message classes, QoS to and from bags.
 
-The rules that choose an endpoint's QoS are ROS-free (:mod:`edgefbg_ros.data.qos`); this
+The rules that choose an endpoint's QoS are ROS-free (:mod:`edgefbg_ros.data.bag.qos`); this
 module only converts between ``rclpy`` profiles and the rosbag2 dicts those rules read and
 bags store.
 """
@@ -11,7 +11,7 @@ import importlib
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from edgefbg_ros.data.qos import EndpointQos
+from edgefbg_ros.data.bag.qos import EndpointQos
 
 
 def message_class(msgtype: str):

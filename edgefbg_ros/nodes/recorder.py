@@ -4,8 +4,8 @@
 script). Messages are taken from DDS as CDR bytes (``raw=True``) and written unchanged, with
 the reception time as MCAP log time and the header stamp inside the message (docs/design.md
 §6). The disk side (configuration, the writer thread, free-space checks) is the ROS-free
-:mod:`edgefbg_ros.data.record`; the subscription QoS follows
-:func:`edgefbg_ros.data.qos.recorder_qos` (reliable with a deep reader history, transient
+:mod:`edgefbg_ros.data.bag.record`; the subscription QoS follows
+:func:`edgefbg_ros.data.bag.qos.recorder_qos` (reliable with a deep reader history, transient
 local when every publisher offers it, so the latched ``/fbg/wavelengths`` is not missed when
 the recorder starts second). ``/diagnostics`` says, per topic, how many publishers its
 subscription has matched (``TOPIC publishers``): DDS matches the two ends separately, and a
@@ -27,8 +27,8 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
 from edgefbg_ros.contract import TOPIC_DIAGNOSTICS
-from edgefbg_ros.data.qos import qos_to_yaml, recorder_qos
-from edgefbg_ros.data.record import BagSink, RecorderConfig, free_mb, open_bag
+from edgefbg_ros.data.bag.qos import qos_to_yaml, recorder_qos
+from edgefbg_ros.data.bag.record import BagSink, RecorderConfig, free_mb, open_bag
 from edgefbg_ros.nodes.common import DIAGNOSTICS_QOS, declare_config, spin_node
 from edgefbg_ros.nodes.diagnostics import diagnostic_array
 from edgefbg_ros.nodes.raw_topics import message_class, profile_dict, rclpy_qos
@@ -39,7 +39,7 @@ class RecorderStopped(RuntimeError):
 
 
 class RecorderNode(Node):
-    """rclpy node around a :class:`~edgefbg_ros.data.record.BagSink`; see the module doc."""
+    """rclpy node around a :class:`~edgefbg_ros.data.bag.record.BagSink`; see the module doc."""
 
     def __init__(self, *, node_name: str = 'recorder', **node_kwargs) -> None:
         super().__init__(node_name, **node_kwargs)

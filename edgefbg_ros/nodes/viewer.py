@@ -34,11 +34,11 @@ from edgefbg_ros.contract import (
     TOPIC_WAVELENGTHS,
 )
 from edgefbg_ros.nodes.common import WAVELENGTHS_QOS, declare_config, spin_node, take_pending
-from edgefbg_ros.viewer.config import ViewerConfig
 from edgefbg_ros.viewer.foxglove_bridge import FoxgloveBridge
 from edgefbg_ros.viewer.priority import lower_priority
 from edgefbg_ros.viewer.server import ViewerServer
 from edgefbg_ros.viewer.state import LiveState
+from edgefbg_ros.viewer.viewer_config import ViewerConfig
 
 
 class ViewerNode(Node):

@@ -80,7 +80,7 @@ def decode_frame(encoding: str, height: int, width: int, step: int, data, *,
     """The layout rule of a spectra Image (docs/design.md §3) and the decoded counts.
 
     The one place the layout is checked: :func:`check_frame` (the inference node) and
-    :func:`edgefbg_ros.data.messages.image_to_spectra` (bags, data sets) both use it. ``data``
+    :func:`edgefbg_ros.data.bag.messages.image_to_spectra` (bags, data sets) both use it. ``data``
     is anything with the buffer protocol (bytes, ``array.array('B')`` as rclpy gives, a numpy
     array). Big-endian frames are decoded correctly rather than refused. No value checks.
     """

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import special
 
-from .config import FiberConfig, OpticsConfig, SensorConfig, SimConfig
+from .twin_config import FiberConfig, OpticsConfig, SensorConfig, SimConfig
 
 DB = 10.0 / np.log(10.0)
 """dB per neper of power."""

@@ -13,8 +13,8 @@ recordings.
 
 from __future__ import annotations
 
-from .config import SimConfig, with_overrides
 from .shapes import REAL_LIKE
+from .twin_config import SimConfig, with_overrides
 
 _IDEAL = {
     'fiber__azimuth_spread_deg': 0.0, 'fiber__bragg_spread_nm': 0.0,

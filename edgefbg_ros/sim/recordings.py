@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from edgefbg_ros.data.npz import Dataset, concat_datasets, dataset_from_arrays
+from edgefbg_ros.data.dataset.arrays import Dataset, concat_datasets, dataset_from_arrays
 from edgefbg_ros.sim.presets import get_preset
 from edgefbg_ros.sim.simulate import simulate_dataset
 

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import SimConfig
 from .optics import Gratings, _su2_mul, _su2_retarder
+from .twin_config import SimConfig
 
 
 @dataclass(frozen=True)

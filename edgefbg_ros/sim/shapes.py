@@ -15,8 +15,8 @@ from scipy import signal
 from scipy.interpolate import BSpline, CubicSpline
 
 from ..geometry import integrate_bishop_frames, tip_motion
-from .config import FiberConfig, MocapConfig, ShapeConfig
 from .real_shapes import RECORDINGS, recording_path
+from .twin_config import FiberConfig, MocapConfig, ShapeConfig
 
 
 class _LowPass:

@@ -13,11 +13,11 @@ import json
 import numpy as np
 
 from ..contract import SPECTRA_PER_SAMPLE, wavelength_grid
-from .config import SimConfig, to_dict
 from .presets import get_preset
 from .sessions import global_setup_id
 from .shapes import kappa_from_markers, load_real_labels, resample_in_time
 from .twin import SessionStream, Twin
+from .twin_config import SimConfig, to_dict
 
 CHUNK_FRAMES = 4096
 REAL_ROWS_HZ = 100.0 / 3.0

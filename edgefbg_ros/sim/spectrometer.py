@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..contract import wavelength_grid
-from .config import SimConfig
 from .optics import Gratings
+from .twin_config import SimConfig
 
 FINE_STEP_NM = 0.005
 FINE_HALF_NM = 8.0

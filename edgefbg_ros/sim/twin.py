@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import SimConfig
 from .optics import (
     BendLossTable,
     draw_gratings,
@@ -26,6 +25,7 @@ from .optics import (
 from .sessions import Drifts, Session, draw_session, draw_setup, global_setup_id
 from .shapes import ShapeGenerator, markers_from_kappa, mocap_observe
 from .spectrometer import Spectrometer
+from .twin_config import SimConfig
 
 
 @dataclass

@@ -2,7 +2,7 @@
 
 The viewer sees every ``/fbg/shape`` and ``/mocap/markers`` message (100–1000 Hz) and shares
 the CPU with the driver and the inference node. Deserialising a 21-pose PoseArray through the
-``rosbags`` typestore (:func:`edgefbg_ros.data.messages.posearray_cdr_to_points`) costs
+``rosbags`` typestore (:func:`edgefbg_ros.data.bag.messages.posearray_cdr_to_points`) costs
 ~220 µs here, rclpy's Python message objects about as much; reading the stamp and the
 positions in place with numpy costs a few µs. The layout is plain CDR (little endian, the
 encapsulation header first, every field aligned to its size counted from the end of that
@@ -15,7 +15,7 @@ import struct
 
 import numpy as np
 
-from edgefbg_ros.data.messages import MessageError
+from edgefbg_ros.data.bag.messages import MessageError
 
 _ENCAPSULATION = 4
 _POSE_DOUBLES = 7

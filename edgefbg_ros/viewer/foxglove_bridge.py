@@ -4,7 +4,7 @@ A ROS install has ``foxglove_bridge``; the pip route has no such package, so wit
 parameter ``foxglove_port`` > 0 the viewer itself serves ``ws://host:port`` for the Foxglove
 app (open it as a "Foxglove WebSocket" data source, layout ``config/foxglove_layout.json``).
 Each topic is one channel whose schema is the type's ``ros2msg`` definition (the text rosbag2
-stores in MCAP, :func:`edgefbg_ros.data.messages.message_definition`) and whose messages are
+stores in MCAP, :func:`edgefbg_ros.data.bag.messages.message_definition`) and whose messages are
 the CDR bytes exactly as they arrived, so Foxglove decodes them as it decodes a bag. The SDK
 keeps a bounded backlog per client and drops its oldest messages, so a slow app never holds
 the viewer back. ``foxglove-sdk`` is the optional extra ``[foxglove]``.
@@ -12,7 +12,7 @@ the viewer back. ``foxglove-sdk`` is the optional extra ``[foxglove]``.
 
 from __future__ import annotations
 
-from edgefbg_ros.data.messages import message_definition
+from edgefbg_ros.data.bag.messages import message_definition
 
 try:
     import foxglove

@@ -21,8 +21,8 @@ from pathlib import Path
 
 from aiohttp import WSMsgType, web
 
-from edgefbg_ros.viewer.config import ViewerConfig
 from edgefbg_ros.viewer.state import LiveState
+from edgefbg_ros.viewer.viewer_config import ViewerConfig
 
 STATIC = Path(__file__).resolve().parent / 'static'
 

@@ -30,15 +30,15 @@ from edgefbg_ros.contract import (
     TYPE_DIAGNOSTICS,
     wavelength_grid,
 )
-from edgefbg_ros.data.messages import (
+from edgefbg_ros.data.bag.messages import (
     MessageError,
     cdr_to_spectra,
     cdr_to_wavelengths,
     deserialize,
 )
 from edgefbg_ros.runtime.stats import LatencyStats, RateMeter
-from edgefbg_ros.viewer.config import ViewerConfig
 from edgefbg_ros.viewer.decode import header_stamp_ns, posearray_positions
+from edgefbg_ros.viewer.viewer_config import ViewerConfig
 
 REQUIRED = (TOPIC_SHAPE, TOPIC_SPECTRA)
 """Topics whose silence is "no data"; ``/mocap/markers`` only once it has been seen."""

@@ -1,0 +1,342 @@
+"""Day calibration: adapt a shipped model to a new setup from a short recording.
+
+What a new setup changes, and the corrections for it (``bn``: BatchNorm statistics of the
+day's spectra, no mocap needed; ``input``: a per-bin gain and offset; ``frame``: a rotation of
+the predicted curvature, the day's twist of the fiber in its tube), are in
+`edgefbg_ros.calibrate.corrections`. `calibrate` first adapts the BatchNorm statistics on the
+spectra, then fits ``input`` and ``frame`` by gradient descent through the frozen graph (run
+in torch, `onnx_graph.OnnxGraph`, so no training run is needed) on the recording's markers,
+with an L2 pull toward identity, and then (if asked) the last dense layer (``head``) on top of
+them. The adapted model is the base graph with the corrections
+spliced in, with the docs/design.md §4 metadata ``edgefbg.calibrated_on`` and
+``edgefbg.base_model`` added.
+
+The recording is split in time: the first ``1 - holdout`` part fits, the tail reports the
+before/after error and picks the best step (early stopping on held-out data of the new day).
+
+Measured (benchmarks/bench_transfer.py; tables in models/README.md), the shipped model of
+session 18 on never-seen setups 24–35, scored on another recording of the day: 35.0 mm
+uncalibrated (14–91 mm per setup), 17.6 mm after 30 s with the defaults (input + frame;
+15.5–20.0 per setup; 16.9 mm on its own setups measured the same way); in session 8, on
+setups 24–26: 73.7 mm after 5 s against 62.6 uncalibrated (worse than none:
+`corrections.MIN_RECOMMENDED_S`).
+At step size 0.05 the input correction never beat step 0 on the held-out tail.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import onnx
+import torch
+import torch.nn.functional as F
+from torch import nn
+from tqdm import tqdm
+
+from edgefbg_ros.calibrate import corrections
+from edgefbg_ros.calibrate.corrections import (
+    Correction,
+    FrameCorrection,
+    HeadCorrection,
+    InputCorrection,
+)
+from edgefbg_ros.calibrate.onnx_graph import OnnxGraph
+from edgefbg_ros.contract import METADATA_PREFIX, MODEL_INPUT
+
+
+@dataclass
+class CalibrationConfig:
+    """Settings of :func:`calibrate`; defaults documented per field."""
+
+    max_seconds: float | None = None
+    """Use at most the first this many seconds of the recording (None: all of it)."""
+    holdout: float = 0.2
+    """Tail fraction of the (time-ordered) recording held out for the before/after line and
+    the choice of the best step."""
+    correction: str = corrections.AUTO
+    """What is fitted: ``auto`` (all the model supports) or a ``+``-joined list of
+    `corrections.Correction` values, e.g. ``bn`` (spectra only) or ``frame+input``."""
+    bn_samples: int = 2000
+    """At most this many spectra (evenly spaced over the fit part) for the BatchNorm
+    statistics, in one batch."""
+    steps: int = 300
+    """Optimizer steps (Adam, cosine-annealed step size) for ``input``/``frame``."""
+    batch: int = 64
+    lr: float = 0.01
+    """Adam's initial step size (per-bin log gain and offset; radians for the frame). On
+    the 24-setup curvature CNN, 0.05 made every step worse than none on the held-out tail
+    (best step 0); 0.01 took never-seen setups 24/25 from 57.8 to 27.6 mm with 30 s."""
+    l2: float = 1e-3
+    """Pull toward identity: ``l2 * penalty`` of each correction added to the loss (mm²)."""
+    eval_every: int = 25
+    """Steps between held-out evaluations."""
+    seed: int = 0
+
+
+def _time_order(ds) -> np.ndarray:
+    """Sample indices in recording order: sessions by their first stamp, then by stamp."""
+    stamp, sess = np.asarray(ds.stamp_ns), np.asarray(ds.session)
+    first = {s: stamp[sess == s].min() for s in np.unique(sess)}
+    key = np.array([first[s] for s in sess])
+    return np.lexsort((stamp, key))
+
+
+def frame_period_s(ds) -> float:
+    """Median spacing of consecutive samples within sessions (s)."""
+    order = _time_order(ds)
+    stamp, sess = np.asarray(ds.stamp_ns)[order], np.asarray(ds.session)[order]
+    d = np.diff(stamp)[np.diff(sess) == 0]
+    if not len(d) or np.median(d) <= 0:
+        raise ValueError('the calibration data have no consecutive samples to time them by')
+    return float(np.median(d)) * 1e-9
+
+
+def select_seconds(ds, max_seconds: float | None) -> tuple[np.ndarray, float]:
+    """Indices of the first ``max_seconds`` of the recording (time order) and the seconds."""
+    order = _time_order(ds)
+    period = frame_period_s(ds)
+    if max_seconds is not None:
+        if not max_seconds > 0:
+            raise ValueError(f'--max-seconds must be positive, got {max_seconds}')
+        order = order[:max(int(round(max_seconds / period)), 1)]
+    return order, len(order) * period
+
+
+class CalibratedModel(nn.Module):
+    """The frozen base graph with the corrections in place (any may be None)."""
+
+    def __init__(self, graph: OnnxGraph, inp: InputCorrection | None,
+                 frame: FrameCorrection | None, curvature: str | None,
+                 head: HeadCorrection | None = None):
+        super().__init__()
+        self.graph, self.inp, self.frame, self.curvature = graph, inp, frame, curvature
+        self.head = head
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Marker positions ``[N, 21, 3]`` (m) of spectra ``x [N, 3, 125]``."""
+        x = x if self.inp is None else self.inp(x)
+        taps = {} if self.frame is None else {self.curvature: self.frame}
+        return self.graph(x, taps, initializers=(None if self.head is None
+                                                 else self.head.initializers()))
+
+    def penalty(self) -> torch.Tensor:
+        """Sum of the corrections' distances from identity."""
+        return sum((c.penalty() for c in (self.inp, self.frame, self.head) if c is not None),
+                   torch.zeros(()))
+
+
+def tip_median_mm(model: nn.Module, spectra: np.ndarray, points: np.ndarray) -> float:
+    """Median tip error (mm) of ``model`` on ``spectra``/``points``."""
+    with torch.no_grad():
+        pred = torch.cat([model(torch.from_numpy(spectra[k:k + 512]))
+                          for k in range(0, len(spectra), 512)]).numpy()
+    return float(np.nanmedian(np.linalg.norm(pred[:, -1] - points[:, -1], axis=-1)) * 1e3)
+
+
+@dataclass
+class CalibrationResult:
+    """What :func:`calibrate` fitted and measured (a correction not fitted is None)."""
+
+    corrections: frozenset[Correction]
+    seconds: float
+    fit_samples: int
+    holdout_samples: int
+    before_mm: float
+    """Held-out tail tip median of the base model."""
+    after_mm: float
+    """... of the adapted model."""
+    best_step: int
+    batchnorm: dict[str, np.ndarray] | None = None
+    """New BatchNorm statistics by initializer name (``bn``, where it helped)."""
+    bn_tail_mm: float | None = None
+    """Held-out tail tip median with the new BatchNorm statistics alone (``bn`` asked)."""
+    gain: np.ndarray | None = None
+    """Per-bin gain ``[125]`` (``input``)."""
+    offset: np.ndarray | None = None
+    """Per-bin offset in counts ``[125]`` (``input``)."""
+    rotations: np.ndarray | None = None
+    """``[K, 2, 2]`` station-curvature rotations (``frame``)."""
+    frame_deg: tuple[float, float] | None = None
+    """The frame rotation at the base and at the tip (degrees)."""
+    curvature: str | None = field(default=None, repr=False)
+    """Name of the tensor the rotations apply to."""
+    head: dict[str, np.ndarray] | None = field(default=None, repr=False)
+    """The last dense layer's new weights by initializer name (``head``, where it helped)."""
+    head_best_step: int | None = None
+    """Best step of the ``head`` stage (fitted after the others; 0: dropped)."""
+
+    @property
+    def method(self) -> str:
+        """The corrections kept, e.g. ``'bn+frame+input'`` (``'none'``: the base model)."""
+        return corrections.describe(self.corrections) or 'none'
+
+    def adapted(self, base: onnx.ModelProto) -> onnx.ModelProto:
+        """``base`` with these corrections spliced into its graph."""
+        return corrections.splice(base, initializers={**(self.batchnorm or {}),
+                                                      **(self.head or {})}, gain=self.gain,
+                                  offset=self.offset, rotations=self.rotations,
+                                  curvature=self.curvature)
+
+
+def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None,
+              progress: bool = True) -> CalibrationResult:
+    """Fit the corrections of ``base`` on data set ``ds`` (spectra and mocap markers).
+
+    ``bn`` is kept only where it lowers the held-out tail's error (it needs no markers
+    itself, but alone it helped on two never-seen setups of three and hurt on the third:
+    models/README.md), so every adapted file is checked against markers of its day.
+    """
+    cfg = config or CalibrationConfig()
+    if not 0.0 < cfg.holdout < 1.0:
+        raise ValueError(f'holdout must be in (0, 1), got {cfg.holdout}')
+    chosen = corrections.resolve(base, cfg.correction)
+    idx, seconds = select_seconds(ds, cfg.max_seconds)
+    spectra = np.asarray(ds.spectra, np.float32)[idx]
+    points = np.asarray(ds.points, np.float32)[idx]
+    n_fit = int(round(len(idx) * (1.0 - cfg.holdout)))
+    if n_fit < 10 or len(idx) - n_fit < 5:
+        raise ValueError(f'{len(idx)} calibration samples are too few (need >= 15); '
+                         'record or allow more seconds')
+    x_val, y_val = spectra[n_fit:], points[n_fit:]
+    for part, y in (('fitted part', points[:n_fit]), ('held-out tail', y_val)):
+        if not np.isfinite(y[:, -1]).all(axis=-1).any():
+            raise ValueError(f"the recording's {part} has no mocap markers of the tip: "
+                             'calibration fits and checks itself on them')
+    graph = OnnxGraph(base).eval()
+    before = tip_median_mm(graph, x_val, y_val)
+    res = CalibrationResult(chosen, seconds, n_fit, len(idx) - n_fit, before, before, 0)
+    proto = base
+    if Correction.BN in chosen:
+        pick = np.unique(np.linspace(0, n_fit - 1, min(cfg.bn_samples, n_fit)).astype(int))
+        stats = corrections.batchnorm_statistics(graph, spectra[pick])
+        adapted = corrections.with_initializers(base, stats)
+        adapted_graph = OnnxGraph(adapted).eval()
+        res.bn_tail_mm = tip_median_mm(adapted_graph, x_val, y_val)
+        if res.bn_tail_mm < before:
+            res.batchnorm, proto, graph = stats, adapted, adapted_graph
+            res.after_mm = res.bn_tail_mm
+        else:
+            res.corrections = chosen - {Correction.BN}
+    graded = chosen - {Correction.BN}
+    torch.manual_seed(cfg.seed)
+    found = corrections.curvature_tensor(proto) if Correction.FRAME in chosen else None
+    inp = (InputCorrection(float(spectra[:n_fit].std()), corrections.input_bin_scale(proto))
+           if Correction.INPUT in chosen else None)
+    frame = None if found is None else FrameCorrection(found[1])
+    head = (HeadCorrection(corrections.head_layer(proto), graph)
+            if Correction.HEAD in chosen else None)
+    model = CalibratedModel(graph, inp, frame, None if found is None else found[0], head)
+    fit = (spectra[:n_fit], points[:n_fit], x_val, y_val)
+    if graded - {Correction.HEAD}:
+        _train_only(model, (inp, frame))
+        res.best_step, res.after_mm = _fit(model, *fit, res.after_mm, cfg, progress)
+    if head is not None:
+        _train_only(model, (head,))
+        res.head_best_step, res.after_mm = _fit(model, *fit, res.after_mm, cfg, progress)
+        if res.head_best_step == 0:
+            head, res.corrections = None, res.corrections - {Correction.HEAD}
+    if inp is not None:
+        res.gain, res.offset = inp.arrays()
+    if head is not None:
+        res.head = head.arrays()
+    if frame is not None:
+        with torch.no_grad():
+            res.rotations = frame.rotations().numpy().astype(np.float32)
+        res.frame_deg, res.curvature = frame.degrees(), found[0]
+    return res
+
+
+def _train_only(model: CalibratedModel, parts: tuple[nn.Module | None, ...]) -> None:
+    """Make only the corrections ``parts`` trainable."""
+    keep = {id(p) for m in parts if m is not None for p in m.parameters()}
+    for p in model.parameters():
+        p.requires_grad_(id(p) in keep)
+
+
+def _fit(model: CalibratedModel, x_fit: np.ndarray, y_fit: np.ndarray, x_val: np.ndarray,
+         y_val: np.ndarray, start_mm: float, cfg: CalibrationConfig, progress: bool
+         ) -> tuple[int, float]:
+    """Adam on the markers; keeps the step with the best held-out tail (step 0 included).
+
+    Returns (best step, its tail tip median).
+    """
+    x, y = torch.from_numpy(x_fit), torch.from_numpy(y_fit)
+    mask = torch.isfinite(y)
+    y = torch.nan_to_num(y)
+    params = [p for p in model.parameters() if p.requires_grad]
+    best, best_step, best_state = start_mm, 0, _state(model)
+    opt = torch.optim.Adam(params, lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.steps)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    bar = tqdm(range(1, cfg.steps + 1), desc='calibrate', unit='step', disable=not progress)
+    for step in bar:
+        b = torch.randint(0, len(x), (min(cfg.batch, len(x)),), generator=gen)
+        diff = (model(x[b]) - y[b]) * 1e3 * mask[b]
+        loss = F.huber_loss(diff, torch.zeros_like(diff), delta=1.0) + cfg.l2 * model.penalty()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        if step % cfg.eval_every == 0 or step == cfg.steps:
+            tip = tip_median_mm(model, x_val, y_val)
+            if tip < best:
+                best, best_step, best_state = tip, step, _state(model)
+            bar.set_postfix(loss=f'{loss.item():.3f}', tail_mm=f'{tip:.1f}')
+    model.load_state_dict(best_state, strict=False)
+    return best_step, best
+
+
+def _state(model: nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in model.state_dict().items() if not k.startswith('graph.')}
+
+
+def model_id(path: str | Path) -> str:
+    """``stem@sha256[:12]`` of a model file, as the runtime names it."""
+    p = Path(path)
+    return f'{p.stem}@{hashlib.sha256(p.read_bytes()).hexdigest()[:12]}'
+
+
+def calibrate_file(model_path: str | Path, ds, out_path: str | Path, data_id: str,
+                   config: CalibrationConfig | None = None, progress: bool = True,
+                   threads: int = 0) -> CalibrationResult:
+    """Calibrate the ONNX file ``model_path`` on ``ds`` and write the adapted model.
+
+    ``threads``: torch intra-op threads for the fit (0 = torch's default).
+    """
+    cfg = config or CalibrationConfig()
+    if threads > 0:
+        torch.set_num_threads(threads)
+    base = onnx.load(str(model_path))
+    if len(base.graph.input) != 1 or base.graph.input[0].name != MODEL_INPUT:
+        raise ValueError(f"{model_path}: expected one input named '{MODEL_INPUT}'")
+    result = calibrate(base, ds, cfg, progress)
+    out = result.adapted(base)
+    meta = {p.key: p.value for p in out.metadata_props}
+    fitted = {'batchnorm_layers': (None if result.batchnorm is None
+                                   else len(result.batchnorm) // 2),
+              'input': 'gain+offset per bin' if result.gain is not None else None,
+              'head': None if result.head is None else sorted(result.head),
+              'frame_deg': (None if result.frame_deg is None
+                            else {'base': round(result.frame_deg[0], 3),
+                                  'tip': round(result.frame_deg[1], 3)})}
+    meta[METADATA_PREFIX + 'calibrated_on'] = json.dumps({
+        'data': data_id, 'hash': ds.hash, 'seconds': round(result.seconds, 3),
+        'fit_samples': result.fit_samples, 'holdout_samples': result.holdout_samples,
+        'holdout_tip_median_mm': {
+            'before': round(result.before_mm, 3), 'after': round(result.after_mm, 3),
+            'bn_alone': None if result.bn_tail_mm is None else round(result.bn_tail_mm, 3)},
+        'best_step': result.best_step, 'head_best_step': result.head_best_step,
+        'method': result.method, 'fitted': fitted,
+        'config': asdict(cfg)}, separators=(',', ':'))
+    meta[METADATA_PREFIX + 'base_model'] = model_id(model_path)
+    del out.metadata_props[:]
+    for k, v in meta.items():
+        out.metadata_props.add(key=k, value=v)
+    onnx.checker.check_model(out)
+    Path(out_path).parent.mkdir(parents=True, exist_ok=True)
+    onnx.save(out, str(out_path))
+    return result

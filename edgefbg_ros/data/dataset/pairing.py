@@ -1,0 +1,276 @@
+"""Bags → data sets: pair each spectra sample with the mocap frame nearest in stamp.
+
+docs/design.md §6: a calibration session records ``/fbg/spectra`` and ``/mocap/markers``; a
+data set is built by pairing each spectra triplet with the mocap frame nearest in ``header.stamp``
+within a bounded tolerance. Header stamps, not log (receive) times, are compared, because the
+stamp is the acquisition time of the newest spectrum and of the mocap frame. Everything that
+is not paired is counted by reason in a :class:`PairingReport`. ``edgefbg dataset build``,
+:func:`edgefbg_ros.data.dataset.load.load_dataset` on bags, and ``edgefbg evaluate --data BAG``
+share this one implementation.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import edgefbg_ros.data.bag.messages as msgs
+from edgefbg_ros.contract import (
+    POINTS,
+    TOPIC_MOCAP,
+    TOPIC_SPECTRA,
+    TOPIC_WAVELENGTHS,
+    wavelength_grid,
+)
+from edgefbg_ros.data.bag.reader import read_messages, read_metadata
+from edgefbg_ros.data.dataset.arrays import DatasetError
+from edgefbg_ros.data.dataset.session_bags import BagIds, bag_ids
+
+DEFAULT_TOLERANCE_MS = 5.0
+"""Half the frame period at 100 Hz: a mocap frame farther away belongs to another sample."""
+
+REASONS = {
+    'bad_spectra': 'spectra message not a 32FC1 3x125 Image',
+    'nonfinite_spectra': 'spectra contain NaN/inf',
+    'duplicate_spectra': 'a second spectra message with the same stamp',
+    'bad_mocap': f'mocap message without {POINTS} markers',
+    'duplicate_mocap': 'a second mocap frame with the same stamp',
+    'no_mocap': 'the bag has no usable mocap frame at all',
+    'outside_tolerance': 'nearest mocap frame farther than the tolerance',
+    'all_markers_lost': 'the nearest mocap frame has every marker NaN',
+}
+"""Why a spectra sample (or a mocap frame) is dropped."""
+
+
+@dataclass
+class BagPairing:
+    """Pairing statistics of one bag."""
+
+    bag: str
+    session: int
+    setup: int
+    sensor: int = 0
+    spectra: int = 0
+    mocap: int = 0
+    paired: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+    """Spectra samples (and, for ``bad_mocap``/``duplicate_mocap``, mocap frames) by reason."""
+    mocap_reused: int = 0
+    """Mocap frames that are the nearest frame of more than one spectra sample."""
+    dt_ms_median: float | None = None
+    dt_ms_max: float | None = None
+    warnings: list[str] = field(default_factory=list)
+
+
+@dataclass
+class PairingReport:
+    """What :func:`dataset_from_bags` paired and dropped, per bag and in total."""
+
+    tolerance_ms: float
+    bags: list[BagPairing] = field(default_factory=list)
+
+    @property
+    def paired(self) -> int:
+        """Samples in the data set."""
+        return sum(b.paired for b in self.bags)
+
+    @property
+    def dropped(self) -> dict[str, int]:
+        """Dropped counts by reason, all bags."""
+        total: Counter = Counter()
+        for b in self.bags:
+            total.update(b.dropped)
+        return dict(total)
+
+    def to_dict(self) -> dict:
+        """JSON-ready form (goes into the data set's ``meta``)."""
+        return {'tolerance_ms': self.tolerance_ms, 'paired': self.paired,
+                'dropped': self.dropped, 'bags': [asdict(b) for b in self.bags]}
+
+    def summary(self) -> str:
+        """Human-readable lines: one per bag, then the totals with the reasons spelled out."""
+        lines = []
+        for b in self.bags:
+            drops = ', '.join(f'{k} {v}' for k, v in sorted(b.dropped.items())) or 'none'
+            dt = (f' (|dt| median {b.dt_ms_median:.3g} ms, max {b.dt_ms_max:.3g} ms)'
+                  if b.paired else '')
+            lines.append(f'{b.bag}: session {b.session} setup {b.setup} sensor {b.sensor}: '
+                         f'{b.spectra} spectra, '
+                         f'{b.mocap} mocap -> {b.paired} paired{dt}; dropped: {drops}')
+            lines.extend(f'  warning: {w}' for w in b.warnings)
+        lines.append(f'total: {self.paired} samples within {self.tolerance_ms:g} ms')
+        for reason, count in sorted(self.dropped.items()):
+            lines.append(f'  dropped {count:6d}  {reason}: {REASONS[reason]}')
+        return '\n'.join(lines)
+
+
+def nearest_by_stamp(query_ns: np.ndarray, ref_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each query stamp the index of the nearest reference stamp and the offset (ns).
+
+    ``ref_ns`` must be sorted ascending. Ties go to the earlier reference. Offsets are
+    ``ref - query``. With no references, indices are -1 and offsets the int64 maximum.
+    """
+    query_ns = np.asarray(query_ns, np.int64)
+    ref_ns = np.asarray(ref_ns, np.int64)
+    if len(ref_ns) == 0:
+        return (np.full(len(query_ns), -1, np.int64),
+                np.full(len(query_ns), np.iinfo(np.int64).max, np.int64))
+    right = np.clip(np.searchsorted(ref_ns, query_ns), 0, len(ref_ns) - 1)
+    left = np.clip(right - 1, 0, len(ref_ns) - 1)
+    d_left, d_right = np.abs(ref_ns[left] - query_ns), np.abs(ref_ns[right] - query_ns)
+    idx = np.where(d_left <= d_right, left, right)
+    return idx, ref_ns[idx] - query_ns
+
+
+def read_posearray_topic(bag: str | Path, topic: str = TOPIC_MOCAP,
+                         report: BagPairing | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(stamps int64 [M] sorted, points float32 [M,21,3])`` of a PoseArray topic.
+
+    Frames without 21 poses or repeating a stamp are dropped (and counted in ``report``).
+    Used for ``/mocap/markers`` and, by ``evaluate --recorded``, for ``/fbg/shape``.
+    """
+    drops: Counter = Counter()
+    frames: dict[int, np.ndarray] = {}
+    for m in read_messages(bag, [topic]):
+        try:
+            pts, stamp = msgs.posearray_cdr_to_points(m.rawdata)
+        except msgs.MessageError:
+            drops['bad_mocap'] += 1
+            continue
+        if pts.shape != (POINTS, 3):
+            drops['bad_mocap'] += 1
+        elif stamp in frames:
+            drops['duplicate_mocap'] += 1
+        else:
+            frames[stamp] = pts
+    if report is not None:
+        report.mocap = len(frames) + sum(drops.values())
+        for k, v in drops.items():
+            report.dropped[k] = report.dropped.get(k, 0) + v
+    stamps = np.array(sorted(frames), np.int64)
+    points = (np.stack([frames[s] for s in stamps.tolist()]) if len(stamps)
+              else np.zeros((0, POINTS, 3), np.float32))
+    return stamps, points
+
+
+def _read_spectra(bag: Path, rep: BagPairing) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    drops: Counter = Counter()
+    wavelengths = None
+    samples: dict[int, np.ndarray] = {}
+    for m in read_messages(bag, [TOPIC_SPECTRA, TOPIC_WAVELENGTHS]):
+        if m.topic == TOPIC_WAVELENGTHS:
+            if wavelengths is None:
+                try:
+                    wavelengths = msgs.cdr_to_wavelengths(m.rawdata)
+                except msgs.MessageError as exc:
+                    rep.warnings.append(f'unreadable {TOPIC_WAVELENGTHS}: {exc}')
+            continue
+        rep.spectra += 1
+        try:
+            triplet, stamp = msgs.cdr_to_spectra(m.rawdata)
+        except msgs.MessageError:
+            drops['bad_spectra'] += 1
+            continue
+        if not np.isfinite(triplet).all():
+            drops['nonfinite_spectra'] += 1
+        elif stamp in samples:
+            drops['duplicate_spectra'] += 1
+        else:
+            samples[stamp] = triplet
+    for k, v in drops.items():
+        rep.dropped[k] = rep.dropped.get(k, 0) + v
+    if wavelengths is None:
+        rep.warnings.append(f'no {TOPIC_WAVELENGTHS} message: assuming the contract grid '
+                            '812-871 nm, 125 bins')
+        wavelengths = wavelength_grid()
+    stamps = np.array(sorted(samples), np.int64)
+    spectra = (np.stack([samples[s] for s in stamps.tolist()]) if len(stamps)
+               else np.zeros((0, 3, 125), np.float32))
+    return wavelengths, stamps, spectra
+
+
+def pair_bag(bag: str | Path, tolerance_ms: float = DEFAULT_TOLERANCE_MS,
+             session: int = 0, setup: int = 0, sensor: int = 0) -> tuple[dict, BagPairing]:
+    """Pair one bag: arrays of its paired samples (no ``meta``) and its statistics."""
+    bag = Path(bag)
+    rep = BagPairing(bag=str(bag), session=session, setup=setup, sensor=sensor)
+    wavelengths, s_stamps, spectra = _read_spectra(bag, rep)
+    m_stamps, markers = read_posearray_topic(bag, TOPIC_MOCAP, rep)
+    keep = np.zeros(len(s_stamps), bool)
+    idx = np.zeros(len(s_stamps), np.int64)
+    if len(s_stamps) and not len(m_stamps):
+        rep.dropped['no_mocap'] = rep.dropped.get('no_mocap', 0) + len(s_stamps)
+    elif len(s_stamps):
+        idx, dt = nearest_by_stamp(s_stamps, m_stamps)
+        within = np.abs(dt) <= tolerance_ms * 1e6
+        lost = ~np.isfinite(markers[idx]).any(axis=(1, 2))
+        keep = within & ~lost
+        for reason, count in (('outside_tolerance', int((~within).sum())),
+                              ('all_markers_lost', int((within & lost).sum()))):
+            if count:
+                rep.dropped[reason] = rep.dropped.get(reason, 0) + count
+        if keep.any():
+            adt = np.abs(dt[keep]) / 1e6
+            rep.dt_ms_median, rep.dt_ms_max = float(np.median(adt)), float(adt.max())
+            used = np.bincount(idx[keep], minlength=len(m_stamps))
+            rep.mocap_reused = int((used > 1).sum())
+    rep.paired = int(keep.sum())
+    arrays = {'spectra': spectra[keep], 'wavelengths': wavelengths,
+              'points': markers[idx[keep]] if keep.any() else np.zeros((0, POINTS, 3),
+                                                                         np.float32),
+              'stamp_ns': s_stamps[keep],
+              'session': np.full(rep.paired, session, np.int32),
+              'setup': np.full(rep.paired, setup, np.int32),
+              'sensor': np.full(rep.paired, sensor, np.int32)}
+    return arrays, rep
+
+
+def dataset_from_bags(paths, tolerance_ms: float = DEFAULT_TOLERANCE_MS
+                      ) -> tuple[dict, PairingReport]:
+    """Build a data set (docs/design.md §5 arrays) from calibration bags, and say what was dropped.
+
+    Session, setup and sensor ids come from the bag's ``custom_data``
+    (:func:`~edgefbg_ros.data.dataset.session_bags.bag_ids`: written by the recorder from its
+    ``session``/``setup``/``sensor`` parameters and by ``write_calibration_bag``); a bag without
+    a session id becomes a new session (numbered after the largest known id), without a setup
+    or sensor id setup or sensor 0. Raises :class:`DatasetError` when no sample at all could
+    be paired, naming the reasons; :class:`~edgefbg_ros.data.bag.format.BagError` when a bag
+    cannot be read.
+    """
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise DatasetError('no bags given')
+    if tolerance_ms < 0:
+        raise DatasetError(f'tolerance must be >= 0 ms, got {tolerance_ms}')
+    ids = [bag_ids(read_metadata(p).get('custom_data')) if p.is_dir() else BagIds()
+           for p in paths]
+    next_session = max([i.session for i in ids if i.session is not None], default=-1) + 1
+    report = PairingReport(tolerance_ms=float(tolerance_ms))
+    parts = []
+    for p, bag in zip(paths, ids):
+        session = bag.session
+        if session is None:
+            session, next_session = next_session, next_session + 1
+        arrays, rep = pair_bag(p, tolerance_ms, session=session, setup=bag.setup or 0,
+                               sensor=bag.sensor or 0)
+        report.bags.append(rep)
+        parts.append(arrays)
+    if report.paired == 0:
+        raise DatasetError(f'no spectra sample could be paired with mocap within '
+                           f'{tolerance_ms:g} ms:\n{report.summary()}')
+    wl = [a['wavelengths'] for a in parts if len(a['spectra'])]
+    if any(not np.allclose(w, wl[0], atol=1e-3) for w in wl):
+        raise DatasetError('the bags have different wavelength axes')
+    out = {k: np.concatenate([a[k] for a in parts])
+           for k in ('spectra', 'points', 'stamp_ns', 'session', 'setup', 'sensor')}
+    out['wavelengths'] = wl[0].astype(np.float32)
+    out['meta'] = json.dumps({'source': 'bags', 'bags': [str(p) for p in paths],
+                              'bag_meta': [i.meta for i in ids],
+                              'pairing': report.to_dict()}, sort_keys=True)
+    return out, report
