@@ -7,9 +7,11 @@ one deliberate deferred import of the package): ``edgefbg evaluate`` does not pa
 ``edgefbg --help`` imports no verb at all, and a verb whose optional dependencies are missing
 fails with a clear message instead of breaking the whole CLI.
 
-Exit codes: 0 success; 2 bad input (a bad command line, a missing or malformed file, a value
-out of range: ``FileNotFoundError`` and ``ValueError``, which the package's file errors
-subclass); 1 a failure at run time (``OSError`` such as a full disk, or a verb's own 1).
+Exit codes: 0 success; 2 bad input, one line naming it (a bad command line, a missing file,
+any :class:`~edgefbg_ros.errors.EdgefbgError`: a malformed file, a value out of range); 1 a
+failure at run time (an ``OSError`` such as a full disk, one line; or a verb's own 1); 1 and an
+"internal error — please report" line with the traceback for anything else, which is a bug,
+not bad input (docs/design.md §8).
 """
 
 from __future__ import annotations
@@ -17,6 +19,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import traceback
+
+from edgefbg_ros.errors import EdgefbgError
 
 VERBS: dict[str, tuple[str, str]] = {
     'simulate': ('simulate', 'simulate sessions of the digital twin to a data set or bag'),
@@ -73,11 +78,16 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         return 130
-    except (FileNotFoundError, ValueError) as exc:
+    except (FileNotFoundError, EdgefbgError) as exc:
         print(f'edgefbg {args.verb}: error: {exc}', file=sys.stderr)
         return 2
     except OSError as exc:
         print(f'edgefbg {args.verb}: error: {exc}', file=sys.stderr)
+        return 1
+    except Exception as exc:  # noqa: BLE001 - a bug: say so, with what is needed to fix it
+        traceback.print_exc()
+        print(f'edgefbg {args.verb}: internal error — please report it with the traceback '
+              f'above: {type(exc).__name__}: {exc}', file=sys.stderr)
         return 1
 
 

@@ -8,9 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
-class DeviceError(RuntimeError):
-    """The device is gone or failed; the acquisition loop reconnects with back-off."""
+from edgefbg_ros.errors import DeviceError  # noqa: F401 (re-exported)
 
 
 @dataclass

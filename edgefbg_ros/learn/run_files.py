@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from edgefbg_ros.errors import RunFileError  # noqa: F401 (re-exported)
+
 from ..checks.dataset import read_npz
 from .train_config import TrainConfig, load_config, save_config
 
@@ -58,14 +60,6 @@ def plot_history(history: list[dict[str, float]], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
-
-
-class RunFileError(ValueError):
-    """A file of a run directory cannot be used: truncated, corrupt, or of another run.
-
-    Its own class so that a tuning worker fails just the trial whose directory is damaged and
-    goes on with the next, while other ValueErrors (bad configuration) still stop it.
-    """
 
 
 def load_torch_file(path: Path, map_location='cpu') -> Any:

@@ -34,6 +34,8 @@ from rclpy.qos import (
 )
 from rclpy.signals import SignalHandlerOptions
 
+from edgefbg_ros.errors import ParameterError  # noqa: F401 (re-exported)
+
 PACKAGE = 'edgefbg_ros'
 SOURCE_ROOT = Path(__file__).resolve().parents[2]
 
@@ -80,10 +82,6 @@ def find_share_file(relative: str) -> Path:
         if path.exists():
             return path
     return candidates[0]
-
-
-class ParameterError(ValueError):
-    """A ROS parameter has the wrong type or lies outside its range; the message names it."""
 
 
 def param_doc(text: str, *, gt: float | None = None, ge: float | None = None,

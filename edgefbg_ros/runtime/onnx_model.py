@@ -32,6 +32,7 @@ from edgefbg_ros.contract import (
     POINTS,
     SPECTRA_PER_SAMPLE,
 )
+from edgefbg_ros.errors import ModelContractError  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)
 
@@ -45,10 +46,6 @@ PROVIDER_ALIASES = {
     'tensorrt': 'TensorrtExecutionProvider',
     'trt': 'TensorrtExecutionProvider',
 }
-
-
-class ModelContractError(ValueError):
-    """The ONNX file does not follow docs/design.md §4, or does not match the data it is given."""
 
 
 def resolve_providers(requested: list[str] | tuple[str, ...] | str | None) -> list[str]:

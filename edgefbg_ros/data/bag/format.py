@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import struct
 
+from edgefbg_ros.errors import BagError  # noqa: F401 (re-exported)
+
 METADATA_VERSION = 9
 """rosbag2 ``BagMetadata`` version of Jazzy."""
 MAGIC = b'\x89MCAP0\r\n'
@@ -16,7 +18,3 @@ FOOTER = struct.Struct('<BQQQI')
 """MCAP Footer record: opcode, length, summary_start, summary_offset_start, summary_crc."""
 RECORD_HEADER = struct.Struct('<BQ')
 """Every MCAP record starts with its opcode and the length of its body."""
-
-
-class BagError(ValueError):
-    """A bag cannot be written or read; the message names the path and the reason."""

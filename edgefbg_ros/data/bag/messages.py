@@ -29,6 +29,7 @@ from edgefbg_ros.contract import (
     TYPE_SPECTRA,
     TYPE_WAVELENGTHS,
 )
+from edgefbg_ros.errors import MessageError  # noqa: F401 (re-exported)
 from edgefbg_ros.runtime.frames import decode_frame
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -36,10 +37,6 @@ TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 _T = TYPESTORE.types
 _IDENTITY = (0.0, 0.0, 0.0, 1.0)
-
-
-class MessageError(ValueError):
-    """Serialised bytes are not a valid message of the expected type or layout."""
 
 
 def serialize(msg, msgtype: str) -> bytes:

@@ -27,15 +27,12 @@ import yaml
 from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
 
 from edgefbg_ros.contract import TOPIC_WAVELENGTHS
+from edgefbg_ros.errors import QosError  # noqa: F401 (re-exported)
 
 INFINITE = {'sec': 9223372036, 'nsec': 854775807}
 """rosbag2's spelling of an infinite duration (deadline, lifespan, lease)."""
 RELIABLE, BEST_EFFORT = 'reliable', 'best_effort'
 VOLATILE, TRANSIENT_LOCAL = 'volatile', 'transient_local'
-
-
-class QosError(ValueError):
-    """``offered_qos_profiles`` text that rosbag2 could not have written."""
 
 
 def qos_profile(reliability: str = RELIABLE, durability: str = VOLATILE,

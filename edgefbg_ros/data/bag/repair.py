@@ -31,10 +31,7 @@ from mcap.stream_reader import breakup_chunk
 from edgefbg_ros.data.bag.format import MAGIC
 from edgefbg_ros.data.bag.format import RECORD_HEADER as _HEADER
 from edgefbg_ros.data.bag.writer import BagWriter
-
-
-class RepairError(ValueError):
-    """The directory holds nothing that can be recovered."""
+from edgefbg_ros.errors import RepairError  # noqa: F401 (re-exported)
 
 
 @dataclass

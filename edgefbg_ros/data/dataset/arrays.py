@@ -25,15 +25,12 @@ import numpy as np
 
 from edgefbg_ros.checks.dataset import dataset_violations, read_npz
 from edgefbg_ros.contract import TRUTH_PREFIX
+from edgefbg_ros.errors import DatasetError  # noqa: F401 (re-exported)
 
 ID_KEYS = ('session', 'setup', 'sensor')
 """Per-sample integer ids; ``setup`` and ``sensor`` are all 0 ("unknown") when absent."""
 HASHED_KEYS = ('spectra', 'wavelengths', 'points', 'stamp_ns', 'session', 'setup')
 """What :func:`dataset_hash` covers (``sensor`` is not: adding the column keeps the hash)."""
-
-
-class DatasetError(ValueError):
-    """A data set violates the contract of docs/design.md §5; the message names the violation."""
 
 
 @dataclass
