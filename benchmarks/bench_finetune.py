@@ -7,11 +7,12 @@ minutes of recordings of another sensor
 (``edgefbg train --init-from models/edgefbg_siamese.onnx``: by default the configuration that
 command takes without ``--config``, the file's own network with the ``finetune`` preset's
 training settings, which for both shipped files is ``models/configs/cnn24_multi_silu.yaml``;
-cards up to session 18 passed that YAML; ``cnn24_multi.yaml`` for session 13's sigmoid net,
+cards before f3374f0 (2026-12-22) passed that YAML; ``cnn24_multi.yaml`` for the sigmoid net
+``edgefbg_cnn@1b25f2e22586``,
 ``cnn24_stage1.yaml`` for the z-scored models before it), the regressor's weights taken from
 the file's initializers, its
-folded decoder parameters recovered (``learn.init_source``; until session 12 they started
-from zero), and its input scaling kept or, ``--init-scaling refit``, refitted on the new
+folded decoder parameters recovered (``learn.init_source``; before fa73119, 2026-12-18, they
+started from zero), and its input scaling kept or, ``--init-scaling refit``, refitted on the new
 sensor's recordings), and
 the same configuration is trained from random weights on the same recordings for the same
 epochs. Both are scored on held-out sessions of that sensor (other seeds, the same setups), by

@@ -6,8 +6,9 @@ part), the median tip error on
 - ``sessions``: the test part of the ``sessions`` split of ``--data`` (whole recordings of the
   known setups that training and early stopping never saw);
 - ``new setups``: recordings of setups the data set does not hold (indices above its
-  highest), ``--new-setups`` of them (default 12; 3 until session 18, whose 12 ranged from
-  15 to 95 mm per setup for one model: three were an easy draw); the classical method is
+  highest), ``--new-setups`` of them (default 12; 3 before 833efa0, 2026-12-22, when 12
+  showed one model's error varying several-fold between setups: three were an easy draw);
+  the classical method is
   scored twice there: with its training calibration (the nearest known setup) and
   calibrated on another recording of each new setup (``classical, own day``: the classical
   per-day practice, which the learned models get only through ``edgefbg calibrate``); also
@@ -22,7 +23,8 @@ part), the median tip error on
 and the plane-curvature oracle (``bench_oracle``; reads ``truth_kappa``, which only a
 benchmark may). The errors are also binned by the true mean curvature at the planes
 (``CURVATURE_BINS``, 1/m), beside the share of ``--data``'s training part in each bin: where
-learned models fail is where training saw few shapes (models/README.md, session 11). Tukey
+learned models fail is where training saw few shapes (models/README.md; docs/experiments/,
+2026-12-17). Tukey
 HSD on the per-sample tip errors of each column (consecutive samples are correlated, so
 p-values are optimistic). Prints markdown.
 
@@ -124,7 +126,7 @@ def main() -> int:
     ap.add_argument('--models', nargs='+', required=True, metavar='NAME=MODEL.onnx')
     ap.add_argument('--seed', type=int, default=0, help='split seed (as training)')
     ap.add_argument('--new-setups', type=int, default=12,
-                    help='never-seen setups simulated (cards up to session 17 used 3)')
+                    help='never-seen setups simulated (cards before 833efa0 used 3)')
     ap.add_argument('--new-sessions', type=int, default=4, help='test recordings per new setup')
     ap.add_argument('--seconds', type=float, default=5.0, help='seconds per new-setup recording')
     ap.add_argument('--new-seed', type=int, default=4242)

@@ -17,10 +17,10 @@ the p-values are optimistic). Reads no ``truth_`` key.
     .venv/bin/python benchmarks/bench_new_day.py [--model M.onnx] [--new-setups 24 ... 35]
         [--known 0 8 16] [--minutes 5] [--epochs 4] [--stride 4] [--threads 2]
 
-Session 8 (2 cores, 489 s, with ``--known 0 8 16``): no calibration 62.6 mm vs classical
-129.4 (met); after 30 s 31.5 mm vs the known setups' 22.8 (1.38x; 26.0 over all 24 known
-setups: 1.21x; not met); fine-tuned on 5 min 75.8 vs from scratch 119.0 mm, −36.0 [−37.5,
-−34.5] (met).
+The shipped model's last measured table is in models/README.md (its card) and the history in
+docs/experiments/. The known-setup figure depends on which known setups are scored (with
+``--known 0 8 16`` it came out lower than over all 24 and the ratio worse, cf05644), hence
+the default of all 24.
 """
 
 import argparse
@@ -54,11 +54,11 @@ def main():
     ap.add_argument('--model', default=None,
                     help='NAME=MODEL.onnx, or a path (default the shipped model)')
     ap.add_argument('--new-setups', nargs='+', type=int, default=list(range(24, 36)),
-                    help='never-seen setups (default 24-35; cards up to session 18 used 24-26 '
-                    'or 24-29: per setup the uncalibrated error ranges 14-91 mm)')
+                    help='never-seen setups (default 24-35; cards before 3432d3e used 24-26 '
+                    'or 24-29: per setup the uncalibrated error varies several-fold)')
     ap.add_argument('--known', nargs='+', type=int, default=list(range(24)),
                     help='setups the model was trained on, for the known-setup figure (default '
-                    'all 24 of the shipped model: per setup it ranges 14-86 mm)')
+                    'all 24 of the shipped model: per setup it varies several-fold)')
     ap.add_argument('--minutes', type=float, default=5.0)
     ap.add_argument('--epochs', type=int, default=4)
     ap.add_argument('--stride', type=int, default=4)

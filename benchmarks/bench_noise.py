@@ -12,7 +12,7 @@ Recordings: ``bench_spectral_limit``'s sessions column (24 setups x 2 recordings
 seed 7: never seen by the shipped lineage, which trained on other seeds); the tip error
 against the noise-free markers. For an efficient estimator the error would grow about
 linearly in ``k`` (the Fisher information scales as ``1 / k²``; ``bench_spectral_limit.py``
-gives 10.0 mm at ``k = 1``); a model that gets worse with *less* noise has learned the noise's
+measures the bound at ``k = 1``); a model that gets worse with *less* noise has learned the noise's
 statistics as a feature. Prints markdown::
 
     .venv/bin/python benchmarks/bench_noise.py --models default=models/edgefbg_siamese.onnx \\

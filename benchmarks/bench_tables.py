@@ -69,7 +69,8 @@ def print_by_setup(setups: Sequence[int], errors: Mapping[str, Sequence[np.ndarr
     setups where the second wins and a Wilcoxon signed-rank test over the setups' means.
 
     ``errors[method][i]`` holds the per-sample errors of ``setups[i]``. Setups differ far more
-    than samples of one setup (session 18: 15 to 95 mm per setup for one model), so a
+    than samples of one setup (one model's tip median varied several-fold over twelve setups,
+    833efa0), so a
     sample-level Tukey HSD over a few setups is very optimistic; the test over setups is the
     honest one (it needs six setups or more).
     """

@@ -11,8 +11,9 @@ This benchmark simulates ``--sessions`` recordings of ``--seconds`` of each know
 the true temperature offset (``truth_temperature``: **benchmark only**, nothing downstream of
 the simulator may read it) for each model, the classical mode-field method fitted on
 recordings of the same setups at the training temperature spread, and the plane oracle
-(``bench_oracle``: blind to temperature by construction). Session 18 found it: setup 18's
-10-s seed-42 recording (−4.65 K) scored 81.5 mm, the median of the other 23 setups' 16 mm.
+(``bench_oracle``: blind to temperature by construction). Why it exists: setup 18's 10-s
+seed-42 recording (−4.65 K, outside the trained range) scored several times the other 23
+setups' median (found on 2026-12-22, 60a2727; models/README.md).
 
     .venv/bin/python benchmarks/bench_temperature.py \\
         [--models default=models/edgefbg_siamese.onnx ...] [--setups 12] [--sd 5] [--seed 42]

@@ -17,10 +17,12 @@ rows; a per-setup table with a Wilcoxon test over the setups compares them setup
         [--corrections auto bn frame+input] [--steps 60] [--batch 16] [--lr 0.01]
         [--test-seconds 10] [--models [NAME=]models/edgefbg_cnn.onnx ...]
 
-Session 8, the shipped 24-setup CNN on setups 24–26 (``--known-setups 24 --known-sessions 2
---corrections bn frame+input bn+frame+input input --steps 200 --batch 32 --threads 2``,
-1778 s): 62.6 mm uncalibrated, 31.5 mm after 30 s with the default corrections, the
-classical method on the same 30 s 53.0 mm (tables in models/README.md).
+The first study of the corrections (2026-12-17, the 24-setup CNN ``edgefbg_cnn@e2c12f2d36da``
+on setups 24–26) ran ``--known-setups 24 --known-sessions 2 --corrections bn frame+input
+bn+frame+input input --steps 200 --batch 32 --threads 2``: 30 s with the default corrections
+about halved the uncalibrated error and beat the classical method fitted on the same 30 s.
+The figures, then and for the shipped model now: models/README.md, benchmarks/README.md and
+docs/experiments/.
 """
 
 import argparse
@@ -82,7 +84,7 @@ def parser() -> argparse.ArgumentParser:
                     help='sessions per known setup for the classical fit (a), 2 s each')
     ap.add_argument('--known-setups', type=int, default=24,
                     help='the known setups 0..N-1 (those the models were trained on; default 24, '
-                    'the shipped model\'s; 2 for the models before session 7)')
+                    'the shipped model\'s; 2 for the models before 84b6e34)')
     add_sim_set(ap, "the new day's recordings (calibration and test) with this simulator "
                     'constant changed, e.g. a noisier spectrometer; the known setups keep the '
                     "preset's")

@@ -22,7 +22,8 @@ FRAME_ID = 'fbg_base'
 SHIPPED_MODEL = 'models/edgefbg_siamese.onnx'
 """The model ``infer`` and ``edgefbg demo`` run when none is named: the repository-relative
 path, also the path under the installed share directory (models/README.md is its card). The
-Siamese arm since session 18; ``models/edgefbg_cnn.onnx`` is the plain CNN beside it."""
+Siamese arm since 24d9078 (2026-12-22); ``models/edgefbg_cnn.onnx`` is the plain CNN beside
+it."""
 
 TOPIC_SPECTRA = '/fbg/spectra'
 TOPIC_WAVELENGTHS = '/fbg/wavelengths'

@@ -6,7 +6,7 @@ localhost-only discovery; subprocesses inherit both. Fast DDS runs on UDP only
 tests), and a participant killed while holding a shared-memory port can leave later readers
 of the same domain without data (eProsima/Fast-DDS#5469, #1144: "shared-memory is corrupted and
 the next execution or already running processes can be affected"). The browser test saw it
-once in two clean-clone runs of session 17: 1 shape in 180 s from an `infer` whose driver
+once in two clean-clone runs on 2026-12-22 (9758cb7): 1 shape in 180 s from an `infer` whose driver
 published throughout; it passes alone. Users' nodes keep Fast DDS's default transports.
 AMENT_PREFIX_PATH points at the venv so ``get_package_share_directory('edgefbg_ros')`` works
 in a pip install.

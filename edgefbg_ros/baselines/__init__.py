@@ -15,6 +15,7 @@ from pathlib import Path
 
 from edgefbg_ros.baselines.modefield import ModeFieldBaseline, ModeFieldConfig
 from edgefbg_ros.baselines.ridge import RidgeBaseline, RidgeConfig
+from edgefbg_ros.errors import ConfigError, ModelContractError
 
 METHODS = {'modefield': (ModeFieldBaseline, ModeFieldConfig),
            'ridge': (RidgeBaseline, RidgeConfig)}
@@ -25,7 +26,7 @@ FORMAT = 'edgefbg-baseline/1'
 def fit_baseline(method: str, ds, **config):
     """Fit baseline ``method`` on data set ``ds``; ``config`` overrides the config defaults."""
     if method not in METHODS:
-        raise ValueError(f'unknown baseline method {method!r}; choose from {sorted(METHODS)}')
+        raise ConfigError(f'unknown baseline method {method!r}; choose from {sorted(METHODS)}')
     model_cls, config_cls = METHODS[method]
     return model_cls.fit(ds, config_cls(**config))
 
@@ -45,16 +46,17 @@ def load_predictor(path: str | Path):
     try:
         d = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f'{path}: not a readable baseline JSON ({exc})') from None
+        raise ModelContractError(f'{path}: not a readable baseline JSON ({exc})') from None
     if not isinstance(d, dict) or d.get('format') != FORMAT:
-        raise ValueError(f'{path}: not an edgefbg baseline file (format must be {FORMAT!r})')
+        raise ModelContractError(f'{path}: not an edgefbg baseline file (format must be '
+                                 f'{FORMAT!r})')
     kind = d.get('kind')
     if kind not in METHODS:
-        raise ValueError(f'{path}: unknown baseline kind {kind!r}')
+        raise ModelContractError(f'{path}: unknown baseline kind {kind!r}')
     try:
         return METHODS[kind][0].from_dict(d)
     except (KeyError, TypeError) as exc:
-        raise ValueError(f'{path}: incomplete {kind} baseline ({exc!r})') from None
+        raise ModelContractError(f'{path}: incomplete {kind} baseline ({exc!r})') from None
 
 
 __all__ = ['METHODS', 'ModeFieldBaseline', 'ModeFieldConfig', 'RidgeBaseline', 'RidgeConfig',

@@ -8,8 +8,8 @@ the markers alone, as one would in the lab:
    chord length between consecutive markers: the markers are glued to an inextensible fiber);
 2. each shape gets a least-squares cubic B-spline ``r(s)`` through its markers
    (``scipy.interpolate.make_lsq_spline``, vectorised over all samples). Knots are sparser than
-   markers, which smooths the 0.1–0.3 mm mocap noise that a second derivative over 15 mm
-   marker spacing would amplify to several 1/m;
+   markers, which smooths the sub-millimetre mocap noise (docs/physics.md §1f) that a second
+   derivative over 15 mm marker spacing would amplify to several 1/m;
 3. the curvature vector ``(r'' − (r''·T) T) / |r'|²`` is projected on a rotation-minimising
    (Bishop) frame transported from the base with the first normal along +y (frame
    ``fbg_base``, same convention as :func:`edgefbg_ros.geometry.integrate_bishop`).
@@ -24,6 +24,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import make_lsq_spline
 
+from edgefbg_ros.errors import DatasetError
+
 DENSE_STEP_M = 1e-3
 """Step of the dense grid on which the Bishop frame is transported."""
 
@@ -36,7 +38,7 @@ def marker_arclength(points: np.ndarray) -> np.ndarray:
     chords = np.linalg.norm(np.diff(np.asarray(points, dtype=np.float64), axis=-2), axis=-1)
     med = np.nanmedian(chords.reshape(-1, chords.shape[-1]), axis=0)
     if not np.isfinite(med).all() or (med <= 0).any():
-        raise ValueError('cannot infer marker spacing: some marker pair is never tracked')
+        raise DatasetError('cannot infer marker spacing: some marker pair is never tracked')
     return np.concatenate([[0.0], np.cumsum(med)])
 
 

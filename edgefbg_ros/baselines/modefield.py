@@ -14,8 +14,8 @@ of 3 edge gratings) from its own recordings:
    ``plane_search=True`` each grating's arc position is instead where the curvature explains
    its signal best (R² of ``s_j ~ [κ(s), |κ(s)|², 1]`` on a 2 mm grid), planes and
    assignment then alternate (three gratings per plane) to the best total R². On four twin
-   fibers (2 setups x 4 x 10 s each) the search gave 19.0 / 24.5 / 30.6 / 37.1 mm tip median
-   against 16.4 / 27.3 / 32.8 / 30.2 mm for the even layout: near the free end the
+   fibers (2 setups x 4 x 10 s each, measured when it landed in 7feedcc) the search beat the
+   even layout on two and lost on the other two, once by much: near the free end the
    centreline's curvature is too noisy to place the last plane reliably, so it is off by
    default;
 4. which grating belongs to which plane: the assignment (``scipy.optimize.linear_sum_assignment``,
@@ -23,7 +23,7 @@ of 3 edge gratings) from its own recordings:
    plane's curvature, both centred within each recording (``session``) first: a recording's
    own offsets (connector, polarization state, source power) otherwise dominate the signals'
    variance in a set of few long recordings and mislead the assignment (on a 2-setup twin set
-   of 24 × 10-s sessions the uncentred assignment mixed the planes: tip median 105 mm);
+   of 24 × 10-s sessions the uncentred assignment mixed the planes, e39b74f);
 5. a reference and a calibration per training setup (``reference='setup'``, the classical
    practice of a reference per lab day; :mod:`.setups` says why one pooled calibration fails
    across setups and recognises the setup of a spectrum at prediction time). Per plane, a
@@ -51,6 +51,7 @@ from scipy.optimize import linear_sum_assignment
 from edgefbg_ros.baselines import centerline, spectral
 from edgefbg_ros.baselines.setups import SetupClassifier
 from edgefbg_ros.contract import BINS, SPECTRA_PER_SAMPLE
+from edgefbg_ros.errors import ConfigError, DatasetError
 from edgefbg_ros.geometry import integrate_bishop
 
 KIND = 'modefield'
@@ -129,7 +130,7 @@ class ModeFieldBaseline:
         """Fit on a :class:`edgefbg_ros.data.dataset.load.Dataset` (spectra and markers only)."""
         cfg = config or ModeFieldConfig()
         if cfg.reference not in ('setup', 'pooled'):
-            raise ValueError(f"reference must be 'setup' or 'pooled', got {cfg.reference!r}")
+            raise ConfigError(f"reference must be 'setup' or 'pooled', got {cfg.reference!r}")
         _check_spectra(ds.spectra)
         x = spectral.triplet_signal(ds.spectra, cfg.frames)
         bands = spectral.find_bands(x.mean(axis=0), cfg.n_gratings, cfg.band_width_factor)
@@ -142,9 +143,9 @@ class ModeFieldBaseline:
         for u, sid in enumerate(setups):
             n_ok = int((ok & (group == u)).sum())
             if n_ok < 10 * cfg.n_gratings:
-                raise ValueError(f'setup {sid}: only {n_ok} training samples with every marker '
-                                 f'tracked; the calibration needs at least '
-                                 f'{10 * cfg.n_gratings} per setup')
+                raise DatasetError(f'setup {sid}: only {n_ok} training samples with every marker '
+                                   f'tracked; the calibration needs at least '
+                                   f'{10 * cfg.n_gratings} per setup')
         ref = np.stack([np.median(logp[group == u], axis=0) for u in range(len(setups))])
         s = logp - ref[group]
         s_m = centerline.marker_arclength(pts[ok])
@@ -158,9 +159,9 @@ class ModeFieldBaseline:
             planes = (np.arange(cfg.planes) + 0.5) * s_m[-1] / cfg.planes
         if (len(planes) != cfg.planes or planes.min() <= 0 or planes.max() >= s_m[-1]
                 or (np.diff(planes) <= 0).any()):
-            raise ValueError(f'plane positions {np.round(planes, 4).tolist()} m must be '
-                             f'{cfg.planes}, increase and lie inside the fiber '
-                             f'(0, {s_m[-1]:.3f}) m spanned by the markers')
+            raise ConfigError(f'plane positions {np.round(planes, 4).tolist()} m must be '
+                              f'{cfg.planes}, increase and lie inside the fiber '
+                              f'(0, {s_m[-1]:.3f}) m spanned by the markers')
         target = centerline.bishop_curvature(curve, planes)
         kappa = target['kappa']
         plane_of = _assign(s[ok], kappa, cfg.gratings_per_plane, sessions)
@@ -232,8 +233,8 @@ class ModeFieldBaseline:
             w = ((inside - planes[idx]) / (planes[idx + 1] - planes[idx]))[None, :, None]
             seg = kappa_planes[:, idx] * (1 - w) + kappa_planes[:, idx + 1] * w
         else:
-            raise ValueError(f"interpolation must be 'cubic' or 'linear', got "
-                             f'{cfg.interpolation!r}')
+            raise ConfigError(f"interpolation must be 'cubic' or 'linear', got "
+                              f'{cfg.interpolation!r}')
         dense = integrate_bishop(seg, ds)
         s_dense = np.arange(m + 1) * ds
         j = np.clip(np.searchsorted(s_dense, self.marker_s_m) - 1, 0, m - 1)
@@ -393,13 +394,13 @@ def _fit_plane(s: np.ndarray, kappa: np.ndarray, kind: str) -> dict:
         matrix = np.column_stack([a, np.ones(len(b))])
         cond = np.linalg.cond(matrix)
         if not cond < MAX_CONDITION:
-            raise ValueError(f'plane calibration matrix is singular (condition {cond:.3g}): '
-                             'its gratings do not resolve the bend direction')
+            raise DatasetError(f'plane calibration matrix is singular (condition {cond:.3g}): '
+                               'its gratings do not resolve the bend direction')
         return {'inverse': np.linalg.inv(matrix), 'b': b, 'c': c}
     if kind == 'affine':
         x = np.column_stack([s, np.ones(len(s))])
         return {'weights': np.linalg.lstsq(x, kappa, rcond=None)[0]}
-    raise ValueError(f"calibration must be 'forward' or 'affine', got {kind!r}")
+    raise ConfigError(f"calibration must be 'forward' or 'affine', got {kind!r}")
 
 
 def _apply_plane(s: np.ndarray, calib: dict, cfg: ModeFieldConfig) -> np.ndarray:

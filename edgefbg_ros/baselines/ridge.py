@@ -8,15 +8,15 @@ training set; folds are whole sessions when the training set holds at least thre
 (neighbouring samples of one recording are near-duplicates, so a shuffled or leave-one-out
 fold would pick too small a penalty), otherwise contiguous blocks in time. The search is
 :func:`grouped_cv_mse`, not ``GridSearchCV``: one eigendecomposition of each fold's Gram
-matrix serves every ``alpha`` (``GridSearchCV`` refits per alpha, ~10x slower on 40k samples;
+matrix serves every ``alpha`` (``GridSearchCV`` refits per alpha, many times slower, f9113b8;
 ``RidgeCV``'s fast path is leave-one-out only). The final model is fitted by scikit-learn's
 ``Ridge`` with the chosen ``alpha``.
 
 With ``reference='setup'`` each training setup's mean feature vector is its reference,
 subtracted before the standardisation; at prediction the setup is recognised from the
 spectrum (:mod:`.setups`). Unlike the mode-field method it does not help ridge on the twin
-(sensor 0, 2 setups x 4 x 10 s: 128 mm tip median against 98 mm pooled; the setup's mean
-spectrum also holds its recordings' mean shape), so ``'pooled'`` is the default.
+(sensor 0, 2 setups x 4 x 10 s: a worse tip median than pooled, measured in 7feedcc; the
+setup's mean spectrum also holds its recordings' mean shape), so ``'pooled'`` is the default.
 
 The fitted model is stored as plain arrays in JSON and applied with numpy, so the fitted and
 the reloaded predictor compute exactly the same thing (no pickle).
@@ -34,6 +34,7 @@ from sklearn.preprocessing import StandardScaler
 
 from edgefbg_ros.baselines.setups import SetupClassifier
 from edgefbg_ros.contract import BINS, POINTS, SPECTRA_PER_SAMPLE
+from edgefbg_ros.errors import ConfigError, DatasetError, ModelContractError
 
 KIND = 'ridge'
 MIN_COUNTS = 1.0
@@ -66,7 +67,7 @@ def _features(spectra: np.ndarray, kind: str) -> np.ndarray:
         return np.log(np.maximum(x, MIN_COUNTS))
     if kind == 'scaled':
         return x
-    raise ValueError(f"features must be 'log' or 'scaled', got {kind!r}")
+    raise ConfigError(f"features must be 'log' or 'scaled', got {kind!r}")
 
 
 def cv_groups(session: np.ndarray, stamp_ns: np.ndarray, folds: int) -> np.ndarray:
@@ -126,10 +127,10 @@ class RidgeBaseline:
         y = np.asarray(ds.points, dtype=np.float64).reshape(len(ds), -1)
         ok = np.isfinite(y).all(axis=1)
         if ok.sum() < 2 * cfg.folds:
-            raise ValueError(f'only {int(ok.sum())} samples with every marker tracked; ridge '
-                             f'needs at least {2 * cfg.folds}')
+            raise DatasetError(f'only {int(ok.sum())} samples with every marker tracked; ridge '
+                               f'needs at least {2 * cfg.folds}')
         if cfg.reference not in ('setup', 'pooled'):
-            raise ValueError(f"reference must be 'setup' or 'pooled', got {cfg.reference!r}")
+            raise ConfigError(f"reference must be 'setup' or 'pooled', got {cfg.reference!r}")
         x = _features(ds.spectra, cfg.features)
         setups, group = np.unique(np.asarray(ds.setup), return_inverse=True)
         setup_mean, classifier = None, None
@@ -180,8 +181,8 @@ class RidgeBaseline:
         cfg['alphas'] = tuple(cfg['alphas'])
         coef = np.asarray(d['coef'], dtype=np.float64)
         if coef.shape != (POINTS * 3, SPECTRA_PER_SAMPLE * BINS):
-            raise ValueError(f'ridge coefficients have shape {list(coef.shape)}, expected '
-                             f'[{POINTS * 3}, {SPECTRA_PER_SAMPLE * BINS}]')
+            raise ModelContractError(f'ridge coefficients have shape {list(coef.shape)}, expected '
+                                     f'[{POINTS * 3}, {SPECTRA_PER_SAMPLE * BINS}]')
         return cls(config=RidgeConfig(**cfg), mean=np.asarray(d['mean']),
                    scale=np.asarray(d['scale']), coef=coef,
                    intercept=np.asarray(d['intercept']), alpha=float(d['alpha']),

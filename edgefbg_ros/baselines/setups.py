@@ -4,8 +4,9 @@ A setup (a lab day: fiber re-routed, connectors re-mated, docs/design.md §5) mu
 grating's line by its own factor (the polarization state of the lead fiber and connector,
 connector loss) and rotates the bend directions (the fiber's twist in its tube). On the twin
 those factors move the log line powers by 0.1–0.3 between setups, as much as the bend itself,
-so one classical calibration pooled over setups fails (170–220 mm tip median across two
-setups of one fiber, 14–28 mm within each). The classical practice is a reference per day;
+so one classical calibration pooled over setups fails (on two setups of one fiber its tip
+median was several times the per-setup one, measured in 7feedcc). The classical practice is
+a reference per day;
 the baselines keep one per training setup and recognise the setup from the spectrum alone:
 linear discriminant analysis (``sklearn.discriminant_analysis.LinearDiscriminantAnalysis``,
 shrinkage covariance) on the log spectrum, whose within-setup covariance holds the bend's
@@ -20,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
+
+from edgefbg_ros.errors import DatasetError
 
 MIN_COUNTS = 1.0
 """Counts floor before the logarithm (dark-subtracted spectra can touch zero)."""
@@ -43,7 +46,7 @@ class SetupClassifier:
         """Fit on ``[N, bins]`` spectra and their setup ids (at least two distinct)."""
         ids = np.unique(setup)
         if len(ids) < 2:
-            raise ValueError('a setup classifier needs recordings of at least two setups')
+            raise DatasetError('a setup classifier needs recordings of at least two setups')
         lda = LinearDiscriminantAnalysis(solver='lsqr', shrinkage='auto')
         lda.fit(log_spectrum(spectra), setup)
         coef, intercept = lda.coef_, lda.intercept_

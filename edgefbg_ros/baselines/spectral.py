@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import find_peaks, peak_widths
 
+from edgefbg_ros.errors import ConfigError, DatasetError
+
 MIN_POWER = 1.0
 """Floor (counts·bins) of a band power before the logarithm, so a dark band stays finite."""
 
@@ -47,8 +49,8 @@ def find_bands(mean_spectrum: np.ndarray, n_gratings: int, width_factor: float =
     m = np.asarray(mean_spectrum, dtype=np.float64)
     peaks, props = find_peaks(m, prominence=0.0)
     if len(peaks) < n_gratings:
-        raise ValueError(f'found only {len(peaks)} peaks in the mean training spectrum, the '
-                         f'sensor has {n_gratings} gratings')
+        raise DatasetError(f'found only {len(peaks)} peaks in the mean training spectrum, the '
+                           f'sensor has {n_gratings} gratings')
     keep = np.sort(peaks[np.argsort(props['prominences'])[::-1][:n_gratings]])
     widths = peak_widths(m, keep, rel_height=0.5)[0]
     half = np.maximum(np.ceil(0.5 * width_factor * widths), 1).astype(np.int64)
@@ -87,4 +89,4 @@ def triplet_signal(spectra: np.ndarray, frames: str) -> np.ndarray:
         return s.mean(axis=1)
     if frames == 'last':
         return s[:, -1]
-    raise ValueError(f"frames must be 'mean' or 'last', got {frames!r}")
+    raise ConfigError(f"frames must be 'mean' or 'last', got {frames!r}")

@@ -17,10 +17,11 @@ frame, and which rotation links them is a property of the day that no spectrum s
   gain/offset pattern across its flanks. Each bin's two numbers are in the units of the
   model's own input scaling (`input_bin_scale`), so one optimizer step moves what the network
   sees by the same amount in every bin and for either scaling kind: a whitening model
-  (``zscore_multi``) is 30–330x more sensitive to a count than a z-scored one, and steps sized
-  for the latter left session 12's whitening CNN at its uncalibrated error (best step 0 on
-  five of six new setups 24–29, 37.7 mm after 30 s); in these units it reaches 26.9 mm (best
-  step 0 on two), the z-scored shipped model 28.5 (session 13, benchmarks/bench_transfer.py).
+  (``zscore_multi``) is tens to hundreds of times more sensitive to a count than a z-scored
+  one, and steps sized for the latter left a whitening CNN (``multi_scratch``, 2026-12-18) at
+  its uncalibrated error (best step 0 on most new setups); in these units it calibrates
+  about as well as the z-scored model did (b007ac4; benchmarks/bench_transfer.py,
+  docs/experiments/).
   On a *linear* whitening model the raw-count steps converge faster (a convex fit); the
   network's nonlinearity is what the smaller steps are for.
 - ``frame`` (models that predict Bishop curvature at K stations, target scaling
@@ -32,8 +33,9 @@ frame, and which rotation links them is a property of the day that no spectrum s
   from features to the station curvature) re-trained, its weights pulled toward the
   shipped ones: "the last layers" of issue 13, for what the day changes that neither a
   per-bin input correction nor a rotation expresses. Fitted after the others, kept only
-  where it lowers the held-out tail; not in ``auto``: on setups 24–29 at 30 s it tied (31.5
-  vs 31.8 mm; alone 30.7, Tukey p = 0.36; models/README.md).
+  where it lowers the held-out tail; not in ``auto``: on never-seen setups at 30 s adding it
+  tied the calibration without it (no significant difference, Tukey;
+  benchmarks/bench_transfer.py, models/README.md).
 
 ``input``, ``frame`` and ``head`` start at identity and are fitted through the frozen graph on the
 recording's markers (`calibrate.calibrate`); `splice` writes all three into a copy of the
@@ -53,6 +55,7 @@ from torch import nn
 
 from edgefbg_ros.calibrate.onnx_graph import OnnxGraph
 from edgefbg_ros.contract import BINS, MODEL_INPUT, MODEL_OUTPUT
+from edgefbg_ros.errors import ConfigError, ModelContractError
 from edgefbg_ros.learn.init_source import exported_input_scaling
 
 CURVATURE_EINSUM = 'mk,nkc->nmc'
@@ -60,12 +63,13 @@ CURVATURE_EINSUM = 'mk,nkc->nmc'
 station curvature ``[N, K, 2]`` (its second input) to the integration segments."""
 AUTO = 'auto'
 """``input``, and ``frame`` where the model supports it. Not ``bn``: on never-seen setups
-24–26 with 30 s (benchmarks/bench_transfer.py) ``bn+frame+input`` tied ``frame+input`` (34.3
-vs 31.5 mm, p = 0.59), and where ``bn`` was kept the markers' fit could no longer improve on
-it (setup 25: 36.7 mm against 31.6 without ``bn``)."""
+with 30 s (benchmarks/bench_transfer.py) ``bn+frame+input`` tied ``frame+input`` (no
+significant difference), and where ``bn`` was kept the markers' fit could no longer improve
+on it (on one setup it ended worse than without ``bn``)."""
 MIN_RECOMMENDED_S = 15.0
-"""Below this many seconds of recording a calibration was worse than none on the twin (5 s:
-73.7 mm against 62.6 uncalibrated on setups 24–26; the 1-s held-out tail could not tell)."""
+"""Below this many seconds of recording a calibration was worse than none on the twin (5 s
+ended above the uncalibrated error, and its 1-s held-out tail could not tell;
+benchmarks/bench_transfer.py measures it, ``--lengths``)."""
 
 
 class Correction(str, Enum):
@@ -85,8 +89,8 @@ class Correction(str, Enum):
         valid = [c.value for c in Correction]
         bad = [n for n in names if n not in valid]
         if bad or not names:
-            raise ValueError(f"unknown correction {text!r}: give '{AUTO}' or a '+'-joined "
-                             f'list of {valid}')
+            raise ConfigError(f"unknown correction {text!r}: give '{AUTO}' or a '+'-joined "
+                              f'list of {valid}')
         return frozenset(Correction(n) for n in names)
 
 
@@ -135,14 +139,14 @@ def resolve(proto: onnx.ModelProto, spec: str) -> frozenset[Correction]:
     if wanted is None:
         return frozenset(able - {Correction.BN, Correction.HEAD})
     if Correction.FRAME in wanted - able:
-        raise ValueError("correction 'frame' needs a model that predicts curvature along the "
-                         'fiber (target scaling curvature_bishop); this one does not')
+        raise ConfigError("correction 'frame' needs a model that predicts curvature along the "
+                          'fiber (target scaling curvature_bishop); this one does not')
     if Correction.BN in wanted - able:
-        raise ValueError("correction 'bn' needs a model with BatchNormalization layers; this "
-                         'one has none')
+        raise ConfigError("correction 'bn' needs a model with BatchNormalization layers; this "
+                          'one has none')
     if Correction.HEAD in wanted - able:
-        raise ValueError("correction 'head' needs a model whose last dense layer is a Gemm "
-                         'with stored weights; this one has none')
+        raise ConfigError("correction 'head' needs a model whose last dense layer is a Gemm "
+                          'with stored weights; this one has none')
     return wanted
 
 
@@ -304,8 +308,8 @@ def splice(base: onnx.ModelProto, *, initializers: dict[str, np.ndarray] | None 
     rotating the station curvature ``curvature`` right after the node that computes it.
     """
     if base.graph.output[0].name != MODEL_OUTPUT:
-        raise ValueError(f"the base model's output is {base.graph.output[0].name!r}, not "
-                         f"'{MODEL_OUTPUT}'")
+        raise ModelContractError(f"the base model's output is {base.graph.output[0].name!r}, not "
+                                 f"'{MODEL_OUTPUT}'")
     model = with_initializers(base, initializers or {})
     g = model.graph
     nodes = list(g.node)

@@ -14,12 +14,11 @@ spliced in, with the docs/design.md §4 metadata ``edgefbg.calibrated_on`` and
 The recording is split in time: the first ``1 - holdout`` part fits, the tail reports the
 before/after error and picks the best step (early stopping on held-out data of the new day).
 
-Measured (benchmarks/bench_transfer.py; tables in models/README.md), the shipped model of
-session 18 on never-seen setups 24–35, scored on another recording of the day: 35.0 mm
-uncalibrated (14–91 mm per setup), 17.6 mm after 30 s with the defaults (input + frame;
-15.5–20.0 per setup; 16.9 mm on its own setups measured the same way); in session 8, on
-setups 24–26: 73.7 mm after 5 s against 62.6 uncalibrated (worse than none:
-`corrections.MIN_RECOMMENDED_S`).
+What it buys is measured by benchmarks/bench_transfer.py (scored on another recording of
+the day; the last tables in benchmarks/README.md and models/README.md): on never-seen
+setups, 30 s with the defaults (input + frame) brings the shipped model close to its error on
+its own setups and narrows the spread between setups; 5 s was worse than no calibration at
+all on the twin (hence `corrections.MIN_RECOMMENDED_S`).
 At step size 0.05 the input correction never beat step 0 on the held-out tail.
 """
 
@@ -46,6 +45,7 @@ from edgefbg_ros.calibrate.corrections import (
 )
 from edgefbg_ros.calibrate.onnx_graph import OnnxGraph
 from edgefbg_ros.contract import METADATA_PREFIX, MODEL_INPUT
+from edgefbg_ros.errors import ConfigError, DatasetError, ModelContractError
 
 
 @dataclass
@@ -68,8 +68,9 @@ class CalibrationConfig:
     batch: int = 64
     lr: float = 0.01
     """Adam's initial step size (per-bin log gain and offset; radians for the frame). On
-    the 24-setup curvature CNN, 0.05 made every step worse than none on the held-out tail
-    (best step 0); 0.01 took never-seen setups 24/25 from 57.8 to 27.6 mm with 30 s."""
+    the 24-setup curvature CNN (``edgefbg_cnn@e2c12f2d36da``), 0.05 made every step worse
+    than none on the held-out tail (best step 0); 0.01 about halved the error of never-seen
+    setups with 30 s (benchmarks/bench_transfer.py; docs/experiments/, 2026-12-17)."""
     l2: float = 1e-3
     """Pull toward identity: ``l2 * penalty`` of each correction added to the loss (mm²)."""
     eval_every: int = 25
@@ -91,7 +92,7 @@ def frame_period_s(ds) -> float:
     stamp, sess = np.asarray(ds.stamp_ns)[order], np.asarray(ds.session)[order]
     d = np.diff(stamp)[np.diff(sess) == 0]
     if not len(d) or np.median(d) <= 0:
-        raise ValueError('the calibration data have no consecutive samples to time them by')
+        raise DatasetError('the calibration data have no consecutive samples to time them by')
     return float(np.median(d)) * 1e-9
 
 
@@ -101,7 +102,7 @@ def select_seconds(ds, max_seconds: float | None) -> tuple[np.ndarray, float]:
     period = frame_period_s(ds)
     if max_seconds is not None:
         if not max_seconds > 0:
-            raise ValueError(f'--max-seconds must be positive, got {max_seconds}')
+            raise ConfigError(f'--max-seconds must be positive, got {max_seconds}')
         order = order[:max(int(round(max_seconds / period)), 1)]
     return order, len(order) * period
 
@@ -192,20 +193,20 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
     """
     cfg = config or CalibrationConfig()
     if not 0.0 < cfg.holdout < 1.0:
-        raise ValueError(f'holdout must be in (0, 1), got {cfg.holdout}')
+        raise ConfigError(f'holdout must be in (0, 1), got {cfg.holdout}')
     chosen = corrections.resolve(base, cfg.correction)
     idx, seconds = select_seconds(ds, cfg.max_seconds)
     spectra = np.asarray(ds.spectra, np.float32)[idx]
     points = np.asarray(ds.points, np.float32)[idx]
     n_fit = int(round(len(idx) * (1.0 - cfg.holdout)))
     if n_fit < 10 or len(idx) - n_fit < 5:
-        raise ValueError(f'{len(idx)} calibration samples are too few (need >= 15); '
-                         'record or allow more seconds')
+        raise DatasetError(f'{len(idx)} calibration samples are too few (need >= 15); '
+                           'record or allow more seconds')
     x_val, y_val = spectra[n_fit:], points[n_fit:]
     for part, y in (('fitted part', points[:n_fit]), ('held-out tail', y_val)):
         if not np.isfinite(y[:, -1]).all(axis=-1).any():
-            raise ValueError(f"the recording's {part} has no mocap markers of the tip: "
-                             'calibration fits and checks itself on them')
+            raise DatasetError(f"the recording's {part} has no mocap markers of the tip: "
+                               'calibration fits and checks itself on them')
     graph = OnnxGraph(base).eval()
     before = tip_median_mm(graph, x_val, y_val)
     res = CalibrationResult(chosen, seconds, n_fit, len(idx) - n_fit, before, before, 0)
@@ -310,9 +311,13 @@ def calibrate_file(model_path: str | Path, ds, out_path: str | Path, data_id: st
     cfg = config or CalibrationConfig()
     if threads > 0:
         torch.set_num_threads(threads)
-    base = onnx.load(str(model_path))
+    try:
+        base = onnx.load(str(model_path))
+    except Exception as exc:  # protobuf's DecodeError, a truncated file
+        raise ModelContractError(f'{model_path}: not a readable ONNX model '
+                                 f'({type(exc).__name__})') from None
     if len(base.graph.input) != 1 or base.graph.input[0].name != MODEL_INPUT:
-        raise ValueError(f"{model_path}: expected one input named '{MODEL_INPUT}'")
+        raise ModelContractError(f"{model_path}: expected one input named '{MODEL_INPUT}'")
     result = calibrate(base, ds, cfg, progress)
     out = result.adapted(base)
     meta = {p.key: p.value for p in out.metadata_props}

@@ -25,6 +25,8 @@ import torch.nn.functional as F
 from onnx import helper, numpy_helper
 from torch import nn
 
+from edgefbg_ros.errors import ModelContractError
+
 _DTYPES = {1: torch.float32, 6: torch.int32, 7: torch.int64, 9: torch.bool, 11: torch.float64}
 
 
@@ -38,7 +40,7 @@ def _ints(t) -> list[int]:
 
 def _pad(x, pads, value=None, axes=None, *, mode=b'constant'):
     if axes is not None or mode not in (b'constant', 'constant'):
-        raise ValueError('Pad with axes or a non-constant mode is not supported')
+        raise ModelContractError('Pad with axes or a non-constant mode is not supported')
     p = _ints(pads)
     r = len(p) // 2
     torch_pads = [v for d in reversed(range(r)) for v in (p[d], p[d + r])]
@@ -106,7 +108,7 @@ def _einsum(*xs, equation):
 
 def _cumsum(x, axis, *, exclusive=0, reverse=0):
     if exclusive or reverse:
-        raise ValueError('CumSum with exclusive/reverse is not supported')
+        raise ModelContractError('CumSum with exclusive/reverse is not supported')
     return torch.cumsum(x, int(axis))
 
 
@@ -153,7 +155,8 @@ class OnnxGraph(nn.Module):
         g = proto.graph
         unknown = sorted({n.op_type for n in g.node} - set(_OPS) - {'Constant'})
         if unknown:
-            raise ValueError(f'the model uses ONNX operators calibrate cannot run: {unknown}')
+            raise ModelContractError(f'the model uses ONNX operators calibrate cannot run: '
+                                     f'{unknown}')
         self.consts: dict[str, torch.Tensor] = {}
         for i, init in enumerate(g.initializer):
             name = f'init_{i}'

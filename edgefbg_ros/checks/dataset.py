@@ -24,6 +24,7 @@ from edgefbg_ros.contract import (
     TRUTH_PREFIX,
     wavelength_grid,
 )
+from edgefbg_ros.errors import FileContentError
 
 REQUIRED_KEYS = ('spectra', 'wavelengths', 'points', 'stamp_ns', 'session', 'meta')
 """Keys every data set has; ``setup`` (all 0 when unknown) and ``sensor`` may be absent."""
@@ -165,24 +166,24 @@ def dataset_violations(arrays: Mapping) -> list[str]:
 
 
 def read_npz(path: Path, what: str = 'data set') -> dict[str, np.ndarray]:
-    """All arrays of a ``.npz`` without unpickling; ValueError names the file and the cause."""
+    """All arrays of a ``.npz`` without unpickling; FileContentError names the file and why."""
     try:
         if not zipfile.is_zipfile(path):
-            raise ValueError(f'{path}: not a .npz {what} (no zip archive; truncated, or '
-                             'another kind of file)')
+            raise FileContentError(f'{path}: not a .npz {what} (no zip archive; truncated, or '
+                                   'another kind of file)')
     except OSError as exc:
-        raise ValueError(f'{path}: cannot read ({exc})') from None
+        raise FileContentError(f'{path}: cannot read ({exc})') from None
     try:
         with np.load(path, allow_pickle=False) as npz:
             return {k: npz[k] for k in npz.files}
     except ValueError as exc:
         if 'allow_pickle' in str(exc):
-            raise ValueError(f'{path}: holds object arrays (pickled data), which a {what} '
-                             'never contains; refusing to unpickle it') from None
-        raise ValueError(f'{path}: not a readable .npz {what} ({exc})') from None
+            raise FileContentError(f'{path}: holds object arrays (pickled data), which a {what} '
+                                   'never contains; refusing to unpickle it') from None
+        raise FileContentError(f'{path}: not a readable .npz {what} ({exc})') from None
     except (OSError, EOFError, zipfile.BadZipFile, zlib.error, KeyError) as exc:
-        raise ValueError(f'{path}: not a readable .npz {what} '
-                         f'({type(exc).__name__}: {exc})') from None
+        raise FileContentError(f'{path}: not a readable .npz {what} '
+                               f'({type(exc).__name__}: {exc})') from None
 
 
 def check_dataset(path: Path) -> list[str]:
@@ -199,7 +200,7 @@ def check_dataset(path: Path) -> list[str]:
     for f in files:
         try:
             arrays = read_npz(f)
-        except ValueError as exc:
+        except FileContentError as exc:
             out.append(str(exc))
             continue
         out.extend(f'{f}: {v}' if len(files) > 1 else v for v in dataset_violations(arrays))

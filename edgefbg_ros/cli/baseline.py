@@ -21,6 +21,7 @@ import time
 from edgefbg_ros.baselines import METHODS, fit_baseline, save_predictor
 from edgefbg_ros.data.dataset.load import load_dataset
 from edgefbg_ros.data.dataset.splits import SPLIT_CHOICES, split_indices
+from edgefbg_ros.errors import ConfigError
 
 
 def add_parser(subparsers) -> None:
@@ -50,7 +51,8 @@ def parse_overrides(items: list[str], config_cls) -> dict:
     for item in items:
         key, sep, value = item.partition('=')
         if not sep or key not in names:
-            raise ValueError(f'--set {item!r}: expected KEY=VALUE with KEY one of {sorted(names)}')
+            raise ConfigError(f'--set {item!r}: expected KEY=VALUE with KEY one of '
+                              f'{sorted(names)}')
         try:
             parsed = json.loads(value)
         except json.JSONDecodeError:

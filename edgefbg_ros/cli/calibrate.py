@@ -27,7 +27,8 @@ from pathlib import Path
 
 from edgefbg_ros.calibrate.corrections import AUTO, MIN_RECOMMENDED_S, Correction
 from edgefbg_ros.calibrate.fit import CalibrationConfig, calibrate_file
-from edgefbg_ros.data.dataset.load import DatasetError, load_dataset
+from edgefbg_ros.data.dataset.load import load_dataset
+from edgefbg_ros.errors import EdgefbgError
 
 
 def add_parser(subparsers) -> None:
@@ -75,13 +76,13 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = dataclasses.replace(CalibrationConfig(), **given)
         ds = load_dataset(args.data, tolerance_ms=args.tolerance_ms)
-    except (DatasetError, ValueError, FileNotFoundError) as exc:
+    except (EdgefbgError, FileNotFoundError) as exc:
         return fail(str(exc))
     t0 = time.perf_counter()
     try:
         res = calibrate_file(model, ds, args.output, ' '.join(map(str, args.data)), cfg,
                              progress=not args.quiet, threads=max(args.threads, 1))
-    except ValueError as exc:
+    except EdgefbgError as exc:
         return fail(str(exc))
     frame = ('' if res.frame_deg is None else
              ', frame rotated {:+.1f}° at the base, {:+.1f}° at the tip'.format(*res.frame_deg))

@@ -43,6 +43,7 @@ import numpy as np
 from edgefbg_ros.baselines import fit_baseline
 from edgefbg_ros.data.dataset.load import load_dataset
 from edgefbg_ros.data.dataset.splits import split_indices
+from edgefbg_ros.errors import ConfigError
 from edgefbg_ros.evaluate.method_comparison import compare_methods
 from edgefbg_ros.evaluate.metrics import per_sample_errors
 from edgefbg_ros.evaluate.predictors import predict
@@ -165,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
     needs_base = ['1d-M4-cont'] + (['siamese-1d-M4'] if args.scale == 'small' else [])
     for method in needs_base:
         if method in methods and '1d-M4' not in methods:
-            raise ValueError(f'{method} needs 1d-M4 among --methods')
+            raise ConfigError(f'{method} needs 1d-M4 among --methods')
     results: dict[str, dict] = {}
     for kind in _split_kinds(ds, args.splits):
         train, val, test = _train_parts(ds, kind, args.seed, args.scale, args.max_train)

@@ -42,6 +42,7 @@ from edgefbg_ros.nodes.common import WAVELENGTHS_QOS, find_share_file
 from edgefbg_ros.nodes.driver import DriverConfig, DriverNode
 from edgefbg_ros.nodes.infer import InferConfig, InferNode
 from edgefbg_ros.runtime.dummy import build_dummy_model
+from edgefbg_ros.runtime.health import InferHealth
 from edgefbg_ros.runtime.stats import LatencyStats, RateMeter
 from edgefbg_ros.viewer.process import ViewerProcess
 
@@ -181,8 +182,9 @@ def plot_last_shape(path: Path, pred: np.ndarray, truth: np.ndarray, title: str)
     return path
 
 
-def _line(elapsed: float, driver, infer, mon) -> str:
+def _line(elapsed: float, driver, health: InferHealth, mon) -> str:
     lat = mon.latency.summary_ms()
+    counts = health.counts()
     err = mon.tip_errors_mm
     tip = 1e3 * mon.last_tip
     err_text = (f'tip error {err[-1]:5.1f} mm (median {np.median(err):5.1f})' if err
@@ -190,7 +192,7 @@ def _line(elapsed: float, driver, infer, mon) -> str:
     return (f'{elapsed:5.1f} s | {driver.acquisition.rate.rate():5.0f} Hz in '
             f'{mon.rate.rate():5.0f} Hz out | latency p50 {lat["p50"]:5.2f} ms '
             f'p99 {lat["p99"]:5.2f} ms | tip [{tip[0]:6.1f} {tip[1]:6.1f} {tip[2]:6.1f}] mm | '
-            f'{err_text} | rejected {sum(infer.rejected.values())} dropped {infer.runner.dropped}')
+            f'{err_text} | rejected {counts.rejected} dropped {counts.dropped}')
 
 
 def _wait(cond, timeout: float) -> bool:
@@ -200,7 +202,7 @@ def _wait(cond, timeout: float) -> bool:
     return cond()
 
 
-def _drain(executors: list, infer, mon, sent: int, *, timeout_s: float = 30.0,
+def _drain(executors: list, health: InferHealth, mon, sent: int, *, timeout_s: float = 30.0,
            quiet_s: float = 2.0) -> None:
     """Stop the executors of (monitor, inference, driver) once what was sent has gone through.
 
@@ -213,17 +215,18 @@ def _drain(executors: list, infer, mon, sent: int, *, timeout_s: float = 30.0,
     deadline = time.monotonic() + timeout_s
     last, moved = -1, time.monotonic()
     while time.monotonic() < deadline:
-        received = infer.input_rate.total
-        if received != last:
-            last, moved = received, time.monotonic()
-        if infer.idle() and mon.shapes >= infer.published and (
-                received >= sent or time.monotonic() - moved > quiet_s):
+        counts = health.counts()
+        if counts.received != last:
+            last, moved = counts.received, time.monotonic()
+        if counts.idle and mon.shapes >= counts.published and (
+                counts.received >= sent or time.monotonic() - moved > quiet_s):
             break
         time.sleep(0.02)
     driver_ex.shutdown()
     infer_ex.shutdown()
-    _wait(infer.idle, max(1.0, deadline - time.monotonic()))
-    _wait(lambda: mon.shapes >= infer.published, max(1.0, deadline - time.monotonic()))
+    _wait(lambda: health.counts().idle, max(1.0, deadline - time.monotonic()))
+    _wait(lambda: mon.shapes >= health.counts().published,
+          max(1.0, deadline - time.monotonic()))
     mon_ex.shutdown()
 
 
@@ -276,10 +279,10 @@ def run(args) -> int:
         t0 = time.monotonic()
         for k in range(1, int(np.ceil(args.seconds)) + 1):
             time.sleep(max(0.0, t0 + min(k, args.seconds) - time.monotonic()))
-            print(_line(time.monotonic() - t0, driver, infer, mon), flush=True)
+            print(_line(time.monotonic() - t0, driver, infer.health, mon), flush=True)
         driver.acquisition.stop()
         sent = driver.acquisition.triplets
-        _drain(executors, infer, mon, sent)
+        _drain(executors, infer.health, mon, sent)
         summary = _finish(out, args, mon, infer, driver, sent, model_path, dummy)
     finally:
         if viewer is not None:
@@ -301,13 +304,14 @@ def _finish(out: Path, args, mon, infer, driver, sent: int, model_path: Path,
                               f'edgefbg demo: last shape vs twin ground truth ({label})')
     err = np.asarray(mon.tip_errors_mm)
     lat = mon.latency.summary_ms()
+    counts = infer.health.counts()
     summary = {
         'seconds': args.seconds, 'preset': args.preset, 'rate_hz': args.rate,
         'model': str(model_path), 'model_id': infer.model.model_id, 'dummy_model': dummy,
-        'triplets_sent': sent, 'received': infer.input_rate.total,
-        'lost_in_transport': sent - infer.input_rate.total, 'published': infer.published,
-        'shapes': mon.shapes, 'rejected': sum(infer.rejected.values()),
-        'dropped': infer.runner.dropped, 'model_call_failed': infer.runner.failed,
+        'triplets_sent': sent, 'received': counts.received,
+        'lost_in_transport': sent - counts.received, 'published': counts.published,
+        'shapes': mon.shapes, 'rejected': counts.rejected,
+        'dropped': counts.dropped, 'model_call_failed': counts.model_failed,
         'latency_ms': lat,
         'tip_error_mm': ({'median': float(np.median(err)), 'p95': float(np.percentile(err, 95)),
                           'n': int(err.size)} if err.size else None),

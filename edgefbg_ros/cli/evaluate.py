@@ -25,6 +25,7 @@ import numpy as np
 
 from edgefbg_ros.data.dataset.load import load_dataset
 from edgefbg_ros.data.dataset.splits import SPLIT_CHOICES, split_indices
+from edgefbg_ros.errors import ConfigError, DatasetError, FileContentError
 from edgefbg_ros.evaluate.method_comparison import compare_methods
 from edgefbg_ros.evaluate.predictors import load_model, model_kind, predict, smoothed
 from edgefbg_ros.evaluate.recorded import recorded_shapes
@@ -67,9 +68,9 @@ def _parse_compare(items: list[str]) -> dict[str, str]:
     for item in items:
         name, sep, path = item.partition('=')
         if not sep or not name or not path:
-            raise ValueError(f'--compare expects NAME=MODEL, got {item!r}')
+            raise ConfigError(f'--compare expects NAME=MODEL, got {item!r}')
         if name in out:
-            raise ValueError(f'--compare name {name!r} given twice')
+            raise ConfigError(f'--compare name {name!r} given twice')
         out[name] = path
     return out
 
@@ -82,7 +83,7 @@ def _load_data(args):
 
         idx = getattr(split_indices(ds, args.split, seed=args.seed), args.part)
         if len(idx) == 0:
-            raise ValueError(f'the {args.split} split leaves no samples in part {args.part!r}')
+            raise DatasetError(f'the {args.split} split leaves no samples in part {args.part!r}')
         ds = ds.subset(idx)
         desc += f' (split {args.split}, seed {args.seed}, part {args.part})'
     return ds, desc
@@ -109,8 +110,8 @@ def _errors_of(report_dir: Path) -> dict:
 def _run_recorded(args, out: Path) -> int:
 
     if args.model or args.compare or args.split:
-        raise ValueError('--recorded scores the shapes recorded in the bag; it takes no '
-                         '--model, --compare or --split')
+        raise ConfigError('--recorded scores the shapes recorded in the bag; it takes no '
+                          '--model, --compare or --split')
     kwargs = {} if args.tolerance_ms is None else {'tolerance_ms': args.tolerance_ms}
     pred, truth, summary = recorded_shapes(args.data, **kwargs)
     info = {'model': 'recorded /fbg/shape messages', 'data': ', '.join(args.data),
@@ -135,7 +136,7 @@ def _run(args: argparse.Namespace) -> int:
         return _run_recorded(args, out)
     others = _parse_compare(args.compare)
     if not args.model and not others:
-        raise ValueError('give --model, --compare NAME=MODEL ... or --recorded')
+        raise ConfigError('give --model, --compare NAME=MODEL ... or --recorded')
     smoothing = SmoothingConfig(tau_ms=args.smooth_ms)
     ds, desc = _load_data(args)
     errors: dict[str, dict] = {}
@@ -144,13 +145,13 @@ def _run(args: argparse.Namespace) -> int:
         errors[name] = _evaluate_model(args.model, name, ds, desc, out, args.batch, smoothing)
     for name, path in others.items():
         if name in errors:
-            raise ValueError(f'--compare name {name!r} is already the --model name')
+            raise ConfigError(f'--compare name {name!r} is already the --model name')
         p = Path(path)
         if p.is_dir() and (p / 'errors.npz').is_file():
             errors[name] = _errors_of(p)
             if len(errors[name]['tip_mm']) != len(ds):
-                raise ValueError(f'report {p} holds {len(errors[name]["tip_mm"])} samples, '
-                                 f'the data {len(ds)}: not the same test set')
+                raise FileContentError(f'report {p} holds {len(errors[name]["tip_mm"])} samples, '
+                                       f'the data {len(ds)}: not the same test set')
         else:
             errors[name] = _evaluate_model(path, name, ds, desc, out / name, args.batch,
                                            smoothing)

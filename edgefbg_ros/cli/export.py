@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 
 from edgefbg_ros.data.dataset.load import load_dataset
+from edgefbg_ros.errors import ModelContractError
 from edgefbg_ros.learn.export import export_onnx, parity
 from edgefbg_ros.learn.run_predictor import WEIGHTS, load_shape_model
 
@@ -44,6 +45,6 @@ def run(args: argparse.Namespace) -> int:
         result = parity(model, out, ds.spectra[:2048])
         print(result.line(min(len(ds), 2048)))
         if not result.ok:
-            raise ValueError(f'{out}: ONNX parity {result.ort_mm:.2e} mm exceeds its bound '
-                             f'{result.bound_mm:.2e} mm')
+            raise ModelContractError(f'{out}: ONNX parity {result.ort_mm:.2e} mm exceeds its '
+                                     f'bound {result.bound_mm:.2e} mm')
     return 0

@@ -37,6 +37,7 @@ import sys
 from edgefbg_ros.cli.simulate import add_sim_set
 from edgefbg_ros.data.dataset.load import load_dataset
 from edgefbg_ros.data.dataset.splits import SPLIT_CHOICES
+from edgefbg_ros.errors import ConfigError
 from edgefbg_ros.learn.experiment import score_test, train_on_split
 from edgefbg_ros.learn.init_source import config_from_source
 from edgefbg_ros.learn.run_files import epoch_record
@@ -111,8 +112,8 @@ def run(args: argparse.Namespace) -> int:
         config, where = config_from_source(args.init_from)
         print(f'config: {where}', file=sys.stderr)
     else:
-        raise ValueError('train needs --config (a YAML or a preset name) or --init-from (a '
-                         'model or run whose network to continue)')
+        raise ConfigError('train needs --config (a YAML or a preset name) or --init-from (a '
+                          'model or run whose network to continue)')
     for name in ('epochs', 'init_from', 'init_scaling', 'threads', 'device', 'precision'):
         value = getattr(args, name)
         if value is not None:
@@ -122,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     common = {'run_dir': args.output, 'device': config.device,
               'max_minutes': args.max_minutes, 'progress': not args.no_progress}
     if args.test and not args.val:
-        raise ValueError('--test needs --val (without --val the test part is a split of --data)')
+        raise ConfigError('--test needs --val (without --val the test part is a split of --data)')
     test = load_dataset(args.test, **kwargs) if args.test else None
     if args.data[0].startswith(SIM_PREFIX):
         return _run_on_fresh_recordings(args, config, common, kwargs, test)
@@ -167,8 +168,8 @@ def epoch_recordings(args: argparse.Namespace) -> EpochRecordings:
 def _run_on_fresh_recordings(args, config, common: dict, kwargs: dict, test) -> int:
     """``--data sim:PRESET``: new recordings every epoch, early stopping on ``--val``."""
     if len(args.data) != 1 or not args.val:
-        raise ValueError(f'--data {SIM_PREFIX}PRESET stands alone and needs --val (held-out '
-                         'recordings, e.g. simulated with another seed)')
+        raise ConfigError(f'--data {SIM_PREFIX}PRESET stands alone and needs --val (held-out '
+                          'recordings, e.g. simulated with another seed)')
     source = epoch_recordings(args)
     most = source.max_epochs()
     if most is not None and config.epochs > most:

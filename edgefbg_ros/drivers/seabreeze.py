@@ -25,6 +25,7 @@ import numpy as np
 from edgefbg_ros.contract import wavelength_grid
 from edgefbg_ros.drivers.acquisition import now_ns
 from edgefbg_ros.drivers.base import Backend, DeviceError, Sample
+from edgefbg_ros.errors import FileContentError
 
 
 def bin_edges(centers: np.ndarray) -> np.ndarray:
@@ -94,11 +95,15 @@ class SeabreezeBackend(Backend):
     def _load_dark(self, dark) -> np.ndarray | None:
         if dark is None or (isinstance(dark, str) and not dark):
             return None
-        arr = np.load(dark) if isinstance(dark, (str, Path)) else np.asarray(dark)
+        try:
+            arr = np.load(dark) if isinstance(dark, (str, Path)) else np.asarray(dark)
+        except (ValueError, EOFError) as exc:  # not a .npy file (numpy says which), truncated
+            raise FileContentError(f'dark spectrum {dark}: not a readable .npy file ({exc})') \
+                from None
         arr = np.asarray(arr, np.float32).ravel()
         if arr.shape != self.wavelengths.shape:
-            raise ValueError(f'dark spectrum must have {self.wavelengths.size} bins on the '
-                             f'grid, got {arr.size}')
+            raise FileContentError(f'dark spectrum must have {self.wavelengths.size} bins on the '
+                                   f'grid, got {arr.size}')
         return arr
 
     def open(self) -> None:

@@ -20,7 +20,7 @@ class SimBackend(Backend):
     """The twin at ``rate_hz`` with a named preset and seed; ``twin_factory`` for tests.
 
     The twin is built here, not in the acquisition thread, so a bad preset or rate stops the
-    driver at start with the twin's ValueError (exit 2) instead of a thread dying later.
+    driver at start with the twin's ConfigError (exit 2) instead of a thread dying later.
     """
 
     name = 'sim'

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from edgefbg_ros.contract import POINTS
+from edgefbg_ros.errors import ModelContractError
 
 MM_PER_M = 1000.0
 STAT_KEYS = ('median', 'iqr', 'mean', 'p95')
@@ -31,8 +32,8 @@ def _check_pair(pred: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.nda
         raise ValueError(f'shapes must be [N, {POINTS}, 3] positions in m, got {pred.shape}')
     if not np.isfinite(pred).all():
         bad = int((~np.isfinite(pred).all(axis=(1, 2))).sum())
-        raise ValueError(f'{bad} predicted shape(s) contain NaN or inf; a predictor must '
-                         'return finite positions')
+        raise ModelContractError(f'{bad} predicted shape(s) contain NaN or inf; a predictor must '
+                                 'return finite positions')
     return pred, truth
 
 

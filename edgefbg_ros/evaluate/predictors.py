@@ -21,6 +21,7 @@ import numpy as np
 from edgefbg_ros.baselines import load_predictor
 from edgefbg_ros.contract import POINTS
 from edgefbg_ros.data.dataset.load import Dataset
+from edgefbg_ros.errors import ConfigError, ModelContractError
 from edgefbg_ros.runtime.onnx_model import ShapeModel
 from edgefbg_ros.runtime.smoothing import SmoothingConfig, smooth_recording
 
@@ -37,7 +38,7 @@ class Predictor(Protocol):
 
 
 def model_kind(path: str | Path) -> str:
-    """``'onnx'``, ``'baseline'`` or ``'run'`` for a model path; ValueError otherwise."""
+    """``'onnx'``, ``'baseline'`` or ``'run'`` for a model path; ConfigError otherwise."""
     p = Path(path)
     if p.is_dir():
         return 'run'
@@ -48,8 +49,8 @@ def model_kind(path: str | Path) -> str:
         return 'onnx'
     if suffix == '.json':
         return 'baseline'
-    raise ValueError(f'model {p}: expected a .onnx file, a baseline .json or a training run '
-                     'directory')
+    raise ConfigError(f'model {p}: expected a .onnx file, a baseline .json or a training run '
+                      'directory')
 
 
 def load_model(path: str | Path) -> Predictor:
@@ -62,9 +63,9 @@ def load_model(path: str | Path) -> Predictor:
     try:
         from edgefbg_ros.learn.run_predictor import load_run_predictor
     except ImportError as exc:
-        raise ValueError(f'model {path} is a training run directory, but the training code '
-                         f'cannot be imported ({exc}); install the [train] extra or export the '
-                         'run to ONNX first') from exc
+        raise ConfigError(f'model {path} is a training run directory, but the training code '
+                          f'cannot be imported ({exc}); install the [train] extra or export the '
+                          'run to ONNX first') from exc
     return load_run_predictor(path)
 
 
@@ -77,7 +78,8 @@ def predict(model: Predictor, spectra: np.ndarray, batch: int = DEFAULT_BATCH) -
         return np.empty((0, POINTS, 3), np.float32)
     out = np.concatenate(parts)
     if out.shape[0] != spectra.shape[0]:
-        raise ValueError(f'model returned {out.shape[0]} shapes for {spectra.shape[0]} inputs')
+        raise ModelContractError(f'model returned {out.shape[0]} shapes for {spectra.shape[0]} '
+                                 'inputs')
     return out
 
 

@@ -19,6 +19,7 @@ from edgefbg_ros.data.dataset.pairing import (
     nearest_by_stamp,
     read_posearray_topic,
 )
+from edgefbg_ros.errors import BagError
 
 
 def recorded_shapes(bags, tolerance_ms: float = DEFAULT_TOLERANCE_MS
@@ -26,7 +27,7 @@ def recorded_shapes(bags, tolerance_ms: float = DEFAULT_TOLERANCE_MS
     """``(pred [N,21,3], truth [N,21,3], summary)`` from the recorded shapes of ``bags``.
 
     ``summary`` says per bag how many shapes were paired and how many were dropped and why.
-    Raises ValueError when a bag has no ``/fbg/shape`` messages or nothing could be paired.
+    Raises BagError when a bag has no ``/fbg/shape`` messages or nothing could be paired.
     """
     if isinstance(bags, (str, Path)):
         bags = [bags]
@@ -34,8 +35,8 @@ def recorded_shapes(bags, tolerance_ms: float = DEFAULT_TOLERANCE_MS
     for bag in map(Path, bags):
         s_stamp, shapes = read_posearray_topic(bag, TOPIC_SHAPE)
         if not len(s_stamp):
-            raise ValueError(f'{bag}: no usable {TOPIC_SHAPE} messages; --recorded needs a bag '
-                             'recorded while the inference node was running')
+            raise BagError(f'{bag}: no usable {TOPIC_SHAPE} messages; --recorded needs a bag '
+                           'recorded while the inference node was running')
         m_stamp, markers = read_posearray_topic(bag, TOPIC_MOCAP)
         finite = np.isfinite(shapes).all(axis=(1, 2))
         if len(m_stamp):
@@ -56,5 +57,5 @@ def recorded_shapes(bags, tolerance_ms: float = DEFAULT_TOLERANCE_MS
                      f'{int((finite & within & ~tracked).sum())} with every marker lost')
     pred = np.concatenate(preds)
     if not len(pred):
-        raise ValueError('no recorded shape could be paired with mocap:\n' + '\n'.join(lines))
+        raise BagError('no recorded shape could be paired with mocap:\n' + '\n'.join(lines))
     return pred, np.concatenate(truths).astype(np.float32), '; '.join(lines)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from edgefbg_ros.checks.dataset import read_npz
 from edgefbg_ros.evaluate import plots
 from edgefbg_ros.evaluate.metrics import (
     STAT_KEYS,
@@ -122,5 +123,4 @@ def load_errors(report_dir: str | Path) -> dict[str, np.ndarray]:
     path = Path(report_dir) / ERRORS_FILE
     if not path.is_file():
         raise FileNotFoundError(f'{path}: not an evaluation report directory (no {ERRORS_FILE})')
-    with np.load(path, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
+    return read_npz(path, what='evaluation report')

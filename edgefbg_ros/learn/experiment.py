@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from edgefbg_ros.data.dataset.splits import split_indices
+from edgefbg_ros.errors import DatasetError
 from edgefbg_ros.evaluate.metrics import shape_metrics
 
 from .network import predict_points
@@ -47,8 +48,8 @@ def train_on_split(config: TrainConfig, ds, split: str = 'sessions', *, seed: in
     """Split ``ds`` by ``split``, fit on train (early stopping on val), score the test part."""
     parts = split_indices(ds, split, seed=seed)
     if len(parts.val) == 0 or len(parts.test) == 0:
-        raise ValueError(f'the {split} split of {len(ds)} samples leaves an empty val or test '
-                         'part')
+        raise DatasetError(f'the {split} split of {len(ds)} samples leaves an empty val or test '
+                           'part')
     train, val, test = (ds.subset(p) for p in (parts.train, parts.val, parts.test))
     run = Path(run_dir) if run_dir is not None else None
     if run is not None:

@@ -37,7 +37,7 @@ from edgefbg_ros.contract import (
 from edgefbg_ros.runtime.noise import METADATA_KEY as NOISE_METADATA_KEY
 
 from .network import ShapeNet, predict_points
-from .run_files import run_info
+from .run_files import load_json, run_info
 from .run_predictor import load_run_weights
 from .train_config import CURVATURE_TARGET, TrainConfig
 
@@ -54,7 +54,7 @@ def _run_metrics(run: Path | None, result_info: dict[str, Any],
     """
     weights = 'best' if last is None else 'last'
     if run is not None and (run / 'test_metrics.json').exists():
-        metrics = json.loads((run / 'test_metrics.json').read_text())
+        metrics = load_json(run / 'test_metrics.json')
         if metrics.get('weights', 'best') == weights:
             return metrics
     if last is not None:
@@ -158,7 +158,8 @@ class Parity:
 
     A graph that integrates curvature (``curvature_bishop``) multiplies the network's fp32
     rounding of its outputs by the fiber's lever arm: on a twin-trained model torch fp32 itself
-    was 1.46e-3 mm from the same model in fp64, so no fp32 runtime can meet a fixed 1e-3 mm.
+    was farther than ``PARITY_MM`` from the same model in fp64, so no fp32 runtime can meet
+    that fixed bound.
     The bound is therefore ``max(PARITY_MM, FP32_NOISE_FACTOR x fp32_noise_mm)``: onnxruntime
     must agree with torch as closely as torch agrees with itself in double precision. A wrong
     graph (a lost scaler, a changed weight) is off by far more than either.

@@ -10,8 +10,8 @@ them and must start from the source's whole regressor:
   most weights as named initializers (docs/design.md §4), but the exporter folds a parameter
   that only feeds constant arithmetic into anonymous constants: the curvature decoder's marker
   offsets and base rotation (`integrator.CurvatureDecoder`) are such parameters, and starting
-  them from zero put the shipped model at 122.9 mm validation RMSE before its first step
-  (itself: 28.7 mm; session 12).
+  them from zero put the shipped model at several times its own validation RMSE before its
+  first step (8ed43c6, 2026-12-18; docs/experiments/).
   `recover_folded` fits the missing parameters so the torch model reproduces the exported
   graph's output on training spectra (everything else is copied, so the fit is exact to fp32).
 """
@@ -30,6 +30,7 @@ import torch
 from onnx import numpy_helper
 
 from edgefbg_ros.contract import INPUT_SCALINGS, METADATA_PREFIX
+from edgefbg_ros.errors import ConfigError, ModelContractError
 from edgefbg_ros.runtime.onnx_model import ShapeModel
 
 from .run_files import RunFileError, load_scalers, load_torch_file
@@ -130,7 +131,7 @@ def config_from_source(source: str | Path) -> tuple[TrainConfig, str]:
     regression: the file holds the regression arm only, not a Siamese similarity arm. Why: a
     user fine-tuning the shipped model on their fiber has the file, not the YAML it was
     trained from. A file whose metadata do not describe its network, or describe one that
-    does not hold every regressor tensor of the file, is refused (ValueError naming the
+    does not hold every regressor tensor of the file, is refused (ModelContractError naming the
     problem): a guessed network would silently re-initialize what it does not fit.
     """
     path = Path(source)
@@ -153,22 +154,23 @@ def config_from_source(source: str | Path) -> tuple[TrainConfig, str]:
             'input_scaling': meta.get('input_scaling'),
             'target_scaling': meta.get('target_scaling')}).validate()
     except (ValueError, TypeError, AttributeError) as exc:
-        raise ValueError(f'{path}: its metadata do not describe a network this trainer builds '
-                         f'({METADATA_PREFIX}architecture, input_scaling, target_scaling: '
-                         f'{exc}); pass --config') from None
+        raise ModelContractError(f'{path}: its metadata do not describe a network this trainer '
+                                 f'builds ({METADATA_PREFIX}architecture, input_scaling, '
+                                 f'target_scaling: {exc}); pass --config') from None
     _check_fits(config, _exported(path, proto))
     return config, (f"{path}'s network ({METADATA_PREFIX}architecture) with the "
                     f"{FINETUNE_PRESET!r} preset's training settings")
 
 
 def _check_fits(config: TrainConfig, source: InitSource) -> None:
-    """ValueError unless ``config``'s regressor has every tensor of ``source`` (name, shape)."""
+    """ModelContractError unless ``config``'s regressor holds ``source``'s tensors and shapes."""
     want = regressor_for(config).state_dict()
     bad = sorted(k for k, v in source.state.items() if k not in want or want[k].shape != v.shape)
     if bad or not source.state:
-        raise ValueError(f'{source.path}: the network its metadata describe does not hold its '
-                         f'weights ({", ".join(bad[:4]) or "no regressor tensors"}); pass '
-                         '--config')
+        raise ModelContractError(f'{source.path}: the network its metadata describe does not '
+                                 f'hold its weights '
+                                 f'({", ".join(bad[:4]) or "no regressor tensors"}); pass '
+                                 '--config')
 
 
 def exported_input_scaling(proto: onnx.ModelProto) -> InputScaling | None:
@@ -215,17 +217,17 @@ def init_weights(model: torch.nn.Module, source: InitSource,
     fine-tune the whole model must hear). None fitting is an error.
     """
     if None not in (source.activation, activation) and source.activation != activation:
-        raise ValueError(f'init_from {source.path}: its network uses activation '
-                         f'{source.activation!r}, this configuration {activation!r}: its weights '
-                         'would compute another function (set arch.activation to the source\'s)')
+        raise ConfigError(f'init_from {source.path}: its network uses activation '
+                          f'{source.activation!r}, this configuration {activation!r}: its weights '
+                          'would compute another function (set arch.activation to the source\'s)')
     target = model.state_dict()
     prefix = 'arm.' if any(k.startswith('arm.') for k in target) else ''
     copied = {prefix + k: v for k, v in source.state.items()
               if prefix + k in target and target[prefix + k].shape == v.shape}
     if not copied:
-        raise ValueError(f'init_from {source.path}: none of its {len(source.state)} tensors '
-                         "fits this configuration's architecture (train with the same arch as "
-                         'the source)')
+        raise ConfigError(f'init_from {source.path}: none of its {len(source.state)} tensors '
+                          "fits this configuration's architecture (train with the same arch as "
+                          'the source)')
     skipped = sorted(k for k in source.state if prefix + k not in copied)
     if skipped:
         print(f'edgefbg train: warning: init_from {source.path}: {len(skipped)} of its '
@@ -250,7 +252,7 @@ def recover_folded(regressor: torch.nn.Module, names: list[str], source: InitSou
     """
     want = torch.as_tensor(ShapeModel(source.path).predict(spectra), dtype=torch.float32)
     if source.scaling is None:
-        raise ValueError(f'{source.path}: no input scaling in the graph to recover with')
+        raise ModelContractError(f'{source.path}: no input scaling in the graph to recover with')
     scaled = torch.as_tensor(source.scaling.transform(spectra))
     params = dict(regressor.named_parameters())
     free = [params[n] for n in names]

@@ -35,6 +35,7 @@ from scipy.interpolate import CubicSpline
 from torch import nn
 
 from edgefbg_ros.contract import POINTS
+from edgefbg_ros.errors import DatasetError
 from edgefbg_ros.geometry import discrete_curvature
 
 from .train_config import CurvatureConfig
@@ -184,8 +185,8 @@ class CurvatureDecoder(nn.Module):
             warnings.simplefilter('ignore', RuntimeWarning)
             chord = np.nanmean(np.linalg.norm(np.diff(p, axis=1), axis=-1), axis=0)
         if not np.all(np.isfinite(chord)) or not np.all(chord > 0):
-            raise ValueError('curvature target: cannot estimate marker arc positions '
-                             '(a marker gap is NaN in every sample or zero)')
+            raise DatasetError('curvature target: cannot estimate marker arc positions '
+                               '(a marker gap is NaN in every sample or zero)')
         k = discrete_curvature(p)
         scale = np.sqrt(np.nanmean(k * k) / 2.0)
         scale = float(scale) if np.isfinite(scale) and scale > 1.0 else 1.0

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from edgefbg_ros.errors import RunFileError  # noqa: F401 (re-exported)
+from edgefbg_ros.errors import FileContentError, RunFileError  # noqa: F401 (re-exported)
 
 from ..checks.dataset import read_npz
 from .train_config import TrainConfig, load_config, save_config
@@ -74,9 +74,21 @@ def load_torch_file(path: Path, map_location='cpu') -> Any:
                          f'({type(exc).__name__}: {first[:120]})') from None
 
 
+def load_json(path: Path) -> Any:
+    """A JSON file of a run (``result.json``, ``test_metrics.json``); RunFileError if corrupt."""
+    try:
+        return json.loads(path.read_text('utf8'))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise RunFileError(f'{path}: not a readable JSON file, truncated or corrupt '
+                           f'({exc})') from None
+
+
 def load_scalers(path: Path) -> dict[str, np.ndarray]:
-    """The fitted scalers of a run (``scalers.npz``), read without unpickling."""
-    return read_npz(path, what='scalers file')
+    """The fitted scalers of a run (``scalers.npz``), read without unpickling (or RunFileError)."""
+    try:
+        return read_npz(path, what='scalers file')
+    except FileContentError as exc:
+        raise RunFileError(str(exc)) from None
 
 
 def _save_atomically(obj, path: Path) -> None:
@@ -176,7 +188,7 @@ def run_info(run_dir: str | Path) -> dict[str, Any]:
     """
     run = Path(run_dir)
     if (run / 'result.json').exists():
-        return json.loads((run / 'result.json').read_text())
+        return load_json(run / 'result.json')
     ck = Checkpoint(run)
     saved = load_torch_file(ck.path) if ck.exists() else {}
     if not saved.get('info'):

@@ -7,23 +7,24 @@ predictor runs the same ``ShapeNet`` graph that ``export.py`` writes to ONNX.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from edgefbg_ros.contract import BINS, SPECTRA_PER_SAMPLE
+from edgefbg_ros.errors import RunFileError
 from edgefbg_ros.learn.integrator import CurvatureDecoder
 from edgefbg_ros.learn.network import ShapeNet, ShapeRegressor, predict_points
-from edgefbg_ros.learn.run_files import load_scalers, load_torch_file
+from edgefbg_ros.learn.run_files import load_json, load_scalers, load_torch_file
 from edgefbg_ros.learn.scaling import InputScaling, TargetScaling
 from edgefbg_ros.learn.train_config import CURVATURE_TARGET, TrainConfig, load_config
 
 WEIGHTS = ('best', 'last')
 """Which weights of a run: ``best`` (``model.pt``, the epoch with the best validation RMSE) or
 ``last`` (the last finished epoch's, from ``checkpoint.pt``: its weight average where the run
-kept one, else the optimizer's weights). Session 17: validation RMSE kept epoch 1 of a
-continuation whose last epoch scored 2–3 mm lower on never-seen sessions (models/README.md)."""
+kept one, else the optimizer's weights). Why ``last`` exists: validation RMSE kept epoch 1 of
+a continuation whose last epoch scored clearly lower on never-seen sessions (the Siamese file
+``edgefbg_siamese@0d815ee89e48``, dd86bc1; models/README.md, docs/experiments/)."""
 
 
 def last_weights(run_dir: str | Path, keys) -> tuple[dict, dict[str, float]]:
@@ -43,7 +44,7 @@ def last_weights(run_dir: str | Path, keys) -> tuple[dict, dict[str, float]]:
     for prefix in ('', 'arm.'):
         if all(prefix + k in ck['model'] for k in keys):
             return {k: ck['model'][prefix + k] for k in keys}, ck['history'][-1]
-    raise ValueError(f'{path}: its model holds no regressor of this run\'s configuration')
+    raise RunFileError(f'{path}: its model holds no regressor of this run\'s configuration')
 
 
 def regressor_for(config: TrainConfig) -> ShapeRegressor:
@@ -89,9 +90,9 @@ def load_run_weights(run_dir: str | Path, weights: str = 'best'
             last, record = last_weights(run, regressor.state_dict())
             regressor.load_state_dict(last)
     except RuntimeError as exc:  # torch names every missing/unexpected/mis-shaped tensor
-        raise ValueError(f"{source} does not fit the network of "
-                         f"{run / 'config.yaml'} ({str(exc).splitlines()[0]} ...); was the "
-                         'configuration edited or damaged?') from None
+        raise RunFileError(f"{source} does not fit the network of "
+                           f"{run / 'config.yaml'} ({str(exc).splitlines()[0]} ...); was the "
+                           'configuration edited or damaged?') from None
     model = ShapeNet(regressor, InputScaling.from_state(config.input_scaling, state),
                      TargetScaling.from_state(config.target_scaling, state))
     return model.eval(), config, record
@@ -105,7 +106,7 @@ class RunPredictor:
         self.model, self.config = load_shape_model(run_dir)
         self.batch = batch
         result = self.run_dir / 'result.json'
-        self.info = json.loads(result.read_text()) if result.exists() else {}
+        self.info = load_json(result) if result.exists() else {}
         self.name = f'{self.config.model}:{self.run_dir.name}'
 
     def predict(self, spectra: np.ndarray) -> np.ndarray:

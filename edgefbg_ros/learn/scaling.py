@@ -16,8 +16,8 @@ Input (spectra ``[N, 3, 125]`` raw counts):
   Coates & Ng 2011): ``Z = U (D + c σ²)^-1/2 U^T (X - μ)`` with σ² the spectra's noise
   variance per bin estimated from the data alone, half the variance of the difference of a
   sample's consecutive spectra (10 ms apart the shape hardly moves), median over bins. Why: of
-  the 125 directions of the twin's spectra about 100 carry noise only (their variance equals
-  that noise estimate, session 19), and the plain whitening brings each to unit variance like
+  the 125 directions of the twin's spectra most carry noise only (their variance equals
+  that noise estimate, 4e00b6e), and the plain whitening brings each to unit variance like
   the signal's; with c σ² added a direction of noise alone keeps a variance 1 / (1 + c).
 
 Targets (points ``[N, 21, 3]`` m) — appendix "Point Cloud Rescaling":
@@ -46,6 +46,7 @@ from __future__ import annotations
 import numpy as np
 
 from edgefbg_ros.contract import BINS, POINTS
+from edgefbg_ros.errors import DatasetError
 from edgefbg_ros.runtime.noise import frame_noise_variance
 
 from .train_config import CURVATURE_TARGET, TARGET_SPACES
@@ -83,12 +84,12 @@ class InputScaling:
         if self.kind == 'zscore1d':
             mean, std = x.mean(), x.std()
             if not std > 0:
-                raise ValueError('input scaling: spectra are constant (std 0)')
+                raise DatasetError('input scaling: spectra are constant (std 0)')
             self.mean = np.full(BINS, mean)
             self.matrix = np.eye(BINS) / std
         else:
             if len(x) < 2:
-                raise ValueError('input scaling: need at least two spectra for a covariance')
+                raise DatasetError('input scaling: need at least two spectra for a covariance')
             self.mean = x.mean(axis=0)
             cov = np.cov(x, rowvar=False)
             if self.noise_floor > 0:
@@ -147,7 +148,7 @@ class TargetScaling:
             return self
         ok = np.isfinite(p).all(axis=2)
         if not ok.any(axis=0).all():
-            raise ValueError('target scaling: a marker is NaN in every training sample')
+            raise DatasetError('target scaling: a marker is NaN in every training sample')
         mean = np.nanmean(p, axis=0)
         radius = np.linalg.norm(p - mean, axis=2)
         if self.kind == 'M1':

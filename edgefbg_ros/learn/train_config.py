@@ -32,6 +32,8 @@ from edgefbg_ros.contract import (
     SPECTRA_PER_SAMPLE,
     TARGET_SCALINGS,
 )
+from edgefbg_ros.errors import ConfigError, ParameterError
+from edgefbg_ros.params import check_fields, doc
 
 CURVATURE_TARGET = 'curvature_bishop'
 """The project's physics-structured target space (``integrator.CurvatureDecoder``)."""
@@ -44,6 +46,7 @@ LOSSES = ('mae', 'mse', 'msle', 'huber', 'mape', 'cosine')
 PADDINGS = ('same', 'valid')
 MODELS = ('cnn', 'siamese')
 PRECISIONS = ('auto', 'fp32', 'bf16')
+GENUINE_FROM = ('any', 'other_sessions', 'other_setups')
 ACTIVATIONS = ('sigmoid', 'relu', 'silu')
 """Nonlinearities of the conv blocks and the hidden head layer: the paper's Sigmoid, ReLU, and
 SiLU (x·sigmoid(x), Ramachandran et al. 2017). Each exports to ONNX operators that
@@ -60,9 +63,9 @@ class ConvLayer:
     pooling").
     """
 
-    channels: int
-    kernel: int = 10
-    pool: int = 0
+    channels: int = field(metadata=doc('output channels', ge=1))
+    kernel: int = field(default=10, metadata=doc('kernel width (bins)', ge=1))
+    pool: int = field(default=0, metadata=doc('max-pooling window; 0 or 1 = none', ge=0))
 
 
 def _paper_layers() -> list[ConvLayer]:
@@ -85,19 +88,25 @@ class ArchSpec:
     """
 
     conv: list[ConvLayer] = field(default_factory=_paper_layers)
-    dropout: float = 0.1
+    dropout: float = field(default=0.1, metadata=doc(
+        'dropout before the output layer', ge=0, lt=1))
     """Dropout before the output layer (Table A1 range 0–0.3; the paper does not report its
     chosen value; 0.1 is used here)."""
-    head_hidden: int = 0
-    conv_padding: str = 'same'
-    pool_padding: str = 'same'
+    head_hidden: int = field(default=0, metadata=doc(
+        'width of a hidden Dense layer (and activation) before the output layer; 0 = none',
+        ge=0))
+    conv_padding: str = field(default='same', metadata=doc(
+        'Conv1D padding', choices=PADDINGS))
+    pool_padding: str = field(default='same', metadata=doc(
+        'max-pooling padding (same: ceil mode)', choices=PADDINGS))
     in_channels: int = SPECTRA_PER_SAMPLE
     length: int = BINS
     outputs: int = POINTS * 3
-    activation: str = 'sigmoid'
+    activation: str = field(default='sigmoid', metadata=doc(
+        'nonlinearity of the conv blocks and the hidden head layer', choices=ACTIVATIONS))
     """The paper's Sigmoid by default. It saturates after every conv; with ``silu`` the
-    default's configuration learned faster at equal steps and cost (models/README.md, session
-    15's ablation: 34.6 against 38.7 mm validation RMSE after 30 min)."""
+    default's configuration learned faster at equal steps and cost (models/README.md, the
+    30-minute SiLU ablation, runs ``abl_sigmoid`` and ``abl_silu``)."""
 
     def lengths(self) -> list[int]:
         """Sequence length after each conv block (after its pooling), without validating."""
@@ -115,36 +124,27 @@ class ArchSpec:
         return self.conv[-1].channels * self.lengths()[-1]
 
     def validate(self) -> ArchSpec:
-        """Raise ValueError naming the problem if this architecture cannot be built.
+        """Raise :class:`ConfigError` naming the problem if this architecture cannot be built.
 
-        Rejects (up front, as Table A1's search needs) any configuration whose convolutions or
+        The fields' own ranges (:func:`check_fields`), then what depends on the whole stack:
+        rejects (up front, as Table A1's search needs) any configuration whose convolutions or
         poolings would shrink the sequence below one element.
         """
         if not self.conv:
-            raise ValueError('architecture needs at least one conv layer')
-        if self.conv_padding not in PADDINGS or self.pool_padding not in PADDINGS:
-            raise ValueError(f'padding must be one of {PADDINGS}, got conv '
-                             f'{self.conv_padding!r}, pool {self.pool_padding!r}')
-        if self.activation not in ACTIVATIONS:
-            raise ValueError(f'activation must be one of {ACTIVATIONS}, got {self.activation!r}')
-        if not 0.0 <= self.dropout < 1.0:
-            raise ValueError(f'dropout must be in [0, 1), got {self.dropout}')
-        if self.head_hidden < 0:
-            raise ValueError(f'head_hidden must be >= 0, got {self.head_hidden}')
+            raise ConfigError('architecture needs at least one conv layer')
+        check_fields(self, named='{}')
         n = self.length
         for i, layer in enumerate(self.conv, 1):
-            if layer.channels < 1 or layer.kernel < 1 or layer.pool < 0:
-                raise ValueError(f'conv layer {i}: channels, kernel must be >= 1 and pool >= 0, '
-                                 f'got {layer}')
+            check_fields(layer, named=f'conv layer {i}: {{}}')
             if self.conv_padding == 'valid':
                 n = n - layer.kernel + 1
                 if n < 1:
-                    raise ValueError(f'conv layer {i} (kernel {layer.kernel}, valid padding) '
-                                     f'shrinks the sequence below 1')
+                    raise ConfigError(f'conv layer {i} (kernel {layer.kernel}, valid padding) '
+                                      f'shrinks the sequence below 1')
             if layer.pool > 1:
                 if layer.pool > n and self.pool_padding == 'valid':
-                    raise ValueError(f'pooling {layer.pool} after conv layer {i} shrinks the '
-                                     f'sequence of length {n} below 1')
+                    raise ConfigError(f'pooling {layer.pool} after conv layer {i} shrinks the '
+                                      f'sequence of length {n} below 1')
                 n = -(-n // layer.pool) if self.pool_padding == 'same' else n // layer.pool
         return self
 
@@ -157,8 +157,8 @@ class OptimConfig:
     ``alpha``) and Adadelta. Defaults are the paper's §3 Siamese settings.
     """
 
-    name: str = 'rmsprop'
-    lr: float = 1e-4
+    name: str = field(default='rmsprop', metadata=doc('optimizer', choices=OPTIMIZERS))
+    lr: float = field(default=1e-4, metadata=doc('learning rate', gt=0))
     weight_decay: float = 0.0
     momentum: float = 0.9
     rho: float = 0.7
@@ -171,7 +171,7 @@ class LossConfig:
     ``delta`` is the Huber threshold (Keras default 1.0).
     """
 
-    name: str = 'huber'
+    name: str = field(default='huber', metadata=doc('regression loss', choices=LOSSES))
     delta: float = 1.0
 
 
@@ -186,13 +186,16 @@ class SiameseConfig:
     """
 
     margin: float = 0.5
-    alpha: float = 0.7
+    alpha: float = field(default=0.7, metadata=doc(
+        'weight of the contrastive term (the regression term gets 1 - alpha)', ge=0, le=1))
     """Weight of the contrastive term; the regression term gets ``1 - alpha``. The two are in
-    different units: the contrastive term lies in [0, 1] (~0.25 in training), the regression
-    term in the target's loss units, mm for ``curvature_bishop`` (~12 for two arms). There the
-    paper's 0.7 leaves the contrastive term ~3 % of the loss and 0.2 and 0.6 train alike
-    (session 10); ~0.98 weighs the two terms about equally."""
-    delta: float = 2.2
+    different units: the contrastive term lies in [0, 1], the regression term in the target's
+    loss units, mm for ``curvature_bishop``. There the paper's 0.7 leaves the contrastive term
+    a small part of the loss, and an alpha near 1 is needed to weigh the two about equally
+    (models/README.md, "The contrastive weight, diagnosed": the loss terms at alpha 0.2, 0.6
+    and 0.98)."""
+    delta: float = field(default=2.2, metadata=doc(
+        "threshold of Eq. 2's modified Huber regression term", gt=0))
     low_pct: float = 1.0
     high_pct: float = 25.0
     band: float = 0.01
@@ -200,7 +203,8 @@ class SiameseConfig:
     """Random pairs used to estimate the percentiles (all N² pairs are ~10^9 for 40k)."""
     genuine_k: int = 8
     """Nearest neighbours per sample searched (KD-tree) for genuine partners."""
-    genuine_from: str = 'any'
+    genuine_from: str = field(default='any', metadata=doc(
+        'where a genuine partner may come from', choices=GENUINE_FROM))
     """Where a genuine partner may come from: ``any`` sample (the paper), only
     ``other_sessions`` (recordings other than the anchor's), or only ``other_setups`` (lab
     days other than the anchor's; needs several setups). Below the 1st percentile, the
@@ -213,9 +217,10 @@ class SiameseConfig:
     partner_grad: bool = True
     """Backpropagate through the partner's arm too (the paper's Siamese: a step costs two
     samples' forward and backward). ``False`` runs the partner forward only, as a fixed
-    reference the anchor's features are pulled to or pushed from: a step cost 1.4 CNN steps
-    instead of 1.9 (models/README.md, session 15), and the partner's regression term no longer
-    trains (the anchor's does)."""
+    reference the anchor's features are pulled to or pushed from: a step costs less (its
+    cost in CNN steps with and without: benchmarks/README.md, Training, ``bench_train.py
+    --model siamese --partner-no-grad``), and the partner's regression term no longer trains
+    (the anchor's does)."""
 
 
 @dataclass
@@ -228,14 +233,14 @@ class CurvatureConfig:
     gap of the 5 sensing planes: room for what bend loss beyond a plane tells.
     """
 
-    stations: int = 9
-    segments: int = 60
+    stations: int = field(default=9, metadata=doc(
+        'curvature stations from the base to the last marker', ge=2))
+    segments: int = field(default=60, metadata=doc(
+        'constant-curvature arcs integrated into the markers', ge=1))
 
     def validate(self) -> CurvatureConfig:
-        """ValueError unless there are >= 2 stations and >= 1 segment."""
-        if self.stations < 2 or self.segments < 1:
-            raise ValueError(f'curvature: need stations >= 2 and segments >= 1, got '
-                             f'{self.stations}, {self.segments}')
+        """:class:`ParameterError` unless there are >= 2 stations and >= 1 segment."""
+        check_fields(self, named='curvature.{}')
         return self
 
 
@@ -250,79 +255,91 @@ samples of setups that epoch 1's training data hold, and of the others."""
 def setup_group_column(group: str) -> str:
     """The history column of a `SETUP_GROUPS` group's validation tip median (mm)."""
     return f'val_tip_median_{group}_mm'
+
+
 INIT_SCALINGS = ('source', 'refit')
-GENUINE_FROM = ('any', 'other_sessions', 'other_setups')
 
 
 @dataclass
 class TrainConfig:
     """A whole training run. ``model`` is ``cnn`` (plain regression) or ``siamese`` (Fig. 5)."""
 
-    model: str = 'cnn'
+    model: str = field(default='cnn', metadata=doc('network', choices=MODELS))
     arch: ArchSpec = field(default_factory=ArchSpec)
     optim: OptimConfig = field(default_factory=lambda: OptimConfig(
         name='adamw', lr=1e-3, weight_decay=1e-4, momentum=0.0))
     loss: LossConfig = field(default_factory=LossConfig)
     siamese: SiameseConfig = field(default_factory=SiameseConfig)
-    input_scaling: str = 'zscore1d'
-    input_noise_floor: float = 0.0
+    input_scaling: str = field(default='zscore1d', metadata=doc(
+        'input scaling (docs/design.md §4)', choices=INPUT_SCALINGS))
+    input_noise_floor: float = field(default=0.0, metadata=doc(
+        'zscore_multi: noise floor c of the regularized whitening', ge=0))
     """``zscore_multi`` only: c of the regularized whitening ``U (D + c σ²)^-1/2 U^T``, σ² the
     spectra's noise variance estimated from consecutive spectra (``scaling.py``); 0 (default):
     the paper's Eq. 1. A direction of the spectra that carries noise alone is scaled to
     variance 1 / (1 + c) instead of 1."""
-    target_scaling: str = 'M4'
+    target_scaling: str = field(default='M4', metadata=doc(
+        'target space (docs/design.md §4)', choices=TARGET_SPACES))
     """``M1``..``M4`` (the paper's) or ``curvature_bishop`` (curvature integrated in the
     graph, settings in ``curvature``)."""
     curvature: CurvatureConfig = field(default_factory=CurvatureConfig)
-    epochs: int = 100
-    batch_size: int = 128
-    patience: int = 10
+    epochs: int = field(default=100, metadata=doc('most epochs', ge=1))
+    batch_size: int = field(default=128, metadata=doc('samples per optimizer step', ge=1))
+    patience: int = field(default=10, metadata=doc(
+        'early stopping: epochs without a better validation score', ge=1))
     """Early stopping: epochs without a better validation score (``select_on``) before
     stopping."""
-    select_on: str = 'rmse'
+    select_on: str = field(default='rmse', metadata=doc(
+        'validation score that picks the best epoch', choices=tuple(SELECT_ON)))
     """The validation score that picks the best epoch (``model.pt``), counts early stopping's
     and the plateau schedule's bad epochs: ``rmse`` (default; the paper's Hyperband objective,
     the global RMSE over markers 1..20 in mm) or ``tip_median`` (the median tip error in mm,
-    the figure the product is judged by). Why: continuing the default (session 17) the
-    validation RMSE rose 25.70 -> 27.50 mm over 11 epochs while the validation tip median fell
-    25.26 -> 23.32 mm, and the test sets followed the tip median; selecting on the RMSE kept
-    epoch 1 and halved the learning rate twice (epochs 6, 10) while the tip still improved.
-    ``result.json``'s ``best_val_rmse_mm`` stays the RMSE of the selected epoch."""
-    lr_schedule: str = 'constant'
+    the figure the product is judged by). Why: continuing the default, the validation RMSE
+    rose while the validation tip median fell and the test sets followed the tip median, so
+    selecting on the RMSE kept the first epoch and cut the learning rate while the tip still
+    improved (models/README.md, "Validation RMSE does not select for the tests' tip error",
+    the card of the Siamese file at 7ff84eb). ``result.json``'s ``best_val_rmse_mm`` stays the
+    RMSE of the selected epoch."""
+    lr_schedule: str = field(default='constant', metadata=doc(
+        'learning-rate schedule', choices=LR_SCHEDULES))
     """``constant`` or ``plateau``: multiply the learning rate by ``lr_factor`` after
     ``lr_patience`` epochs without a better validation score (``select_on``; Keras'
     ReduceLROnPlateau, the usual companion of EarlyStopping; the paper does not name a
     schedule)."""
-    lr_factor: float = 0.5
-    lr_patience: int = 3
+    lr_factor: float = field(default=0.5, metadata=doc(
+        'plateau: factor on the learning rate', gt=0, lt=1))
+    lr_patience: int = field(default=3, metadata=doc(
+        'plateau: epochs without a better validation score before the cut', ge=0))
     min_lr: float = 1e-6
-    warmup_steps: int = 0
+    warmup_steps: int = field(default=0, metadata=doc(
+        'optimizer steps of linear learning-rate warm-up; 0 = none', ge=0))
     """Linear learning-rate warm-up over the run's first ``warmup_steps`` optimizer steps
     (``optim.lr`` x k / ``warmup_steps`` at step k; 0: none), for runs started with
     ``init_from``: a fresh Adam's bias-corrected first steps move every weight by about
-    ``lr``. Measured (session 14, the default's stream continued at 3e-5 from a state annealed
-    to 1e-6, validation RMSE 27.19 mm): 500 steps of warm-up gave 28.53 / 28.70 mm after
-    epochs 1 / 2 against 29.07 / 28.68 without, so most of such a continuation's first-epoch
-    loss comes from the higher rate itself, not from the optimizer's start. Warm-up
-    overrides ``lr_schedule`` while it lasts; a resumed run continues it."""
-    ema_decay: float = 0.0
+    ``lr``. On a continuation of an annealed state at a higher rate, most of the first epoch's
+    loss came from the higher rate itself, not from the optimizer's start (models/README.md,
+    ``warmup_steps`` on ``cont3``'s command). Warm-up overrides ``lr_schedule`` while it
+    lasts; a resumed run continues it."""
+    ema_decay: float = field(default=0.0, metadata=doc(
+        "decay of the exponential average of the regressor's weights; 0 = off", ge=0, lt=1))
     """Polyak averaging of the regressor's weights (``torch.optim.swa_utils.AveragedModel``
     with an exponential average): after every optimizer step ``avg = d * avg + (1 - d) * w``;
     validation, the best state, ``model.pt`` and the export use the average, the optimizer
     keeps stepping the raw weights (``val_rmse_raw_mm`` in the history scores those). 0
-    (default): off. Why: at lr 3e-5 the default's validation RMSE moved by up to 3 mm from one
-    epoch to the next (session 16's continuation: 27.0, 27.6, 28.8, 28.8, 25.7 mm), the
-    weights wander around a minimum and a test scores wherever the last epoch stopped; the
-    average sits nearer its centre. 0.999 averages over about 1,000 steps (2.4 epochs of the
-    default's stream)."""
+    (default): off. Why: even at a low constant rate the validation RMSE moves by millimetres
+    from one epoch to the next (models/README.md, the per-epoch validation of ``silu_cont``),
+    the weights wander around a minimum and a test scores wherever the last epoch stopped; the
+    average sits nearer its centre. 0.999 averages over about 1,000 steps."""
     seed: int = 0
     device: str = 'cpu'
     max_minutes: float | None = None
     threads: int = 0
     """torch intra-op threads; 0 leaves torch's default."""
-    precision: str = 'auto'
+    precision: str = field(default='auto', metadata=doc(
+        'training precision', choices=PRECISIONS))
     """``bf16``: mixed-precision training (``torch.autocast``, fp32 weights and losses);
-    about 2.5x faster on CPUs with AMX/AVX512-BF16, several times slower where emulated.
+    faster on CPUs with AMX/AVX512-BF16, several times slower where emulated (what it
+    measured: benchmarks/README.md, Training, ``bench_train.py --precision``).
     ``auto`` (default): bf16 only where the device has it natively, else fp32
     (``precision.resolve_precision``; the choice is logged and kept in ``result.json``).
     Validation and export stay fp32."""
@@ -330,56 +347,28 @@ class TrainConfig:
     """Run directory whose best weights initialise the feature extractor (e.g. Siamese
     fine-tuning from a plain CNN), or an exported ``.onnx`` model (fine-tuning the shipped
     model on another fiber); matching tensors are copied, the rest stay random."""
-    init_scaling: str = 'source'
+    init_scaling: str = field(default='source', metadata=doc(
+        "with init_from: keep the source model's input scaling or refit it",
+        choices=INIT_SCALINGS))
     """With ``init_from``: ``source`` (default) keeps the source's input scaling where it is of
     the configured kind, so the run starts as the source model (more data of the *same*
-    sensor); ``refit`` fits it on the new training data, what a *new sensor* needs: fine-tuning
-    session 12's whitening CNN on 5 min of never-seen sensor 3, its own whitening gave 133.1 mm
-    (tip median), a refitted one 61.2; the z-scored shipped model 58.8 and 48.2 (one run each,
-    benchmarks/bench_finetune.py, session 13)."""
+    sensor); ``refit`` fits it on the new training data, what a *new sensor* needs: fine-tuned
+    on a few minutes of a never-seen sensor, a whitening model that kept its own scaling did
+    worse than training from scratch (benchmarks/README.md, Accuracy, ``bench_finetune.py``)."""
 
     def validate(self) -> TrainConfig:
-        """Raise ValueError naming the first invalid field."""
-        checks = [('model', self.model, MODELS), ('input_scaling', self.input_scaling,
-                  INPUT_SCALINGS), ('target_scaling', self.target_scaling, TARGET_SPACES),
-                  ('optim.name', self.optim.name, OPTIMIZERS), ('loss.name', self.loss.name,
-                  LOSSES)]
-        for name, value, allowed in checks:
-            if value not in allowed:
-                raise ValueError(f'{name} must be one of {allowed}, got {value!r}')
-        if not 0.0 <= self.ema_decay < 1.0:
-            raise ValueError(f'ema_decay must be in [0, 1), got {self.ema_decay}')
-        if not self.input_noise_floor >= 0.0:
-            raise ValueError(f'input_noise_floor must be >= 0, got {self.input_noise_floor}')
+        """Raise :class:`ConfigError` (a ``ValueError``) naming the first invalid field.
+
+        Every field's own range or choices (:func:`check_fields`, sections named
+        ``optim.lr`` ...); by hand only the rule between two fields (``input_noise_floor``
+        needs ``zscore_multi``) and the architecture's (:meth:`ArchSpec.validate`).
+        """
+        check_fields(self, named='{}')
+        for name in ('optim', 'loss', 'siamese'):
+            check_fields(getattr(self, name), named=f'{name}.{{}}')
         if self.input_noise_floor > 0 and self.input_scaling != 'zscore_multi':
-            raise ValueError(f'input_noise_floor applies to input_scaling zscore_multi only, '
-                             f'not {self.input_scaling!r}')
-        if self.warmup_steps < 0:
-            raise ValueError(f'warmup_steps must be >= 0, got {self.warmup_steps}')
-        if self.select_on not in SELECT_ON:
-            raise ValueError(f'select_on must be one of {tuple(SELECT_ON)}, '
-                             f'got {self.select_on!r}')
-        if self.lr_schedule not in LR_SCHEDULES:
-            raise ValueError(f'lr_schedule must be one of {LR_SCHEDULES}, '
-                             f'got {self.lr_schedule!r}')
-        if not 0.0 < self.lr_factor < 1.0 or self.lr_patience < 0:
-            raise ValueError('lr_factor must be in (0, 1) and lr_patience >= 0')
-        if self.init_scaling not in INIT_SCALINGS:
-            raise ValueError(f'init_scaling must be one of {INIT_SCALINGS}, '
-                             f'got {self.init_scaling!r}')
-        if self.precision not in PRECISIONS:
-            raise ValueError(f'precision must be one of {PRECISIONS}, got {self.precision!r}')
-        if self.epochs < 1 or self.batch_size < 1 or self.patience < 1:
-            raise ValueError('epochs, batch_size and patience must be >= 1')
-        if self.optim.lr <= 0:
-            raise ValueError(f'optim.lr must be > 0, got {self.optim.lr}')
-        if not 0.0 <= self.siamese.alpha <= 1.0:
-            raise ValueError(f'siamese.alpha must be in [0, 1], got {self.siamese.alpha}')
-        if self.siamese.genuine_from not in GENUINE_FROM:
-            raise ValueError(f'siamese.genuine_from must be one of {GENUINE_FROM}, '
-                             f'got {self.siamese.genuine_from!r}')
-        if self.siamese.delta <= 0:
-            raise ValueError(f'siamese.delta must be > 0, got {self.siamese.delta}')
+            raise ConfigError(f'input_noise_floor applies to input_scaling zscore_multi only, '
+                              f'not {self.input_scaling!r}')
         self.arch.validate()
         self.curvature.validate()
         return self
@@ -390,25 +379,25 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        """Inverse of ``to_dict``; unknown keys raise ValueError naming them."""
+        """Inverse of ``to_dict``; unknown keys raise :class:`ConfigError` naming them."""
         return _from_dict(cls, data)
 
 
 def _from_dict(cls, data):
     if not isinstance(data, dict):
-        raise ValueError(f'{cls.__name__}: expected a mapping, got {type(data).__name__}')
+        raise ConfigError(f'{cls.__name__}: expected a mapping, got {type(data).__name__}')
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise ValueError(f'{cls.__name__}: unknown keys {unknown}')
+        raise ConfigError(f'{cls.__name__}: unknown keys {unknown}')
     kwargs = {}
     hints = typing.get_type_hints(cls)
     for name, value in data.items():
         sub = _NESTED.get((cls, name))
         if sub is ConvLayer:
             if not isinstance(value, list):
-                raise ValueError(f'{cls.__name__}.{name}: expected a list of layers, '
-                                 f'got {value!r}')
+                raise ConfigError(f'{cls.__name__}.{name}: expected a list of layers, '
+                                  f'got {value!r}')
             value = [_from_dict(ConvLayer, v) for v in value]
         elif sub is not None:
             value = _from_dict(sub, value)
@@ -422,7 +411,7 @@ _SCALARS = {int: 'an integer', float: 'a number', bool: 'true or false', str: 'a
 
 
 def _check_scalar(where: str, value, hint) -> None:
-    """ValueError when a YAML value cannot be what the field's annotation says."""
+    """:class:`ParameterError` when a YAML value cannot be what the field's annotation says."""
     options = typing.get_args(hint) if typing.get_origin(hint) in (typing.Union,
                                                                     types.UnionType) else (hint,)
     if value is None and type(None) in options:
@@ -435,7 +424,7 @@ def _check_scalar(where: str, value, hint) -> None:
              or (t in (bool, str) and isinstance(value, t)) for t in simple)
     if not ok:
         want = ' or '.join(_SCALARS[t] for t in simple)
-        raise ValueError(f'{where} must be {want}, got {value!r}')
+        raise ParameterError(f'{where} must be {want}, got {value!r}')
 
 
 _NESTED = {(TrainConfig, 'arch'): ArchSpec, (TrainConfig, 'optim'): OptimConfig,
@@ -464,11 +453,11 @@ def load_config(path_or_preset: str | Path) -> TrainConfig:
         data = yaml.safe_load(path.read_text()) or {}
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ValueError(f'{path}: not a valid YAML configuration ({first})') from None
+        raise ConfigError(f'{path}: not a valid YAML configuration ({first})') from None
     try:
         return TrainConfig.from_dict(data).validate()
     except (TypeError, ValueError) as exc:
-        raise ValueError(f'{path}: {exc}') from None
+        raise ConfigError(f'{path}: {exc}') from None
 
 
 def _paper() -> TrainConfig:
@@ -542,5 +531,5 @@ PRESETS = {'paper': _paper, 'paper_siamese': _paper_siamese,
 def preset(name: str) -> TrainConfig:
     """A named configuration (``PRESETS``): ``paper`` (plain CNN), ``paper_siamese``, ...."""
     if name not in PRESETS:
-        raise ValueError(f'unknown preset {name!r}; choose one of {", ".join(PRESETS)}')
+        raise ConfigError(f'unknown preset {name!r}; choose one of {", ".join(PRESETS)}')
     return PRESETS[name]().validate()

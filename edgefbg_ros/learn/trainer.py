@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
+from edgefbg_ros.errors import DatasetError
 from edgefbg_ros.runtime.noise import METADATA_KEY as NOISE_METADATA_KEY
 from edgefbg_ros.runtime.noise import typical_noise
 
@@ -98,7 +99,8 @@ def setup_groups(train, val) -> dict[str, np.ndarray]:
 
     Empty when every validation sample is of one group (a random or sessions split, or data
     without setup ids): then the pooled tip median says it all. Why: a continuation trades
-    the setups it keeps seeing for new ones (session 17), which a pooled score hides.
+    the setups it keeps seeing for new ones (seen on 2026-12-22, 7517b25), which a pooled
+    score hides.
     """
     def ids(d) -> np.ndarray:
         sensor = np.asarray(getattr(d, 'sensor', 0), np.int64)
@@ -166,8 +168,8 @@ class Trainer:
         if config.threads:
             torch.set_num_threads(config.threads)
         if len(train.spectra) < 2 or len(val.spectra) < 1:
-            raise ValueError(f'need >= 2 training and >= 1 validation samples, got '
-                             f'{len(train.spectra)} and {len(val.spectra)}')
+            raise DatasetError(f'need >= 2 training and >= 1 validation samples, got '
+                               f'{len(train.spectra)} and {len(val.spectra)}')
         self.config, self.device = config, torch.device(device)
         self.callbacks = list(callbacks)
         self.train_source = train_source

@@ -4,10 +4,11 @@ QoS profiles are exactly docs/design.md §3: every publisher offers reliable (a 
 publisher would starve reliable subscribers such as a recorder); only consumers of
 ``/fbg/spectra`` may choose best effort (REP 2003, docs/ros2_ml_ecosystem.md §0.4 and §1.7).
 
-Parameters are dataclass fields (:func:`param_doc` gives each its description and range);
-:func:`declare_config` declares them, converts strictly (``max_batch:=abc`` is an error naming
-``max_batch``, not ``int('abc')``) and :func:`check_fields` enforces the ranges, so a bad value
-stops the node at start with one line instead of a spinning timer or an ``RCLError`` later.
+Parameters are dataclass fields (:func:`edgefbg_ros.params.doc` gives each its description
+and range); :func:`declare_config` declares them,
+converts strictly (``max_batch:=abc`` is an error naming ``max_batch``, not ``int('abc')``) and
+:func:`~edgefbg_ros.params.check_fields` enforces the ranges, so a bad value stops the node at
+start with one line instead of a spinning timer or an ``RCLError`` later.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from rclpy.qos import (
 )
 from rclpy.signals import SignalHandlerOptions
 
-from edgefbg_ros.errors import ParameterError  # noqa: F401 (re-exported)
+from edgefbg_ros.errors import ParameterError
 
 PACKAGE = 'edgefbg_ros'
 SOURCE_ROOT = Path(__file__).resolve().parents[2]
@@ -84,38 +85,6 @@ def find_share_file(relative: str) -> Path:
     return candidates[0]
 
 
-def param_doc(text: str, *, gt: float | None = None, ge: float | None = None,
-              le: float | None = None, choices: tuple | None = None) -> dict:
-    """Dataclass field metadata: ``doc`` (the ROS parameter's description) and its range.
-
-    ``gt``/``ge``/``le``: the value must be >, >= or <= this; ``choices``: one of these.
-    The range is appended to the description so ``ros2 param describe`` shows it.
-    """
-    rules = {k: v for k, v in (('gt', gt), ('ge', ge), ('le', le), ('choices', choices))
-             if v is not None}
-    shown = ', '.join(f'{k} {v}' if k != 'choices' else 'one of ' + '/'.join(map(str, v))
-                      for k, v in rules.items())
-    return {'doc': f'{text} [{shown}]' if shown else text, **rules}
-
-
-def _range_error(name: str, value, meta) -> str | None:
-    if 'choices' in meta and value not in meta['choices']:
-        return f"must be one of {', '.join(map(str, meta['choices']))}, got {value!r}"
-    for key, ok, word in (('gt', lambda v, b: v > b, '>'), ('ge', lambda v, b: v >= b, '>='),
-                          ('le', lambda v, b: v <= b, '<=')):
-        if key in meta and not ok(value, meta[key]):
-            return f'must be {word} {meta[key]}, got {value!r}'
-    return None
-
-
-def check_fields(config) -> None:
-    """Raise :class:`ParameterError` for the first field of ``config`` outside its range."""
-    for f in dataclasses.fields(config):
-        problem = _range_error(f.name, getattr(config, f.name), f.metadata)
-        if problem:
-            raise ParameterError(f"parameter '{f.name}' {problem}")
-
-
 def _convert(name: str, default, value):
     """``value`` as the type of ``default``; an int is accepted for a float, nothing else."""
     if isinstance(default, bool):
@@ -146,7 +115,7 @@ def declare_config(node, cls, prefix: str = ''):
     Types follow the field defaults; an int given where a float is expected (``rate_hz: 200``
     in YAML) is accepted and converted, so parameter files need not write ``200.0``. A value
     of another type raises :class:`ParameterError` naming the parameter; ranges are checked
-    by the dataclass (``__post_init__`` calling :func:`check_fields`).
+    by the dataclass (``__post_init__`` calling :func:`edgefbg_ros.params.check_fields`).
     """
     values = {}
     for f in dataclasses.fields(cls):

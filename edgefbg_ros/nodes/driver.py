@@ -35,19 +35,20 @@ from edgefbg_ros.contract import (
 )
 from edgefbg_ros.drivers import BACKENDS, make_backend
 from edgefbg_ros.drivers.acquisition import Acquisition, AcquisitionConfig
+from edgefbg_ros.errors import EdgefbgError
 from edgefbg_ros.nodes.common import (
     DIAGNOSTICS_QOS,
     SHAPE_QOS,
     SPECTRA_PUB_QOS,
     WAVELENGTHS_QOS,
     ParameterError,
-    check_fields,
     declare_config,
     spin_node,
 )
-from edgefbg_ros.nodes.common import param_doc as _doc
 from edgefbg_ros.nodes.diagnostics import diagnostic_array
 from edgefbg_ros.nodes.shape_cdr import ShapeCdr
+from edgefbg_ros.params import check_fields
+from edgefbg_ros.params import doc as _doc
 from edgefbg_ros.runtime.frames import SATURATION_COUNTS
 
 
@@ -106,7 +107,8 @@ def backend_options(cfg: DriverConfig, clock) -> dict:
                 'sensor': cfg.sensor, 'setup': cfg.setup}
     if cfg.backend == 'replay':
         if not cfg.source:
-            raise ValueError("backend 'replay' needs the parameter 'source' (a data set or bag)")
+            raise ParameterError("backend 'replay' needs the parameter 'source' (a data set or "
+                                 'bag)')
         return {'source': cfg.source, 'rate_hz': cfg.replay_rate_hz, 'loop': cfg.loop,
                 'restamp': cfg.restamp, 'clock': clock}
     if cfg.backend == 'seabreeze':
@@ -246,7 +248,7 @@ class DriverNode(Node):
 
 def main(args=None) -> int:
     """Console script ``driver``; exit 2 on a configuration error."""
-    return spin_node('driver', DriverNode, (ValueError, RuntimeError, FileNotFoundError), args)
+    return spin_node('driver', DriverNode, (EdgefbgError, RuntimeError, FileNotFoundError), args)
 
 
 if __name__ == '__main__':

@@ -3,18 +3,25 @@
 ``ros2 run edgefbg_ros infer --ros-args --params-file config/infer.yaml`` (or ``infer``).
 The model (docs/design.md §4) is validated and run at start (every batch size it will get);
 a mismatch or a failing call exits 2 naming it, as does a parameter outside its range.
-Each frame is checked (:func:`edgefbg_ros.runtime.frames.check_image`); a bad one is counted,
-logged with throttling and never produces a shape. Stamps are checked too
-(:class:`~edgefbg_ros.runtime.stamps.StampTracker`): zero, duplicate and out-of-order stamps
-are rejected, and gaps in them count the frames lost before the node (``lost_in_transport``).
-Validated frames go to a :class:`~edgefbg_ros.runtime.batching.BatchRunner` whose worker
-thread runs the model (one batch over everything pending, or only the newest) and publishes
-serialized shapes (:class:`~edgefbg_ros.nodes.shape_cdr.ShapeCdr`) with the spectra's stamp
-copied. Under overload, batches are sized to ``latency_budget_ms`` from the model's measured
-cost; frames that cannot make it are dropped (newest wins) and counted, so no shape is
-published long after its spectra. With ``smoothing_ms`` > 0 the shapes pass a causal low-pass
-filter first (:mod:`edgefbg_ros.runtime.smoothing`; off by default).
 
+The node adapts ROS (topics, QoS, parameters and ``/diagnostics``: docs/design.md §3) to the
+ROS-free runtime, which decides everything else. One frame's path:
+
+1. :class:`~edgefbg_ros.runtime.gate.FrameGate` checks its stamp (zero, duplicate and
+   out-of-order stamps are rejected; gaps in them count the frames lost before the node,
+   ``lost_in_transport``), the wavelength axis and the frame itself
+   (:func:`~edgefbg_ros.runtime.frames.check_image`). A bad frame is counted per reason,
+   logged with throttling and never produces a shape.
+2. :class:`~edgefbg_ros.runtime.batching.BatchRunner` runs the model on its worker thread
+   (one batch over everything pending, or only the newest). Under overload, batches are sized
+   to ``latency_budget_ms`` from the model's measured cost; frames that cannot make it are
+   dropped (newest wins) and counted, so no shape is published long after its spectra.
+3. :class:`~edgefbg_ros.runtime.sink.ShapeSink` passes the shapes through a causal low-pass
+   filter when ``smoothing_ms`` > 0 (:mod:`edgefbg_ros.runtime.smoothing`; off by default),
+   orients them and publishes them serialized (:class:`~edgefbg_ros.nodes.shape_cdr.ShapeCdr`)
+   with the spectra's stamp copied.
+
+:class:`~edgefbg_ros.runtime.health.InferHealth` reads the three parts for ``/diagnostics``.
 Every frame received is, in the end, published, rejected (per reason), dropped or lost to
 a failed model call: ``received = published + rejected + dropped + model_failed (+ pending)``,
 and with the driver's ``sent``: ``sent ≈ received + lost_in_transport``.
@@ -22,12 +29,10 @@ and with the driver's ``sent``: ``sent ≈ received + lost_in_transport``.
 
 from __future__ import annotations
 
-import collections
 import sys
 import time
 from dataclasses import dataclass, field
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Path
@@ -45,34 +50,29 @@ from edgefbg_ros.contract import (
     TOPIC_SPECTRA,
     TOPIC_WAVELENGTHS,
 )
-from edgefbg_ros.data.bag.messages import time_to_ns
 from edgefbg_ros.nodes.common import (
     DIAGNOSTICS_QOS,
     SHAPE_QOS,
     SPECTRA_SUB_QOS,
     WAVELENGTHS_QOS,
     ParameterError,
-    check_fields,
     declare_config,
     find_share_file,
     spin_node,
     take_pending,
 )
-from edgefbg_ros.nodes.common import param_doc as _doc
 from edgefbg_ros.nodes.diagnostics import diagnostic_array
 from edgefbg_ros.nodes.shape_cdr import ShapeCdr
+from edgefbg_ros.params import check_fields
+from edgefbg_ros.params import doc as _doc
 from edgefbg_ros.runtime.batching import LATE_POLICIES, POLICIES, BatchConfig, BatchRunner
-from edgefbg_ros.runtime.frames import FrameLimits, RejectReason, check_image
-from edgefbg_ros.runtime.noise import NoiseMonitor, training_noise
+from edgefbg_ros.runtime.frames import FrameLimits
+from edgefbg_ros.runtime.gate import FrameGate, Refusal
+from edgefbg_ros.runtime.health import InferHealth
+from edgefbg_ros.runtime.noise import training_noise
 from edgefbg_ros.runtime.onnx_model import ModelContractError, ShapeModel
-from edgefbg_ros.runtime.poses import tangent_quaternions
-from edgefbg_ros.runtime.smoothing import ShapeSmoother, SmoothingConfig
-from edgefbg_ros.runtime.stamps import STAMP_REJECTIONS, StampTracker, StampVerdict
-from edgefbg_ros.runtime.stats import LatencyStats, RateMeter, RecentCounts
-
-WAVELENGTH_MISMATCH = 'wavelength_mismatch'
-DIAGNOSTICS_WINDOW_PERIODS = 5
-"""/diagnostics judges rejections, drops and model errors over the last this many periods."""
+from edgefbg_ros.runtime.sink import ShapeSink
+from edgefbg_ros.runtime.smoothing import SmoothingConfig
 
 
 @dataclass
@@ -125,7 +125,8 @@ class InferConfig:
     noise_warn_ratio: float = field(default=1.5, metadata=_doc(
         "/diagnostics warns while the spectra's read-out noise (standard deviation relative to "
         'the light, last 200 frames) exceeds this times the noise the model was trained at '
-        "(its edgefbg.input_noise_fano; the shipped model's error doubles at 2x); 0 = off",
+        '(its edgefbg.input_noise_fano; how the error grows with the noise: '
+        'benchmarks/bench_noise.py); 0 = off',
         ge=0.0))
     diagnostics_period: float = field(default=1.0, metadata=_doc(
         'seconds between /diagnostics', gt=0.0))
@@ -141,7 +142,11 @@ class InferConfig:
 
 
 class InferNode(Node):
-    """The inference node; ``config`` overrides the ROS parameters (used by the demo)."""
+    """The inference node; ``config`` overrides the ROS parameters (used by the demo).
+
+    ``gate``, ``runner``, ``sink`` and ``health`` are the ROS-free parts a frame passes
+    (module docstring); the node owns the model, the publishers and the subscriptions.
+    """
 
     def __init__(self, *, node_name: str = 'infer', config: InferConfig | None = None,
                  **node_kwargs) -> None:
@@ -151,27 +156,21 @@ class InferNode(Node):
         path = cfg.model_path or str(find_share_file(SHIPPED_MODEL))
         self.model = ShapeModel(path, providers=cfg.providers,
                                 intra_op_threads=cfg.intra_op_threads)
-        self.limits = FrameLimits(cfg.negative_floor, cfg.saturation_counts,
-                                  cfg.max_saturated_bins, cfg.min_peak_counts)
+        limits = FrameLimits(cfg.negative_floor, cfg.saturation_counts, cfg.max_saturated_bins,
+                             cfg.min_peak_counts)
         batch_cfg = BatchConfig(cfg.overload_policy, cfg.max_batch, cfg.max_pending, cfg.inline,
                                 cfg.latency_budget_ms * 1e-3, cfg.late_shapes,
                                 cfg.latency_headroom_ms * 1e-3)
         sizes = tuple(sorted({1, 2, 4, 8, 16, cfg.max_batch}))
         costs = self.model.warmup(sizes, repeats=2) if cfg.warmup else {}
-        self.recent = RecentCounts(DIAGNOSTICS_WINDOW_PERIODS * cfg.diagnostics_period)
         self.get_logger().info(f'model {self.model.model_id} ({path}) on '
                                f'{",".join(self.model.providers)}; policy {cfg.overload_policy}')
-        self.cdr = ShapeCdr(cfg.frame_id)
-        self.smoother = ShapeSmoother(SmoothingConfig(cfg.smoothing_ms, cfg.smoothing_reset_ms))
-        self.noise = NoiseMonitor(training_noise(self.model.metadata))
-        self.latency = LatencyStats()
-        self.processing = LatencyStats()
-        self.input_rate = RateMeter()
-        self.output_rate = RateMeter()
-        self.rejected: collections.Counter = collections.Counter()
-        self.published = 0
-        self.wavelength_error: str | None = None
-        self.wavelengths_seen = False
+        self.gate = FrameGate(limits, self.model.check_wavelengths,
+                              training_noise(self.model.metadata))
+        clock = self.get_clock()
+        self.sink = ShapeSink(ShapeCdr(cfg.frame_id).fill, self._publish_shape,
+                              lambda: clock.now().nanoseconds, self._on_nonfinite,
+                              SmoothingConfig(cfg.smoothing_ms, cfg.smoothing_reset_ms))
         overrides = QoSOverridingOptions.with_default_policies()
         self.pub_shape = self.create_publisher(PoseArray, TOPIC_SHAPE, SHAPE_QOS,
                                                qos_overriding_options=overrides)
@@ -179,8 +178,7 @@ class InferNode(Node):
                                               qos_overriding_options=overrides)
         self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS,
                                               DIAGNOSTICS_QOS)
-        self.stamps = StampTracker()
-        self.runner = BatchRunner(self.model.predict, self._publish, batch_cfg,
+        self.runner = BatchRunner(self.model.predict, self.sink, batch_cfg,
                                   on_error=self._on_model_error)
         self.runner.cost.seed(costs)
         if costs and cfg.latency_budget_ms and costs[1] * 1e3 > cfg.latency_budget_ms:
@@ -193,13 +191,15 @@ class InferNode(Node):
                                                     qos_overriding_options=overrides)
         self.create_subscription(Float32MultiArray, TOPIC_WAVELENGTHS, self._on_wavelengths,
                                  WAVELENGTHS_QOS)
+        self.health = InferHealth(self.gate, self.runner, self.sink, self.model, cfg,
+                                  self.sub_spectra.get_publisher_count)
         self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
 
-    def _reject(self, reason: str, detail: str, frames: int = 1) -> None:
-        self.rejected[reason] += frames
-        self.get_logger().warning(f'rejected frame ({reason}): {detail}; '
-                                  f'{sum(self.rejected.values())} rejected so far',
-                                  throttle_duration_sec=self.config.log_throttle_s)
+    def _log_refusal(self, refusal: Refusal) -> None:
+        self.get_logger().warning(refusal.text, throttle_duration_sec=self.config.log_throttle_s)
+
+    def _on_nonfinite(self, frames: int) -> None:
+        self._log_refusal(self.gate.refuse_output(frames))
 
     def _on_model_error(self, text: str) -> None:
         self.get_logger().error(text, throttle_duration_sec=self.config.log_throttle_s)
@@ -216,138 +216,27 @@ class InferNode(Node):
 
     def _handle_spectra(self, msg: Image) -> None:
         received = time.perf_counter()
-        arrival_ns = self.get_clock().now().nanoseconds
-        self.input_rate.tick()
-        stamp = time_to_ns(msg.header.stamp)
-        verdict = self.stamps.check(stamp)
-        if verdict is not StampVerdict.OK:
-            self._reject(verdict.value, f'stamp {stamp} ns after {self.stamps.newest} ns')
+        frame = self.gate.admit(msg, self.get_clock().now().nanoseconds)
+        if isinstance(frame, Refusal):
+            self._log_refusal(frame)
             return
-        if self.wavelength_error:
-            self._reject(WAVELENGTH_MISMATCH, self.wavelength_error)
-            return
-        check = check_image(msg, self.limits)
-        if not check.ok:
-            self._reject(check.reason.value, check.detail)
-            return
-        self.noise.add(check.spectra)
-        self.runner.submit(check.spectra, stamp, received,
-                           self.stamps.age_ns(stamp, arrival_ns) * 1e-9)
+        self.runner.submit(frame.spectra, frame.stamp_ns, received, frame.age_s)
 
     def _on_wavelengths(self, msg: Float32MultiArray) -> None:
-        self.wavelengths_seen = True
-        self.wavelength_error = self.model.check_wavelengths(np.asarray(msg.data))
-        if self.wavelength_error:
-            self.get_logger().error(f'/fbg/wavelengths does not match the model: '
-                                    f'{self.wavelength_error}; frames are refused until it does')
+        error = self.gate.set_wavelengths(msg.data)
+        if error:
+            self.get_logger().error(f'/fbg/wavelengths does not match the model: {error}; '
+                                    'frames are refused until it does')
         else:
             self.get_logger().info('/fbg/wavelengths matches the model')
 
-    def _publish(self, points: np.ndarray, stamps: np.ndarray, valid: np.ndarray,
-                 received: np.ndarray) -> None:
-        if not valid.all():
-            bad = int((~valid).sum())
-            self._reject('nonfinite_output', f'{bad} non-finite predictions', bad)
-            points, stamps, received = points[valid], stamps[valid], received[valid]
-        if len(points) == 0:
-            return
-        points = self.smoother.apply(points, stamps)
-        quats = tangent_quaternions(points)
-        clock = self.get_clock()
-        for k in range(len(points)):
-            shape, path = self.cdr.fill(points[k], quats[k], stamps[k])
-            self.pub_shape.publish(shape)
-            self.pub_path.publish(path)
-            self.latency.add((clock.now().nanoseconds - int(stamps[k])) * 1e-9)
-            self.processing.add(time.perf_counter() - received[k])
-        self.published += len(points)
-        self.output_rate.tick(len(points))
-
-    def idle(self) -> bool:
-        """Every frame received so far is published, rejected, dropped or lost to a failed call."""
-        r = self.runner
-        refused = sum(self.rejected.values()) - self.rejected['nonfinite_output']
-        return self.input_rate.total == refused + r.submitted and r.idle
-
-    def diagnostics_values(self) -> dict:
-        """What ``/diagnostics`` reports (also read by the demo)."""
-        lat = self.latency.summary_ms()
-        proc = self.processing.summary_ms()
-        model = self.runner.model_latency.summary_ms()
-        r = self.runner
-        noise = self.noise.estimate()
-        values = {
-            'input_rate_hz': self.input_rate.rate(),
-            'output_rate_hz': self.output_rate.rate(),
-            'latency_p50_ms': lat['p50'], 'latency_p99_ms': lat['p99'],
-            'processing_p50_ms': proc['p50'], 'processing_p99_ms': proc['p99'],
-            'model_call_p50_ms': model['p50'], 'model_call_p99_ms': model['p99'],
-            'received': self.input_rate.total,
-            'spectra_publishers': self.sub_spectra.get_publisher_count(),
-            'lost_in_transport': self.stamps.lost,
-            'published': self.published,
-            'rejected': sum(self.rejected.values()),
-            'dropped': r.dropped,
-            'dropped_budget': r.dropped_budget,
-            'budget_misses': r.budget_misses,
-            'dropped_late': r.dropped_late,
-            'latency_budget_ms': self.config.latency_budget_ms,
-            'latency_headroom_ms': self.config.latency_headroom_ms,
-            'frame_period_ms': (self.stamps.period_ns or float('nan')) * 1e-6,
-            'stamp_resets': self.stamps.resets,
-            'stream_pauses': self.stamps.pauses,
-            'smoothing_ms': self.config.smoothing_ms,
-            'smoothing_restarts': self.smoother.restarts,
-            'input_noise_fano': noise,
-            'trained_noise_fano': self.noise.reference or float('nan'),
-            'noise_ratio': self.noise.ratio(noise),
-            'pending': r.pending,
-            'model_calls': r.calls,
-            'mean_batch': r.processed / r.calls if r.calls else 0.0,
-            'model_errors': r.errors,
-            'model_failed': r.failed,
-            'overload_policy': self.config.overload_policy,
-            'model_id': self.model.model_id,
-            'trained_on': self.model.metadata.get('trained_on', ''),
-            'providers': ','.join(self.model.providers),
-            'wavelengths': ('mismatch' if self.wavelength_error else
-                            'ok' if self.wavelengths_seen else 'not received'),
-        }
-        for reason in [*(x.value for x in RejectReason), *(x.value for x in STAMP_REJECTIONS),
-                       WAVELENGTH_MISMATCH, 'nonfinite_output']:
-            values[f'rejected_{reason}'] = self.rejected.get(reason, 0)
-        return values
-
-    def diagnostics_level(self, values: dict, now: float) -> tuple[str, str]:
-        """``(level, text)`` of /diagnostics from the recent window, not lifetime totals.
-
-        ERROR while the wavelengths mismatch or model calls failed in the window, WARN while
-        frames were rejected or dropped in it, or while the spectra are noisier than the model
-        was trained for (``noise_warn_ratio``), else OK (docs/design.md §3).
-        """
-        recent = self.recent.update(now, {k: values[k] for k in (
-            'rejected', 'dropped', 'model_errors', 'budget_misses', 'lost_in_transport')})
-        if self.wavelength_error:
-            return 'error', self.wavelength_error
-        if recent['model_errors']:
-            return 'error', (f"{recent['model_errors']} model calls failed recently: "
-                             f'{self.runner.last_error}')
-        if any(recent[k] for k in ('rejected', 'dropped', 'budget_misses', 'lost_in_transport')):
-            return 'warn', (f"{recent['rejected']} rejected, {recent['dropped']} dropped, "
-                            f"{recent['budget_misses']} over budget, "
-                            f"{recent['lost_in_transport']} lost in transport in the last "
-                            f'{self.recent.window_s:g} s')
-        ratio, limit = values['noise_ratio'], self.config.noise_warn_ratio
-        if limit and ratio > limit:
-            return 'warn', (f'read-out noise {ratio:.2f}x that of the model\'s training '
-                            f"(Fano factor {values['input_noise_fano']:.3g} against "
-                            f"{values['trained_noise_fano']:.3g} counts): expect larger "
-                            'shape errors; fine-tune at these spectrometer settings')
-        return 'ok', f"{values['output_rate_hz']:.0f} Hz"
+    def _publish_shape(self, shape: bytes, path: bytes) -> None:
+        self.pub_shape.publish(shape)
+        self.pub_path.publish(path)
 
     def _publish_diagnostics(self) -> None:
-        values = self.diagnostics_values()
-        level, text = self.diagnostics_level(values, time.monotonic())
+        values = self.health.values()
+        level, text = self.health.level(values, time.monotonic())
         self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(),
                                                f'{self.get_name()}: shape inference', level,
                                                text, self.model.model_id, values))
@@ -368,8 +257,9 @@ GIL_SWITCH_INTERVAL_S = 0.0005
 """How long the executor thread may hold the GIL while the batching worker waits to publish.
 
 CPython's default (5 ms) lets a thread that wants the GIL wait up to that long; at 1 kHz the
-executor thread takes a message every millisecond, so a worker about to publish a shape
-waited ~5 ms per hand-over, a tenth of the latency budget (benchmarks/README.md)."""
+executor thread takes a message every millisecond, so a worker about to publish a shape could
+wait that long at every hand-over, a tenth of the default latency budget (the measurement:
+``benchmarks/bench_pipeline.py``, benchmarks/README.md)."""
 
 
 def main(args=None) -> int:

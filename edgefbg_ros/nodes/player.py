@@ -29,6 +29,7 @@ from rosgraph_msgs.msg import Clock
 
 from edgefbg_ros.data.bag.play import PlayerConfig, open_source, schedule
 from edgefbg_ros.data.bag.qos import player_qos
+from edgefbg_ros.errors import BagError, ConfigError
 from edgefbg_ros.nodes.common import declare_config, run_node
 from edgefbg_ros.nodes.raw_topics import message_class, rclpy_qos
 
@@ -53,8 +54,8 @@ class PlayerNode(Node):
         wanted = set(self.config.topics) or set(topics)
         missing = wanted - set(topics)
         if missing:
-            raise ValueError(f'topics {sorted(missing)} are not in {self.config.bag} '
-                             f'(it has {sorted(topics)})')
+            raise ConfigError(f'topics {sorted(missing)} are not in {self.config.bag} '
+                              f'(it has {sorted(topics)})')
         remaps = self.config.remaps()
         self.latched: set[str] = set()
         self.pubs = {}
@@ -62,8 +63,8 @@ class PlayerNode(Node):
             info = topics[topic]
             cls = message_class(info.msgtype)
             if cls is None and self.config.topics:
-                raise ValueError(f'cannot play {topic}: message type {info.msgtype} is not '
-                                 'installed')
+                raise BagError(f'cannot play {topic}: message type {info.msgtype} is not '
+                               'installed')
             if cls is None:
                 self.get_logger().warning(f'skipping {topic}: message type {info.msgtype} '
                                           'is not installed')
@@ -75,11 +76,11 @@ class PlayerNode(Node):
                                                      rclpy_qos(qos))
         self.topics = sorted(self.pubs)
         if not self.topics:
-            raise ValueError(f'{self.config.bag} has no topic that can be played')
+            raise BagError(f'{self.config.bag} has no topic that can be played')
         unknown = set(self.config.waits()) - set(self.pubs)
         if unknown:
-            raise ValueError(f'wait_for_topics names {sorted(unknown)}, which are not '
-                             f'played (playing {sorted(self.pubs)})')
+            raise ConfigError(f'wait_for_topics names {sorted(unknown)}, which are not '
+                              f'played (playing {sorted(self.pubs)})')
         self.clock_pub = (self.create_publisher(Clock, '/clock', 10)
                           if self.config.clock > 0 else None)
         self.played = 0

@@ -1,12 +1,12 @@
 """Serialized PoseArray/Path for the shape topics, filled from numpy without per-pose Python.
 
 Why not fill reused Python messages and ``publish(msg)``: rclpy converts every nested Python
-message to C on publish. Measured here (21 poses): ``serialize_message`` of a PoseArray costs
-~95 µs and of a Path ~180 µs even when the messages are reused, a third of a model call.
+message to C on publish, pose by pose, which costs a sizeable part of a model call even when
+the messages are reused (``benchmarks/bench_shape_msgs.py`` measures each way).
 ``Publisher.publish`` also accepts serialized bytes (rclpy ``publish_raw``). So the node keeps
 one CDR buffer per message type, made by rclpy's own ``serialize_message`` from a message with
 sentinel values (so rclpy, not this module, decides the layout), finds where each stamp and
-pose lives, and overwrites those bytes through strided numpy views: a few µs per shape.
+pose lives, and overwrites those bytes through numpy indexing, with no Python per pose.
 The tests deserialize the result with rclpy and compare field by field.
 """
 

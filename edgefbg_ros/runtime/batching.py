@@ -1,10 +1,12 @@
 """Overload-safe model scheduling: pending frames run as one batch, or only the newest.
 
-The subscription callback only validates a frame and calls :meth:`BatchRunner.submit`; one
-worker thread runs the model. While a call is in flight, new frames pile up in a bounded
-queue; the next call takes them all (policy ``batch``: onnxruntime serves ~1.1–1.5k samples/s
-batched against ~900/s one by one on this machine, so a backlog shrinks instead of growing) or
-only the newest (policy ``latest``: the others are counted as dropped). Either way latency
+The subscription callback only checks a frame (:class:`~edgefbg_ros.runtime.gate.FrameGate`)
+and calls :meth:`BatchRunner.submit`; one worker thread runs the model. While a call is in
+flight, new frames pile up in a bounded queue; the next call takes them all (policy ``batch``:
+a call over many frames costs less per frame than one call each,
+:class:`~edgefbg_ros.runtime.cost.CallCost`, so a backlog shrinks instead of growing;
+``benchmarks/bench_pipeline.py`` measures it under load) or only the newest (policy
+``latest``: the others are counted as dropped). Either way latency
 cannot queue up without bound (issue "Under overload it must not queue up latency").
 onnxruntime releases the GIL while it runs, so the executor keeps taking messages meanwhile.
 

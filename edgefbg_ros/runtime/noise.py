@@ -80,7 +80,7 @@ def typical_noise(spectra: np.ndarray, recordings: np.ndarray) -> float:
 def training_noise(metadata: dict[str, str]) -> float | None:
     """The model's training noise (`noise_fano`, counts) from its metadata (no key prefix).
 
-    None if the file does not say (files exported before session 22) or says nonsense.
+    None if the file does not say (files exported before 852395a, 2026-12-23) or says nonsense.
     """
     try:
         value = float(metadata[METADATA_KEY])

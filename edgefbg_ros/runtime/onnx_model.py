@@ -74,7 +74,7 @@ def resolve_providers(requested: list[str] | tuple[str, ...] | str | None) -> li
 PREDICT_CHUNK = 2048
 """`ShapeModel.predict` runs at most this many samples per onnxruntime call: the shipped CNN's
 activations take ~0.45 MB per sample, so one call on a 52,800-sample data set took 23 GB and
-was killed for memory (session 13)."""
+was killed for memory (59fbb29)."""
 
 
 class ShapeModel:

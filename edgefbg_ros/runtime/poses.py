@@ -9,8 +9,9 @@ def tangents(points: np.ndarray) -> np.ndarray:
     """Unit tangents ``[..., K, 3]`` by central differences (one-sided at the ends).
 
     Same as ``np.gradient(points, axis=-2)`` normalised (the spacing cancels), written out
-    because ``np.gradient`` costs ~5x more on one 21-point shape. A zero-length difference
-    (coincident points) gives a zero vector; NaN points give NaN.
+    because ``np.gradient`` costs several times more on one 21-point shape (its per-call
+    overhead; benchmarks/bench_shape_msgs.py times the tangent quaternions). A zero-length
+    difference (coincident points) gives a zero vector; NaN points give NaN.
     """
     p = np.asarray(points, dtype=np.float64)
     t = np.empty_like(p)

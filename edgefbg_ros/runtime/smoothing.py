@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from edgefbg_ros.errors import ConfigError
+
 
 @dataclass(frozen=True)
 class SmoothingConfig:
@@ -34,8 +36,8 @@ class SmoothingConfig:
 
     def __post_init__(self) -> None:
         if not (self.tau_ms >= 0.0 and self.reset_ms > 0.0):
-            raise ValueError(f'smoothing: need tau_ms >= 0 and reset_ms > 0, got '
-                             f'{self.tau_ms}, {self.reset_ms}')
+            raise ConfigError(f'smoothing: need tau_ms >= 0 and reset_ms > 0, got '
+                              f'{self.tau_ms}, {self.reset_ms}')
 
     @property
     def enabled(self) -> bool:

@@ -98,26 +98,3 @@ class RateMeter:
                 span = now - float(recent.min())
         return recent.size / span if span > 1e-3 else 0.0
 
-
-class RecentCounts:
-    """How much each running total grew over the last ``window_s`` seconds.
-
-    Diagnostics report a state from recent events, not a lifetime flag: a node that rejected
-    frames a minute ago and none since is OK again. ``update(now, totals)`` records the totals
-    and returns each one's growth since the oldest record inside the window.
-    """
-
-    def __init__(self, window_s: float) -> None:
-        self.window_s = float(window_s)
-        self._history: list[tuple[float, dict[str, int]]] = [(-np.inf, {})]
-
-    def update(self, now: float, totals: dict[str, int]) -> dict[str, int]:
-        """Growth of each total since the last record at or before ``now - window_s``.
-
-        Before the first window has passed, growth counts from zero (the start).
-        """
-        while len(self._history) > 1 and self._history[1][0] <= now - self.window_s:
-            self._history.pop(0)
-        base = self._history[0][1]
-        self._history.append((now, dict(totals)))
-        return {k: v - base.get(k, 0) for k, v in totals.items()}

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from edgefbg_ros.errors import ConfigError
+
 from ..contract import wavelength_grid
 from .presets import get_preset
 from .twin import SessionStream, Twin
@@ -24,9 +26,9 @@ class LiveTwin:
                  setup: int = 0, session: int = 0, block: int = 20, sensor: int = 0,
                  **overrides):
         if not rate_hz > 0:
-            raise ValueError(f'rate_hz must be positive, got {rate_hz}')
+            raise ConfigError(f'rate_hz must be positive, got {rate_hz}')
         if block < 1:
-            raise ValueError(f'block must be at least 1, got {block}')
+            raise ConfigError(f'block must be at least 1, got {block}')
         self.cfg = get_preset(preset, **overrides)
         self.rate_hz = float(rate_hz)
         self.wavelengths = wavelength_grid()

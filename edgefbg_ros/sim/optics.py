@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import special
 
+from edgefbg_ros.errors import ConfigError
+
 from .twin_config import FiberConfig, OpticsConfig, SensorConfig, SimConfig
 
 DB = 10.0 / np.log(10.0)
@@ -67,8 +69,8 @@ def draw_gratings(fiber: FiberConfig, rng: np.random.Generator,
         if sensor.bragg_order == 'shuffled':
             bragg = bragg[rng.permutation(n)]
         elif sensor.bragg_order != 'planes':
-            raise ValueError(f"sensor.bragg_order must be 'planes' or 'shuffled', got "
-                             f'{sensor.bragg_order!r}')
+            raise ConfigError(f"sensor.bragg_order must be 'planes' or 'shuffled', got "
+                              f'{sensor.bragg_order!r}')
         bragg = (bragg + rng.normal(0.0, sensor.bragg_offset_nm)
                  + rng.normal(0.0, sensor.bragg_spread_nm, n))
         az_deg = (az_deg + rng.normal(0.0, sensor.azimuth_offset_deg)

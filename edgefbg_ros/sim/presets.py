@@ -5,13 +5,16 @@ switches every nuisance off and lowers the noise: what a perfectly repeatable la
 record, used to separate the method's own limits from the nuisances'. ``harsh`` widens the
 nuisances toward the pessimistic end of the notes' ranges (issue 2 §2). ``real_shapes``
 (issue 15 item 1) is ``paper`` with the shape prior `shapes.REAL_LIKE`, whose structure
-between the sensing planes is the real recordings' (plane oracle ~45 mm against ~5 mm on
-``paper``'s smooth shapes): the twin on which accuracy predicts a real fiber's. ``paper``
+between the sensing planes is the real recordings' (the plane oracle's tip error there is
+about ten times that on ``paper``'s smooth shapes: ``benchmarks/bench_oracle.py --prior``,
+models/README.md): the twin on which accuracy predicts a real fiber's. ``paper``
 stays the default because the shipped models, their card and the CI bags are ``paper``
 recordings.
 """
 
 from __future__ import annotations
+
+from edgefbg_ros.errors import ConfigError
 
 from .shapes import REAL_LIKE
 from .twin_config import SimConfig, with_overrides
@@ -66,5 +69,5 @@ def get_preset(name: str = 'paper', **overrides) -> SimConfig:
     elif name == 'real_shapes':
         cfg = SimConfig(name='real_shapes', shape=REAL_LIKE)
     else:
-        raise ValueError(f'unknown simulator preset {name!r}; choose one of {", ".join(PRESETS)}')
+        raise ConfigError(f'unknown simulator preset {name!r}; choose one of {", ".join(PRESETS)}')
     return with_overrides(cfg, **overrides) if overrides else cfg

@@ -1,6 +1,7 @@
 """New twin recordings for every training epoch (issue 13 item 1: ``edgefbg train --data sim:``).
 
-The twin simulates ~6x faster than the paper CNN trains on this machine's 2 cores, and the
+The twin simulates several times faster than the paper CNN trains on a 2-core CPU
+(benchmarks/bench_sim.py against benchmarks/bench_train.py), and the
 error on never-seen sessions is set by how much motion training has seen (models/README.md),
 so an epoch may as well train on recordings nobody has seen before: epoch ``e`` simulates
 ``sessions`` recordings of each of ``setups`` setups with the session seed ``seed + e - 1``.
@@ -15,8 +16,9 @@ so training never meets the same fiber routing and connectors twice and a held-o
 one more draw of the same distribution; held-out data must then lie outside the indices
 training draws (``check_held_out`` refuses them too). ``known_setups`` adds new recordings of
 setups ``0 .. known_setups - 1`` to every such epoch: a model continued from one trained on
-those setups then learns new days without forgetting them (session 10: 90 min of new setups
-alone cost the shipped model's setups 10-13 mm). Those setups are shared like fixed ones.
+those setups then learns new days without forgetting them (a continuation on new setups alone
+raised the error on the shipped model's own setups markedly: a5602fb, 2026-12-17;
+docs/experiments/). Those setups are shared like fixed ones.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from edgefbg_ros.data.dataset.arrays import Dataset, concat_datasets, dataset_from_arrays
+from edgefbg_ros.errors import ConfigError, DatasetError
 from edgefbg_ros.sim.presets import get_preset
 from edgefbg_ros.sim.simulate import simulate_dataset
 
@@ -59,19 +62,19 @@ class EpochRecordings:
     def __post_init__(self):
         get_preset(self.preset, **dict(self.overrides))
         if self.known_setups < 0:
-            raise ValueError(f'known_setups must be >= 0, got {self.known_setups}')
+            raise ConfigError(f'known_setups must be >= 0, got {self.known_setups}')
         if self.known_setups and not self.new_setups:
-            raise ValueError('known_setups mixes fixed setups into new ones: it needs '
-                             'new_setups (without it, setups are fixed already)')
+            raise ConfigError('known_setups mixes fixed setups into new ones: it needs '
+                              'new_setups (without it, setups are fixed already)')
         if self.max_epochs() == 0:
-            raise ValueError(f'first_setup {self.first_setup} leaves no room for {self.setups} '
-                             f'new setups per epoch ({SETUPS_PER_SENSOR}; raise it with '
-                             f'--sim-set {SETUPS_PER_SENSOR}=N: sensor 0\'s setups keep their '
-                             'recordings)')
+            raise ConfigError(f'first_setup {self.first_setup} leaves no room for {self.setups} '
+                              f'new setups per epoch ({SETUPS_PER_SENSOR}; raise it with '
+                              f'--sim-set {SETUPS_PER_SENSOR}=N: sensor 0\'s setups keep their '
+                              'recordings)')
         if self.known_setups > self.first_setup:
-            raise ValueError(f'the known setups 0..{self.known_setups - 1} overlap the new '
-                             f'ones from first_setup {self.first_setup}: start the new ones at '
-                             f'{self.known_setups} or above')
+            raise ConfigError(f'the known setups 0..{self.known_setups - 1} overlap the new '
+                              f'ones from first_setup {self.first_setup}: start the new ones at '
+                              f'{self.known_setups} or above')
 
     def max_epochs(self) -> int | None:
         """How many epochs can draw setups never drawn before; None when unbounded.
@@ -138,7 +141,7 @@ class EpochRecordings:
             for n, first in draws])
 
     def check_held_out(self, held_out: Dataset, epochs: int, what: str = 'validation') -> None:
-        """ValueError when ``held_out`` shares a session seed or a drawn setup with training.
+        """DatasetError when ``held_out`` shares a session seed or a drawn setup with training.
 
         Setups count only with ``new_setups``; fixed and known setups are meant to be shared.
         """
@@ -146,15 +149,15 @@ class EpochRecordings:
         if not held_out.meta.get('preset'):
             return
         if seed is not None and int(seed) in self.seeds(epochs):
-            raise ValueError(f'the {what} data were simulated with seed {seed}, one of the '
-                             f'training seeds {self.seed}..{self.seed + epochs - 1} of '
-                             f'{SIM_PREFIX}{self.preset}: simulate them with another seed')
+            raise DatasetError(f'the {what} data were simulated with seed {seed}, one of the '
+                               f'training seeds {self.seed}..{self.seed + epochs - 1} of '
+                               f'{SIM_PREFIX}{self.preset}: simulate them with another seed')
         if not self.new_setups:
             return
         drawn = self.setup_indices(epochs)
         shared = sorted(s for s in set(held_out.setup.tolist()) if s in drawn)
         if shared:
-            raise ValueError(f'the {what} data hold setups {shared[:5]}, which training draws '
-                             f'(setups {drawn.start}..{drawn.stop - 1} of {SIM_PREFIX}'
-                             f'{self.preset} with new setups every epoch): simulate them with '
-                             f'--first-setup outside that range')
+            raise DatasetError(f'the {what} data hold setups {shared[:5]}, which training draws '
+                               f'(setups {drawn.start}..{drawn.stop - 1} of {SIM_PREFIX}'
+                               f'{self.preset} with new setups every epoch): simulate them with '
+                               f'--first-setup outside that range')

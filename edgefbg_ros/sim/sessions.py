@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from edgefbg_ros.errors import ConfigError
+
 from .optics import Gratings, _su2_mul, _su2_retarder
 from .twin_config import SimConfig
 
@@ -60,8 +62,8 @@ def global_setup_id(cfg: SimConfig, sensor: int, index: int) -> int:
     """
     stride = cfg.sensor.setups_per_sensor
     if not 0 <= index < stride:
-        raise ValueError(f'setup index {index} outside 0..{stride - 1} '
-                         '(sensor.setups_per_sensor)')
+        raise ConfigError(f'setup index {index} outside 0..{stride - 1} '
+                          '(sensor.setups_per_sensor)')
     return int(sensor) * stride + int(index)
 
 

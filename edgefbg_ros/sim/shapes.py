@@ -14,6 +14,8 @@ import numpy as np
 from scipy import signal
 from scipy.interpolate import BSpline, CubicSpline
 
+from edgefbg_ros.errors import ConfigError, DatasetError
+
 from ..geometry import integrate_bishop_frames, tip_motion
 from .real_shapes import RECORDINGS, recording_path
 from .twin_config import FiberConfig, MocapConfig, ShapeConfig
@@ -44,8 +46,8 @@ REAL_LIKE = ShapeConfig(n_control=31, control_width=0.016, curvature_rms=2.8, ti
 
 The default ``ShapeConfig`` (6 bumps 35 mm wide) is much smoother between the planes than the
 real fiber: given the true curvature at the 5 planes, a natural spline (`plane_oracle`)
-reproduces its tip to ~5 mm, against ~50 mm on the two vendored real recordings, although the
-curvature percentiles match. 31 bumps 10 mm apart (a near-stationary field, no aliasing with
+reproduces its tip about ten times better than on the two vendored real recordings, although
+the curvature percentiles match. 31 bumps 10 mm apart (a near-stationary field, no aliasing with
 the 60-mm plane grid), 16 mm wide, give the real oracle error, curvature percentiles and tip
 speed (``test_sim_shapes.py``; ``benchmarks/bench_oracle.py``). Select it with
 ``edgefbg simulate --set shape__n_control=31 --set shape__control_width=0.016 --set
@@ -105,7 +107,7 @@ class ShapeGenerator:
 def marker_indices(fiber: FiberConfig, mocap: MocapConfig) -> np.ndarray:
     """Segment-boundary indices of the markers, equally spaced along the arc, base first."""
     if fiber.n_segments % (mocap.markers - 1):
-        raise ValueError(f'n_segments={fiber.n_segments} must be a multiple of markers-1')
+        raise ConfigError(f'n_segments={fiber.n_segments} must be a multiple of markers-1')
     return np.arange(mocap.markers) * (fiber.n_segments // (mocap.markers - 1))
 
 
@@ -150,19 +152,22 @@ def load_real_labels(path) -> list[np.ndarray]:
         raise FileNotFoundError(f'no label.txt(.gz) under {path}')
     out = []
     for f in files:
-        rows = np.loadtxt(f)
+        try:
+            rows = np.loadtxt(f)
+        except (ValueError, EOFError, OSError) as exc:  # not numbers, a truncated .gz
+            raise DatasetError(f'{f}: not a table of marker coordinates ({exc})') from None
         if rows.ndim != 2 or rows.shape[1] % 3:
-            raise ValueError(f'{f}: expected rows of K x 3 marker coordinates in mm')
+            raise DatasetError(f'{f}: expected rows of K x 3 marker coordinates in mm')
         labels = rows.reshape(len(rows), -1, 3) / 1000.0
         if np.nanmedian(tip_motion(labels)) > 0.02:
             msg = f'{f}: rows are not a time-ordered recording (tip jumps > 20 mm)'
             if path.is_file():
-                raise ValueError(msg)
+                raise DatasetError(msg)
             warnings.warn(msg + '; skipped', stacklevel=2)
             continue
         out.append(labels)
     if not out:
-        raise ValueError(f'no time-ordered recording under {path}')
+        raise DatasetError(f'no time-ordered recording under {path}')
     return out
 
 

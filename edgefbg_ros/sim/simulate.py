@@ -12,6 +12,8 @@ import json
 
 import numpy as np
 
+from edgefbg_ros.errors import ConfigError, DatasetError
+
 from ..contract import SPECTRA_PER_SAMPLE, wavelength_grid
 from .presets import get_preset
 from .sessions import global_setup_id
@@ -83,8 +85,8 @@ def real_shape_windows(real_shapes, cfg: SimConfig, sessions: int, n_frames: int
     windows = []
     for r, src in enumerate(real_shape_sources(real_shapes, cfg, needed, rate_hz)):
         if len(src) < (sessions - 1) * step + SPECTRA_PER_SAMPLE:
-            raise ValueError(f'real-shape recording {r} holds {len(src) / rate_hz:.1f} s: too '
-                             f'short for {sessions} sessions of {step / rate_hz:g} s')
+            raise DatasetError(f'real-shape recording {r} holds {len(src) / rate_hz:.1f} s: too '
+                               f'short for {sessions} sessions of {step / rate_hz:g} s')
         windows += [src[w * step:w * step + n_frames] for w in range(sessions)]
     return windows
 
@@ -124,18 +126,18 @@ def simulate_dataset(preset: str | SimConfig = 'paper', sessions: int = 2, secon
         raise ValueError('pass overrides with a preset name, not with a SimConfig')
     n_setups = 1 if setups is None else int(setups)
     if n_setups < 1 or sessions < 1 or sensors < 1:
-        raise ValueError(f'need at least one sensor, setup and session, got {sensors}, '
-                         f'{n_setups}, {sessions}')
+        raise ConfigError(f'need at least one sensor, setup and session, got {sensors}, '
+                          f'{n_setups}, {sessions}')
     if first_sensor < 0 or first_setup < 0:
-        raise ValueError(f'first_sensor and first_setup must be >= 0, got {first_sensor}, '
-                         f'{first_setup}')
+        raise ConfigError(f'first_sensor and first_setup must be >= 0, got {first_sensor}, '
+                          f'{first_setup}')
     last_session = global_setup_id(cfg, first_sensor + sensors - 1,
                                    first_setup + n_setups - 1) * 10000 + 9999
     if last_session > np.iinfo(np.int32).max:
-        raise ValueError(f'sensor ids up to {first_sensor + sensors - 1} overflow the int32 '
-                         'session ids; use fewer sensors or a smaller sensor.setups_per_sensor')
+        raise ConfigError(f'sensor ids up to {first_sensor + sensors - 1} overflow the int32 '
+                          'session ids; use fewer sensors or a smaller sensor.setups_per_sensor')
     if not seconds > 0 or not rate_hz > 0:
-        raise ValueError(f'seconds and rate_hz must be positive, got {seconds}, {rate_hz}')
+        raise ConfigError(f'seconds and rate_hz must be positive, got {seconds}, {rate_hz}')
     n_frames = int(round(seconds * rate_hz)) + SPECTRA_PER_SAMPLE - 1
     sources = (None if real_shapes is None
                else real_shape_windows(real_shapes, cfg, sessions, n_frames, rate_hz))
@@ -150,7 +152,7 @@ def simulate_dataset(preset: str | SimConfig = 'paper', sessions: int = 2, secon
                 stream = SessionStream(twin, setup_id, seed, k, rate_hz, kappa_source=src)
                 frames = n_frames if src is None else len(src)
                 if frames < SPECTRA_PER_SAMPLE:
-                    raise ValueError(f'session {k} too short: {frames} frames')
+                    raise ConfigError(f'session {k} too short: {frames} frames')
                 sid = stream.session.session_id
                 offset_s = (sid % sensor_slots) * SESSION_SPACING_S + sensor * 60
                 start = cfg.start_ns + (offset_s % START_WRAP_S) * 10**9

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from edgefbg_ros.errors import ConfigError
+
 from .optics import (
     BendLossTable,
     draw_gratings,
@@ -67,7 +69,7 @@ class Twin:
 
     def __init__(self, cfg: SimConfig, sensor: int = 0):
         if sensor < 0:
-            raise ValueError(f'sensor id must be >= 0, got {sensor}')
+            raise ConfigError(f'sensor id must be >= 0, got {sensor}')
         self.cfg = cfg
         self.sensor = int(sensor)
         rng = np.random.default_rng([cfg.hardware_seed, 15485863])

@@ -10,6 +10,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
+from edgefbg_ros.errors import ConfigError
+
 
 @dataclass(frozen=True)
 class FiberConfig:
@@ -292,7 +294,7 @@ def with_overrides(cfg: SimConfig, **overrides) -> SimConfig:
     """Return ``cfg`` with fields replaced, named ``section__field`` or ``section.field``.
 
     Top-level fields (``hardware_seed``) are named directly. Unknown names raise
-    ``ValueError`` listing the valid ones.
+    :class:`~edgefbg_ros.errors.ConfigError` (a ``ValueError``) listing the valid ones.
     """
     sections: dict[str, dict] = {}
     top: dict = {}
@@ -300,15 +302,15 @@ def with_overrides(cfg: SimConfig, **overrides) -> SimConfig:
         parts = key.replace('.', '__').split('__')
         if len(parts) == 1:
             if parts[0] not in {f.name for f in dataclasses.fields(cfg)}:
-                raise ValueError(f'unknown simulator setting {key!r}')
+                raise ConfigError(f'unknown simulator setting {key!r}')
             top[parts[0]] = value
             continue
         if len(parts) != 2 or not hasattr(cfg, parts[0]):
-            raise ValueError(f'unknown simulator setting {key!r}')
+            raise ConfigError(f'unknown simulator setting {key!r}')
         sub = getattr(cfg, parts[0])
         names = {f.name for f in dataclasses.fields(sub)}
         if parts[1] not in names:
-            raise ValueError(
+            raise ConfigError(
                 f'unknown simulator setting {key!r}; {parts[0]} has: {", ".join(sorted(names))}')
         sections.setdefault(parts[0], {})[parts[1]] = value
     for sec, vals in sections.items():

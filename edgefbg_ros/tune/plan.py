@@ -18,6 +18,7 @@ from pathlib import Path
 import optuna
 import sqlalchemy
 
+from edgefbg_ros.errors import ConfigError
 from edgefbg_ros.learn.train_config import TrainConfig, load_config, preset
 from edgefbg_ros.tune import space as search_space
 from edgefbg_ros.tune.sampler import make_pruner, make_sampler
@@ -128,7 +129,7 @@ def _study_attrs(opts: TuneOptions, plan: StudyPlan, data_hash: str) -> dict:
 
 
 def open_study(storage, plan: StudyPlan, opts: TuneOptions, data_hash: str) -> optuna.Study:
-    """Create or join a study; refuse (ValueError) to join one that was set up differently."""
+    """Create or join a study; refuse (ConfigError) to join one that was set up differently."""
     study = optuna.create_study(storage=storage, study_name=plan.name, direction='minimize',
                                 sampler=make_sampler(opts.sampler, plan.seed),
                                 pruner=make_pruner(opts.min_epochs, opts.max_epochs),
@@ -137,8 +138,8 @@ def open_study(storage, plan: StudyPlan, opts: TuneOptions, data_hash: str) -> o
     have = study.user_attrs
     for key in CHECKED_ATTRS:
         if key in have and have[key] != wanted[key]:
-            raise ValueError(f'study {plan.name!r} was created with {key[8:]}={have[key]!r}, '
-                             f'this run asks {wanted[key]!r}: use another --study or storage')
+            raise ConfigError(f'study {plan.name!r} was created with {key[8:]}={have[key]!r}, '
+                              f'this run asks {wanted[key]!r}: use another --study or storage')
     for key, value in wanted.items():
         if key not in have:
             study.set_user_attr(key, value)

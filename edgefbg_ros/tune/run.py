@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 from edgefbg_ros.data.dataset.load import load_dataset
 from edgefbg_ros.data.dataset.splits import split_indices
+from edgefbg_ros.errors import ConfigError, DatasetError
 from edgefbg_ros.learn.run_files import RunFileError
 from edgefbg_ros.tune import space as search_space
 from edgefbg_ros.tune.objective import ExportFn, Objective, TrainFn
@@ -134,7 +135,7 @@ def load_split(opts: TuneOptions):
     ds = load_dataset(opts.data)
     split = split_indices(ds, opts.split, seed=opts.split_seed)
     if len(split.val) == 0:
-        raise ValueError(f'the {opts.split!r} split of {opts.data} leaves no validation data')
+        raise DatasetError(f'the {opts.split!r} split of {opts.data} leaves no validation data')
     return ds.subset(split.train), ds.subset(split.val), ds.hash
 
 
@@ -145,10 +146,10 @@ def tune(opts: TuneOptions, *, trainer: TrainFn | None = None,
     Returns ``{'studies': {name: counts}, 'outputs': {...}}``.
     """
     if opts.stage not in search_space.STAGES:
-        raise ValueError(f'unknown stage {opts.stage!r}; choose one of '
-                         f'{", ".join(search_space.STAGES)}')
+        raise ConfigError(f'unknown stage {opts.stage!r}; choose one of '
+                          f'{", ".join(search_space.STAGES)}')
     if opts.trials < 1:
-        raise ValueError(f'--trials must be >= 1, got {opts.trials}')
+        raise ConfigError(f'--trials must be >= 1, got {opts.trials}')
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.filterwarnings('ignore', category=optuna.exceptions.ExperimentalWarning)
     opts.run_dir.mkdir(parents=True, exist_ok=True)

@@ -15,6 +15,8 @@ import zlib
 
 import optuna
 
+from edgefbg_ros.errors import ConfigError
+
 SAMPLERS = ('random', 'tpe')
 
 
@@ -50,13 +52,13 @@ def make_sampler(kind: str, seed: int) -> optuna.samplers.BaseSampler:
     if kind == 'tpe':
         return optuna.samplers.TPESampler(seed=(seed * 100_003 + os.getpid()) % 2**31,
                                           constant_liar=True)
-    raise ValueError(f"unknown sampler {kind!r}; choose 'random' or 'tpe'")
+    raise ConfigError(f"unknown sampler {kind!r}; choose 'random' or 'tpe'")
 
 
 def make_pruner(min_epochs: int, max_epochs: int) -> optuna.pruners.HyperbandPruner:
     """Optuna's Hyperband with reduction factor 3 over epochs (Keras Tuner's ``factor=3``)."""
     if not 1 <= min_epochs <= max_epochs:
-        raise ValueError(f'need 1 <= --min-epochs <= --max-epochs, got {min_epochs}, '
-                         f'{max_epochs}')
+        raise ConfigError(f'need 1 <= --min-epochs <= --max-epochs, got {min_epochs}, '
+                          f'{max_epochs}')
     return optuna.pruners.HyperbandPruner(min_resource=min_epochs, max_resource=max_epochs,
                                           reduction_factor=3)

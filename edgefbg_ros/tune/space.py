@@ -42,6 +42,7 @@ from pathlib import Path
 import optuna
 import yaml
 
+from edgefbg_ros.errors import ConfigError
 from edgefbg_ros.learn.train_config import (
     INPUT_SCALINGS,
     LOSSES,
@@ -96,14 +97,20 @@ TABLES = SearchSpace()
 
 
 def load_space(path: str | Path | None) -> SearchSpace:
-    """``TABLES`` with the keys of a YAML file replaced; unknown keys raise ValueError."""
+    """``TABLES`` with the keys of a YAML file replaced; unknown keys raise ConfigError."""
     if path is None:
         return TABLES
-    data = yaml.safe_load(Path(path).read_text()) or {}
+    try:
+        data = yaml.safe_load(Path(path).read_text()) or {}
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise ConfigError(f'{path}: not a readable search-space YAML ({exc})') from None
+    if not isinstance(data, dict):
+        raise ConfigError(f'{path}: a search space is a mapping of keys, got '
+                          f'{type(data).__name__}')
     known = {f.name for f in dataclasses.fields(SearchSpace)}
     unknown = sorted(set(data) - known)
     if unknown:
-        raise ValueError(f'{path}: unknown search-space keys {unknown}; known: {sorted(known)}')
+        raise ConfigError(f'{path}: unknown search-space keys {unknown}; known: {sorted(known)}')
     return dataclasses.replace(TABLES, **{k: tuple(v) if isinstance(v, list) else v
                                           for k, v in data.items()})
 

@@ -31,6 +31,7 @@ from optuna.storages.journal import JournalFileBackend, JournalStorage
 from sqlalchemy.engine import make_url
 from sqlalchemy.pool import NullPool
 
+from edgefbg_ros.errors import ConfigError
 from edgefbg_ros.tune.recovery import retry_stale
 
 SQLITE_LOCK_TIMEOUT_S = 60
@@ -51,12 +52,12 @@ def journal_path(spec: str | None) -> Path | None:
 
 
 def rdb_url(spec: str | None, run_dir: Path) -> str:
-    """The SQLAlchemy URL of an RDB spec (``None``: ``RUN_DIR/study.db``); ValueError else."""
+    """The SQLAlchemy URL of an RDB spec (``None``: ``RUN_DIR/study.db``); ConfigError else."""
     if spec is None:
         return f'sqlite:///{run_dir / "study.db"}'
     if '://' not in spec or journal_path(spec) is not None:
-        raise ValueError(f'--storage {spec!r} is neither an Optuna storage URL '
-                         f'(sqlite:///f.db, postgresql://user@host/db) nor journal:PATH')
+        raise ConfigError(f'--storage {spec!r} is neither an Optuna storage URL '
+                          f'(sqlite:///f.db, postgresql://user@host/db) nor journal:PATH')
     return spec
 
 

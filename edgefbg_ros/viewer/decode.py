@@ -3,10 +3,11 @@
 The viewer sees every ``/fbg/shape`` and ``/mocap/markers`` message (100–1000 Hz) and shares
 the CPU with the driver and the inference node. Deserialising a 21-pose PoseArray through the
 ``rosbags`` typestore (:func:`edgefbg_ros.data.bag.messages.posearray_cdr_to_points`) costs
-~220 µs here, rclpy's Python message objects about as much; reading the stamp and the
-positions in place with numpy costs a few µs. The layout is plain CDR (little endian, the
-encapsulation header first, every field aligned to its size counted from the end of that
-header); the tests compare these readers with the typestore's on the same bytes.
+tens of times more than reading the stamp and the positions in place with numpy, rclpy's
+Python message objects about as much as the typestore (measured in 4507690). The layout is
+plain CDR (little endian, the encapsulation header first, every field aligned to its size
+counted from the end of that header); the tests compare these readers with the typestore's
+on the same bytes.
 """
 
 from __future__ import annotations

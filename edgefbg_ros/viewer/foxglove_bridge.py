@@ -13,6 +13,7 @@ the viewer back. ``foxglove-sdk`` is the optional extra ``[foxglove]``.
 from __future__ import annotations
 
 from edgefbg_ros.data.bag.messages import message_definition
+from edgefbg_ros.errors import ConfigError
 
 try:
     import foxglove
@@ -25,8 +26,8 @@ class FoxgloveBridge:
 
     def __init__(self, host: str, port: int, topics: dict[str, str]) -> None:
         if foxglove is None:
-            raise ValueError('parameter foxglove_port needs the foxglove-sdk package '
-                             "(pip install -c constraints.txt 'edgefbg_ros[foxglove]')")
+            raise ConfigError('parameter foxglove_port needs the foxglove-sdk package '
+                              "(pip install -c constraints.txt 'edgefbg_ros[foxglove]')")
         self.context = foxglove.Context()
         self.channels = {}
         for topic, msgtype in topics.items():

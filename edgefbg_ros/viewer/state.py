@@ -54,7 +54,7 @@ def _finite_or_none(x: float) -> float | None:
 
 
 def _mm(points: np.ndarray) -> list:
-    """Positions in m -> nested lists in mm, 0.01 mm resolution, ``None`` where not finite."""
+    """Positions in m -> nested lists in mm, rounded to 10 µm, ``None`` where not finite."""
     mm = np.round(1e3 * np.asarray(points, np.float64), 2)
     return [[_finite_or_none(v) for v in row] for row in mm.tolist()]
 

@@ -159,8 +159,9 @@ def test_an_input_correction_step_moves_what_the_network_sees_alike_in_every_bin
                                                                                tmp_path):
     """A step ``d`` of a bin's offset moves the scaled input by ``d``, of its log gain by
     ``d x / scale``, for either scaling kind. In raw counts a whitening model (every bin >10x
-    as sensitive as when z-scored, up to 330x for session 12's CNN) saw 10–300x larger
-    steps, which left that CNN at its uncalibrated error on 5 of 6 new setups."""
+    as sensitive as when z-scored, up to hundreds of times for the whitening CNN
+    ``multi_scratch`` of 2026-12-18) saw that much larger steps, which left that CNN at its
+    uncalibrated error on most new setups (b007ac4)."""
     ds = load_dataset(shifted[1])
     model, _ = _scaled_linear_model(tmp_path / 'm.onnx', ds.spectra, kind)
     proto = onnx.load(str(model))
@@ -265,14 +266,14 @@ def _recording(seconds, seed, setup):
 
 def test_bn_statistics_are_the_days_and_kept_only_where_the_tail_improves(tmp_path):
     """AdaBN on a never-seen setup's spectra. Where it helps (setup 25, 30 s, on a day whose
-    source spectrum is tilted, 0.7x to 1.3x across the band: the held-out tail improves,
-    204 -> 75 mm with session 13's default; a 1.5x brighter day, which session 11's z-scored
-    default needed it for, 75 -> 46 mm, costs the whitening default only 34 mm and AdaBN does
-    not help it) the written file's BatchNorms hold the statistics their inputs have on the
-    fitted part under the adapted layers before them (a fixed point); where it hurts (the
-    same setup as simulated: 18 -> 24 mm; the shipped statistics, from 400+ setups, beat one
-    day's) calibrate drops it and the file is the shipped model. A recording without tip
-    markers is refused, whatever is asked."""
+    source spectrum is tilted, 0.7x to 1.3x across the band: the held-out tail improves
+    several-fold, measured with ``edgefbg_cnn@1b25f2e22586``; a 1.5x brighter day, which the
+    z-scored ``edgefbg_cnn@1b339146dba6`` needed it for, costs a whitening model little and
+    AdaBN does not help it) the written file's BatchNorms hold the statistics their inputs
+    have on the fitted part under the adapted layers before them (a fixed point); where it
+    hurts (the same setup as simulated: the tail gets worse; the shipped statistics, from
+    400+ setups, beat one day's) calibrate drops it and the file is the shipped model. A
+    recording without tip markers is refused, whatever is asked."""
     base_path = REPO / 'models' / 'edgefbg_cnn.onnx'
     shipped = {i.name: numpy_helper.to_array(i)
                for i in onnx.load(str(base_path)).graph.initializer}

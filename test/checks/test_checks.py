@@ -76,7 +76,7 @@ def test_unreadable_and_pickled_files_are_named_not_raised(tmp_path, good_npz, c
 
 
 def test_nesting_of_sessions_in_setups_and_setups_in_sensors():
-    a = fake_arrays(12, sessions=(0, 1), setups=(0, 1, 2))      # session 0 spans setups 0, 1
+    a = fake_arrays(12, sessions=(0, 1), setups=(0, 1, 2))      # recording 0 spans setups 0, 1
     assert any('span several setups' in v for v in dataset_violations(a))
     b = fake_arrays(12, sessions=(0, 1), setups=(0, 1))
     assert dataset_violations(b) == []

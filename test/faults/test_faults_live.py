@@ -264,7 +264,7 @@ def test_diagnostics_return_to_ok_once_rejections_stop(models):
         try:
             assert spin_until(ex, feeder.connected)
             knock(ex, feeder, image_msg(spectra(1), T0, encoding='mono16'),
-                  lambda: node.rejected['encoding'])
+                  lambda: node.gate.rejected['encoding'])
             assert spin_until(ex, lambda: feeder.diags and
                               feeder.diags[-1].status[0].level == b'\x01')
             knock(ex, feeder, image_msg(spectra(2), T0 + 10_000_000), lambda: feeder.shapes)
@@ -302,7 +302,7 @@ def test_zero_duplicate_and_backward_stamps_are_rejected_and_counted(infer_node)
     first = stamp_ns(feeder.shapes[0].header)
     for stamp, reason in ((0, 'zero_stamp'), (first, 'duplicate_stamp'),
                           (first - 1_000_000, 'stamp_backwards')):
-        knock(ex, feeder, image_msg(spectra(1), stamp), lambda r=reason: node.rejected[r])
+        knock(ex, feeder, image_msg(spectra(1), stamp), lambda r=reason: node.gate.rejected[r])
     knock(ex, feeder, fresh(2), lambda: len(feeder.shapes) == 2)
     stamps = [stamp_ns(s.header) for s in feeder.shapes]
     assert stamps[0] == first < stamps[1]
@@ -321,7 +321,7 @@ def test_a_frame_older_than_the_budget_is_dropped_not_published(infer_node):
     knock(ex, feeder, image_msg(spectra(1), stale), lambda: node.runner.dropped_budget)
     knock(ex, feeder, fresh(2), lambda: len(feeder.shapes) == 2)
     assert stamp_ns(feeder.shapes[1].header) > stale
-    assert node.runner.dropped_budget == 1 and node.published == 2
+    assert node.runner.dropped_budget == 1 and node.sink.published == 2
 
 
 def test_burst_with_oversized_frames_reconciles(models, tmp_path):
@@ -387,17 +387,22 @@ def test_a_slow_model_under_a_burst_drops_to_the_budget(models, tmp_path):
             # more frames than one budget can hold, fewer than the subscription's depth
             n = min(900, max(100, int(0.1 / per_sample)))
             assert n * per_sample > 0.02, f'the slow model is not slow here ({per_sample:.2e} s)'
+
+            def settled():
+                counts = node.health.counts()
+                return counts.idle and counts.received == n
+
             for k in range(n):
                 feeder.pub.publish(image_msg(spectra(k % 50), time.time_ns()))
-            assert spin_until(ex, lambda: node.idle() and node.input_rate.total == n, 60)
+            assert spin_until(ex, settled, 60)
             for k in range(5):                          # then a calm stream again
                 feeder.pub.publish(image_msg(spectra(k), time.time_ns()))
                 spin_until(ex, lambda: False, 0.05)
             n += 5
-            assert spin_until(ex, lambda: node.idle() and node.input_rate.total == n, 60)
+            assert spin_until(ex, settled, 60)
             r = node.runner
             assert r.dropped_budget > 0
-            assert node.published + r.dropped == n and node.published >= 1
+            assert node.sink.published + r.dropped == n and node.sink.published >= 1
             stamps = [stamp_ns(s.header) for s in feeder.shapes]
             assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
             assert max(r.cost.predict(k) for k in range(1, r.config.max_batch + 1)) > 0

@@ -237,8 +237,8 @@ def test_init_from_an_exported_curvature_model_starts_as_that_model(tmp_path, pa
     """Fine-tuning the shipped ``.onnx`` must start from the shipped model: its input scaling
     (not one refitted on the new data) and the curvature decoder's marker offsets and base
     rotation, which the exporter folds into anonymous constants and ``init_from`` recovers
-    from the graph's output. Session 12: without them the shipped model started at 122.9 mm
-    validation RMSE instead of its own 28.7."""
+    from the graph's output. Without them the shipped model started at several times its own
+    validation RMSE (8ed43c6)."""
     from edgefbg_ros.learn.network import ShapeNet
     from edgefbg_ros.learn.trainer import Trainer
     from edgefbg_ros.runtime.onnx_model import ShapeModel

@@ -96,8 +96,9 @@ class KillAt(Recorder):
 
 def test_an_interrupted_run_exports_naming_its_data_and_one_that_cannot_is_refused(
         data, tmp_path, capsys):
-    """The default model of session 12 came from a killed run: no result.json, so its
-    ``edgefbg.trained_on`` said nothing. Every checkpoint now keeps what the run trained on."""
+    """The default model ``edgefbg_cnn@40203c0061cf`` came from a killed run: no result.json,
+    so its ``edgefbg.trained_on`` said nothing. Every checkpoint now keeps what the run trained
+    on."""
     from edgefbg_ros.learn.export import export_onnx
     from edgefbg_ros.learn.run_files import RunFileError
     from edgefbg_ros.runtime.onnx_model import ShapeModel

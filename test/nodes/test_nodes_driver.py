@@ -103,11 +103,11 @@ def test_replay_yaml_driver_feeds_infer_every_triplet(tmp_path):
                 '/fbg/spectra') if i.node_name == 'infer']
             assert infer_sub and infer_sub[0].reliability == ReliabilityPolicy.RELIABLE
             assert spin_until(ex, lambda: driver.acquisition.state == 'done'
-                              and len(listener.shapes) == 20, 20), infer.diagnostics_values()
+                              and len(listener.shapes) == 20, 20), infer.health.values()
             sent = [stamp_ns(m.header) for m in listener.spectra]
             assert [stamp_ns(m.header) for m in listener.shapes] == sent
             assert len(listener.mocap) == 20
-            assert infer.wavelength_error is None and infer.wavelengths_seen
+            assert infer.gate.wavelength_error is None and infer.gate.wavelengths_seen
         finally:
             ex.shutdown()
             for n in (driver, infer, listener):

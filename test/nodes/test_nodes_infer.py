@@ -34,9 +34,9 @@ def running(model):
 
 
 def send_and_wait(node, feeder, ex, msg):
-    before = (len(feeder.shapes), sum(node.rejected.values()))
+    before = (len(feeder.shapes), sum(node.gate.rejected.values()))
     feeder.pub.publish(msg)
-    ok = spin_until(ex, lambda: (len(feeder.shapes), sum(node.rejected.values())) != before
+    ok = spin_until(ex, lambda: (len(feeder.shapes), sum(node.gate.rejected.values())) != before
                     and len(feeder.paths) == len(feeder.shapes))
     assert ok, 'neither a shape nor a rejection came back'
 
@@ -82,7 +82,7 @@ def test_every_malformed_frame_class_is_rejected_and_good_ones_served(running):
         stamp = T0 + k * 10_000_000
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
         send_and_wait(node, feeder, ex, msg)
-        assert node.rejected[reason] == 1, reason
+        assert node.gate.rejected[reason] == 1, reason
         send_and_wait(node, feeder, ex, image_msg(good, stamp + 1))
         sent_good.append(stamp + 1)
     got = [stamp_ns(s.header) for s in feeder.shapes]
@@ -98,11 +98,11 @@ def test_every_malformed_frame_class_is_rejected_and_good_ones_served(running):
 def test_wavelength_axis_is_checked(running):
     node, feeder, ex = running
     feeder.pub_wl.publish(wavelengths_msg(np.linspace(800, 860, 125)))
-    assert spin_until(ex, lambda: node.wavelength_error is not None)
+    assert spin_until(ex, lambda: node.gate.wavelength_error is not None)
     send_and_wait(node, feeder, ex, image_msg(spectra(3), T0))
-    assert node.rejected['wavelength_mismatch'] == 1 and not feeder.shapes
+    assert node.gate.rejected['wavelength_mismatch'] == 1 and not feeder.shapes
     feeder.pub_wl.publish(wavelengths_msg())
-    assert spin_until(ex, lambda: node.wavelength_error is None)
+    assert spin_until(ex, lambda: node.gate.wavelength_error is None)
     send_and_wait(node, feeder, ex, image_msg(spectra(3), T0 + 1))
     assert [stamp_ns(s.header) for s in feeder.shapes] == [T0 + 1]
 
@@ -119,12 +119,12 @@ def test_parameters_from_yaml_apply(model, tmp_path):
         try:
             assert node.config.overload_policy == 'latest'
             assert node.runner.config.policy == 'latest'
-            assert node.limits.saturation_counts == 40000.0
+            assert node.gate.limits.saturation_counts == 40000.0
             assert spin_until(ex, feeder.connected)
             x = spectra(4)
             x[0, 3] = 45000
             send_and_wait(node, feeder, ex, image_msg(x, T0))
-            assert node.rejected['saturated'] == 1
+            assert node.gate.rejected['saturated'] == 1
             send_and_wait(node, feeder, ex, image_msg(spectra(4), T0 + 5))
             assert feeder.shapes[-1].header.frame_id == 'fiber_root'
             assert {p.header.frame_id for p in feeder.paths[-1].poses} == {'fiber_root'}
@@ -155,7 +155,7 @@ def test_smoothing_blends_consecutive_shapes_and_restarts_after_a_gap(model):
             bad = xb.copy()
             bad[0, 7] = np.nan
             send_and_wait(node, feeder, ex, image_msg(bad, T0 + 5_000_000))
-            assert node.rejected['nonfinite'] == 1 and len(feeder.shapes) == 1
+            assert node.gate.rejected['nonfinite'] == 1 and len(feeder.shapes) == 1
             send_and_wait(node, feeder, ex, image_msg(xb, T0 + 10_000_000))
             a = 1 - np.exp(-10 / tau)
             got = positions(feeder.shapes[-1].poses)
@@ -165,7 +165,7 @@ def test_smoothing_blends_consecutive_shapes_and_restarts_after_a_gap(model):
                                        atol=1e-6)
             send_and_wait(node, feeder, ex, image_msg(xc, T0 + 200_000_000))
             np.testing.assert_allclose(positions(feeder.shapes[-1].poses), pc, atol=1e-6)
-            assert node.diagnostics_values()['smoothing_restarts'] == 1
+            assert node.health.values()['smoothing_restarts'] == 1
         finally:
             ex.shutdown()
             node.destroy_node()
@@ -181,19 +181,19 @@ def test_diagnostics_warn_when_the_spectra_are_noisier_than_the_training(tmp_pat
     trained = noise_fano(base + rng.normal(0, 30.0, (400, *base.shape)))
     model = build_dummy_model(tmp_path / 'noisy.onnx', input_noise_fano=f'{trained:.6g}')
     with running_infer(model, diagnostics_period=0.1) as (node, feeder, ex):
-        assert node.noise.reference == pytest.approx(trained, rel=1e-5)
+        assert node.gate.noise.reference == pytest.approx(trained, rel=1e-5)
         for sd, k0 in ((60.0, 0), (30.0, 40), (30.0, 240)):   # 2x the training's, then 1x
             for k in range(k0, k0 + (40 if k0 == 0 else 200)):
                 noisy = base + rng.normal(0, sd, base.shape).astype(np.float32)
                 send_and_wait(node, feeder, ex, image_msg(noisy, T0 + k * 10_000_000))
             if k0 == 0:
-                values = node.diagnostics_values()
+                values = node.health.values()
                 assert values['noise_ratio'] == pytest.approx(2.0, rel=0.15)
-                level, text = node.diagnostics_level(values, 0.0)
+                level, text = node.health.level(values, 0.0)
                 assert level == 'warn' and f'against {trained:.3g} counts' in text, text
                 assert spin_until(ex, lambda: feeder.diags and
                                   feeder.diags[-1].status[0].level == b'\x01')
-        values = node.diagnostics_values()
+        values = node.health.values()
         assert values['noise_ratio'] == pytest.approx(1.0, rel=0.15)
-        assert node.diagnostics_level(values, 1e6)[0] == 'ok'
-        assert len(feeder.shapes) == 440 and not node.rejected
+        assert node.health.level(values, 1e6)[0] == 'ok'
+        assert len(feeder.shapes) == 440 and not node.gate.rejected

@@ -68,11 +68,12 @@ def tip_threshold_mm(card_metrics: dict) -> float:
     The card's median is a statement about a population of sessions (its 96 test sessions), so
     it bounds the calibration bags *pooled*: the median tip error over all their replayed
     samples must not be worse than the card's. A single session lies above the population's
-    median about half the time even for a correct model (session 11's default: session 10707
-    32.7 mm against the card's 31.7, the pool of three 24.0), so each bag alone is held to an
-    oracle bound instead, which a model that ignores its input cannot meet: the bag's own constant
-    mean shape (31.5–142 mm on these bags). Being deterministic (same model, same bytes), the
-    replay gives the same numbers every run, so neither bound needs slack for noise.
+    median about half the time even for a correct model (``edgefbg_cnn@1b339146dba6`` scored
+    ``setup1_session10707`` above its card's median while the pool of three lay well below
+    it), so each bag alone is held to an oracle bound instead, which a model that ignores its
+    input cannot meet: the bag's own constant mean shape (bags/README.md lists it per bag).
+    Being deterministic (same model, same bytes), the replay gives the same numbers every
+    run, so neither bound needs slack for noise.
     """
     return float(card_metrics['tip_mm']['median'])
 

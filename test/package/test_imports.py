@@ -127,7 +127,65 @@ def test_runtime_path_imports_neither_torch_nor_training_code():
     code = ('import sys, edgefbg_ros.nodes.infer, edgefbg_ros.nodes.driver, '
             'edgefbg_ros.nodes.recorder, edgefbg_ros.nodes.player, edgefbg_ros.checks.files; '
             'bad = sorted(m for m in sys.modules if m == "torch" or m.startswith("torch.") '
-            'or m.startswith("edgefbg_ros.learn")); print(bad)')
+            'or m.split(".")[:2] in (["edgefbg_ros", "learn"], ["edgefbg_ros", "tune"], '
+            '["edgefbg_ros", "calibrate"])); print(bad)')
+    r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == '[]'
+
+
+TRAINING_SIDE = ('edgefbg_ros.learn', 'edgefbg_ros.tune', 'edgefbg_ros.calibrate')
+
+
+def _imports_torch(path: Path) -> bool:
+    for node in ast.walk(ast.parse(path.read_text('utf8'))):
+        names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                 [node.module or ''] if isinstance(node, ast.ImportFrom) and not node.level
+                 else [])
+        if any(n == 'torch' or n.startswith('torch.') for n in names):
+            return True
+    return False
+
+
+def test_only_the_training_side_imports_torch():
+    """torch is the train extra: the runtime, the data layer, the twin and the CLI's other verbs
+    must work where it is not installed (docs/design.md §7)."""
+    importers = {name for name, path in MODULES.items() if _imports_torch(path)}
+    assert importers, 'the analysis should find the training modules'
+    outside = sorted(m for m in importers if not m.startswith(TRAINING_SIDE))
+    assert outside == [], outside
+
+
+def test_learn_imports_neither_the_search_nor_the_calibration():
+    """The search (tune/) and day calibration (calibrate/) build on the training package,
+    never the reverse, so each can change without touching training."""
+    back = sorted(f'{m} -> {d}' for m in GRAPH if m.startswith('edgefbg_ros.learn')
+                  for d in GRAPH[m] if d.startswith(TRAINING_SIDE[1:]))
+    assert back == [], back
+
+
+def test_the_inference_node_imports_no_bag_or_data_set_code():
+    """``infer`` reads messages, not bags: it must start where only the runtime's dependencies
+    are installed (no mcap, no scipy), e.g. beside a system ROS."""
+    code = ('import sys, edgefbg_ros.nodes.infer; '
+            'print(sorted(m for m in sys.modules if m.split(".")[0] in ("mcap", "scipy", '
+            '"optuna", "matplotlib") or m.startswith("edgefbg_ros.data.dataset")))')
+    r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == '[]'
+
+
+ROS_FREE = ('edgefbg_ros.params', 'edgefbg_ros.data', 'edgefbg_ros.runtime', 'edgefbg_ros.sim',
+            'edgefbg_ros.learn.train_config', 'edgefbg_ros.viewer.viewer_config',
+            'edgefbg_ros.data.bag.record', 'edgefbg_ros.data.bag.play')
+
+
+def test_the_parameter_helper_and_the_ros_free_cores_import_without_rclpy():
+    """Configurations are validated by ``edgefbg_ros.params`` (stdlib only), so the recorder's,
+    player's, viewer's, training's and the twin's cores load where ROS is not installed."""
+    code = (f'import sys, {", ".join(ROS_FREE)}; '
+            'print(sorted(m for m in sys.modules if m.split(".")[0] in '
+            '("rclpy", "rcl_interfaces", "torch")))')
     r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[-1] == '[]'

@@ -47,7 +47,7 @@ def test_every_thread_started_before_or_after_is_lowered_and_never_raised():
 
 def test_zero_leaves_the_process_alone_and_the_range_is_checked():
     assert lower_priority(0) == 0
-    with pytest.raises(ValueError, match='parameter nice must be 0..19'):
+    with pytest.raises(ValueError, match=r"parameter 'nice' must be in \[0, 19\], got 20"):
         ViewerConfig(nice=20)
-    with pytest.raises(ValueError, match='parameter nice'):
+    with pytest.raises(ValueError, match="parameter 'nice'"):
         ViewerConfig(nice=-1)

@@ -149,8 +149,8 @@ def script(name):
 
 
 @pytest.mark.parametrize('param, message', [
-    ('port:=70000', 'parameter port must be 0..65535'),
-    ('send_hz:=0.0', 'parameter send_hz must be > 0'),
+    ('port:=70000', "parameter 'port' must be in [0, 65535], got 70000"),
+    ('send_hz:=0.0', "parameter 'send_hz' must be > 0"),
 ])
 def test_viewer_script_refuses_bad_parameters(param, message):
     r = subprocess.run([script('viewer'), '--ros-args', '-p', param], capture_output=True,

@@ -221,5 +221,5 @@ def test_shipped_viewer_yaml_has_the_config_defaults():
                                           ({'stale_s': -1}, 'stale_s'), ({'host': ''}, 'host'),
                                           ({'qos_depth': 0}, 'qos_depth')])
 def test_config_names_the_bad_parameter(kwargs, name):
-    with pytest.raises(ValueError, match=f'parameter {name} '):
+    with pytest.raises(ValueError, match=f"parameter '{name}' "):
         ViewerConfig(**kwargs)

@@ -25,59 +25,51 @@ from edgefbg_ros.data.bag.reader import (
     read_messages,
 )
 from edgefbg_ros.data.bag.repair import mcap_files, scan_mcap
-
-
-def _doc(text: str) -> dict:
-    """Field metadata read by :func:`edgefbg_ros.nodes.common.declare_config`."""
-    return {'doc': text}
+from edgefbg_ros.errors import ParameterError
+from edgefbg_ros.params import check_fields, doc
 
 
 @dataclass
 class PlayerConfig:
     """Parameters of the player node (``config/player.yaml`` holds the same defaults)."""
 
-    bag: str = field(default='', metadata=_doc(
+    bag: str = field(default='', metadata=doc(
         'Bag directory (rosbag2 layout) or a bare ``.mcap`` file.'))
-    rate: float = field(default=1.0, metadata=_doc(
-        'Playback speed factor: 2.0 plays twice as fast.'))
-    loop: bool = field(default=False, metadata=_doc(
+    rate: float = field(default=1.0, metadata=doc(
+        'Playback speed factor: 2.0 plays twice as fast.', gt=0))
+    loop: bool = field(default=False, metadata=doc(
         'Start over at the end, until stopped.'))
-    start_offset: float = field(default=0.0, metadata=_doc(
-        'Seconds of the bag to skip at the start.'))
-    topics: list[str] = field(default_factory=list, metadata=_doc(
+    start_offset: float = field(default=0.0, metadata=doc(
+        'Seconds of the bag to skip at the start.', ge=0))
+    topics: list[str] = field(default_factory=list, metadata=doc(
         'Topics to play; empty = all.'))
-    remap: list[str] = field(default_factory=list, metadata=_doc(
+    remap: list[str] = field(default_factory=list, metadata=doc(
         '``FROM:=TO`` topic renamings, e.g. ``/fbg/spectra:=/replay/spectra``.'))
-    clock: float = field(default=0.0, metadata=_doc(
-        'Publish ``/clock`` at this rate in Hz (0 = off).'))
-    wait_for_subscribers: int = field(default=0, metadata=_doc(
-        'Before playing, wait until every publisher has this many subscribers.'))
-    wait_for_topics: list[str] = field(default_factory=list, metadata=_doc(
+    clock: float = field(default=0.0, metadata=doc(
+        'Publish ``/clock`` at this rate in Hz (0 = off).', ge=0))
+    wait_for_subscribers: int = field(default=0, metadata=doc(
+        'Before playing, wait until every publisher has this many subscribers.', ge=0))
+    wait_for_topics: list[str] = field(default_factory=list, metadata=doc(
         '``TOPIC:=N`` subscriber counts to wait for per (bag) topic, e.g. ``/fbg/spectra:=2`` '
         'for an inference node and a recorder.'))
-    wait_timeout: float = field(default=30.0, metadata=_doc(
-        'Seconds to wait for subscribers before giving up with an error.'))
-    delay: float = field(default=0.0, metadata=_doc(
+    wait_timeout: float = field(default=30.0, metadata=doc(
+        'Seconds to wait for subscribers before giving up with an error.', ge=0))
+    delay: float = field(default=0.0, metadata=doc(
         'Seconds to wait after the subscribers are there, before playing (``ros2 bag play '
         '--delay``): DDS matches the reader\'s end on its own, and a volatile reader that '
-        'matches after playing began misses the first messages.'))
-    qos_depth: int = field(default=100, metadata=_doc(
-        'History depth of volatile publishers (reliable readers that lag get this much slack).'))
+        'matches after playing began misses the first messages.', ge=0))
+    qos_depth: int = field(default=100, metadata=doc(
+        'History depth of volatile publishers (reliable readers that lag get this much slack).',
+        ge=1))
 
     def __post_init__(self) -> None:
-        """Reject settings that cannot work, naming the parameter."""
+        """Reject settings that cannot work, naming the parameter (``bag`` is required)."""
         self.topics = [str(t) for t in self.topics or [] if t]
         self.remap = [str(t) for t in self.remap or [] if t]
         self.wait_for_topics = [str(t) for t in self.wait_for_topics or [] if t]
         if not self.bag:
-            raise ValueError("parameter 'bag' is required (a bag directory or .mcap file)")
-        if not self.rate > 0:
-            raise ValueError(f"parameter 'rate' must be > 0, got {self.rate}")
-        for name in ('start_offset', 'clock', 'wait_for_subscribers', 'wait_timeout', 'delay'):
-            if getattr(self, name) < 0:
-                raise ValueError(f"parameter '{name}' must be >= 0, got {getattr(self, name)}")
-        if self.qos_depth < 1:
-            raise ValueError(f"parameter 'qos_depth' must be >= 1, got {self.qos_depth}")
+            raise ParameterError("parameter 'bag' is required (a bag directory or .mcap file)")
+        check_fields(self)
         self.remaps()
         self.waits()
 
@@ -90,8 +82,8 @@ class PlayerConfig:
         out = {}
         for topic, count in _pairs(self.wait_for_topics, 'wait_for_topics', 'TOPIC:=N'):
             if not count.isdigit():
-                raise ValueError(f"parameter 'wait_for_topics' entry {topic}:={count}: N must "
-                                 'be an integer >= 0')
+                raise ParameterError(f"parameter 'wait_for_topics' entry {topic}:={count}: N "
+                                     'must be an integer >= 0')
             out[topic] = int(count)
         return out
 
@@ -101,7 +93,7 @@ def _pairs(items: list[str], name: str, form: str) -> list[tuple[str, str]]:
     for item in items:
         left, sep, right = item.partition(':=')
         if not sep or not left or not right:
-            raise ValueError(f'parameter {name!r} entry {item!r} is not {form}')
+            raise ParameterError(f'parameter {name!r} entry {item!r} is not {form}')
         out.append((left, right))
     return out
 

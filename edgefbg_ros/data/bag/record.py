@@ -28,6 +28,8 @@ from edgefbg_ros.contract import TOPIC_TYPES
 from edgefbg_ros.data.bag.format import BagError
 from edgefbg_ros.data.bag.writer import COMPRESSIONS, BagWriter
 from edgefbg_ros.data.dataset.session_bags import custom_data
+from edgefbg_ros.errors import ParameterError
+from edgefbg_ros.params import check_fields, doc
 
 DEFAULT_TOPICS = tuple(TOPIC_TYPES)
 """docs/design.md §3: spectra, wavelengths, shape, path, mocap markers, diagnostics."""
@@ -35,71 +37,54 @@ UNKNOWN_ID = -1
 """``session``/``setup``/``sensor`` value that leaves the id out of the bag's metadata."""
 
 
-def _doc(text: str) -> dict:
-    """Field metadata read by :func:`edgefbg_ros.nodes.common.declare_config`."""
-    return {'doc': text}
-
-
 @dataclass
 class RecorderConfig:
     """Parameters of the recorder node (``config/recorder.yaml`` holds the same defaults)."""
 
-    output: str = field(default='', metadata=_doc(
+    output: str = field(default='', metadata=doc(
         "Bag directory to create (its parent must exist); '' = ``edgefbg_YYYY_MM_DD-HH_MM_SS`` "
         'in the working directory.'))
-    topics: list[str] = field(default_factory=lambda: list(DEFAULT_TOPICS), metadata=_doc(
+    topics: list[str] = field(default_factory=lambda: list(DEFAULT_TOPICS), metadata=doc(
         'Topics recorded by exact name.'))
-    regex: str = field(default='', metadata=_doc(
+    regex: str = field(default='', metadata=doc(
         'Also record every topic whose full name matches this regular expression.'))
-    compression: str = field(default='zstd', metadata=_doc(
-        'MCAP chunk compression: zstd, lz4 or none.'))
-    max_bag_size: int = field(default=0, metadata=_doc(
-        'Split to a new ``.mcap`` file after this many bytes (0 = never).'))
-    max_bag_duration: float = field(default=0.0, metadata=_doc(
-        'Split to a new ``.mcap`` file after this many seconds of log time (0 = never).'))
-    rescan_period: float = field(default=0.5, metadata=_doc(
-        'Seconds between graph scans for new topics and their types.'))
-    flush_period: float = field(default=0.25, metadata=_doc(
-        'Seconds between chunk flushes: about the most a ``kill -9`` can lose.'))
-    diagnostics_period: float = field(default=1.0, metadata=_doc(
-        'Seconds between ``/diagnostics`` messages.'))
-    min_free_mb: float = field(default=64.0, metadata=_doc(
+    compression: str = field(default='zstd', metadata=doc(
+        'MCAP chunk compression.', choices=COMPRESSIONS))
+    max_bag_size: int = field(default=0, metadata=doc(
+        'Split to a new ``.mcap`` file after this many bytes (0 = never).', ge=0))
+    max_bag_duration: float = field(default=0.0, metadata=doc(
+        'Split to a new ``.mcap`` file after this many seconds of log time (0 = never).', ge=0))
+    rescan_period: float = field(default=0.5, metadata=doc(
+        'Seconds between graph scans for new topics and their types.', gt=0))
+    flush_period: float = field(default=0.25, metadata=doc(
+        'Seconds between chunk flushes: about the most a ``kill -9`` can lose.', gt=0))
+    diagnostics_period: float = field(default=1.0, metadata=doc(
+        'Seconds between ``/diagnostics`` messages.', gt=0))
+    min_free_mb: float = field(default=64.0, metadata=doc(
         'Stop cleanly (bag closed and readable) when free disk space falls below this many '
-        'MiB; checked at start and before every flush.'))
-    qos_depth: int = field(default=1000, metadata=_doc(
-        'Reader history depth per subscription: room for bursts while the executor is busy.'))
-    session: int = field(default=UNKNOWN_ID, metadata=_doc(
+        'MiB; checked at start and before every flush.', ge=0))
+    qos_depth: int = field(default=1000, metadata=doc(
+        'Reader history depth per subscription: room for bursts while the executor is busy.',
+        ge=1))
+    session: int = field(default=UNKNOWN_ID, metadata=doc(
         'Recording id written to the bag (custom_data edgefbg.session); -1 = leave it to '
-        '``dataset build`` (numbered after the known ones).'))
-    setup: int = field(default=UNKNOWN_ID, metadata=_doc(
-        'Setup id (a lab day: routing, connectors) written to the bag; -1 = unknown (0).'))
-    sensor: int = field(default=UNKNOWN_ID, metadata=_doc(
-        'Sensor id (the physical fiber) written to the bag; -1 = unknown (0).'))
+        '``dataset build`` (numbered after the known ones).', ge=UNKNOWN_ID))
+    setup: int = field(default=UNKNOWN_ID, metadata=doc(
+        'Setup id (a lab day: routing, connectors) written to the bag; -1 = unknown (0).',
+        ge=UNKNOWN_ID))
+    sensor: int = field(default=UNKNOWN_ID, metadata=doc(
+        'Sensor id (the physical fiber) written to the bag; -1 = unknown (0).', ge=UNKNOWN_ID))
 
     def __post_init__(self) -> None:
-        """Reject settings that cannot work, naming the parameter."""
+        """Reject settings that cannot work, naming the parameter (the regex must compile)."""
         self.topics = [str(t) for t in self.topics or [] if t]
-        if self.compression not in COMPRESSIONS:
-            raise ValueError(f"parameter 'compression' must be one of {COMPRESSIONS}, got "
-                             f'{self.compression!r}')
+        check_fields(self)
         if self.regex:
             try:
                 re.compile(self.regex)
             except re.error as exc:
-                raise ValueError(f"parameter 'regex' {self.regex!r} is not a regular "
-                                 f'expression: {exc}') from None
-        for name in ('max_bag_size', 'max_bag_duration', 'min_free_mb'):
-            if getattr(self, name) < 0:
-                raise ValueError(f"parameter '{name}' must be >= 0, got {getattr(self, name)}")
-        for name in ('rescan_period', 'flush_period', 'diagnostics_period'):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"parameter '{name}' must be > 0, got {getattr(self, name)}")
-        if self.qos_depth < 1:
-            raise ValueError(f"parameter 'qos_depth' must be >= 1, got {self.qos_depth}")
-        for name in ('session', 'setup', 'sensor'):
-            if getattr(self, name) < UNKNOWN_ID:
-                raise ValueError(f"parameter '{name}' must be >= 0 (or -1 = unknown), got "
-                                 f'{getattr(self, name)}')
+                raise ParameterError(f"parameter 'regex' {self.regex!r} is not a regular "
+                                     f'expression: {exc}') from None
 
     def wants(self, topic: str) -> bool:
         """Whether ``topic`` is selected by the list or the regex."""

@@ -25,7 +25,7 @@ import numpy as np
 
 from edgefbg_ros.checks.dataset import dataset_violations, read_npz
 from edgefbg_ros.contract import TRUTH_PREFIX
-from edgefbg_ros.errors import DatasetError  # noqa: F401 (re-exported)
+from edgefbg_ros.errors import DatasetError, FileContentError  # noqa: F401 (re-exported)
 
 ID_KEYS = ('session', 'setup', 'sensor')
 """Per-sample integer ids; ``setup`` and ``sensor`` are all 0 ("unknown") when absent."""
@@ -178,7 +178,7 @@ def read_dataset_npz(path: str | Path, *, with_truth: bool = False) -> Dataset:
     """One ``.npz`` data set; :class:`DatasetError` in one line naming the file otherwise."""
     try:
         arrays = read_npz(Path(path))
-    except ValueError as exc:
+    except FileContentError as exc:
         raise DatasetError(str(exc)) from None
     if not with_truth:
         arrays = {k: v for k, v in arrays.items() if not k.startswith(TRUTH_PREFIX)}

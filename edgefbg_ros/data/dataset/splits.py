@@ -3,8 +3,9 @@
 ``random`` is the paper's split: all samples shuffled and cut 80/10/10, so a test sample's
 neighbours 10 ms away are in the training set. ``sessions`` holds out whole recordings for
 validation and test (a never-seen session of a known setup), ``setups`` holds out whole setups
-(a never-seen lab day). The peer data show why this matters: 2.5 mm on a random split against
-20–33 mm on never-seen recordings of the same day (issue 2 §2).
+(a never-seen lab day). The peer data show why this matters: a random split scored about an
+order of magnitude better than never-seen recordings of the same day (issue 2 §2;
+benchmarks/bench_memorization.py measures the ratio on the twin).
 """
 
 from __future__ import annotations

@@ -1,0 +1,171 @@
+"""The inference node's health: what ``/diagnostics`` reports and how it judges it.
+
+``/diagnostics`` (docs/design.md §3) carries, per node, its rates, latencies, frame counts and
+model. For the inference node they come from three parts: the frame gate
+(:class:`~edgefbg_ros.runtime.gate.FrameGate`: received, rejected per reason, stamps, noise,
+wavelengths), the batch runner (:class:`~edgefbg_ros.runtime.batching.BatchRunner`: dropped,
+budget, model calls) and the shape sink (:class:`~edgefbg_ros.runtime.sink.ShapeSink`:
+published, latency). :class:`InferHealth` reads them into the key/value list
+(:meth:`InferHealth.values`) and decides the level and text (:meth:`InferHealth.level`) from
+what happened in the recent window (:class:`RecentCounts`), not from lifetime totals: a node
+that rejected frames a minute ago and none since is OK again.
+
+:class:`FrameCounts` is the frame accounting in one snapshot:
+``received = published + rejected + dropped + model_failed (+ pending)``; the demo reads it to
+know when every frame sent has gone through.
+
+No ROS here: the node publishes what this module decides.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from edgefbg_ros.runtime.batching import BatchRunner
+from edgefbg_ros.runtime.gate import REJECT_REASONS, FrameGate
+from edgefbg_ros.runtime.sink import ShapeSink
+
+DIAGNOSTICS_WINDOW_PERIODS = 5
+"""/diagnostics judges rejections, drops and model errors over the last this many periods."""
+WINDOWED = ('rejected', 'dropped', 'model_errors', 'budget_misses', 'lost_in_transport')
+"""The totals whose growth over the window decides the level."""
+
+
+class RecentCounts:
+    """How much each running total grew over the last ``window_s`` seconds.
+
+    ``update(now, totals)`` records the totals and returns each one's growth since the oldest
+    record inside the window.
+    """
+
+    def __init__(self, window_s: float) -> None:
+        self.window_s = float(window_s)
+        self._history: list[tuple[float, dict[str, int]]] = [(-math.inf, {})]
+
+    def update(self, now: float, totals: dict[str, int]) -> dict[str, int]:
+        """Growth of each total since the last record at or before ``now - window_s``.
+
+        Before the first window has passed, growth counts from zero (the start).
+        """
+        while len(self._history) > 1 and self._history[1][0] <= now - self.window_s:
+            self._history.pop(0)
+        base = self._history[0][1]
+        self._history.append((now, dict(totals)))
+        return {k: v - base.get(k, 0) for k, v in totals.items()}
+
+
+@dataclass(frozen=True)
+class FrameCounts:
+    """The node's frame accounting at one moment (module docstring)."""
+
+    received: int
+    published: int
+    rejected: int
+    dropped: int
+    model_failed: int
+    pending: int
+    idle: bool
+    """Every frame received so far is published, rejected, dropped or lost to a failed call."""
+
+
+class InferHealth:
+    """``/diagnostics`` of the inference node from its gate, runner and sink (module docstring).
+
+    ``model``: the running :class:`~edgefbg_ros.runtime.onnx_model.ShapeModel` (its
+    ``model_id``, ``metadata``, ``providers``). ``config``: the node's parameters
+    (:class:`~edgefbg_ros.nodes.infer.InferConfig`; read: ``latency_budget_ms``,
+    ``latency_headroom_ms``, ``smoothing_ms``, ``overload_policy``, ``noise_warn_ratio``,
+    ``diagnostics_period``). ``spectra_publishers``: how many publishers ``/fbg/spectra`` has.
+    """
+
+    def __init__(self, gate: FrameGate, runner: BatchRunner, sink: ShapeSink, model, config,
+                 spectra_publishers: Callable[[], int]) -> None:
+        self.gate = gate
+        self.runner = runner
+        self.sink = sink
+        self.model = model
+        self.config = config
+        self.spectra_publishers = spectra_publishers
+        self.recent = RecentCounts(DIAGNOSTICS_WINDOW_PERIODS * config.diagnostics_period)
+
+    def counts(self) -> FrameCounts:
+        """The frame accounting now."""
+        gate, r = self.gate, self.runner
+        return FrameCounts(gate.received, self.sink.published, gate.rejected_total, r.dropped,
+                           r.failed, r.pending,
+                           gate.received == gate.refused + r.submitted and r.idle)
+
+    def values(self) -> dict:
+        """The key/value pairs of ``/diagnostics``, in the order it lists them."""
+        gate, r, sink, cfg, model = self.gate, self.runner, self.sink, self.config, self.model
+        lat = sink.latency.summary_ms()
+        proc = sink.processing.summary_ms()
+        call = r.model_latency.summary_ms()
+        noise = gate.noise.estimate()
+        values = {
+            'input_rate_hz': gate.input_rate.rate(),
+            'output_rate_hz': sink.output_rate.rate(),
+            'latency_p50_ms': lat['p50'], 'latency_p99_ms': lat['p99'],
+            'processing_p50_ms': proc['p50'], 'processing_p99_ms': proc['p99'],
+            'model_call_p50_ms': call['p50'], 'model_call_p99_ms': call['p99'],
+            'received': gate.received,
+            'spectra_publishers': self.spectra_publishers(),
+            'lost_in_transport': gate.stamps.lost,
+            'published': sink.published,
+            'rejected': gate.rejected_total,
+            'dropped': r.dropped,
+            'dropped_budget': r.dropped_budget,
+            'budget_misses': r.budget_misses,
+            'dropped_late': r.dropped_late,
+            'latency_budget_ms': cfg.latency_budget_ms,
+            'latency_headroom_ms': cfg.latency_headroom_ms,
+            'frame_period_ms': (gate.stamps.period_ns or float('nan')) * 1e-6,
+            'stamp_resets': gate.stamps.resets,
+            'stream_pauses': gate.stamps.pauses,
+            'smoothing_ms': cfg.smoothing_ms,
+            'smoothing_restarts': sink.smoother.restarts,
+            'input_noise_fano': noise,
+            'trained_noise_fano': gate.noise.reference or float('nan'),
+            'noise_ratio': gate.noise.ratio(noise),
+            'pending': r.pending,
+            'model_calls': r.calls,
+            'mean_batch': r.processed / r.calls if r.calls else 0.0,
+            'model_errors': r.errors,
+            'model_failed': r.failed,
+            'overload_policy': cfg.overload_policy,
+            'model_id': model.model_id,
+            'trained_on': model.metadata.get('trained_on', ''),
+            'providers': ','.join(model.providers),
+            'wavelengths': gate.wavelengths,
+        }
+        for reason in REJECT_REASONS:
+            values[f'rejected_{reason}'] = gate.rejected.get(reason, 0)
+        return values
+
+    def level(self, values: dict, now: float) -> tuple[str, str]:
+        """``(level, text)`` of /diagnostics from the window ending ``now`` (monotonic s).
+
+        ERROR while the wavelengths mismatch or model calls failed in the window, WARN while
+        frames were rejected or dropped in it, or while the spectra are noisier than the model
+        was trained for (``noise_warn_ratio``), else OK (docs/design.md §3).
+        """
+        recent = self.recent.update(now, {k: values[k] for k in WINDOWED})
+        if self.gate.wavelength_error:
+            return 'error', self.gate.wavelength_error
+        if recent['model_errors']:
+            return 'error', (f"{recent['model_errors']} model calls failed recently: "
+                             f'{self.runner.last_error}')
+        if any(recent[k] for k in ('rejected', 'dropped', 'budget_misses', 'lost_in_transport')):
+            return 'warn', (f"{recent['rejected']} rejected, {recent['dropped']} dropped, "
+                            f"{recent['budget_misses']} over budget, "
+                            f"{recent['lost_in_transport']} lost in transport in the last "
+                            f'{self.recent.window_s:g} s')
+        ratio, limit = values['noise_ratio'], self.config.noise_warn_ratio
+        if limit and ratio > limit:
+            return 'warn', (f'read-out noise {ratio:.2f}x that of the model\'s training '
+                            f"(Fano factor {values['input_noise_fano']:.3g} against "
+                            f"{values['trained_noise_fano']:.3g} counts): expect larger "
+                            'shape errors; fine-tune at these spectrometer settings')
+        return 'ok', f"{values['output_rate_hz']:.0f} Hz"

@@ -1,0 +1,74 @@
+"""Where the inference node's predictions go: from the model's points to published shapes.
+
+:class:`ShapeSink` is the :data:`~edgefbg_ros.runtime.batching.ResultSink` of the node's
+:class:`~edgefbg_ros.runtime.batching.BatchRunner`, called on the runner's worker (or inline)
+with the points of one call. It leaves out predictions that are not finite (reported, so the
+frame gate counts them as ``nonfinite_output``), smooths the rest (:mod:`edgefbg_ros.runtime.
+smoothing`; off by default), orients each pose along the fiber (docs/design.md §3: x axis =
+tangent, :func:`~edgefbg_ros.runtime.poses.tangent_quaternions`), encodes each shape
+(``/fbg/shape`` and ``/fbg/path``, the spectra's stamp copied) and hands it to ``publish``,
+and keeps the output side of ``/diagnostics``: the latency from stamp to publish, the node's
+own processing time, the output rate and the ``published`` count.
+
+No ROS here: the encoder (the node's :class:`~edgefbg_ros.nodes.shape_cdr.ShapeCdr`), the
+publishers and the ROS clock come in as callables.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from edgefbg_ros.runtime.poses import tangent_quaternions
+from edgefbg_ros.runtime.smoothing import ShapeSmoother, SmoothingConfig
+from edgefbg_ros.runtime.stats import LatencyStats, RateMeter
+
+Encoder = Callable[[np.ndarray, np.ndarray, int], tuple[bytes, bytes]]
+"""``encode(points [21,3] m, quats [21,4] xyzw, stamp_ns) -> (posearray, path)`` bytes."""
+
+
+class ShapeSink:
+    """Publishes the finite predictions of each call, smoothed and oriented (module docstring).
+
+    ``encode``: one shape to its two serialized messages. ``publish(posearray, path)``: sends
+    them. ``now_ns``: the clock the stamps are on (the node's ROS clock), for the latency.
+    ``on_nonfinite(n)``: ``n`` predictions of a call were not finite and are left out.
+    ``smoothing``: the low-pass filter (default off). ``clock``: seconds on the clock of the
+    runner's ``received`` values, for processing time.
+    """
+
+    def __init__(self, encode: Encoder, publish: Callable[[bytes, bytes], None],
+                 now_ns: Callable[[], int], on_nonfinite: Callable[[int], None],
+                 smoothing: SmoothingConfig | None = None,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
+        self.encode = encode
+        self.publish = publish
+        self.now_ns = now_ns
+        self.on_nonfinite = on_nonfinite
+        self.clock = clock
+        self.smoother = ShapeSmoother(smoothing or SmoothingConfig())
+        self.latency = LatencyStats()
+        """Seconds from a shape's stamp to its publishing (the stamp's clock)."""
+        self.processing = LatencyStats()
+        """Seconds from a frame's arrival at the node to its shape's publishing."""
+        self.output_rate = RateMeter()
+        self.published = 0
+
+    def __call__(self, points: np.ndarray, stamps: np.ndarray, valid: np.ndarray,
+                 received: np.ndarray) -> None:
+        """One call's results, as :data:`~edgefbg_ros.runtime.batching.ResultSink` gives them."""
+        if not valid.all():
+            self.on_nonfinite(int((~valid).sum()))
+            points, stamps, received = points[valid], stamps[valid], received[valid]
+        if len(points) == 0:
+            return
+        points = self.smoother.apply(points, stamps)
+        quats = tangent_quaternions(points)
+        for k in range(len(points)):
+            self.publish(*self.encode(points[k], quats[k], stamps[k]))
+            self.latency.add((self.now_ns() - int(stamps[k])) * 1e-9)
+            self.processing.add(self.clock() - received[k])
+        self.published += len(points)
+        self.output_rate.tick(len(points))
