@@ -1,4 +1,5 @@
-# Two entry points for a fresh machine with Python 3.11: `make demo` and `make test`.
+# Two entry points for a fresh machine with Python 3.11: `make demo` and `make test`
+# (`make check`: the lint and the fast tests, the loop while editing).
 # Both create .venv on first use from the pinned constraints.txt.
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
@@ -7,7 +8,7 @@ STAMP := $(VENV)/.installed
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: demo view test lint venv clean
+.PHONY: demo view test check lint venv clean
 
 $(STAMP): setup.py constraints.txt package.xml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -35,6 +36,12 @@ lint: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q --durations=20 test
+
+# The edit-test loop: the lint and every test not marked `slow` (pytest.ini). CI runs
+# `make test`, which includes these.
+check: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q -m 'not slow' --durations=10 test
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from edgefbg_ros.checks.dataset import read_npz
+from edgefbg_ros.errors import FileContentError
 from edgefbg_ros.evaluate import plots
 from edgefbg_ros.evaluate.metrics import (
     STAT_KEYS,
@@ -123,4 +124,8 @@ def load_errors(report_dir: str | Path) -> dict[str, np.ndarray]:
     path = Path(report_dir) / ERRORS_FILE
     if not path.is_file():
         raise FileNotFoundError(f'{path}: not an evaluation report directory (no {ERRORS_FILE})')
-    return read_npz(path, what='evaluation report')
+    errors = read_npz(path, what='evaluation report')
+    missing = [k for k in ('tip_mm', 'rmse_mm') if k not in errors]
+    if missing:
+        raise FileContentError(f'{path}: not an evaluation report (no {", ".join(missing)})')
+    return errors

@@ -50,12 +50,12 @@ from edgefbg_ros.contract import (
     TOPIC_SPECTRA,
     TOPIC_WAVELENGTHS,
 )
+from edgefbg_ros.errors import ParameterError
 from edgefbg_ros.nodes.common import (
     DIAGNOSTICS_QOS,
     SHAPE_QOS,
     SPECTRA_SUB_QOS,
     WAVELENGTHS_QOS,
-    ParameterError,
     declare_config,
     find_share_file,
     spin_node,

@@ -29,7 +29,7 @@ from rosgraph_msgs.msg import Clock
 
 from edgefbg_ros.data.bag.play import PlayerConfig, open_source, schedule
 from edgefbg_ros.data.bag.qos import player_qos
-from edgefbg_ros.errors import BagError, ConfigError
+from edgefbg_ros.errors import BagError, ConfigError, EdgefbgError
 from edgefbg_ros.nodes.common import declare_config, run_node
 from edgefbg_ros.nodes.raw_topics import message_class, rclpy_qos
 
@@ -155,7 +155,7 @@ def _play(node: PlayerNode, stop: threading.Event) -> int:
     node.stopping = stop
     try:
         node.play()
-    except (SubscribersMissing, ValueError) as exc:  # BagError: damage while playing
+    except (SubscribersMissing, EdgefbgError) as exc:  # BagError: damage while playing
         print(f'player: error: {exc}', file=sys.stderr)
         return 1
     return 0
@@ -166,9 +166,9 @@ def main(args=None) -> int:
 
     :func:`edgefbg_ros.nodes.common.run_node`: a signal sets the node's ``stopping`` event,
     the loop ends, the node is destroyed and only then rclpy is shut down; a bag that cannot
-    be opened is refused with exit 2 (``BagError`` is a ``ValueError``).
+    be opened is refused with exit 2 (a ``BagError``, like every bad input an ``EdgefbgError``).
     """
-    return run_node('player', PlayerNode, (ValueError, OSError), _play, args)
+    return run_node('player', PlayerNode, (EdgefbgError, OSError), _play, args)
 
 
 if __name__ == '__main__':

@@ -29,6 +29,7 @@ from rclpy.node import Node
 from edgefbg_ros.contract import TOPIC_DIAGNOSTICS
 from edgefbg_ros.data.bag.qos import qos_to_yaml, recorder_qos
 from edgefbg_ros.data.bag.record import BagSink, RecorderConfig, free_mb, open_bag
+from edgefbg_ros.errors import EdgefbgError
 from edgefbg_ros.nodes.common import DIAGNOSTICS_QOS, declare_config, spin_node
 from edgefbg_ros.nodes.diagnostics import diagnostic_array
 from edgefbg_ros.nodes.raw_topics import message_class, profile_dict, rclpy_qos
@@ -131,7 +132,7 @@ class RecorderNode(Node):
 
 def main(args=None) -> int:
     """Console script ``recorder``: record until SIGINT / SIGTERM (exit 0)."""
-    return spin_node('recorder', RecorderNode, (ValueError, OSError), args)
+    return spin_node('recorder', RecorderNode, (EdgefbgError, OSError), args)
 
 
 if __name__ == '__main__':

@@ -33,6 +33,7 @@ from edgefbg_ros.contract import (
     TOPIC_TYPES,
     TOPIC_WAVELENGTHS,
 )
+from edgefbg_ros.errors import EdgefbgError
 from edgefbg_ros.nodes.common import WAVELENGTHS_QOS, declare_config, spin_node, take_pending
 from edgefbg_ros.viewer.foxglove_bridge import FoxgloveBridge
 from edgefbg_ros.viewer.priority import lower_priority
@@ -104,7 +105,7 @@ class ViewerNode(Node):
 
 def main(args=None) -> int:
     """Console script ``viewer``; exit 2 on a bad parameter or a port it cannot bind."""
-    return spin_node('viewer', ViewerNode, (ValueError, OSError), args)
+    return spin_node('viewer', ViewerNode, (EdgefbgError, OSError), args)
 
 
 if __name__ == '__main__':

@@ -17,6 +17,7 @@ Two rules over the tracked files (``git ls-files``), so they hold on every clone
 """
 
 import ast
+import functools
 import io
 import re
 import subprocess
@@ -42,6 +43,7 @@ def tracked_text_files() -> list[Path]:
     return [p for p in paths if p.is_file() and p.suffix not in BINARY]
 
 
+@functools.cache
 def prose_of_module(path: Path) -> list[tuple[int, str]]:
     """(line, text) of a module's docstrings, string statements, comments and field docs."""
     src = path.read_text('utf8')
