@@ -33,3 +33,14 @@ def pytest_terminal_summary(terminalreporter):
         terminalreporter.write_line(
             f'contract: {len(REFEREE_SKIPPED)} extra runs of the shared referee skipped '
             f'({referee_available()}); the package\'s own `edgefbg check` ran in each')
+
+
+NODE_TESTS = Path(__file__).parent / 'nodes'
+
+
+def pytest_collection_modifyitems(items):
+    """Every test of ``test/nodes/`` runs ROS nodes: mark it ``ros`` (``-m 'not ros'`` leaves them
+    out where rclpy is not installed); tests elsewhere that need ROS mark themselves."""
+    for item in items:
+        if item.path.is_relative_to(NODE_TESTS):
+            item.add_marker('ros')

@@ -50,7 +50,7 @@ from edgefbg_ros.contract import (
     TOPIC_SPECTRA,
     TOPIC_WAVELENGTHS,
 )
-from edgefbg_ros.errors import ParameterError
+from edgefbg_ros.errors import EdgefbgError, ParameterError
 from edgefbg_ros.nodes.common import (
     DIAGNOSTICS_QOS,
     SHAPE_QOS,
@@ -70,7 +70,7 @@ from edgefbg_ros.runtime.frames import FrameLimits
 from edgefbg_ros.runtime.gate import FrameGate, Refusal
 from edgefbg_ros.runtime.health import InferHealth
 from edgefbg_ros.runtime.noise import training_noise
-from edgefbg_ros.runtime.onnx_model import ModelContractError, ShapeModel
+from edgefbg_ros.runtime.onnx_model import ShapeModel
 from edgefbg_ros.runtime.sink import ShapeSink
 from edgefbg_ros.runtime.smoothing import SmoothingConfig
 
@@ -265,7 +265,7 @@ wait that long at every hand-over, a tenth of the default latency budget (the me
 def main(args=None) -> int:
     """Console script ``infer``; exit 2 when the model is refused."""
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
-    return spin_node('infer', InferNode, (ModelContractError, FileNotFoundError, ValueError), args)
+    return spin_node('infer', InferNode, (EdgefbgError, FileNotFoundError), args)
 
 
 if __name__ == '__main__':

@@ -93,6 +93,7 @@ SETTINGS = dict(deadline=None, derandomize=True,
                                        HealthCheck.too_slow])
 
 
+@pytest.mark.slow
 @settings(max_examples=60, **SETTINGS)
 @given(d=damage)
 def test_bag_info_and_repair_on_damaged_bags(pristine, capsys, d):
@@ -112,6 +113,7 @@ def test_bag_info_and_repair_on_damaged_bags(pristine, capsys, d):
             capsys.readouterr()
 
 
+@pytest.mark.slow
 @settings(max_examples=12, **SETTINGS)
 @given(d=damage)
 def test_evaluate_on_damaged_bags(pristine, capsys, d):

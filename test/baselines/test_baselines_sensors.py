@@ -31,6 +31,7 @@ def fiber(request):
     return request.param, _dataset(train), test
 
 
+@pytest.mark.slow
 def test_modefield_finds_the_fiber_and_its_setups(fiber, tmp_path):
     sensor, train, test = fiber
     model = fit_baseline('modefield', train)

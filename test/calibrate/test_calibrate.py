@@ -102,6 +102,7 @@ def _tip_mm(path, spectra, points):
     return float(np.nanmedian(np.linalg.norm(pred[:, -1] - points[:, -1], axis=-1)) * 1e3)
 
 
+@pytest.mark.slow
 def test_calibration_undoes_a_shifted_setup_and_passes_the_contract(shifted):
     model, data, tmp = shifted
     out = tmp / 'adapted.onnx'
@@ -230,6 +231,7 @@ def _marked_by(model_path, tmp_path, *, seconds, seed):
     return d, points, save_dataset(tmp_path / 'day.npz', arrays)
 
 
+@pytest.mark.slow
 def test_frame_calibration_finds_the_days_twist_of_a_curvature_model(tmp_path):
     """A new day whose fiber sits twisted in its tube: the markers are the shipped curvature
     model's own output with its station curvature turned by a known frame (11.5° at the
@@ -264,6 +266,7 @@ def _recording(seconds, seed, setup):
                                         'session', 'setup')})
 
 
+@pytest.mark.slow
 def test_bn_statistics_are_the_days_and_kept_only_where_the_tail_improves(tmp_path):
     """AdaBN on a never-seen setup's spectra. Where it helps (setup 25, 30 s, on a day whose
     source spectrum is tilted, 0.7x to 1.3x across the band: the held-out tail improves
@@ -329,6 +332,7 @@ def test_auto_picks_what_the_model_supports_and_bad_names_are_refused(shifted):
         resolve(shipped, 'frame+gain')
 
 
+@pytest.mark.slow
 def test_head_calibration_retrains_the_last_layer_toward_the_days_truth(tmp_path):
     """A day on which the shipped model's last dense layer is off: the markers are the
     shipped model's output, the model calibrated is the same file with that layer's weights

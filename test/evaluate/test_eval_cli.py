@@ -39,6 +39,7 @@ def _metrics(d):
     return m
 
 
+@pytest.mark.slow
 def test_fit_evaluate_split_and_compare(data, capsys):
     root, path, ds = data
     mf, rg = root / 'mf.json', root / 'ridge.json'
@@ -71,6 +72,7 @@ def test_fit_evaluate_split_and_compare(data, capsys):
     assert 'classical: median tip' in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_recorded_shapes_score_like_the_model(data, tmp_path):
     root, path, ds = data
     mf = root / 'mf_all.json'

@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from edgefbg_ros.cli import main as edgefbg
 from edgefbg_ros.cli.compare import METHODS, method_config
 from edgefbg_ros.data.dataset.load import save_dataset
@@ -20,6 +22,7 @@ def test_method_configs_follow_the_paper_grid():
     assert method_config('1d-M2', 'full').arch.conv[1].channels == 120
 
 
+@pytest.mark.slow
 def test_compare_writes_tables_tukey_and_ratios(tmp_path):
     data = save_dataset(tmp_path / 'd.npz',
                         simulate_dataset('paper', sessions=4, seconds=1.5, seed=4))

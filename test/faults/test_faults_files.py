@@ -88,6 +88,7 @@ def test_damaged_npz_is_one_line_naming_it_in_every_tool(bad_npz, tmp_path, caps
         assert len(err.strip().splitlines()) == 1, (what, err)
 
 
+@pytest.mark.slow
 @pytest.mark.ros
 def test_replay_driver_refuses_a_damaged_npz_at_start(bad_npz):
     rc, err = stop(start('driver', 'backend:=replay', f'source:={bad_npz}'), sig=None,
@@ -114,6 +115,7 @@ def test_simulate_refuses_a_file_name_for_bags(tmp_path, capsys):
     assert not (tmp_path / 'p3').exists()
 
 
+@pytest.mark.slow
 @pytest.mark.ros
 def test_player_plays_the_readable_half_of_a_truncated_bag(tmp_path):
     bag = write_bag(tmp_path / 'bag', session(n=60), chunk_bytes=4000)
@@ -190,6 +192,7 @@ def _closed_counts(err: str) -> tuple[int, int]:
             int(words[words.index('complete') - 2].rstrip(',')))
 
 
+@pytest.mark.slow
 @pytest.mark.ros
 def test_full_disk_stops_the_recorder_with_the_bag_closed_and_readable(small_disk, capsys):
     out = small_disk / 'bag'
@@ -206,6 +209,7 @@ def test_full_disk_stops_the_recorder_with_the_bag_closed_and_readable(small_dis
     assert stamps == [T0 + i * 2_000_000 for i in range(len(stamps))]
 
 
+@pytest.mark.slow
 @pytest.mark.ros
 def test_disk_full_without_reserve_loses_nothing_acknowledged(small_disk, tmp_path):
     out = small_disk / 'bag'
@@ -221,6 +225,7 @@ def test_disk_full_without_reserve_loses_nothing_acknowledged(small_disk, tmp_pa
     assert stamps == [T0 + i * 2_000_000 for i in range(len(stamps))]
 
 
+@pytest.mark.slow
 @pytest.mark.ros
 @pytest.mark.parametrize('delay_s', [0.0, 0.05, 0.3, 1.0])
 def test_recorder_sigterm_at_any_moment_closes_the_bag(tmp_path, delay_s):

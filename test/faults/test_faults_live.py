@@ -39,6 +39,8 @@ from edgefbg_ros.nodes.driver import DriverNode
 from edgefbg_ros.nodes.infer import InferNode
 from edgefbg_ros.runtime.onnx_model import ModelContractError
 
+pytestmark = pytest.mark.ros
+
 T0 = 1_700_000_000_000_000_000
 
 
@@ -135,11 +137,13 @@ def test_driver_names_a_bad_parameter(param, named):
         DriverNode(context=ctx, parameter_overrides=[param])
 
 
+@pytest.mark.slow
 def test_driver_process_refuses_a_bogus_preset_at_start():
     r = run([script('driver'), '--ros-args', '-p', 'preset:=bogus'])
     assert r.returncode == 2 and "unknown simulator preset 'bogus'" in r.stderr, r.stderr
 
 
+@pytest.mark.slow
 def test_evaluate_and_the_node_refuse_a_model_that_fails_when_run(models, tmp_path):
     arrays = fake_arrays(n=8)
     data = save_dataset(tmp_path / 'set.npz', arrays)
@@ -152,6 +156,7 @@ def test_evaluate_and_the_node_refuse_a_model_that_fails_when_run(models, tmp_pa
             Parameter('model_path', value=str(models['hidden_batch']))])
 
 
+@pytest.mark.slow
 def test_demo_with_a_bogus_preset_fails_fast(models, tmp_path):
     t0 = time.monotonic()
     r = run([script('edgefbg'), 'demo', '--model', str(models['ok']), '--preset', 'bogus',
@@ -162,6 +167,7 @@ def test_demo_with_a_bogus_preset_fails_fast(models, tmp_path):
 
 # --- signals: clean shutdown, exit 0 ------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_driver_stops_cleanly_on_a_signal_at_a_random_moment(sig, tmp_path):
     proc = start([script('driver'), '--ros-args', '-p', 'rate_hz:=500.0'], tmp_path,
@@ -217,6 +223,7 @@ def test_a_dying_acquisition_thread_is_an_error_with_its_cause():
             driver.destroy_node()
 
 
+@pytest.mark.slow
 def test_model_call_errors_are_counted_logged_throttled_and_diagnostics_recover(models,
                                                                                   tmp_path):
     proc = start([script('infer'), '--ros-args', '-p', f"model_path:={models['bright_fails']}",
@@ -324,6 +331,7 @@ def test_a_frame_older_than_the_budget_is_dropped_not_published(infer_node):
     assert node.runner.dropped_budget == 1 and node.sink.published == 2
 
 
+@pytest.mark.slow
 def test_burst_with_oversized_frames_reconciles(models, tmp_path):
     """2,000 frames in a burst on a 1 ms stamp grid, three 10-MB frames among them, into a
     best-effort depth-5 reader: what is not received is counted lost, nothing is counted

@@ -33,6 +33,7 @@ def parts(data_path):
     return ds.subset(s.train), ds.subset(s.val), ds.subset(s.test)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('config', ['tiny', 'tiny_siamese'])
 def test_train_export_evaluate(tmp_path, data_path, parts, config):
     run = tmp_path / 'run'
@@ -100,6 +101,7 @@ def test_resume_continues_exactly_and_is_deterministic(tmp_path, parts):
         fit(other, train, val, run_dir=tmp_path / 'full', progress=False)
 
 
+@pytest.mark.slow
 def test_resume_refuses_other_data_or_a_replaced_init_file(tmp_path, parts):
     """The configuration names data and ``init_from`` by path: the same command after the
     data were re-simulated, or after the source file was replaced (a new shipped default),
@@ -233,6 +235,7 @@ def test_siamese_with_genuine_partners_from_other_sessions(parts, partner_grad):
     assert preset('paper_siamese_xsess').siamese.genuine_from == 'other_sessions'
 
 
+@pytest.mark.slow
 def test_init_from_an_exported_curvature_model_starts_as_that_model(tmp_path, parts, capsys):
     """Fine-tuning the shipped ``.onnx`` must start from the shipped model: its input scaling
     (not one refitted on the new data) and the curvature decoder's marker offsets and base
@@ -336,6 +339,7 @@ def test_init_from_a_run_or_its_exported_model_copies_its_weights(tmp_path, part
         Trainer(junk, train, val)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('name, op', [('relu', 'Relu'), ('silu', 'Mul')])
 def test_another_activation_trains_exports_and_runs_in_every_runtime(tmp_path, parts, name, op):
     """``arch.activation`` replaces the regressor's Sigmoids; its ONNX file keeps parity and runs
@@ -374,6 +378,7 @@ def test_another_activation_trains_exports_and_runs_in_every_runtime(tmp_path, p
             Trainer(other, train, val)
 
 
+@pytest.mark.slow
 def test_train_without_config_takes_the_network_of_its_init_source(tmp_path, data_path, parts,
                                                                    capsys):
     """``train --init-from MODEL.onnx`` without ``--config``: the file's own network (layers,

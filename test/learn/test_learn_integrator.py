@@ -107,6 +107,7 @@ def test_geometry_is_estimated_from_the_training_markers():
     np.testing.assert_allclose(scaling.transform(pts), 1e3 * pts, atol=1e-9)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('config', ['tiny', 'tiny_siamese'])
 def test_curvature_target_trains_exports_and_matches_onnx(tmp_path, config):
     ds = synthetic_dataset(300, 4, seed=3)

@@ -9,6 +9,7 @@ from edgefbg_ros.data.bag.messages import posearray_cdr_to_points
 from edgefbg_ros.data.bag.reader import read_messages
 
 
+@pytest.mark.slow
 def test_demo_runs_and_writes_bag_png_summary(tmp_path):
     pytest.importorskip('edgefbg_ros.sim.live')
     model = build_dummy_model(tmp_path / 'm.onnx')

@@ -172,6 +172,7 @@ def test_smoothing_blends_consecutive_shapes_and_restarts_after_a_gap(model):
             feeder.destroy_node()
 
 
+@pytest.mark.slow
 def test_diagnostics_warn_when_the_spectra_are_noisier_than_the_training(tmp_path):
     """A model file that cites its training noise (``edgefbg.input_noise_fano``): the node
     serves every frame but warns on /diagnostics while the stream's noise is over

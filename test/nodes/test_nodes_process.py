@@ -55,6 +55,7 @@ def test_infer_refuses_a_missing_model(tmp_path):
     assert r.returncode != 0 and 'not found' in r.stderr
 
 
+@pytest.mark.slow
 def test_shape_across_processes(tmp_path):
     model = build_dummy_model(tmp_path / 'dummy.onnx')
     proc = subprocess.Popen([script('infer'), '--ros-args', '-p', f'model_path:={model}'],

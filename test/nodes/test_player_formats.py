@@ -59,6 +59,7 @@ def _play(bag, collector_topics, expected, *params, timeout=30.0):
     return col.got, qos, err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('writer', ['bagwriter', 'rosbags'])
 def test_bag_directories_play_byte_for_byte_with_latched_wavelengths(tmp_path, writer):
     msgs = session(n=40)
@@ -71,6 +72,7 @@ def test_bag_directories_play_byte_for_byte_with_latched_wavelengths(tmp_path, w
     assert f'played {len(msgs)} messages' in err
 
 
+@pytest.mark.slow
 def test_bare_mcap_from_mcap_ros2_support_plays(tmp_path):
     path = tmp_path / 'bare.mcap'
     stamps = write_bare_mcap(path, n=30)
@@ -85,6 +87,7 @@ def test_bare_mcap_from_mcap_ros2_support_plays(tmp_path):
     assert [q.durability for q in qos] == [DurabilityPolicy.TRANSIENT_LOCAL]
 
 
+@pytest.mark.slow
 def test_selection_remap_offset_and_clock(tmp_path):
     msgs = session(n=40)
     bag = write_bag(tmp_path / 'bag', msgs)
@@ -116,6 +119,7 @@ def test_selection_remap_offset_and_clock(tmp_path):
     assert ns == sorted(ns) and T0 + 200_000_000 <= ns[0] and ns[-1] < T0 + 2 * 10**9
 
 
+@pytest.mark.slow
 def test_loop_repeats_until_stopped(tmp_path):
     msgs = session(n=10)
     bag = write_bag(tmp_path / 'bag', msgs)
@@ -157,6 +161,7 @@ def test_config_errors_name_the_parameter(params, words):
         PlayerConfig(**params)
 
 
+@pytest.mark.slow
 def test_delay_waits_after_the_subscribers_are_there():
     """``delay``: nothing is played until that long after the subscriber was matched."""
     with ros_context() as ctx, tempfile.TemporaryDirectory() as tmp:

@@ -31,6 +31,7 @@ def _recover(out):
     return stamps, total
 
 
+@pytest.mark.slow
 def test_kill_9_then_repair_recovers_everything_acknowledged(tmp_path, capsys):
     out = tmp_path / 'killed'
     with ros_context() as ctx:
@@ -69,6 +70,7 @@ def _limit_file_size():
     resource.setrlimit(resource.RLIMIT_FSIZE, (2_000_000, 2_000_000))
 
 
+@pytest.mark.slow
 def test_full_disk_mid_recording_stops_with_a_clear_error_and_keeps_the_data(tmp_path):
     out = tmp_path / 'full'
     with ros_context() as ctx:

@@ -116,6 +116,7 @@ def recorded(tmp_path_factory):
     return out, payloads, values, rc, err
 
 
+@pytest.mark.slow
 def test_sigint_closes_the_bag_with_metadata_and_counts(recorded):
     out, payloads, values, rc, err = recorded
     assert rc == 0, err
@@ -187,6 +188,7 @@ def test_bag_info_shows_topics_counts_and_sizes(recorded, capsys):
     assert 'Storage id:        mcap' in text and 'session_0.mcap' in text
 
 
+@pytest.mark.slow
 def test_sigterm_closes_the_bag_too_and_splits_by_size(tmp_path):
     out = tmp_path / 'split'
     payloads, _, rc, err = _record(out, signal.SIGTERM, 'max_bag_size:=20000',
@@ -205,6 +207,7 @@ def test_sigterm_closes_the_bag_too_and_splits_by_size(tmp_path):
     assert got == payloads[TOPIC_SPECTRA]
 
 
+@pytest.mark.slow
 def test_topics_that_appear_later_are_found_by_the_rescan(tmp_path):
     from std_msgs.msg import String
     out = tmp_path / 'late'

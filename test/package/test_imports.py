@@ -15,6 +15,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[2]
 PACKAGE = REPO / 'edgefbg_ros'
 
@@ -123,6 +125,7 @@ def test_no_function_level_import_of_project_modules():
     assert LAZY == [], '\n'.join(LAZY)
 
 
+@pytest.mark.slow
 def test_runtime_path_imports_neither_torch_nor_training_code():
     code = ('import sys, edgefbg_ros.nodes.infer, edgefbg_ros.nodes.driver, '
             'edgefbg_ros.nodes.recorder, edgefbg_ros.nodes.player, edgefbg_ros.checks.files; '
@@ -180,6 +183,7 @@ ROS_FREE = ('edgefbg_ros.params', 'edgefbg_ros.data', 'edgefbg_ros.runtime', 'ed
             'edgefbg_ros.data.bag.record', 'edgefbg_ros.data.bag.play')
 
 
+@pytest.mark.slow
 def test_the_parameter_helper_and_the_ros_free_cores_import_without_rclpy():
     """Configurations are validated by ``edgefbg_ros.params`` (stdlib only), so the recorder's,
     player's, viewer's, training's and the twin's cores load where ROS is not installed."""

@@ -30,6 +30,7 @@ def test_the_section_has_the_commands_it_documents():
     assert {'check', 'simulate', 'dataset', 'train', 'export', 'evaluate', 'calibrate'} <= verbs
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_readme_commands_run_in_order(tmp_path):
     for name in ('bags', 'models', 'config'):

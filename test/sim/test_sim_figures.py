@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from edgefbg_ros.sim.figures import bend_spectra
 from edgefbg_ros.sim.presets import get_preset
@@ -15,6 +16,7 @@ def test_bend_spectra_show_rising_and_falling_peaks():
     assert np.all(top[:, 1] > 1.05)
 
 
+@pytest.mark.slow
 def test_cli_figures_writes_pngs(tmp_path):
     from edgefbg_ros.cli import main
 

@@ -166,6 +166,7 @@ def test_oracle_is_exact_where_a_natural_spline_is():
     np.testing.assert_allclose(curvature_at(step, fib, [0.03, 0.1])[0, :, 0], [5.0, 10.0])
 
 
+@pytest.mark.slow
 def test_real_like_prior_has_the_real_structure_between_planes():
     fib = FiberConfig()
     real = [kappa_from_markers(lab[::4], fib) for name in ('1606_3min_first', '1606_3min_second')

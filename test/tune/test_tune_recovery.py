@@ -30,6 +30,7 @@ def study_with_a_dead_peer(tmp_path):
     return study, dead.number, study.trials[mine.number], stops
 
 
+@pytest.mark.slow
 def test_with_a_heartbeat_the_worker_waits_and_takes_over_the_dead_trial(
         study_with_a_dead_peer):
     study, dead, mine, stops = study_with_a_dead_peer

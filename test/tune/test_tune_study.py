@@ -19,6 +19,8 @@ from edgefbg_ros.tune.plan import TuneOptions
 from edgefbg_ros.tune.run import tune
 from edgefbg_ros.tune.states import trial_config
 
+pytestmark = pytest.mark.slow   # every test shares a study that trains (the fixture)
+
 SPACE = {'kernel': [2, 5], 'channels': [8, 16, 8], 'lr': [0.01, 0.0001],
          'layer_optimizers': ['sgdw', 'adamw']}
 

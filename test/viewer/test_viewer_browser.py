@@ -36,9 +36,9 @@ START_TIMEOUT_S = 180.0
 LAST_SHAPES_MISSED = 5             # best-effort: the viewer may lose the stream's tail
 NO_DATA_WITHIN_S = 2.0
 
-pytestmark = pytest.mark.skipif(
+pytestmark = [pytest.mark.browser, pytest.mark.ros, pytest.mark.slow, pytest.mark.skipif(
     find_chromium() is None,
-    reason='headless Chromium not installed (Debian package chromium; .ci/run installs it)')
+    reason='headless Chromium not installed (Debian package chromium; .ci/run installs it)')]
 
 
 def script(name):

@@ -10,7 +10,10 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.ros
 
+
+@pytest.mark.slow
 def test_demo_view_prints_a_url_that_serves_the_live_pipeline(tmp_path):
     edgefbg = Path(sys.executable).with_name('edgefbg')
     if not edgefbg.exists():

@@ -96,6 +96,7 @@ def test_a_slow_page_gets_only_the_newest():
     assert client.skipped == 99
 
 
+@pytest.mark.slow
 def test_a_stalled_page_does_not_hold_back_the_others():
     """One socket completes the WebSocket handshake and then never reads; another page keeps
     receiving at the broadcast rate, and the stalled one is skipped, not queued for."""
@@ -148,6 +149,7 @@ def script(name):
     return str(path)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('param, message', [
     ('port:=70000', "parameter 'port' must be in [0, 65535], got 70000"),
     ('send_hz:=0.0', "parameter 'send_hz' must be > 0"),
