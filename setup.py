@@ -3,12 +3,36 @@
 colcon: `colcon build --packages-select edgefbg_ros` puts the executables under
 `install/edgefbg_ros/lib/edgefbg_ros` (setup.cfg), where `ros2 run` looks for them.
 pip:    `pip install -c constraints.txt -e '.[ros,train,dev]'` (see README.md).
+
+`install_requires` is what the nodes need (`driver`, `infer`, `recorder`, `player`, `viewer`;
+test/package/test_runtime_dependencies.py); the offline pipeline (`edgefbg train`, `tune`,
+`evaluate`, ...) adds the `offline` extra, training also torch (`train` = `offline` + torch).
+Beside a system ROS: `pip install --no-deps -e .` and the runtime packages apt lacks
+(docs/usage.md, Installing).
 """
 from glob import glob
 
 from setuptools import find_packages, setup
 
 package_name = 'edgefbg_ros'
+
+RUNTIME = [
+    'setuptools',
+    'numpy>=1.26',
+    'scipy>=1.11',          # the driver's default backend `sim` (the digital twin)
+    'pyyaml>=6',            # bag metadata and QoS profiles
+    'onnxruntime>=1.18',    # infer
+    'rosbags>=0.10.9',      # CDR (de)serialisation: recorder, player, viewer, the replay backend
+    'mcap>=1.2',            # bags: recorder, player, the replay backend
+    'aiohttp>=3.9',         # viewer
+]
+OFFLINE = [
+    'matplotlib>=3.8',
+    'scikit-learn>=1.4',
+    'tqdm>=4.66',
+    'onnx>=1.16',
+    'optuna>=4.0',
+]
 
 setup(
     name=package_name,
@@ -22,31 +46,18 @@ setup(
         ('share/' + package_name + '/config',
          glob('config/*.yaml') + glob('config/*.rviz') + glob('config/*.json')),
         ('share/' + package_name + '/models', glob('models/*.onnx') + glob('models/*.md')),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.xml')),
     ],
     python_requires='>=3.10',
-    install_requires=[
-        'setuptools',
-        'numpy>=1.26',
-        'scipy>=1.11',
-        'pyyaml>=6',
-        'matplotlib>=3.8',
-        'scikit-learn>=1.4',
-        'tqdm>=4.66',
-        'onnx>=1.16',
-        'onnxruntime>=1.18',
-        'rosbags>=0.10.9',
-        'mcap>=1.2',
-        'mcap-ros2-support>=0.5',
-        'optuna>=4.0',
-        'aiohttp>=3.9',
-    ],
+    install_requires=RUNTIME,
     extras_require={
         'ros': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],
-        'train': ['torch==2.13.0', 'psycopg2-binary>=2.9'],
+        'offline': OFFLINE,
+        'train': [*OFFLINE, 'torch==2.13.0', 'psycopg2-binary>=2.9'],
         'seabreeze': ['seabreeze>=2.9'],
         'foxglove': ['foxglove-sdk>=0.30'],
         'dev': ['pytest>=8', 'pytest-timeout>=2.3', 'hypothesis>=6.100', 'ruff>=0.6',
-                'seabreeze>=2.9', 'foxglove-sdk>=0.30'],
+                'mcap-ros2-support>=0.5', 'seabreeze>=2.9', 'foxglove-sdk>=0.30'],
     },
     zip_safe=True,
     maintainer='edgefbg_ros developers',

@@ -12,6 +12,7 @@
     clock: 0.0                # Hz of /clock (rosgraph_msgs/Clock); 0 = off
     wait_for_subscribers: 0   # wait until every publisher has this many subscribers
     wait_for_topics: [""]     # per topic, e.g. ["/fbg/spectra:=2"] (inference node + recorder)
+    wait_for_matched: false   # count only readers whose /diagnostics say they matched the player
     wait_timeout: 30.0
-    delay: 0.0                # s after the subscribers are there before playing (readers match late)
+    delay: 0.0                # s after the subscribers are there before playing
     qos_depth: 100            # history of volatile publishers

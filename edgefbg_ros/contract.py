@@ -47,6 +47,22 @@ TOPIC_TYPES = {
     TOPIC_MOCAP: TYPE_MOCAP,
     TOPIC_DIAGNOSTICS: TYPE_DIAGNOSTICS,
 }
+"""The ``TOPIC_*`` names are fully qualified, as in the root namespace: the names bags and data
+sets store (docs/design.md §6), whatever namespace the nodes ran in."""
+
+NODE_TOPICS = {topic: topic if topic == TOPIC_DIAGNOSTICS else topic.lstrip('/')
+               for topic in TOPIC_TYPES}
+"""The names the nodes create for the topics of :data:`TOPIC_TYPES` (docs/design.md §3):
+relative to the node's namespace (``fbg/shape``), so ``-r __ns:=/left`` moves a fiber to
+``/left/fbg/...``; ``/diagnostics`` stays absolute."""
+
+
+def node_topic(topic: str) -> str:
+    """The name a node creates for the topic that bags store as ``topic``.
+
+    Relative for the fiber's topics (:data:`NODE_TOPICS`); any other name unchanged.
+    """
+    return NODE_TOPICS.get(topic, topic)
 
 SPECTRA_ENCODING = '32FC1'
 SPECTRA_STEP = BINS * 4

@@ -1,11 +1,13 @@
 """Documented, validated configuration fields: one helper for every configuration, ROS or not.
 
 A configuration is a dataclass whose fields carry :func:`doc` as their ``metadata``: the
-field's description (``'doc'``: for a node's parameter, what ``ros2 param describe`` shows)
-and its rule, bounds (``gt``/``ge``/``le``/``lt``) or ``choices``, which the description
-repeats. The dataclass checks itself with :func:`check_fields` (from ``__post_init__`` or a
-``validate`` method) and writes by hand only the rules one field cannot state on its own
-(one field against another, a regular expression that must compile). A refused value raises
+field's description (``'doc'``: for a node's parameter, what ``ros2 param describe`` shows),
+its rule, bounds (``gt``/``ge``/``le``/``lt``) or ``choices``, which the description
+repeats, and for a node's parameter whether it is ``live`` (the running node takes a new value
+at once; every other parameter is read-only, set at start). The dataclass checks itself with
+:func:`check_fields` (from ``__post_init__`` or a ``validate`` method) and writes by hand only
+the rules one field cannot state on its own (one field against another, a regular expression
+that must compile). A refused value raises
 :class:`~edgefbg_ros.errors.ParameterError` (a ``ConfigError``, a ``ValueError``) whose one
 line names the field and the rule.
 
@@ -28,11 +30,13 @@ _SYMBOLS = {'gt': '>', 'ge': '>=', 'lt': '<', 'le': '<='}
 
 def doc(text: str, *, gt: float | None = None, ge: float | None = None,
         le: float | None = None, lt: float | None = None,
-        choices: Iterable | None = None) -> dict:
+        choices: Iterable | None = None, live: bool = False) -> dict:
     """Field metadata: ``doc`` (the description, its rule appended in brackets) and the rule.
 
     ``gt``/``ge``: the value must be > or >= this; ``le``/``lt``: <= or < this; ``choices``:
     one of these. At most one lower and one upper bound, and no bounds beside ``choices``.
+    ``live``: a node's parameter that the running node takes at once (``ros2 param set``,
+    :func:`edgefbg_ros.nodes.common.declare_config`); without it the parameter is read-only.
     """
     rules = {k: v for k, v in (('gt', gt), ('ge', ge), ('lt', lt), ('le', le)) if v is not None}
     if (gt is not None and ge is not None) or (le is not None and lt is not None) \
@@ -41,7 +45,8 @@ def doc(text: str, *, gt: float | None = None, ge: float | None = None,
     if choices is not None:
         rules['choices'] = tuple(choices)
     shown = rule_text(rules)
-    return {'doc': f'{text} [{shown}]' if shown else text, **rules}
+    meta = {'doc': f'{text} [{shown}]' if shown else text, **rules}
+    return {**meta, 'live': True} if live else meta
 
 
 def rule_text(meta: Mapping) -> str:

@@ -1,6 +1,7 @@
 """``edgefbg dataset``: build a data set from bags, split it, describe it (docs/design.md §5, §8).
 
-edgefbg dataset build BAG... -o data.npz [--tolerance-ms T]
+edgefbg dataset build BAG... -o data.npz [--tolerance-ms T] [--unlabeled]
+    [--base-xyz X Y Z --base-rpy R P Y | --base-pose-topic TOPIC]
 edgefbg dataset split DATA --kind random|sessions|setups --seed N -o DIR
 edgefbg dataset info DATA
 """
@@ -13,12 +14,15 @@ from pathlib import Path
 import numpy as np
 
 from edgefbg_ros.data.dataset.load import load_dataset, save_dataset
+from edgefbg_ros.data.dataset.mocap import MocapOptions
 from edgefbg_ros.data.dataset.pairing import dataset_from_bags
 from edgefbg_ros.data.dataset.splits import split_indices
 
 
 def _build(args) -> int:
-    arrays, report = dataset_from_bags(args.bags, tolerance_ms=args.tolerance_ms)
+    mocap = MocapOptions(base_xyz=args.base_xyz, base_rpy=args.base_rpy,
+                         base_pose_topic=args.base_pose_topic, unlabeled=args.unlabeled)
+    arrays, report = dataset_from_bags(args.bags, tolerance_ms=args.tolerance_ms, mocap=mocap)
     print(report.summary())
     path = save_dataset(args.output, arrays)
     print(f'wrote {path} ({report.paired} samples)')
@@ -85,6 +89,23 @@ def add_parser(subparsers) -> None:
     b.add_argument('--tolerance-ms', type=float, default=5.0,
                    help='max |stamp difference| spectra-mocap (default 5 ms)')
     b.add_argument('--report', help='also write the pairing report as JSON here')
+    m = b.add_argument_group(
+        "a lab's mocap", 'markers not as the contract has them (21 ordered, in fbg_base): '
+        'move them to fbg_base and/or order them along the fiber (docs/design.md §5)')
+    m.add_argument('--base-xyz', type=float, nargs=3, metavar=('X', 'Y', 'Z'),
+                   help="position (m) of fbg_base in the markers' frame (default 0 0 0 "
+                        'when --base-rpy is given)')
+    m.add_argument('--base-rpy', type=float, nargs=3, metavar=('R', 'P', 'Y'),
+                   help="orientation (rad; roll, pitch, yaw about fixed x, y, z as tf2) of "
+                        "fbg_base in the markers' frame (default 0 0 0 when --base-xyz is "
+                        'given)')
+    m.add_argument('--base-pose-topic', metavar='TOPIC',
+                   help='geometry_msgs/PoseStamped topic with the pose of fbg_base (a base '
+                        'rigid body) in the markers\' frame, paired by stamp like the markers')
+    m.add_argument('--unlabeled', action='store_true',
+                   help='the markers are unordered (any number): order them along the fiber '
+                        'from the base; lost ones NaN, frames with ambiguous or off-spacing '
+                        'markers refused and counted')
     b.set_defaults(func=_build)
 
     s = sub.add_parser('split', help='train/val/test .npz by random, sessions or setups')

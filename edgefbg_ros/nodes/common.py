@@ -5,10 +5,12 @@ publisher would starve reliable subscribers such as a recorder); only consumers 
 ``/fbg/spectra`` may choose best effort (REP 2003, docs/ros2_ml_ecosystem.md §0.4 and §1.7).
 
 Parameters are dataclass fields (:func:`edgefbg_ros.params.doc` gives each its description
-and range); :func:`declare_config` declares them,
-converts strictly (``max_batch:=abc`` is an error naming ``max_batch``, not ``int('abc')``) and
-:func:`~edgefbg_ros.params.check_fields` enforces the ranges, so a bad value stops the node at
-start with one line instead of a spinning timer or an ``RCLError`` later.
+and range); :func:`declare_config` declares them, typed as the field and with the range in the
+descriptor, converts strictly (``max_batch:=abc`` is an error naming ``max_batch``, not
+``int('abc')``) and :func:`~edgefbg_ros.params.check_fields` enforces the ranges, so a bad value
+stops the node at start with one line instead of a spinning timer or an ``RCLError`` later.
+At run time (``ros2 param set``) a field marked ``live`` takes effect at once through the
+node's ``apply`` hook, or is refused with the same line; every other parameter is read-only.
 """
 
 from __future__ import annotations
@@ -20,12 +22,19 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Callable, Iterator
+import typing
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
 from rclpy.qos import (
     DurabilityPolicy,
     HistoryPolicy,
@@ -35,7 +44,8 @@ from rclpy.qos import (
 )
 from rclpy.signals import SignalHandlerOptions
 
-from edgefbg_ros.errors import ParameterError
+from edgefbg_ros.errors import EdgefbgError, ParameterError
+from edgefbg_ros.params import rule_text
 
 PACKAGE = 'edgefbg_ros'
 SOURCE_ROOT = Path(__file__).resolve().parents[2]
@@ -85,8 +95,11 @@ def find_share_file(relative: str) -> Path:
     return candidates[0]
 
 
-def _convert(name: str, default, value):
-    """``value`` as the type of ``default``; an int is accepted for a float, nothing else."""
+def _convert(name: str, default, value, item: type = str):
+    """``value`` as the type of ``default``; an int is accepted for a float, nothing else.
+
+    A list (``default`` a list) takes a list of ``item`` values, each converted so.
+    """
     if isinstance(default, bool):
         if isinstance(value, bool):
             return value
@@ -104,27 +117,182 @@ def _convert(name: str, default, value):
         if isinstance(value, (str, int, float)):
             return str(value)
         want = 'a string'
+    elif isinstance(default, list):
+        if value is None:           # ``topics:=[]``: rcl cannot type an empty list (NOT_SET)
+            return []
+        if isinstance(value, Iterable) and not isinstance(value, (str, bytes)):
+            return [_convert(name, item(), v) for v in value]
+        want = 'a list'
     else:
         return value
     raise ParameterError(f"parameter '{name}' must be {want}, got {value!r}")
 
 
-def declare_config(node, cls, prefix: str = ''):
+_TYPES = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER,
+          float: Parameter.Type.DOUBLE, str: Parameter.Type.STRING}
+_ARRAY_TYPES = {bool: Parameter.Type.BOOL_ARRAY, int: Parameter.Type.INTEGER_ARRAY,
+                float: Parameter.Type.DOUBLE_ARRAY, str: Parameter.Type.STRING_ARRAY}
+_INT64 = (-2 ** 63, 2 ** 63 - 1)
+
+
+class _Field:
+    """One field of a configuration as a ROS parameter: name, default, type and descriptor."""
+
+    def __init__(self, cls, f: dataclasses.Field, prefix: str) -> None:
+        self.field = f.name
+        self.name = prefix + f.name
+        self.default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        self.live = bool(f.metadata.get('live'))
+        self.item = str
+        if isinstance(self.default, list):
+            args = typing.get_args(typing.get_type_hints(cls)[f.name])
+            self.item = args[0] if args else str
+            self.type = _ARRAY_TYPES[self.item]
+        else:
+            self.type = _TYPES[type(self.default)]
+        self.meta = f.metadata
+
+    def convert(self, value):
+        """``value`` as this field's type (:class:`ParameterError` naming it otherwise)."""
+        return _convert(self.name, self.default, value, self.item)
+
+    def parameter(self, value) -> Parameter:
+        """A ROS parameter of this field's type holding ``value`` (already converted)."""
+        return Parameter(self.name, self.type, value)
+
+    def descriptor(self) -> ParameterDescriptor:
+        """The parameter's descriptor: typed, ruled, with a range; read-only unless live.
+
+        A ROS range is inclusive (and has a step, 0 here: any value). An exclusive bound
+        (``gt``/``lt``) cannot be expressed: a float field's range ends at the bound itself, which
+        :func:`~edgefbg_ros.params.check_fields` still refuses (at start and at run time, both
+        before ROS's own range check); an integer field's ends at the next integer, exactly.
+        ``additional_constraints`` states the rule as the description does (``> 0.0``).
+        """
+        d = ParameterDescriptor(description=self.meta.get('doc', ''), type=self.type.value,
+                                read_only=not self.live,
+                                additional_constraints=rule_text(self.meta))
+        low = next((self.meta[k] for k in ('gt', 'ge') if k in self.meta), None)
+        high = next((self.meta[k] for k in ('lt', 'le') if k in self.meta), None)
+        if low is None and high is None:
+            return d
+        if self.type == Parameter.Type.INTEGER:
+            d.integer_range = [IntegerRange(
+                from_value=_INT64[0] if low is None else int(low) + ('gt' in self.meta),
+                to_value=_INT64[1] if high is None else int(high) - ('lt' in self.meta),
+                step=1)]
+        elif self.type == Parameter.Type.DOUBLE:
+            d.floating_point_range = [FloatingPointRange(
+                from_value=-math.inf if low is None else float(low),
+                to_value=math.inf if high is None else float(high), step=0.0)]
+        return d
+
+
+def declare_config(node, cls, prefix: str = '', apply: Callable[[object], None] | None = None):
     """Declare one ROS parameter per field of the dataclass ``cls``; return the filled config.
 
-    Types follow the field defaults; an int given where a float is expected (``rate_hz: 200``
-    in YAML) is accepted and converted, so parameter files need not write ``200.0``. A value
-    of another type raises :class:`ParameterError` naming the parameter; ranges are checked
-    by the dataclass (``__post_init__`` calling :func:`edgefbg_ros.params.check_fields`).
+    Each parameter is statically typed as its field's default (a list field as its annotation,
+    ``list[str]``: a string array), with the field's rule in its descriptor
+    (:meth:`_Field.descriptor`: ``floating_point_range`` / ``integer_range``,
+    ``additional_constraints``). At start an int given where a float is expected
+    (``rate_hz: 200`` in YAML) is accepted and converted, so parameter files need not write
+    ``200.0``; a value of another type raises :class:`ParameterError` naming the parameter;
+    ranges are checked by the dataclass (``__post_init__`` calling
+    :func:`edgefbg_ros.params.check_fields`).
+
+    At run time (``ros2 param set``, the parameter services) a field whose :func:`~edgefbg_ros.
+    params.doc` says ``live=True`` may change: the new values are converted the same way
+    (``smoothing_ms 30`` is 30.0) and the dataclass is rebuilt from the current one
+    (:func:`dataclasses.replace`, so ``check_fields`` and the cross-field rules run); a refusal
+    is ``SetParametersResult(successful=False)`` whose reason is the line the node would print
+    at start with that value. A change that is taken is handed to ``apply(new_config)`` once
+    ROS has stored it (the node gives the values to the parts that use them). Every other field
+    is ``read_only`` (a change needs a restart): ROS refuses it. A class with live fields needs
+    ``apply``; one node declares one configuration with live fields.
     """
+    fields = [_Field(cls, f, prefix) for f in dataclasses.fields(cls)]
     values = {}
-    for f in dataclasses.fields(cls):
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        name = prefix + f.name
-        node.declare_parameter(name, default, ParameterDescriptor(
-            description=f.metadata.get('doc', ''), dynamic_typing=True))
-        values[f.name] = _convert(name, default, node.get_parameter(name).value)
-    return cls(**values)
+    for p in fields:
+        node.declare_parameter(p.name, p.default, ParameterDescriptor(
+            description=p.meta.get('doc', ''), dynamic_typing=True))
+        values[p.field] = p.convert(node.get_parameter(p.name).value)
+    config = cls(**values)
+    for p in fields:
+        node.set_descriptor(p.name, p.descriptor(),
+                            p.parameter(getattr(config, p.field)).get_parameter_value())
+    live = {p.name: p for p in fields if p.live}
+    if live and apply is None:
+        raise TypeError(f'declare_config: {cls.__name__} has live fields '
+                        f'({", ".join(live)}); pass apply')
+    if live:
+        _LiveConfig(node, config, live, apply)
+    return config
+
+
+class _LiveConfig:
+    """The run-time side of :func:`declare_config`: checks, then applies, live changes.
+
+    rclpy checks a parameter's type, range and ``read_only`` before any ``on_set`` callback, in
+    its own words. So the pre-set callback (:meth:`convert`, run first) converts the values of
+    live fields and checks the rebuilt configuration; a refused change is swapped for the current
+    values, which pass rclpy's checks, and :meth:`check` (on set) refuses that very list with the
+    configuration's reason. :meth:`take` (post set) hands the new configuration to ``apply``.
+    A read-only parameter is left to rclpy (``Trying to set a read-only parameter: NAME.``).
+    """
+
+    def __init__(self, node, config, live: dict[str, _Field], apply: Callable) -> None:
+        if getattr(node, '_edgefbg_live_config', None) is not None:
+            raise RuntimeError('declare_config: one configuration with live fields per node')
+        node._edgefbg_live_config = self
+        self.node, self.config, self.live, self.apply = node, config, live, apply
+        self._refused = threading.local()
+        self._lock = threading.Lock()
+        node.add_pre_set_parameters_callback(self.convert)
+        node.add_on_set_parameters_callback(self.check)
+        node.add_post_set_parameters_callback(self.take)
+
+    def _rebuilt(self, params: list[Parameter]):
+        """The configuration with the live values of ``params`` (None when there are none)."""
+        changes = {self.live[p.name].field: self.live[p.name].convert(p.value)
+                   for p in params if p.name in self.live}
+        return dataclasses.replace(self.config, **changes) if changes else None
+
+    def convert(self, params: list[Parameter]) -> list[Parameter]:
+        self._refused.params = None
+        try:
+            self._rebuilt(params)
+        except (EdgefbgError, ValueError) as exc:
+            stand_ins = [self.node.get_parameter(p.name) if p.name in self.live else p
+                         for p in params]
+            stand_ins = [Parameter(p.name, p.type_, p.value) for p in stand_ins]
+            self._refused.params, self._refused.reason = stand_ins, _one_line(exc)
+            return stand_ins
+        return [self.live[p.name].parameter(self.live[p.name].convert(p.value))
+                if p.name in self.live else p for p in params]
+
+    def check(self, params: list[Parameter]) -> SetParametersResult:
+        refused, self._refused.params = getattr(self._refused, 'params', None), None
+        if refused is not None and len(refused) == len(params) \
+                and all(a is b for a, b in zip(refused, params)):
+            return SetParametersResult(successful=False, reason=self._refused.reason)
+        try:
+            self._rebuilt(params)
+        except (EdgefbgError, ValueError) as exc:
+            return SetParametersResult(successful=False, reason=_one_line(exc))
+        return SetParametersResult(successful=True)
+
+    def take(self, params: list[Parameter]) -> None:
+        with self._lock:
+            config = self._rebuilt(params)
+            if config is None:
+                return
+            self.apply(config)
+            old, self.config = self.config, config
+        pairs = ((p.name, getattr(old, p.field), getattr(config, p.field))
+                 for p in self.live.values())
+        changed = [f'{name} {a!r} -> {b!r}' for name, a, b in pairs if a != b]
+        if changed:
+            self.node.get_logger().info(f"parameters set: {', '.join(changed)}")
 
 
 def take_pending(sub, limit: int) -> Iterator:

@@ -32,6 +32,7 @@ from edgefbg_ros.contract import (
     TOPIC_MOCAP,
     TOPIC_SPECTRA,
     TOPIC_WAVELENGTHS,
+    node_topic,
 )
 from edgefbg_ros.drivers import BACKENDS, make_backend
 from edgefbg_ros.drivers.acquisition import Acquisition, AcquisitionConfig
@@ -54,7 +55,12 @@ from edgefbg_ros.runtime.frames import SATURATION_COUNTS
 
 @dataclass
 class DriverConfig:
-    """Parameters of the driver node (``config/driver.yaml`` holds the same defaults)."""
+    """Parameters of the driver node (``config/driver.yaml`` holds the same defaults).
+
+    The ``live`` ones (the reconnect back-off, the saturation threshold) take effect at once on
+    the running node (:meth:`DriverNode.apply_config`); the others choose and build the backend
+    (the twin steps at ``rate_hz``), the publishers and timers: read-only.
+    """
 
     backend: str = field(default='sim', metadata=_doc('sim | replay | seabreeze',
                                                       choices=BACKENDS))
@@ -83,11 +89,13 @@ class DriverConfig:
         "seabreeze: the device's nonlinearity correction"))
     dark_file: str = field(default='', metadata=_doc(
         'seabreeze: .npy dark spectrum on the 125-bin grid, subtracted; "" = none'))
-    reconnect_min_s: float = field(default=0.5, metadata=_doc('first reconnect delay', gt=0.0))
+    reconnect_min_s: float = field(default=0.5, metadata=_doc('first reconnect delay', gt=0.0,
+                                                              live=True))
     reconnect_max_s: float = field(default=10.0, metadata=_doc('longest reconnect delay',
-                                                               gt=0.0))
+                                                               gt=0.0, live=True))
     saturation_counts: float = field(default=SATURATION_COUNTS, metadata=_doc(
-        'counts at which a spectrum counts as saturated (when the device cannot tell)', gt=0.0))
+        'counts at which a spectrum counts as saturated (when the device cannot tell)', gt=0.0,
+        live=True))
     diagnostics_period: float = field(default=1.0, metadata=_doc(
         'seconds between /diagnostics', gt=0.0))
     wait_for_subscribers: int = field(default=0, metadata=_doc(
@@ -98,6 +106,11 @@ class DriverConfig:
         if self.reconnect_max_s < self.reconnect_min_s:
             raise ParameterError(f"parameter 'reconnect_max_s' ({self.reconnect_max_s}) must "
                                  f"be >= 'reconnect_min_s' ({self.reconnect_min_s})")
+
+    def acquisition_config(self) -> AcquisitionConfig:
+        """The acquisition thread's back-off and saturation threshold."""
+        return AcquisitionConfig(self.reconnect_min_s, self.reconnect_max_s,
+                                 self.saturation_counts)
 
 
 def backend_options(cfg: DriverConfig, clock) -> dict:
@@ -129,15 +142,17 @@ class DriverNode(Node):
     def __init__(self, *, node_name: str = 'driver', config: DriverConfig | None = None,
                  backend=None, autostart: bool = True, **node_kwargs) -> None:
         super().__init__(node_name, **node_kwargs)
-        self.config = cfg = config or declare_config(self, DriverConfig)
+        self.config = cfg = config or declare_config(self, DriverConfig,
+                                                     apply=self.apply_config)
         clock = self._now_ns
         self.backend = backend or make_backend(cfg.backend, **backend_options(cfg, clock))
         overrides = QoSOverridingOptions.with_default_policies()
-        self.pub_spectra = self.create_publisher(Image, TOPIC_SPECTRA, SPECTRA_PUB_QOS,
+        self.pub_spectra = self.create_publisher(Image, node_topic(TOPIC_SPECTRA),
+                                                 SPECTRA_PUB_QOS,
                                                  qos_overriding_options=overrides)
-        self.pub_wl = self.create_publisher(Float32MultiArray, TOPIC_WAVELENGTHS,
+        self.pub_wl = self.create_publisher(Float32MultiArray, node_topic(TOPIC_WAVELENGTHS),
                                             WAVELENGTHS_QOS)
-        self.pub_mocap = (self.create_publisher(PoseArray, TOPIC_MOCAP, SHAPE_QOS)
+        self.pub_mocap = (self.create_publisher(PoseArray, node_topic(TOPIC_MOCAP), SHAPE_QOS)
                           if cfg.publish_mocap else None)
         self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS,
                                               DIAGNOSTICS_QOS)
@@ -151,9 +166,7 @@ class DriverNode(Node):
         self.wavelengths_published = False
         self.sent = 0
         self.acquisition = Acquisition(
-            self.backend, self._publish_triplet,
-            AcquisitionConfig(cfg.reconnect_min_s, cfg.reconnect_max_s, cfg.saturation_counts),
-            on_state=self._on_state)
+            self.backend, self._publish_triplet, cfg.acquisition_config(), on_state=self._on_state)
         self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
         self._start_timer = None
         if autostart and cfg.wait_for_subscribers > 0:
@@ -161,11 +174,20 @@ class DriverNode(Node):
         elif autostart:
             self.acquisition.start()
 
+    def apply_config(self, cfg: DriverConfig) -> None:
+        """Take the live parameters of ``cfg`` (``ros2 param set``), already checked.
+
+        The acquisition thread reads its (frozen) configuration at each spectrum and each
+        reconnect, so one reference swap is safe against it.
+        """
+        self.acquisition.config = cfg.acquisition_config()
+        self.config = cfg
+
     def _start_when_subscribed(self) -> None:
         if self.pub_spectra.get_subscription_count() >= self.config.wait_for_subscribers:
             self.destroy_timer(self._start_timer)
             self.get_logger().info(f'{self.config.wait_for_subscribers} subscriber(s) on '
-                                   f'{TOPIC_SPECTRA}; starting')
+                                   f'{self.pub_spectra.topic_name}; starting')
             self.acquisition.start()
 
     def _now_ns(self) -> int:

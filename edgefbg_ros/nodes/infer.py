@@ -49,6 +49,7 @@ from edgefbg_ros.contract import (
     TOPIC_SHAPE,
     TOPIC_SPECTRA,
     TOPIC_WAVELENGTHS,
+    node_topic,
 )
 from edgefbg_ros.errors import EdgefbgError, ParameterError
 from edgefbg_ros.nodes.common import (
@@ -77,7 +78,13 @@ from edgefbg_ros.runtime.smoothing import SmoothingConfig
 
 @dataclass
 class InferConfig:
-    """Parameters of the inference node (``config/infer.yaml`` holds the same defaults)."""
+    """Parameters of the inference node (``config/infer.yaml`` holds the same defaults).
+
+    The ``live`` ones (frame limits, scheduling under overload and its budget, smoothing, the
+    noise warning, log throttling) take effect at once when set on the running node
+    (:meth:`InferNode.apply_config`); the others (model, providers, threads, ``max_batch``,
+    ``inline``, ``warmup``, ``frame_id``, ``diagnostics_period``) are read-only.
+    """
 
     model_path: str = field(default='', metadata=_doc(
         "ONNX model; '' = the shipped models/edgefbg_siamese.onnx (share dir or source tree)"))
@@ -89,49 +96,53 @@ class InferConfig:
         'frame_id of the PoseArray, the Path and every pose in it'))
     overload_policy: str = field(default='batch', metadata=_doc(
         'batch: run all pending frames in one call; latest: run the newest, drop the rest',
-        choices=POLICIES))
+        choices=POLICIES, live=True))
     max_batch: int = field(default=64, metadata=_doc('most frames per model call', ge=1))
     max_pending: int = field(default=64, metadata=_doc(
-        'frames held while the model is busy; older ones beyond this are dropped', ge=1))
+        'frames held while the model is busy; older ones beyond this are dropped', ge=1,
+        live=True))
     inline: bool = field(default=True, metadata=_doc(
         'run a lone frame on the executor thread when the model is idle (skips a thread '
         'hand-over); a backlog always goes to the batching worker'))
     latency_budget_ms: float = field(default=50.0, metadata=_doc(
         'a shape is published within this of its stamp, or its frame is dropped (counted); '
-        'batches are sized from the measured model cost; 0 = no budget', ge=0.0))
+        'batches are sized from the measured model cost; 0 = no budget (a change applies to '
+        'the frames received after it)', ge=0.0, live=True))
     late_shapes: str = field(default='drop', metadata=_doc(
         'a shape ready after its budget anyway (a call slower than its estimate): drop '
-        '(counted in dropped_late and budget_misses) or publish it late', choices=LATE_POLICIES))
+        '(counted in dropped_late and budget_misses) or publish it late', choices=LATE_POLICIES,
+        live=True))
     latency_headroom_ms: float = field(default=5.0, metadata=_doc(
         'the end of the budget kept free for delivery to subscribers: shapes leave the node '
-        'within latency_budget_ms minus this; below latency_budget_ms', ge=0.0))
+        'within latency_budget_ms minus this; below latency_budget_ms', ge=0.0, live=True))
     warmup: bool = field(default=True, metadata=_doc(
         'run the model on every batch size first (and time it for the budget)'))
     negative_floor: float = field(default=FrameLimits.negative_floor, metadata=_doc(
-        'counts below this reject a frame (broken dark correction)', le=0.0))
+        'counts below this reject a frame (broken dark correction)', le=0.0, live=True))
     saturation_counts: float = field(default=FrameLimits.saturation_counts, metadata=_doc(
-        'counts at or above this are a clipped bin', gt=0.0))
+        'counts at or above this are a clipped bin', gt=0.0, live=True))
     max_saturated_bins: int = field(default=FrameLimits.max_saturated_bins, metadata=_doc(
-        'clipped bins tolerated per frame', ge=0))
+        'clipped bins tolerated per frame', ge=0, live=True))
     min_peak_counts: float = field(default=FrameLimits.min_peak_counts, metadata=_doc(
-        'reject a frame whose spectrum peak is below this (no light); 0 = off', ge=0.0))
+        'reject a frame whose spectrum peak is below this (no light); 0 = off', ge=0.0,
+        live=True))
     smoothing_ms: float = field(default=SmoothingConfig.tau_ms, metadata=_doc(
         'time constant of a causal low-pass filter on the published shapes (the shape at a '
         "stamp lags the fiber by about this); 0 = each frame's shape as the model gave it",
-        ge=0.0))
+        ge=0.0, live=True))
     smoothing_reset_ms: float = field(default=SmoothingConfig.reset_ms, metadata=_doc(
         'a gap between frames longer than this (lost frames, a paused replay) restarts the '
-        'filter from the new shape', gt=0.0))
+        'filter from the new shape', gt=0.0, live=True))
     noise_warn_ratio: float = field(default=1.5, metadata=_doc(
         "/diagnostics warns while the spectra's read-out noise (standard deviation relative to "
         'the light, last 200 frames) exceeds this times the noise the model was trained at '
         '(its edgefbg.input_noise_fano; how the error grows with the noise: '
         'benchmarks/bench_noise.py); 0 = off',
-        ge=0.0))
+        ge=0.0, live=True))
     diagnostics_period: float = field(default=1.0, metadata=_doc(
         'seconds between /diagnostics', gt=0.0))
     log_throttle_s: float = field(default=2.0, metadata=_doc(
-        'seconds between repeated warnings', ge=0.0))
+        'seconds between repeated warnings', ge=0.0, live=True))
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -139,6 +150,21 @@ class InferConfig:
             raise ParameterError(f"parameter 'latency_headroom_ms' must be below "
                                  f"latency_budget_ms ({self.latency_budget_ms:g}), got "
                                  f"{self.latency_headroom_ms:g}")
+
+    def frame_limits(self) -> FrameLimits:
+        """What the frame gate accepts."""
+        return FrameLimits(self.negative_floor, self.saturation_counts, self.max_saturated_bins,
+                           self.min_peak_counts)
+
+    def batch_config(self) -> BatchConfig:
+        """How the batch runner schedules the model."""
+        return BatchConfig(self.overload_policy, self.max_batch, self.max_pending, self.inline,
+                           self.latency_budget_ms * 1e-3, self.late_shapes,
+                           self.latency_headroom_ms * 1e-3)
+
+    def smoothing(self) -> SmoothingConfig:
+        """The low-pass filter on the published shapes."""
+        return SmoothingConfig(self.smoothing_ms, self.smoothing_reset_ms)
 
 
 class InferNode(Node):
@@ -151,34 +177,29 @@ class InferNode(Node):
     def __init__(self, *, node_name: str = 'infer', config: InferConfig | None = None,
                  **node_kwargs) -> None:
         super().__init__(node_name, **node_kwargs)
-        self.config = config or declare_config(self, InferConfig)
+        self.config = config or declare_config(self, InferConfig, apply=self.apply_config)
         cfg = self.config
         path = cfg.model_path or str(find_share_file(SHIPPED_MODEL))
         self.model = ShapeModel(path, providers=cfg.providers,
                                 intra_op_threads=cfg.intra_op_threads)
-        limits = FrameLimits(cfg.negative_floor, cfg.saturation_counts, cfg.max_saturated_bins,
-                             cfg.min_peak_counts)
-        batch_cfg = BatchConfig(cfg.overload_policy, cfg.max_batch, cfg.max_pending, cfg.inline,
-                                cfg.latency_budget_ms * 1e-3, cfg.late_shapes,
-                                cfg.latency_headroom_ms * 1e-3)
         sizes = tuple(sorted({1, 2, 4, 8, 16, cfg.max_batch}))
         costs = self.model.warmup(sizes, repeats=2) if cfg.warmup else {}
         self.get_logger().info(f'model {self.model.model_id} ({path}) on '
                                f'{",".join(self.model.providers)}; policy {cfg.overload_policy}')
-        self.gate = FrameGate(limits, self.model.check_wavelengths,
+        self.gate = FrameGate(cfg.frame_limits(), self.model.check_wavelengths,
                               training_noise(self.model.metadata))
         clock = self.get_clock()
         self.sink = ShapeSink(ShapeCdr(cfg.frame_id).fill, self._publish_shape,
                               lambda: clock.now().nanoseconds, self._on_nonfinite,
-                              SmoothingConfig(cfg.smoothing_ms, cfg.smoothing_reset_ms))
+                              cfg.smoothing())
         overrides = QoSOverridingOptions.with_default_policies()
-        self.pub_shape = self.create_publisher(PoseArray, TOPIC_SHAPE, SHAPE_QOS,
+        self.pub_shape = self.create_publisher(PoseArray, node_topic(TOPIC_SHAPE), SHAPE_QOS,
                                                qos_overriding_options=overrides)
-        self.pub_path = self.create_publisher(Path, TOPIC_PATH, SHAPE_QOS,
+        self.pub_path = self.create_publisher(Path, node_topic(TOPIC_PATH), SHAPE_QOS,
                                               qos_overriding_options=overrides)
         self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS,
                                               DIAGNOSTICS_QOS)
-        self.runner = BatchRunner(self.model.predict, self.sink, batch_cfg,
+        self.runner = BatchRunner(self.model.predict, self.sink, cfg.batch_config(),
                                   on_error=self._on_model_error)
         self.runner.cost.seed(costs)
         if costs and cfg.latency_budget_ms and costs[1] * 1e3 > cfg.latency_budget_ms:
@@ -186,14 +207,26 @@ class InferNode(Node):
                 f'one model call takes {costs[1] * 1e3:.1f} ms, more than latency_budget_ms '
                 f'({cfg.latency_budget_ms:g}): shapes will miss the budget (counted)')
         self.runner.start()
-        self.sub_spectra = self.create_subscription(Image, TOPIC_SPECTRA, self._on_spectra,
-                                                    SPECTRA_SUB_QOS,
+        self.sub_spectra = self.create_subscription(Image, node_topic(TOPIC_SPECTRA),
+                                                    self._on_spectra, SPECTRA_SUB_QOS,
                                                     qos_overriding_options=overrides)
-        self.create_subscription(Float32MultiArray, TOPIC_WAVELENGTHS, self._on_wavelengths,
-                                 WAVELENGTHS_QOS)
+        self.create_subscription(Float32MultiArray, node_topic(TOPIC_WAVELENGTHS),
+                                 self._on_wavelengths, WAVELENGTHS_QOS)
         self.health = InferHealth(self.gate, self.runner, self.sink, self.model, cfg,
                                   self.sub_spectra.get_publisher_count)
         self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
+
+    def apply_config(self, cfg: InferConfig) -> None:
+        """Take the live parameters of ``cfg`` (``ros2 param set``), already checked.
+
+        :func:`~edgefbg_ros.nodes.common.declare_config` calls it; the next frame is gated,
+        scheduled, smoothed and judged with them. Each part takes its new value in one step,
+        safe against the batching worker.
+        """
+        self.gate.set_limits(cfg.frame_limits())
+        self.runner.configure(cfg.batch_config())
+        self.sink.set_smoothing(cfg.smoothing())
+        self.health.config = self.config = cfg
 
     def _log_refusal(self, refusal: Refusal) -> None:
         self.get_logger().warning(refusal.text, throttle_duration_sec=self.config.log_throttle_s)
@@ -237,6 +270,9 @@ class InferNode(Node):
     def _publish_diagnostics(self) -> None:
         values = self.health.values()
         level, text = self.health.level(values, time.monotonic())
+        # The publishers this node's reader has matched, keyed as the recorder keys them
+        # (``TOPIC publishers``, the resolved name): what the player's wait_for_matched reads.
+        values[f'{self.sub_spectra.topic_name} publishers'] = values['spectra_publishers']
         self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(),
                                                f'{self.get_name()}: shape inference', level,
                                                text, self.model.model_id, values))

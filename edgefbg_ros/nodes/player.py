@@ -5,11 +5,18 @@ Messages go out as the CDR bytes stored in the bag (rclpy's ``Publisher.publish`
 ``bytes`` and sends them with ``publish_raw``), so nothing is deserialized on the way.
 Publishers offer the QoS :func:`edgefbg_ros.data.bag.qos.player_qos` derives from what the bag
 recorded (transient local kept for ``/fbg/wavelengths``, so a subscriber that starts late
-still gets the axis). Timing follows the log times divided by ``rate``
-(:func:`edgefbg_ros.data.bag.play.schedule`); ``start_offset`` skips the first seconds but still
-sends the last message of each latched topic before the offset. ``clock`` > 0 publishes
-``/clock`` (rosgraph_msgs/Clock) at that rate with the bag's time, for ``use_sim_time``. A
-damaged bag (truncated file, torn summary) plays its complete chunks, with a warning.
+still gets the axis). The fiber's topics play in the player's namespace (docs/design.md §3:
+with ``-r __ns:=/left`` a bag's ``/fbg/spectra`` goes out on ``/left/fbg/spectra``), any
+other topic under its stored name, a ``remap`` entry's topic where it says. Timing follows the
+log times divided by ``rate`` (:func:`edgefbg_ros.data.bag.play.schedule`); ``start_offset``
+skips the first seconds but still sends the last message of each latched topic before the
+offset. ``clock`` > 0 publishes ``/clock`` (rosgraph_msgs/Clock) at that rate with the bag's
+time, for ``use_sim_time``. A damaged bag (truncated file, torn summary) plays its complete
+chunks, with a warning.
+``wait_for_subscribers`` / ``wait_for_topics`` count the readers the player's writers matched;
+with ``wait_for_matched`` only those that also say, in ``/diagnostics``, that their reader
+matched the player (DDS matches the two ends separately), so the first message is not lost
+to a reader that matches late.
 
 Exit 0 when played or on SIGINT/SIGTERM; 2 for a bad parameter or an unreadable bag; 1 when
 the subscribers asked for never came or a corrupt chunk is met while playing. For
@@ -23,14 +30,17 @@ import sys
 import threading
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 
+from edgefbg_ros.contract import TOPIC_DIAGNOSTICS, node_topic
 from edgefbg_ros.data.bag.play import PlayerConfig, open_source, schedule
 from edgefbg_ros.data.bag.qos import player_qos
 from edgefbg_ros.errors import BagError, ConfigError, EdgefbgError
-from edgefbg_ros.nodes.common import declare_config, run_node
+from edgefbg_ros.nodes.common import declare_config, run_node, take_pending
 from edgefbg_ros.nodes.raw_topics import message_class, rclpy_qos
 
 
@@ -72,7 +82,7 @@ class PlayerNode(Node):
             qos = player_qos(topic, info.offered_qos, self.config.qos_depth)
             if qos.latched:
                 self.latched.add(topic)
-            self.pubs[topic] = self.create_publisher(cls, remaps.get(topic, topic),
+            self.pubs[topic] = self.create_publisher(cls, remaps.get(topic, node_topic(topic)),
                                                      rclpy_qos(qos))
         self.topics = sorted(self.pubs)
         if not self.topics:
@@ -83,22 +93,54 @@ class PlayerNode(Node):
                               f'played (playing {sorted(self.pubs)})')
         self.clock_pub = (self.create_publisher(Clock, '/clock', 10)
                           if self.config.clock > 0 else None)
+        self.reports: dict[tuple[str, str, str], int] = {}
+        """``(topic, status name, hardware id)``: publishers that reader says it matched."""
+        self._reports_sub = (self.create_subscription(
+            DiagnosticArray, TOPIC_DIAGNOSTICS, lambda _msg: None, QoSProfile(depth=100))
+            if self.config.wait_for_matched else None)
         self.played = 0
 
+    def ready(self, topic: str) -> int:
+        """The subscribers of ``topic``'s publisher that count for the waits.
+
+        Those its writer has matched; with ``wait_for_matched`` (volatile topics), no more
+        than the readers whose latest ``TOPIC publishers`` report counts every publisher the
+        graph has on the topic, the player's among them.
+        """
+        pub = self.pubs[topic]
+        matched = pub.get_subscription_count()
+        if self._reports_sub is None or topic in self.latched:
+            return matched
+        publishers = self.count_publishers(pub.topic_name)
+        said = sum(1 for (name, _, _), n in self.reports.items()
+                   if name == pub.topic_name and n >= publishers)
+        return min(matched, said)
+
+    def _take_reports(self) -> None:
+        for msg in take_pending(self._reports_sub, 1000):
+            for status in msg.status:
+                for kv in status.values:
+                    topic, sep, rest = kv.key.rpartition(' publishers')
+                    if sep and not rest and kv.value.isdigit():
+                        self.reports[(topic, status.name, status.hardware_id)] = int(kv.value)
+
     def wait_for_subscribers(self) -> None:
-        """Block until every publisher has the subscribers asked for."""
+        """Block until every publisher has the subscribers asked for (see :meth:`ready`)."""
         need = {t: self.config.wait_for_subscribers for t in self.pubs}
         need.update(self.config.waits())
         deadline = time.monotonic() + self.config.wait_timeout
         while not self.stopping.is_set():
-            short = [self.pubs[t].topic_name for t, n in need.items()
-                     if self.pubs[t].get_subscription_count() < n]
+            if self._reports_sub is not None:
+                self._take_reports()
+            short = [self.pubs[t].topic_name for t, n in need.items() if self.ready(t) < n]
             if not short:
                 return
             if time.monotonic() > deadline:
+                what = ', readers that report having matched' if self._reports_sub else ''
                 raise SubscribersMissing(
-                    f'too few subscribers on {short} after {self.config.wait_timeout} s '
-                    '(wait_for_subscribers, wait_for_topics)')
+                    f'too few subscribers{what} on {short} after {self.config.wait_timeout} s '
+                    '(wait_for_subscribers, wait_for_topics'
+                    f'{", wait_for_matched" if what else ""})')
             self.stopping.wait(0.01)
 
     def publish_clock(self, bag_ns: int) -> None:

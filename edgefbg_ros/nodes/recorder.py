@@ -7,8 +7,11 @@ the reception time as MCAP log time and the header stamp inside the message (doc
 :mod:`edgefbg_ros.data.bag.record`; the subscription QoS follows
 :func:`edgefbg_ros.data.bag.qos.recorder_qos` (reliable with a deep reader history, transient
 local when every publisher offers it, so the latched ``/fbg/wavelengths`` is not missed when
-the recorder starts second). ``/diagnostics`` says, per topic, how many publishers its
-subscription has matched (``TOPIC publishers``): DDS matches the two ends separately, and a
+the recorder starts second). The topics are its namespace's and keep their root-namespace names
+in the bag (:meth:`~edgefbg_ros.data.bag.record.RecorderConfig.bag_names`: ``-r __ns:=/left``
+records ``/left/fbg/spectra`` as ``/fbg/spectra``, docs/design.md §6). ``/diagnostics`` says,
+per topic subscribed to, how many publishers its subscription has matched (``TOPIC
+publishers``; messages and bytes per name in the bag): DDS matches the two ends separately, and a
 volatile reader drops what a writer sent before the reader matched it, so a publisher that
 starts a burst as soon as it sees the recorder can lose it; waiting for this count cannot.
 
@@ -46,6 +49,7 @@ class RecorderNode(Node):
         super().__init__(node_name, **node_kwargs)
         self.config = declare_config(self, RecorderConfig)
         self._sim_time = bool(self.get_parameter('use_sim_time').value)
+        self._names = self.config.bag_names(self.resolve_topic_name)
         writer = open_bag(self.config)
         self.output = writer.path
         self._stopped = self.create_guard_condition(self._raise_stop)
@@ -53,6 +57,8 @@ class RecorderNode(Node):
                             min_free_mb=self.config.min_free_mb,
                             on_error=lambda _error: self._stopped.trigger())
         self._subs: dict[str, object] = {}
+        self._stored: dict[str, str] = {}
+        """Bag name -> the topic recorded under it."""
         self._skipped: set[str] = set()
         self._matched: dict[str, int] = {}
         self._diag_pub = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS,
@@ -70,7 +76,13 @@ class RecorderNode(Node):
     def scan(self) -> None:
         """Subscribe to selected topics that appeared, once their type is known."""
         for topic, msgtypes in self.get_topic_names_and_types():
-            if topic in self._subs or topic in self._skipped or not self.config.wants(topic):
+            stored = self.config.stored_name(topic, self._names)
+            if topic in self._subs or topic in self._skipped or stored is None:
+                continue
+            if stored in self._stored:
+                self.get_logger().warning(f'not recording {topic}: {self._stored[stored]} is '
+                                          f'recorded as {stored} already')
+                self._skipped.add(topic)
                 continue
             if len(msgtypes) != 1:
                 self.get_logger().warning(f'not recording {topic}: it has more than one '
@@ -87,14 +99,16 @@ class RecorderNode(Node):
                        for i in self.get_publishers_info_by_topic(topic)]
             if not offered:
                 continue
-            self.sink.add_topic(topic, msgtypes[0], qos_to_yaml(offered))
+            self.sink.add_topic(stored, msgtypes[0], qos_to_yaml(offered))
             qos = recorder_qos(offered, self.config.qos_depth)
             self._matched[topic] = 0
+            self._stored[stored] = topic
             self._subs[topic] = self.create_subscription(
-                cls, topic, lambda raw, info, t=topic: self._on_message(t, raw, info),
+                cls, topic, lambda raw, info, b=stored: self._on_message(b, raw, info),
                 rclpy_qos(qos), raw=True, event_callbacks=SubscriptionEventCallbacks(
                     matched=lambda status, t=topic: self._on_matched(t, status)))
-            self.get_logger().info(f'recording {topic} [{msgtypes[0]}] {qos.reliability} '
+            alias = f' as {stored}' if stored != topic else ''
+            self.get_logger().info(f'recording {topic}{alias} [{msgtypes[0]}] {qos.reliability} '
                                    f'{qos.durability}')
 
     def _on_matched(self, topic: str, status) -> None:

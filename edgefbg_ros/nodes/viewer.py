@@ -9,7 +9,9 @@ server (:class:`~edgefbg_ros.viewer.server.ViewerServer`) runs on its own thread
 is its own process, so a page costs the pipeline only this process's share of the CPU, and it
 runs at a lower CPU priority (``nice``, default 10: :mod:`~edgefbg_ros.viewer.priority`). With
 ``foxglove_port`` > 0 it also forwards every message's bytes to the Foxglove app
-(:class:`~edgefbg_ros.viewer.foxglove_bridge.FoxgloveBridge`, adding ``/fbg/path``).
+(:class:`~edgefbg_ros.viewer.foxglove_bridge.FoxgloveBridge`, adding ``/fbg/path``). Topics
+are relative to the node's namespace (``-r __ns:=/left`` views ``/left/fbg/shape``); the page
+and the Foxglove channels name them as in the root namespace, so one layout fits every fiber.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from edgefbg_ros.contract import (
     TOPIC_SPECTRA,
     TOPIC_TYPES,
     TOPIC_WAVELENGTHS,
+    node_topic,
 )
 from edgefbg_ros.errors import EdgefbgError
 from edgefbg_ros.nodes.common import WAVELENGTHS_QOS, declare_config, spin_node, take_pending
@@ -48,7 +51,8 @@ class ViewerNode(Node):
     def __init__(self, *, node_name: str = 'viewer', config: ViewerConfig | None = None,
                  **node_kwargs) -> None:
         super().__init__(node_name, **node_kwargs)
-        self.config = cfg = config or declare_config(self, ViewerConfig)
+        self.config = cfg = config or declare_config(self, ViewerConfig,
+                                                     apply=self.apply_config)
         lower_priority(cfg.nice)
         self.state = LiveState(cfg)
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=cfg.qos_depth,
@@ -65,15 +69,23 @@ class ViewerNode(Node):
         self.subs = {}
         for topic, (cls, handler) in handlers.items():
             self.subs[topic] = self.create_subscription(
-                cls, topic, lambda raw, t=topic, h=handler: self._on(t, h, raw), qos, raw=True)
-        self.create_subscription(Float32MultiArray, TOPIC_WAVELENGTHS, self._on_wavelengths,
-                                 WAVELENGTHS_QOS, raw=True)
+                cls, node_topic(topic), lambda raw, t=topic, h=handler: self._on(t, h, raw), qos,
+                raw=True)
+        self.create_subscription(Float32MultiArray, node_topic(TOPIC_WAVELENGTHS),
+                                 self._on_wavelengths, WAVELENGTHS_QOS, raw=True)
         self.server = ViewerServer(self.state, cfg)
         self.url = self.server.start()
         self.get_logger().info(f'live view on {self.url}')
         print(f'viewer: open {self.url}', flush=True)
         if self.bridge is not None:
             print(f'viewer: Foxglove WebSocket on {self.bridge.url}', flush=True)
+
+    def apply_config(self, cfg: ViewerConfig) -> None:
+        """Take the live parameters of ``cfg`` (``ros2 param set``), already checked.
+
+        The view model reads them at each snapshot (the server's thread): one reference swap.
+        """
+        self.state.config = self.server.config = self.config = cfg
 
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds

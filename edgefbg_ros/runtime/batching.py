@@ -168,6 +168,24 @@ class BatchRunner:
             self._thread.join(timeout)
             self._thread = None
 
+    def configure(self, config: BatchConfig) -> None:
+        """Schedule with ``config`` from the next call on (any thread).
+
+        Policy, ``max_pending``, budget, headroom and ``late`` may change; ``max_batch`` and
+        ``inline`` may not (the batch buffer is allocated for ``max_batch``; ``inline``
+        decides who wakes the worker). The swap is made under the runner's lock, so a call is
+        selected with one configuration; frames already pending keep the deadline they got
+        on arrival.
+        """
+        if (config.max_batch, config.inline) != (self.config.max_batch, self.config.inline):
+            raise ValueError('max_batch and inline cannot change while the runner runs')
+        with self._cond:
+            self.config = config
+            while len(self._pending) > config.max_pending:
+                self._pending.popleft()
+                self.dropped += 1
+            self._cond.notify()
+
     def submit(self, spectra: np.ndarray, stamp_ns: int, received: float | None = None,
                age: float = 0.0) -> None:
         """Queue one validated frame ``[3, 125]`` float32 with its header stamp (ns).
@@ -177,15 +195,15 @@ class BatchRunner:
         under way when it arrived; it shortens the frame's budget.
         """
         t = self.clock() if received is None else received
-        budget = self.config.budget_s
-        deadline = t + budget - self.config.headroom_s - age if budget > 0 else np.inf
         with self._cond:
+            cfg = self.config
+            deadline = t + cfg.budget_s - cfg.headroom_s - age if cfg.budget_s > 0 else np.inf
             self._pending.append((spectra, int(stamp_ns), t, deadline))
             self.submitted += 1
-            while len(self._pending) > self.config.max_pending:
+            while len(self._pending) > cfg.max_pending:
                 self._pending.popleft()
                 self.dropped += 1
-            if self._busy or not self.config.inline:
+            if self._busy or not cfg.inline:
                 self._cond.notify()
 
     @property
@@ -255,8 +273,8 @@ class BatchRunner:
 
     def _select(self) -> list:
         """The frames of the next call (under the lock); the ones given up are counted."""
-        pending = self._pending
-        if self.config.budget_s > 0:
+        pending, cfg = self._pending, self.config
+        if cfg.budget_s > 0:
             now = self.clock()
             live = [f for f in pending if f[3] > now]
             late = len(pending) - len(live)
@@ -267,13 +285,13 @@ class BatchRunner:
                 pending.extend(live)
             if not pending:
                 return []
-        if self.config.policy == 'latest':
+        if cfg.policy == 'latest':
             newest = pending.pop()
             self.dropped += len(pending)
             pending.clear()
             return [newest]
-        n = min(len(pending), self.config.max_batch)
-        if self.config.budget_s > 0:
+        n = min(len(pending), cfg.max_batch)
+        if cfg.budget_s > 0:
             n = self._fitting(now, n)
             older = len(pending) - n
             for _ in range(older):
@@ -292,6 +310,7 @@ class BatchRunner:
 
     def run_once(self, frames: list) -> None:
         """Run one model call over ``frames`` (``(spectra, stamp_ns, received)``) and sink it."""
+        cfg = self.config
         n = len(frames)
         x = self._batch[:n]
         for k, frame in enumerate(frames):
@@ -309,8 +328,8 @@ class BatchRunner:
         self.calls += 1
         valid = np.isfinite(y).all(axis=(1, 2))
         self.nonfinite += int(n - valid.sum())
-        budgeted = self.config.budget_s > 0
-        if budgeted and self.config.late == 'drop':
+        budgeted = cfg.budget_s > 0
+        if budgeted and cfg.late == 'drop':
             self._sink_on_time(frames, y, stamps, valid, received, t0)
             return
         try:

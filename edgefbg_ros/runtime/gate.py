@@ -32,10 +32,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edgefbg_ros.data.bag.messages import time_to_ns
 from edgefbg_ros.runtime.frames import FrameLimits, RejectReason, check_image
 from edgefbg_ros.runtime.noise import NoiseMonitor
-from edgefbg_ros.runtime.stamps import STAMP_REJECTIONS, StampTracker, StampVerdict
+from edgefbg_ros.runtime.stamps import STAMP_REJECTIONS, StampTracker, StampVerdict, time_to_ns
 from edgefbg_ros.runtime.stats import RateMeter
 
 WAVELENGTH_MISMATCH = 'wavelength_mismatch'
@@ -133,6 +132,14 @@ class FrameGate:
             return self._refuse(check.reason.value, check.detail)
         self.noise.add(check.spectra)
         return Admitted(check.spectra, stamp, self.stamps.age_ns(stamp, arrival_ns) * 1e-9)
+
+    def set_limits(self, limits: FrameLimits) -> None:
+        """Check the frames admitted from now on against ``limits`` (any thread).
+
+        One reference swap: :meth:`admit` reads ``limits`` once per frame, so a frame is checked
+        against the old limits or the new ones, never a mix.
+        """
+        self.limits = limits
 
     def set_wavelengths(self, wavelengths) -> str | None:
         """Take a received wavelength axis; the mismatch in words, or None.

@@ -56,6 +56,15 @@ class ShapeSink:
         self.output_rate = RateMeter()
         self.published = 0
 
+    def set_smoothing(self, smoothing: SmoothingConfig) -> None:
+        """Smooth the shapes of the calls that follow with ``smoothing`` (any thread).
+
+        :meth:`~edgefbg_ros.runtime.smoothing.ShapeSmoother.configure`: the filter keeps its
+        state, so a new time constant blends on from the last shape; switched off, it forgets
+        it, and switched on again it starts from the next shape.
+        """
+        self.smoother.configure(smoothing)
+
     def __call__(self, points: np.ndarray, stamps: np.ndarray, valid: np.ndarray,
                  received: np.ndarray) -> None:
         """One call's results, as :data:`~edgefbg_ros.runtime.batching.ResultSink` gives them."""

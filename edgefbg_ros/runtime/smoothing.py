@@ -58,6 +58,15 @@ class ShapeSmoother:
         """Forget the past: the next shape is taken as it is."""
         self.state, self.stamp_ns = None, None
 
+    def configure(self, config: SmoothingConfig) -> None:
+        """Filter with ``config`` from the next shape on; safe from another thread.
+
+        Only the reference to the (frozen) configuration changes here; the state belongs to
+        the thread that smooths (:meth:`apply` reads the configuration once per batch, and
+        drops the state while the filter is off).
+        """
+        self.config = config
+
     def update(self, points: np.ndarray, stamp_ns: int) -> np.ndarray:
         """The smoothed shape for ``points`` ``[21, 3]`` m at ``stamp_ns`` (a new array)."""
         points = np.asarray(points, np.float64)
@@ -75,8 +84,13 @@ class ShapeSmoother:
         return self.state.astype(np.float32)
 
     def apply(self, points: np.ndarray, stamps_ns: np.ndarray) -> np.ndarray:
-        """Smooth a batch ``[N, 21, 3]`` of consecutive shapes (stamp order) in place of it."""
+        """Smooth a batch ``[N, 21, 3]`` of consecutive shapes (stamp order) in place of it.
+
+        While the filter is off the shapes pass as they are and the state is dropped, so a
+        filter switched on again (:meth:`configure`) starts from the next shape.
+        """
         if not self.config.enabled:
+            self.reset()
             return points
         return np.stack([self.update(p, s) for p, s in zip(points, stamps_ns)])
 

@@ -47,6 +47,11 @@ MIN_DIFFS = 8
 """Stamp differences needed before the period is trusted; earlier gaps are judged then."""
 
 
+def time_to_ns(stamp) -> int:
+    """Nanoseconds since the epoch of a ``builtin_interfaces/msg/Time`` (rclpy's or rosbags')."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
 class StampTracker:
     """Checks each stamp against the newest one, counts missing frames, estimates age.
 

@@ -14,6 +14,8 @@ class ViewerConfig:
 
     The defaults bind to the loopback interface only (docs/design.md §3: never all interfaces
     unless asked): the page shows the lab's live data to whoever can reach the port.
+    The node takes the ``live`` ones (when a topic counts as silent) at once; the others shape
+    the server, the subscriptions or what a page is sent when it opens: read-only.
     """
 
     host: str = field(default='127.0.0.1', metadata=doc(
@@ -27,10 +29,10 @@ class ViewerConfig:
         '/fbg/spectra triplets decoded and pushed per second (all are counted for the rate)',
         gt=0))
     stale_s: float = field(default=1.0, metadata=doc(
-        'a data topic silent this long is shown as "no data"', gt=0))
+        'a data topic silent this long is shown as "no data"', gt=0, live=True))
     diagnostics_stale_s: float = field(default=3.0, metadata=doc(
         '/diagnostics silent this long is shown as "no data" (nodes publish once a second)',
-        gt=0))
+        gt=0, live=True))
     rate_window_s: float = field(default=2.0, metadata=doc(
         'seconds over which the rates in and out are counted', gt=0))
     error_window: int = field(default=1000, metadata=doc(

@@ -13,7 +13,10 @@ sample reaches the reader's keep-last history, and a node starved of CPU for lon
 history lasts loses the oldest samples there, unseen by the node. With depth 200 this lost
 149 of 400 spectra of the first bag in 1 of 5 runs under two CPU hogs (the node's executor
 took its first message 3 s after the player started). The player waits for the node's
-subscriptions (graph counts); the markers the shapes are scored against are read from the bag.
+subscriptions (graph counts) and for the node to say in ``/diagnostics`` that its reader has
+matched the player (``wait_for_matched``: DDS matches the two ends separately, and a volatile
+reader that matches late loses the first spectra), not for a time; the markers the shapes are
+scored against are read from the bag.
 
 In a checkout without the shipped model (``contract.SHIPPED_MODEL``) the dummy model of
 ``helpers_onnx`` stands in: counts, stamps and offline/live agreement are checked, accuracy is
@@ -103,7 +106,7 @@ def replays(model, request):
         ex = make_executor(ctx, col)
         infer = start('infer', f'model_path:={model}', 'warmup:=true', f'max_pending:={HOLD}',
                       f'inline:={request.param}',
-                      'latency_budget_ms:=0',
+                      'latency_budget_ms:=0', 'diagnostics_period:=0.2',
                       'qos_overrides./fbg/spectra.subscription.reliability:=reliable',
                       f'qos_overrides./fbg/spectra.subscription.depth:={HOLD}')
         try:
@@ -126,7 +129,7 @@ def _replay_one(bag, col, ex, infer):
     player = start('player', f'bag:={bag}', f'rate:={RATE}', f'qos_depth:={HOLD}',
                    "topics:=['/fbg/spectra', '/fbg/wavelengths', '/mocap/markers']",
                    "wait_for_topics:=['/fbg/spectra:=1', '/fbg/wavelengths:=1']",
-                   'delay:=1.0')
+                   'wait_for_matched:=true')
     try:
         wait_for(lambda: col.count(TOPIC_SHAPE) >= n
                  or player.poll() not in (None, 0) or infer.poll() is not None,

@@ -47,6 +47,7 @@ def test_share_directory(prefix):
     assert package_xml == (REPO / 'package.xml').read_text()
     for yaml in ('driver.yaml', 'infer.yaml'):
         assert (share / 'edgefbg_ros' / 'config' / yaml).is_file()
+    assert (share / 'edgefbg_ros' / 'launch' / 'edgefbg.launch.xml').is_file()
     for model in [*REPO.glob('models/*.onnx'), *REPO.glob('models/*.md')]:
         assert (share / 'edgefbg_ros' / 'models' / model.name).is_file(), model.name
 

@@ -31,6 +31,7 @@ from edgefbg_ros.contract import (
 )
 from edgefbg_ros.errors import MessageError  # noqa: F401 (re-exported)
 from edgefbg_ros.runtime.frames import decode_frame
+from edgefbg_ros.runtime.stamps import time_to_ns  # noqa: F401 (re-exported)
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 """The ROS 2 Jazzy message definitions used for every (de)serialisation here."""
@@ -68,11 +69,6 @@ def stamp_to_time(stamp_ns: int):
     """``builtin_interfaces/msg/Time`` for nanoseconds since the epoch."""
     sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
     return _T['builtin_interfaces/msg/Time'](sec=sec, nanosec=nanosec)
-
-
-def time_to_ns(stamp) -> int:
-    """Nanoseconds since the epoch of a ``builtin_interfaces/msg/Time``."""
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 def header(stamp_ns: int, frame_id: str = FRAME_ID):

@@ -44,7 +44,10 @@ class PlayerConfig:
     topics: list[str] = field(default_factory=list, metadata=doc(
         'Topics to play; empty = all.'))
     remap: list[str] = field(default_factory=list, metadata=doc(
-        '``FROM:=TO`` topic renamings, e.g. ``/fbg/spectra:=/replay/spectra``.'))
+        '``FROM:=TO``: play the bag\'s topic FROM on TO (a relative TO is in the player\'s '
+        'namespace), e.g. ``/fbg/spectra:=/replay/spectra``. Without one, the fiber\'s topics '
+        '(``/fbg/...``, ``/mocap/markers``) play in the player\'s namespace and any other '
+        'under its stored name; ``--ros-args -r`` rules apply to those names.'))
     clock: float = field(default=0.0, metadata=doc(
         'Publish ``/clock`` at this rate in Hz (0 = off).', ge=0))
     wait_for_subscribers: int = field(default=0, metadata=doc(
@@ -52,12 +55,18 @@ class PlayerConfig:
     wait_for_topics: list[str] = field(default_factory=list, metadata=doc(
         '``TOPIC:=N`` subscriber counts to wait for per (bag) topic, e.g. ``/fbg/spectra:=2`` '
         'for an inference node and a recorder.'))
+    wait_for_matched: bool = field(default=False, metadata=doc(
+        'Count (for wait_for_subscribers and wait_for_topics) only the subscribers that say '
+        'in ``/diagnostics`` that their reader has matched the player (``TOPIC publishers``, '
+        'as infer and the recorder report it): DDS matches the two ends separately, and a '
+        'volatile reader that has not matched the player yet loses what it sends. Latched '
+        'topics count without it (a late reader still gets their last message).'))
     wait_timeout: float = field(default=30.0, metadata=doc(
         'Seconds to wait for subscribers before giving up with an error.', ge=0))
     delay: float = field(default=0.0, metadata=doc(
         'Seconds to wait after the subscribers are there, before playing (``ros2 bag play '
-        '--delay``): DDS matches the reader\'s end on its own, and a volatile reader that '
-        'matches after playing began misses the first messages.', ge=0))
+        '--delay``); ``wait_for_matched`` waits for the readers\' own match instead of a time.',
+        ge=0))
     qos_depth: int = field(default=100, metadata=doc(
         'History depth of volatile publishers (reliable readers that lag get this much slack).',
         ge=1))

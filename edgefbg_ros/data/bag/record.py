@@ -24,7 +24,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from edgefbg_ros.contract import TOPIC_TYPES
+from edgefbg_ros.contract import TOPIC_TYPES, node_topic
 from edgefbg_ros.data.bag.format import BagError
 from edgefbg_ros.data.bag.writer import COMPRESSIONS, BagWriter
 from edgefbg_ros.data.dataset.session_bags import custom_data
@@ -32,7 +32,8 @@ from edgefbg_ros.errors import ParameterError
 from edgefbg_ros.params import check_fields, doc
 
 DEFAULT_TOPICS = tuple(TOPIC_TYPES)
-"""docs/design.md §3: spectra, wavelengths, shape, path, mocap markers, diagnostics."""
+"""docs/design.md §3: spectra, wavelengths, shape, path, mocap markers, diagnostics (the names
+bags store; :meth:`RecorderConfig.bag_names` says what is subscribed to)."""
 UNKNOWN_ID = -1
 """``session``/``setup``/``sensor`` value that leaves the id out of the bag's metadata."""
 
@@ -45,9 +46,13 @@ class RecorderConfig:
         "Bag directory to create (its parent must exist); '' = ``edgefbg_YYYY_MM_DD-HH_MM_SS`` "
         'in the working directory.'))
     topics: list[str] = field(default_factory=lambda: list(DEFAULT_TOPICS), metadata=doc(
-        'Topics recorded by exact name.'))
+        'Topics recorded, by the name the bag stores: the fiber\'s topics (``/fbg/spectra``, '
+        '``/mocap/markers``, ...) and relative names are taken in the recorder\'s namespace '
+        '(``/left/fbg/spectra`` is stored as ``/fbg/spectra``); other absolute names as they '
+        'are.'))
     regex: str = field(default='', metadata=doc(
-        'Also record every topic whose full name matches this regular expression.'))
+        'Also record every topic whose full name matches this regular expression (stored '
+        'under that name).'))
     compression: str = field(default='zstd', metadata=doc(
         'MCAP chunk compression.', choices=COMPRESSIONS))
     max_bag_size: int = field(default=0, metadata=doc(
@@ -86,9 +91,34 @@ class RecorderConfig:
                 raise ParameterError(f"parameter 'regex' {self.regex!r} is not a regular "
                                      f'expression: {exc}') from None
 
-    def wants(self, topic: str) -> bool:
-        """Whether ``topic`` is selected by the list or the regex."""
-        return topic in self.topics or bool(self.regex and re.fullmatch(self.regex, topic))
+    def bag_names(self, resolve: Callable[[str], str]) -> dict[str, str]:
+        """``{name subscribed to: name in the bag}`` of the ``topics`` list.
+
+        ``resolve`` is the node's ``resolve_topic_name`` (namespace and remappings). A topic of
+        the fiber (:func:`~edgefbg_ros.contract.node_topic`) or a relative name is the
+        namespace's and is stored under its root-namespace name, so a fiber recorded in
+        ``/left`` makes the same bag as one recorded in the root (docs/design.md §6); another
+        absolute name is stored as given, a private ``~/`` one as it resolves.
+        """
+        out = {}
+        for entry in self.topics:
+            name = node_topic(entry)
+            try:
+                full = resolve(name)
+            except Exception as exc:  # rclpy's InvalidTopicNameException, RCLError
+                raise ParameterError(f"parameter 'topics' entry {entry!r} is not a topic "
+                                     f'name: {exc}') from None
+            out[full] = full if name.startswith('~') else '/' + name.lstrip('/')
+        return out
+
+    def stored_name(self, topic: str, names: dict[str, str]) -> str | None:
+        """The bag's name for the live ``topic`` (None: not selected by the list or regex).
+
+        ``names``: :meth:`bag_names`.
+        """
+        if topic in names:
+            return names[topic]
+        return topic if self.regex and re.fullmatch(self.regex, topic) else None
 
     def ids(self) -> dict[str, str]:
         """The bag's ``custom_data``: the ids that were given."""

@@ -7,6 +7,11 @@ stamp is the acquisition time of the newest spectrum and of the mocap frame. Eve
 is not paired is counted by reason in a :class:`PairingReport`. ``edgefbg dataset build``,
 :func:`edgefbg_ros.data.dataset.load.load_dataset` on bags, and ``edgefbg evaluate --data BAG``
 share this one implementation.
+
+A lab's mocap (markers in a world frame, a base rigid body, unlabeled markers) is read by
+:func:`read_mocap` with :class:`~edgefbg_ros.data.dataset.mocap.MocapOptions`, the geometry
+being :mod:`edgefbg_ros.data.dataset.mocap`; without options the markers are read as the
+contract has them (docs/design.md §5).
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from edgefbg_ros.contract import (
 )
 from edgefbg_ros.data.bag.reader import read_messages, read_metadata
 from edgefbg_ros.data.dataset.arrays import DatasetError
+from edgefbg_ros.data.dataset.mocap import REFUSALS, MocapOptions, prepare_frames
 from edgefbg_ros.data.dataset.session_bags import BagIds, bag_ids
 
 DEFAULT_TOLERANCE_MS = 5.0
@@ -42,8 +48,14 @@ REASONS = {
     'no_mocap': 'the bag has no usable mocap frame at all',
     'outside_tolerance': 'nearest mocap frame farther than the tolerance',
     'all_markers_lost': 'the nearest mocap frame has every marker NaN',
+    **{k: f'mocap frame refused: {v}' for k, v in REFUSALS.items()},
 }
-"""Why a spectra sample (or a mocap frame) is dropped."""
+"""Why a spectra sample (or a mocap frame) is dropped; the mocap refusals of
+:data:`~edgefbg_ros.data.dataset.mocap.REFUSALS` (and ``bad_mocap``/``duplicate_mocap``) count
+mocap frames."""
+
+TYPE_BASE_POSE = 'geometry_msgs/msg/PoseStamped'
+"""Type of a ``--base-pose-topic``: the pose of ``fbg_base`` in the markers' frame."""
 
 
 @dataclass
@@ -58,7 +70,8 @@ class BagPairing:
     mocap: int = 0
     paired: int = 0
     dropped: dict[str, int] = field(default_factory=dict)
-    """Spectra samples (and, for ``bad_mocap``/``duplicate_mocap``, mocap frames) by reason."""
+    """Spectra samples (and, for ``bad_mocap``/``duplicate_mocap`` and the mocap refusals,
+    mocap frames) by reason."""
     mocap_reused: int = 0
     """Mocap frames that are the nearest frame of more than one spectra sample."""
     dt_ms_median: float | None = None
@@ -86,10 +99,15 @@ class PairingReport:
             total.update(b.dropped)
         return dict(total)
 
+    mocap: MocapOptions = field(default_factory=MocapOptions)
+
     def to_dict(self) -> dict:
-        """JSON-ready form (goes into the data set's ``meta``)."""
-        return {'tolerance_ms': self.tolerance_ms, 'paired': self.paired,
-                'dropped': self.dropped, 'bags': [asdict(b) for b in self.bags]}
+        """JSON-ready form (goes into the data set's ``meta``; ``mocap`` only with options)."""
+        out = {'tolerance_ms': self.tolerance_ms, 'paired': self.paired,
+               'dropped': self.dropped, 'bags': [asdict(b) for b in self.bags]}
+        if not self.mocap.is_contract:
+            out['mocap'] = self.mocap.to_dict()
+        return out
 
     def summary(self) -> str:
         """Human-readable lines: one per bag, then the totals with the reasons spelled out."""
@@ -101,11 +119,23 @@ class PairingReport:
             lines.append(f'{b.bag}: session {b.session} setup {b.setup} sensor {b.sensor}: '
                          f'{b.spectra} spectra, '
                          f'{b.mocap} mocap -> {b.paired} paired{dt}; dropped: {drops}')
+            refused = mocap_refusal_line(b.dropped, b.mocap)
+            if refused:
+                lines.append(f'  {refused}')
             lines.extend(f'  warning: {w}' for w in b.warnings)
         lines.append(f'total: {self.paired} samples within {self.tolerance_ms:g} ms')
         for reason, count in sorted(self.dropped.items()):
             lines.append(f'  dropped {count:6d}  {reason}: {REASONS[reason]}')
         return '\n'.join(lines)
+
+
+def mocap_refusal_line(dropped: dict[str, int], frames: int) -> str:
+    """One line naming how many of ``frames`` mocap frames were refused and why ('' if none)."""
+    refused = {k: v for k, v in dropped.items() if k in REFUSALS and v}
+    if not refused:
+        return ''
+    why = ', '.join(f'{v} {k} ({REFUSALS[k]})' for k, v in sorted(refused.items()))
+    return f'mocap: {sum(refused.values())} of {frames} frames refused: {why}'
 
 
 def nearest_by_stamp(query_ns: np.ndarray, ref_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -133,6 +163,14 @@ def read_posearray_topic(bag: str | Path, topic: str = TOPIC_MOCAP,
     Frames without 21 poses or repeating a stamp are dropped (and counted in ``report``).
     Used for ``/mocap/markers`` and, by ``evaluate --recorded``, for ``/fbg/shape``.
     """
+    stamps, frames = _read_posearray_frames(bag, topic, report, POINTS)
+    points = np.stack(frames) if len(stamps) else np.zeros((0, POINTS, 3), np.float32)
+    return stamps, points
+
+
+def _read_posearray_frames(bag, topic: str, report: BagPairing | None, count: int | None
+                           ) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Sorted stamps and their ``[K, 3]`` frames; ``K == count`` unless ``count`` is None."""
     drops: Counter = Counter()
     frames: dict[int, np.ndarray] = {}
     for m in read_messages(bag, [topic]):
@@ -141,7 +179,7 @@ def read_posearray_topic(bag: str | Path, topic: str = TOPIC_MOCAP,
         except msgs.MessageError:
             drops['bad_mocap'] += 1
             continue
-        if pts.shape != (POINTS, 3):
+        if count is not None and pts.shape != (count, 3):
             drops['bad_mocap'] += 1
         elif stamp in frames:
             drops['duplicate_mocap'] += 1
@@ -149,12 +187,76 @@ def read_posearray_topic(bag: str | Path, topic: str = TOPIC_MOCAP,
             frames[stamp] = pts
     if report is not None:
         report.mocap = len(frames) + sum(drops.values())
-        for k, v in drops.items():
-            report.dropped[k] = report.dropped.get(k, 0) + v
+        _count(report, drops)
     stamps = np.array(sorted(frames), np.int64)
-    points = (np.stack([frames[s] for s in stamps.tolist()]) if len(stamps)
-              else np.zeros((0, POINTS, 3), np.float32))
-    return stamps, points
+    return stamps, [frames[s] for s in stamps.tolist()]
+
+
+def _count(report: BagPairing, drops) -> None:
+    for k, v in drops.items():
+        if v:
+            report.dropped[k] = report.dropped.get(k, 0) + v
+
+
+def read_pose_topic(bag: str | Path, topic: str, report: BagPairing | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(stamps int64 [P] sorted, translation [P,3], quaternion xyzw [P,4])`` of a topic.
+
+    The topic holds ``geometry_msgs/msg/PoseStamped``: a base rigid body, the pose of
+    ``fbg_base`` in the markers' frame (``--base-pose-topic``, docs/design.md §8).
+
+    Unreadable messages and repeated stamps are left out, with a warning in ``report``.
+    """
+    poses: dict[int, tuple] = {}
+    bad = 0
+    for m in read_messages(bag, [topic]):
+        try:
+            msg = msgs.deserialize(m.rawdata, TYPE_BASE_POSE)
+        except msgs.MessageError:
+            bad += 1
+            continue
+        stamp = msgs.time_to_ns(msg.header.stamp)
+        p, q = msg.pose.position, msg.pose.orientation
+        poses.setdefault(stamp, ((p.x, p.y, p.z), (q.x, q.y, q.z, q.w)))
+    if report is not None and bad:
+        report.warnings.append(f'{bad} unreadable {TYPE_BASE_POSE} message(s) on {topic}')
+    stamps = np.array(sorted(poses), np.int64)
+    trans = np.array([poses[s][0] for s in stamps.tolist()], float).reshape(-1, 3)
+    quats = np.array([poses[s][1] for s in stamps.tolist()], float).reshape(-1, 4)
+    return stamps, trans, quats
+
+
+def read_mocap(bag: str | Path, options: MocapOptions | None = None,
+               tolerance_ms: float = DEFAULT_TOLERANCE_MS, report: BagPairing | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """``(stamps int64 [M] sorted, markers float32 [M,21,3] in fbg_base)`` of ``/mocap/markers``.
+
+    Without ``options`` (or with the default ones) this is :func:`read_posearray_topic`: the
+    contract's markers (docs/design.md §5). With them, each frame is moved to ``fbg_base`` by
+    the fixed base pose or by the base pose on ``options.base_pose_topic`` nearest in stamp
+    (within ``tolerance_ms``), ordered when unlabeled (any number of markers) and checked
+    (:func:`~edgefbg_ros.data.dataset.mocap.prepare_frames`); refused frames are left out and
+    counted in ``report`` by reason.
+    """
+    options = options or MocapOptions()
+    if options.is_contract:
+        return read_posearray_topic(bag, TOPIC_MOCAP, report)
+    stamps, frames = _read_posearray_frames(bag, TOPIC_MOCAP, report,
+                                            None if options.unlabeled else POINTS)
+    poses = None
+    if options.base_pose_topic:
+        p_stamps, trans, quats = read_pose_topic(bag, options.base_pose_topic, report)
+        if not len(p_stamps) and report is not None:
+            report.warnings.append(f'no {TYPE_BASE_POSE} message on {options.base_pose_topic}')
+        poses = (np.full((len(stamps), 3), np.nan), np.full((len(stamps), 4), np.nan))
+        if len(p_stamps):
+            idx, dt = nearest_by_stamp(stamps, p_stamps)
+            near = np.abs(dt) <= tolerance_ms * 1e6
+            poses[0][near], poses[1][near] = trans[idx[near]], quats[idx[near]]
+    points, kept, refused = prepare_frames(frames, options, poses)
+    if report is not None:
+        _count(report, refused)
+    return stamps[kept], points[kept]
 
 
 def _read_spectra(bag: Path, rep: BagPairing) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -194,12 +296,16 @@ def _read_spectra(bag: Path, rep: BagPairing) -> tuple[np.ndarray, np.ndarray, n
 
 
 def pair_bag(bag: str | Path, tolerance_ms: float = DEFAULT_TOLERANCE_MS,
-             session: int = 0, setup: int = 0, sensor: int = 0) -> tuple[dict, BagPairing]:
-    """Pair one bag: arrays of its paired samples (no ``meta``) and its statistics."""
+             session: int = 0, setup: int = 0, sensor: int = 0,
+             mocap: MocapOptions | None = None) -> tuple[dict, BagPairing]:
+    """Pair one bag: arrays of its paired samples (no ``meta``) and its statistics.
+
+    ``mocap``: how the bag's markers relate to the contract (:func:`read_mocap`).
+    """
     bag = Path(bag)
     rep = BagPairing(bag=str(bag), session=session, setup=setup, sensor=sensor)
     wavelengths, s_stamps, spectra = _read_spectra(bag, rep)
-    m_stamps, markers = read_posearray_topic(bag, TOPIC_MOCAP, rep)
+    m_stamps, markers = read_mocap(bag, mocap, tolerance_ms, rep)
     keep = np.zeros(len(s_stamps), bool)
     idx = np.zeros(len(s_stamps), np.int64)
     if len(s_stamps) and not len(m_stamps):
@@ -229,9 +335,13 @@ def pair_bag(bag: str | Path, tolerance_ms: float = DEFAULT_TOLERANCE_MS,
     return arrays, rep
 
 
-def dataset_from_bags(paths, tolerance_ms: float = DEFAULT_TOLERANCE_MS
-                      ) -> tuple[dict, PairingReport]:
+def dataset_from_bags(paths, tolerance_ms: float = DEFAULT_TOLERANCE_MS,
+                      mocap: MocapOptions | None = None) -> tuple[dict, PairingReport]:
     """Build a data set (docs/design.md §5 arrays) from calibration bags, and say what was dropped.
+
+    ``mocap`` says how the bags' markers relate to the contract (a world frame with the base's
+    pose, unlabeled markers: :class:`~edgefbg_ros.data.dataset.mocap.MocapOptions`,
+    :func:`read_mocap`); None means the contract's ordered markers in ``fbg_base``.
 
     Session, setup and sensor ids come from the bag's ``custom_data``
     (:func:`~edgefbg_ros.data.dataset.session_bags.bag_ids`: written by the recorder from its
@@ -251,14 +361,15 @@ def dataset_from_bags(paths, tolerance_ms: float = DEFAULT_TOLERANCE_MS
     ids = [bag_ids(read_metadata(p).get('custom_data')) if p.is_dir() else BagIds()
            for p in paths]
     next_session = max([i.session for i in ids if i.session is not None], default=-1) + 1
-    report = PairingReport(tolerance_ms=float(tolerance_ms))
+    mocap = mocap or MocapOptions()
+    report = PairingReport(tolerance_ms=float(tolerance_ms), mocap=mocap)
     parts = []
     for p, bag in zip(paths, ids):
         session = bag.session
         if session is None:
             session, next_session = next_session, next_session + 1
         arrays, rep = pair_bag(p, tolerance_ms, session=session, setup=bag.setup or 0,
-                               sensor=bag.sensor or 0)
+                               sensor=bag.sensor or 0, mocap=mocap)
         report.bags.append(rep)
         parts.append(arrays)
     if report.paired == 0:
