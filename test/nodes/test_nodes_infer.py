@@ -33,12 +33,20 @@ def running(model):
         yield parts
 
 
+def _outcomes(node, feeder) -> tuple[int, int, int]:
+    """(shapes received, frames rejected, frames dropped): where a sent frame can end up."""
+    return len(feeder.shapes), sum(node.gate.rejected.values()), node.runner.dropped
+
+
 def send_and_wait(node, feeder, ex, msg):
-    before = (len(feeder.shapes), sum(node.gate.rejected.values()))
+    """Publish ``msg`` and spin until the node has accounted for it: a shape, a rejection, or
+    a drop (a frame that a stalled machine made miss the latency budget is dropped, counted,
+    and is not an error of the node; the tests that need the shape assert on it)."""
+    before = _outcomes(node, feeder)
     feeder.pub.publish(msg)
-    ok = spin_until(ex, lambda: (len(feeder.shapes), sum(node.gate.rejected.values())) != before
+    ok = spin_until(ex, lambda: _outcomes(node, feeder) != before
                     and len(feeder.paths) == len(feeder.shapes))
-    assert ok, 'neither a shape nor a rejection came back'
+    assert ok, 'the frame was neither published, rejected nor dropped'
 
 
 def test_shape_arrives_with_stamp_frame_meters_and_tangents(running):
