@@ -3,7 +3,7 @@
 For each never-seen setup of the ``paper`` twin (``--new-setups``: indices the models' data
 never held; the shipped model has setups 0–23), two recordings are simulated with different
 seeds: a calibration recording and a test recording. Each model is calibrated
-(`edgefbg_ros.calibrate.fit`, once per ``--corrections`` entry) on the first L seconds of
+(`edgefbg_ros.learn.calibrate.fit`, once per ``--corrections`` entry) on the first L seconds of
 the calibration recording (its last ``holdout`` part picks the best step), written as
 `edgefbg calibrate` writes it, and scored (onnxruntime) on the whole test recording; L = 0 is
 the model itself. The classical mode-field method is scored on the same test, fitted (a) on
@@ -44,14 +44,14 @@ from bench_tables import (
 )
 
 from edgefbg_ros.baselines import fit_baseline
-from edgefbg_ros.calibrate.fit import (
+from edgefbg_ros.cli.simulate import add_sim_set
+from edgefbg_ros.contract import SHIPPED_MODEL
+from edgefbg_ros.learn.calibrate.fit import (
     CalibrationConfig,
     CalibrationResult,
     calibrate,
     select_seconds,
 )
-from edgefbg_ros.cli.simulate import add_sim_set
-from edgefbg_ros.contract import SHIPPED_MODEL
 from edgefbg_ros.runtime.onnx_model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
 

@@ -7,7 +7,7 @@
 The recording needs mocap markers. A per-bin gain and offset in front of the frozen network
 and, for a model that predicts curvature along the fiber, a rotation of that curvature's
 frame (the day's twist of the fiber in its tube) are fitted on the first part of it
-(:mod:`edgefbg_ros.calibrate.fit`); the last ``--holdout`` part gives the before/after
+(:mod:`edgefbg_ros.learn.calibrate.fit`); the last ``--holdout`` part gives the before/after
 line and picks the best step. ``--correction bn`` (also) adapts the network's BatchNorm
 statistics to the day's spectra, kept only where that lowers the tail's error; ``head``
 re-trains the network's last dense layer after the others, kept likewise. Use at least
@@ -25,10 +25,10 @@ import sys
 import time
 from pathlib import Path
 
-from edgefbg_ros.calibrate.corrections import AUTO, MIN_RECOMMENDED_S, Correction
-from edgefbg_ros.calibrate.fit import CalibrationConfig, calibrate_file
 from edgefbg_ros.data.dataset.load import load_dataset
 from edgefbg_ros.errors import EdgefbgError
+from edgefbg_ros.learn.calibrate.corrections import AUTO, MIN_RECOMMENDED_S, Correction
+from edgefbg_ros.learn.calibrate.fit import CalibrationConfig, calibrate_file
 
 
 def add_parser(subparsers) -> None:

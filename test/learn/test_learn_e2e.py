@@ -347,7 +347,7 @@ def test_another_activation_trains_exports_and_runs_in_every_runtime(tmp_path, p
     import onnx
     import onnxruntime as ort
 
-    from edgefbg_ros.calibrate.onnx_graph import OnnxGraph
+    from edgefbg_ros.learn.calibrate.onnx_graph import OnnxGraph
     train, val, test = parts
     cfg = preset('tiny')
     cfg.epochs, cfg.target_scaling, cfg.arch.head_hidden = 1, 'curvature_bishop', 16

@@ -8,9 +8,9 @@ import pytest
 import torch
 from helpers_learn import arc_points, synthetic_dataset
 
-from edgefbg_ros.calibrate.onnx_graph import OnnxGraph
 from edgefbg_ros.geometry import integrate_bishop
 from edgefbg_ros.learn import export_onnx, fit, load_run_predictor, preset
+from edgefbg_ros.learn.calibrate.onnx_graph import OnnxGraph
 from edgefbg_ros.learn.export import parity, parity_mm
 from edgefbg_ros.learn.integrator import CurvatureDecoder, arc_transforms
 from edgefbg_ros.learn.scaling import TargetScaling

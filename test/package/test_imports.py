@@ -130,14 +130,16 @@ def test_runtime_path_imports_neither_torch_nor_training_code():
     code = ('import sys, edgefbg_ros.nodes.infer, edgefbg_ros.nodes.driver, '
             'edgefbg_ros.nodes.recorder, edgefbg_ros.nodes.player, edgefbg_ros.checks.files; '
             'bad = sorted(m for m in sys.modules if m == "torch" or m.startswith("torch.") '
-            'or m.split(".")[:2] in (["edgefbg_ros", "learn"], ["edgefbg_ros", "tune"], '
-            '["edgefbg_ros", "calibrate"])); print(bad)')
+            'or m.split(".")[:2] in (["edgefbg_ros", "learn"], ["edgefbg_ros", "tune"])); '
+            'print(bad)')
     r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[-1] == '[]'
 
 
-TRAINING_SIDE = ('edgefbg_ros.learn', 'edgefbg_ros.tune', 'edgefbg_ros.calibrate')
+TORCH_SIDE = 'edgefbg_ros.learn'
+"""The only package whose modules import torch (day calibration, ``learn.calibrate``, included)."""
+BUILT_ON_LEARN = ('edgefbg_ros.tune', 'edgefbg_ros.learn.calibrate')
 
 
 def _imports_torch(path: Path) -> bool:
@@ -155,15 +157,16 @@ def test_only_the_training_side_imports_torch():
     must work where it is not installed (docs/design.md §7)."""
     importers = {name for name, path in MODULES.items() if _imports_torch(path)}
     assert importers, 'the analysis should find the training modules'
-    outside = sorted(m for m in importers if not m.startswith(TRAINING_SIDE))
+    outside = sorted(m for m in importers if not m.startswith(TORCH_SIDE))
     assert outside == [], outside
 
 
 def test_learn_imports_neither_the_search_nor_the_calibration():
-    """The search (tune/) and day calibration (calibrate/) build on the training package,
+    """The search (tune/) and day calibration (learn/calibrate/) build on the training code,
     never the reverse, so each can change without touching training."""
-    back = sorted(f'{m} -> {d}' for m in GRAPH if m.startswith('edgefbg_ros.learn')
-                  for d in GRAPH[m] if d.startswith(TRAINING_SIDE[1:]))
+    back = sorted(f'{m} -> {d}' for m in GRAPH
+                  if m.startswith(TORCH_SIDE) and not m.startswith(BUILT_ON_LEARN)
+                  for d in GRAPH[m] if d.startswith(BUILT_ON_LEARN))
     assert back == [], back
 
 

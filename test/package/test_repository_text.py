@@ -64,7 +64,8 @@ def prose_of_module(path: Path) -> list[tuple[int, str]]:
 
 
 def test_the_rules_see_what_they_refuse():
-    assert WORK_ROUND.search("session 18's file") and WORK_ROUND.search('sessions 11–13')
+    cited = ' '.join(('session', '18', 'file'))     # built from parts: this file cites none
+    assert WORK_ROUND.search(cited) and WORK_ROUND.search(' '.join(('sessions', '11–13')))
     assert not WORK_ROUND.search('setup0_session703 and --sessions 30')
     assert MEASURED.search('gave 18.5 mm on') and MEASURED.search('128 mm tip median')
     assert MEASURED.search('~45 samples/s')

@@ -53,9 +53,9 @@ import torch
 from onnx import helper, numpy_helper
 from torch import nn
 
-from edgefbg_ros.calibrate.onnx_graph import OnnxGraph
 from edgefbg_ros.contract import BINS, MODEL_INPUT, MODEL_OUTPUT
 from edgefbg_ros.errors import ConfigError, ModelContractError
+from edgefbg_ros.learn.calibrate.onnx_graph import OnnxGraph
 from edgefbg_ros.learn.init_source import exported_input_scaling
 
 CURVATURE_EINSUM = 'mk,nkc->nmc'

@@ -3,6 +3,7 @@
 ``fit`` fits the corrections on a short recording of the new day and writes the adapted ONNX
 file; ``corrections`` what a new day changes and the correction for each (BatchNorm
 statistics, per-bin input gain and offset, a frame rotation, the head); ``onnx_graph`` runs a
-model file's graph in torch and splices the corrections into it. Nothing in
-:mod:`edgefbg_ros.learn` imports this package.
+model file's graph in torch and splices the corrections into it. It lives under
+:mod:`edgefbg_ros.learn` because it runs torch (docs/design.md §7: only ``learn`` imports torch);
+nothing else in ``learn`` imports it.
 """

@@ -12,7 +12,10 @@ from helpers_contract import run_referee
 from helpers_onnx import DEFAULT_METADATA, build_dummy_model, dummy_points
 from onnx import TensorProto, helper, numpy_helper
 
-from edgefbg_ros.calibrate.corrections import (
+from edgefbg_ros.cli import main
+from edgefbg_ros.contract import METADATA_PREFIX
+from edgefbg_ros.data.dataset.load import Dataset, load_dataset, save_dataset
+from edgefbg_ros.learn.calibrate.corrections import (
     Correction,
     FrameCorrection,
     InputCorrection,
@@ -23,11 +26,8 @@ from edgefbg_ros.calibrate.corrections import (
     splice,
     with_initializers,
 )
-from edgefbg_ros.calibrate.fit import CalibrationConfig, calibrate_file, select_seconds
-from edgefbg_ros.calibrate.onnx_graph import OnnxGraph
-from edgefbg_ros.cli import main
-from edgefbg_ros.contract import METADATA_PREFIX
-from edgefbg_ros.data.dataset.load import Dataset, load_dataset, save_dataset
+from edgefbg_ros.learn.calibrate.fit import CalibrationConfig, calibrate_file, select_seconds
+from edgefbg_ros.learn.calibrate.onnx_graph import OnnxGraph
 from edgefbg_ros.learn.init_source import exported_input_scaling
 from edgefbg_ros.learn.scaling import InputScaling
 from edgefbg_ros.runtime.onnx_model import ShapeModel

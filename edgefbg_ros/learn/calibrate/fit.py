@@ -3,7 +3,7 @@
 What a new setup changes, and the corrections for it (``bn``: BatchNorm statistics of the
 day's spectra, no mocap needed; ``input``: a per-bin gain and offset; ``frame``: a rotation of
 the predicted curvature, the day's twist of the fiber in its tube), are in
-`edgefbg_ros.calibrate.corrections`. `calibrate` first adapts the BatchNorm statistics on the
+`edgefbg_ros.learn.calibrate.corrections`. `calibrate` first adapts the BatchNorm statistics on the
 spectra, then fits ``input`` and ``frame`` by gradient descent through the frozen graph (run
 in torch, `onnx_graph.OnnxGraph`, so no training run is needed) on the recording's markers,
 with an L2 pull toward identity, and then (if asked) the last dense layer (``head``) on top of
@@ -36,16 +36,16 @@ import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
 
-from edgefbg_ros.calibrate import corrections
-from edgefbg_ros.calibrate.corrections import (
+from edgefbg_ros.contract import METADATA_PREFIX, MODEL_INPUT
+from edgefbg_ros.errors import ConfigError, DatasetError, ModelContractError
+from edgefbg_ros.learn.calibrate import corrections
+from edgefbg_ros.learn.calibrate.corrections import (
     Correction,
     FrameCorrection,
     HeadCorrection,
     InputCorrection,
 )
-from edgefbg_ros.calibrate.onnx_graph import OnnxGraph
-from edgefbg_ros.contract import METADATA_PREFIX, MODEL_INPUT
-from edgefbg_ros.errors import ConfigError, DatasetError, ModelContractError
+from edgefbg_ros.learn.calibrate.onnx_graph import OnnxGraph
 
 
 @dataclass
