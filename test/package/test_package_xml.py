@@ -104,8 +104,10 @@ def _read(path: Path) -> tuple[frozenset, frozenset, frozenset]:
     return frozenset(project), frozenset(third), frozenset(strings)
 
 
-def _runtime() -> tuple[set[str], set[str]]:
-    """(runtime modules, their third-party packages), walked from the node modules."""
+@functools.cache
+def _runtime() -> tuple[frozenset[str], frozenset[str]]:
+    """(runtime modules, their third-party packages), walked from the node modules (once, when
+    a test first asks: collecting the suite does not pay for the walk)."""
     todo = [m for m in MODULES if m.startswith('edgefbg_ros.nodes')]
     seen, third = set(), set()
     while todo:
@@ -118,10 +120,7 @@ def _runtime() -> tuple[set[str], set[str]]:
         todo += [*project, *(s for s in strings if s in MODULES)]
     _, _, contract = _read(MODULES['edgefbg_ros.contract'])
     third |= {s.split('/')[0] for s in contract if re.fullmatch(r'\w+/(msg|srv)/\w+', s)}
-    return seen, third
-
-
-RUNTIME_MODULES, RUNTIME_IMPORTS = _runtime()
+    return frozenset(seen), frozenset(third)
 
 
 def _key(module: str) -> str | None:
@@ -135,26 +134,26 @@ def _unmapped(modules) -> list[str]:
 def test_the_walk_reaches_the_runtime_and_stops_there():
     for name in ('edgefbg_ros.runtime.onnx_model', 'edgefbg_ros.drivers.sim',
                  'edgefbg_ros.data.bag.reader', 'edgefbg_ros.viewer.server'):
-        assert name in RUNTIME_MODULES, name
-    offline = sorted(m for m in RUNTIME_MODULES if m.split('.')[1:2] in
+        assert name in _runtime()[0], name
+    offline = sorted(m for m in _runtime()[0] if m.split('.')[1:2] in
                      (['learn'], ['tune'], ['calibrate'], ['cli'], ['evaluate'], ['baselines']))
     assert offline == []
-    assert {'rclpy', 'onnxruntime', 'mcap', 'scipy', 'sensor_msgs'} <= RUNTIME_IMPORTS
-    assert not RUNTIME_IMPORTS & {'torch', 'optuna', 'matplotlib', 'sklearn', 'tqdm', 'onnx'}
+    assert {'rclpy', 'onnxruntime', 'mcap', 'scipy', 'sensor_msgs'} <= _runtime()[1]
+    assert not _runtime()[1] & {'torch', 'optuna', 'matplotlib', 'sklearn', 'tqdm', 'onnx'}
 
 
 def test_every_runtime_import_is_an_exec_depend():
-    assert _unmapped(RUNTIME_IMPORTS) == [], 'add the rosdep key to KEYS or the pip name to ' \
+    assert _unmapped(_runtime()[1]) == [], 'add the rosdep key to KEYS or the pip name to ' \
         'NO_KEY, and declare it in package.xml'
-    missing = sorted(_key(m) for m in RUNTIME_IMPORTS if _key(m) and _key(m) not in EXEC)
+    missing = sorted(_key(m) for m in _runtime()[1] if _key(m) and _key(m) not in EXEC)
     assert missing == [], f'package.xml lacks <exec_depend> for {missing}'
-    unnamed = sorted(NO_KEY[m] for m in RUNTIME_IMPORTS if m in NO_KEY
+    unnamed = sorted(NO_KEY[m] for m in _runtime()[1] if m in NO_KEY
                      and NO_KEY[m] not in COMMENTS)
     assert unnamed == [], f'package.xml should say in a comment how {unnamed} are installed'
 
 
 def test_no_exec_depend_beyond_the_runtime_and_the_launch_files():
-    needed = {_key(m) for m in RUNTIME_IMPORTS} | _launch_packages()
+    needed = {_key(m) for m in _runtime()[1]} | _launch_packages()
     extra = sorted(EXEC - needed)
     assert extra == [], f'package.xml <exec_depend> not used at run time: {extra}'
 
@@ -193,5 +192,5 @@ def test_install_requires_is_the_runtime():
     runtime = next(ast.literal_eval(n.value) for n in tree.body if isinstance(n, ast.Assign)
                    and getattr(n.targets[0], 'id', '') == 'RUNTIME')
     names = {re.split(r'[<>=!~\[; ]', r, maxsplit=1)[0].lower() for r in runtime} - {'setuptools'}
-    wanted = {PIP[m] for m in RUNTIME_IMPORTS if not _is_ros(m) and m not in OPTIONAL}
+    wanted = {PIP[m] for m in _runtime()[1] if not _is_ros(m) and m not in OPTIONAL}
     assert names == wanted
