@@ -21,6 +21,11 @@
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <!-- driver and infer are managed (lifecycle) nodes with ~/reset (std_srvs Trigger) -->
+  <exec_depend>lifecycle_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <!-- the markers node: MarkerArray of the shape for RViz and Foxglove -->
+  <exec_depend>visualization_msgs</exec_depend>
   <!-- launch/edgefbg.launch.xml: `ros2 launch` and the static transform to fbg_base -->
   <exec_depend>ros2launch</exec_depend>
   <exec_depend>launch_xml</exec_depend>

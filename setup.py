@@ -72,6 +72,7 @@ setup(
             'recorder = edgefbg_ros.nodes.recorder:main',
             'player = edgefbg_ros.nodes.player:main',
             'viewer = edgefbg_ros.nodes.viewer:main',
+            'markers = edgefbg_ros.nodes.markers:main',
             'edgefbg = edgefbg_ros.cli:main',
         ],
     },

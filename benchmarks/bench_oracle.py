@@ -1,4 +1,4 @@
-"""The information limit of the 5 sensing planes (issue 15 item 1), per split and for the prior.
+"""Plane oracles, references for the 5 sensing planes (issue 15 item 1), per split and prior.
 
 **Benchmark only: reads the simulator's ``truth_kappa`` and its constants**, which nothing
 downstream of the simulator may use (docs/design.md §5). Rows, each scored against the data
@@ -6,7 +6,8 @@ set's ``points`` (what every model is scored against) on the test part of each s
 
 - ``plane oracle``: the true curvature at the 5 planes -> natural cubic spline along the arc
   -> exact-arc Bishop integration -> the 21 markers (``sim.shapes.plane_oracle``). What a
-  model that reads the planes perfectly and knows nothing between them reaches.
+  model that reads the planes perfectly and knows nothing between them reaches: a reference,
+  not a limit (a prior between the planes beats it; ``bench_references.py``).
 - ``prior-aware (kriging)``: the same 10 numbers, but the curvature field between the planes
   is a ridge regression fitted on the training part (targets: the curvature fitted to the
   training markers without a dropout, ``sim.shapes.kappa_from_markers``), then integrated:

@@ -1,12 +1,16 @@
-"""The information limit of the spectra: how well can any estimator read the planes from them?
+"""CRB-noised planes through the spline oracle: a reference for reading the planes from spectra.
 
-``bench_oracle`` gives the error of a model that knows the 5 plane curvatures exactly; this
-gives the error of the best model that reads them from three noisy spectra, so a target can be
-judged against what the sensor's light carries (issue 15 item 1: "how much more the spectra
-carry"). **Benchmark only: it uses the twin's forward model, its constants and the true state
-behind every frame**, which nothing downstream of the simulator may (docs/design.md §5).
+``bench_oracle`` gives the error of the spline plane oracle fed the 5 true plane curvatures;
+this feeds it the planes an efficient unbiased estimator reads from three noisy spectra, so a
+target can be judged against what the sensor's light carries about the planes (issue 15 item
+1: "how much more the spectra carry"). It is a reference, not a bound on the tip error: the
+Cramér–Rao covariance bounds unbiased estimators of the planes, but the spline between them is
+one estimator's interpolation, and a prior over shapes beats it from the same noisy planes
+(``bench_references.py``, issue 35). **Benchmark only: it uses the twin's forward model, its
+constants and the true state behind every frame**, which nothing downstream of the simulator
+may (docs/design.md §5).
 
-Method: the Cramér–Rao bound of the plane curvatures, per frame.
+Method: the Cramér–Rao bound of the plane curvatures' covariance, per frame.
 
 - Parameters: the 10 plane curvatures (2 Bishop components at 5 planes) as a natural-spline
   perturbation of the true curvature field through the planes (so the bend loss and the
@@ -18,20 +22,23 @@ Method: the Cramér–Rao bound of the plane curvatures, per frame.
   rounding, the dark reference's error; a saturated bin carries nothing. Checked here against
   ``read_out`` itself (``noise model check``).
 - Fisher information of a sample's three spectra: 3 x the newest frame's (10 ms apart the
-  shape and drifts hardly move). Bounds, each estimating more alongside the planes (the Schur
+  shape and drifts hardly move). Tiers, each estimating more alongside the planes (the Schur
   complement): drifts **known**; drifts **estimated**; and the **session's polarization**
   (the lead's small per-recording turn, 3 angles, with its prior spread
   ``nuisance.session_polarization_deg`` as prior information: what a memoryless model
   trained on the setup can know of it); and the **setup constants** with no prior (the lead's
   polarization, analyser angle, twist rate, back-reflection level: a never-seen setup before
   any calibration).
-- The bound's covariance is drawn as an error on the true plane curvatures; the plane oracle
-  (`shapes.plane_oracle`) integrates them to markers; the tip error against the noise-free
-  markers is what an efficient unbiased estimator of the planes would make.
+- The Cramér–Rao covariance is drawn as an error on the true plane curvatures; the spline plane
+  oracle (`shapes.plane_oracle`) integrates them to markers; the tip error against the
+  noise-free markers is what an efficient unbiased estimator of the planes would make if it
+  knew nothing between them.
 
-It bounds unbiased estimators that know what each column says they know; a prior over shapes
-(what training teaches) can do better where the spectra are ambiguous. The
-columns are those of ``bench_generalize`` (same seeds and setups, every ``--stride``-th frame)::
+The covariance bounds unbiased plane estimators that know what each column says they know;
+the tip error does not bound anything: a prior over shapes (what training teaches) does better
+between the planes, and where the spectra are ambiguous. The shared Fisher code is
+`edgefbg_ros.evaluate.references`. The columns are those of ``bench_generalize`` (same seeds
+and setups, every ``--stride``-th frame)::
 
     .venv/bin/python benchmarks/bench_spectral_limit.py [--stride 10] [--seed 0]
 """
@@ -39,105 +46,25 @@ columns are those of ``bench_generalize`` (same seeds and setups, every ``--stri
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 
 import numpy as np
 
-from edgefbg_ros.sim.optics import _su2_mul
+from edgefbg_ros.evaluate.references import (
+    CHUNK,
+    DRIFT_STEPS,
+    RATE_HZ,
+    draw_gaussian,
+    fisher,
+    noise_variance,
+    plane_basis,
+)
 from edgefbg_ros.sim.presets import get_preset
-from edgefbg_ros.sim.sessions import Session
-from edgefbg_ros.sim.shapes import markers_from_kappa, plane_oracle, spline_curvature
+from edgefbg_ros.sim.shapes import markers_from_kappa, plane_oracle
 from edgefbg_ros.sim.simulate import real_shape_sources
 from edgefbg_ros.sim.twin import SessionStream, State, Twin
 
-RATE_HZ = 100.0
 SPECTRA_PER_SAMPLE = 3
-KAPPA_STEP = 0.02
-"""Central-difference step of a plane curvature (1/m)."""
-DRIFT_STEPS = np.array([0.02, 1e-3, 1e-3, 5e-3, 5e-4])
-"""Central-difference steps of the drifts: K, rad, relative power, nm, nm."""
-CHUNK = 40
-
-
-def plane_basis(twin: Twin) -> tuple[np.ndarray, np.ndarray]:
-    """Curvature fields ``[10, M, 2]`` of unit plane-curvature perturbations, and the matrix
-    ``[10, 10]`` that maps each onto the planes as the twin reads them (`Twin.planes_of`)."""
-    cfg, gr = twin.cfg, twin.gratings
-    n = len(gr.plane_s)
-    unit = np.eye(2 * n).reshape(2 * n, n, 2)
-    fields = spline_curvature(unit, gr.plane_s, cfg.fiber)
-    return fields, np.stack([twin.planes_of(f[None])[0].ravel() for f in fields], axis=1)
-
-
-def noise_variance(twin: Twin, expected: np.ndarray) -> np.ndarray:
-    """Variance (counts^2) of each bin of a dark-subtracted spectrum (`Spectrometer.read_out`);
-    infinite where the ADC saturates."""
-    spec, sp = twin.cfg.spectrometer, twin.spectrometer
-    e = spec.electrons_per_count
-    read = (spec.read_noise_e / e) ** 2
-    var = np.maximum(expected, 0) / e + read * (1 + 1 / spec.dark_reference_frames) + 1 / 12
-    return np.where(expected + sp.dark >= sp.full_scale, np.inf, var)
-
-
-def _lead_turned(session: Session, axis: int, angle: float) -> Session:
-    """``session`` with its lead's polarization transform turned by ``angle`` about a
-    Poincaré-sphere axis (`sessions._random_su2`'s parametrization)."""
-    n = np.eye(3)[axis]
-    h = 0.5 * angle
-    pa, pb = np.cos(h) - 1j * np.sin(h) * n[0], np.sin(h) * (n[2] - 1j * n[1])
-    return dataclasses.replace(session, lead=_su2_mul(*session.lead, pa, pb))
-
-
-def _setup_changed(session: Session, field: str, step: float) -> Session:
-    setup = session.setup
-    return dataclasses.replace(session, setup=dataclasses.replace(
-        setup, **{field: getattr(setup, field) + step}))
-
-
-CONSTANT_STEPS = (('lead polarization x', 1e-3), ('lead polarization y', 1e-3),
-                  ('lead polarization z', 1e-3), ('analyser_angle', 1e-3),
-                  ('twist_rate', 1e-3), ('back_reflection', 1e-3))
-"""The session's and setup's constants estimated in the last tier, and their steps (rad,
-rad, rad, rad, rad/m, relative level)."""
-
-
-def _constant_variants(session: Session):
-    for j, (name, step) in enumerate(CONSTANT_STEPS):
-        if name.startswith('lead'):
-            yield _lead_turned(session, j, step), _lead_turned(session, j, -step), step
-        else:
-            yield _setup_changed(session, name, step), _setup_changed(session, name, -step), step
-
-
-def fisher(twin: Twin, session, state, fields: np.ndarray) -> np.ndarray:
-    """Fisher information ``[T, 21, 21]`` of one frame: 10 plane curvatures, 5 drifts, then
-    the 6 constants of ``CONSTANT_STEPS``."""
-    kappa, drift, jitter = state.kappa, state.drift, state.wl_jitter
-    t, p = len(kappa), len(fields)
-    k_list, d_list = [], []
-    for j in range(p):
-        for sign in (1.0, -1.0):
-            k_list.append(kappa + sign * KAPPA_STEP * fields[j])
-            d_list.append(drift)
-    for j in range(len(DRIFT_STEPS)):
-        for sign in (1.0, -1.0):
-            d = drift.copy()
-            d[:, j] += sign * DRIFT_STEPS[j]
-            k_list.append(kappa)
-            d_list.append(d)
-    v = len(k_list)
-    out = twin.expected_spectra(np.concatenate(k_list), session, np.concatenate(d_list),
-                                np.tile(jitter, v)).reshape(v // 2, 2, t, -1)
-    steps = np.r_[np.full(p, KAPPA_STEP), DRIFT_STEPS]
-    jac = (out[:, 0] - out[:, 1]) / (2 * steps[:, None, None])          # [15, T, 125]
-    extra = [(twin.expected_spectra(kappa, plus, drift, jitter)
-              - twin.expected_spectra(kappa, minus, drift, jitter)) / (2 * step)
-             for plus, minus, step in _constant_variants(session)]
-    jac = np.concatenate([jac, np.stack(extra)])
-    expected = twin.expected_spectra(kappa, session, drift, jitter)
-    w = 1.0 / noise_variance(twin, expected)
-    return np.einsum('ptb,tb,qtb->tpq', jac, w, jac)
 
 
 def _tip_mm(twin: Twin, planes: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -148,8 +75,8 @@ def _tip_mm(twin: Twin, planes: np.ndarray, truth: np.ndarray) -> np.ndarray:
 
 
 def bound_errors(twin: Twin, session, state, basis, rng, stride: int) -> dict[str, np.ndarray]:
-    """Tip errors [mm] of the plane oracle and of the bound's draws, every ``stride``-th frame;
-    ``basis``: `plane_basis` of ``twin``."""
+    """Tip errors [mm] of the plane oracle fed the true planes and the Cramér–Rao draws, every
+    ``stride``-th frame; ``basis``: `plane_basis` of ``twin``."""
     cfg = twin.cfg
     fields, to_planes = basis
     keep = np.arange(SPECTRA_PER_SAMPLE - 1, len(state.kappa), stride)
@@ -174,10 +101,7 @@ def bound_errors(twin: Twin, session, state, basis, rng, stride: int) -> dict[st
         out['plane oracle'].append(_tip_mm(twin, truth_planes, truth))
         for name, c in cov.items():
             c = to_planes @ c @ to_planes.T
-            c = 0.5 * (c + np.swapaxes(c, 1, 2))
-            vals, vecs = np.linalg.eigh(c)
-            draw = np.einsum('tij,tj->ti', vecs, np.sqrt(np.clip(vals, 0, None))
-                             * rng.standard_normal(vals.shape))
+            draw = draw_gaussian(c, rng)
             out.setdefault(f'spectra, drifts {name}', []).append(
                 _tip_mm(twin, truth_planes + draw.reshape(-1, 5, 2), truth))
             sd.setdefault(name, []).append(np.sqrt(np.trace(c, axis1=1, axis2=2) / p))
@@ -237,8 +161,8 @@ def main() -> int:
         r = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
         rows.append((name, len(r['plane oracle']), {key: np.median(v) for key, v in r.items()}))
     keys = [k for k in rows[0][2] if not k.startswith('plane sd')]
-    print('\ntip median [mm] against the noise-free markers (plane-curvature s.d. of the bound, '
-          '1/m, in brackets)\n')
+    print('\ntip median [mm] of the spline plane oracle against the noise-free markers '
+          '(references, not bounds; the Cramér–Rao plane-curvature s.d., 1/m, in brackets)\n')
     print('| column | n | ' + ' | '.join(keys) + ' |')
     print('|---|---:|' + '---:|' * len(keys))
     for name, n, med in rows:

@@ -27,3 +27,4 @@
     saturation_counts: 62000.0
     diagnostics_period: 1.0
     wait_for_subscribers: 0     # start once /fbg/spectra has this many subscribers
+    autostart: true             # configure + activate at start; false = wait for `ros2 lifecycle set`

@@ -2,7 +2,7 @@
 # ros2 run edgefbg_ros infer --ros-args --params-file config/infer.yaml
 /**:
   ros__parameters:
-    model_path: ""            # "" = the shipped models/edgefbg_siamese.onnx
+    model_path: ""            # "" = the shipped models/edgefbg_siamese.onnx; live: a new file is checked, then swapped in
     providers: "cpu"          # e.g. "tensorrt,cuda,cpu"; unavailable ones are skipped
     intra_op_threads: 1       # onnxruntime threads; 0 = one per core
     frame_id: "fbg_base"      # PoseArray, Path and every pose in it
@@ -21,8 +21,13 @@
     smoothing_ms: 0.0         # causal low-pass on the shapes (lag ~ this); 0 = raw per frame
     smoothing_reset_ms: 100.0 # a gap longer than this restarts the filter from the new shape
     noise_warn_ratio: 1.5     # WARN when the spectra's noise s.d. exceeds this x the model's training's; 0 = off
+    shape_check: true         # refuse shapes the fiber cannot take (spacing, curvature, coils, self-intersection)
+    max_curvature: 0.0        # 1/m; 0 = the model file's edgefbg.shape_limits (else the default)
+    input_score_warn: 0.0     # input score above this = unlike training; 0 = the file's 99.9th percentile
+    input_score_warn_fraction: 0.5  # WARN while more than this fraction of the window scores above it; 1 = off
     diagnostics_period: 1.0
     log_throttle_s: 2.0
+    autostart: true           # configure + activate at start; false = wait for `ros2 lifecycle set`
     # /fbg/spectra is taken best effort, depth 5 (sensor data, docs/design.md §3). At ~1 kHz on a
     # busy machine a scheduling stall longer than 5 frames loses frames in DDS before the
     # node sees them (benchmarks/bench_pipeline.py --depth); a deeper reader queue costs no

@@ -31,6 +31,10 @@ TOPIC_SHAPE = '/fbg/shape'
 TOPIC_PATH = '/fbg/path'
 TOPIC_MOCAP = '/mocap/markers'
 TOPIC_DIAGNOSTICS = '/diagnostics'
+TOPIC_MARKERS = '/fbg/markers'
+"""The ``markers`` node's drawing of the shape for RViz/Foxglove (§3); not recorded."""
+TOPIC_TIP = '/fbg/tip'
+"""Optional (§3): the tip pose with its covariance, where a model gives an uncertainty."""
 
 TYPE_SPECTRA = 'sensor_msgs/msg/Image'
 TYPE_WAVELENGTHS = 'std_msgs/msg/Float32MultiArray'
@@ -38,6 +42,8 @@ TYPE_SHAPE = 'geometry_msgs/msg/PoseArray'
 TYPE_PATH = 'nav_msgs/msg/Path'
 TYPE_MOCAP = 'geometry_msgs/msg/PoseArray'
 TYPE_DIAGNOSTICS = 'diagnostic_msgs/msg/DiagnosticArray'
+TYPE_MARKERS = 'visualization_msgs/msg/MarkerArray'
+TYPE_TIP = 'geometry_msgs/msg/PoseWithCovarianceStamped'
 
 TOPIC_TYPES = {
     TOPIC_SPECTRA: TYPE_SPECTRA,

@@ -1,12 +1,13 @@
 <?xml version="1.0"?>
 <!--
-  Bring-up of one fiber (docs/design.md §3): driver + infer, and optionally the viewer and the
-  recorder, in one namespace, with a static transform from the robot's frame to the fiber's base.
+  Bring-up of one fiber (docs/design.md §3): driver + infer + markers (fbg/markers for RViz and
+  Foxglove), and optionally the viewer and the recorder, in one namespace, with a static
+  transform from the robot's frame to the fiber's base.
 
     ros2 launch edgefbg_ros edgefbg.launch.xml
     ros2 launch edgefbg_ros edgefbg.launch.xml namespace:=left frame_id:=left_base \
         parent_frame:=tool0 x:=0.02 yaw:=1.5708 backend:=seabreeze viewer:=true
-    ros2 launch edgefbg_ros edgefbg.launch.xml driver:=false   # infer only, e.g. beside a player
+    ros2 launch edgefbg_ros edgefbg.launch.xml driver:=false   # no driver, e.g. beside a player
 
   Every argument is listed by `ros2 launch edgefbg_ros edgefbg.launch.xml -s`. The parameter files
   default to the package's config/; a `-p`-style argument given here overrides the file.
@@ -28,7 +29,9 @@
   <arg name="infer_params" default="$(find-pkg-share edgefbg_ros)/config/infer.yaml" description="infer parameter file"/>
   <arg name="viewer_params" default="$(find-pkg-share edgefbg_ros)/config/viewer.yaml" description="viewer parameter file"/>
   <arg name="recorder_params" default="$(find-pkg-share edgefbg_ros)/config/recorder.yaml" description="recorder parameter file"/>
+  <arg name="markers_params" default="$(find-pkg-share edgefbg_ros)/config/markers.yaml" description="markers parameter file"/>
   <arg name="driver" default="true" description="start the driver (false: spectra come from elsewhere, e.g. a player)"/>
+  <arg name="markers" default="true" description="publish fbg/markers (MarkerArray: shape, mocap truth, tip uncertainty) for RViz and Foxglove; nothing while no one subscribes"/>
   <arg name="viewer" default="false" description="start the live viewer page"/>
   <arg name="recorder" default="false" description="record every topic to a rosbag2 MCAP bag"/>
   <arg name="recorder_output" default="" description="bag directory for the recorder ('' = a dated name in the working directory)"/>
@@ -42,6 +45,11 @@
   <node pkg="edgefbg_ros" exec="infer" name="infer" namespace="$(var namespace)">
     <param from="$(var infer_params)"/>
     <param name="model_path" value="$(var model_path)"/>
+    <param name="frame_id" value="$(var frame_id)"/>
+  </node>
+
+  <node pkg="edgefbg_ros" exec="markers" name="markers" namespace="$(var namespace)" if="$(var markers)">
+    <param from="$(var markers_params)"/>
     <param name="frame_id" value="$(var frame_id)"/>
   </node>
 

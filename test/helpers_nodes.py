@@ -1,4 +1,5 @@
-"""Test helpers for the rclpy nodes: contexts, message builders, a collecting node, spinning.
+"""Test helpers for the rclpy nodes: contexts, message builders, a collecting node, a parameter
+client (``ros2 param``), spinning.
 
 Each test gets its own rclpy Context (and helper nodes ignore process-wide ``--ros-args``);
 the ROS_DOMAIN_ID is per test session (conftest.py). Waits are on conditions, never fixed
@@ -21,7 +22,8 @@ from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Path
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray
@@ -113,6 +115,36 @@ class Feeder(Node):
                 and int(self.last_diag().get('spectra_publishers', 0)) > 0
                 and self.sub_shape.get_publisher_count() > 0
                 and self.sub_path.get_publisher_count() > 0)
+
+
+class Params:
+    """``ros2 param`` in a test: a client node on the executor, calls waited for."""
+
+    def __init__(self, ex, ctx, remote: str) -> None:
+        self.ex = ex
+        self.node = Node('param_client', context=ctx, use_global_arguments=False)
+        ex.add_node(self.node)
+        self.client = AsyncParameterClient(self.node, remote)
+        assert self.client.wait_for_services(timeout_sec=10.0)
+
+    def _wait(self, future):
+        assert spin_until(self.ex, future.done, 10.0), 'no answer from the parameter service'
+        return future.result()
+
+    def set(self, name: str, value):
+        """``ros2 param set NODE name value``: the SetParametersResult."""
+        return self._wait(self.client.set_parameters([Parameter(name, value=value)])).results[0]
+
+    def get(self, name: str):
+        value = self._wait(self.client.get_parameters([name])).values[0]
+        return value.type, parameter_value_to_python(value)
+
+    def describe(self, names: list[str]) -> dict:
+        return {d.name: d for d in self._wait(self.client.describe_parameters(names)).descriptors}
+
+    def close(self) -> None:
+        self.ex.remove_node(self.node)
+        self.node.destroy_node()
 
 
 def spin_until(executor, cond, timeout: float = 10.0) -> bool:

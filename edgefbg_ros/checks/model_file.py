@@ -30,6 +30,11 @@ from edgefbg_ros.contract import (
     WAVELENGTH_MAX_NM,
     WAVELENGTH_MIN_NM,
 )
+from edgefbg_ros.errors import ModelContractError
+from edgefbg_ros.runtime.input_score import METADATA_KEY as INPUT_SCORE_KEY
+from edgefbg_ros.runtime.input_score import InputScore
+from edgefbg_ros.runtime.plausibility import METADATA_KEY as SHAPE_LIMITS_KEY
+from edgefbg_ros.runtime.plausibility import ShapeLimits
 
 WAVELENGTH_TOL_NM = 0.01
 """Tolerance on the wavelength axis: far below the 0.47 nm bin spacing, above float32 noise."""
@@ -143,6 +148,31 @@ def metadata_violations(custom: Mapping[str, str]) -> list[str]:
                    'edgefbg.base_model')
     if 'calibrated_on' in md:
         _json(md, 'calibrated_on', out)
+    out += optional_violations(md)
+    return out
+
+
+def optional_violations(md: Mapping[str, str]) -> list[str]:
+    """Rules on the optional keys learned from the training data, where a file has them.
+
+    ``edgefbg.shape_limits`` (the plausibility gate's limits) and ``edgefbg.input_score``
+    (the input-distribution score, over the contract's bins); ``md`` without the prefix.
+    """
+    out = []
+    if SHAPE_LIMITS_KEY in md:
+        try:
+            ShapeLimits.from_json(md[SHAPE_LIMITS_KEY])
+        except ModelContractError as exc:
+            out.append(str(exc))
+    if INPUT_SCORE_KEY in md:
+        try:
+            score = InputScore.from_json(md[INPUT_SCORE_KEY])
+        except ModelContractError as exc:
+            out.append(str(exc))
+        else:
+            if score.bins != BINS:
+                out.append(f'edgefbg.{INPUT_SCORE_KEY} is over {score.bins} bins, the node '
+                           f'feeds {BINS}')
     return out
 
 

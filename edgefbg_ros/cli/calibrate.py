@@ -101,4 +101,20 @@ def run(args: argparse.Namespace) -> int:
     print(f'calibrated {model.name} ({res.method}) on {res.seconds:.1f} s '
           f'({res.fit_samples} samples fitted, {res.holdout_samples} held out) in '
           f'{time.perf_counter() - t0:.0f} s; {tail} -> {args.output}')
+    print(_checks_line(res))
     return 0
+
+
+def _checks_line(res) -> str:
+    """The held-out tail's implausible shapes before/after and the day's input score."""
+    def implausible(counts: dict) -> str:
+        why = ', '.join(f'{k} {v}' for k, v in counts['by_reason'].items() if v)
+        return f"{counts['n']}" + (f' ({why})' if why else '')
+    line = (f'held-out shapes infer would refuse: {implausible(res.implausible_before)} before '
+            f'-> {implausible(res.implausible_after)} after')
+    s = res.input_score
+    if s is None:
+        return line + '; the base model carries no input score'
+    return (line + f"; the day's input score under the base model: median {s['median']:.4g}, "
+            f"{100 * s['above_threshold']:.1f} % of samples above its training threshold "
+            f"{s['threshold']:.4g} (the adapted file knows the day)")

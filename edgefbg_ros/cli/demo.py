@@ -249,9 +249,10 @@ def run(args) -> int:
                                             config=InferConfig(model_path=str(model_path),
                                                                overload_policy=args.policy)))
             nodes.append(driver := DriverNode(
-                context=ctx, use_global_arguments=False, autostart=False,
+                context=ctx, use_global_arguments=False,
                 config=DriverConfig(backend='sim', preset=args.preset, seed=args.seed,
-                                    rate_hz=args.rate)))
+                                    rate_hz=args.rate, autostart=False)))
+            driver.bring_up(activate=False)     # activated once the subscribers have matched
         except ValueError as exc:  # a refused model, preset or rate: bad input, exit 2
             print(f'edgefbg demo: error: {exc}', file=sys.stderr)
             return 2
@@ -275,13 +276,13 @@ def run(args) -> int:
                 print(f'edgefbg demo: error: {exc}', file=sys.stderr)
                 return 2
             print(f'edgefbg demo: live view on {url} (open it in a browser)', flush=True)
-        driver.acquisition.start()
+        driver.trigger_activate()
         t0 = time.monotonic()
         for k in range(1, int(np.ceil(args.seconds)) + 1):
             time.sleep(max(0.0, t0 + min(k, args.seconds) - time.monotonic()))
             print(_line(time.monotonic() - t0, driver, infer.health, mon), flush=True)
-        driver.acquisition.stop()
-        sent = driver.acquisition.triplets
+        driver.trigger_deactivate()
+        sent = driver.counts()['triplets']
         _drain(executors, infer.health, mon, sent)
         summary = _finish(out, args, mon, infer, driver, sent, model_path, dummy)
     finally:

@@ -27,6 +27,7 @@ from edgefbg_ros.data.dataset.load import load_dataset
 from edgefbg_ros.data.dataset.splits import SPLIT_CHOICES, split_indices
 from edgefbg_ros.errors import ConfigError, DatasetError, FileContentError
 from edgefbg_ros.evaluate.method_comparison import compare_methods
+from edgefbg_ros.evaluate.output_checks import checks_line, output_checks
 from edgefbg_ros.evaluate.predictors import load_model, model_kind, predict, smoothed
 from edgefbg_ros.evaluate.recorded import recorded_shapes
 from edgefbg_ros.evaluate.report import load_errors, write_report
@@ -98,7 +99,9 @@ def _evaluate_model(path: str, name: str, ds, desc: str, out: Path, batch: int,
     if smoothing.enabled:
         pred = smoothed(ds, pred, smoothing)
         info['smoothing_ms'] = smoothing.tau_ms
-    write_report(out, name, pred, ds.points, info=info)
+    checks = output_checks(pred, ds.spectra, getattr(model, 'metadata', None))
+    write_report(out, name, pred, ds.points, info=info, checks=checks)
+    print(f'{name}: {checks_line(checks)}')
     return _errors_of(out)
 
 
@@ -116,7 +119,8 @@ def _run_recorded(args, out: Path) -> int:
     pred, truth, summary = recorded_shapes(args.data, **kwargs)
     info = {'model': 'recorded /fbg/shape messages', 'data': ', '.join(args.data),
             'pairing': summary}
-    m = write_report(out, args.name or 'recorded', pred, truth, info=info)
+    m = write_report(out, args.name or 'recorded', pred, truth, info=info,
+                     checks=output_checks(pred, None, None))
     print(json.dumps(m['tip_mm']))
     return 0
 

@@ -8,7 +8,9 @@ Written by ``edgefbg evaluate``. Files in ``out_dir``:
 - ``typical_shape.png`` — predicted vs true shape of the sample with the median tip error, with
   XY/XZ/YZ projections (Fig. 7);
 - ``errors.npz`` — per-sample ``tip_mm``, ``rmse_mm`` and ``marker_mm`` so that several reports
-  can be compared later (:func:`..compare.compare_methods`) without re-running the models.
+  can be compared later (:func:`..compare.compare_methods`) without re-running the models;
+- ``checks.json`` — where given, what ``infer``'s checks make of the predictions
+  (:func:`..output_checks.output_checks`: implausible shapes per reason, the input score).
 """
 
 from __future__ import annotations
@@ -27,12 +29,14 @@ from edgefbg_ros.evaluate.metrics import (
     per_sample_errors,
     shape_metrics,
 )
+from edgefbg_ros.evaluate.output_checks import checks_line
 
 METRICS_FILE = 'metrics.json'
 REPORT_FILE = 'report.md'
 MARKER_FIGURE = 'marker_errors.png'
 SHAPE_FIGURE = 'typical_shape.png'
 ERRORS_FILE = 'errors.npz'
+CHECKS_FILE = 'checks.json'
 
 
 def typical_index(tip_mm: np.ndarray) -> int:
@@ -95,11 +99,12 @@ def _markdown(name: str, metrics: dict, info: dict, typical: int, tip: np.ndarra
 
 
 def write_report(out_dir: str | Path, name: str, pred: np.ndarray, truth: np.ndarray, *,
-                 info: dict | None = None) -> dict:
+                 info: dict | None = None, checks: dict | None = None) -> dict:
     """Write metrics.json, report.md, the two figures and errors.npz; return the metrics.
 
     ``pred`` and ``truth`` are ``[N, 21, 3]`` in m (truth may hold NaN for lost markers);
-    ``info`` adds free-form lines (model, data, split) to report.md.
+    ``info`` adds free-form lines (model, data, split) to report.md; ``checks``
+    (:func:`..output_checks.output_checks`) goes to checks.json and a line of report.md.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -115,7 +120,11 @@ def write_report(out_dir: str | Path, name: str, pred: np.ndarray, truth: np.nda
     k = typical_index(tip)
     plots.shape_figure(out / SHAPE_FIGURE, np.asarray(pred)[k], np.asarray(truth)[k],
                        title=f'{name}: typical shape (sample {k}, median tip error)')
-    (out / REPORT_FILE).write_text(_markdown(name, metrics, dict(info or {}), k, tip))
+    info = dict(info or {})
+    if checks is not None:
+        (out / CHECKS_FILE).write_text(json.dumps(checks, indent=2) + '\n')
+        info['checks'] = checks_line(checks)
+    (out / REPORT_FILE).write_text(_markdown(name, metrics, info, k, tip))
     return metrics
 
 

@@ -3,7 +3,10 @@
 The graph is ``ShapeNet``: input scaling (1-D or Eq. 1 multi-dim z-scaling) -> conv features
 -> regression head -> inverse target scaling (M1–M4, with the cumulative sum of M4). Input
 ``spectra`` float32 ``[N, 3, 125]`` raw counts, output ``points`` float32 ``[N, 21, 3]`` m,
-dynamic batch N, and every ``edgefbg.*`` metadata key of docs/design.md §4.
+dynamic batch N, and every ``edgefbg.*`` metadata key of docs/design.md §4. Given the training
+data set, :func:`training_metadata` adds the optional keys learned from it: the shape limits of
+the plausibility gate (``edgefbg.shape_limits``) and the input-distribution score
+(``edgefbg.input_score``); :func:`stamp_onnx` writes them into an existing model file.
 
 torch's default exporter in 2.9+ (``dynamo=True``) needs ``onnxscript``, which this project
 does not pin; the TorchScript exporter (``dynamo=False``) handles this static graph fully.
@@ -34,7 +37,15 @@ from edgefbg_ros.contract import (
     WAVELENGTH_MAX_NM,
     WAVELENGTH_MIN_NM,
 )
+from edgefbg_ros.runtime.input_score import METADATA_KEY as INPUT_SCORE_KEY
+from edgefbg_ros.runtime.input_score import fit_input_score
 from edgefbg_ros.runtime.noise import METADATA_KEY as NOISE_METADATA_KEY
+from edgefbg_ros.runtime.plausibility import (
+    DEFAULT_MARGIN,
+    FIT_PERCENTILE,
+    fit_shape_limits,
+)
+from edgefbg_ros.runtime.plausibility import METADATA_KEY as SHAPE_LIMITS_KEY
 
 from .network import ShapeNet, predict_points
 from .run_files import load_json, run_info
@@ -140,6 +151,43 @@ def export_onnx(run_dir_or_result, out_path: str | Path,
         proto.metadata_props.add(key=key, value=value)
     proto.producer_name = 'edgefbg_ros.learn'
     onnx.checker.check_model(proto)
+    onnx.save(proto, str(out))
+    return out
+
+
+def training_metadata(ds, margin: float = DEFAULT_MARGIN) -> dict[str, str]:
+    """The optional §4 keys learned from a model's training data set ``ds``.
+
+    ``edgefbg.shape_limits`` from its markers (:func:`~edgefbg_ros.runtime.plausibility.
+    fit_shape_limits`, ``margin`` on the percentile) and ``edgefbg.input_score`` from its
+    spectra, one day per sensor and setup, recordings by session (:func:`~edgefbg_ros.
+    runtime.input_score.fit_input_score`). Keys prefixed, values strings.
+    """
+    limits = fit_shape_limits(ds.points, margin)
+    score = fit_input_score(ds.spectra, np.stack([ds.sensor, ds.setup], axis=1),
+                            np.stack([ds.sensor, ds.setup, ds.session], axis=1))
+    provenance = {'margin': margin, 'percentile': FIT_PERCENTILE, 'shapes': len(ds.points),
+                  'data_hash': ds.hash}
+    score.provenance['data_hash'] = ds.hash
+    return {METADATA_PREFIX + SHAPE_LIMITS_KEY: limits.to_json(**provenance),
+            METADATA_PREFIX + INPUT_SCORE_KEY: score.to_json()}
+
+
+def stamp_onnx(model_path: str | Path, out_path: str | Path, metadata: dict[str, str]) -> Path:
+    """Copy the model file ``model_path`` to ``out_path`` with ``metadata`` keys set.
+
+    The graph is unchanged (its predictions too); keys already there are replaced, the others
+    kept. For a shipped model exported before a key existed (docs/design.md §4).
+    """
+    proto = onnx.load(str(model_path))
+    meta = {p.key: p.value for p in proto.metadata_props}
+    meta.update(metadata)
+    del proto.metadata_props[:]
+    for key, value in meta.items():
+        proto.metadata_props.add(key=key, value=value)
+    onnx.checker.check_model(proto)
+    out = Path(out_path)
+    out.parent.mkdir(parents=True, exist_ok=True)
     onnx.save(proto, str(out))
     return out
 

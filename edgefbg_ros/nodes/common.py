@@ -11,6 +11,10 @@ descriptor, converts strictly (``max_batch:=abc`` is an error naming ``max_batch
 stops the node at start with one line instead of a spinning timer or an ``RCLError`` later.
 At run time (``ros2 param set``) a field marked ``live`` takes effect at once through the
 node's ``apply`` hook, or is refused with the same line; every other parameter is read-only.
+
+:class:`ManagedNode` makes a node a lifecycle node (docs/design.md §3, "Lifecycle and
+services") that, with ``autostart``, configures and activates itself at construction, so a
+refused configure still ends ``ros2 run`` with exit 2 and one line (:func:`run_node`).
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 import rclpy
+from lifecycle_msgs.msg import State
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -34,6 +39,7 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rclpy.qos import (
     DurabilityPolicy,
@@ -43,6 +49,7 @@ from rclpy.qos import (
     qos_profile_sensor_data,
 )
 from rclpy.signals import SignalHandlerOptions
+from std_srvs.srv import Trigger
 
 from edgefbg_ros.errors import EdgefbgError, ParameterError
 from edgefbg_ros.params import rule_text
@@ -66,6 +73,9 @@ SHAPE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 """``/fbg/shape``, ``/fbg/path`` and ``/mocap/markers``: reliable, keep last 10."""
 DIAGNOSTICS_QOS = QoSProfile(depth=10)
 """``/diagnostics``: the default profile."""
+REFUSALS = (EdgefbgError, ValueError, TimeoutError)
+"""What refuses a change at run time (a parameter set, a service call) with its one line: bad
+input, or the batching worker not between calls in time (a hung model call)."""
 
 
 def find_share_file(relative: str) -> Path:
@@ -188,7 +198,8 @@ class _Field:
         return d
 
 
-def declare_config(node, cls, prefix: str = '', apply: Callable[[object], None] | None = None):
+def declare_config(node, cls, prefix: str = '', apply: Callable[[object], None] | None = None,
+                   check: Callable[[object], None] | None = None):
     """Declare one ROS parameter per field of the dataclass ``cls``; return the filled config.
 
     Each parameter is statically typed as its field's default (a list field as its annotation,
@@ -206,9 +217,13 @@ def declare_config(node, cls, prefix: str = '', apply: Callable[[object], None] 
     (:func:`dataclasses.replace`, so ``check_fields`` and the cross-field rules run); a refusal
     is ``SetParametersResult(successful=False)`` whose reason is the line the node would print
     at start with that value. A change that is taken is handed to ``apply(new_config)`` once
-    ROS has stored it (the node gives the values to the parts that use them). Every other field
-    is ``read_only`` (a change needs a restart): ROS refuses it. A class with live fields needs
-    ``apply``; one node declares one configuration with live fields.
+    ROS has stored it (the node gives the values to the parts that use them).
+    ``check(new_config)``, if given, runs before that, once the configuration itself is valid:
+    raising one of :data:`REFUSALS` refuses the change with its message as the reason (the
+    inference node loads, checks and swaps in a new ``model_path`` there: the one change whose
+    taking can fail). Every other field is ``read_only`` (a change needs a restart): ROS
+    refuses it. A class with live fields needs ``apply``; one node declares one configuration
+    with live fields.
     """
     fields = [_Field(cls, f, prefix) for f in dataclasses.fields(cls)]
     values = {}
@@ -225,7 +240,7 @@ def declare_config(node, cls, prefix: str = '', apply: Callable[[object], None] 
         raise TypeError(f'declare_config: {cls.__name__} has live fields '
                         f'({", ".join(live)}); pass apply')
     if live:
-        _LiveConfig(node, config, live, apply)
+        _LiveConfig(node, config, live, apply, check)
     return config
 
 
@@ -236,15 +251,18 @@ class _LiveConfig:
     its own words. So the pre-set callback (:meth:`convert`, run first) converts the values of
     live fields and checks the rebuilt configuration; a refused change is swapped for the current
     values, which pass rclpy's checks, and :meth:`check` (on set) refuses that very list with the
-    configuration's reason. :meth:`take` (post set) hands the new configuration to ``apply``.
-    A read-only parameter is left to rclpy (``Trying to set a read-only parameter: NAME.``).
+    configuration's reason, or with the reason ``prepare`` (the node's ``check``) raises.
+    :meth:`take` (post set) hands the new configuration to ``apply``. A read-only parameter is
+    left to rclpy (``Trying to set a read-only parameter: NAME.``).
     """
 
-    def __init__(self, node, config, live: dict[str, _Field], apply: Callable) -> None:
+    def __init__(self, node, config, live: dict[str, _Field], apply: Callable,
+                 prepare: Callable | None = None) -> None:
         if getattr(node, '_edgefbg_live_config', None) is not None:
             raise RuntimeError('declare_config: one configuration with live fields per node')
         node._edgefbg_live_config = self
         self.node, self.config, self.live, self.apply = node, config, live, apply
+        self.prepare = prepare
         self._refused = threading.local()
         self._lock = threading.Lock()
         node.add_pre_set_parameters_callback(self.convert)
@@ -276,8 +294,10 @@ class _LiveConfig:
                 and all(a is b for a, b in zip(refused, params)):
             return SetParametersResult(successful=False, reason=self._refused.reason)
         try:
-            self._rebuilt(params)
-        except (EdgefbgError, ValueError) as exc:
+            config = self._rebuilt(params)
+            if config is not None and self.prepare is not None:
+                self.prepare(config)
+        except REFUSALS as exc:
             return SetParametersResult(successful=False, reason=_one_line(exc))
         return SetParametersResult(successful=True)
 
@@ -309,6 +329,154 @@ def take_pending(sub, limit: int) -> Iterator:
         if taken is None:
             return
         yield taken[0]
+
+
+_SUCCESS = TransitionCallbackReturn.SUCCESS
+STATE_LABELS = {State.PRIMARY_STATE_UNCONFIGURED: 'unconfigured',
+                State.PRIMARY_STATE_INACTIVE: 'inactive', State.PRIMARY_STATE_ACTIVE: 'active',
+                State.PRIMARY_STATE_FINALIZED: 'finalized'}
+"""The primary lifecycle states by id, labelled as ``~/get_state`` labels them."""
+
+
+class ManagedNode(LifecycleNode):
+    """A lifecycle node whose parts come and go with its states (docs/design.md §3).
+
+    A subclass implements four steps with what only it knows: ``_configure`` (build the
+    parts: load the model, make the backend, create the publishers; raise to refuse),
+    ``_activate`` (start serving), ``_deactivate`` (stop serving, keeping the parts) and
+    ``_release`` (undo ``_configure`` and any activation; it must cope with a partial
+    configure). This class maps the transitions onto them: a configure or activate that raises
+    is refused (back to unconfigured), its one line logged and kept in :attr:`refusal`;
+    shutdown from any state releases; the lifecycle publishers open with activate and close
+    with deactivate.
+
+    :meth:`bring_up` is what the ``autostart`` parameter does at construction: configure and
+    activate now, raising the refusal itself, so that ``ros2 run`` ends with exit 2 and that
+    line (:func:`run_node`), not logged twice. :meth:`create_trigger` offers a
+    ``std_srvs/srv/Trigger`` service such as ``~/reset``.
+    """
+
+    def __init__(self, node_name: str, **node_kwargs) -> None:
+        super().__init__(node_name, **node_kwargs)
+        self.refusal: Exception | None = None
+        """Why the last configure or activate failed (None when it did not)."""
+        self.lifecycle_state = State.PRIMARY_STATE_UNCONFIGURED
+        """The primary state the node is in or going to (``lifecycle_msgs/msg/State`` id);
+        deactivating already counts as inactive."""
+        self._quiet = False
+
+    @property
+    def lifecycle_label(self) -> str:
+        """:attr:`lifecycle_state` as ``ros2 lifecycle get`` says it (``active``, ...)."""
+        return STATE_LABELS[self.lifecycle_state]
+
+    @property
+    def configured(self) -> bool:
+        """Whether the parts ``_configure`` builds exist (inactive or active)."""
+        return self.lifecycle_state in (State.PRIMARY_STATE_INACTIVE, State.PRIMARY_STATE_ACTIVE)
+
+    @property
+    def active(self) -> bool:
+        """Whether the node serves (active)."""
+        return self.lifecycle_state == State.PRIMARY_STATE_ACTIVE
+
+    def _configure(self) -> None:
+        raise NotImplementedError
+
+    def _activate(self) -> None:
+        raise NotImplementedError
+
+    def _deactivate(self) -> None:
+        raise NotImplementedError
+
+    def _release(self) -> None:
+        raise NotImplementedError
+
+    def _attempt(self, step: Callable[[], None], what: str) -> bool:
+        self.refusal = None
+        try:
+            step()
+        except Exception as exc:  # refused: back to unconfigured, the process lives on
+            self.refusal = exc
+            self.lifecycle_state = State.PRIMARY_STATE_UNCONFIGURED
+            self._release()
+            if not self._quiet:
+                kind = '' if isinstance(exc, (*REFUSALS, OSError)) else f'{type(exc).__name__}: '
+                self.get_logger().error(f'{what} refused: {kind}{_one_line(exc)}')
+            return False
+        return True
+
+    def on_configure(self, state) -> TransitionCallbackReturn:
+        if not self._attempt(self._configure, 'configure'):
+            return TransitionCallbackReturn.FAILURE
+        self.lifecycle_state = State.PRIMARY_STATE_INACTIVE
+        return super().on_configure(state)
+
+    def on_activate(self, state) -> TransitionCallbackReturn:
+        result = super().on_activate(state)               # opens the lifecycle publishers
+        if result == _SUCCESS and not self._attempt(self._activate, 'activate'):
+            return TransitionCallbackReturn.ERROR          # -> on_error -> unconfigured
+        if result == _SUCCESS:
+            self.lifecycle_state = State.PRIMARY_STATE_ACTIVE
+        return result
+
+    def on_deactivate(self, state) -> TransitionCallbackReturn:
+        self.lifecycle_state = State.PRIMARY_STATE_INACTIVE
+        self._deactivate()
+        return super().on_deactivate(state)
+
+    def _drop(self, to: int) -> None:
+        self.lifecycle_state = to
+        self._release()
+
+    def on_cleanup(self, state) -> TransitionCallbackReturn:
+        self._drop(State.PRIMARY_STATE_UNCONFIGURED)
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state) -> TransitionCallbackReturn:
+        self._drop(State.PRIMARY_STATE_FINALIZED)
+        return super().on_shutdown(state)
+
+    def on_error(self, state) -> TransitionCallbackReturn:
+        self._drop(State.PRIMARY_STATE_UNCONFIGURED)
+        return super().on_error(state)
+
+    def bring_up(self, activate: bool = True) -> None:
+        """Configure and activate now (``autostart``); raise the refusal of either.
+
+        ``activate=False`` only configures (the demo activates the driver once its
+        subscribers are matched).
+        """
+        self._quiet = True
+        try:
+            if self.trigger_configure() != _SUCCESS or (
+                    activate and self.trigger_activate() != _SUCCESS):
+                raise self.refusal or RuntimeError(f'{self.get_name()}: lifecycle transition '
+                                                   'failed')
+        finally:
+            self._quiet = False
+
+    def create_trigger(self, name: str, action: Callable[[], str]):
+        """``~/NAME`` (std_srvs/srv/Trigger): runs ``action`` while the node is configured.
+
+        ``action()`` returns the message of a success; one of :data:`REFUSALS` it raises is a
+        failure with its one line (logged as an error). An unconfigured node answers with a
+        failure at once.
+        """
+        def serve(_request, response):
+            if not self.configured:
+                response.success, response.message = False, (
+                    f'{self.get_name()} is not configured (ros2 lifecycle set '
+                    f'{self.get_fully_qualified_name()} configure)')
+                return response
+            try:
+                response.message, response.success = action(), True
+            except REFUSALS as exc:
+                response.success, response.message = False, _one_line(exc)
+                self.get_logger().error(f'~/{name} failed: {response.message}')
+            return response
+
+        return self.create_service(Trigger, f'~/{name}', serve)
 
 
 def run_node(name: str, make_node: Callable[[], object],

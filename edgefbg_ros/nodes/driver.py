@@ -5,7 +5,8 @@ The backend (``sim``, ``replay`` or ``seabreeze``, :mod:`edgefbg_ros.drivers`) r
 thread; every new spectrum publishes the window of the last three (docs/design.md §3) stamped with
 the newest one's acquisition time. ``/fbg/wavelengths`` is published once, transient local.
 Ground truth (the twin's markers, a replayed set's mocap) goes to ``/mocap/markers`` with the
-same stamp as its triplet.
+same stamp as its triplet. The node is a managed one (:class:`DriverNode`; docs/design.md
+§3, "Lifecycle and services").
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
-from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension
@@ -42,6 +42,7 @@ from edgefbg_ros.nodes.common import (
     SHAPE_QOS,
     SPECTRA_PUB_QOS,
     WAVELENGTHS_QOS,
+    ManagedNode,
     ParameterError,
     declare_config,
     spin_node,
@@ -100,6 +101,9 @@ class DriverConfig:
         'seconds between /diagnostics', gt=0.0))
     wait_for_subscribers: int = field(default=0, metadata=_doc(
         'start acquiring once /fbg/spectra has this many subscribers (0 = at once)', ge=0))
+    autostart: bool = field(default=True, metadata=_doc(
+        'configure and activate at start (as a plain node); false = wait for '
+        '`ros2 lifecycle set`'))
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -132,27 +136,54 @@ def backend_options(cfg: DriverConfig, clock) -> dict:
     return {}
 
 
-class DriverNode(Node):
-    """The driver; ``backend`` (an object) and ``config`` override the parameters (tests, demo).
+ACQUISITION_COUNTS = ('triplets', 'spectra', 'saturated', 'reconnects')
+"""The acquisition's counts that /diagnostics reports (with the node's ``sent``)."""
 
-    ``autostart=False`` leaves ``self.acquisition.start()`` to the caller (the demo starts it
-    once its subscribers are matched, so the session's bag misses nothing).
+
+class DriverNode(ManagedNode):
+    """The driver, a managed (lifecycle) node; ``backend`` and ``config`` override parameters.
+
+    ``backend`` is an object (tests), ``config`` a :class:`DriverConfig` (the demo).
+    States (docs/design.md §3, "Lifecycle and services"): configure makes the backend (an
+    unknown preset, a missing replay source, no seabreeze library: refused) and the
+    publishers; activate starts the acquisition thread, which opens the device and reconnects
+    with back-off as before (a device not plugged in yet is waited for, not refused);
+    deactivate stops it and closes the device; cleanup drops the backend. ``autostart``
+    (default) configures and activates at construction. ``~/reset`` zeroes the counts of
+    /diagnostics.
+
+    The counts start at configure and survive a deactivation: each activation runs a new
+    :class:`~edgefbg_ros.drivers.acquisition.Acquisition` (a stopped one cannot start again),
+    and the node adds what the earlier ones counted (:meth:`counts`).
     """
 
     def __init__(self, *, node_name: str = 'driver', config: DriverConfig | None = None,
-                 backend=None, autostart: bool = True, **node_kwargs) -> None:
+                 backend=None, **node_kwargs) -> None:
         super().__init__(node_name, **node_kwargs)
-        self.config = cfg = config or declare_config(self, DriverConfig,
-                                                     apply=self.apply_config)
-        clock = self._now_ns
-        self.backend = backend or make_backend(cfg.backend, **backend_options(cfg, clock))
+        self.config = config or declare_config(self, DriverConfig,
+                                               apply=self.apply_config)
+        self._given_backend = backend
+        self.backend = self.acquisition = None
+        self.pub_spectra = self.pub_wl = self.pub_mocap = self.pub_diag = None
+        self._diag_timer = self._start_timer = None
+        self._started = False
+        self.sent = 0
+        self._offsets = dict.fromkeys(('sent', *ACQUISITION_COUNTS), 0)
+        self.create_trigger('reset', self.reset)
+        if self.config.autostart:
+            self.bring_up()
+
+    def _configure(self) -> None:
+        cfg = self.config
+        self.backend = self._given_backend or make_backend(
+            cfg.backend, **backend_options(cfg, self._now_ns))
         overrides = QoSOverridingOptions.with_default_policies()
-        self.pub_spectra = self.create_publisher(Image, node_topic(TOPIC_SPECTRA),
-                                                 SPECTRA_PUB_QOS,
-                                                 qos_overriding_options=overrides)
-        self.pub_wl = self.create_publisher(Float32MultiArray, node_topic(TOPIC_WAVELENGTHS),
-                                            WAVELENGTHS_QOS)
-        self.pub_mocap = (self.create_publisher(PoseArray, node_topic(TOPIC_MOCAP), SHAPE_QOS)
+        self.pub_spectra = self.create_lifecycle_publisher(
+            Image, node_topic(TOPIC_SPECTRA), SPECTRA_PUB_QOS, qos_overriding_options=overrides)
+        self.pub_wl = self.create_lifecycle_publisher(
+            Float32MultiArray, node_topic(TOPIC_WAVELENGTHS), WAVELENGTHS_QOS)
+        self.pub_mocap = (self.create_lifecycle_publisher(PoseArray, node_topic(TOPIC_MOCAP),
+                                                          SHAPE_QOS)
                           if cfg.publish_mocap else None)
         self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS,
                                               DIAGNOSTICS_QOS)
@@ -164,15 +195,65 @@ class DriverNode(Node):
         self._mocap = ShapeCdr(cfg.frame_id, POINTS)
         self._identity = np.tile([0.0, 0.0, 0.0, 1.0], (POINTS, 1))
         self.wavelengths_published = False
-        self.sent = 0
-        self.acquisition = Acquisition(
-            self.backend, self._publish_triplet, cfg.acquisition_config(), on_state=self._on_state)
-        self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
-        self._start_timer = None
-        if autostart and cfg.wait_for_subscribers > 0:
+        self.sent, self.acquisition = 0, None       # counts start with the parts
+        self._offsets = dict.fromkeys(self._offsets, 0)
+        self._fresh_acquisition()
+        self._started = False
+        self._diag_timer = self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
+
+    def _fresh_acquisition(self) -> None:
+        """A new acquisition on the backend; the counts of the one it replaces are kept."""
+        old = self.acquisition
+        if old is not None:
+            for key in ACQUISITION_COUNTS:
+                self._offsets[key] += getattr(old, key)
+        self.acquisition = Acquisition(self.backend, self._publish_triplet,
+                                       self.config.acquisition_config(), on_state=self._on_state)
+
+    def _activate(self) -> None:
+        if self._started:                   # a stopped acquisition cannot start again
+            self._fresh_acquisition()
+        self._started = True
+        if self.config.wait_for_subscribers > 0:
             self._start_timer = self.create_timer(0.02, self._start_when_subscribed)
-        elif autostart:
+        else:
             self.acquisition.start()
+
+    def _deactivate(self) -> None:
+        if self._start_timer is not None:
+            self.destroy_timer(self._start_timer)
+            self._start_timer = None
+        self.stop()
+
+    def _release(self) -> None:
+        self._deactivate()
+        if self._diag_timer is not None:
+            self.destroy_timer(self._diag_timer)
+        for pub in (self.pub_spectra, self.pub_wl, self.pub_mocap):
+            if pub is not None:
+                self.destroy_lifecycle_publisher(pub)
+        if self.pub_diag is not None:
+            self.destroy_publisher(self.pub_diag)
+        self.pub_spectra = self.pub_wl = self.pub_mocap = self.pub_diag = None
+        self._diag_timer = self.backend = None
+
+    def counts(self) -> dict[str, int]:
+        """``sent`` and the acquisition's counts since configure or the last ``~/reset``."""
+        a = self.acquisition
+        now = {'sent': self.sent, **{k: getattr(a, k) for k in ACQUISITION_COUNTS}}
+        return {k: v + self._offsets[k] for k, v in now.items()}
+
+    def reset(self) -> str:
+        """``~/reset``: ``sent``, the acquisition's counts and its rate start again from zero.
+
+        The acquisition thread keeps counting meanwhile; the node subtracts what was counted
+        up to now (no count is written by two threads).
+        """
+        for key, value in self.counts().items():
+            self._offsets[key] -= value
+        self.acquisition.rate.reset()
+        self.get_logger().info('reset: sent, triplets, spectra, saturated, reconnects, rate')
+        return 'reset: sent, triplets, spectra, saturated and reconnects counts, rate'
 
     def apply_config(self, cfg: DriverConfig) -> None:
         """Take the live parameters of ``cfg`` (``ros2 param set``), already checked.
@@ -180,8 +261,9 @@ class DriverNode(Node):
         The acquisition thread reads its (frozen) configuration at each spectrum and each
         reconnect, so one reference swap is safe against it.
         """
-        self.acquisition.config = cfg.acquisition_config()
         self.config = cfg
+        if self.acquisition is not None:
+            self.acquisition.config = cfg.acquisition_config()
 
     def _start_when_subscribed(self) -> None:
         if self.pub_spectra.get_subscription_count() >= self.config.wait_for_subscribers:
@@ -225,23 +307,24 @@ class DriverNode(Node):
             self.pub_mocap.publish(self._mocap.fill_posearray(markers, self._identity, stamp_ns))
 
     def diagnostics_values(self) -> dict:
-        """What ``/diagnostics`` reports."""
+        """What ``/diagnostics`` reports (``state`` ``inactive``, rate 0 while the node is)."""
         a = self.acquisition
+        active = self.active
         return {**self.backend.info(),
-                'backend': self.backend.name, 'state': a.state, 'rate_hz': a.rate.rate(),
-                'sent': self.sent, 'triplets': a.triplets, 'spectra': a.spectra,
-                'saturated': a.saturated,
-                'reconnects': a.reconnects, 'last_error': a.last_error}
+                'backend': self.backend.name, 'state': a.state if active else 'inactive',
+                'rate_hz': a.rate.rate() if active else 0.0, **self.counts(),
+                'last_error': a.last_error}
 
     @staticmethod
     def diagnostics_level(values: dict) -> tuple[str, str]:
-        """``(level, text)``: OK while connected, WARN while connecting, else ERROR.
+        """``(level, text)``: OK while connected (or inactive), WARN while connecting, else ERROR.
 
         Saturated spectra turn OK into WARN; an ERROR (disconnected, or the acquisition thread
         ``failed``) carries ``last_error`` in its text.
         """
         state = values['state']
-        level = {'connected': 'ok', 'done': 'ok', 'connecting': 'warn'}.get(state, 'error')
+        level = {'connected': 'ok', 'done': 'ok', 'inactive': 'ok',
+                 'connecting': 'warn'}.get(state, 'error')
         if level == 'ok' and values['saturated']:
             level = 'warn'
         text = f"{state}, {values['rate_hz']:.0f} Hz, {values['saturated']} saturated"
@@ -258,9 +341,8 @@ class DriverNode(Node):
 
     def stop(self) -> None:
         """Stop the acquisition thread and wait for it, while the context is still valid."""
-        acq = getattr(self, 'acquisition', None)
-        if acq is not None:
-            acq.stop()
+        if self.acquisition is not None:
+            self.acquisition.stop()
 
     def destroy_node(self) -> None:
         """Stop acquisition before the publishers go away."""

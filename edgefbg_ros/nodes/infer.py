@@ -1,8 +1,10 @@
 """Inference node: ``/fbg/spectra`` triplets -> ``/fbg/shape`` (PoseArray) + ``/fbg/path``.
 
 ``ros2 run edgefbg_ros infer --ros-args --params-file config/infer.yaml`` (or ``infer``).
-The model (docs/design.md §4) is validated and run at start (every batch size it will get);
-a mismatch or a failing call exits 2 naming it, as does a parameter outside its range.
+The model (docs/design.md §4) is validated and run at configure (every batch size it will
+get); with ``autostart`` (the default) that is at start, and a mismatch or a failing call
+exits 2 naming it, as does a parameter outside its range. The node is a managed one
+(:class:`InferNode`; docs/design.md §3, "Lifecycle and services").
 
 The node adapts ROS (topics, QoS, parameters and ``/diagnostics``: docs/design.md §3) to the
 ROS-free runtime, which decides everything else. One frame's path:
@@ -33,10 +35,10 @@ import sys
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Path
-from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray
@@ -51,12 +53,14 @@ from edgefbg_ros.contract import (
     TOPIC_WAVELENGTHS,
     node_topic,
 )
-from edgefbg_ros.errors import EdgefbgError, ParameterError
+from edgefbg_ros.errors import EdgefbgError, ModelContractError, ParameterError
 from edgefbg_ros.nodes.common import (
     DIAGNOSTICS_QOS,
+    REFUSALS,
     SHAPE_QOS,
     SPECTRA_SUB_QOS,
     WAVELENGTHS_QOS,
+    ManagedNode,
     declare_config,
     find_share_file,
     spin_node,
@@ -70,8 +74,10 @@ from edgefbg_ros.runtime.batching import LATE_POLICIES, POLICIES, BatchConfig, B
 from edgefbg_ros.runtime.frames import FrameLimits
 from edgefbg_ros.runtime.gate import FrameGate, Refusal
 from edgefbg_ros.runtime.health import InferHealth
+from edgefbg_ros.runtime.input_score import DEFAULT_WARN_FRACTION, InputScore, InputScoreMonitor
 from edgefbg_ros.runtime.noise import training_noise
 from edgefbg_ros.runtime.onnx_model import ShapeModel
+from edgefbg_ros.runtime.plausibility import ShapeLimits
 from edgefbg_ros.runtime.sink import ShapeSink
 from edgefbg_ros.runtime.smoothing import SmoothingConfig
 
@@ -80,14 +86,17 @@ from edgefbg_ros.runtime.smoothing import SmoothingConfig
 class InferConfig:
     """Parameters of the inference node (``config/infer.yaml`` holds the same defaults).
 
-    The ``live`` ones (frame limits, scheduling under overload and its budget, smoothing, the
-    noise warning, log throttling) take effect at once when set on the running node
-    (:meth:`InferNode.apply_config`); the others (model, providers, threads, ``max_batch``,
-    ``inline``, ``warmup``, ``frame_id``, ``diagnostics_period``) are read-only.
+    The ``live`` ones (the model file, frame limits, scheduling under overload and its budget,
+    smoothing, the noise warning, log throttling) take effect at once when set on the running
+    node (:meth:`InferNode.switch_model`, :meth:`InferNode.apply_config`); the others
+    (providers, threads, ``max_batch``, ``inline``, ``warmup``, ``frame_id``,
+    ``diagnostics_period``, ``autostart``) are read-only.
     """
 
     model_path: str = field(default='', metadata=_doc(
-        "ONNX model; '' = the shipped models/edgefbg_siamese.onnx (share dir or source tree)"))
+        "ONNX model; '' = the shipped models/edgefbg_siamese.onnx (share dir or source tree); "
+        'set on the running node, the new file is loaded, checked and swapped in, or refused '
+        'while the old model keeps serving', live=True))
     providers: str = field(default='cpu', metadata=_doc(
         'execution providers in order, comma separated: cpu, cuda, tensorrt (CPU fallback)'))
     intra_op_threads: int = field(default=1, metadata=_doc(
@@ -139,10 +148,27 @@ class InferConfig:
         '(its edgefbg.input_noise_fano; how the error grows with the noise: '
         'benchmarks/bench_noise.py); 0 = off',
         ge=0.0, live=True))
+    shape_check: bool = field(default=True, metadata=_doc(
+        'refuse shapes the fiber cannot take (marker spacing, curvature, self-intersection, '
+        "coils; limits: the model file's edgefbg.shape_limits, else conservative defaults), "
+        'counted in implausible_<reason>; false = publish every finite shape', live=True))
+    max_curvature: float = field(default=0.0, metadata=_doc(
+        "shape_check's curvature limit in 1/m; 0 = the model file's (else the default)",
+        ge=0.0, live=True))
+    input_score_warn: float = field(default=0.0, metadata=_doc(
+        "a frame whose input score (the model file's edgefbg.input_score) is above this counts "
+        "as unlike the training data; 0 = the file's training 99.9th percentile",
+        ge=0.0, live=True))
+    input_score_warn_fraction: float = field(default=DEFAULT_WARN_FRACTION, metadata=_doc(
+        '/diagnostics warns while more than this fraction of the frames in its window score '
+        'above input_score_warn; 1 = off', ge=0.0, le=1.0, live=True))
     diagnostics_period: float = field(default=1.0, metadata=_doc(
         'seconds between /diagnostics', gt=0.0))
     log_throttle_s: float = field(default=2.0, metadata=_doc(
         'seconds between repeated warnings', ge=0.0, live=True))
+    autostart: bool = field(default=True, metadata=_doc(
+        'configure and activate at start (as a plain node); false = wait for '
+        '`ros2 lifecycle set`'))
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -166,73 +192,245 @@ class InferConfig:
         """The low-pass filter on the published shapes."""
         return SmoothingConfig(self.smoothing_ms, self.smoothing_reset_ms)
 
+    def shape_limits(self, metadata) -> ShapeLimits | None:
+        """What a published shape must satisfy for a model with ``metadata`` (None: no check)."""
+        if not self.shape_check:
+            return None
+        limits = ShapeLimits.from_metadata(metadata)
+        return limits.replace(max_curvature=self.max_curvature) if self.max_curvature else limits
 
-class InferNode(Node):
-    """The inference node; ``config`` overrides the ROS parameters (used by the demo).
+    def input_score(self, metadata) -> InputScoreMonitor:
+        """The input-distribution score of a model with ``metadata`` and its threshold."""
+        return InputScoreMonitor(InputScore.from_metadata(metadata), self.input_score_warn)
 
-    ``gate``, ``runner``, ``sink`` and ``health`` are the ROS-free parts a frame passes
-    (module docstring); the node owns the model, the publishers and the subscriptions.
+
+class InferNode(ManagedNode):
+    """The inference node, a managed (lifecycle) node; ``config`` overrides the parameters.
+
+    (The demo passes ``config``.) States (docs/design.md §3, "Lifecycle and services"):
+    configure loads, checks and warms the model and builds the ROS-free parts a frame passes
+    (module docstring; :meth:`_build_runtime`), the shape publishers, ``/fbg/wavelengths`` and
+    ``/diagnostics``; activate subscribes to ``/fbg/spectra``. While inactive the node is not
+    subscribed, so a frame sent meanwhile never reaches it (it is neither received nor
+    counted; /diagnostics says ``lifecycle: inactive``); deactivate unsubscribes and lets the
+    frames already taken leave as shapes first. ``autostart`` (default) does both at construction.
+
+    ``~/reset`` zeroes the counts and the temporal state; ``model_path`` is live and
+    ``~/reload_model`` re-reads it: a new model is loaded, checked (also against the last
+    ``/fbg/wavelengths``) and warmed before it replaces the old one between two model calls
+    (:meth:`~edgefbg_ros.runtime.batching.BatchRunner.swap_model`); a file that fails is
+    refused and the old model keeps serving.
     """
 
     def __init__(self, *, node_name: str = 'infer', config: InferConfig | None = None,
                  **node_kwargs) -> None:
         super().__init__(node_name, **node_kwargs)
-        self.config = config or declare_config(self, InferConfig, apply=self.apply_config)
+        self.config = config or declare_config(self, InferConfig, apply=self.apply_config,
+                                               check=self.switch_model)
+        self.model: ShapeModel | None = None
+        self.gate = self.runner = self.sink = self.health = None
+        self.pub_shape = self.pub_path = self.pub_diag = self.sub_spectra = None
+        self._sub_wavelengths = self._diag_timer = None
+        self._wavelengths = None
+        """The axis last received on /fbg/wavelengths (a new model is checked against it)."""
+        self.spectra_topic = self.resolve_topic_name(node_topic(TOPIC_SPECTRA))
+        self.create_trigger('reset', self.reset)
+        self.create_trigger('reload_model', self.reload_model)
+        if self.config.autostart:
+            self.bring_up()
+
+    def model_file(self, cfg: InferConfig) -> str:
+        """The file ``cfg`` names: its ``model_path``, or the shipped model."""
+        return cfg.model_path or str(find_share_file(SHIPPED_MODEL))
+
+    def load_model(self, path: str, against_axis: bool = False) -> tuple[ShapeModel, dict]:
+        """The model at ``path`` loaded, checked (docs/design.md §4) and warmed; its timings.
+
+        ``against_axis``: also refuse it when it does not match the last ``/fbg/wavelengths``
+        (a model switch: the stream is already running). Refusals are
+        :class:`~edgefbg_ros.errors.EdgefbgError` lines naming the file.
+        """
         cfg = self.config
-        path = cfg.model_path or str(find_share_file(SHIPPED_MODEL))
-        self.model = ShapeModel(path, providers=cfg.providers,
-                                intra_op_threads=cfg.intra_op_threads)
+        try:
+            model = ShapeModel(path, providers=cfg.providers,
+                               intra_op_threads=cfg.intra_op_threads)
+        except FileNotFoundError as exc:
+            raise ParameterError(f"parameter 'model_path': {exc}") from None
+        if against_axis and self._wavelengths is not None:
+            error = model.check_wavelengths(self._wavelengths)
+            if error:
+                raise ModelContractError(f'{model.path.name}: does not match the '
+                                         f'/fbg/wavelengths received: {error}')
         sizes = tuple(sorted({1, 2, 4, 8, 16, cfg.max_batch}))
-        costs = self.model.warmup(sizes, repeats=2) if cfg.warmup else {}
-        self.get_logger().info(f'model {self.model.model_id} ({path}) on '
-                               f'{",".join(self.model.providers)}; policy {cfg.overload_policy}')
-        self.gate = FrameGate(cfg.frame_limits(), self.model.check_wavelengths,
-                              training_noise(self.model.metadata))
-        clock = self.get_clock()
-        self.sink = ShapeSink(ShapeCdr(cfg.frame_id).fill, self._publish_shape,
-                              lambda: clock.now().nanoseconds, self._on_nonfinite,
-                              cfg.smoothing())
-        overrides = QoSOverridingOptions.with_default_policies()
-        self.pub_shape = self.create_publisher(PoseArray, node_topic(TOPIC_SHAPE), SHAPE_QOS,
-                                               qos_overriding_options=overrides)
-        self.pub_path = self.create_publisher(Path, node_topic(TOPIC_PATH), SHAPE_QOS,
-                                              qos_overriding_options=overrides)
-        self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS,
-                                              DIAGNOSTICS_QOS)
-        self.runner = BatchRunner(self.model.predict, self.sink, cfg.batch_config(),
-                                  on_error=self._on_model_error)
-        self.runner.cost.seed(costs)
+        costs = model.warmup(sizes, repeats=2) if cfg.warmup else {}
         if costs and cfg.latency_budget_ms and costs[1] * 1e3 > cfg.latency_budget_ms:
             self.get_logger().warning(
                 f'one model call takes {costs[1] * 1e3:.1f} ms, more than latency_budget_ms '
                 f'({cfg.latency_budget_ms:g}): shapes will miss the budget (counted)')
+        return model, costs
+
+    def _configure(self) -> None:
+        cfg = self.config
+        path = self.model_file(cfg)
+        self.model, costs = self.load_model(path)
+        self.get_logger().info(f'model {self.model.model_id} ({path}) on '
+                               f'{",".join(self.model.providers)}; policy {cfg.overload_policy}')
+        self._build_runtime(self.model, costs)
+        overrides = QoSOverridingOptions.with_default_policies()
+        self.pub_shape = self.create_lifecycle_publisher(
+            PoseArray, node_topic(TOPIC_SHAPE), SHAPE_QOS, qos_overriding_options=overrides)
+        self.pub_path = self.create_lifecycle_publisher(
+            Path, node_topic(TOPIC_PATH), SHAPE_QOS, qos_overriding_options=overrides)
+        self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS,
+                                              DIAGNOSTICS_QOS)
         self.runner.start()
-        self.sub_spectra = self.create_subscription(Image, node_topic(TOPIC_SPECTRA),
-                                                    self._on_spectra, SPECTRA_SUB_QOS,
-                                                    qos_overriding_options=overrides)
-        self.create_subscription(Float32MultiArray, node_topic(TOPIC_WAVELENGTHS),
-                                 self._on_wavelengths, WAVELENGTHS_QOS)
-        self.health = InferHealth(self.gate, self.runner, self.sink, self.model, cfg,
-                                  self.sub_spectra.get_publisher_count)
-        self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
+        self._sub_wavelengths = self.create_subscription(
+            Float32MultiArray, node_topic(TOPIC_WAVELENGTHS), self._on_wavelengths,
+            WAVELENGTHS_QOS)
+        self._diag_timer = self.create_timer(cfg.diagnostics_period, self._publish_diagnostics)
+
+    def _build_runtime(self, model: ShapeModel, costs: dict) -> None:
+        """Build the ROS-free parts a frame passes (module docstring) for ``model``.
+
+        The gate, the runner, the sink, and the health that reads them; ``costs``: the model's
+        warm-up timings, which seed the runner's cost model.
+        """
+        cfg = self.config
+        self.gate = FrameGate(cfg.frame_limits(), model.check_wavelengths,
+                              training_noise(model.metadata), cfg.input_score(model.metadata))
+        clock = self.get_clock()
+        self.sink = ShapeSink(ShapeCdr(cfg.frame_id).fill, self._publish_shape,
+                              lambda: clock.now().nanoseconds, self._on_nonfinite,
+                              cfg.smoothing(), limits=cfg.shape_limits(model.metadata),
+                              on_implausible=self._on_implausible)
+        self.runner = BatchRunner(model.predict, self.sink, cfg.batch_config(),
+                                  on_error=self._on_model_error)
+        self.runner.cost.seed(costs)
+        self.health = InferHealth(self.gate, self.runner, self.sink, model, cfg,
+                                  self._spectra_publishers)
+
+    def _activate(self) -> None:
+        self.gate.restart_stream()
+        self.sub_spectra = self.create_subscription(
+            Image, node_topic(TOPIC_SPECTRA), self._on_spectra, SPECTRA_SUB_QOS,
+            qos_overriding_options=QoSOverridingOptions.with_default_policies())
+
+    def _deactivate(self) -> None:
+        self._unsubscribe()
+        if not self.runner.drain():
+            self.get_logger().warning('deactivating with frames still in the model')
+
+    def _unsubscribe(self) -> None:
+        if self.sub_spectra is not None:
+            self.destroy_subscription(self.sub_spectra)
+            self.sub_spectra = None
+
+    def _release(self) -> None:
+        self._unsubscribe()
+        self.stop()
+        if self._diag_timer is not None:
+            self.destroy_timer(self._diag_timer)
+        if self._sub_wavelengths is not None:
+            self.destroy_subscription(self._sub_wavelengths)
+        for pub in (self.pub_shape, self.pub_path):
+            if pub is not None:
+                self.destroy_lifecycle_publisher(pub)
+        if self.pub_diag is not None:
+            self.destroy_publisher(self.pub_diag)
+        self.pub_shape = self.pub_path = self.pub_diag = None
+        self._sub_wavelengths = self._diag_timer = self._wavelengths = None
+        self.model = self.gate = self.runner = self.sink = self.health = None
+
+    def _spectra_publishers(self) -> int:
+        return 0 if self.sub_spectra is None else self.sub_spectra.get_publisher_count()
+
+    def switch_model(self, cfg: InferConfig) -> None:
+        """Before a live change is stored: swap in the model of a new ``model_path``, or refuse.
+
+        :func:`~edgefbg_ros.nodes.common.declare_config` calls it (its ``check``), so the one
+        live change that can fail is made before ROS stores the value: the file is loaded,
+        checked and warmed, then swapped in (:meth:`_swap`); what fails is the reason
+        ``ros2 param set`` reports, logged, and the old model keeps serving. Unconfigured, the
+        path is only stored (configure loads it); the same path again changes nothing
+        (``~/reload_model`` re-reads it).
+        """
+        if self.model is None or cfg.model_path == self.config.model_path:
+            return
+        try:
+            self._swap(*self.load_model(self.model_file(cfg), against_axis=True))
+        except REFUSALS as exc:
+            self.get_logger().error(f"model_path '{cfg.model_path}' refused; "
+                                    f'{self.model.model_id} keeps serving: {exc}')
+            raise
 
     def apply_config(self, cfg: InferConfig) -> None:
         """Take the live parameters of ``cfg`` (``ros2 param set``), already checked.
 
         :func:`~edgefbg_ros.nodes.common.declare_config` calls it; the next frame is gated,
-        scheduled, smoothed and judged with them. Each part takes its new value in one step,
-        safe against the batching worker.
+        scheduled, smoothed and judged with them (a new model is in already:
+        :meth:`switch_model`). Each part takes its new value in one step, safe against the
+        batching worker. Unconfigured, the values wait for configure.
         """
+        self.config = cfg
+        if self.runner is None:
+            return
         self.gate.set_limits(cfg.frame_limits())
         self.runner.configure(cfg.batch_config())
         self.sink.set_smoothing(cfg.smoothing())
-        self.health.config = self.config = cfg
+        self.sink.set_limits(cfg.shape_limits(self.model.metadata))
+        self.gate.input_score.set_threshold(cfg.input_score_warn)
+        self.health.config = cfg
+
+    def _swap(self, model: ShapeModel, costs: dict) -> str:
+        """Serve with ``model`` from the next model call on; the log line of the switch."""
+        old = self.model
+        self.runner.swap_model(model.predict, costs)
+        self.gate.set_model(model.check_wavelengths, training_noise(model.metadata),
+                            self._wavelengths)
+        self.sink.set_limits(self.config.shape_limits(model.metadata))
+        self.gate.input_score = self.config.input_score(model.metadata)
+        self.health.model = self.model = model
+        text = f'model {old.model_id} -> {model.model_id} ({model.path})'
+        self.get_logger().info(text)
+        return text
+
+    def reset(self) -> str:
+        """``~/reset``: the counts, statistics and temporal state start again.
+
+        Every count and statistic of /diagnostics, the stamp history, the noise window and the
+        smoothing filter (frames still pending are discarded); made between two model calls,
+        so no count is half-reset (docs/design.md §3).
+        """
+        with self.runner.between_calls():
+            self.runner.reset()
+            self.sink.reset()
+            self.gate.reset()
+            self.health.reset()
+        self.get_logger().info('reset: counts, statistics, stamp history, smoothing')
+        return ('reset: frame counts, rejections, drops, latencies, rates, model-call counts, '
+                'stamp history, noise window and smoothing filter')
+
+    def reload_model(self) -> str:
+        """``~/reload_model``: load ``model_path`` again and swap it in as a switch does.
+
+        For a file rewritten in place (e.g. by ``edgefbg calibrate``); a refused file leaves
+        the old model serving.
+        """
+        path = self.model_file(self.config)
+        try:
+            model, costs = self.load_model(path, against_axis=True)
+        except EdgefbgError as exc:
+            raise type(exc)(f'{exc}; {self.model.model_id} keeps serving') from None
+        return 'reloaded: ' + self._swap(model, costs)
 
     def _log_refusal(self, refusal: Refusal) -> None:
         self.get_logger().warning(refusal.text, throttle_duration_sec=self.config.log_throttle_s)
 
     def _on_nonfinite(self, frames: int) -> None:
         self._log_refusal(self.gate.refuse_output(frames))
+
+    def _on_implausible(self, reason: str, frames: int) -> None:
+        self._log_refusal(self.gate.refuse_implausible(reason, frames))
 
     def _on_model_error(self, text: str) -> None:
         self.get_logger().error(text, throttle_duration_sec=self.config.log_throttle_s)
@@ -256,7 +454,8 @@ class InferNode(Node):
         self.runner.submit(frame.spectra, frame.stamp_ns, received, frame.age_s)
 
     def _on_wavelengths(self, msg: Float32MultiArray) -> None:
-        error = self.gate.set_wavelengths(msg.data)
+        self._wavelengths = np.asarray(msg.data, np.float64)
+        error = self.gate.set_wavelengths(self._wavelengths)
         if error:
             self.get_logger().error(f'/fbg/wavelengths does not match the model: {error}; '
                                     'frames are refused until it does')
@@ -270,18 +469,20 @@ class InferNode(Node):
     def _publish_diagnostics(self) -> None:
         values = self.health.values()
         level, text = self.health.level(values, time.monotonic())
+        if not self.active:
+            level, text = 'ok', f'inactive: not subscribed to {self.spectra_topic}'
+        values['lifecycle'] = self.lifecycle_label
         # The publishers this node's reader has matched, keyed as the recorder keys them
         # (``TOPIC publishers``, the resolved name): what the player's wait_for_matched reads.
-        values[f'{self.sub_spectra.topic_name} publishers'] = values['spectra_publishers']
+        values[f'{self.spectra_topic} publishers'] = values['spectra_publishers']
         self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(),
                                                f'{self.get_name()}: shape inference', level,
                                                text, self.model.model_id, values))
 
     def stop(self) -> None:
         """Stop the worker thread (after its call in flight) while the context is valid."""
-        runner = getattr(self, 'runner', None)
-        if runner is not None:
-            runner.stop()
+        if self.runner is not None:
+            self.runner.stop()
 
     def destroy_node(self) -> None:
         """Stop the worker thread before the publishers go away."""

@@ -38,10 +38,11 @@ node plans and judges against ``budget_s - headroom_s``.
 from __future__ import annotations
 
 import collections
+import contextlib
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -97,6 +98,9 @@ class BatchConfig:
 MISS_SLACK_S = 1e-6
 """A frame counts as a budget miss when published more than this after its deadline (above
 float rounding of summed clock readings, far below any latency that matters)."""
+CALL_WAIT_S = 5.0
+"""How long :meth:`BatchRunner.between_calls` and :meth:`BatchRunner.drain` wait for the
+worker at most (a model call is far shorter; a hung one must not hang the executor)."""
 ERROR_LOG_INTERVAL_S = 2.0
 """Without an ``on_error`` callback, a failing model is logged at most once per this."""
 
@@ -185,6 +189,70 @@ class BatchRunner:
                 self._pending.popleft()
                 self.dropped += 1
             self._cond.notify()
+
+    @contextlib.contextmanager
+    def between_calls(self, timeout: float = CALL_WAIT_S) -> Iterator[None]:
+        """Hold the runner between two model calls for the ``with`` block (any thread).
+
+        Waits for the call in flight to end; no call starts until the block is left. What the
+        worker uses (the model, the sink, the counts) may change in the block as one step
+        (:meth:`swap_model`, :meth:`reset`; the node's ``~/reset`` resets the sink and gate
+        in it too). A call still running after ``timeout`` raises :class:`TimeoutError`.
+        """
+        with self._cond:
+            if not self._wait(lambda: not self._busy, timeout):
+                raise TimeoutError(f'a model call has not ended in {timeout:g} s')
+            yield
+
+    def swap_model(self, predict: Callable[[np.ndarray], np.ndarray],
+                   costs: dict[int, float] | None = None) -> None:
+        """Run the calls from the next on with ``predict`` (a model switch; any thread).
+
+        The call in flight ends on the old model first (:meth:`between_calls`), so once this
+        returns the old one is no longer used; the cost model starts again from ``costs``
+        (the new model's warm-up timings).
+        """
+        cost = CallCost()
+        if costs:
+            cost.seed(costs)
+        with self.between_calls():
+            self.predict, self.cost = predict, cost
+
+    def reset(self) -> None:
+        """Zero every count and the call latencies; frames still pending are discarded.
+
+        For the node's ``~/reset`` (docs/design.md §3). Made between two calls, so no count of
+        the worker is lost or left half-counted, and with nothing pending or in flight the
+        accounting (``idle``) starts again from zero.
+        """
+        with self.between_calls():
+            self._pending.clear()
+            self.model_latency.reset()
+            self.submitted = self.processed = self.dropped = self.dropped_budget = 0
+            self.budget_misses = self.dropped_late = self.nonfinite = self.failed = 0
+            self.calls = self.errors = 0
+            self.last_error = ''
+
+    def drain(self, timeout: float = CALL_WAIT_S) -> bool:
+        """Wait until every frame submitted so far has been run or dropped; True if so.
+
+        The node deactivating (docs/design.md §3): it has stopped submitting, and the
+        frames it had taken still leave as shapes before its publishers close.
+        """
+        with self._cond:
+            self._cond.notify_all()
+            return self._wait(lambda: not (self._pending or self._busy) or self._stop,
+                              timeout)
+
+    def _wait(self, done: Callable[[], bool], timeout: float) -> bool:
+        """Wait (holding the lock) until ``done()``, at most ``timeout`` s; ``done()``."""
+        deadline = time.monotonic() + timeout
+        while not done():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            self._cond.wait(min(left, 0.01))
+        return True
 
     def submit(self, spectra: np.ndarray, stamp_ns: int, received: float | None = None,
                age: float = 0.0) -> None:

@@ -1,7 +1,7 @@
 """A stand-in ONNX shape model that follows docs/design.md §4, built with ``onnx.helper``.
 
 NOT a trained model: its output is a fixed linear map of the spectra onto a straight 30 cm
-fiber along +x (21 markers, 15 mm apart, in meters) bent by a few millimeters. Tests use it
+fiber along +x (21 markers, 15 mm apart, in meters), swung by a millimeter or two. Tests use it
 wherever the contract matters and the physics does not (``test/helpers_onnx.py`` re-exports
 it), and ``edgefbg demo`` falls back to it, with a warning, when no trained model is shipped.
 :func:`dummy_points` computes the same function in numpy.
@@ -50,11 +50,14 @@ def dummy_weights(bins: int = BINS, spectra: int = SPECTRA,
                   points: int = POINTS) -> tuple[np.ndarray, np.ndarray]:
     """The fixed weights ``W [spectra*bins, points*3]`` and bias ``b [points*3]`` (seed 0)."""
     rng = np.random.default_rng(0)
-    w = rng.normal(0.0, 1.0e-4, size=(spectra * bins, points * 3)).astype(np.float32)
+    # one direction per input, growing along the fiber: the line swings as a whole, so its
+    # markers stay evenly spaced and every shape passes the plausibility gate (runtime/
+    # plausibility.py) like a real fiber's; independent offsets per marker would kink it
+    w = rng.normal(0.0, 1.0e-4, size=(spectra * bins, 1, 3)).astype(np.float32)
     base = np.zeros((points, 3), np.float32)
     base[:, 0] = np.linspace(0.0, LENGTH_M, points)
     ramp = np.linspace(0.0, 1.0, points, dtype=np.float32)[:, None]
-    w = (w.reshape(spectra * bins, points, 3) * ramp).reshape(spectra * bins, points * 3)
+    w = (w * ramp).reshape(spectra * bins, points * 3)
     return w.astype(np.float32), base.reshape(-1)
 
 

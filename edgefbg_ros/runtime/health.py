@@ -24,12 +24,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from edgefbg_ros.runtime.batching import BatchRunner
-from edgefbg_ros.runtime.gate import REJECT_REASONS, FrameGate
+from edgefbg_ros.runtime.gate import IMPLAUSIBLE_KEYS, REJECT_REASONS, FrameGate
+from edgefbg_ros.runtime.input_score import DEFAULT_WARN_FRACTION
 from edgefbg_ros.runtime.sink import ShapeSink
 
 DIAGNOSTICS_WINDOW_PERIODS = 5
 """/diagnostics judges rejections, drops and model errors over the last this many periods."""
-WINDOWED = ('rejected', 'dropped', 'model_errors', 'budget_misses', 'lost_in_transport')
+WINDOWED = ('rejected', 'dropped', 'model_errors', 'budget_misses', 'lost_in_transport',
+            'implausible', *IMPLAUSIBLE_KEYS, 'input_scored', 'input_score_high')
 """The totals whose growth over the window decides the level."""
 
 
@@ -77,7 +79,8 @@ class InferHealth:
     ``model_id``, ``metadata``, ``providers``). ``config``: the node's parameters
     (:class:`~edgefbg_ros.nodes.infer.InferConfig`; read: ``latency_budget_ms``,
     ``latency_headroom_ms``, ``smoothing_ms``, ``overload_policy``, ``noise_warn_ratio``,
-    ``diagnostics_period``). ``spectra_publishers``: how many publishers ``/fbg/spectra`` has.
+    ``diagnostics_period``, and ``input_score_warn_fraction`` where it has it).
+    ``spectra_publishers``: how many publishers ``/fbg/spectra`` has.
     """
 
     def __init__(self, gate: FrameGate, runner: BatchRunner, sink: ShapeSink, model, config,
@@ -89,6 +92,10 @@ class InferHealth:
         self.config = config
         self.spectra_publishers = spectra_publishers
         self.recent = RecentCounts(DIAGNOSTICS_WINDOW_PERIODS * config.diagnostics_period)
+
+    def reset(self) -> None:
+        """Forget the recent window (the node's ``~/reset`` zeroed the totals it is made of)."""
+        self.recent = RecentCounts(self.recent.window_s)
 
     def counts(self) -> FrameCounts:
         """The frame accounting now."""
@@ -129,6 +136,13 @@ class InferHealth:
             'input_noise_fano': noise,
             'trained_noise_fano': gate.noise.reference or float('nan'),
             'noise_ratio': gate.noise.ratio(noise),
+            'shape_limits': sink.limits.source if sink.limits is not None else 'off',
+            'implausible': gate.implausible,
+            **{k: gate.rejected.get(k, 0) for k in IMPLAUSIBLE_KEYS},
+            **{f'input_score_{k}': v for k, v in gate.input_score.recent().items()},
+            'input_score_threshold': gate.input_score.threshold,
+            'input_scored': gate.input_score.scored,
+            'input_score_high': gate.input_score.high,
             'pending': r.pending,
             'model_calls': r.calls,
             'mean_batch': r.processed / r.calls if r.calls else 0.0,
@@ -148,8 +162,11 @@ class InferHealth:
         """``(level, text)`` of /diagnostics from the window ending ``now`` (monotonic s).
 
         ERROR while the wavelengths mismatch or model calls failed in the window, WARN while
-        frames were rejected or dropped in it, or while the spectra are noisier than the model
-        was trained for (``noise_warn_ratio``), else OK (docs/design.md §3).
+        the model gave shapes the fiber cannot take in it (not published), while frames were
+        rejected or dropped in it, while more than ``input_score_warn_fraction`` of its frames
+        scored above the input-score threshold (an input unlike the training data), or while
+        the spectra are noisier than the model was trained for (``noise_warn_ratio``), else
+        OK (docs/design.md §3).
         """
         recent = self.recent.update(now, {k: values[k] for k in WINDOWED})
         if self.gate.wavelength_error:
@@ -157,11 +174,24 @@ class InferHealth:
         if recent['model_errors']:
             return 'error', (f"{recent['model_errors']} model calls failed recently: "
                              f'{self.runner.last_error}')
+        window = self.recent.window_s
+        if recent['implausible']:
+            why = ', '.join(f"{k.removeprefix('implausible_')} {recent[k]}"
+                            for k in IMPLAUSIBLE_KEYS if recent[k])
+            return 'warn', (f"{recent['implausible']} shapes the fiber cannot take were not "
+                            f'published in the last {window:g} s ({why})')
         if any(recent[k] for k in ('rejected', 'dropped', 'budget_misses', 'lost_in_transport')):
             return 'warn', (f"{recent['rejected']} rejected, {recent['dropped']} dropped, "
                             f"{recent['budget_misses']} over budget, "
                             f"{recent['lost_in_transport']} lost in transport in the last "
-                            f'{self.recent.window_s:g} s')
+                            f'{window:g} s')
+        scored, high = recent['input_scored'], recent['input_score_high']
+        fraction = getattr(self.config, 'input_score_warn_fraction', DEFAULT_WARN_FRACTION)
+        if scored and high > fraction * scored:
+            return 'warn', (f'input unlike the training data: {high} of {scored} frames in the '
+                            f'last {window:g} s scored above '
+                            f"{values['input_score_threshold']:.4g}: a new day or setup? "
+                            'calibrate the model on it (edgefbg calibrate)')
         ratio, limit = values['noise_ratio'], self.config.noise_warn_ratio
         if limit and ratio > limit:
             return 'warn', (f'read-out noise {ratio:.2f}x that of the model\'s training '

@@ -3,8 +3,10 @@
 :class:`ShapeSink` is the :data:`~edgefbg_ros.runtime.batching.ResultSink` of the node's
 :class:`~edgefbg_ros.runtime.batching.BatchRunner`, called on the runner's worker (or inline)
 with the points of one call. It leaves out predictions that are not finite (reported, so the
-frame gate counts them as ``nonfinite_output``), smooths the rest (:mod:`edgefbg_ros.runtime.
-smoothing`; off by default), orients each pose along the fiber (docs/design.md §3: x axis =
+frame gate counts them as ``nonfinite_output``) and, given limits, shapes the fiber cannot take
+(:mod:`edgefbg_ros.runtime.plausibility`; reported per reason, counted as
+``implausible_<reason>``), smooths the rest (:mod:`edgefbg_ros.runtime.smoothing`; off by
+default), orients each pose along the fiber (docs/design.md §3: x axis =
 tangent, :func:`~edgefbg_ros.runtime.poses.tangent_quaternions`), encodes each shape
 (``/fbg/shape`` and ``/fbg/path``, the spectra's stamp copied) and hands it to ``publish``,
 and keeps the output side of ``/diagnostics``: the latency from stamp to publish, the node's
@@ -21,6 +23,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from edgefbg_ros.runtime.plausibility import REASONS, ShapeLimits
 from edgefbg_ros.runtime.poses import tangent_quaternions
 from edgefbg_ros.runtime.smoothing import ShapeSmoother, SmoothingConfig
 from edgefbg_ros.runtime.stats import LatencyStats, RateMeter
@@ -36,18 +39,25 @@ class ShapeSink:
     them. ``now_ns``: the clock the stamps are on (the node's ROS clock), for the latency.
     ``on_nonfinite(n)``: ``n`` predictions of a call were not finite and are left out.
     ``smoothing``: the low-pass filter (default off). ``clock``: seconds on the clock of the
-    runner's ``received`` values, for processing time.
+    runner's ``received`` values, for processing time. ``limits``: what a shape of the fiber
+    can be (None: every finite shape is published); ``on_implausible(reason, n)``: ``n`` shapes
+    of a call broke ``reason`` and are left out (e.g. the gate's
+    :meth:`~edgefbg_ros.runtime.gate.FrameGate.refuse_implausible`).
     """
 
     def __init__(self, encode: Encoder, publish: Callable[[bytes, bytes], None],
                  now_ns: Callable[[], int], on_nonfinite: Callable[[int], None],
                  smoothing: SmoothingConfig | None = None,
-                 clock: Callable[[], float] = time.perf_counter) -> None:
+                 clock: Callable[[], float] = time.perf_counter,
+                 limits: ShapeLimits | None = None,
+                 on_implausible: Callable[[str, int], None] | None = None) -> None:
         self.encode = encode
         self.publish = publish
         self.now_ns = now_ns
         self.on_nonfinite = on_nonfinite
         self.clock = clock
+        self.limits = limits
+        self.on_implausible = on_implausible or (lambda reason, n: None)
         self.smoother = ShapeSmoother(smoothing or SmoothingConfig())
         self.latency = LatencyStats()
         """Seconds from a shape's stamp to its publishing (the stamp's clock)."""
@@ -65,12 +75,44 @@ class ShapeSink:
         """
         self.smoother.configure(smoothing)
 
+    def reset(self) -> None:
+        """Start afresh (the node's ``~/reset``, docs/design.md §3).
+
+        No smoothing state (the next shape is published as the model gave it), no restarts,
+        latencies, rate or ``published`` count. Call it between two calls of the runner
+        (:meth:`~edgefbg_ros.runtime.batching.BatchRunner.between_calls`).
+        """
+        self.smoother = ShapeSmoother(self.smoother.config)
+        self.latency.reset()
+        self.processing.reset()
+        self.output_rate.reset()
+        self.published = 0
+
+    def set_limits(self, limits: ShapeLimits | None) -> None:
+        """Check the shapes of the calls that follow against ``limits`` (None: off; any thread).
+
+        One reference swap: a call reads ``limits`` once.
+        """
+        self.limits = limits
+
     def __call__(self, points: np.ndarray, stamps: np.ndarray, valid: np.ndarray,
                  received: np.ndarray) -> None:
         """One call's results, as :data:`~edgefbg_ros.runtime.batching.ResultSink` gives them."""
         if not valid.all():
             self.on_nonfinite(int((~valid).sum()))
             points, stamps, received = points[valid], stamps[valid], received[valid]
+        limits = self.limits
+        if limits is not None and len(points):
+            codes = limits.check(points)
+            if codes.any():
+                for code in np.unique(codes[codes > 0]):
+                    n = int((codes == code).sum())
+                    if REASONS[code - 1] == 'nonfinite':
+                        self.on_nonfinite(n)
+                    else:
+                        self.on_implausible(REASONS[code - 1], n)
+                keep = codes == 0
+                points, stamps, received = points[keep], stamps[keep], received[keep]
         if len(points) == 0:
             return
         points = self.smoother.apply(points, stamps)

@@ -31,6 +31,11 @@ class LatencyStats:
         for s in np.asarray(seconds, dtype=np.float64).ravel():
             self.add(float(s))
 
+    def reset(self) -> None:
+        """Forget every latency recorded (the node's ``~/reset``, docs/design.md §3)."""
+        with self._lock:
+            self._n = 0
+
     @property
     def count(self) -> int:
         """Latencies recorded since start (not only those in the window)."""
@@ -76,6 +81,13 @@ class RateMeter:
             idx = (self._n + np.arange(count)) % self._t.size
             self._t[idx] = now
             self._n += count
+
+    def reset(self) -> None:
+        """Forget every event recorded: the rate and ``total`` start again from zero."""
+        with self._lock:
+            self._t[:] = -np.inf
+            self._n = 0
+            self._first = None
 
     @property
     def total(self) -> int:

@@ -157,7 +157,9 @@ def test_a_fiber_recorded_in_left_plays_into_right_without_losing_a_frame(tmp_pa
             assert player.pubs['/fbg/spectra'].topic_name == '/right/fbg/spectra'
             playing.start()
             assert spin_until(ex, lambda: len(shapes.got['/right/fbg/shape']) >= len(sent)
-                              or not playing.is_alive() and infer.runner.idle, 30)
+                              or not playing.is_alive() and infer.runner.idle
+                              and len(shapes.got['/right/fbg/shape']) >= infer.sink.published,
+                              30)
             playing.join(10)
             for _ in range(10):
                 ex.spin_once(timeout_sec=0.01)

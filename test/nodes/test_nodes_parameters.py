@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from helpers_drivers import FakeTwin
 from helpers_nodes import (
+    Params,
     image_msg,
     make_executor,
     positions,
@@ -24,8 +25,7 @@ from helpers_nodes import (
 from helpers_onnx import build_dummy_model, dummy_points
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
-from rclpy.parameter import Parameter, parameter_value_to_python
-from rclpy.parameter_client import AsyncParameterClient
+from rclpy.parameter import Parameter
 
 from edgefbg_ros.data.bag.play import PlayerConfig
 from edgefbg_ros.data.bag.record import RecorderConfig
@@ -37,45 +37,16 @@ from edgefbg_ros.nodes.infer import InferConfig, InferNode
 from edgefbg_ros.nodes.viewer import ViewerNode
 
 T0 = 1_700_000_000_000_000_000
-INFER_LIVE = {'overload_policy', 'max_pending', 'latency_budget_ms', 'late_shapes',
+INFER_LIVE = {'model_path', 'overload_policy', 'max_pending', 'latency_budget_ms', 'late_shapes',
               'latency_headroom_ms', 'negative_floor', 'saturation_counts', 'max_saturated_bins',
               'min_peak_counts', 'smoothing_ms', 'smoothing_reset_ms', 'noise_warn_ratio',
+              'shape_check', 'max_curvature', 'input_score_warn', 'input_score_warn_fraction',
               'log_throttle_s'}
 
 
 @pytest.fixture(scope='module')
 def model(tmp_path_factory):
     return build_dummy_model(tmp_path_factory.mktemp('params') / 'dummy.onnx')
-
-
-class Params:
-    """``ros2 param`` in a test: a client node on the executor, calls waited for."""
-
-    def __init__(self, ex, ctx, remote: str) -> None:
-        self.ex = ex
-        self.node = Node('param_client', context=ctx, use_global_arguments=False)
-        ex.add_node(self.node)
-        self.client = AsyncParameterClient(self.node, remote)
-        assert self.client.wait_for_services(timeout_sec=10.0)
-
-    def _wait(self, future):
-        assert spin_until(self.ex, future.done, 10.0), 'no answer from the parameter service'
-        return future.result()
-
-    def set(self, name: str, value):
-        """``ros2 param set NODE name value``: the SetParametersResult."""
-        return self._wait(self.client.set_parameters([Parameter(name, value=value)])).results[0]
-
-    def get(self, name: str):
-        value = self._wait(self.client.get_parameters([name])).values[0]
-        return value.type, parameter_value_to_python(value)
-
-    def describe(self, names: list[str]) -> dict:
-        return {d.name: d for d in self._wait(self.client.describe_parameters(names)).descriptors}
-
-    def close(self) -> None:
-        self.ex.remove_node(self.node)
-        self.node.destroy_node()
 
 
 @pytest.fixture
@@ -124,8 +95,9 @@ def test_descriptors_give_type_range_rule_and_read_only(infer):
     assert batch.integer_range[0].from_value == 1
     assert desc['overload_policy'].additional_constraints == 'one of batch, latest'
     assert desc['negative_floor'].floating_point_range[0].to_value == 0.0
-    assert desc['model_path'].read_only and desc['model_path'].type == \
+    assert not desc['model_path'].read_only and desc['model_path'].type == \
         ParameterType.PARAMETER_STRING
+    assert desc['autostart'].read_only
 
 
 @pytest.mark.parametrize('name, value', [
@@ -149,7 +121,7 @@ def test_a_bad_value_is_refused_with_the_start_up_line(model, infer, name, value
 
 def test_a_read_only_parameter_is_refused(infer):
     node, _, _, params = infer
-    for name, value in (('model_path', '/tmp/other.onnx'), ('max_batch', 8)):
+    for name, value in (('providers', 'cuda'), ('max_batch', 8), ('autostart', False)):
         result = params.set(name, value)
         assert not result.successful and name in result.reason and 'read-only' in result.reason
     assert node.runner.config.max_batch == 64
@@ -201,8 +173,10 @@ def test_noise_warn_ratio_changes_the_health_rule(infer):
 
 def test_driver_backoff_and_saturation_are_live_the_rest_read_only():
     with ros_context() as ctx:
-        driver = DriverNode(context=ctx, autostart=False,
-                            backend=SimBackend(rate_hz=100.0, twin_factory=FakeTwin))
+        driver = DriverNode(context=ctx, parameter_overrides=[
+            Parameter('autostart', value=False)],
+            backend=SimBackend(rate_hz=100.0, twin_factory=FakeTwin))
+        driver.bring_up(activate=False)         # configured: its acquisition is built
         ex = make_executor(ctx, driver)
         params = Params(ex, ctx, 'driver')
         try:

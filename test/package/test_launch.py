@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from edgefbg_ros.data.bag.record import RecorderConfig
+from edgefbg_ros.viewer.marker_geometry import MarkersConfig
 from edgefbg_ros.viewer.viewer_config import ViewerConfig
 
 REPO = Path(__file__).resolve().parents[2]
@@ -31,7 +32,7 @@ def _config_fields(exe: str) -> set[str]:
         from edgefbg_ros.nodes import driver, infer  # noqa: F401 (the ROS nodes' configs)
         cls = {'driver': driver.DriverConfig, 'infer': infer.InferConfig}[exe]
     else:
-        cls = {'viewer': ViewerConfig, 'recorder': RecorderConfig}[exe]
+        cls = {'viewer': ViewerConfig, 'recorder': RecorderConfig, 'markers': MarkersConfig}[exe]
     return {f.name for f in dataclasses.fields(cls)}
 
 
@@ -51,7 +52,7 @@ def test_every_substitution_names_a_declared_argument():
 def test_every_executable_exists():
     scripts = _console_scripts()
     nodes = [(n.get('pkg'), n.get('exec')) for n in ROOT.iter('node')]
-    assert ('edgefbg_ros', 'driver') in nodes and ('edgefbg_ros', 'infer') in nodes
+    assert {('edgefbg_ros', e) for e in ('driver', 'infer', 'markers')} <= set(nodes)
     for pkg, exe in nodes:
         assert (pkg == 'edgefbg_ros' and exe in scripts) or \
             (pkg, exe) == ('tf2_ros', 'static_transform_publisher'), (pkg, exe)
@@ -83,6 +84,8 @@ def test_switches_are_booleans_and_the_transform_ties_the_base_to_the_robot():
         if cond:
             arg = re.fullmatch(r'\$\(var (\w+)\)', cond).group(1)
             assert ARGS[arg] in ('true', 'false'), arg
+    switched = {n.get('exec'): n.get('if') for n in ROOT.iter('node')}
+    assert switched['markers'] == '$(var markers)' and ARGS['markers'] == 'true'
     tf = next(n for n in ROOT.iter('node') if n.get('exec') == 'static_transform_publisher')
     flags = dict(re.findall(r'(--[\w-]+) (\$\(var \w+\))', tf.get('args')))
     assert flags['--frame-id'] == '$(var parent_frame)'

@@ -9,10 +9,11 @@ matplotlib, scikit-learn, tqdm, onnx, ...) load only in ``edgefbg``.
 Each check runs in a subprocess whose ``sys.meta_path`` starts with a finder that makes the
 forbidden packages unimportable, as if they were not installed. The nodes' modules are imported
 in order of what they may use (the forbidden set only shrinks, so each module is checked under
-its own set): ``infer`` and ``driver`` without the bag layer, then ``recorder`` and ``player``
-with mcap and rosbags, then ``viewer`` with aiohttp. ``infer`` also runs its model and frame gate
-on the shipped model for one frame, and starts as a process; the driver's ``replay`` backend
-replays a shipped bag; its ``sim`` backend (the digital twin) needs scipy and says so.
+its own set): ``infer``, ``driver`` and ``markers`` without the bag layer, then ``recorder``
+and ``player`` with mcap and rosbags, then ``viewer`` with aiohttp. ``infer`` also runs its
+model and frame gate on the shipped model for one frame, and starts as a process; the driver's
+``replay`` backend replays a shipped bag; its ``sim`` backend (the digital twin) needs scipy
+and says so.
 """
 
 import json
@@ -100,6 +101,8 @@ try:
     out['sim'] = 'started'
 except ConfigError as exc:
     out['sim'] = str(exc)
+import edgefbg_ros.nodes.markers as markers
+markers.MarkersConfig()
 out['strict'] = loaded()
 
 BLOCKED.difference_update(%(bag)r)

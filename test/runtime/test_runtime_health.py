@@ -21,7 +21,11 @@ KEYS = [
     'spectra_publishers', 'lost_in_transport', 'published', 'rejected', 'dropped',
     'dropped_budget', 'budget_misses', 'dropped_late', 'latency_budget_ms',
     'latency_headroom_ms', 'frame_period_ms', 'stamp_resets', 'stream_pauses', 'smoothing_ms',
-    'smoothing_restarts', 'input_noise_fano', 'trained_noise_fano', 'noise_ratio', 'pending',
+    'smoothing_restarts', 'input_noise_fano', 'trained_noise_fano', 'noise_ratio',
+    'shape_limits', 'implausible', 'implausible_spacing', 'implausible_curvature',
+    'implausible_self_intersection', 'implausible_coil', 'input_score_p50', 'input_score_p99',
+    'input_score_high_fraction', 'input_score_threshold', 'input_scored', 'input_score_high',
+    'pending',
     'model_calls', 'mean_batch', 'model_errors', 'model_failed', 'overload_policy', 'model_id',
     'trained_on', 'providers', 'wavelengths',
     *(f'rejected_{r}' for r in (

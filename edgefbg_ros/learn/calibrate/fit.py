@@ -13,6 +13,11 @@ spliced in, with the docs/design.md §4 metadata ``edgefbg.calibrated_on`` and
 
 The recording is split in time: the first ``1 - holdout`` part fits, the tail reports the
 before/after error and picks the best step (early stopping on held-out data of the new day).
+The tail's predictions are also counted by the plausibility gate of ``infer`` before and after
+(`edgefbg_ros.evaluate.output_checks`), and the recording is scored with the base model's
+input-distribution score, where it has one (docs/design.md §4): how new the day was. The
+adapted file's score knows the day (its mean spectrum is added as a known day), so ``infer``
+does not warn on the day it was calibrated for.
 
 What it buys is measured by benchmarks/bench_transfer.py (scored on another recording of
 the day; the last tables in benchmarks/README.md and models/README.md): on never-seen
@@ -38,6 +43,7 @@ from tqdm import tqdm
 
 from edgefbg_ros.contract import METADATA_PREFIX, MODEL_INPUT
 from edgefbg_ros.errors import ConfigError, DatasetError, ModelContractError
+from edgefbg_ros.evaluate.output_checks import output_checks
 from edgefbg_ros.learn.calibrate import corrections
 from edgefbg_ros.learn.calibrate.corrections import (
     Correction,
@@ -46,6 +52,8 @@ from edgefbg_ros.learn.calibrate.corrections import (
     InputCorrection,
 )
 from edgefbg_ros.learn.calibrate.onnx_graph import OnnxGraph
+from edgefbg_ros.runtime.input_score import METADATA_KEY as INPUT_SCORE_KEY
+from edgefbg_ros.runtime.input_score import InputScore
 
 
 @dataclass
@@ -130,12 +138,23 @@ class CalibratedModel(nn.Module):
                    torch.zeros(()))
 
 
+def predict_points(model: nn.Module, spectra: np.ndarray) -> np.ndarray:
+    """``model``'s points ``[N, 21, 3]`` (m) of ``spectra``, in batches of 512."""
+    with torch.no_grad():
+        return torch.cat([model(torch.from_numpy(spectra[k:k + 512]))
+                          for k in range(0, len(spectra), 512)]).numpy()
+
+
 def tip_median_mm(model: nn.Module, spectra: np.ndarray, points: np.ndarray) -> float:
     """Median tip error (mm) of ``model`` on ``spectra``/``points``."""
-    with torch.no_grad():
-        pred = torch.cat([model(torch.from_numpy(spectra[k:k + 512]))
-                          for k in range(0, len(spectra), 512)]).numpy()
+    pred = predict_points(model, spectra)
     return float(np.nanmedian(np.linalg.norm(pred[:, -1] - points[:, -1], axis=-1)) * 1e3)
+
+
+def model_metadata(proto: onnx.ModelProto) -> dict[str, str]:
+    """The ``edgefbg.*`` metadata of a model, without the prefix."""
+    return {p.key.removeprefix(METADATA_PREFIX): p.value for p in proto.metadata_props
+            if p.key.startswith(METADATA_PREFIX)}
 
 
 @dataclass
@@ -169,6 +188,15 @@ class CalibrationResult:
     """The last dense layer's new weights by initializer name (``head``, where it helped)."""
     head_best_step: int | None = None
     """Best step of the ``head`` stage (fitted after the others; 0: dropped)."""
+    implausible_before: dict | None = None
+    """The base model's held-out predictions that ``infer`` would refuse, per reason
+    (`edgefbg_ros.evaluate.output_checks`)."""
+    implausible_after: dict | None = None
+    """... the adapted model's."""
+    input_score: dict | None = None
+    """The recording under the base model's input-distribution score (None: it has none)."""
+    known_score: InputScore | None = field(default=None, repr=False)
+    """That score with the recording's day added, for the adapted file."""
 
     @property
     def method(self) -> str:
@@ -210,6 +238,13 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
     graph = OnnxGraph(base).eval()
     before = tip_median_mm(graph, x_val, y_val)
     res = CalibrationResult(chosen, seconds, n_fit, len(idx) - n_fit, before, before, 0)
+    meta = model_metadata(base)
+    res.implausible_before = output_checks(predict_points(graph, x_val), None,
+                                           meta)['implausible']
+    score = InputScore.from_metadata(meta)
+    if score is not None:
+        res.input_score = score.summary(spectra)
+        res.known_score = score.with_day(spectra)
     proto = base
     if Correction.BN in chosen:
         pick = np.unique(np.linspace(0, n_fit - 1, min(cfg.bn_samples, n_fit)).astype(int))
@@ -248,6 +283,8 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
         with torch.no_grad():
             res.rotations = frame.rotations().numpy().astype(np.float32)
         res.frame_deg, res.curvature = frame.degrees(), found[0]
+    res.implausible_after = output_checks(predict_points(model, x_val), None,
+                                          meta)['implausible']
     return res
 
 
@@ -336,7 +373,12 @@ def calibrate_file(model_path: str | Path, ds, out_path: str | Path, data_id: st
             'bn_alone': None if result.bn_tail_mm is None else round(result.bn_tail_mm, 3)},
         'best_step': result.best_step, 'head_best_step': result.head_best_step,
         'method': result.method, 'fitted': fitted,
+        'holdout_implausible': {'before': result.implausible_before,
+                                'after': result.implausible_after},
+        'input_score': result.input_score,
         'config': asdict(cfg)}, separators=(',', ':'))
+    if result.known_score is not None:
+        meta[METADATA_PREFIX + INPUT_SCORE_KEY] = result.known_score.to_json()
     meta[METADATA_PREFIX + 'base_model'] = model_id(model_path)
     del out.metadata_props[:]
     for k, v in meta.items():
