@@ -56,6 +56,7 @@ from edgefbg_ros.data.dataset.load import save_dataset
 from edgefbg_ros.nodes.common import take_pending
 from edgefbg_ros.nodes.diagnostics import status_values
 from edgefbg_ros.runtime.dummy import build_dummy_model
+from edgefbg_ros.sim.simulate import simulate_dataset
 from edgefbg_ros.viewer.process import ViewerProcess
 
 REPO = Path(__file__).resolve().parents[1]
@@ -68,15 +69,14 @@ RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE,
 
 
 def fixed_set(n: int, distinct: int = 200, seed: int = 0) -> dict:
-    """``n`` triplets tiled from ``distinct`` deterministic ones (three Gaussian peaks each)."""
-    rng = np.random.default_rng(seed)
-    x = np.linspace(0.0, 1.0, 125)
-    base = np.full((distinct, 3, 125), 1000.0)
-    for c in (0.25, 0.5, 0.75):
-        amp = rng.uniform(15000, 30000, (distinct, 3, 1))
-        shift = rng.uniform(-0.02, 0.02, (distinct, 3, 1))
-        base += amp * np.exp(-((x - c + shift) / 0.04) ** 2)
-    spectra = base[np.arange(n) % distinct].astype(np.float32)
+    """``n`` triplets tiled from ``distinct`` consecutive ones of a twin recording (``paper``).
+
+    The sensor's own spectra, so that the shipped model's shapes pass the node's plausibility
+    gate (docs/design.md §4) and the run times the path a real fiber's frames take.
+    """
+    twin = simulate_dataset('paper', sessions=1, seconds=distinct / 100.0, seed=seed)
+    spectra = np.asarray(twin['spectra'][:distinct], np.float32)
+    spectra = spectra[np.arange(n) % len(spectra)]
     points = np.zeros((n, POINTS, 3), np.float32)
     points[..., 0] = np.linspace(0.0, 0.3, POINTS)
     return {'spectra': spectra, 'wavelengths': wavelength_grid(), 'points': points,

@@ -233,6 +233,8 @@ class InferNode(ManagedNode):
         self._sub_wavelengths = self._diag_timer = None
         self._wavelengths = None
         """The axis last received on /fbg/wavelengths (a new model is checked against it)."""
+        self._refusal_logged = float('-inf')
+        """``time.monotonic()`` of the last refusal logged (:meth:`_log_refusal`)."""
         self.spectra_topic = self.resolve_topic_name(node_topic(TOPIC_SPECTRA))
         self.create_trigger('reset', self.reset)
         self.create_trigger('reload_model', self.reload_model)
@@ -424,7 +426,17 @@ class InferNode(ManagedNode):
         return 'reloaded: ' + self._swap(model, costs)
 
     def _log_refusal(self, refusal: Refusal) -> None:
-        self.get_logger().warning(refusal.text, throttle_duration_sec=self.config.log_throttle_s)
+        """Log a refusal at most once per ``log_throttle_s`` (the count is in /diagnostics).
+
+        Throttled here, not by rclpy's ``throttle_duration_sec``: rclpy reads the caller's
+        frame on every call, suppressed or not, and refusals of shapes come on the batching
+        worker's per-shape path, whose cost the latency budget measures.
+        """
+        now = time.monotonic()
+        if now - self._refusal_logged < self.config.log_throttle_s:
+            return
+        self._refusal_logged = now
+        self.get_logger().warning(refusal.text)
 
     def _on_nonfinite(self, frames: int) -> None:
         self._log_refusal(self.gate.refuse_output(frames))

@@ -30,7 +30,12 @@ With ``late='drop'`` (the default) the runner hands the shapes of a call to the 
 time and checks the clock before each: a shape that would leave after its deadline (the
 sink's measured time for one shape counts) is not published but counted in ``dropped_late``
 (also in ``dropped``), so every shape that leaves the node is within its budget, whatever the
-call or the publishing before it cost. With ``late='publish'`` it is published anyway.
+call or the publishing before it cost. One exception keeps that estimate honest: only published
+shapes measure the sink, so one slow publish (a first log line, a pause) could predict every
+later shape late and silence the node for good; while no shape has been published for
+:data:`SINK_PROBE_S`, the next shape whose deadline has not passed is published anyway and
+measured (a probe that leaves late counts in ``budget_misses``). With ``late='publish'`` it
+is published anyway.
 ``headroom_s`` is kept free at the end of every budget for delivery to the subscribers: the
 node plans and judges against ``budget_s - headroom_s``.
 """
@@ -98,6 +103,9 @@ class BatchConfig:
 MISS_SLACK_S = 1e-6
 """A frame counts as a budget miss when published more than this after its deadline (above
 float rounding of summed clock readings, far below any latency that matters)."""
+SINK_PROBE_S = 0.1
+"""While no shape has left for this long, the next one still within its deadline is published
+whatever the sink's estimate says, and measured (module docstring, ``late='drop'``)."""
 CALL_WAIT_S = 5.0
 """How long :meth:`BatchRunner.between_calls` and :meth:`BatchRunner.drain` wait for the
 worker at most (a model call is far shorter; a hung one must not hang the executor)."""
@@ -135,6 +143,8 @@ class BatchRunner:
         self.cost = cost or CallCost()
         self.sink_cost = CallCost()
         """Seconds the sink takes to publish one shape (measured), for ``late='drop'``."""
+        self._sink_measured = -np.inf
+        """When (``clock``) the sink was last measured, for the probe (:data:`SINK_PROBE_S`)."""
         self._last_log = -np.inf
         self._pending: collections.deque = collections.deque()
         self._cond = threading.Condition()
@@ -421,7 +431,9 @@ class BatchRunner:
         """
         for k, frame in enumerate(frames):
             now = self.clock()
-            if now + self.sink_cost.predict(1) > frame[3] + MISS_SLACK_S:
+            deadline = frame[3] + MISS_SLACK_S
+            if now + self.sink_cost.predict(1) > deadline and (
+                    now > deadline or now - self._sink_measured < SINK_PROBE_S):
                 self.budget_misses += 1
                 self.dropped_late += 1
                 self.dropped += 1
@@ -431,7 +443,9 @@ class BatchRunner:
             except Exception as exc:  # nor a failing publish
                 self._failed(len(frames) - k, 'publishing', exc)
                 return
-            self.sink_cost.add(1, self.clock() - now)
+            self._sink_measured = done = self.clock()
+            self.sink_cost.add(1, done - now)
+            self.budget_misses += int(done > deadline)
             self.processed += 1
         self.cost.add(len(frames), self.clock() - t0)
 

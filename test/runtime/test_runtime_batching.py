@@ -5,7 +5,7 @@ import time
 import numpy as np
 import pytest
 
-from edgefbg_ros.runtime.batching import MISS_SLACK_S, BatchConfig, BatchRunner
+from edgefbg_ros.runtime.batching import MISS_SLACK_S, SINK_PROBE_S, BatchConfig, BatchRunner
 
 
 class SlowModel:
@@ -262,9 +262,25 @@ def test_a_publish_hiccup_makes_only_its_own_shape_late():
     ages = np.array([done - arrived for arrived, done in published])
     stalls = len(published) // 50
     assert ages.max() <= 0.02 + stall + MISS_SLACK_S
-    assert int((ages > 0.02 + MISS_SLACK_S).sum()) <= stalls
-    assert runner.dropped_late > stalls and runner.budget_misses == runner.dropped_late
+    late = int((ages > 0.02 + MISS_SLACK_S).sum())
+    assert late <= stalls
+    # a budget miss is a shape dropped for lateness or one that left late (the stalled one)
+    assert runner.dropped_late > stalls and runner.budget_misses == runner.dropped_late + late
     assert runner.submitted == len(published) + runner.dropped
+
+
+def test_one_slow_first_publish_does_not_silence_the_node():
+    # the first publish takes 30 ms (rclpy's first log line costs about that): alone it would
+    # predict every later shape past its 20 ms budget, and only published shapes measure the
+    # sink; the probe publishes one within its deadline after SINK_PROBE_S and the estimate
+    # recovers
+    runner, published = simulate(100, 2.0, publish_s=lambda k: 0.030 if k == 0 else 0.0)
+    arrived = np.array([a for a, _ in published])
+    ages = np.array([done - a for a, done in published])
+    assert runner.dropped_late > 0                         # the estimate did lock, at first
+    recovered = 5 * SINK_PROBE_S
+    assert (arrived >= recovered).sum() == 200 - int(recovered * 100)   # then every frame
+    assert int((ages > 0.02 + MISS_SLACK_S).sum()) <= 1              # the slow one alone late
 
 
 def test_headroom_makes_shapes_leave_that_much_before_the_budget():
