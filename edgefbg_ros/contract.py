@@ -57,8 +57,9 @@ TOPIC_TYPES = {
 sets store (docs/design.md §6), whatever namespace the nodes ran in."""
 
 NODE_TOPICS = {topic: topic if topic == TOPIC_DIAGNOSTICS else topic.lstrip('/')
-               for topic in TOPIC_TYPES}
-"""The names the nodes create for the topics of :data:`TOPIC_TYPES` (docs/design.md §3):
+               for topic in (*TOPIC_TYPES, TOPIC_MARKERS, TOPIC_TIP)}
+"""The names the nodes create for the topics of :data:`TOPIC_TYPES`, ``/fbg/markers`` and
+``/fbg/tip`` (docs/design.md §3):
 relative to the node's namespace (``fbg/shape``), so ``-r __ns:=/left`` moves a fiber to
 ``/left/fbg/...``; ``/diagnostics`` stays absolute."""
 

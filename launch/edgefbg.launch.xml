@@ -30,6 +30,7 @@
   <arg name="viewer_params" default="$(find-pkg-share edgefbg_ros)/config/viewer.yaml" description="viewer parameter file"/>
   <arg name="recorder_params" default="$(find-pkg-share edgefbg_ros)/config/recorder.yaml" description="recorder parameter file"/>
   <arg name="markers_params" default="$(find-pkg-share edgefbg_ros)/config/markers.yaml" description="markers parameter file"/>
+  <arg name="autostart" default="true" description="driver and infer configure and activate themselves (false: they wait for `ros2 lifecycle set`)"/>
   <arg name="driver" default="true" description="start the driver (false: spectra come from elsewhere, e.g. a player)"/>
   <arg name="markers" default="true" description="publish fbg/markers (MarkerArray: shape, mocap truth, tip uncertainty) for RViz and Foxglove; nothing while no one subscribes"/>
   <arg name="viewer" default="false" description="start the live viewer page"/>
@@ -40,12 +41,14 @@
     <param from="$(var driver_params)"/>
     <param name="backend" value="$(var backend)"/>
     <param name="frame_id" value="$(var frame_id)"/>
+    <param name="autostart" value="$(var autostart)"/>
   </node>
 
   <node pkg="edgefbg_ros" exec="infer" name="infer" namespace="$(var namespace)">
     <param from="$(var infer_params)"/>
     <param name="model_path" value="$(var model_path)"/>
     <param name="frame_id" value="$(var frame_id)"/>
+    <param name="autostart" value="$(var autostart)"/>
   </node>
 
   <node pkg="edgefbg_ros" exec="markers" name="markers" namespace="$(var namespace)" if="$(var markers)">

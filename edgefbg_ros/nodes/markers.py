@@ -52,13 +52,13 @@ class MarkersNode(Node):
         super().__init__(node_name, **node_kwargs)
         self.config = cfg = config or declare_config(self, MarkersConfig,
                                                      apply=self.apply_config)
-        self.pub = self.create_publisher(MarkerArray, TOPIC_MARKERS.lstrip('/'), SHAPE_QOS)
+        self.pub = self.create_publisher(MarkerArray, node_topic(TOPIC_MARKERS), SHAPE_QOS)
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=cfg.qos_depth,
                          reliability=ReliabilityPolicy.BEST_EFFORT)
         layers = {TOPIC_SHAPE: (cfg.shape, PoseArray, self._on_shape),
                   TOPIC_MOCAP: (cfg.truth, PoseArray, self._on_truth),
                   TOPIC_TIP: (cfg.tip_uncertainty, PoseWithCovarianceStamped, self._on_tip)}
-        self.subs = {topic: self.create_subscription(cls, node_topic(topic).lstrip('/'),
+        self.subs = {topic: self.create_subscription(cls, node_topic(topic),
                                                      callback, qos)
                      for topic, (wanted, cls, callback) in layers.items() if wanted}
         self._last: dict[str, float] = {}

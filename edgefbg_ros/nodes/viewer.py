@@ -9,7 +9,8 @@ server (:class:`~edgefbg_ros.viewer.server.ViewerServer`) runs on its own thread
 is its own process, so a page costs the pipeline only this process's share of the CPU, and it
 runs at a lower CPU priority (``nice``, default 10: :mod:`~edgefbg_ros.viewer.priority`). With
 ``foxglove_port`` > 0 it also forwards every message's bytes to the Foxglove app
-(:class:`~edgefbg_ros.viewer.foxglove_bridge.FoxgloveBridge`, adding ``/fbg/path``). Topics
+(:class:`~edgefbg_ros.viewer.foxglove_bridge.FoxgloveBridge`, adding ``/fbg/path`` and the
+``markers`` node's ``/fbg/markers``). Topics
 are relative to the node's namespace (``-r __ns:=/left`` views ``/left/fbg/shape``); the page
 and the Foxglove channels name them as in the root namespace, so one layout fits every fiber.
 """
@@ -25,15 +26,18 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray
+from visualization_msgs.msg import MarkerArray
 
 from edgefbg_ros.contract import (
     TOPIC_DIAGNOSTICS,
+    TOPIC_MARKERS,
     TOPIC_MOCAP,
     TOPIC_PATH,
     TOPIC_SHAPE,
     TOPIC_SPECTRA,
     TOPIC_TYPES,
     TOPIC_WAVELENGTHS,
+    TYPE_MARKERS,
     node_topic,
 )
 from edgefbg_ros.errors import EdgefbgError
@@ -64,8 +68,10 @@ class ViewerNode(Node):
         self.bridge = None
         if cfg.foxglove_port:
             handlers[TOPIC_PATH] = (Path, None)
+            handlers[TOPIC_MARKERS] = (MarkerArray, None)    # the layout's 3-D panel draws it
+            types = {**TOPIC_TYPES, TOPIC_MARKERS: TYPE_MARKERS}
             self.bridge = FoxgloveBridge(cfg.host, cfg.foxglove_port, {
-                t: TOPIC_TYPES[t] for t in (*handlers, TOPIC_WAVELENGTHS)})
+                t: types[t] for t in (*handlers, TOPIC_WAVELENGTHS)})
         self.subs = {}
         for topic, (cls, handler) in handlers.items():
             self.subs[topic] = self.create_subscription(

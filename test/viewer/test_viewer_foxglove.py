@@ -12,7 +12,7 @@ import aiohttp
 import numpy as np
 import pytest
 
-from edgefbg_ros.contract import TOPIC_SHAPE, TOPIC_TYPES
+from edgefbg_ros.contract import TOPIC_MARKERS, TOPIC_SHAPE, TOPIC_TYPES, TYPE_MARKERS
 from edgefbg_ros.data.bag.messages import message_definition, points_to_posearray_cdr
 from edgefbg_ros.viewer import foxglove_bridge
 from edgefbg_ros.viewer.decode import header_stamp_ns, posearray_positions
@@ -56,6 +56,15 @@ async def first_message(url, topic, send=None, timeout=60.0):
                     opcode, sub_id, log_time = struct.unpack_from('<BIQ', msg.data)
                     assert (opcode, sub_id) == (1, 7)
                     return channel, log_time, msg.data[13:]
+
+
+async def advertised(url, timeout=30.0) -> dict[str, str]:
+    """``{topic: schema name}`` of the channels the server advertises first."""
+    async with aiohttp.ClientSession() as s, s.ws_connect(url, protocols=[SUBPROTOCOL]) as ws:
+        while True:
+            msg = json.loads((await ws.receive(timeout=timeout)).data)
+            if msg['op'] == 'advertise':
+                return {c['topic']: c['schemaName'] for c in msg['channels']}
 
 
 def test_bridge_advertises_ros2msg_schemas_and_forwards_cdr_bytes():
@@ -112,6 +121,7 @@ def test_viewer_node_serves_live_topics_to_foxglove():
 
             _, _, payload = asyncio.run(first_message(f'ws://127.0.0.1:{port}', TOPIC_SHAPE,
                                                       send=send, timeout=90.0))
+            channels = asyncio.run(advertised(f'ws://127.0.0.1:{port}'))
             node.destroy_node()
         # the bytes as they arrived (CDR padding is not zeroed by rclpy, so compare the fields)
         assert len(payload) == len(sent) and header_stamp_ns(payload) == T0
@@ -120,3 +130,6 @@ def test_viewer_node_serves_live_topics_to_foxglove():
         proc.terminate()
         out, _ = proc.communicate(timeout=30)
     assert f'viewer: Foxglove WebSocket on ws://127.0.0.1:{port}' in out
+    # the layout's 3-D panel draws the markers node's output: the bridge forwards it too
+    assert channels[TOPIC_MARKERS] == TYPE_MARKERS and channels[TOPIC_SHAPE] == TOPIC_TYPES[
+        TOPIC_SHAPE]
