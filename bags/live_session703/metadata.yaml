@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 9846043211
+    nanoseconds: 12600139794
   starting_time:
-    nanoseconds_since_epoch: 1798037844141848388
-  message_count: 1659
+    nanoseconds_since_epoch: 1798081019267427864
+  message_count: 1676
   topics_with_message_count:
   - topic_metadata:
       name: /diagnostics
@@ -28,7 +28,7 @@ rosbag2_bagfile_information:
           nsec: 854775807
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
-    message_count: 58
+    message_count: 75
   - topic_metadata:
       name: /fbg/path
       type: nav_msgs/msg/Path
@@ -146,9 +146,9 @@ rosbag2_bagfile_information:
   files:
   - path: live_session703_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1798037844141848388
+      nanoseconds_since_epoch: 1798081019267427864
     duration:
-      nanoseconds: 9846043211
-    message_count: 1659
+      nanoseconds: 12600139794
+    message_count: 1676
   custom_data: null
   ros_distro: jazzy

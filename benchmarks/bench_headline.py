@@ -1,0 +1,208 @@
+"""Headline table (issue 35 item 4): what to expect on a real fiber, in one run.
+
+Rows: the shipped model (``contract.SHIPPED_MODEL``); the classical mode-field method fitted
+as a user would, on recordings with mocap of the known setups (``bench_transfer``'s known
+set: setups 0-23, 2 x 2 s, seed 31; the new setups after calibration: on the same seconds
+``edgefbg calibrate`` gets); and two references of ``bench_references`` (the spline plane
+oracle from the true planes; the prior-aware linear map from the planes an efficient
+estimator reads from 3 spectra, Cramér–Rao noise), which read the twin's truth and are no
+bounds. Columns, for each shape prior (the realistic ``shapes.REAL_LIKE``, preset
+``real_shapes``: the headline; the twin's smooth default, preset ``paper``: continuity with
+the figures so far; the shipped model trained on the smooth one, and the classical method
+and the references' maps are fitted on recordings of the column's prior):
+
+- never-seen recordings of the known setups 0-23 (2 x 0.55 s each, seed 7);
+- never-seen setups 24-35 (4 x 5 s, seed 4242), uncalibrated;
+- never-seen setups after 30 s of ``edgefbg calibrate`` (``bench_transfer.transfer_errors``:
+  calibration recording seed 41, test recording seed 42 of ``--test-seconds``; the first
+  ``--calibrated-setups`` of 24-35, calibration being the expensive column);
+- a 60-s recording of setup 0 (seed 7);
+- setup 0 driven by the shapes of both whole vendored real recordings (``sim/real_shapes``);
+- the first column's recordings at twice the read-out noise (``bench_noise``'s k = 2).
+
+Tip median [mm] (in brackets the interquartile range) against the twin's noise-free markers,
+except the calibrated column, which ``bench_transfer`` scores against the recorded markers
+(what a user has). The model and classical rows see only spectra (and, to be fitted, the
+recorded markers); the references' recordings are ``bench_references``' draws of the same
+setups and seeds (every 10th frame after a 30-frame window; the 0.55-s recordings every 2nd).
+Prints a stamped markdown table.
+
+    .venv/bin/python benchmarks/bench_headline.py [--quick] [--calibrated-setups 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_noise  # noqa: E402
+import bench_references as br  # noqa: E402
+import bench_transfer  # noqa: E402
+from bench_tables import as_dataset  # noqa: E402
+
+from edgefbg_ros.baselines import fit_baseline  # noqa: E402
+from edgefbg_ros.contract import SHIPPED_MODEL  # noqa: E402
+from edgefbg_ros.evaluate import references as ref  # noqa: E402
+from edgefbg_ros.runtime.onnx_model import ShapeModel  # noqa: E402
+from edgefbg_ros.sim import simulate_dataset  # noqa: E402
+from edgefbg_ros.sim.presets import get_preset  # noqa: E402
+from edgefbg_ros.sim.shapes import ShapeConfig, load_real_labels  # noqa: E402
+from edgefbg_ros.sim.twin import Twin  # noqa: E402
+
+PRIORS = {'realistic prior `REAL_LIKE`': 'real_shapes', 'smooth prior (`paper`)': 'paper'}
+COLUMNS = ('sessions', 'new setups', 'new setups, 30 s calibrate', '60 s', 'real shapes',
+           'sessions, 2x read-out noise')
+CALIBRATE, NOISY = COLUMNS[2], COLUMNS[5]
+MODEL, CLASSICAL = 'shipped model', 'classical mode-field'
+REFS = (('spline plane oracle, true planes', br.ORACLES[0], br.TRUE),
+        ('prior-aware linear, planes from 3 spectra (CRB noise)', br.ORACLES[1],
+         br.SETTINGS[0][0]))
+ROWS = (MODEL, CLASSICAL) + tuple(r[0] for r in REFS)
+
+
+def shape_overrides(preset: str) -> list[tuple[str, object]]:
+    """The preset's shape prior as ``shape__field`` overrides of ``paper`` (bench_transfer's
+    new-day recordings are ``paper`` with these)."""
+    shape, smooth = get_preset(preset).shape, ShapeConfig()
+    return [(f'shape__{f.name}', getattr(shape, f.name)) for f in dataclasses.fields(shape)
+            if getattr(shape, f.name) != getattr(smooth, f.name)]
+
+
+def scored_sets(preset: str, quick: bool,
+                cache: dict) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """(spectra samples, noise-free markers) of each column but the calibrated one; the
+    real-shape recordings once (the shapes, not the prior, drive them)."""
+    def sim(**kw):
+        d = simulate_dataset(preset, **kw)
+        return d['spectra'], d['truth_points']
+    real = [lab for name in br.REAL[:1 if quick else 2] for lab in load_real_labels(name)]
+    sets = {
+        'sessions': sim(sessions=1 if quick else 2, seconds=0.55, seed=7, setups=4 if quick
+                        else 24),
+        'new setups': sim(sessions=1 if quick else 4, seconds=2.0 if quick else 5.0,
+                          seed=4242, setups=2 if quick else 12, first_setup=24),
+        '60 s': sim(sessions=1, seconds=10.0 if quick else 60.0, seed=7),
+    }
+    if 'real' not in cache:
+        cache['real'] = sim(sessions=1, seconds=20.0 if quick else 1e4, seed=7, real_shapes=real)
+    sets['real shapes'] = cache['real']
+    noisy = [(bench_noise.samples(e + 2.0 * (r - e)), t) for e, r, t in bench_noise.recordings(
+        preset, 4 if quick else 24, 1 if quick else 2, 0.55, 7)]
+    sets[NOISY] = tuple(np.concatenate(parts) for parts in zip(*noisy))
+    return sets
+
+
+def tip(pred: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Per-sample tip error (mm)."""
+    return 1e3 * np.linalg.norm(pred[:, -1] - truth[:, -1], axis=-1)
+
+
+def user_rows(preset: str, model: ShapeModel, args,
+              cache: dict) -> dict[str, dict[str, np.ndarray]]:
+    """``{column: {row: tip errors}}`` of the shipped model and the classical method."""
+    known = simulate_dataset(preset, sessions=2, seconds=2.0, seed=31,
+                             setups=4 if args.quick else 24)
+    classical = fit_baseline('modefield', as_dataset(known, 'bench_headline'))
+    out = {}
+    for col, (x, truth) in scored_sets(preset, args.quick, cache).items():
+        out[col] = {MODEL: tip(model.predict(x), truth),
+                    CLASSICAL: tip(classical.predict(x), truth)}
+    targs = bench_transfer.parser().parse_args(
+        ['--models', f'shipped={model.path}', '--lengths', '30',
+         '--new-setups', *map(str, range(24, 24 + args.calibrated_setups)),
+         '--test-seconds', str(args.test_seconds), '--known-setups', '1',
+         '--known-sessions', '1', '--steps', str(args.steps), '--threads', '2'])
+    targs.sim_overrides = shape_overrides(preset)
+    errs, rows = bench_transfer.transfer_errors(targs)
+    out[CALIBRATE] = {MODEL: np.concatenate(errs[rows['shipped'][0]][30.0]),
+                      CLASSICAL: np.concatenate(errs['classical (b)'][30.0])}
+    return out
+
+
+def reference_rows(preset: str, args, cache: dict) -> dict[str, dict[str, np.ndarray]]:
+    """``{column: {reference: tip errors}}`` from ``bench_references``' machinery; the real-shape
+    column's planes are measured once (the shapes, not the prior, drive it)."""
+    twin = Twin(get_preset(preset))
+    rng = np.random.default_rng(args.seed)
+    train = dict(recordings=3, seconds=4.0, setups=range(60, 72)) if args.quick else {}
+    fields, rec = ref.training_fields(twin, **train)
+    maps, _ = ref.fit_plane_maps(twin, fields, rec, candidates=())
+    maps[br.ORACLES[0]] = ref.spline_map(twin)
+    bumps, _ = ref.between_plane_bumps(twin)
+    grid = 10 if args.quick else 5  # bench_references' --grid 5 (doubled with --quick)
+    cols = {}
+    for name, runs in br.columns(args.quick, 10).items():
+        if name == 'real shapes' and 'real' in cache:
+            cols[name] = cache['real']
+            continue
+        got, _ = br.measure(twin, runs, rng, grid, name == 'sessions', 1, bumps)
+        cols[name] = got['']
+        if br.NOISY in got:
+            cols[NOISY] = got[br.NOISY]
+    cache['real'] = cols['real shapes']
+    cols = dict(zip(['sessions', 'new setups', '60 s', 'real shapes', NOISY],
+                    [cols[c] for c in ('sessions', 'new setups', '60 s', 'real shapes', NOISY)]))
+    out = {c: {row: ref.tip_errors(twin, maps[oracle](col.planes[key]), col.truth)
+               for row, oracle, key in REFS} for c, col in cols.items()}
+    out[CALIBRATE] = out['new setups']  # the references know the setup's constants
+    return out
+
+
+def cell(e: np.ndarray | None) -> str:
+    """``median (IQR)`` in mm, or a dash."""
+    if e is None or not len(e):
+        return '–'
+    q1, q2, q3 = np.nanpercentile(e, [25, 50, 75])
+    return f'{q2:.1f} ({q3 - q1:.1f})'
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--quick', action='store_true', help='small columns (development)')
+    ap.add_argument('--calibrated-setups', type=int, default=None,
+                    help='new setups calibrated, from 24 (default 1)')
+    ap.add_argument('--test-seconds', type=float, default=None,
+                    help='seconds of each calibrated setup\'s test recording (default 10)')
+    ap.add_argument('--steps', type=int, default=None,
+                    help='calibration steps (default bench_transfer\'s 200; 40 with --quick)')
+    ap.add_argument('--seed', type=int, default=0, help='seed of the references\' noise draws')
+    args = ap.parse_args()
+    args.calibrated_setups = args.calibrated_setups or 1
+    args.test_seconds = args.test_seconds or (3.0 if args.quick else 10.0)
+    args.steps = args.steps or (40 if args.quick else 200)
+    t0 = time.perf_counter()
+    start = br.stamp()
+    model = ShapeModel(br.REPO / SHIPPED_MODEL, intra_op_threads=2)
+    table, cache, user_cache = {}, {}, {}
+    for title, preset in PRIORS.items():
+        errs = user_rows(preset, model, args, user_cache)
+        for col, refs in reference_rows(preset, args, cache).items():
+            errs[col] |= refs
+        table[title] = errs
+        print(f'{title}: done, {time.perf_counter() - t0:.0f} s', file=sys.stderr, flush=True)
+    n = {c: len(table[next(iter(PRIORS))][c][MODEL]) for c in COLUMNS}
+    print(f'\n*{start}; wall {time.perf_counter() - t0:.0f} s, load average at the end '
+          f'{os.getloadavg()[0]:.1f}*\n')
+    print(f'Shipped model `{SHIPPED_MODEL}` (sha256 {model.sha256[:12]}); calibrated column: '
+          f'setups {", ".join(map(str, range(24, 24 + args.calibrated_setups)))}, '
+          f'{args.test_seconds:g} s test recording '
+          f'each, {args.steps} steps. Tip median [mm] (IQR); n = the model rows\' samples (the '
+          'references\' are fewer):\n')
+    print('| row | ' + ' | '.join(f'{c} (n={n[c]})' for c in COLUMNS) + ' |')
+    print('|---|' + '---:|' * len(COLUMNS))
+    for title, errs in table.items():
+        print(f'| **{title}** |' + ' |' * len(COLUMNS))
+        for r in ROWS:
+            print(f'| {r} | ' + ' | '.join(cell(errs[c].get(r)) for c in COLUMNS) + ' |')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
