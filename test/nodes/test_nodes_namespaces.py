@@ -19,7 +19,14 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from edgefbg_ros.contract import NODE_TOPICS, TOPIC_DIAGNOSTICS, TOPIC_TYPES, node_topic
+from edgefbg_ros.contract import (
+    NODE_TOPICS,
+    TOPIC_DIAGNOSTICS,
+    TOPIC_MARKERS,
+    TOPIC_TIP,
+    TOPIC_TYPES,
+    node_topic,
+)
 from edgefbg_ros.data.bag import messages as m
 from edgefbg_ros.data.bag.reader import bag_topics, read_messages
 from edgefbg_ros.data.bag.record import RecorderConfig
@@ -93,7 +100,7 @@ def test_two_fibers_in_two_namespaces_keep_their_topics_and_frames(tmp_path):
 
 def test_node_names_are_relative_and_bags_keep_root_names():
     assert NODE_TOPICS == {t: t.lstrip('/') if t != TOPIC_DIAGNOSTICS else t
-                           for t in TOPIC_TYPES}
+                           for t in (*TOPIC_TYPES, TOPIC_MARKERS, TOPIC_TIP)}
     assert node_topic('/fbg/spectra') == 'fbg/spectra' and node_topic('/tf') == '/tf'
 
     def in_left(name):     # resolve_topic_name of a node in /left named recorder
