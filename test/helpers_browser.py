@@ -181,7 +181,15 @@ class HeadlessPage:
             except subprocess.TimeoutExpired:
                 self._proc.kill()
                 self._proc.wait(10)
-        self._profile.cleanup()
+        # Chromium's helper processes (crashpad, the GPU process) can still write into the
+        # profile for a moment after the browser exits: retry, then leave what remains to /tmp
+        for _ in range(20):
+            try:
+                self._profile.cleanup()
+                return
+            except OSError:
+                time.sleep(0.1)
+        shutil.rmtree(self._profile.name, ignore_errors=True)
 
 
 def main(argv=None) -> int:
