@@ -62,6 +62,7 @@ from edgefbg_ros.evaluate.predictors import smoothed
 from edgefbg_ros.runtime.onnx_model import ShapeModel
 from edgefbg_ros.runtime.smoothing import SmoothingConfig
 from edgefbg_ros.sim import simulate_dataset
+from edgefbg_ros.sim.presets import preset_of
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_oracle import oracle_points  # noqa: E402
@@ -102,7 +103,7 @@ def print_by_curvature(train: Dataset, columns: dict, sets: dict, rows: list[str
 def test_sets(ds: Dataset, args) -> tuple[dict[str, Dataset], Dataset]:
     """The never-seen recordings of the columns after ``sessions`` (with their truth), and
     the own-day calibration recordings of the new setups."""
-    preset = ds.meta.get('preset', 'paper')
+    preset = preset_of(ds.meta)
     first_new = int(ds.setup.max()) + 1
 
     def sim(**kw) -> Dataset:

@@ -6,10 +6,11 @@ set: setups 0-23, 2 x 2 s, seed 31; the new setups after calibration: on the sam
 ``edgefbg calibrate`` gets); and two references of ``bench_references`` (the spline plane
 oracle from the true planes; the prior-aware linear map from the planes an efficient
 estimator reads from 3 spectra, Cramér–Rao noise), which read the twin's truth and are no
-bounds. Columns, for each shape prior (the realistic ``shapes.REAL_LIKE``, preset
-``real_shapes``: the headline; the twin's smooth default, preset ``paper``: continuity with
-the figures so far; the shipped model trained on the smooth one, and the classical method
-and the references' maps are fitted on recordings of the column's prior):
+bounds. Columns, for each shape prior (the realistic ``shapes.REAL_LIKE``, the twin's default,
+preset ``paper``: the headline; the smooth ``shapes.SMOOTH``, preset ``smooth``, the default
+until 2026-12-24: continuity with the figures so far; the shipped model trained on the smooth
+one, and the classical method and the references' maps are fitted on recordings of the
+column's prior):
 
 - never-seen recordings of the known setups 0-23 (2 x 0.55 s each, seed 7);
 - never-seen setups 24-35 (4 x 5 s, seed 4242), uncalibrated;
@@ -56,7 +57,7 @@ from edgefbg_ros.sim.presets import get_preset  # noqa: E402
 from edgefbg_ros.sim.shapes import ShapeConfig, load_real_labels  # noqa: E402
 from edgefbg_ros.sim.twin import Twin  # noqa: E402
 
-PRIORS = {'realistic prior `REAL_LIKE`': 'real_shapes', 'smooth prior (`paper`)': 'paper'}
+PRIORS = {'realistic prior (`paper`, the default)': 'paper', 'smooth prior (`smooth`)': 'smooth'}
 COLUMNS = ('sessions', 'new setups', 'new setups, 30 s calibrate', '60 s', 'real shapes',
            'sessions, 2x read-out noise')
 CALIBRATE, NOISY = COLUMNS[2], COLUMNS[5]
@@ -70,9 +71,9 @@ ROWS = (MODEL, CLASSICAL) + tuple(r[0] for r in REFS)
 def shape_overrides(preset: str) -> list[tuple[str, object]]:
     """The preset's shape prior as ``shape__field`` overrides of ``paper`` (bench_transfer's
     new-day recordings are ``paper`` with these)."""
-    shape, smooth = get_preset(preset).shape, ShapeConfig()
+    shape, default = get_preset(preset).shape, ShapeConfig()
     return [(f'shape__{f.name}', getattr(shape, f.name)) for f in dataclasses.fields(shape)
-            if getattr(shape, f.name) != getattr(smooth, f.name)]
+            if getattr(shape, f.name) != getattr(default, f.name)]
 
 
 def scored_sets(preset: str, quick: bool,

@@ -38,7 +38,7 @@ from edgefbg_ros.data.dataset.arrays import DatasetError
 from edgefbg_ros.data.dataset.load import load_dataset
 from edgefbg_ros.data.dataset.splits import split_indices
 from edgefbg_ros.evaluate.metrics import per_sample_errors
-from edgefbg_ros.sim.presets import get_preset
+from edgefbg_ros.sim.presets import get_preset, preset_of
 from edgefbg_ros.sim.shapes import (
     REAL_LIKE,
     ShapeGenerator,
@@ -61,7 +61,7 @@ def _row(name, pred, truth):
 
 def _sim_config(ds):
     """Fiber and mocap of the data set's simulator run (from its meta)."""
-    cfg = get_preset(ds.meta.get('preset', 'paper'))
+    cfg = get_preset(preset_of(ds.meta))
     saved = ds.meta.get('config', {})
     fiber = dict(saved.get('fiber', {}))
     if 'plane_s' in fiber:

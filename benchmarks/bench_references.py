@@ -2,8 +2,9 @@
 
 **Benchmark only: reads the twin's truth, forward model and constants** (docs/design.md §5),
 through `edgefbg_ros.evaluate.references`, whose docstring defines every row. One table per
-shape prior (the twin's smooth default, preset ``paper``; and ``shapes.REAL_LIKE``, preset
-``real_shapes``), tip median [mm] against the noise-free markers. Rows: three plane oracles
+shape prior (``shapes.REAL_LIKE``, the twin's default, preset ``paper``; and the smooth
+``shapes.SMOOTH``, preset ``smooth``, the default until 2026-12-24), tip median [mm] against
+the noise-free markers. Rows: three plane oracles
 (the natural spline; prior-aware linear: ridge from the 10 plane curvatures to the field;
 prior-aware nonlinear: the best of `references.NONLINEAR_CANDIDATES` on the held-out part of
 the training truth), each fed
@@ -25,9 +26,20 @@ known-setup recordings again at twice the read-out noise (``bench_noise``'s k = 
 Cramér–Rao s.d. of a between-plane bump (`references.between_plane_bumps`, zero where the
 planes are read) beside the prior's spread of the same bump, per gap.
 
+**Between-plane optics** (issue 35 item 3): the same rows and the bump's Cramér–Rao s.d. on
+twins whose bend loss and bend birefringence, the only optics that see the curvature between
+the planes, are scaled by ``optics.bend_optics_scale`` (docs/physics.md §5): the cited
+coefficients (1x) and stronger ones, on the columns ``--bend-columns`` (default the known
+setups' ``sessions``), with each prior's maps (fitted on shapes alone, which the optics do not
+change). Every scale draws the same noise (common random numbers, seeded by ``--seed``), so
+its columns differ by the optics alone; the 1x column is therefore measured again and differs
+from the tables above by its draws.
+
     .venv/bin/python benchmarks/bench_references.py [--quick] [--stride 10] [--seed 0]
+        [--bend-optics 1,3] [--bend-columns sessions] [--bend-only]
 
 ``--quick`` (development) shrinks every column, the training truth and the model choice.
+``--bend-only`` measures and prints the between-plane optics alone.
 """
 
 from __future__ import annotations
@@ -62,9 +74,14 @@ SETTINGS = (
 )
 MAX_WINDOW = max(s[1] for s in SETTINGS)
 ORACLES = ('spline plane oracle', 'prior-aware linear', 'prior-aware nonlinear')
-PRIORS = {'default smooth prior (`paper`)': 'paper',
-          'realistic prior `REAL_LIKE` (`real_shapes`)': 'real_shapes'}
+PRIORS = {'realistic prior `REAL_LIKE` (`paper`, the default)': 'paper',
+          'smooth prior `SMOOTH` (`smooth`)': 'smooth'}
 REAL = ('1606_3min_first', '1606_3min_second')
+BEND_SCALES = (1.0, 3.0)
+"""``optics.bend_optics_scale`` of the between-plane optics section, by default."""
+BEND_STREAM = 35
+"""The between-plane optics draw their noise from ``[--seed, BEND_STREAM]``, a stream of their
+own, restarted at every scale."""
 
 
 def stamp() -> str:
@@ -209,6 +226,53 @@ def table(maps: dict, twin: Twin, cols: dict[str, Column]) -> list[str]:
     return lines
 
 
+def gap_sd(crb: np.ndarray, g: int) -> str:
+    """Median CRB s.d. over frames and both components of the gap whose first bump is g."""
+    return f'{np.median(crb[:, g:g + 2]):.3g}'
+
+
+def gap_rms(rms: np.ndarray, g: int) -> str:
+    """RMS over both components of the gap whose first bump is g."""
+    return f'{np.sqrt(np.mean(rms[g:g + 2] ** 2)):.2f}'
+
+
+def bend_optics(preset: str, maps: dict, prior_rms: np.ndarray, plan: dict[str, list[Run]],
+                names: list[str], scales: list[float], seed: int, grid: int,
+                bump_frames: int) -> list[str]:
+    """Markdown lines of one prior's between-plane optics: the references table of columns
+    ``names`` at each of ``scales`` (`optics.bend_optics_scale`), every scale with the noise
+    draws of ``seed``, then the bump CRB s.d. of each beside the prior rms."""
+    cols, crbs = {}, {}
+    for scale in scales:
+        twin = Twin(get_preset(preset, optics__bend_optics_scale=scale))
+        bumps, labels = ref.between_plane_bumps(twin)
+        rng = np.random.default_rng([seed, BEND_STREAM])
+        for name in names:
+            key = f'{name}, {scale:g}x bend optics'
+            got, crb = measure(twin, plan[name], rng, grid, False, bump_frames, bumps)
+            cols[key], crbs[key] = got[''], np.concatenate(crb)
+    all_maps = {c: {ORACLES[0]: ref.spline_map(twin), **maps} for c in cols}
+    lines = table(all_maps, twin, cols) + ['']
+    lines.append('| gap | ' + ' | '.join(f'CRB s.d., {c}' for c in crbs) + ' | prior rms |')
+    lines.append('|---|' + '---:|' * (len(crbs) + 1))
+    for g in range(0, len(labels), 2):
+        lines.append(f'| {labels[g].split(",")[0]} | '
+                     + ' | '.join(gap_sd(crb, g) for crb in crbs.values())
+                     + f' | {gap_rms(prior_rms, g)} |')
+    return lines
+
+
+def scale_list(text: str) -> list[float]:
+    """``--bend-optics``: comma-separated non-negative scales."""
+    try:
+        scales = [float(v) for v in text.split(',') if v.strip()]
+    except ValueError:
+        scales = []
+    if not scales or min(scales) < 0:
+        raise argparse.ArgumentTypeError(f'expected non-negative scales like 1,3, got {text!r}')
+    return scales
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--quick', action='store_true', help='small columns (development)')
@@ -216,23 +280,39 @@ def main() -> int:
     ap.add_argument('--grid', type=int, default=5,
                     help='the Jacobian every n-th frame of a window (default 5)')
     ap.add_argument('--seed', type=int, default=0, help='seed of the noise draws')
+    ap.add_argument('--bend-optics', type=scale_list, default=list(BEND_SCALES),
+                    help='optics.bend_optics_scale values of the between-plane optics '
+                         'section (default 1,3)')
+    ap.add_argument('--bend-columns', default='sessions',
+                    help='columns measured at each scale, comma-separated (default sessions)')
+    ap.add_argument('--bend-only', action='store_true',
+                    help='the between-plane optics section alone')
     args = ap.parse_args()
     t0 = time.perf_counter()
     print(f'*{stamp()}*')
     rng = np.random.default_rng(args.seed)
     grid = args.grid * (2 if args.quick else 1)
     plan = columns(args.quick, max(1, args.stride))
+    bend_names = [c.strip() for c in args.bend_columns.split(',') if c.strip()]
+    unknown = sorted(set(bend_names) - set(plan))
+    if unknown or not bend_names:
+        ap.error(f'--bend-columns: {unknown or "none"} given; the columns are '
+                 f'{", ".join(plan)}')
     train = dict(recordings=3, seconds=4.0, setups=range(60, 72)) if args.quick else {}
     fit = dict(candidates=ref.NONLINEAR_CANDIDATES[:1]) if args.quick else {}
     bump_frames = 5 if args.quick else 20
     real_cols = None
     bump_rows = {}
-    tables = []
+    tables, kept = [], {}
     for title, preset in PRIORS.items():
         twin = Twin(get_preset(preset))
         bumps, labels = ref.between_plane_bumps(twin)
         fields, rec = ref.training_fields(twin, **train)
         maps, choices = ref.fit_plane_maps(twin, fields, rec, **fit)
+        prior_rms = ref.bump_prior_rms(twin, fields, bumps)
+        kept[title] = (preset, maps, prior_rms)
+        if args.bend_only:
+            continue
         cols, crbs = {}, {}
         for name, runs in plan.items():
             if name == 'real shapes' and real_cols is not None:
@@ -250,9 +330,23 @@ def main() -> int:
         cols = {c: cols[c] for c in order}
         all_maps = {c: {ORACLES[0]: ref.spline_map(twin), **maps} for c in cols}
         tables.append((title, len(fields), choices, table(all_maps, twin, cols)))
-        bump_rows[title] = (labels, np.concatenate(crbs['sessions']),
-                            ref.bump_prior_rms(twin, fields, bumps))
+        bump_rows[title] = (labels, np.concatenate(crbs['sessions']), prior_rms)
         print(f'{title}: done, {time.perf_counter() - t0:.0f} s', flush=True)
+    bend = {title: bend_optics(preset, maps, rms, plan, bend_names, args.bend_optics,
+                               args.seed, grid, bump_frames)
+            for title, (preset, maps, rms) in kept.items()}
+    print(f'between-plane optics: done, {time.perf_counter() - t0:.0f} s', flush=True)
+    if not args.bend_only:
+        print_references(tables, bump_rows, twin, real_crb, bumps)
+    print_bend_optics(bend)
+    print(f'\n*wall {time.perf_counter() - t0:.0f} s; load average at the end '
+          f'{os.getloadavg()[0]:.1f}*')
+    return 0
+
+
+def print_references(tables: list, bump_rows: dict, twin: Twin, real_crb: list,
+                     bumps: np.ndarray) -> None:
+    """The references tables of every prior and the between-plane bump table."""
     real_fields = np.concatenate([real_shape_sources(name, twin.cfg, 10 ** 7, ref.RATE_HZ)[0]
                                   for name in REAL])
     print('\nTip median [mm] against the noise-free markers; in brackets the planes\' '
@@ -276,14 +370,23 @@ def main() -> int:
     real_sd = np.median(np.concatenate(real_crb), axis=0)
     for g in range(0, len(labels), 2):
         gap = labels[g].split(',')[0]
-        cells = [f'{np.median(bump_rows[t][1][:, g:g + 2]):.3g}' for t in titles]
+        cells = [gap_sd(bump_rows[t][1], g) for t in titles]
         cells.append(f'{np.median(real_sd[g:g + 2]):.3g}')
-        cells += [f'{np.sqrt(np.mean(bump_rows[t][2][g:g + 2] ** 2)):.2f}' for t in titles]
-        cells.append(f'{np.sqrt(np.mean(real_rms[g:g + 2] ** 2)):.2f}')
+        cells += [gap_rms(bump_rows[t][2], g) for t in titles]
+        cells.append(gap_rms(real_rms, g))
         print(f'| {gap} | ' + ' | '.join(cells) + ' |')
-    print(f'\n*wall {time.perf_counter() - t0:.0f} s; load average at the end '
-          f'{os.getloadavg()[0]:.1f}*')
-    return 0
+
+
+def print_bend_optics(bend: dict[str, list[str]]) -> None:
+    """The between-plane optics section: each prior's references and bump table."""
+    print('\nBetween-plane optics: the bend loss and bend birefringence scaled by '
+          '`optics.bend_optics_scale` (1x: the cited coefficients, docs/physics.md §5). The '
+          'references\' rows on each scale\'s twin (the same maps, the same noise draws at '
+          'every scale), then the bump\'s Cramér–Rao s.d. from 3 spectra (median over the '
+          'column\'s frames) beside the prior rms [1/m].')
+    for title, lines in bend.items():
+        print(f'\n**{title}**\n')
+        print('\n'.join(lines))
 
 
 if __name__ == '__main__':

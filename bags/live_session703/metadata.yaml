@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 12600139794
+    nanoseconds: 10200080796
   starting_time:
-    nanoseconds_since_epoch: 1798081019267427864
-  message_count: 1676
+    nanoseconds_since_epoch: 1798086174646950268
+  message_count: 1662
   topics_with_message_count:
   - topic_metadata:
       name: /diagnostics
@@ -28,7 +28,7 @@ rosbag2_bagfile_information:
           nsec: 854775807
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
-    message_count: 75
+    message_count: 61
   - topic_metadata:
       name: /fbg/path
       type: nav_msgs/msg/Path
@@ -146,9 +146,9 @@ rosbag2_bagfile_information:
   files:
   - path: live_session703_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1798081019267427864
+      nanoseconds_since_epoch: 1798086174646950268
     duration:
-      nanoseconds: 12600139794
-    message_count: 1676
+      nanoseconds: 10200080796
+    message_count: 1662
   custom_data: null
   ros_distro: jazzy

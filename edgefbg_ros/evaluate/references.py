@@ -199,12 +199,18 @@ def fisher(twin: Twin, session: Session, state: State, fields: np.ndarray) -> np
 def draw_gaussian(cov: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """One zero-mean draw ``[N, P]`` of each covariance ``[N, P, P]``.
 
-    By its eigenvectors, so a near-singular one draws along what it allows.
+    The standard normals times the covariance's symmetric square root, from its eigenvectors,
+    so a near-singular one draws along what it allows, and the draw moves continuously with
+    the covariance (unlike one taken in the eigenvectors' own coordinates, whose signs and
+    order are arbitrary): the same generator gives nearly the same noise to nearly equal
+    covariances, so twins that differ a little are compared on common random numbers
+    (``bench_references``' between-plane optics).
     """
     cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
     vals, vecs = np.linalg.eigh(cov)
+    z = rng.standard_normal(vals.shape)
     return np.einsum('nij,nj->ni', vecs, np.sqrt(np.clip(vals, 0, None))
-                     * rng.standard_normal(vals.shape))
+                     * np.einsum('nji,nj->ni', vecs, z))
 
 
 # -- the planes an efficient estimator reads from a window of spectra ---------------------------

@@ -114,7 +114,10 @@ ERROR_LOG_INTERVAL_S = 2.0
 
 ResultSink = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
 """``sink(points [n,21,3] m, stamps_ns int64 [n], valid bool [n], received [n])`` called from
-the worker; ``received`` are the clock values given to ``submit``."""
+the worker; ``received`` are the clock values given to ``submit``. A sink with a ``check(points)
+-> codes | None`` method (`sink.ShapeSink`) and a ``codes=`` keyword is handed, shape by shape
+under ``late='drop'``, its whole call's codes computed once (a check of a batch costs little
+more than a check of one shape)."""
 
 
 class BatchRunner:
@@ -427,8 +430,11 @@ class BatchRunner:
         """Publish shape by shape, each only if it leaves before its deadline (``late='drop'``).
 
         The clock is read before every shape, so a slow publish or a preempted worker drops
-        the shapes it made late instead of publishing them.
+        the shapes it made late instead of publishing them. A sink that checks shapes is
+        asked once for the whole call's codes (`ResultSink`).
         """
+        check = getattr(self.sink, 'check', None)
+        codes = check(y) if check is not None else None
         for k, frame in enumerate(frames):
             now = self.clock()
             deadline = frame[3] + MISS_SLACK_S
@@ -439,7 +445,11 @@ class BatchRunner:
                 self.dropped += 1
                 continue
             try:
-                self.sink(y[k:k + 1], stamps[k:k + 1], valid[k:k + 1], received[k:k + 1])
+                if codes is None:
+                    self.sink(y[k:k + 1], stamps[k:k + 1], valid[k:k + 1], received[k:k + 1])
+                else:
+                    self.sink(y[k:k + 1], stamps[k:k + 1], valid[k:k + 1], received[k:k + 1],
+                              codes=codes[k:k + 1])
             except Exception as exc:  # nor a failing publish
                 self._failed(len(frames) - k, 'publishing', exc)
                 return

@@ -95,16 +95,28 @@ class ShapeSink:
         """
         self.limits = limits
 
+    def check(self, points: np.ndarray) -> np.ndarray | None:
+        """The limits' codes of shapes ``points [n, 21, 3]`` (0: plausible; None: no limits).
+
+        The runner asks for a whole call's codes once when it then publishes shape by shape
+        (:data:`~edgefbg_ros.runtime.batching.ResultSink`).
+        """
+        limits = self.limits
+        return None if limits is None or not len(points) else limits.check(points)
+
     def __call__(self, points: np.ndarray, stamps: np.ndarray, valid: np.ndarray,
-                 received: np.ndarray) -> None:
-        """One call's results, as :data:`~edgefbg_ros.runtime.batching.ResultSink` gives them."""
+                 received: np.ndarray, codes: np.ndarray | None = None) -> None:
+        """One call's results, as :data:`~edgefbg_ros.runtime.batching.ResultSink` gives them.
+
+        ``codes``: `check`'s codes of these ``points``, where the caller has them already.
+        """
         if not valid.all():
             self.on_nonfinite(int((~valid).sum()))
             points, stamps, received = points[valid], stamps[valid], received[valid]
-        limits = self.limits
-        if limits is not None and len(points):
-            codes = limits.check(points)
-            if codes.any():
+            codes = None if codes is None else codes[valid]
+        if len(points) and (codes is not None or self.limits is not None):
+            codes = self.check(points) if codes is None else codes
+            if codes is not None and codes.any():
                 for code in np.unique(codes[codes > 0]):
                     n = int((codes == code).sum())
                     if REASONS[code - 1] == 'nonfinite':

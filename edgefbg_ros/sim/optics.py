@@ -4,8 +4,13 @@ Implements physics §5 steps 1–6: mode-field displacement linear in curvature 
 reflectivity of eccentric gratings (§1b), strain/temperature/DC Bragg shifts (§1e, §1b),
 Marcuse macrobend loss plus a tunable extra loss applied round trip to gratings beyond the
 bend (§1c), and bend/twist birefringence through a Jones-matrix chain with a partly
-polarized source and a polarization-dependent spectrometer (§1d). All functions are
-vectorized over frames ``T``; the 15 gratings are the last axis.
+polarized source and a polarization-dependent spectrometer (§1d). The bend loss (both terms)
+and the bend birefringence share one multiplier, ``OpticsConfig.bend_optics_scale``: the
+between-plane optics, the only part of the forward model that sees the curvature between the
+sensing planes. Both act along every segment that light crosses on its way to a grating and
+back; nothing returns from beyond the last grating, whose end is terminated (physics §5,
+between-plane optics). All functions are vectorized over frames ``T``; the 15 gratings are
+the last axis.
 """
 
 from __future__ import annotations
@@ -115,11 +120,15 @@ def marcuse_alpha(opt: OpticsConfig, lam_nm, kappa):
 
 
 def bend_alpha(opt: OpticsConfig, lam_nm, kappa):
-    """Total bend attenuation (1/m): Marcuse term plus the tunable extra loss (§1c)."""
+    """Total bend attenuation (1/m): Marcuse term plus the tunable extra loss (§1c).
+
+    Both times ``opt.bend_optics_scale``.
+    """
     kappa = np.asarray(kappa, float)
     extra = (opt.extra_loss_db_per_m / DB * (kappa / opt.extra_loss_ref_curv) ** 2
              * np.exp((np.asarray(lam_nm) - 840.0) / opt.extra_loss_lambda_nm))
-    return opt.macrobend_scale * marcuse_alpha(opt, lam_nm, kappa) + extra
+    return opt.bend_optics_scale * (opt.macrobend_scale * marcuse_alpha(opt, lam_nm, kappa)
+                                    + extra)
 
 
 class BendLossTable:
@@ -127,20 +136,24 @@ class BendLossTable:
 
     The extra loss is separable, alpha = c kappa^2 g(lambda), so its integral is one cumulative
     sum of kappa^2. The Marcuse term is tabulated on a curvature grid and evaluated only for
-    the rare segments where it is not negligible (R below ~2.5 cm, physics §1c table).
+    the rare segments where it is not negligible (R below ~2.5 cm, physics §1c table). Both
+    terms carry ``opt.bend_optics_scale`` (`bend_alpha`), which must not be negative.
     """
 
     def __init__(self, opt: OpticsConfig, bragg_nm: np.ndarray, kappa_max: float = 150.0,
                  step: float = 0.25, negligible: float = 1e-6):
+        scale = opt.bend_optics_scale
+        if not scale >= 0:
+            raise ConfigError(f'optics.bend_optics_scale must be >= 0, got {scale!r}')
         self.step = step
         grid = np.arange(0.0, kappa_max + step, step)
-        self.table = (opt.macrobend_scale * marcuse_alpha(opt, bragg_nm[:, None],
-                                                          grid[None, :])).T
+        self.table = (scale * opt.macrobend_scale * marcuse_alpha(opt, bragg_nm[:, None],
+                                                                  grid[None, :])).T
         self.n = len(grid)
         above = np.flatnonzero(self.table.max(axis=1) > negligible)
         self.kappa_floor = grid[above[0]] if len(above) else np.inf
-        self.extra = (opt.extra_loss_db_per_m / DB / opt.extra_loss_ref_curv**2
-                      * np.exp((bragg_nm - 840.0) / opt.extra_loss_lambda_nm))
+        self.extra = scale * (opt.extra_loss_db_per_m / DB / opt.extra_loss_ref_curv**2
+                              * np.exp((bragg_nm - 840.0) / opt.extra_loss_lambda_nm))
 
     def marcuse(self, kappa: np.ndarray) -> np.ndarray:
         """Marcuse attenuation ``[..., 15]`` (1/m) for curvature magnitudes ``kappa [...]``."""
@@ -234,9 +247,10 @@ def fiber_jones(cfg: SimConfig, gr: Gratings, kappa: np.ndarray, twist_rate: flo
     """Forward Jones matrices (a, b) ``[T, 15]`` from the base to each grating at its line.
 
     Each step of ``jones_segment_stride`` segments is a linear retarder of bend
-    birefringence |dn| = coeff (r kappa)^2 with its axis along the local bend direction,
-    preceded by the twist's optical rotation g tau ds / 2; all in the Bishop frame, which is
-    the frame in which polarization is parallel-transported along a bent fiber (§1d).
+    birefringence |dn| = coeff (r kappa)^2 (times ``bend_optics_scale``) with its axis along
+    the local bend direction, preceded by the twist's optical rotation g tau ds / 2; all in
+    the Bishop frame, which is the frame in which polarization is parallel-transported along
+    a bent fiber (§1d).
     """
     opt, fib = cfg.optics, cfg.fiber
     stride = opt.jones_segment_stride
@@ -247,8 +261,8 @@ def fiber_jones(cfg: SimConfig, gr: Gratings, kappa: np.ndarray, twist_rate: flo
     k = kappa[:, : n_steps * stride].reshape(t, n_steps, stride, 2).mean(axis=2)
     mag2 = np.sum(k * k, axis=-1)
     axis = np.arctan2(k[..., 1], k[..., 0])
-    dn = (opt.bend_birefringence_coeff * mag2 * (opt.fiber_radius_um * 1e-6) ** 2
-          ).astype(np.float32)
+    dn = (opt.bend_birefringence_coeff * opt.bend_optics_scale * mag2
+          * (opt.fiber_radius_um * 1e-6) ** 2).astype(np.float32)
     axis = axis.astype(np.float32)
     inv_lam = (2 * np.pi / (gr.bragg_nm * 1e-9)).astype(np.float32)
     rot = 0.5 * opt.twist_rotation_g * twist_rate * ds

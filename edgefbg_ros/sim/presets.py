@@ -1,23 +1,24 @@
-"""Named simulator presets: ``ideal``, ``paper`` (default), ``harsh``, ``real_shapes``.
+"""Named simulator presets: ``paper`` (default), ``smooth``, ``ideal``, ``harsh``, ``real_shapes``.
 
-``paper`` is the central values of the physics notes (`config.py` defaults). ``ideal``
-switches every nuisance off and lowers the noise: what a perfectly repeatable lab would
-record, used to separate the method's own limits from the nuisances'. ``harsh`` widens the
-nuisances toward the pessimistic end of the notes' ranges (issue 2 §2). ``real_shapes``
-(issue 15 item 1) is ``paper`` with the shape prior `shapes.REAL_LIKE`, whose structure
-between the sensing planes is the real recordings' (the plane oracle's tip error there is
-about ten times that on ``paper``'s smooth shapes: ``benchmarks/bench_oracle.py --prior``,
-models/README.md): the twin on which accuracy predicts a real fiber's. ``paper``
-stays the default because the shipped models, their card and the CI bags are ``paper``
-recordings.
+``paper`` is the central values of the physics notes (`twin_config.py` defaults), with the
+realistic shape prior (`shapes.REAL_LIKE`: the real recordings' structure between the sensing
+planes, the default since 2026-12-24, issue 35 item 1). ``smooth`` is ``paper`` with the smooth
+prior `shapes.SMOOTH`, the default until 2026-12-24: what every shipped model through that
+date, its card and the figures of docs/experiments/ before it were made on (a ``paper`` in
+those records is today's ``smooth``; a data set's ``meta.config.shape`` says which prior made
+it). ``ideal`` switches every nuisance off and lowers the noise: what a perfectly repeatable
+lab would record, used to separate the method's own limits from the nuisances'. ``harsh``
+widens the nuisances toward the pessimistic end of the notes' ranges (issue 2 §2).
+``real_shapes`` is ``paper`` under its former name (the realistic prior before it became the
+default), kept so commands and data sets that name it still work.
 """
 
 from __future__ import annotations
 
 from edgefbg_ros.errors import ConfigError
 
-from .shapes import REAL_LIKE
-from .twin_config import SimConfig, with_overrides
+from .shapes import REAL_LIKE, SMOOTH
+from .twin_config import SimConfig, to_dict, with_overrides
 
 _IDEAL = {
     'fiber__azimuth_spread_deg': 0.0, 'fiber__bragg_spread_nm': 0.0,
@@ -55,7 +56,7 @@ _HARSH = {
     'nuisance__session_wavelength_offset_nm': 0.03, 'nuisance__wavelength_drift_nm': 0.03,
 }
 
-PRESETS = ('ideal', 'paper', 'harsh', 'real_shapes')
+PRESETS = ('paper', 'smooth', 'ideal', 'harsh', 'real_shapes')
 
 
 def get_preset(name: str = 'paper', **overrides) -> SimConfig:
@@ -66,8 +67,26 @@ def get_preset(name: str = 'paper', **overrides) -> SimConfig:
         cfg = with_overrides(SimConfig(name='ideal'), **_IDEAL)
     elif name == 'harsh':
         cfg = with_overrides(SimConfig(name='harsh'), **_HARSH)
+    elif name == 'smooth':
+        cfg = SimConfig(name='smooth', shape=SMOOTH)
     elif name == 'real_shapes':
         cfg = SimConfig(name='real_shapes', shape=REAL_LIKE)
     else:
         raise ConfigError(f'unknown simulator preset {name!r}; choose one of {", ".join(PRESETS)}')
     return with_overrides(cfg, **overrides) if overrides else cfg
+
+
+def preset_of(meta: dict) -> str:
+    """The preset that simulates more of a simulated data set, from its ``meta`` (§5).
+
+    Its ``preset`` name, except a ``paper`` set simulated while ``paper`` had the smooth prior
+    (its ``config.shape`` is `shapes.SMOOTH`): that is today's ``smooth``.
+    """
+    name = meta.get('preset') or 'paper'
+    shape = (meta.get('config') or {}).get('shape') or {}
+    smooth = to_dict(get_preset('smooth'))['shape']
+    # fields a configuration of its date did not have yet are not compared
+    if name in ('paper', 'real_shapes') and shape and all(
+            shape[k] == v for k, v in smooth.items() if k in shape):
+        return 'smooth'
+    return name

@@ -32,6 +32,10 @@ from edgefbg_ros.sim.simulate import simulate_dataset
 
 SIM_PREFIX = 'sim:'
 """``--data sim:PRESET`` selects this source."""
+SHAPE_PRIOR_VERSION = 2
+"""``shape_prior`` of a stream's description: 2 since the ``paper`` preset took the realistic
+shape prior (2026-12-24); a description without it (1) was written while ``paper`` was today's
+``smooth``, and `EpochRecordings.described` reads it as that."""
 SETUPS_PER_SENSOR = 'sensor.setups_per_sensor'
 """The setting that bounds the setup indices of a ``new_setups`` stream (`max_epochs`)."""
 
@@ -101,7 +105,8 @@ class EpochRecordings:
     def describe(self, epochs: int) -> dict:
         """What epochs 1..``epochs`` trained on (``edgefbg.trained_on`` of an exported model)."""
         setups, seeds = self.setup_indices(epochs), self.seeds(epochs)
-        return {'source': f'{SIM_PREFIX}{self.preset}', 'sessions_per_setup': self.sessions,
+        return {'source': f'{SIM_PREFIX}{self.preset}', 'shape_prior': SHAPE_PRIOR_VERSION,
+                'sessions_per_setup': self.sessions,
                 'seconds': self.seconds, 'setups': [setups.start, setups.stop - 1],
                 'new_setups': self.new_setups, 'known_setups': self.known_setups,
                 'seeds': [seeds.start, seeds.stop - 1],
@@ -118,7 +123,10 @@ class EpochRecordings:
             raise ValueError(f'not a {SIM_PREFIX}PRESET stream: {desc!r}')
         epochs = desc['seeds'][1] - desc['seeds'][0] + 1
         span = desc['setups'][1] - desc['setups'][0] + 1
-        stream = cls(desc['source'][len(SIM_PREFIX):], sessions=desc['sessions_per_setup'],
+        preset = desc['source'][len(SIM_PREFIX):]
+        if preset == 'paper' and desc.get('shape_prior', 1) < SHAPE_PRIOR_VERSION:
+            preset = 'smooth'   # written while `paper` had the smooth prior (`presets`)
+        stream = cls(preset, sessions=desc['sessions_per_setup'],
                      setups=span // epochs if desc['new_setups'] else span,
                      seconds=desc['seconds'], seed=desc['seeds'][0] if seed is None else seed,
                      first_setup=desc['setups'][0], new_setups=desc['new_setups'],

@@ -41,17 +41,20 @@ class _LowPass:
         return out
 
 
-REAL_LIKE = ShapeConfig(n_control=31, control_width=0.016, curvature_rms=2.8, time_constant=0.9)
-"""A shape prior with the real recordings' structure between the sensing planes (issue 15).
+REAL_LIKE = ShapeConfig()
+"""The realistic shape prior, the twin's default since 2026-12-24 (issue 35 item 1).
 
-The default ``ShapeConfig`` (6 bumps 35 mm wide) is much smoother between the planes than the
-real fiber: given the true curvature at the 5 planes, a natural spline (`plane_oracle`)
-reproduces its tip about ten times better than on the two vendored real recordings, although
-the curvature percentiles match. 31 bumps 10 mm apart (a near-stationary field, no aliasing with
-the 60-mm plane grid), 16 mm wide, give the real oracle error, curvature percentiles and tip
-speed (``test_sim_shapes.py``; ``benchmarks/bench_oracle.py``). Select it with
-``edgefbg simulate --set shape__n_control=31 --set shape__control_width=0.016 --set
-shape__curvature_rms=2.8 --set shape__time_constant=0.9``."""
+31 bumps 10 mm apart (a near-stationary field, no aliasing with the 60-mm plane grid), 16 mm
+wide: given the true curvature at the 5 planes, a natural spline (`plane_oracle`) misses the
+tip by what it misses on the two vendored real recordings, and the curvature percentiles and
+the tip speed are the real ones (``test_sim_shapes.py``; ``benchmarks/bench_oracle.py``)."""
+
+SMOOTH = ShapeConfig(n_control=6, control_width=0.035, curvature_rms=5.6, time_constant=1.2)
+"""The smooth prior, the twin's default until 2026-12-24 (preset ``smooth``): 6 bumps 35 mm
+wide, with the real curvature percentiles but far smoother between the planes than a real
+fiber, so a plane oracle reads it several times better than it reads a real fiber. Every
+shipped model through 2026-12-24 was trained on it; it stays for comparison with those
+figures (``benchmarks/bench_headline.py``'s smooth columns)."""
 
 
 def segment_midpoints(fiber: FiberConfig) -> np.ndarray:

@@ -110,18 +110,33 @@ class OpticsConfig:
     cladding_index: float = 1.4525
     """Silica cladding index near 840 nm (Sellmeier, physics §1a)."""
     macrobend_scale: float = 1.0
-    """Multiplier on the Marcuse macrobend loss (physics §1c)."""
+    """Multiplier on the Marcuse macrobend loss (physics §1c; D. Marcuse, "Curvature loss
+    formula for optical fibers", JOSA 66, 216 (1976))."""
     extra_loss_db_per_m: float = 0.8
     """Tunable extra bend loss (transition, microbend, coating) in dB/m at curvature
-    ``extra_loss_ref_curv`` and 840 nm (physics §1c: 'model it with a tunable scale')."""
+    ``extra_loss_ref_curv`` and 840 nm (physics §1c: 'model it with a tunable scale'). The
+    notes name the mechanisms (physics §1c: PyOFDR issue 57; Harris & Castle, JLT 1986;
+    Renner, JLT 1992) but no level for this fiber in its tube: the level is an assumption."""
     extra_loss_ref_curv: float = 20.0
-    """Reference curvature (1/m) of the extra loss, which grows as kappa^2."""
+    """Reference curvature (1/m) of the extra loss, which grows as kappa^2: the mismatch loss of
+    a mode displaced in proportion to the curvature (physics §1a, §1c; assumption)."""
     extra_loss_lambda_nm: float = 40.0
-    """e-folding wavelength (nm) of the extra loss' growth toward long wavelengths."""
+    """e-folding wavelength (nm) of the extra loss' growth toward long wavelengths, where the
+    mode field is wider and every bend loss larger (physics §1c table; assumption)."""
     fiber_radius_um: float = 62.5
-    """Cladding radius r for bend birefringence (physics §1d)."""
+    """Fiber (cladding) radius r of the bend birefringence (physics §1d: Ulrich et al.'s r, the
+    radius of the 125 um cladding of physics §1a)."""
     bend_birefringence_coeff: float = 0.134
-    """|dn_b| = coeff * (r kappa)^2 (physics §1d, Ulrich et al. 1980)."""
+    """|dn_b| = coeff * (r kappa)^2, coeff = (n^3/4)(p11 - p12)(1 + nu) of silica (physics §1d;
+    R. Ulrich, S. C. Rashleigh, W. Eickhoff, "Bending-induced birefringence in single-mode
+    fibers", Opt. Lett. 5, 273 (1980))."""
+    bend_optics_scale: float = 1.0
+    """One multiplier on the between-plane optics: the bend loss (the Marcuse term and the
+    extra loss) and the bend birefringence together, the part of the forward model that sees
+    the curvature between the sensing planes (physics §5, between-plane optics). At the
+    default the coefficients above act as cited; larger asks what the spectra would say about
+    the shape between the planes were these effects as strong on a real fiber as the seed
+    group's preprint argues (physics §0). Not negative."""
     twist_rotation_g: float = 0.15
     """Twist-induced optical activity: rotation g*tau/2 per length (physics §1d)."""
     jones_segment_stride: int = 2
@@ -184,13 +199,19 @@ class SpectrometerConfig:
 
 @dataclass(frozen=True)
 class ShapeConfig:
-    """Hand-moved fiber: smooth Bishop curvature fields evolving in time (physics §0, §1g)."""
+    """Hand-moved fiber: Bishop curvature fields evolving in time (physics §0, §1g).
 
-    n_control: int = 6
+    The defaults are the realistic prior: the real recordings' structure between the sensing
+    planes (`shapes.REAL_LIKE`, docs/physics.md §1g, checked by ``test_sim_shapes.py``). The
+    smooth prior every model through 2026-12-24 was trained on is `shapes.SMOOTH` (preset
+    ``smooth``).
+    """
+
+    n_control: int = 31
     """Spatial control points of the curvature field along the fiber (Gaussian bumps)."""
-    control_width: float = 0.035
+    control_width: float = 0.016
     """Width (s.d., m) of each Gaussian bump: sets the curvature correlation length."""
-    curvature_rms: float = 5.6
+    curvature_rms: float = 2.8
     """Typical curvature per component (1/m) before the log-normal envelope."""
     envelope_sigma: float = 1.0
     """Log-normal amplitude envelope (s.d. of log) giving the real heavy tail (p99/median)."""
@@ -198,7 +219,7 @@ class ShapeConfig:
     """S.d. of the log of a per-recording factor on ``curvature_rms``: recordings differ in how
     hard the fiber is bent (a mixture of gentle and vigorous sessions, for training draws).
     0 (every preset) draws no factor, so the presets' recordings do not change."""
-    time_constant: float = 1.2
+    time_constant: float = 0.9
     """Time constant (s) of each of the 3 cascaded low-pass stages driving the coefficients."""
     envelope_time_constant: float = 2.5
     """Time constant (s) of the envelope process."""

@@ -15,6 +15,9 @@ from edgefbg_ros.sim import get_preset, simulate_dataset
 from edgefbg_ros.sim.twin import Twin
 
 OVERRIDES = {'sensor__bragg_order': 'shuffled'}
+PRESET = 'smooth'
+"""Smooth motion: the 5 planes determine the shape, so the tip error measures the fit of the
+fiber and its setups, not the between-plane structure no plane reading recovers."""
 
 
 def _dataset(d):
@@ -26,8 +29,8 @@ def _dataset(d):
 @pytest.fixture(scope='module', params=[1, 2])
 def fiber(request):
     kw = dict(setups=2, first_sensor=request.param, seconds=6.0, **OVERRIDES)
-    train = simulate_dataset('paper', sessions=3, seed=21, **kw)
-    test = simulate_dataset('paper', sessions=1, seed=22, **kw)
+    train = simulate_dataset(PRESET, sessions=3, seed=21, **kw)
+    test = simulate_dataset(PRESET, sessions=1, seed=22, **kw)
     return request.param, _dataset(train), test
 
 
@@ -35,7 +38,7 @@ def fiber(request):
 def test_modefield_finds_the_fiber_and_its_setups(fiber, tmp_path):
     sensor, train, test = fiber
     model = fit_baseline('modefield', train)
-    gr = Twin(get_preset('paper', **OVERRIDES), sensor).gratings
+    gr = Twin(get_preset(PRESET, **OVERRIDES), sensor).gratings
     # the grating-to-plane assignment found in the data (the comb is shuffled)
     found = model.plane_of_grating[np.argsort(np.argsort(gr.bragg_nm))]
     assert (found == gr.plane).mean() >= 0.8

@@ -19,7 +19,7 @@ from edgefbg_ros.sim.twin import SessionStream, State, Twin
 
 @functools.cache
 def twin() -> Twin:
-    return Twin(get_preset('paper'))
+    return Twin(get_preset('smooth'))     # the prior where the maps' differences are large
 
 
 @functools.cache
@@ -96,3 +96,20 @@ def test_a_between_plane_bump_is_zero_where_the_planes_are_read():
     assert len(bumps) == len(labels) == 2 * (len(t.gratings.plane_s) - 1)
     np.testing.assert_array_equal(t.planes_of(bumps), 0.0)
     assert np.all(bumps.max(axis=(1, 2)) > 0.9)
+
+
+def test_gaussian_draws_have_their_covariance_and_follow_it_continuously():
+    rng = np.random.default_rng(1)
+    a = rng.standard_normal((2, 4, 4))
+    cov = a @ np.swapaxes(a, 1, 2)
+    cov[1] = np.diag([1.0, 1.0, 1e-12, 0.0])        # near-singular: draws along what it allows
+    draws = np.stack([ref.draw_gaussian(cov, rng) for _ in range(20000)])
+    emp = np.einsum('kni,knj->nij', draws, draws) / len(draws)
+    np.testing.assert_allclose(emp, cov, atol=0.05 * np.abs(cov).max())
+    # a nearly equal covariance (eigenvectors of arbitrary sign and order) draws nearly the
+    # same noise from the same generator: common random numbers for comparing twins
+    near = cov * (1 + 1e-3 * rng.standard_normal(cov.shape))
+    near = 0.5 * (near + np.swapaxes(near, 1, 2))
+    one = ref.draw_gaussian(cov, np.random.default_rng(2))
+    two = ref.draw_gaussian(near, np.random.default_rng(2))
+    assert np.abs(one - two).max() < 0.02 * np.abs(one).max()

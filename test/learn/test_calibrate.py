@@ -260,8 +260,13 @@ def test_frame_calibration_finds_the_days_twist_of_a_curvature_model(tmp_path):
     assert main(['check', 'model', str(out)]) == 0
 
 
+MOTION = 'smooth'
+"""The shipped models' training motion: a calibration test judges the corrections on days of
+the motion the model knows, so what changes between days is the day's optics alone."""
+
+
 def _recording(seconds, seed, setup):
-    d = simulate_dataset('paper', sessions=1, seconds=seconds, seed=seed, first_setup=setup)
+    d = simulate_dataset(MOTION, sessions=1, seconds=seconds, seed=seed, first_setup=setup)
     return Dataset(**{k: d[k] for k in ('spectra', 'wavelengths', 'points', 'stamp_ns',
                                         'session', 'setup')})
 

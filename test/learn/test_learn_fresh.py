@@ -1,5 +1,6 @@
 """Training on new twin recordings every epoch (``edgefbg train --data sim:PRESET``)."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -81,7 +82,8 @@ def test_cli_scores_held_out_test_data_into_the_run_and_the_exported_card(tmp_pa
     card = json.loads(ShapeModel(onnx).metadata['metrics'])
     assert card['tip_mm'] == pytest.approx(metrics['tip_mm'])
     trained_on = json.loads(ShapeModel(onnx).metadata['trained_on'])
-    assert trained_on['train_source'] == {'source': 'sim:paper', 'sessions_per_setup': 2,
+    assert trained_on['train_source'] == {'source': 'sim:paper', 'shape_prior': 2,
+                                          'sessions_per_setup': 2,
                                           'seconds': 0.3, 'setups': [0, 1],
                                           'new_setups': False, 'known_setups': 0,
                                           'seeds': [11, 12],
@@ -199,3 +201,6 @@ def test_a_described_stream_is_rebuilt_as_it_was(stream):
     assert other.seed == 9000 and other.first_setup == stream.first_setup
     with pytest.raises(ValueError, match='not a sim:PRESET stream'):
         EpochRecordings.described({'source': 'runs/x.npz'})
+    # a description written while `paper` had the smooth prior (no `shape_prior`) reads as it
+    old = {k: v for k, v in stream.describe(12).items() if k != 'shape_prior'}
+    assert EpochRecordings.described(old)[0] == dataclasses.replace(stream, preset='smooth')

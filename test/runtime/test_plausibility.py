@@ -105,12 +105,11 @@ def test_segment_distance_is_exact():
 
 @pytest.fixture(scope='module')
 def twin_shapes():
-    """Twin shapes with mocap noise: vigorous ones (the paper prior bent harder, up to its
-    bound) and the real-like prior's; and each shape's sharpest noise-free bend (1/m)."""
-    sets = [simulate_dataset('paper', sessions=6, seconds=1.0, seed=3, mocap__dropout=0.0,
+    """Twin shapes with mocap noise: vigorous ones (the smooth prior bent harder, up to its
+    bound) and the default realistic prior's; and each shape's sharpest noise-free bend (1/m)."""
+    sets = [simulate_dataset('smooth', sessions=6, seconds=1.0, seed=3, mocap__dropout=0.0,
                              shape__curvature_rms=12.0, shape__session_scale_sd=0.6),
-            simulate_dataset('real_shapes', sessions=2, seconds=1.0, seed=4,
-                             mocap__dropout=0.0)]
+            simulate_dataset('paper', sessions=2, seconds=1.0, seed=4, mocap__dropout=0.0)]
     points = np.concatenate([d['points'] for d in sets])
     truth = np.concatenate([d['truth_points'] for d in sets]).astype(np.float64)
     u = np.diff(truth, axis=1)

@@ -67,3 +67,32 @@ def test_smoothing_blends_consecutive_shapes():
     w = 1 - np.exp(-10 / 20)
     np.testing.assert_allclose(out.encoded[1][0], a[0] + w * (b[0] - a[0]), atol=1e-6)
     assert sink.smoother.restarts == 0
+
+
+def test_shape_by_shape_publishing_checks_the_call_once():
+    """Under a budget with ``late='drop'`` the runner publishes shape by shape; the limits are
+    checked once for the whole call (a lone shape's check costs nearly a batch's), and an
+    implausible shape among them is still refused and counted by its reason."""
+    from edgefbg_ros.runtime.batching import BatchConfig, BatchRunner
+    from edgefbg_ros.runtime.plausibility import ShapeLimits
+
+    out, refused, checked = Out(), [], []
+
+    class Counting(ShapeLimits):
+        def check(self, points):
+            checked.append(len(points))
+            return super().check(points)
+
+    sink = out.sink(limits=Counting(),
+                    on_implausible=lambda reason, n: refused.append((reason, n)))
+    shapes = bent(8)
+    shapes[5, 10:] = shapes[5, 10]                  # markers 11-21 on one point: spacing
+    runner = BatchRunner(lambda x: shapes[:len(x)], sink,
+                         BatchConfig(budget_s=30.0, late='drop', max_batch=8))
+    for k in range(8):
+        runner.submit(np.zeros((3, 125), np.float32), T0 + k)
+    while runner.pending:
+        runner.step()
+    assert checked == [8] and refused == [('spacing', 1)]
+    assert [e[2] for e in out.encoded] == [T0 + k for k in range(8) if k != 5]
+    assert runner.processed == 8 and runner.dropped == 0

@@ -10,7 +10,8 @@ from helpers_contract import assert_honours_contract
 from edgefbg_ros.contract import DATASET_KEYS, POINTS, wavelength_grid
 from edgefbg_ros.sim import get_preset, simulate_dataset
 from edgefbg_ros.sim.live import LiveTwin
-from edgefbg_ros.sim.shapes import REAL_LIKE
+from edgefbg_ros.sim.presets import preset_of
+from edgefbg_ros.sim.shapes import REAL_LIKE, SMOOTH
 
 
 @pytest.fixture(scope='module')
@@ -70,9 +71,11 @@ def test_presets_and_overrides():
     ideal, paper, harsh = (get_preset(n) for n in ('ideal', 'paper', 'harsh'))
     assert ideal.nuisance.base_twist_deg == 0 and ideal.source.degree_of_polarization == 0
     assert harsh.nuisance.session_polarization_deg > paper.nuisance.session_polarization_deg
-    real = get_preset('real_shapes')
-    assert real.shape == REAL_LIKE != paper.shape and real.name == 'real_shapes'
-    assert replace(real, name='paper', shape=paper.shape) == paper
+    # the default is the realistic prior; `smooth` is the former default, `real_shapes` an alias
+    smooth, real = get_preset('smooth'), get_preset('real_shapes')
+    assert paper.shape == REAL_LIKE == real.shape != smooth.shape == SMOOTH
+    assert (smooth.shape.n_control, smooth.shape.control_width) == (6, 0.035)
+    assert replace(real, name='paper') == paper == replace(smooth, name='paper', shape=REAL_LIKE)
     cfg = get_preset('paper', optics__sensitivity_scale=5.0, **{'mocap.noise': 1e-4})
     assert cfg.optics.sensitivity_scale == 5.0 and cfg.mocap.noise == 1e-4
     with pytest.raises(ValueError, match='unknown simulator preset'):
@@ -137,3 +140,15 @@ def test_live_twin_streams_a_smooth_session():
     # same as a data set of the same session: one code path
     again = LiveTwin('paper', seed=2, block=30)
     np.testing.assert_array_equal(again.step()[0], frames[0][0])
+
+
+def test_a_data_set_names_the_preset_that_simulates_more_of_it():
+    """`preset_of` reads a data set's meta: a `paper` set of the smooth prior (simulated before
+    the realistic prior became the default) is today's `smooth`; others keep their name."""
+    for name in ('paper', 'smooth', 'harsh'):
+        meta = json.loads(simulate_dataset(name, sessions=1, seconds=0.05, seed=2)['meta'])
+        assert preset_of(meta) == name
+    before = json.loads(simulate_dataset('smooth', sessions=1, seconds=0.05, seed=2)['meta'])
+    before['preset'] = 'paper'
+    del before['config']['shape']['session_scale_sd']    # a field added since
+    assert preset_of(before) == 'smooth' and preset_of({}) == 'paper'

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from edgefbg_ros.geometry import arclength, discrete_curvature, integrate_bishop, tip_motion
+from edgefbg_ros.sim.presets import get_preset
 from edgefbg_ros.sim.real_shapes import recording_path
 from edgefbg_ros.sim.shapes import (
     REAL_LIKE,
@@ -167,7 +168,10 @@ def test_oracle_is_exact_where_a_natural_spline_is():
 
 
 @pytest.mark.slow
-def test_real_like_prior_has_the_real_structure_between_planes():
+def test_the_default_prior_has_the_real_structure_between_planes():
+    """Issue 35 item 1: the twin's default motion (preset ``paper``) is `REAL_LIKE`, whose plane
+    oracle misses the tip as it does on both whole vendored real recordings."""
+    assert get_preset('paper').shape == REAL_LIKE
     fib = FiberConfig()
     real = [kappa_from_markers(lab[::4], fib) for name in ('1606_3min_first', '1606_3min_second')
             for lab in load_real_labels(recording_path(name))]
@@ -176,7 +180,7 @@ def test_real_like_prior_has_the_real_structure_between_planes():
     twin = [ShapeGenerator(REAL_LIKE, fib, 100.0, np.random.default_rng(100 + k)).next(4000)
             for k in range(8)]
     twin_mm = _oracle_tip_mm(np.concatenate(twin)[::2])
-    # issue 15 item 1: the twin's plane-curvature oracle within +-25 % of the real shapes'
+    # the twin's plane-curvature oracle within +-25 % of the real shapes'
     assert 30.0 < real_mm < 80.0
     assert abs(twin_mm / real_mm - 1) < 0.25, (twin_mm, real_mm)
 
