@@ -34,7 +34,6 @@ Prints a stamped markdown table.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import sys
 import time
@@ -54,7 +53,7 @@ from edgefbg_ros.evaluate import references as ref  # noqa: E402
 from edgefbg_ros.runtime.onnx_model import ShapeModel  # noqa: E402
 from edgefbg_ros.sim import simulate_dataset  # noqa: E402
 from edgefbg_ros.sim.presets import get_preset  # noqa: E402
-from edgefbg_ros.sim.shapes import ShapeConfig, load_real_labels  # noqa: E402
+from edgefbg_ros.sim.shapes import load_real_labels  # noqa: E402
 from edgefbg_ros.sim.twin import Twin  # noqa: E402
 
 PRIORS = {'realistic prior (`paper`, the default)': 'paper', 'smooth prior (`smooth`)': 'smooth'}
@@ -66,14 +65,6 @@ REFS = (('spline plane oracle, true planes', br.ORACLES[0], br.TRUE),
         ('prior-aware linear, planes from 3 spectra (CRB noise)', br.ORACLES[1],
          br.SETTINGS[0][0]))
 ROWS = (MODEL, CLASSICAL) + tuple(r[0] for r in REFS)
-
-
-def shape_overrides(preset: str) -> list[tuple[str, object]]:
-    """The preset's shape prior as ``shape__field`` overrides of ``paper`` (bench_transfer's
-    new-day recordings are ``paper`` with these)."""
-    shape, default = get_preset(preset).shape, ShapeConfig()
-    return [(f'shape__{f.name}', getattr(shape, f.name)) for f in dataclasses.fields(shape)
-            if getattr(shape, f.name) != getattr(default, f.name)]
 
 
 def scored_sets(preset: str, quick: bool,
@@ -119,8 +110,8 @@ def user_rows(preset: str, model: ShapeModel, args,
         ['--models', f'shipped={model.path}', '--lengths', '30',
          '--new-setups', *map(str, range(24, 24 + args.calibrated_setups)),
          '--test-seconds', str(args.test_seconds), '--known-setups', '1',
-         '--known-sessions', '1', '--steps', str(args.steps), '--threads', '2'])
-    targs.sim_overrides = shape_overrides(preset)
+         '--known-sessions', '1', '--steps', str(args.steps), '--threads', '2',
+         '--preset', preset])
     errs, rows = bench_transfer.transfer_errors(targs)
     out[CALIBRATE] = {MODEL: np.concatenate(errs[rows['shipped'][0]][30.0]),
                       CLASSICAL: np.concatenate(errs['classical (b)'][30.0])}

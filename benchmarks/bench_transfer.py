@@ -1,6 +1,7 @@
 """New-setup error against calibration length (issue 13 item 2; docs/design.md §8 calibrate).
 
-For each never-seen setup of the ``paper`` twin (``--new-setups``: indices the models' data
+For each never-seen setup of the ``--preset`` twin (default ``paper``; ``smooth`` is the motion
+the shipped models were trained on) (``--new-setups``: indices the models' data
 never held; the shipped model has setups 0–23), two recordings are simulated with different
 seeds: a calibration recording and a test recording. Each model is calibrated
 (`edgefbg_ros.learn.calibrate.fit`, once per ``--corrections`` entry) on the first L seconds of
@@ -88,6 +89,9 @@ def parser() -> argparse.ArgumentParser:
     add_sim_set(ap, "the new day's recordings (calibration and test) with this simulator "
                     'constant changed, e.g. a noisier spectrometer; the known setups keep the '
                     "preset's")
+    ap.add_argument('--preset', default='paper',
+                    help="the twin preset of every recording (default paper; 'smooth': the "
+                    "shipped models' training motion)")
     ap.add_argument('--threads', type=int, default=1)
     return ap
 
@@ -98,7 +102,7 @@ def transfer_errors(args: argparse.Namespace) -> tuple[dict[str, dict[float, lis
     torch.set_num_threads(args.threads)
     t_start = time.perf_counter()
     cal_len = max(args.lengths)
-    known = as_dataset(simulate_dataset('paper', sessions=args.known_sessions, seconds=2.0,
+    known = as_dataset(simulate_dataset(args.preset, sessions=args.known_sessions, seconds=2.0,
                                         seed=31, setups=args.known_setups), 'bench_transfer')
     classical_known = fit_baseline('modefield', known)
     models = named_models(args.models)
@@ -109,9 +113,9 @@ def transfer_errors(args: argparse.Namespace) -> tuple[dict[str, dict[float, lis
         for k in sum(rows.values(), []) + ['classical (a)', 'classical (b)']}
     day = dict(args.sim_overrides)
     for u in args.new_setups:
-        cal = as_dataset(simulate_dataset('paper', sessions=1, seconds=cal_len / 0.8 + 1,
+        cal = as_dataset(simulate_dataset(args.preset, sessions=1, seconds=cal_len / 0.8 + 1,
                                           seed=41, first_setup=u, **day), 'bench_transfer')
-        test = simulate_dataset('paper', sessions=1, seconds=args.test_seconds, seed=42,
+        test = simulate_dataset(args.preset, sessions=1, seconds=args.test_seconds, seed=42,
                                 first_setup=u, **day)
         a = tip_errors(classical_known.predict(test['spectra']), test['points'])
         for L in args.lengths:

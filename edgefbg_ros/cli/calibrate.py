@@ -10,7 +10,12 @@ frame (the day's twist of the fiber in its tube) are fitted on the first part of
 (:mod:`edgefbg_ros.learn.calibrate.fit`); the last ``--holdout`` part gives the before/after
 line and picks the best step. ``--correction bn`` (also) adapts the network's BatchNorm
 statistics to the day's spectra, kept only where that lowers the tail's error; ``head``
-re-trains the network's last dense layer after the others, kept likewise. Use at least
+re-trains the network's last dense layer after the others, kept likewise. In ``auto``, last,
+a short fine-tune of every layer (``weights``, pulled toward the shipped weights, within as
+many seconds of compute as of recording, ``--compute-seconds``) is kept where it lowers the
+tail further. Where the tail stays above 1.5x the model's known-day figure (its
+``edgefbg.metrics``), calibrate says the day did not recover, records so in the file, and
+``infer`` warns while serving it. Use at least
 15 s (shorter was worse than none on the twin; a warning says so). The tail is part of the
 calibration recording and flatters: judge the output on another recording of the day. The
 output is a docs/design.md §4 model file with ``edgefbg.calibrated_on`` and
@@ -48,7 +53,11 @@ def add_parser(subparsers) -> None:
                    "curvature) or a '+'-joined list of "
                    f"{[c.value for c in Correction]}: 'bn' BatchNorm statistics of the day's "
                    "spectra (kept where they help), 'input' per-bin gain and offset, 'frame' "
-                   "rotation of the predicted curvature, 'head' the last dense layer re-trained")
+                   "rotation of the predicted curvature, 'head' the last dense layer re-trained, "
+                   "'weights' every layer fine-tuned (in auto)")
+    p.add_argument('--compute-seconds', type=float, default=None, dest='compute_s',
+                   help="wall-clock seconds the 'weights' fine-tune may take (default: the "
+                   'seconds of recording used)')
     p.add_argument('--steps', type=int, default=None, help='optimizer steps (default 300)')
     p.add_argument('--lr', type=float, default=None, help='Adam step size (default 0.01)')
     p.add_argument('--l2', type=float, default=None,
@@ -72,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
     if args.steps is not None and args.steps < 1:
         return fail(f'--steps must be >= 1, got {args.steps}')
     given = {k: getattr(args, k) for k in ('max_seconds', 'holdout', 'correction', 'steps',
-                                           'lr', 'l2') if getattr(args, k) is not None}
+                                           'lr', 'l2', 'compute_s')
+             if getattr(args, k) is not None}
     try:
         cfg = dataclasses.replace(CalibrationConfig(), **given)
         ds = load_dataset(args.data, tolerance_ms=args.tolerance_ms)
@@ -92,8 +102,11 @@ def run(args: argparse.Namespace) -> int:
     head = ('' if res.head_best_step is None else
             f", last layer: {'kept' if res.head is not None else 'not kept'} "
             f'(best step {res.head_best_step})')
+    weights = ('' if res.weights_best_step is None else
+               f", fine-tune of every layer: {'kept' if res.weights is not None else 'not kept'}"
+               f' (best step {res.weights_best_step} of {res.weights_steps})')
     tail = (f'held-out tail tip median {res.before_mm:.2f} mm before -> {res.after_mm:.2f} mm '
-            f'after (best step {res.best_step}{frame}{bn}{head})')
+            f'after (best step {res.best_step}{frame}{bn}{head}{weights})')
     if res.seconds < MIN_RECOMMENDED_S:
         print(f'edgefbg calibrate: warning: {res.seconds:.1f} s of recording; below '
               f'{MIN_RECOMMENDED_S:g} s a calibration was worse than none on the twin '
@@ -102,6 +115,13 @@ def run(args: argparse.Namespace) -> int:
           f'({res.fit_samples} samples fitted, {res.holdout_samples} held out) in '
           f'{time.perf_counter() - t0:.0f} s; {tail} -> {args.output}')
     print(_checks_line(res))
+    if res.recovered is False:
+        print(f'edgefbg calibrate: warning: the day did not recover: its held-out tail '
+              f'{res.after_mm:.1f} mm is {res.after_mm / res.known_mm:.1f}x the model\'s '
+              f'known-day figure {res.known_mm:.1f} mm (edgefbg.metrics; recovered: within '
+              f'{cfg.recovered_factor:g}x). The file says so and infer warns while serving it; '
+              'record more of the day, or fine-tune on it (edgefbg train --init-from)',
+              file=sys.stderr)
     return 0
 
 

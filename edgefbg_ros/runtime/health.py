@@ -19,6 +19,7 @@ No ROS here: the node publishes what this module decides.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -33,6 +34,41 @@ DIAGNOSTICS_WINDOW_PERIODS = 5
 WINDOWED = ('rejected', 'dropped', 'model_errors', 'budget_misses', 'lost_in_transport',
             'implausible', *IMPLAUSIBLE_KEYS, 'input_scored', 'input_score_high')
 """The totals whose growth over the window decides the level."""
+
+
+def _calibration(metadata: dict[str, str]) -> dict | None:
+    """The file's ``edgefbg.calibrated_on`` (docs/design.md §4).
+
+    None where absent; ``{}`` where unreadable.
+    """
+    text = metadata.get('calibrated_on')
+    if not text:
+        return None
+    try:
+        cal = json.loads(text)
+    except ValueError:
+        return {}
+    return cal if isinstance(cal, dict) else {}
+
+
+def unrecovered_calibration(metadata: dict[str, str]) -> str | None:
+    """Why a model file is a calibration that did not recover its day, or None.
+
+    ``edgefbg calibrate`` records in ``edgefbg.calibrated_on`` whether the day's held-out tail
+    came near the model's known-day figure (``recovered``, docs/design.md §4); a file that
+    says ``false`` serves shapes whose error its own calibration measured far above the card.
+    """
+    cal = _calibration(metadata)
+    if not cal or cal.get('recovered') is not False:
+        return None
+    try:
+        tail = float(cal['holdout_tip_median_mm']['after'])
+        known = float(cal['known_day_tip_median_mm'])
+    except (TypeError, KeyError, ValueError):
+        return 'the model is a calibration that did not recover its day (edgefbg.calibrated_on)'
+    return (f'the model is a calibration that did not recover its day: held-out tail '
+            f'{tail:.1f} mm against its known-day {known:.1f} mm; record more of the day or '
+            'fine-tune on it')
 
 
 class RecentCounts:
@@ -151,6 +187,7 @@ class InferHealth:
             'overload_policy': cfg.overload_policy,
             'model_id': model.model_id,
             'trained_on': model.metadata.get('trained_on', ''),
+            'calibration_recovered': _recovered(model.metadata),
             'providers': ','.join(model.providers),
             'wavelengths': gate.wavelengths,
         }
@@ -165,7 +202,8 @@ class InferHealth:
         the model gave shapes the fiber cannot take in it (not published), while frames were
         rejected or dropped in it, while more than ``input_score_warn_fraction`` of its frames
         scored above the input-score threshold (an input unlike the training data), or while
-        the spectra are noisier than the model was trained for (``noise_warn_ratio``), else
+        the spectra are noisier than the model was trained for (``noise_warn_ratio``), or while
+        it serves a calibration that did not recover its day (`unrecovered_calibration`), else
         OK (docs/design.md §3).
         """
         recent = self.recent.update(now, {k: values[k] for k in WINDOWED})
@@ -198,4 +236,16 @@ class InferHealth:
                             f"(Fano factor {values['input_noise_fano']:.3g} against "
                             f"{values['trained_noise_fano']:.3g} counts): expect larger "
                             'shape errors; fine-tune at these spectrometer settings')
+        unrecovered = unrecovered_calibration(self.model.metadata)
+        if unrecovered:
+            return 'warn', unrecovered
         return 'ok', f"{values['output_rate_hz']:.0f} Hz"
+
+
+def _recovered(metadata: dict[str, str]) -> str:
+    """``/diagnostics``' ``calibration_recovered``: yes, no, or n/a.
+
+    n/a: not a calibrated file, or one that states no known-day figure.
+    """
+    value = (_calibration(metadata) or {}).get('recovered')
+    return {True: 'yes', False: 'no'}.get(value, 'n/a')

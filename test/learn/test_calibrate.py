@@ -24,12 +24,14 @@ from edgefbg_ros.learn.calibrate.corrections import (
     input_bin_scale,
     resolve,
     splice,
+    weight_layers,
     with_initializers,
 )
 from edgefbg_ros.learn.calibrate.fit import CalibrationConfig, calibrate_file, select_seconds
 from edgefbg_ros.learn.calibrate.onnx_graph import OnnxGraph
 from edgefbg_ros.learn.init_source import exported_input_scaling
 from edgefbg_ros.learn.scaling import InputScaling
+from edgefbg_ros.runtime.health import unrecovered_calibration
 from edgefbg_ros.runtime.onnx_model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
 
@@ -325,10 +327,16 @@ def test_auto_picks_what_the_model_supports_and_bad_names_are_refused(shifted):
     model, _, _ = shifted
     shipped = onnx.load(str(REPO / 'models' / 'edgefbg_cnn.onnx'))
     dummy = onnx.load(str(model))
-    assert resolve(shipped, 'auto') == {Correction.INPUT, Correction.FRAME}
-    assert resolve(dummy, 'auto') == {Correction.INPUT}
+    assert resolve(shipped, 'auto') == {Correction.INPUT, Correction.FRAME, Correction.WEIGHTS}
+    assert resolve(dummy, 'auto') == {Correction.INPUT, Correction.WEIGHTS}
     assert resolve(shipped, 'frame+bn') == {Correction.FRAME, Correction.BN}
     assert resolve(shipped, 'head') == {Correction.HEAD}
+    # every layer of the network, not the input scaling's matrix
+    layers = weight_layers(shipped)
+    assert len(layers) == 8 and layers[-1] == head_layer(shipped)
+    assert all(not w.startswith('scale_in') and b is not None for w, b in layers)
+    with pytest.raises(ValueError, match="give 'head' or 'weights'"):
+        resolve(shipped, 'head+weights')
     with pytest.raises(ValueError, match="'head' needs a model whose last dense layer"):
         resolve(dummy, 'input+head')
     with pytest.raises(ValueError, match="'bn' needs a model with BatchNormalization"):
@@ -373,3 +381,44 @@ def test_head_calibration_retrains_the_last_layer_toward_the_days_truth(tmp_path
     same = {i.name: numpy_helper.to_array(i)
             for i in onnx.load(str(tmp_path / 'same.onnx')).graph.initializer}
     assert all(np.array_equal(same[n], shipped[n]) for n in shipped)
+
+
+def test_a_fine_tune_of_every_layer_recovers_a_day_the_corrections_cannot(tmp_path, capsys):
+    """A day that changed the network's map itself (the markers are a perturbed copy of the
+    model's output): no per-bin correction expresses it, the fine-tune of every layer
+    (``weights``, in ``auto``) does, within its compute budget, and is kept. Where the tail
+    still stays above 1.5x the file's known-day figure, the output, the file and the node's
+    health say the day did not recover."""
+    metrics = json.dumps({'tip_mm': {'median': 1e-3, 'iqr': 0.0}})   # a card no day reaches
+    base = build_dummy_model(tmp_path / 'base.onnx', metrics=metrics)
+    proto = onnx.load(str(base))
+    w = next(i for i in proto.graph.initializer if i.name == 'W')
+    rng = np.random.default_rng(3)
+    value = numpy_helper.to_array(w)
+    w.CopyFrom(numpy_helper.from_array(
+        (value * rng.uniform(0.0, 2.0, value.shape)).astype(np.float32), 'W'))
+    changed = tmp_path / 'changed.onnx'
+    onnx.save(proto, str(changed))
+    d, points, data = _marked_by(changed, tmp_path, seconds=4.0, seed=5)
+    day = load_dataset(data)
+    alone = calibrate_file(base, day, tmp_path / 'input.onnx', 'day',
+                           CalibrationConfig(correction='input'), progress=False)
+    out = tmp_path / 'tuned.onnx'
+    assert main(['calibrate', '--model', str(base), '--data', str(data), '-o', str(out),
+                 '--compute-seconds', '20', '--quiet']) == 0
+    printed = capsys.readouterr()
+    cal = json.loads(ShapeModel(out).metadata['calibrated_on'])
+    assert cal['method'] == 'input+weights' and cal['fitted']['weights'] == 1   # its MatMul's W
+    assert 0 < cal['weights_best_step'] <= cal['weights_steps'] <= 300
+    tail = cal['holdout_tip_median_mm']
+    assert tail['after'] < 0.5 * min(tail['before'], alone.after_mm)
+    # the written file computes what calibrate scored, and a fresh recording of the day agrees
+    fresh, fresh_points, _ = _marked_by(changed, tmp_path / 'fresh', seconds=2.0, seed=6)
+    assert _tip_mm(out, fresh['spectra'], fresh_points) < 0.5 * _tip_mm(
+        base, fresh['spectra'], fresh_points)
+    # far above the (impossible) card: said, recorded, and warned about by the node's health
+    assert cal['recovered'] is False and cal['known_day_tip_median_mm'] == 0.001
+    assert 'the day did not recover' in printed.err
+    assert unrecovered_calibration(ShapeModel(out).metadata).startswith(
+        'the model is a calibration that did not recover its day')
+    assert main(['check', 'model', str(out)]) == 0

@@ -1,6 +1,7 @@
 """The inference node's /diagnostics rules without ROS: a gate, a runner and a sink wired as
 the node wires them, a stand-in model and parameters."""
 
+import json
 import math
 from types import SimpleNamespace
 
@@ -27,7 +28,7 @@ KEYS = [
     'input_score_high_fraction', 'input_score_threshold', 'input_scored', 'input_score_high',
     'pending',
     'model_calls', 'mean_batch', 'model_errors', 'model_failed', 'overload_policy', 'model_id',
-    'trained_on', 'providers', 'wavelengths',
+    'trained_on', 'calibration_recovered', 'providers', 'wavelengths',
     *(f'rejected_{r}' for r in (
         'encoding', 'height', 'width', 'step', 'data_size', 'nonfinite', 'negative',
         'saturated', 'low_signal', 'zero_stamp', 'duplicate_stamp', 'stamp_backwards',
@@ -213,3 +214,27 @@ def test_recent_counts_report_growth_within_the_window():
     assert recent.update(3.0, {'a': 3}) == {'a': 3}
     assert recent.update(5.0, {'a': 3}) == {'a': 1}             # since t=0
     assert recent.update(9.0, {'a': 3}) == {'a': 0}             # since t=3
+
+
+def test_serving_a_calibration_that_did_not_recover_its_day_warns():
+    """A file whose ``edgefbg.calibrated_on`` says ``recovered: false`` keeps serving shapes,
+    with WARN and the reason; ``true`` and a file that states nothing are OK."""
+    parts = Parts()
+    parts.send()
+    cal = {'holdout_tip_median_mm': {'before': 276.7, 'after': 277.1},
+           'known_day_tip_median_mm': 44.2, 'recovered': False}
+    for metadata, recovered in (({**Model.metadata, 'calibrated_on': json.dumps(cal)}, 'no'),
+                                ({**Model.metadata, 'calibrated_on': '{not json'}, 'n/a')):
+        parts.model.metadata = metadata
+        values = parts.health.values()
+        assert values['calibration_recovered'] == recovered
+        level, text = parts.health.level(values, 1.0)
+        if recovered == 'no':
+            assert level == 'warn' and '277.1 mm against its known-day 44.2 mm' in text
+        else:
+            assert level == 'ok'
+    assert len(parts.shapes) == 1
+    parts.model.metadata = {**Model.metadata, 'calibrated_on': json.dumps(
+        {**cal, 'recovered': True})}
+    assert parts.health.values()['calibration_recovered'] == 'yes'
+    assert parts.health.level(parts.health.values(), 2.0)[0] == 'ok'

@@ -37,9 +37,19 @@ frame, and which rotation links them is a property of the day that no spectrum s
   tied the calibration without it (no significant difference, Tukey;
   benchmarks/bench_transfer.py, models/README.md).
 
-``input``, ``frame`` and ``head`` start at identity and are fitted through the frozen graph on the
-recording's markers (`calibrate.calibrate`); `splice` writes all three into a copy of the
-model's graph, so the adapted file needs nothing but onnxruntime.
+- ``weights``: a short fine-tune of every layer of the network (each Conv, Gemm and MatMul
+  with stored weights, `weight_layers`; not the input scaling), the weights pulled toward
+  the shipped ones (L2-SP: Li, Grandvalet & Davoine 2018, "Explicit Inductive Bias for
+  Transfer Learning with Convolutional Networks"): for a day that changed more than a per-bin
+  correction and a rotation express (issue 34 item 5: a fiber's own third lab day, where a
+  plain fine-tune on its 30 s recovered what the corrections could not). In ``auto``,
+  fitted last within the compute budget `calibrate.CalibrationConfig.compute_s` and kept
+  only where it lowers the held-out tail: calibrate chooses between the corrections alone
+  and the corrections with the fine-tune.
+
+``input``, ``frame``, ``head`` and ``weights`` start at identity and are fitted through the
+graph on the recording's markers (`calibrate.calibrate`); `splice` writes them into a copy of
+the model's graph, so the adapted file needs nothing but onnxruntime.
 """
 
 from __future__ import annotations
@@ -79,6 +89,7 @@ class Correction(str, Enum):
     INPUT = 'input'
     FRAME = 'frame'
     HEAD = 'head'
+    WEIGHTS = 'weights'
 
     @staticmethod
     def parse(text: str) -> frozenset[Correction] | None:
@@ -121,6 +132,28 @@ def head_layer(proto: onnx.ModelProto) -> tuple[str, str | None] | None:
     return ins[1], ins[2] if len(ins) > 2 and ins[2] in inits else None
 
 
+def weight_layers(proto: onnx.ModelProto) -> list[tuple[str, str | None]]:
+    """(weight, bias or None) initializer names of every Conv, Gemm and MatMul of the network.
+
+    Those whose weight is stored in the file, in graph order, up to the network's head (the
+    last Gemm, `head_layer`, where it has one): what follows it is the target scaling's fixed
+    geometry (the station-to-marker integration of ``curvature_bishop``, docs/design.md §4),
+    not a learned layer. The input scaling's matrix (``scale_in.*``) is the ``input``
+    correction's business and left out.
+    """
+    inits = {i.name for i in proto.graph.initializer}
+    out = []
+    for node in proto.graph.node:
+        if (node.op_type in ('Conv', 'Gemm', 'MatMul') and len(node.input) > 1
+                and node.input[1] in inits and not node.input[1].startswith('scale_in')):
+            ins = list(node.input)
+            bias = ins[2] if node.op_type != 'MatMul' and len(ins) > 2 and ins[2] in inits \
+                else None
+            out.append((ins[1], bias))
+    head = head_layer(proto)
+    return out[:out.index(head) + 1] if head in out else out
+
+
 def has_batchnorm(proto: onnx.ModelProto) -> bool:
     """Whether the graph has a BatchNormalization node to adapt."""
     return any(n.op_type == 'BatchNormalization' for n in proto.graph.node)
@@ -135,6 +168,8 @@ def resolve(proto: onnx.ModelProto, spec: str) -> frozenset[Correction]:
         able.add(Correction.BN)
     if head_layer(proto) is not None:
         able.add(Correction.HEAD)
+    if weight_layers(proto):
+        able.add(Correction.WEIGHTS)
     wanted = Correction.parse(spec)
     if wanted is None:
         return frozenset(able - {Correction.BN, Correction.HEAD})
@@ -147,6 +182,12 @@ def resolve(proto: onnx.ModelProto, spec: str) -> frozenset[Correction]:
     if Correction.HEAD in wanted - able:
         raise ConfigError("correction 'head' needs a model whose last dense layer is a Gemm "
                           'with stored weights; this one has none')
+    if Correction.WEIGHTS in wanted - able:
+        raise ConfigError("correction 'weights' needs a model with stored layer weights; this "
+                          'one has none')
+    if {Correction.HEAD, Correction.WEIGHTS} <= wanted:
+        raise ConfigError("give 'head' or 'weights', not both: 'weights' fine-tunes the head "
+                          'with every other layer')
     return wanted
 
 
@@ -230,25 +271,33 @@ class FrameCorrection(nn.Module):
         return float(np.degrees(a[0])), float(np.degrees(a[0] + a[1]))
 
 
-class HeadCorrection(nn.Module):
-    """A change of the last dense layer's weights, in units of their spread (zero at first).
+class WeightCorrection(nn.Module):
+    """A change of some layers' weights, in units of each layer's weight spread (zero at first).
 
-    ``weight + delta * spread``: with Adam's step in those units, one step moves every
-    weight by about ``lr`` of the layer's typical weight, whatever its fan-in.
+    ``layers``: (weight, bias or None) initializer names. ``weight + delta * spread`` (and the
+    bias in its weight's spread): with Adam's step in those units, one step moves every weight
+    by about ``lr`` of its layer's typical weight, whatever its fan-in. The last dense layer
+    alone is ``head``; every layer, ``weights`` (module docstring).
     """
 
-    def __init__(self, names: tuple[str, str | None], graph: OnnxGraph):
+    def __init__(self, layers, graph: OnnxGraph):
         super().__init__()
-        self.names = [n for n in names if n is not None]
-        base = [graph.initializer(n).detach().clone() for n in self.names]
-        for k, b in enumerate(base):
-            self.register_buffer(f'base_{k}', b)
-        self.spread = float(base[0].std())
-        self.delta = nn.ParameterList(nn.Parameter(torch.zeros_like(b)) for b in base)
+        self.names, spreads = [], []
+        for weight, bias in layers:
+            spread = float(graph.initializer(weight).detach().std())
+            for name in (weight, bias):
+                if name is not None:
+                    self.names.append(name)
+                    spreads.append(spread)
+        self.spreads = spreads
+        for k, n in enumerate(self.names):
+            self.register_buffer(f'base_{k}', graph.initializer(n).detach().clone())
+        self.delta = nn.ParameterList(nn.Parameter(torch.zeros_like(getattr(self, f'base_{k}')))
+                                      for k in range(len(self.names)))
 
     def initializers(self) -> dict[str, torch.Tensor]:
         """Initializer name -> its corrected value."""
-        return {n: getattr(self, f'base_{k}') + d * self.spread
+        return {n: getattr(self, f'base_{k}') + d * self.spreads[k]
                 for k, (n, d) in enumerate(zip(self.names, self.delta))}
 
     def penalty(self) -> torch.Tensor:

@@ -7,9 +7,13 @@ the predicted curvature, the day's twist of the fiber in its tube), are in
 spectra, then fits ``input`` and ``frame`` by gradient descent through the frozen graph (run
 in torch, `onnx_graph.OnnxGraph`, so no training run is needed) on the recording's markers,
 with an L2 pull toward identity, and then (if asked) the last dense layer (``head``) on top of
-them. The adapted model is the base graph with the corrections
-spliced in, with the docs/design.md §4 metadata ``edgefbg.calibrated_on`` and
-``edgefbg.base_model`` added.
+them, or (in ``auto``) a fine-tune of every layer (``weights``, pulled toward the shipped
+weights, within `CalibrationConfig.compute_s` of wall clock), each kept only where it lowers
+the held-out tail: the choice between the corrections alone and with the fine-tune (issue 34
+item 5). The adapted model is the base graph with the corrections spliced in, with the
+docs/design.md §4 metadata ``edgefbg.calibrated_on`` and ``edgefbg.base_model`` added;
+``calibrated_on.recovered`` says whether the tail came within
+`CalibrationConfig.recovered_factor` of the model's known-day figure (its ``edgefbg.metrics``).
 
 The recording is split in time: the first ``1 - holdout`` part fits, the tail reports the
 before/after error and picks the best step (early stopping on held-out data of the new day).
@@ -31,6 +35,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -48,8 +53,8 @@ from edgefbg_ros.learn.calibrate import corrections
 from edgefbg_ros.learn.calibrate.corrections import (
     Correction,
     FrameCorrection,
-    HeadCorrection,
     InputCorrection,
+    WeightCorrection,
 )
 from edgefbg_ros.learn.calibrate.onnx_graph import OnnxGraph
 from edgefbg_ros.runtime.input_score import METADATA_KEY as INPUT_SCORE_KEY
@@ -84,6 +89,19 @@ class CalibrationConfig:
     eval_every: int = 25
     """Steps between held-out evaluations."""
     seed: int = 0
+    weight_steps: int = 300
+    """Most optimizer steps of the ``weights`` fine-tune (fitted after the other corrections)."""
+    weight_lr: float = 0.003
+    """Its Adam step size, in units of each layer's weight spread (`WeightCorrection`)."""
+    compute_s: float | None = None
+    """Wall-clock seconds the ``weights`` fine-tune may take (None: as many as the seconds of
+    recording used, so ``--max-seconds`` bounds its compute as well as its data; issue 34
+    item 5)."""
+    recovered_factor: float = 1.5
+    """The day counts as recovered where the held-out tail is within this factor of the
+    model's known-day figure (its ``edgefbg.metrics`` test median), issue 34's target for a
+    new day after calibration; else calibrate says so, in its output and in the file's
+    ``edgefbg.calibrated_on``, and ``infer`` warns while serving the file."""
 
 
 def _time_order(ds) -> np.ndarray:
@@ -120,21 +138,21 @@ class CalibratedModel(nn.Module):
 
     def __init__(self, graph: OnnxGraph, inp: InputCorrection | None,
                  frame: FrameCorrection | None, curvature: str | None,
-                 head: HeadCorrection | None = None):
+                 layers: WeightCorrection | None = None):
         super().__init__()
         self.graph, self.inp, self.frame, self.curvature = graph, inp, frame, curvature
-        self.head = head
+        self.layers = layers
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Marker positions ``[N, 21, 3]`` (m) of spectra ``x [N, 3, 125]``."""
         x = x if self.inp is None else self.inp(x)
         taps = {} if self.frame is None else {self.curvature: self.frame}
-        return self.graph(x, taps, initializers=(None if self.head is None
-                                                 else self.head.initializers()))
+        return self.graph(x, taps, initializers=(None if self.layers is None
+                                                 else self.layers.initializers()))
 
     def penalty(self) -> torch.Tensor:
         """Sum of the corrections' distances from identity."""
-        return sum((c.penalty() for c in (self.inp, self.frame, self.head) if c is not None),
+        return sum((c.penalty() for c in (self.inp, self.frame, self.layers) if c is not None),
                    torch.zeros(()))
 
 
@@ -188,6 +206,17 @@ class CalibrationResult:
     """The last dense layer's new weights by initializer name (``head``, where it helped)."""
     head_best_step: int | None = None
     """Best step of the ``head`` stage (fitted after the others; 0: dropped)."""
+    weights: dict[str, np.ndarray] | None = field(default=None, repr=False)
+    """Every layer's fine-tuned weights by initializer name (``weights``, where it helped)."""
+    weights_best_step: int | None = None
+    """Best step of the ``weights`` fine-tune (fitted last; 0: dropped)."""
+    weights_steps: int | None = None
+    """Steps it ran within its compute budget."""
+    known_mm: float | None = None
+    """The model's known-day figure: its ``edgefbg.metrics`` test tip median (None: none)."""
+    recovered: bool | None = None
+    """Whether the tail came within `CalibrationConfig.recovered_factor` of ``known_mm``
+    (None: the file states no known-day figure)."""
     implausible_before: dict | None = None
     """The base model's held-out predictions that ``infer`` would refuse, per reason
     (`edgefbg_ros.evaluate.output_checks`)."""
@@ -206,7 +235,8 @@ class CalibrationResult:
     def adapted(self, base: onnx.ModelProto) -> onnx.ModelProto:
         """``base`` with these corrections spliced into its graph."""
         return corrections.splice(base, initializers={**(self.batchnorm or {}),
-                                                      **(self.head or {})}, gain=self.gain,
+                                                      **(self.head or {}),
+                                                      **(self.weights or {})}, gain=self.gain,
                                   offset=self.offset, rotations=self.rotations,
                                   curvature=self.curvature)
 
@@ -263,11 +293,14 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
     inp = (InputCorrection(float(spectra[:n_fit].std()), corrections.input_bin_scale(proto))
            if Correction.INPUT in chosen else None)
     frame = None if found is None else FrameCorrection(found[1])
-    head = (HeadCorrection(corrections.head_layer(proto), graph)
+    head = (WeightCorrection([corrections.head_layer(proto)], graph)
             if Correction.HEAD in chosen else None)
-    model = CalibratedModel(graph, inp, frame, None if found is None else found[0], head)
+    weights = (WeightCorrection(corrections.weight_layers(proto), graph)
+               if Correction.WEIGHTS in chosen else None)
+    layers = head or weights
+    model = CalibratedModel(graph, inp, frame, None if found is None else found[0], layers)
     fit = (spectra[:n_fit], points[:n_fit], x_val, y_val)
-    if graded - {Correction.HEAD}:
+    if graded - {Correction.HEAD, Correction.WEIGHTS}:
         _train_only(model, (inp, frame))
         res.best_step, res.after_mm = _fit(model, *fit, res.after_mm, cfg, progress)
     if head is not None:
@@ -275,17 +308,40 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
         res.head_best_step, res.after_mm = _fit(model, *fit, res.after_mm, cfg, progress)
         if res.head_best_step == 0:
             head, res.corrections = None, res.corrections - {Correction.HEAD}
+    if weights is not None:
+        # the fine-tune on top of the corrections, chosen against them on the tail
+        _train_only(model, (weights,))
+        budget = seconds if cfg.compute_s is None else cfg.compute_s
+        res.weights_best_step, res.after_mm, res.weights_steps = _fit(
+            model, *fit, res.after_mm, cfg, progress, steps=cfg.weight_steps, lr=cfg.weight_lr,
+            budget_s=budget, count=True)
+        if res.weights_best_step == 0:
+            weights, res.corrections = None, res.corrections - {Correction.WEIGHTS}
     if inp is not None:
         res.gain, res.offset = inp.arrays()
     if head is not None:
         res.head = head.arrays()
+    if weights is not None:
+        res.weights = weights.arrays()
     if frame is not None:
         with torch.no_grad():
             res.rotations = frame.rotations().numpy().astype(np.float32)
         res.frame_deg, res.curvature = frame.degrees(), found[0]
     res.implausible_after = output_checks(predict_points(model, x_val), None,
                                           meta)['implausible']
+    res.known_mm = known_day_mm(meta)
+    if res.known_mm is not None:
+        res.recovered = bool(res.after_mm <= cfg.recovered_factor * res.known_mm)
     return res
+
+
+def known_day_mm(meta: dict[str, str]) -> float | None:
+    """The tip median of a model's ``edgefbg.metrics`` (its card's test figure), or None."""
+    try:
+        value = float(json.loads(meta['metrics'])['tip_mm']['median'])
+    except (KeyError, TypeError, ValueError):
+        return None
+    return value if np.isfinite(value) and value > 0 else None
 
 
 def _train_only(model: CalibratedModel, parts: tuple[nn.Module | None, ...]) -> None:
@@ -296,21 +352,27 @@ def _train_only(model: CalibratedModel, parts: tuple[nn.Module | None, ...]) -> 
 
 
 def _fit(model: CalibratedModel, x_fit: np.ndarray, y_fit: np.ndarray, x_val: np.ndarray,
-         y_val: np.ndarray, start_mm: float, cfg: CalibrationConfig, progress: bool
-         ) -> tuple[int, float]:
+         y_val: np.ndarray, start_mm: float, cfg: CalibrationConfig, progress: bool,
+         steps: int | None = None, lr: float | None = None, budget_s: float | None = None,
+         count: bool = False) -> tuple:
     """Adam on the markers; keeps the step with the best held-out tail (step 0 included).
 
-    Returns (best step, its tail tip median).
+    ``steps``/``lr``: the stage's (default the config's); ``budget_s``: stop after this many
+    wall-clock seconds (the tail is evaluated at the last step run). Returns (best step, its
+    tail tip median), and the steps run where ``count``.
     """
+    steps = cfg.steps if steps is None else steps
+    deadline = None if budget_s is None else time.perf_counter() + budget_s
     x, y = torch.from_numpy(x_fit), torch.from_numpy(y_fit)
     mask = torch.isfinite(y)
     y = torch.nan_to_num(y)
     params = [p for p in model.parameters() if p.requires_grad]
     best, best_step, best_state = start_mm, 0, _state(model)
-    opt = torch.optim.Adam(params, lr=cfg.lr)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.steps)
+    opt = torch.optim.Adam(params, lr=cfg.lr if lr is None else lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=steps)
     gen = torch.Generator().manual_seed(cfg.seed)
-    bar = tqdm(range(1, cfg.steps + 1), desc='calibrate', unit='step', disable=not progress)
+    bar = tqdm(range(1, steps + 1), desc='calibrate', unit='step', disable=not progress)
+    ran = 0
     for step in bar:
         b = torch.randint(0, len(x), (min(cfg.batch, len(x)),), generator=gen)
         diff = (model(x[b]) - y[b]) * 1e3 * mask[b]
@@ -319,13 +381,17 @@ def _fit(model: CalibratedModel, x_fit: np.ndarray, y_fit: np.ndarray, x_val: np
         loss.backward()
         opt.step()
         sched.step()
-        if step % cfg.eval_every == 0 or step == cfg.steps:
+        ran = step
+        late = deadline is not None and time.perf_counter() > deadline
+        if step % cfg.eval_every == 0 or step == steps or late:
             tip = tip_median_mm(model, x_val, y_val)
             if tip < best:
                 best, best_step, best_state = tip, step, _state(model)
             bar.set_postfix(loss=f'{loss.item():.3f}', tail_mm=f'{tip:.1f}')
+        if late:
+            break
     model.load_state_dict(best_state, strict=False)
-    return best_step, best
+    return (best_step, best, ran) if count else (best_step, best)
 
 
 def _state(model: nn.Module) -> dict[str, torch.Tensor]:
@@ -362,6 +428,7 @@ def calibrate_file(model_path: str | Path, ds, out_path: str | Path, data_id: st
                                    else len(result.batchnorm) // 2),
               'input': 'gain+offset per bin' if result.gain is not None else None,
               'head': None if result.head is None else sorted(result.head),
+              'weights': None if result.weights is None else len(result.weights),
               'frame_deg': (None if result.frame_deg is None
                             else {'base': round(result.frame_deg[0], 3),
                                   'tip': round(result.frame_deg[1], 3)})}
@@ -372,7 +439,11 @@ def calibrate_file(model_path: str | Path, ds, out_path: str | Path, data_id: st
             'before': round(result.before_mm, 3), 'after': round(result.after_mm, 3),
             'bn_alone': None if result.bn_tail_mm is None else round(result.bn_tail_mm, 3)},
         'best_step': result.best_step, 'head_best_step': result.head_best_step,
+        'weights_best_step': result.weights_best_step, 'weights_steps': result.weights_steps,
         'method': result.method, 'fitted': fitted,
+        'known_day_tip_median_mm': (None if result.known_mm is None
+                                    else round(result.known_mm, 3)),
+        'recovered': result.recovered,
         'holdout_implausible': {'before': result.implausible_before,
                                 'after': result.implausible_after},
         'input_score': result.input_score,
