@@ -10,16 +10,17 @@ frame (the day's twist of the fiber in its tube) are fitted on the first part of
 (:mod:`edgefbg_ros.learn.calibrate.fit`); the last ``--holdout`` part gives the before/after
 line and picks the best step. ``--correction bn`` (also) adapts the network's BatchNorm
 statistics to the day's spectra, kept only where that lowers the tail's error; ``head``
-re-trains the network's last dense layer after the others, kept likewise. In ``auto``, last,
-a short fine-tune of every layer (``weights``, pulled toward the shipped weights, within as
-many seconds of compute as of recording, ``--compute-seconds``) is kept where it lowers the
-tail further. Where the tail stays above 1.5x the model's known-day figure (its
-``edgefbg.metrics``), calibrate says the day did not recover, records so in the file, and
-``infer`` warns while serving it. Use at least
-15 s (shorter was worse than none on the twin; a warning says so). The tail is part of the
-calibration recording and flatters: judge the output on another recording of the day. The
-output is a docs/design.md §4 model file with ``edgefbg.calibrated_on`` and
-``edgefbg.base_model``, which ``infer`` and ``evaluate`` take unchanged.
+re-trains the network's last dense layer after the others, kept likewise; ``weights`` a
+short fine-tune of every layer (pulled toward the shipped weights, within as many seconds of
+compute as of recording, ``--compute-seconds``), kept likewise: judge it on another recording
+of the day, where it did worse than the corrections alone on the twin (benchmarks/README.md).
+Where the tail stays above 1.5x the model's known-day figure (its ``edgefbg.metrics``),
+calibrate says the day did not recover, records so in the file, and ``infer`` warns while
+serving it. Use at least 15 s (shorter was worse than none on the twin; a warning says so).
+The tail is part of the calibration recording and flatters: judge the output on another
+recording of the day. The output is a docs/design.md §4 model file with
+``edgefbg.calibrated_on`` and ``edgefbg.base_model``, which ``infer`` and ``evaluate`` take
+unchanged.
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ def add_parser(subparsers) -> None:
                    f"{[c.value for c in Correction]}: 'bn' BatchNorm statistics of the day's "
                    "spectra (kept where they help), 'input' per-bin gain and offset, 'frame' "
                    "rotation of the predicted curvature, 'head' the last dense layer re-trained, "
-                   "'weights' every layer fine-tuned (in auto)")
+                   "'weights' every layer fine-tuned")
     p.add_argument('--compute-seconds', type=float, default=None, dest='compute_s',
                    help="wall-clock seconds the 'weights' fine-tune may take (default: the "
                    'seconds of recording used)')
@@ -102,9 +103,9 @@ def run(args: argparse.Namespace) -> int:
     head = ('' if res.head_best_step is None else
             f", last layer: {'kept' if res.head is not None else 'not kept'} "
             f'(best step {res.head_best_step})')
-    weights = ('' if res.weights_best_step is None else
-               f", fine-tune of every layer: {'kept' if res.weights is not None else 'not kept'}"
-               f' (best step {res.weights_best_step} of {res.weights_steps})')
+    weights = ('' if res.fine_tune is None else f', fine-tune of every layer: {res.fine_tune}'
+               + ('' if res.weights_best_step is None else
+                  f' (best step {res.weights_best_step} of {res.weights_steps})'))
     tail = (f'held-out tail tip median {res.before_mm:.2f} mm before -> {res.after_mm:.2f} mm '
             f'after (best step {res.best_step}{frame}{bn}{head}{weights})')
     if res.seconds < MIN_RECOMMENDED_S:
@@ -120,7 +121,8 @@ def run(args: argparse.Namespace) -> int:
               f'{res.after_mm:.1f} mm is {res.after_mm / res.known_mm:.1f}x the model\'s '
               f'known-day figure {res.known_mm:.1f} mm (edgefbg.metrics; recovered: within '
               f'{cfg.recovered_factor:g}x). The file says so and infer warns while serving it; '
-              'record more of the day, or fine-tune on it (edgefbg train --init-from)',
+              'record more of the day and fine-tune on it (edgefbg train --init-from), '
+              'judged on another recording of it',
               file=sys.stderr)
     return 0
 

@@ -327,8 +327,8 @@ def test_auto_picks_what_the_model_supports_and_bad_names_are_refused(shifted):
     model, _, _ = shifted
     shipped = onnx.load(str(REPO / 'models' / 'edgefbg_cnn.onnx'))
     dummy = onnx.load(str(model))
-    assert resolve(shipped, 'auto') == {Correction.INPUT, Correction.FRAME, Correction.WEIGHTS}
-    assert resolve(dummy, 'auto') == {Correction.INPUT, Correction.WEIGHTS}
+    assert resolve(shipped, 'auto') == {Correction.INPUT, Correction.FRAME}
+    assert resolve(dummy, 'auto') == {Correction.INPUT}
     assert resolve(shipped, 'frame+bn') == {Correction.FRAME, Correction.BN}
     assert resolve(shipped, 'head') == {Correction.HEAD}
     # every layer of the network, not the input scaling's matrix
@@ -386,7 +386,7 @@ def test_head_calibration_retrains_the_last_layer_toward_the_days_truth(tmp_path
 def test_a_fine_tune_of_every_layer_recovers_a_day_the_corrections_cannot(tmp_path, capsys):
     """A day that changed the network's map itself (the markers are a perturbed copy of the
     model's output): no per-bin correction expresses it, the fine-tune of every layer
-    (``weights``, in ``auto``) does, within its compute budget, and is kept. Where the tail
+    (``weights``) does, within its compute budget, and is kept. Where the tail
     still stays above 1.5x the file's known-day figure, the output, the file and the node's
     health say the day did not recover."""
     metrics = json.dumps({'tip_mm': {'median': 1e-3, 'iqr': 0.0}})   # a card no day reaches
@@ -405,11 +405,12 @@ def test_a_fine_tune_of_every_layer_recovers_a_day_the_corrections_cannot(tmp_pa
                            CalibrationConfig(correction='input'), progress=False)
     out = tmp_path / 'tuned.onnx'
     assert main(['calibrate', '--model', str(base), '--data', str(data), '-o', str(out),
-                 '--compute-seconds', '20', '--quiet']) == 0
+                 '--correction', 'input+weights', '--compute-seconds', '20', '--quiet']) == 0
     printed = capsys.readouterr()
     cal = json.loads(ShapeModel(out).metadata['calibrated_on'])
     assert cal['method'] == 'input+weights' and cal['fitted']['weights'] == 1   # its MatMul's W
     assert 0 < cal['weights_best_step'] <= cal['weights_steps'] <= 300
+    assert cal['fine_tune'] == 'kept'
     tail = cal['holdout_tip_median_mm']
     assert tail['after'] < 0.5 * min(tail['before'], alone.after_mm)
     # the written file computes what calibrate scored, and a fresh recording of the day agrees

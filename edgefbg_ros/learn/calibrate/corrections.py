@@ -40,12 +40,13 @@ frame, and which rotation links them is a property of the day that no spectrum s
 - ``weights``: a short fine-tune of every layer of the network (each Conv, Gemm and MatMul
   with stored weights, `weight_layers`; not the input scaling), the weights pulled toward
   the shipped ones (L2-SP: Li, Grandvalet & Davoine 2018, "Explicit Inductive Bias for
-  Transfer Learning with Convolutional Networks"): for a day that changed more than a per-bin
+  Transfer Learning with Convolutional Networks"), within the compute budget
+  `calibrate.CalibrationConfig.compute_s`: for a day that changed more than a per-bin
   correction and a rotation express (issue 34 item 5: a fiber's own third lab day, where a
-  plain fine-tune on its 30 s recovered what the corrections could not). In ``auto``,
-  fitted last within the compute budget `calibrate.CalibrationConfig.compute_s` and kept
-  only where it lowers the held-out tail: calibrate chooses between the corrections alone
-  and the corrections with the fine-tune.
+  plain fine-tune on its 30 s recovered what the corrections could not). Fitted last, kept
+  only where it lowers the held-out tail; not in ``auto``: on never-seen setups it lowered
+  the tail and raised the error on another recording of the day (benchmarks/README.md,
+  `bench_transfer`).
 
 ``input``, ``frame``, ``head`` and ``weights`` start at identity and are fitted through the
 graph on the recording's markers (`calibrate.calibrate`); `splice` writes them into a copy of
@@ -172,7 +173,7 @@ def resolve(proto: onnx.ModelProto, spec: str) -> frozenset[Correction]:
         able.add(Correction.WEIGHTS)
     wanted = Correction.parse(spec)
     if wanted is None:
-        return frozenset(able - {Correction.BN, Correction.HEAD})
+        return frozenset(able - {Correction.BN, Correction.HEAD, Correction.WEIGHTS})
     if Correction.FRAME in wanted - able:
         raise ConfigError("correction 'frame' needs a model that predicts curvature along the "
                           'fiber (target scaling curvature_bishop); this one does not')

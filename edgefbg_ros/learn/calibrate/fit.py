@@ -7,11 +7,14 @@ the predicted curvature, the day's twist of the fiber in its tube), are in
 spectra, then fits ``input`` and ``frame`` by gradient descent through the frozen graph (run
 in torch, `onnx_graph.OnnxGraph`, so no training run is needed) on the recording's markers,
 with an L2 pull toward identity, and then (if asked) the last dense layer (``head``) on top of
-them, or (in ``auto``) a fine-tune of every layer (``weights``, pulled toward the shipped
-weights, within `CalibrationConfig.compute_s` of wall clock), each kept only where it lowers
-the held-out tail: the choice between the corrections alone and with the fine-tune (issue 34
-item 5). The adapted model is the base graph with the corrections spliced in, with the
-docs/design.md §4 metadata ``edgefbg.calibrated_on`` and ``edgefbg.base_model`` added;
+them, or a fine-tune of every layer (``weights``, pulled toward the shipped weights, within
+`CalibrationConfig.compute_s` of wall clock), each kept only where it lowers the held-out
+tail. Neither is in ``auto``: on never-seen setups a fine-tune chosen on the recording's own
+tail did worse on another recording of the day than the corrections alone, on the shipped
+model's own motion and on realistic motion (benchmarks/README.md, `bench_transfer`): a 6-s
+tail shares the recording's motion, and a fine-tune of the whole network fits that motion.
+The adapted model is the base graph with the corrections spliced in, with the docs/design.md
+§4 metadata ``edgefbg.calibrated_on`` and ``edgefbg.base_model`` added;
 ``calibrated_on.recovered`` says whether the tail came within
 `CalibrationConfig.recovered_factor` of the model's known-day figure (its ``edgefbg.metrics``).
 
@@ -212,6 +215,8 @@ class CalibrationResult:
     """Best step of the ``weights`` fine-tune (fitted last; 0: dropped)."""
     weights_steps: int | None = None
     """Steps it ran within its compute budget."""
+    fine_tune: str | None = None
+    """What became of the ``weights`` fine-tune (None: not asked): kept, or not kept."""
     known_mm: float | None = None
     """The model's known-day figure: its ``edgefbg.metrics`` test tip median (None: none)."""
     recovered: bool | None = None
@@ -308,6 +313,7 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
         res.head_best_step, res.after_mm = _fit(model, *fit, res.after_mm, cfg, progress)
         if res.head_best_step == 0:
             head, res.corrections = None, res.corrections - {Correction.HEAD}
+    res.known_mm = known_day_mm(meta)
     if weights is not None:
         # the fine-tune on top of the corrections, chosen against them on the tail
         _train_only(model, (weights,))
@@ -317,6 +323,8 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
             budget_s=budget, count=True)
         if res.weights_best_step == 0:
             weights, res.corrections = None, res.corrections - {Correction.WEIGHTS}
+        res.fine_tune = 'kept' if weights is not None else 'not kept: no step beat the tail'
+
     if inp is not None:
         res.gain, res.offset = inp.arrays()
     if head is not None:
@@ -329,7 +337,6 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
         res.frame_deg, res.curvature = frame.degrees(), found[0]
     res.implausible_after = output_checks(predict_points(model, x_val), None,
                                           meta)['implausible']
-    res.known_mm = known_day_mm(meta)
     if res.known_mm is not None:
         res.recovered = bool(res.after_mm <= cfg.recovered_factor * res.known_mm)
     return res
@@ -440,6 +447,7 @@ def calibrate_file(model_path: str | Path, ds, out_path: str | Path, data_id: st
             'bn_alone': None if result.bn_tail_mm is None else round(result.bn_tail_mm, 3)},
         'best_step': result.best_step, 'head_best_step': result.head_best_step,
         'weights_best_step': result.weights_best_step, 'weights_steps': result.weights_steps,
+        'fine_tune': result.fine_tune,
         'method': result.method, 'fitted': fitted,
         'known_day_tip_median_mm': (None if result.known_mm is None
                                     else round(result.known_mm, 3)),
