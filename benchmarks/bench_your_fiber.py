@@ -1,0 +1,202 @@
+"""Issue 34's scenario on the twin, in one run: a user's own fiber on its third lab day.
+
+A fiber the shipped model never saw (twin sensor ``--sensor``: its own gratings, comb and
+plane positions) is recorded as a user would: ``--recordings`` recordings of ``--seconds`` on
+each of two lab days (setups 0 and 1 of that sensor), one 20-s validation recording of day 1,
+then a third day (setup 2) whose source is ``--brighter`` brighter. The user's path of the
+README ("Your own fiber"): ``edgefbg train --init-from MODEL --init-scaling refit`` on the two
+days for ``--minutes`` (with ``--val``), ``edgefbg export --training-data`` (shape limits and
+input score of the user's recordings), then ``edgefbg calibrate`` on the first
+``--calibrate-seconds`` of the third day's first recording (its default corrections, and with the
+fine-tune of every layer), scored on its second recording.
+
+Rows, tip median [mm] (mean) against the recorded markers: new recordings of the two known
+days; the third day uncalibrated, and after calibrate; the references beside them: the
+training data's mean shape and a straight fiber (what a model that ignores its input gives),
+the classical mode-field method fitted on the two days, and the plane-curvature oracle (the
+true curvature at the 5 planes, integrated: **reads the twin's truth**, a reference, no bound)
+of the known days' new recordings. Then issue 34's targets, each with its measured value:
+
+- the third day uncalibrated never worse than the training data's mean shape, and at least 95 %
+  of its frames whose tip error is above 50 mm flagged by the plausibility gate or the input
+  score (`runtime.plausibility`, `runtime.input_score`, as ``infer`` judges them, frame by
+  frame);
+- the third day after calibrate within 1.5x the known days' new recordings;
+- the known days' new recordings within 1.5x the plane oracle of those recordings;
+- the row of a model trained on a twin fitted to the user's fiber (issue 34 item 4) is not
+  built: ``edgefbg twin fit`` does not exist yet.
+
+    .venv/bin/python benchmarks/bench_your_fiber.py [--minutes 5] [--seconds 30]
+        [--recordings 4] [--sensor 3] [--preset paper] [--threads 2]
+
+The issue's own scenario used 8 recordings of 150 s, 30 min of fine-tuning and the smooth
+prior; the defaults here are smaller, so that one run takes minutes on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from bench_oracle import oracle_points
+from bench_tables import as_dataset, tip_errors
+
+from edgefbg_ros.baselines import fit_baseline
+from edgefbg_ros.cli import main as edgefbg
+from edgefbg_ros.contract import SHIPPED_MODEL
+from edgefbg_ros.data.dataset.load import dataset_from_arrays, save_dataset
+from edgefbg_ros.learn.calibrate.fit import CalibrationConfig, calibrate_file
+from edgefbg_ros.runtime.input_score import InputScore
+from edgefbg_ros.runtime.onnx_model import ShapeModel
+from edgefbg_ros.runtime.plausibility import ShapeLimits
+from edgefbg_ros.sim import get_preset, simulate_dataset
+
+REPO = Path(__file__).resolve().parents[1]
+FLAG_ABOVE_MM = 50.0
+"""Issue 34: frames whose tip error is above this must be flagged by the checks."""
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--model', default=str(REPO / SHIPPED_MODEL))
+    ap.add_argument('--preset', default='paper')
+    ap.add_argument('--sensor', type=int, default=3, help='the user\'s fiber (a twin sensor)')
+    ap.add_argument('--recordings', type=int, default=4, help='recordings per known day')
+    ap.add_argument('--seconds', type=float, default=30.0, help='seconds per recording')
+    ap.add_argument('--minutes', type=float, default=5.0, help='fine-tuning budget')
+    ap.add_argument('--calibrate-seconds', type=float, default=30.0)
+    ap.add_argument('--brighter', type=float, default=0.10,
+                    help="the third day's source, relative (default +10 %%)")
+    ap.add_argument('--seed', type=int, default=300)
+    ap.add_argument('--threads', type=int, default=2)
+    return ap
+
+
+def _sim(args, seed: int, sessions: int, seconds: float, first_setup: int, setups: int,
+         **overrides) -> dict:
+    return simulate_dataset(args.preset, sessions=sessions, seconds=seconds, seed=seed,
+                            setups=setups, first_setup=first_setup, first_sensor=args.sensor,
+                            **overrides)
+
+
+def _median(e: np.ndarray) -> str:
+    return f'{np.nanmedian(e):.1f} ({np.nanmean(e):.1f})'
+
+
+def main() -> int:
+    args = parser().parse_args()
+    t0 = time.perf_counter()
+    work = Path(tempfile.mkdtemp(prefix='bench_your_fiber_'))
+    train = _sim(args, args.seed, args.recordings, args.seconds, 0, 2)
+    val = _sim(args, args.seed + 1, 1, 20.0, 0, 1)
+    known = _sim(args, args.seed + 2, 1, args.seconds, 0, 2)
+    peak = get_preset(args.preset).spectrometer.peak_counts
+    day3 = _sim(args, args.seed + 3, 2, max(args.seconds, args.calibrate_seconds / 0.8 + 1), 2,
+                1, spectrometer__peak_counts=peak * (1 + args.brighter))
+    paths = {name: save_dataset(work / f'{name}.npz', {k: v for k, v in d.items()
+                                                       if not k.startswith('truth_')})
+             for name, d in (('train', train), ('val', val), ('known', known))}
+    print(f'simulated in {time.perf_counter() - t0:.0f} s (sensor {args.sensor}, '
+          f'{args.preset}); fine-tuning {args.model} for {args.minutes:g} min', flush=True)
+    run, tuned = work / 'run', work / 'tuned.onnx'
+    # --test: the known days' new recordings become the file's edgefbg.metrics (its
+    # known-day figure, which calibrate's recovered verdict compares against)
+    assert edgefbg(['train', '--data', str(paths['train']), '--val', str(paths['val']),
+                    '--test', str(paths['known']),
+                    '--init-from', args.model, '--init-scaling', 'refit', '--max-minutes',
+                    str(args.minutes), '--threads', str(args.threads), '--no-progress',
+                    '-o', str(run)]) == 0
+    assert edgefbg(['export', str(run), '-o', str(tuned),
+                    '--training-data', str(paths['train'])]) == 0
+    model = ShapeModel(tuned)
+    first = day3['session'] == day3['session'].min()
+    cal = as_dataset({k: v[first] if isinstance(v, np.ndarray) and len(v) == len(first)
+                      else v for k, v in day3.items()}, 'bench_your_fiber')
+    calibrated, tuned_day = work / 'calibrated.onnx', work / 'calibrated_weights.onnx'
+    res = calibrate_file(tuned, cal, calibrated, 'day 3',
+                         CalibrationConfig(max_seconds=args.calibrate_seconds), progress=False,
+                         threads=args.threads)
+    res_w = calibrate_file(tuned, cal, tuned_day, 'day 3',
+                           CalibrationConfig(max_seconds=args.calibrate_seconds,
+                                             correction='input+frame+weights'),
+                           progress=False, threads=args.threads)
+    x3, y3 = day3['spectra'][~first], day3['points'][~first]
+    train_ds = as_dataset(train, 'bench_your_fiber')
+    classical = fit_baseline('modefield', train_ds)
+    mean_shape = np.nanmean(train['points'], axis=0)
+    straight = np.zeros_like(mean_shape)
+    straight[:, 0] = np.linspace(0.0, get_preset(args.preset).fiber.length, len(straight))
+    oracle = oracle_points(dataset_from_arrays(known, with_truth=True, source='bench'))
+
+    pred3 = model.predict(x3)
+    rows = {
+        'new recordings of the known days': {
+            'fine-tuned model': tip_errors(model.predict(known['spectra']), known['points']),
+            'classical mode-field (fitted on the 2 days)': tip_errors(
+                classical.predict(known['spectra']), known['points']),
+            'plane oracle (reference)': tip_errors(oracle, known['points']),
+            'training mean shape': tip_errors(np.broadcast_to(mean_shape, known['points'].shape),
+                                              known['points'])},
+        'the third day, uncalibrated': {
+            'fine-tuned model': tip_errors(pred3, y3),
+            'classical mode-field (fitted on the 2 days)': tip_errors(classical.predict(x3), y3),
+            'training mean shape': tip_errors(np.broadcast_to(mean_shape, y3.shape), y3),
+            'straight fiber': tip_errors(np.broadcast_to(straight, y3.shape), y3)},
+        f'the third day after {args.calibrate_seconds:g} s of calibrate ({res.method})': {
+            'fine-tuned model': tip_errors(ShapeModel(calibrated).predict(x3), y3)},
+        f'the third day after {args.calibrate_seconds:g} s of calibrate --correction '
+        f'input+frame+weights ({res_w.method})': {
+            'fine-tuned model': tip_errors(ShapeModel(tuned_day).predict(x3), y3)},
+    }
+    print(f'\n*{time.strftime("%Y-%m-%d")}, {args.preset} twin, sensor {args.sensor}, '
+          f'{args.recordings} x {args.seconds:g} s on each of 2 days, fine-tuned '
+          f'{args.minutes:g} min from {Path(args.model).name}; wall '
+          f'{time.perf_counter() - t0:.0f} s*\n')
+    print('| test | estimator | tip median (mean) [mm] |\n|---|---|---:|')
+    for test, by in rows.items():
+        for name, e in by.items():
+            print(f'| {test} | {name} | {_median(e)} |')
+
+    err3 = rows['the third day, uncalibrated']['fine-tuned model']
+    limits = ShapeLimits.from_metadata(model.metadata)
+    score = InputScore.from_metadata(model.metadata)
+    implausible = limits.check(pred3) != 0
+    unlike = (score.score(x3) > score.threshold if score is not None
+              else np.zeros(len(x3), bool))
+    flagged = implausible | unlike
+    bad = err3 > FLAG_ABOVE_MM
+    known_mm = np.nanmedian(rows['new recordings of the known days']['fine-tuned model'])
+    oracle_mm = np.nanmedian(rows['new recordings of the known days']['plane oracle (reference)'])
+    cal_mm = np.nanmedian(rows[list(rows)[2]]['fine-tuned model'])
+    mean_mm = np.nanmedian(rows['the third day, uncalibrated']['training mean shape'])
+    targets = [
+        ('a new day, uncalibrated: not worse than the training mean shape',
+         f'{np.nanmedian(err3):.1f} vs {mean_mm:.1f} mm', np.nanmedian(err3) <= mean_mm),
+        (f'a new day, uncalibrated: >= 95 % of frames above {FLAG_ABOVE_MM:g} mm flagged',
+         f'{100 * flagged[bad].mean():.1f} % of {bad.sum()} (of all frames: '
+         f'{100 * implausible.mean():.1f} % implausible, not published; {100 * unlike.mean():.1f}'
+         ' % above the input-score threshold)' if bad.any() else 'no frame above it',
+         (not bad.any()) or flagged[bad].mean() >= 0.95),
+        ('a new day after calibrate: <= 1.5x the known days',
+         f'{cal_mm:.1f} vs {known_mm:.1f} mm ({cal_mm / known_mm:.2f}x)',
+         cal_mm <= 1.5 * known_mm),
+        ('new recordings of the known days: <= 1.5x the plane oracle',
+         f'{known_mm:.1f} vs {oracle_mm:.1f} mm ({known_mm / oracle_mm:.2f}x)',
+         known_mm <= 1.5 * oracle_mm),
+        ('a model trained on a fitted twin: a new day <= 2x the known days', 'not built', None)]
+    print('\n| target | measured | met |\n|---|---|---|')
+    for name, value, met in targets:
+        print(f"| {name} | {value} | {'–' if met is None else ('yes' if met else 'no')} |")
+    for r in (res, res_w):
+        print(f'calibrate {r.method}: held-out tail {r.before_mm:.1f} -> {r.after_mm:.1f} mm, '
+              f'known-day figure {r.known_mm}, recovered: {json.dumps(r.recovered)}'
+              + ('' if r.fine_tune is None else f'; fine-tune {r.fine_tune}'))
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
