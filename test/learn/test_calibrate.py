@@ -109,7 +109,7 @@ def test_calibration_undoes_a_shifted_setup_and_passes_the_contract(shifted):
     model, data, tmp = shifted
     out = tmp / 'adapted.onnx'
     rc = main(['calibrate', '--model', str(model), '--data', str(data), '-o', str(out),
-               '--steps', '150', '--quiet'])
+               '--steps', '150', '--threads', '2', '--quiet'])
     assert rc == 0
     with np.load(data) as z:
         spectra, points = z['spectra'], z['points']
@@ -252,7 +252,8 @@ def test_frame_calibration_finds_the_days_twist_of_a_curvature_model(tmp_path):
     d, points, data = _marked_by(turned, tmp_path, seconds=2.0, seed=5)
     out = tmp_path / 'adapted.onnx'
     assert main(['calibrate', '--model', str(base_path), '--data', str(data), '-o', str(out),
-                 '--correction', 'frame', '--steps', '300', '--lr', '0.03', '--quiet']) == 0
+                 '--correction', 'frame', '--steps', '300', '--lr', '0.03', '--threads', '2',
+                 '--quiet']) == 0
     cal = json.loads(ShapeModel(out).metadata['calibrated_on'])
     assert cal['method'] == 'frame' and cal['fitted']['input'] is None
     assert cal['fitted']['frame_deg']['base'] == pytest.approx(11.46, abs=1.0)
@@ -364,7 +365,7 @@ def test_head_calibration_retrains_the_last_layer_toward_the_days_truth(tmp_path
     d, points, data = _marked_by(base_path, tmp_path, seconds=2.0, seed=6)
     out = tmp_path / 'adapted.onnx'
     assert main(['calibrate', '--model', str(wrong), '--data', str(data), '-o', str(out),
-                 '--correction', 'head', '--steps', '200', '--quiet']) == 0
+                 '--correction', 'head', '--steps', '200', '--threads', '2', '--quiet']) == 0
     cal = json.loads(ShapeModel(out).metadata['calibrated_on'])
     assert cal['method'] == 'head' and cal['fitted']['head'] == sorted([weight, bias])
     before = _tip_mm(wrong, d['spectra'], points)
@@ -405,7 +406,8 @@ def test_a_fine_tune_of_every_layer_recovers_a_day_the_corrections_cannot(tmp_pa
                            CalibrationConfig(correction='input'), progress=False)
     out = tmp_path / 'tuned.onnx'
     assert main(['calibrate', '--model', str(base), '--data', str(data), '-o', str(out),
-                 '--correction', 'input+weights', '--compute-seconds', '20', '--quiet']) == 0
+                 '--correction', 'input+weights', '--compute-seconds', '20', '--threads', '2',
+                 '--quiet']) == 0
     printed = capsys.readouterr()
     cal = json.loads(ShapeModel(out).metadata['calibrated_on'])
     assert cal['method'] == 'input+weights' and cal['fitted']['weights'] == 1   # its MatMul's W
