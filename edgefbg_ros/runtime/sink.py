@@ -114,17 +114,17 @@ class ShapeSink:
             self.on_nonfinite(int((~valid).sum()))
             points, stamps, received = points[valid], stamps[valid], received[valid]
             codes = None if codes is None else codes[valid]
-        if len(points) and (codes is not None or self.limits is not None):
-            codes = self.check(points) if codes is None else codes
-            if codes is not None and codes.any():
-                for code in np.unique(codes[codes > 0]):
-                    n = int((codes == code).sum())
-                    if REASONS[code - 1] == 'nonfinite':
-                        self.on_nonfinite(n)
-                    else:
-                        self.on_implausible(REASONS[code - 1], n)
-                keep = codes == 0
-                points, stamps, received = points[keep], stamps[keep], received[keep]
+        if codes is None:
+            codes = self.check(points)
+        if codes is not None and codes.any():
+            for code in np.unique(codes[codes > 0]):
+                n = int((codes == code).sum())
+                if REASONS[code - 1] == 'nonfinite':
+                    self.on_nonfinite(n)
+                else:
+                    self.on_implausible(REASONS[code - 1], n)
+            keep = codes == 0
+            points, stamps, received = points[keep], stamps[keep], received[keep]
         if len(points) == 0:
             return
         points = self.smoother.apply(points, stamps)

@@ -26,6 +26,7 @@ skipped.
 """
 
 import collections
+import functools
 import json
 import signal
 
@@ -85,6 +86,12 @@ def tip_threshold_mm(card_metrics: dict) -> float:
     return float(card_metrics['tip_mm']['median'])
 
 
+@functools.cache
+def _card_prior_of(model) -> str | None:
+    """`card_population_prior` of a model file, read once per file for every bag's test."""
+    return card_population_prior(ShapeModel(model).metadata)
+
+
 def card_population_prior(metadata: dict) -> str | None:
     """The twin preset whose shape prior the card's test population had, where the file says.
 
@@ -110,7 +117,7 @@ def other_motion(model, bags) -> str | None:
     theirs: a smooth-prior model replaying realistic-motion bags), or None where it does or
     cannot say. Such bags are held to the pooled oracle bound only; per bag the model may
     lose to a bag's own mean shape (bags/README.md shows where and by how much)."""
-    card, priors = card_population_prior(ShapeModel(model).metadata), {bag_prior(b) for b in bags}
+    card, priors = _card_prior_of(model), {bag_prior(b) for b in bags}
     if card is None or priors == {card}:
         return None
     return f'the card was tested on `{card}` motion, the bags are {sorted(priors)}'
