@@ -7,8 +7,14 @@ then a third day (setup 2) whose source is ``--brighter`` brighter. The user's p
 README ("Your own fiber"): ``edgefbg train --init-from MODEL --init-scaling refit`` on the two
 days for ``--minutes`` (with ``--val``), ``edgefbg export --training-data`` (shape limits and
 input score of the user's recordings), then ``edgefbg calibrate`` on the first
-``--calibrate-seconds`` of the third day's first recording (its default corrections, and with the
-fine-tune of every layer), scored on its second recording.
+``--calibrate-seconds`` of the third day's first recording (its default corrections; with
+``--weights`` also with the fine-tune of every layer), scored on its second recording.
+
+``--arms`` repeats the fine-tuning, export and calibration for each input scaling (issue 34
+item 3), ``NORMALIZATION[:C]``: ``train --input-normalization`` (``none``, the paper's raw
+counts; ``frame``, each spectrum over its own mean count, docs/physics.md §5 "What a new day
+changes") and ``--input-noise-floor C`` (the regularized whitening); each arm gets the same
+budget, and Tukey's HSD compares them on each test.
 
 Rows, tip median [mm] (mean) against the recorded markers: new recordings of the two known
 days; the third day uncalibrated, and after calibrate; the references beside them: the
@@ -22,12 +28,14 @@ of the known days' new recordings. Then issue 34's targets, each with its measur
   score (`runtime.plausibility`, `runtime.input_score`, as ``infer`` judges them, frame by
   frame);
 - the third day after calibrate within 1.5x the known days' new recordings;
-- the known days' new recordings within 1.5x the plane oracle of those recordings;
+- the known days' new recordings: the input score quiet (at or below its threshold) for at
+  least 99 % of their frames (issue 34 item 2), and within 1.5x the plane oracle;
 - the row of a model trained on a twin fitted to the user's fiber (issue 34 item 4) is not
   built: ``edgefbg twin fit`` does not exist yet.
 
     .venv/bin/python benchmarks/bench_your_fiber.py [--minutes 5] [--seconds 30]
         [--recordings 4] [--sensor 3] [--preset paper] [--threads 2]
+        [--arms none,frame,frame:3] [--weights]
 
 The issue's own scenario used 8 recordings of 150 s, 30 min of fine-tuning and the smooth
 prior; the defaults here are smaller, so that one run takes minutes on 2 cores.
@@ -43,7 +51,7 @@ from pathlib import Path
 
 import numpy as np
 from bench_oracle import oracle_points
-from bench_tables import as_dataset, tip_errors
+from bench_tables import as_dataset, print_tukey, tip_errors
 
 from edgefbg_ros.baselines import fit_baseline
 from edgefbg_ros.cli import main as edgefbg
@@ -71,6 +79,12 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--calibrate-seconds', type=float, default=30.0)
     ap.add_argument('--brighter', type=float, default=0.10,
                     help="the third day's source, relative (default +10 %%)")
+    ap.add_argument('--arms', default='none',
+                    help='input scalings to fine-tune, comma-separated NORMALIZATION[:C] '
+                    '(train --input-normalization, --input-noise-floor C), e.g. '
+                    'none,frame,frame:3')
+    ap.add_argument('--weights', action='store_true',
+                    help='also calibrate with the fine-tune of every layer (+weights)')
     ap.add_argument('--seed', type=int, default=300)
     ap.add_argument('--threads', type=int, default=2)
     return ap
@@ -102,78 +116,114 @@ def main() -> int:
              for name, d in (('train', train), ('val', val), ('known', known))}
     print(f'simulated in {time.perf_counter() - t0:.0f} s (sensor {args.sensor}, '
           f'{args.preset}); fine-tuning {args.model} for {args.minutes:g} min', flush=True)
-    run, tuned = work / 'run', work / 'tuned.onnx'
-    # --test: the known days' new recordings become the file's edgefbg.metrics (its
-    # known-day figure, which calibrate's recovered verdict compares against)
-    assert edgefbg(['train', '--data', str(paths['train']), '--val', str(paths['val']),
-                    '--test', str(paths['known']),
-                    '--init-from', args.model, '--init-scaling', 'refit', '--max-minutes',
-                    str(args.minutes), '--threads', str(args.threads), '--no-progress',
-                    '-o', str(run)]) == 0
-    assert edgefbg(['export', str(run), '-o', str(tuned),
-                    '--training-data', str(paths['train'])]) == 0
-    model = ShapeModel(tuned)
-    first = day3['session'] == day3['session'].min()
-    cal = as_dataset({k: v[first] if isinstance(v, np.ndarray) and len(v) == len(first)
-                      else v for k, v in day3.items()}, 'bench_your_fiber')
-    calibrated, tuned_day = work / 'calibrated.onnx', work / 'calibrated_weights.onnx'
-    res = calibrate_file(tuned, cal, calibrated, 'day 3',
-                         CalibrationConfig(max_seconds=args.calibrate_seconds), progress=False,
-                         threads=args.threads)
-    res_w = calibrate_file(tuned, cal, tuned_day, 'day 3',
-                           CalibrationConfig(max_seconds=args.calibrate_seconds,
-                                             correction='input+frame+weights'),
-                           progress=False, threads=args.threads)
-    x3, y3 = day3['spectra'][~first], day3['points'][~first]
     train_ds = as_dataset(train, 'bench_your_fiber')
     classical = fit_baseline('modefield', train_ds)
     mean_shape = np.nanmean(train['points'], axis=0)
     straight = np.zeros_like(mean_shape)
     straight[:, 0] = np.linspace(0.0, get_preset(args.preset).fiber.length, len(straight))
     oracle = oracle_points(dataset_from_arrays(known, with_truth=True, source='bench'))
-
-    pred3 = model.predict(x3)
-    rows = {
+    first = day3['session'] == day3['session'].min()
+    cal = as_dataset({k: v[first] if isinstance(v, np.ndarray) and len(v) == len(first)
+                      else v for k, v in day3.items()}, 'bench_your_fiber')
+    x3, y3 = day3['spectra'][~first], day3['points'][~first]
+    references = {
         'new recordings of the known days': {
-            'fine-tuned model': tip_errors(model.predict(known['spectra']), known['points']),
             'classical mode-field (fitted on the 2 days)': tip_errors(
                 classical.predict(known['spectra']), known['points']),
             'plane oracle (reference)': tip_errors(oracle, known['points']),
             'training mean shape': tip_errors(np.broadcast_to(mean_shape, known['points'].shape),
                                               known['points'])},
         'the third day, uncalibrated': {
-            'fine-tuned model': tip_errors(pred3, y3),
             'classical mode-field (fitted on the 2 days)': tip_errors(classical.predict(x3), y3),
             'training mean shape': tip_errors(np.broadcast_to(mean_shape, y3.shape), y3),
-            'straight fiber': tip_errors(np.broadcast_to(straight, y3.shape), y3)},
-        f'the third day after {args.calibrate_seconds:g} s of calibrate ({res.method})': {
-            'fine-tuned model': tip_errors(ShapeModel(calibrated).predict(x3), y3)},
-        f'the third day after {args.calibrate_seconds:g} s of calibrate --correction '
-        f'input+frame+weights ({res_w.method})': {
-            'fine-tuned model': tip_errors(ShapeModel(tuned_day).predict(x3), y3)},
-    }
+            'straight fiber': tip_errors(np.broadcast_to(straight, y3.shape), y3)}}
+    arms = [_arm(args, spec, work, paths, known, cal, x3, y3) for spec in args.arms.split(',')]
+
     print(f'\n*{time.strftime("%Y-%m-%d")}, {args.preset} twin, sensor {args.sensor}, '
-          f'{args.recordings} x {args.seconds:g} s on each of 2 days, fine-tuned '
-          f'{args.minutes:g} min from {Path(args.model).name}; wall '
+          f'{args.recordings} x {args.seconds:g} s on each of 2 days, each input scaling '
+          f'fine-tuned {args.minutes:g} min from {Path(args.model).name}; wall '
           f'{time.perf_counter() - t0:.0f} s*\n')
     print('| test | estimator | tip median (mean) [mm] |\n|---|---|---:|')
-    for test, by in rows.items():
-        for name, e in by.items():
+    for test in dict.fromkeys([*references, *arms[0]['rows']]):
+        for arm in arms:
+            if test in arm['rows']:
+                print(f"| {test} | fine-tuned, {arm['name']} | {_median(arm['rows'][test])} |")
+        for name, e in references.get(test, {}).items():
             print(f'| {test} | {name} | {_median(e)} |')
 
-    err3 = rows['the third day, uncalibrated']['fine-tuned model']
+    oracle_mm = np.nanmedian(references['new recordings of the known days'][
+        'plane oracle (reference)'])
+    mean_mm = np.nanmedian(references['the third day, uncalibrated']['training mean shape'])
+    print('\n| input scaling | target | measured | met |\n|---|---|---|---|')
+    for arm in arms:
+        for name, value, met in _targets(arm, oracle_mm, mean_mm):
+            print(f"| {arm['name']} | {name} | {value} | "
+                  f"{'–' if met is None else ('yes' if met else 'no')} |")
+    if len(arms) > 1:
+        print('\nTukey HSD on the tip error between the input scalings (mm; alpha 0.05):')
+        for test in ('new recordings of the known days', 'the third day, uncalibrated',
+                     CALIBRATED):
+            print_tukey({a['name']: a['rows'][test] for a in arms}, test)
+    for arm in arms:
+        for r in arm['calibrations']:
+            print(f"{arm['name']}: calibrate {r.method}: held-out tail {r.before_mm:.1f} -> "
+                  f'{r.after_mm:.1f} mm, known-day figure {r.known_mm}, recovered: '
+                  f'{json.dumps(r.recovered)}'
+                  + ('' if r.fine_tune is None else f'; fine-tune {r.fine_tune}'))
+    return 0
+
+
+CALIBRATED = 'the third day after calibrate (input+frame)'
+WEIGHTS = 'the third day after calibrate --correction input+frame+weights'
+
+
+def _arm(args, spec: str, work: Path, paths: dict, known: dict, cal, x3, y3) -> dict:
+    """Fine-tune with one input scaling ``NORMALIZATION[:NOISE_FLOOR]``, export, calibrate."""
+    norm, _, floor = spec.partition(':')
+    name = f'{norm}' + (f', noise floor {floor}' if floor else '')
+    run, tuned = work / f'run_{norm}_{floor}', work / f'tuned_{norm}_{floor}.onnx'
+    # --test: the known days' new recordings become the file's edgefbg.metrics (its
+    # known-day figure, which calibrate's recovered verdict compares against)
+    assert edgefbg(['train', '--data', str(paths['train']), '--val', str(paths['val']),
+                    '--test', str(paths['known']),
+                    '--init-from', args.model, '--init-scaling', 'refit', '--max-minutes',
+                    str(args.minutes), '--threads', str(args.threads), '--no-progress',
+                    '--input-normalization', norm, *(['--input-noise-floor', floor] if floor
+                                                     else []), '-o', str(run)]) == 0
+    assert edgefbg(['export', str(run), '-o', str(tuned),
+                    '--training-data', str(paths['train'])]) == 0
+    model = ShapeModel(tuned)
+    calibrations, rows = [], {
+        'new recordings of the known days': tip_errors(model.predict(known['spectra']),
+                                                       known['points']),
+        'the third day, uncalibrated': tip_errors(model.predict(x3), y3)}
+    for test, correction in ((CALIBRATED, None), (WEIGHTS, 'input+frame+weights'))[
+            :2 if args.weights else 1]:
+        out = work / f'calibrated_{norm}_{floor}_{correction is None}.onnx'
+        cfg = CalibrationConfig(max_seconds=args.calibrate_seconds,
+                                **({} if correction is None else {'correction': correction}))
+        calibrations.append(calibrate_file(tuned, cal, out, 'day 3', cfg, progress=False,
+                                           threads=args.threads))
+        rows[test] = tip_errors(ShapeModel(out).predict(x3), y3)
     limits = ShapeLimits.from_metadata(model.metadata)
     score = InputScore.from_metadata(model.metadata)
-    implausible = limits.check(pred3) != 0
+    implausible = limits.check(model.predict(x3)) != 0
     unlike = (score.score(x3) > score.threshold if score is not None
               else np.zeros(len(x3), bool))
-    flagged = implausible | unlike
-    bad = err3 > FLAG_ABOVE_MM
-    known_mm = np.nanmedian(rows['new recordings of the known days']['fine-tuned model'])
-    oracle_mm = np.nanmedian(rows['new recordings of the known days']['plane oracle (reference)'])
-    cal_mm = np.nanmedian(rows[list(rows)[2]]['fine-tuned model'])
-    mean_mm = np.nanmedian(rows['the third day, uncalibrated']['training mean shape'])
-    targets = [
+    known_unlike = (score.score(known['spectra']) > score.threshold if score is not None
+                    else np.zeros(len(known['spectra']), bool))
+    return {'name': name, 'rows': rows, 'calibrations': calibrations,
+            'implausible': implausible, 'unlike': unlike, 'known_unlike': known_unlike}
+
+
+def _targets(arm: dict, oracle_mm: float, mean_mm: float) -> list[tuple[str, str, bool | None]]:
+    """Issue 34's targets, each with its measured value, for one arm."""
+    rows, implausible, unlike = arm['rows'], arm['implausible'], arm['unlike']
+    err3 = rows['the third day, uncalibrated']
+    flagged, bad = implausible | unlike, err3 > FLAG_ABOVE_MM
+    known_mm = np.nanmedian(rows['new recordings of the known days'])
+    cal_mm = np.nanmedian(rows[CALIBRATED])
+    return [
         ('a new day, uncalibrated: not worse than the training mean shape',
          f'{np.nanmedian(err3):.1f} vs {mean_mm:.1f} mm', np.nanmedian(err3) <= mean_mm),
         (f'a new day, uncalibrated: >= 95 % of frames above {FLAG_ABOVE_MM:g} mm flagged',
@@ -184,18 +234,12 @@ def main() -> int:
         ('a new day after calibrate: <= 1.5x the known days',
          f'{cal_mm:.1f} vs {known_mm:.1f} mm ({cal_mm / known_mm:.2f}x)',
          cal_mm <= 1.5 * known_mm),
+        ('new recordings of the known days: the input score quiet for >= 99 % of frames',
+         f"{100 * (1 - arm['known_unlike'].mean()):.1f} %", arm['known_unlike'].mean() <= 0.01),
         ('new recordings of the known days: <= 1.5x the plane oracle',
          f'{known_mm:.1f} vs {oracle_mm:.1f} mm ({known_mm / oracle_mm:.2f}x)',
          known_mm <= 1.5 * oracle_mm),
         ('a model trained on a fitted twin: a new day <= 2x the known days', 'not built', None)]
-    print('\n| target | measured | met |\n|---|---|---|')
-    for name, value, met in targets:
-        print(f"| {name} | {value} | {'–' if met is None else ('yes' if met else 'no')} |")
-    for r in (res, res_w):
-        print(f'calibrate {r.method}: held-out tail {r.before_mm:.1f} -> {r.after_mm:.1f} mm, '
-              f'known-day figure {r.known_mm}, recovered: {json.dumps(r.recovered)}'
-              + ('' if r.fine_tune is None else f'; fine-tune {r.fine_tune}'))
-    return 0
 
 
 if __name__ == '__main__':

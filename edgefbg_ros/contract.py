@@ -87,6 +87,9 @@ MODEL_CALIBRATION_KEYS = ('calibrated_on', 'base_model')
 """Extra metadata keys of a model adapted by ``edgefbg calibrate`` (docs/design.md §4)."""
 INPUT_SCALINGS = ('zscore1d', 'zscore_multi')
 """Values of ``edgefbg.input_scaling``."""
+INPUT_NORMALIZATIONS = ('none', 'frame')
+"""Values of the optional ``edgefbg.input_normalization`` (absent: ``none``): ``frame`` divides
+each spectrum by its own mean count before the input scaling (docs/design.md §4)."""
 TARGET_SCALINGS = ('M1', 'M2', 'M3', 'M4', 'curvature_bishop')
 """Values of ``edgefbg.target_scaling``: the paper's M1..M4, and ``curvature_bishop`` (Bishop
 curvature at stations along the arc, integrated to the points inside the graph)."""

@@ -18,6 +18,7 @@ import onnxruntime as ort
 
 from edgefbg_ros.contract import (
     BINS,
+    INPUT_NORMALIZATIONS,
     INPUT_SCALINGS,
     METADATA_PREFIX,
     MODEL_FORMAT_VERSION,
@@ -134,6 +135,9 @@ def metadata_violations(custom: Mapping[str, str]) -> list[str]:
     if md['input_scaling'] not in INPUT_SCALINGS:
         out.append(f"edgefbg.input_scaling '{md['input_scaling']}' is not one of "
                    f'{INPUT_SCALINGS}')
+    if md.get('input_normalization', 'none') not in INPUT_NORMALIZATIONS:
+        out.append(f"edgefbg.input_normalization '{md['input_normalization']}' is not one of "
+                   f'{INPUT_NORMALIZATIONS}')
     if md['target_scaling'] not in TARGET_SCALINGS:
         out.append(f"edgefbg.target_scaling '{md['target_scaling']}' is not one of "
                    f'{TARGET_SCALINGS}')

@@ -22,7 +22,13 @@ import argparse
 
 from edgefbg_ros.data.dataset.load import load_dataset
 from edgefbg_ros.errors import ConfigError, ModelContractError
-from edgefbg_ros.learn.export import export_onnx, parity, stamp_onnx, training_metadata
+from edgefbg_ros.learn.export import (
+    export_onnx,
+    frame_reference_of,
+    parity,
+    stamp_onnx,
+    training_metadata,
+)
 from edgefbg_ros.learn.run_predictor import WEIGHTS, load_shape_model
 
 
@@ -46,8 +52,9 @@ def run(args: argparse.Namespace) -> int:
     """Export (or stamp a model file); optionally check parity; print the file and its size."""
     from pathlib import Path
 
-    extra = (training_metadata(load_dataset(args.training_data)) if args.training_data
-             else None)
+    extra = (training_metadata(load_dataset(args.training_data),
+                               frame_reference=frame_reference_of(args.run_dir))
+             if args.training_data else None)
     if Path(args.run_dir).suffix.lower() == '.onnx':
         if not extra or args.check:
             raise ConfigError(f'{args.run_dir} is a model file: it takes --training-data '

@@ -35,6 +35,7 @@ import json
 import sys
 
 from edgefbg_ros.cli.simulate import add_sim_set
+from edgefbg_ros.contract import INPUT_NORMALIZATIONS
 from edgefbg_ros.data.dataset.load import load_dataset
 from edgefbg_ros.data.dataset.splits import SPLIT_CHOICES
 from edgefbg_ros.errors import ConfigError
@@ -75,6 +76,13 @@ def add_parser(subparsers) -> None:
                    help="with --init-from: keep the source's input scaling (source, the "
                    "default: more data of the same sensor) or refit it on --data (refit: a "
                    'new sensor, e.g. your own fiber)')
+    p.add_argument('--input-normalization', choices=INPUT_NORMALIZATIONS, default=None,
+                   help="frame: divide each spectrum by its own mean count before the input "
+                   "scaling, so a day's source power and connector loss cancel (default: the "
+                   "config's, or the --init-from model's)")
+    p.add_argument('--input-noise-floor', type=float, default=None, metavar='C',
+                   help='zscore_multi: regularize the whitening, a direction of noise alone '
+                   "keeps variance 1 / (1 + C) (default: the config's)")
     p.add_argument('--threads', type=int, default=None, help='torch intra-op threads')
     p.add_argument('--precision', choices=PRECISIONS, default=None,
                    help='training precision; auto (the presets\' default): bf16 only where the '
@@ -114,7 +122,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         raise ConfigError('train needs --config (a YAML or a preset name) or --init-from (a '
                           'model or run whose network to continue)')
-    for name in ('epochs', 'init_from', 'init_scaling', 'threads', 'device', 'precision'):
+    for name in ('epochs', 'init_from', 'init_scaling', 'input_normalization',
+                 'input_noise_floor', 'threads', 'device', 'precision'):
         value = getattr(args, name)
         if value is not None:
             setattr(config, name, value)

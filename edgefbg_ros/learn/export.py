@@ -47,6 +47,7 @@ from edgefbg_ros.runtime.plausibility import (
 )
 from edgefbg_ros.runtime.plausibility import METADATA_KEY as SHAPE_LIMITS_KEY
 
+from .init_source import load_init_source
 from .network import ShapeNet, predict_points
 from .run_files import load_json, run_info
 from .run_predictor import load_run_weights
@@ -88,7 +89,9 @@ def model_metadata(config: TrainConfig, trained_on: Any, metrics: dict[str, Any]
     meta = {'format_version': MODEL_FORMAT_VERSION, 'wavelength_min_nm': str(WAVELENGTH_MIN_NM),
             'wavelength_max_nm': str(WAVELENGTH_MAX_NM), 'bins': str(BINS),
             'spectra_per_sample': str(SPECTRA_PER_SAMPLE), 'points': str(POINTS),
-            'input_scaling': config.input_scaling, 'target_scaling': config.target_scaling,
+            'input_scaling': config.input_scaling,
+            'input_normalization': config.input_normalization,
+            'target_scaling': config.target_scaling,
             'architecture': json.dumps(arch, separators=(',', ':')),
             'trained_on': trained_on if isinstance(trained_on, str) else json.dumps(trained_on),
             'metrics': json.dumps(metrics, separators=(',', ':'))}
@@ -155,22 +158,34 @@ def export_onnx(run_dir_or_result, out_path: str | Path,
     return out
 
 
-def training_metadata(ds, margin: float = DEFAULT_MARGIN) -> dict[str, str]:
+def training_metadata(ds, margin: float = DEFAULT_MARGIN,
+                      frame_reference: float | None = None) -> dict[str, str]:
     """The optional §4 keys learned from a model's training data set ``ds``.
 
     ``edgefbg.shape_limits`` from its markers (:func:`~edgefbg_ros.runtime.plausibility.
     fit_shape_limits`, ``margin`` on the percentile) and ``edgefbg.input_score`` from its
     spectra, one day per sensor and setup, recordings by session (:func:`~edgefbg_ros.
-    runtime.input_score.fit_input_score`). Keys prefixed, values strings.
+    runtime.input_score.fit_input_score`), normalized per frame to ``frame_reference`` for a
+    model that does so (:func:`frame_reference_of`). Keys prefixed, values strings.
     """
     limits = fit_shape_limits(ds.points, margin)
     score = fit_input_score(ds.spectra, np.stack([ds.sensor, ds.setup], axis=1),
-                            np.stack([ds.sensor, ds.setup, ds.session], axis=1))
+                            np.stack([ds.sensor, ds.setup, ds.session], axis=1),
+                            frame_reference=frame_reference)
     provenance = {'margin': margin, 'percentile': FIT_PERCENTILE, 'shapes': len(ds.points),
                   'data_hash': ds.hash}
     score.provenance['data_hash'] = ds.hash
     return {METADATA_PREFIX + SHAPE_LIMITS_KEY: limits.to_json(**provenance),
             METADATA_PREFIX + INPUT_SCORE_KEY: score.to_json()}
+
+
+def frame_reference_of(source: str | Path) -> float | None:
+    """The frame reference of a run's or model file's input scaling, None for raw counts.
+
+    ``runtime.normalization``; what the input score of its training data is fitted on.
+    """
+    scaling = load_init_source(source).scaling
+    return None if scaling is None else scaling.frame_reference
 
 
 def stamp_onnx(model_path: str | Path, out_path: str | Path, metadata: dict[str, str]) -> Path:

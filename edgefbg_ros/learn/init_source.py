@@ -29,7 +29,7 @@ import onnx
 import torch
 from onnx import numpy_helper
 
-from edgefbg_ros.contract import INPUT_SCALINGS, METADATA_PREFIX
+from edgefbg_ros.contract import INPUT_NORMALIZATIONS, INPUT_SCALINGS, METADATA_PREFIX
 from edgefbg_ros.errors import ConfigError, ModelContractError
 from edgefbg_ros.runtime.onnx_model import ShapeModel
 
@@ -77,9 +77,10 @@ class InitSource:
             h.update(np.ascontiguousarray(arrays[name], np.float32).tobytes())
         return h.hexdigest()[:16]
 
-    def scaling_for(self, kind: str) -> InputScaling | None:
-        """The source's scaling where it is of ``kind`` (a run adopts it), else None."""
-        return self.scaling if self.scaling is not None and self.scaling.kind == kind else None
+    def scaling_for(self, kind: str, normalization: str = 'none') -> InputScaling | None:
+        """The source's scaling where it has ``kind`` and ``normalization`` (a run adopts it)."""
+        s = self.scaling
+        return s if s is not None and (s.kind, s.normalization) == (kind, normalization) else None
 
 
 def _read_model(path: Path) -> onnx.ModelProto:
@@ -152,6 +153,7 @@ def config_from_source(source: str | Path) -> tuple[TrainConfig, str]:
         config = TrainConfig.from_dict({
             **base, 'arch': arch, 'curvature': curvature,
             'input_scaling': meta.get('input_scaling'),
+            'input_normalization': meta.get('input_normalization', 'none'),
             'target_scaling': meta.get('target_scaling')}).validate()
     except (ValueError, TypeError, AttributeError) as exc:
         raise ModelContractError(f'{path}: its metadata do not describe a network this trainer '
@@ -176,15 +178,23 @@ def _check_fits(config: TrainConfig, source: InitSource) -> None:
 def exported_input_scaling(proto: onnx.ModelProto) -> InputScaling | None:
     """The input scaling inside an exported graph, None where the graph has none.
 
-    Read from its ``scale_in`` initializers and the ``edgefbg.input_scaling`` metadata.
+    Read from its ``scale_in`` initializers (``mean``, ``matrix_t``, and ``frame_reference``
+    where ``edgefbg.input_normalization`` is ``frame``) and the ``edgefbg.input_scaling``
+    metadata. A file whose normalization is unknown, or says ``frame`` without its reference,
+    has none this package can rebuild.
     """
-    inits = {i.name: i for i in proto.graph.initializer
-             if i.name in (EXPORTED_INPUT + 'mean', EXPORTED_INPUT + 'matrix_t')}
-    kind = {p.key: p.value for p in proto.metadata_props}.get(METADATA_PREFIX + 'input_scaling')
-    if kind not in INPUT_SCALINGS or len(inits) != 2:
+    inits = {i.name.removeprefix(EXPORTED_INPUT): numpy_helper.to_array(i)
+             for i in proto.graph.initializer if i.name.startswith(EXPORTED_INPUT)}
+    meta = {p.key.removeprefix(METADATA_PREFIX): p.value for p in proto.metadata_props}
+    kind, norm = meta.get('input_scaling'), meta.get('input_normalization', 'none')
+    if (kind not in INPUT_SCALINGS or norm not in INPUT_NORMALIZATIONS
+            or not {'mean', 'matrix_t'} <= inits.keys()
+            or (norm == 'frame') != ('frame_reference' in inits)):
         return None
-    mean, mat_t = (numpy_helper.to_array(inits[EXPORTED_INPUT + k]) for k in ('mean', 'matrix_t'))
-    return InputScaling.from_state(kind, {'input_mean': mean, 'input_matrix': mat_t.T})
+    state = {'input_mean': inits['mean'], 'input_matrix': inits['matrix_t'].T}
+    if norm == 'frame':
+        state['input_frame_reference'] = inits['frame_reference']
+    return InputScaling.from_state(kind, state)
 
 
 def _run_dir(path: Path) -> InitSource:

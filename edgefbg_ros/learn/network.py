@@ -20,6 +20,7 @@ from torch import nn
 from edgefbg_ros.contract import POINTS
 from edgefbg_ros.learn.scaling import InputScaling, TargetScaling
 from edgefbg_ros.learn.train_config import ArchSpec
+from edgefbg_ros.runtime.normalization import FRAME_FLOOR
 
 _ACTIVATIONS = {'sigmoid': nn.Sigmoid, 'relu': nn.ReLU, 'silu': nn.SiLU}
 
@@ -83,16 +84,30 @@ class ShapeRegressor(nn.Module):
 
 
 class InputScaler(nn.Module):
-    """Torch twin of ``InputScaling``: ``z = (x - μ) W^T`` over the bin axis."""
+    """Torch twin of ``InputScaling``: ``z = (n(x) - μ) W^T`` over the bin axis.
+
+    With ``normalization='frame'`` the buffer ``frame_reference`` (``scale_in.frame_reference``
+    in the exported graph, docs/design.md §4) is the training spectra's mean count ``r`` and
+    ``n(x) = x r / max(mean_b x, FRAME_FLOOR r)`` (``runtime.normalization``).
+    """
 
     def __init__(self, scaling: InputScaling):
         super().__init__()
         self.register_buffer('mean', torch.as_tensor(scaling.mean, dtype=torch.float32))
         self.register_buffer('matrix_t', torch.as_tensor(scaling.matrix.T.copy(),
                                                          dtype=torch.float32))
+        self.frame = scaling.normalization == 'frame'
+        if self.frame:
+            self.register_buffer('frame_reference', torch.tensor(
+                [scaling.frame_reference], dtype=torch.float32))
+            self.register_buffer('frame_floor', torch.tensor(
+                [scaling.frame_reference * FRAME_FLOOR], dtype=torch.float32))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``[N, 3, 125]`` raw counts -> scaled spectra."""
+        if self.frame:
+            x = x * (self.frame_reference
+                     / torch.maximum(x.mean(dim=-1, keepdim=True), self.frame_floor))
         return (x - self.mean) @ self.matrix_t
 
 

@@ -20,6 +20,11 @@ Input (spectra ``[N, 3, 125]`` raw counts):
   that noise estimate, 4e00b6e), and the plain whitening brings each to unit variance like
   the signal's; with c σ² added a direction of noise alone keeps a variance 1 / (1 + c).
 
+Before either, ``normalization='frame'`` (the project's, not the paper's) divides each
+spectrum by its own mean count and multiplies by the training spectra's mean count ``r``
+(``runtime.normalization``: why, and what it gives away); the whitening is then fitted on the
+normalized spectra. Older files have no normalization (``'none'``).
+
 Targets (points ``[N, 21, 3]`` m) — appendix "Point Cloud Rescaling":
 
 - M1: subtract each marker's mean; divide by one factor, the mean radial distance of all
@@ -45,9 +50,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from edgefbg_ros.contract import BINS, POINTS
+from edgefbg_ros.contract import BINS, INPUT_NORMALIZATIONS, POINTS
 from edgefbg_ros.errors import DatasetError
 from edgefbg_ros.runtime.noise import frame_noise_variance
+from edgefbg_ros.runtime.normalization import frame_normalized
 
 from .train_config import CURVATURE_TARGET, TARGET_SPACES
 
@@ -61,14 +67,21 @@ def _sym_power(cov: np.ndarray, power: float, eig_floor: float) -> np.ndarray:
 
 
 class InputScaling:
-    """Affine input scaling ``z = W (x - μ)`` applied to each 125-bin spectrum."""
+    """Input scaling ``z = W (n(x) - μ)`` of each 125-bin spectrum, ``n`` the normalization."""
 
-    def __init__(self, kind: str, eig_floor: float = 1e-6, noise_floor: float = 0.0):
+    def __init__(self, kind: str, eig_floor: float = 1e-6, noise_floor: float = 0.0,
+                 normalization: str = 'none'):
         if kind not in ('zscore1d', 'zscore_multi'):
             raise ValueError(f'unknown input scaling {kind!r} (zscore1d | zscore_multi)')
         if not noise_floor >= 0.0:
             raise ValueError(f'input scaling: noise_floor must be >= 0, got {noise_floor}')
+        if normalization not in INPUT_NORMALIZATIONS:
+            raise ValueError(f'unknown input normalization {normalization!r} '
+                             f'({" | ".join(INPUT_NORMALIZATIONS)})')
         self.kind = kind
+        self.normalization = normalization
+        self.frame_reference: float | None = None
+        """``normalization='frame'``: the training spectra's mean count ``r``."""
         self.eig_floor = eig_floor
         self.noise_floor = noise_floor
         self.noise_variance: float | None = None
@@ -81,6 +94,13 @@ class InputScaling:
         x = np.asarray(spectra, np.float64).reshape(-1, BINS)
         if not np.isfinite(x).all():
             raise ValueError('input scaling: spectra contain NaN or inf')
+        if self.normalization == 'frame':
+            self.frame_reference = float(x.mean())
+            if not self.frame_reference > 0:
+                raise DatasetError('input scaling: the spectra\'s mean count is not positive '
+                                   f'({self.frame_reference:g}); nothing to normalize by')
+            x = frame_normalized(x, self.frame_reference)
+            spectra = frame_normalized(spectra, self.frame_reference)
         if self.kind == 'zscore1d':
             mean, std = x.mean(), x.std()
             if not std > 0:
@@ -102,19 +122,30 @@ class InputScaling:
         """Scale ``[..., 125]`` spectra; returns float32."""
         if self.mean is None:
             raise RuntimeError('input scaling used before fit()')
-        x = np.asarray(spectra, np.float64)
-        return ((x - self.mean) @ self.matrix.T).astype(np.float32)
+        return ((self.normalized(spectra) - self.mean) @ self.matrix.T).astype(np.float32)
+
+    def normalized(self, spectra: np.ndarray) -> np.ndarray:
+        """The normalization ``n(x)`` alone, float64 counts (the identity for ``'none'``)."""
+        if self.normalization == 'frame':
+            return frame_normalized(spectra, self.frame_reference)
+        return np.asarray(spectra, np.float64)
 
     def state(self) -> dict[str, np.ndarray]:
         """Arrays that define the fitted scaler (saved in a run directory)."""
-        return {'input_mean': self.mean, 'input_matrix': self.matrix}
+        out = {'input_mean': self.mean, 'input_matrix': self.matrix}
+        if self.normalization == 'frame':
+            out['input_frame_reference'] = np.asarray(self.frame_reference, np.float64)
+        return out
 
     @classmethod
     def from_state(cls, kind: str, state: dict[str, np.ndarray]) -> InputScaling:
-        """Rebuild a fitted scaler from ``state()``."""
-        obj = cls(kind)
+        """Rebuild a fitted scaler from ``state()`` (with a frame reference: ``'frame'``)."""
+        frame = state.get('input_frame_reference')
+        obj = cls(kind, normalization='none' if frame is None else 'frame')
         obj.mean = np.asarray(state['input_mean'], np.float64)
         obj.matrix = np.asarray(state['input_matrix'], np.float64)
+        if frame is not None:
+            obj.frame_reference = float(np.asarray(frame).reshape(-1)[0])
         return obj
 
 

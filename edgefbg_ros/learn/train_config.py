@@ -27,6 +27,7 @@ import yaml
 
 from edgefbg_ros.contract import (
     BINS,
+    INPUT_NORMALIZATIONS,
     INPUT_SCALINGS,
     POINTS,
     SPECTRA_PER_SAMPLE,
@@ -272,6 +273,12 @@ class TrainConfig:
     siamese: SiameseConfig = field(default_factory=SiameseConfig)
     input_scaling: str = field(default='zscore1d', metadata=doc(
         'input scaling (docs/design.md §4)', choices=INPUT_SCALINGS))
+    input_normalization: str = field(default='none', metadata=doc(
+        'per-frame normalization before the input scaling', choices=INPUT_NORMALIZATIONS))
+    """``frame``: each spectrum divided by its own mean count (times the training spectra's),
+    so a lab day's source power, connector loss and spectrometer gain, which multiply every
+    bin alike, cancel (``scaling.py``; docs/design.md §4); ``none`` (default): the paper's raw
+    counts."""
     input_noise_floor: float = field(default=0.0, metadata=doc(
         'zscore_multi: noise floor c of the regularized whitening', ge=0))
     """``zscore_multi`` only: c of the regularized whitening ``U (D + c σ²)^-1/2 U^T``, σ² the

@@ -230,11 +230,13 @@ class Trainer:
         adopted = self._source_scaling() is not None
         if (self.source.scaling is not None and not adopted
                 and self.config.init_scaling == 'source'):
+            src, cfg = self.source.scaling, self.config
             print(f'edgefbg train: warning: init_from {self.source.path}: its input scaling is '
-                  f'{self.source.scaling.kind}, this configuration\'s '
-                  f'{self.config.input_scaling}: the copied weights see inputs scaled unlike '
-                  f'those they learned on; set input_scaling: {self.source.scaling.kind} to '
-                  'fine-tune it', file=sys.stderr)
+                  f'{src.kind} (normalization {src.normalization}), this configuration\'s '
+                  f'{cfg.input_scaling} (normalization {cfg.input_normalization}): the copied '
+                  'weights see inputs scaled unlike those they learned on; set input_scaling: '
+                  f'{src.kind} and input_normalization: {src.normalization} to fine-tune it, '
+                  'or --init-scaling refit', file=sys.stderr)
         if adopted and self.config.input_noise_floor > 0:
             print(f'edgefbg train: warning: init_from {self.source.path}: its input scaling is '
                   f'kept (init_scaling source), so input_noise_floor '
@@ -247,13 +249,15 @@ class Trainer:
         """The ``init_from`` source's input scaling where the run keeps it (``init_scaling``)."""
         if self.source is None or self.config.init_scaling != 'source':
             return None
-        return self.source.scaling_for(self.config.input_scaling)
+        return self.source.scaling_for(self.config.input_scaling,
+                                       self.config.input_normalization)
 
     def _fit_scalers(self, train, val) -> None:
         dev, cfg = self.device, self.config
         adopted = self._source_scaling()
         self.in_scale = adopted or InputScaling(
-            cfg.input_scaling, noise_floor=cfg.input_noise_floor).fit(train.spectra)
+            cfg.input_scaling, noise_floor=cfg.input_noise_floor,
+            normalization=cfg.input_normalization).fit(train.spectra)
         self.out_scale = TargetScaling(cfg.target_scaling).fit(train.points)
         (self.x, self.y), (self.xv, self.yv) = self._scaled(train), self._scaled(val)
         self.truth_val = _to_tensor(val.points, dev)

@@ -22,7 +22,10 @@ recording of a known one:
 
 The input is the mean of a frame's three spectra in raw counts: the model's own input, with
 the read-out noise of consecutive spectra averaged down (the model's input scaling lives in
-its graph, not in the file's metadata).
+its graph, not in the file's metadata). For a model that normalizes each frame
+(``edgefbg.input_normalization: frame``, `normalization`) the score carries the same
+``frame_reference`` and scores the normalized mean spectrum: what the model reads, so a day
+that is only brighter is no longer unlike training.
 
 :class:`InputScore` is the fitted model (``edgefbg.input_score``, written at export by
 :func:`fit_input_score`); :class:`InputScoreMonitor` scores every frame the inference node
@@ -37,6 +40,7 @@ import math
 import numpy as np
 
 from edgefbg_ros.errors import DatasetError, ModelContractError
+from edgefbg_ros.runtime.normalization import frame_normalized
 
 METADATA_KEY = 'input_score'
 """``edgefbg.`` metadata key (without the prefix): the fitted score, a JSON object."""
@@ -58,17 +62,19 @@ CHUNK_VALUES = 1 << 22
 """Values of the per-day projections held at once when scoring many samples (32 MB)."""
 
 
-def frame_features(spectra) -> np.ndarray:
+def frame_features(spectra, frame_reference: float | None = None) -> np.ndarray:
     """The score's input: each sample's mean spectrum, float64 ``[N, bins]``.
 
-    ``spectra``: ``[N, k, bins]`` samples (or one ``[k, bins]``) of raw counts.
+    ``spectra``: ``[N, k, bins]`` samples (or one ``[k, bins]``) of raw counts;
+    ``frame_reference``: normalize the mean spectrum per frame to it (`normalization`).
     """
     x = np.asarray(spectra, dtype=np.float64)
     if x.ndim == 2:
         x = x[None]
     if x.ndim != 3:
         raise ValueError(f'input score: spectra must be [N, k, bins], got {x.shape}')
-    return x.mean(axis=1)
+    x = x.mean(axis=1)
+    return x if frame_reference is None else frame_normalized(x, frame_reference)
 
 
 class InputScore:
@@ -76,11 +82,16 @@ class InputScore:
 
     ``means`` ``[D, bins]``, ``components`` ``[K, bins]`` (orthonormalised here),
     ``variances`` ``[K]``, ``residual_variance``, ``percentiles`` {'50', '99', '99.9'} of the
-    held-out training scores.
+    held-out training scores; ``frame_reference``: the features are per-frame normalized to
+    it (a model with ``edgefbg.input_normalization: frame``), None: raw counts.
     """
 
     def __init__(self, means, components, variances, residual_variance: float,
-                 percentiles: dict[str, float], provenance: dict | None = None) -> None:
+                 percentiles: dict[str, float], provenance: dict | None = None,
+                 frame_reference: float | None = None) -> None:
+        self.frame_reference = None if frame_reference is None else float(frame_reference)
+        if self.frame_reference is not None and not self.frame_reference > 0:
+            raise ValueError(f'input score: frame_reference must be > 0, got {frame_reference}')
         self.means = np.atleast_2d(np.asarray(means, dtype=np.float64))
         comp = np.atleast_2d(np.asarray(components, dtype=np.float64))
         self.variances = np.asarray(variances, dtype=np.float64).reshape(-1)
@@ -140,11 +151,13 @@ class InputScore:
 
     def score(self, spectra) -> np.ndarray:
         """Scores ``[N]`` of samples ``[N, k, bins]`` of raw counts."""
-        return self.score_features(frame_features(spectra))
+        return self.score_features(frame_features(spectra, self.frame_reference))
 
     def frame(self, spectra: np.ndarray) -> float:
         """The score of one sample ``[k, bins]`` (the per-frame path of the inference node)."""
         x = np.add.reduce(spectra, axis=0, dtype=np.float64) * (1.0 / len(spectra))
+        if self.frame_reference is not None:
+            x = frame_normalized(x, self.frame_reference)
         y = self._frame_stack @ x
         bins = self.bins
         return float((x @ y[:bins] + self._frame_const + y[bins:]).min())
@@ -167,18 +180,22 @@ class InputScore:
         ``edgefbg calibrate`` adds the day it adapted the model to; the shared covariance and
         the percentiles stay the training's.
         """
-        day = frame_features(spectra).mean(axis=0, keepdims=True)
+        day = frame_features(spectra, self.frame_reference).mean(axis=0, keepdims=True)
         return InputScore(np.concatenate([self.means, day]), self.components, self.variances,
                           self.residual_variance, self.percentiles,
                           {**self.provenance, 'days_added': self.provenance.get('days_added', 0)
-                           + 1})
+                           + 1}, self.frame_reference)
 
     def to_json(self) -> str:
         """The ``edgefbg.input_score`` value."""
         def rows(a):
             return [[float(f'{v:.8g}') for v in row] for row in np.atleast_2d(a)]
+        normalized = {} if self.frame_reference is None else {
+            'frame_reference': float(f'{self.frame_reference:.8g}')}
         return json.dumps({
-            'version': FORMAT, 'input': 'mean of the spectra, raw counts',
+            'version': FORMAT, 'input': 'mean of the spectra, raw counts' + (
+                ', normalized per frame to frame_reference' if normalized else ''),
+            **normalized,
             'means': rows(self.means), 'components': rows(self.components),
             'variances': rows(self.variances)[0],
             'residual_variance': float(f'{self.residual_variance:.8g}'),
@@ -205,7 +222,7 @@ class InputScore:
             raise fail(f'percentiles must give {", ".join(PERCENTILES)}')
         try:
             return cls(v['means'], v['components'], v['variances'], v['residual_variance'],
-                       v['percentiles'], v.get('fitted_on'))
+                       v['percentiles'], v.get('fitted_on'), v.get('frame_reference'))
         except (TypeError, ValueError) as exc:
             raise fail(f'is unusable: {exc}') from None
 
@@ -248,15 +265,16 @@ def _fit(x: np.ndarray, day: np.ndarray, components: int):
 
 
 def fit_input_score(spectra, day, recording, components: int = COMPONENTS,
-                    folds: int = FOLDS) -> InputScore:
+                    folds: int = FOLDS, frame_reference: float | None = None) -> InputScore:
     """The score of training samples ``spectra`` ``[N, k, bins]`` (module docstring).
 
     ``day``: each sample's day (e.g. its sensor and setup, docs/design.md §5); ``recording``:
     its recording (session) within the day, for the held-out percentiles. ``components``: at
     most this many, fewer where the data hold fewer than
-    :data:`MIN_SAMPLES_PER_COMPONENT` samples per component and fold.
+    :data:`MIN_SAMPLES_PER_COMPONENT` samples per component and fold. ``frame_reference``:
+    the model's (`normalization`), None for a model of raw counts.
     """
-    x = frame_features(spectra)
+    x = frame_features(spectra, frame_reference)
     day = np.unique(np.asarray(day).reshape(len(x), -1), axis=0, return_inverse=True)[1].ravel()
     recording = np.unique(np.asarray(recording).reshape(len(x), -1), axis=0,
                           return_inverse=True)[1].ravel()
@@ -269,12 +287,14 @@ def fit_input_score(spectra, day, recording, components: int = COMPONENTS,
     held = np.empty(len(x))
     for f in range(folds):
         test = fold == f
-        part = InputScore(*_fit(x[~test], day[~test], components), dict.fromkeys(PERCENTILES, 0))
+        part = InputScore(*_fit(x[~test], day[~test], components),
+                          dict.fromkeys(PERCENTILES, 0))
         held[test] = part.score_features(x[test])
     percentiles = {k: float(np.percentile(held, float(k))) for k in PERCENTILES}
     return InputScore(*_fit(x, day, components), percentiles,
                       {'samples': int(len(x)), 'days': int(day.max() + 1),
-                       'recordings': int(recording.max() + 1), 'folds': folds})
+                       'recordings': int(recording.max() + 1), 'folds': folds},
+                      frame_reference)
 
 
 class InputScoreMonitor:

@@ -102,6 +102,14 @@ def _reduce_sum(x, axes=None, *, keepdims=1, noop_with_empty_axes=0):
     return x.sum(dim=tuple(_ints(axes)), keepdim=bool(keepdims))
 
 
+def _reduce_mean(x, axes_input=None, *, axes=None, keepdims=1, noop_with_empty_axes=0):
+    """ReduceMean of opset 17 (``axes`` an attribute) and 18+ (an input)."""
+    dims = _ints(axes_input) if axes_input is not None else (list(axes) if axes else [])
+    if not dims:
+        return x if noop_with_empty_axes else x.mean().reshape([1] * x.dim() if keepdims else [])
+    return x.mean(dim=tuple(dims), keepdim=bool(keepdims))
+
+
 def _einsum(*xs, equation):
     return torch.einsum(equation.decode() if isinstance(equation, bytes) else equation, *xs)
 
@@ -119,6 +127,8 @@ _OPS = {
     'Identity': lambda x: x, 'Sqrt': torch.sqrt,
     'Conv': _conv, 'MaxPool': _maxpool, 'Gemm': _gemm, 'Pad': _pad, 'Slice': _slice,
     'Reshape': _reshape, 'CumSum': _cumsum, 'ReduceSum': _reduce_sum, 'Einsum': _einsum,
+    'ReduceMean': _reduce_mean,
+    'Max': lambda *xs: torch.stack(torch.broadcast_tensors(*xs)).amax(0),
     'Sin': torch.sin, 'Cos': torch.cos, 'Less': torch.lt, 'Equal': torch.eq,
     'Where': torch.where,
     'Expand': lambda x, shape: x.expand(torch.broadcast_shapes(x.shape, tuple(_ints(shape)))),
