@@ -193,10 +193,11 @@ def _arm(args, spec: str, work: Path, paths: dict, known: dict, cal, x3, y3) -> 
     assert edgefbg(['export', str(run), '-o', str(tuned),
                     '--training-data', str(paths['train'])]) == 0
     model = ShapeModel(tuned)
+    pred3 = model.predict(x3)
     calibrations, rows = [], {
         'new recordings of the known days': tip_errors(model.predict(known['spectra']),
                                                        known['points']),
-        'the third day, uncalibrated': tip_errors(model.predict(x3), y3)}
+        'the third day, uncalibrated': tip_errors(pred3, y3)}
     for test, correction in ((CALIBRATED, None), (WEIGHTS, 'input+frame+weights'))[
             :2 if args.weights else 1]:
         out = work / f'calibrated_{norm}_{floor}_{correction is None}.onnx'
@@ -207,7 +208,7 @@ def _arm(args, spec: str, work: Path, paths: dict, known: dict, cal, x3, y3) -> 
         rows[test] = tip_errors(ShapeModel(out).predict(x3), y3)
     limits = ShapeLimits.from_metadata(model.metadata)
     score = InputScore.from_metadata(model.metadata)
-    implausible = limits.check(model.predict(x3)) != 0
+    implausible = limits.check(pred3) != 0
     unlike = (score.score(x3) > score.threshold if score is not None
               else np.zeros(len(x3), bool))
     known_unlike = (score.score(known['spectra']) > score.threshold if score is not None

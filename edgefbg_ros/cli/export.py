@@ -52,15 +52,17 @@ def run(args: argparse.Namespace) -> int:
     """Export (or stamp a model file); optionally check parity; print the file and its size."""
     from pathlib import Path
 
-    extra = (training_metadata(load_dataset(args.training_data),
-                               frame_reference=frame_reference_of(args.run_dir))
-             if args.training_data else None)
-    if Path(args.run_dir).suffix.lower() == '.onnx':
-        if not extra or args.check:
+    model_file = Path(args.run_dir).suffix.lower() == '.onnx'
+    if model_file:
+        if not args.training_data or args.check:
             raise ConfigError(f'{args.run_dir} is a model file: it takes --training-data '
                               '(to add the keys learned from it) and no --check')
         if not Path(args.run_dir).is_file():
             raise FileNotFoundError(f'model file not found: {args.run_dir}')
+    extra = (training_metadata(load_dataset(args.training_data),
+                               frame_reference=frame_reference_of(args.run_dir))
+             if args.training_data else None)
+    if model_file:
         out = stamp_onnx(args.run_dir, args.output, extra)
         print(f'wrote {out}: {args.run_dir} with {", ".join(sorted(extra))}')
         return 0

@@ -47,7 +47,7 @@ from edgefbg_ros.runtime.plausibility import (
 )
 from edgefbg_ros.runtime.plausibility import METADATA_KEY as SHAPE_LIMITS_KEY
 
-from .init_source import load_init_source
+from .init_source import source_input_scaling
 from .network import ShapeNet, predict_points
 from .run_files import load_json, run_info
 from .run_predictor import load_run_weights
@@ -184,7 +184,7 @@ def frame_reference_of(source: str | Path) -> float | None:
 
     ``runtime.normalization``; what the input score of its training data is fitted on.
     """
-    scaling = load_init_source(source).scaling
+    scaling = source_input_scaling(source)
     return None if scaling is None else scaling.frame_reference
 
 

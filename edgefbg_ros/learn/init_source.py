@@ -197,22 +197,35 @@ def exported_input_scaling(proto: onnx.ModelProto) -> InputScaling | None:
     return InputScaling.from_state(kind, state)
 
 
+def _run_config(path: Path) -> tuple[TrainConfig | None, InputScaling | None]:
+    """A run directory's configuration and own input scaling (None where it lacks them)."""
+    config = path / 'config.yaml'
+    if not config.exists():
+        return None, None
+    cfg = load_config(config)
+    scalers = path / 'scalers.npz'
+    return cfg, (InputScaling.from_state(cfg.input_scaling, load_scalers(scalers))
+                 if scalers.exists() else None)
+
+
 def _run_dir(path: Path) -> InitSource:
     state = load_torch_file(path / 'model.pt')
-    own, activation = None, None
-    config = path / 'config.yaml'
-    if config.exists():
-        cfg = load_config(config)
-        activation = cfg.arch.activation
-        if (path / 'scalers.npz').exists():
-            own = InputScaling.from_state(cfg.input_scaling, load_scalers(path / 'scalers.npz'))
-    return InitSource(path, state, own, activation=activation)
+    cfg, own = _run_config(path)
+    return InitSource(path, state, own, activation=None if cfg is None else cfg.arch.activation)
 
 
 def load_init_source(source: str | Path) -> InitSource:
     """The tensors and input scaling of a run directory (``model.pt``) or a ``.onnx`` file."""
     path = Path(source)
     return _exported(path) if path.suffix == '.onnx' else _run_dir(path)
+
+
+def source_input_scaling(source: str | Path) -> InputScaling | None:
+    """The input scaling of a run directory or ``.onnx`` file alone, without its weights."""
+    path = Path(source)
+    if path.suffix == '.onnx':
+        return exported_input_scaling(_read_model(path))
+    return _run_config(path)[1]
 
 
 def init_weights(model: torch.nn.Module, source: InitSource,

@@ -100,14 +100,12 @@ class InputScaler(nn.Module):
         if self.frame:
             self.register_buffer('frame_reference', torch.tensor(
                 [scaling.frame_reference], dtype=torch.float32))
-            self.register_buffer('frame_floor', torch.tensor(
-                [scaling.frame_reference * FRAME_FLOOR], dtype=torch.float32))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``[N, 3, 125]`` raw counts -> scaled spectra."""
         if self.frame:
-            x = x * (self.frame_reference
-                     / torch.maximum(x.mean(dim=-1, keepdim=True), self.frame_floor))
+            r = self.frame_reference
+            x = x * (r / torch.maximum(x.mean(dim=-1, keepdim=True), r * FRAME_FLOOR))
         return (x - self.mean) @ self.matrix_t
 
 

@@ -99,8 +99,8 @@ class InputScaling:
             if not self.frame_reference > 0:
                 raise DatasetError('input scaling: the spectra\'s mean count is not positive '
                                    f'({self.frame_reference:g}); nothing to normalize by')
-            x = frame_normalized(x, self.frame_reference)
             spectra = frame_normalized(spectra, self.frame_reference)
+            x = spectra.reshape(-1, BINS)
         if self.kind == 'zscore1d':
             mean, std = x.mean(), x.std()
             if not std > 0:
