@@ -30,12 +30,15 @@ of the known days' new recordings. Then issue 34's targets, each with its measur
 - the third day after calibrate within 1.5x the known days' new recordings;
 - the known days' new recordings: the input score quiet (at or below its threshold) for at
   least 99 % of their frames (issue 34 item 2), and within 1.5x the plane oracle;
-- the row of a model trained on a twin fitted to the user's fiber (issue 34 item 4) is not
-  built: ``edgefbg twin fit`` does not exist yet.
+- an arm ``twin:NORMALIZATION`` is the README's path with the twin of the user's fiber (issue
+  34 item 4): ``edgefbg twin fit`` on the two days' recordings, then the same fine-tune on
+  ``--data sim:FIBER.yaml`` (new simulated days of the fitted fiber every epoch, setup indices
+  from 100 on, so no simulated day is one of the scenario's three) with the two days beside
+  them; its target: the third day uncalibrated within 2x the known days.
 
     .venv/bin/python benchmarks/bench_your_fiber.py [--minutes 5] [--seconds 30]
         [--recordings 4] [--sensor 3] [--preset paper] [--threads 2]
-        [--arms none,frame,frame:3] [--weights]
+        [--arms none,frame,frame:3,twin:frame] [--weights]
 
 The issue's own scenario used 8 recordings of 150 s, 30 min of fine-tuning and the smooth
 prior; the defaults here are smaller, so that one run takes minutes on 2 cores.
@@ -62,6 +65,7 @@ from edgefbg_ros.runtime.input_score import InputScore
 from edgefbg_ros.runtime.onnx_model import ShapeModel
 from edgefbg_ros.runtime.plausibility import ShapeLimits
 from edgefbg_ros.sim import get_preset, simulate_dataset
+from edgefbg_ros.sim.fitted_fiber import load_fitted_fiber
 
 REPO = Path(__file__).resolve().parents[1]
 FLAG_ABOVE_MM = 50.0
@@ -82,7 +86,13 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--arms', default='none',
                     help='input scalings to fine-tune, comma-separated NORMALIZATION[:C] '
                     '(train --input-normalization, --input-noise-floor C), e.g. '
-                    'none,frame,frame:3')
+                    'none,frame,frame:3; twin:NORMALIZATION fine-tunes on the fitted twin '
+                    'of the fiber beside the two days')
+    ap.add_argument('--twin-setups', type=int, default=8,
+                    help='twin arms: new simulated days per epoch (default 8)')
+    ap.add_argument('--twin-seconds', type=float, default=12.0,
+                    help='twin arms: simulated seconds per day and epoch, in 4 recordings '
+                    '(default 12)')
     ap.add_argument('--weights', action='store_true',
                     help='also calibrate with the fine-tune of every layer (+weights)')
     ap.add_argument('--seed', type=int, default=300)
@@ -165,6 +175,11 @@ def main() -> int:
                      CALIBRATED):
             print_tukey({a['name']: a['rows'][test] for a in arms}, test)
     for arm in arms:
+        if arm['fit'] is not None:
+            report = load_fitted_fiber(arm['fit']['path']).fit
+            print(f"{arm['name']}: twin fit chi2/n {report['chi2_per_n']} against the noise "
+                  f"({report['chi2_per_n_start']} at the design), {report['frames']} frames, "
+                  f"{arm['fit']['seconds']:.0f} s")
         for r in arm['calibrations']:
             print(f"{arm['name']}: calibrate {r.method}: held-out tail {r.before_mm:.1f} -> "
                   f'{r.after_mm:.1f} mm, known-day figure {r.known_mm}, recovered: '
@@ -178,13 +193,28 @@ WEIGHTS = 'the third day after calibrate --correction input+frame+weights'
 
 
 def _arm(args, spec: str, work: Path, paths: dict, known: dict, cal, x3, y3) -> dict:
-    """Fine-tune with one input scaling ``NORMALIZATION[:NOISE_FLOOR]``, export, calibrate."""
-    norm, _, floor = spec.partition(':')
-    name = f'{norm}' + (f', noise floor {floor}' if floor else '')
-    run, tuned = work / f'run_{norm}_{floor}', work / f'tuned_{norm}_{floor}.onnx'
+    """Fine-tune with one input scaling ``[twin:]NORMALIZATION[:NOISE_FLOOR]``, export,
+    calibrate; ``twin:`` fits the twin to the two days first and trains on it beside them."""
+    twin = spec.startswith('twin:')
+    norm, _, floor = spec.removeprefix('twin:').partition(':')
+    name = ('fitted twin + 2 days, ' if twin else '') + f'{norm}' + (
+        f', noise floor {floor}' if floor else '')
+    tag = f'{"twin_" if twin else ""}{norm}_{floor}'
+    run, tuned = work / f'run_{tag}', work / f'tuned_{tag}.onnx'
+    data, fit = [str(paths['train'])], None
+    if twin:
+        fiber = work / f'fiber_{tag}.yaml'
+        t0 = time.perf_counter()
+        assert edgefbg(['twin', 'fit', '--data', str(paths['train']), '-o', str(fiber),
+                        '--quiet']) == 0
+        fit = {'seconds': time.perf_counter() - t0, 'path': fiber}
+        sessions = 4
+        data = [f'sim:{fiber}', *data, '--sim-new-setups', '--sim-first-setup', '100',
+                '--sim-setups', str(args.twin_setups), '--sim-sessions', str(sessions),
+                '--sim-seconds', str(args.twin_seconds / sessions)]
     # --test: the known days' new recordings become the file's edgefbg.metrics (its
     # known-day figure, which calibrate's recovered verdict compares against)
-    assert edgefbg(['train', '--data', str(paths['train']), '--val', str(paths['val']),
+    assert edgefbg(['train', '--data', *data, '--val', str(paths['val']),
                     '--test', str(paths['known']),
                     '--init-from', args.model, '--init-scaling', 'refit', '--max-minutes',
                     str(args.minutes), '--threads', str(args.threads), '--no-progress',
@@ -213,7 +243,7 @@ def _arm(args, spec: str, work: Path, paths: dict, known: dict, cal, x3, y3) -> 
               else np.zeros(len(x3), bool))
     known_unlike = (score.score(known['spectra']) > score.threshold if score is not None
                     else np.zeros(len(known['spectra']), bool))
-    return {'name': name, 'rows': rows, 'calibrations': calibrations,
+    return {'name': name, 'rows': rows, 'calibrations': calibrations, 'twin': twin, 'fit': fit,
             'implausible': implausible, 'unlike': unlike, 'known_unlike': known_unlike}
 
 
@@ -240,7 +270,10 @@ def _targets(arm: dict, oracle_mm: float, mean_mm: float) -> list[tuple[str, str
         ('new recordings of the known days: <= 1.5x the plane oracle',
          f'{known_mm:.1f} vs {oracle_mm:.1f} mm ({known_mm / oracle_mm:.2f}x)',
          known_mm <= 1.5 * oracle_mm),
-        ('a model trained on a fitted twin: a new day <= 2x the known days', 'not built', None)]
+        ('a model trained on a fitted twin: a new day <= 2x the known days',
+         f'{np.nanmedian(err3):.1f} vs {known_mm:.1f} mm ({np.nanmedian(err3) / known_mm:.2f}x)'
+         if arm['twin'] else 'not this arm', np.nanmedian(err3) <= 2 * known_mm
+         if arm['twin'] else None)]
 
 
 if __name__ == '__main__':

@@ -31,6 +31,7 @@ VERBS: dict[str, tuple[str, str]] = {
     'bag': ('bag', 'bag tools: info, repair'),
     'baseline': ('baseline', 'fit a classical or ridge baseline'),
     'evaluate': ('evaluate', 'evaluate a model or baseline on a data set or bags'),
+    'twin': ('twin', 'the twin of your fiber: fit its constants to recordings'),
     'train': ('train', 'train a CNN / Siamese model'),
     'export': ('export', 'export a trained run to ONNX'),
     'calibrate': ('calibrate', 'adapt a model to a new setup from a short recording'),

@@ -6,6 +6,7 @@
     edgefbg train --data all.npz --config paper_siamese --split sessions -o RUN_DIR
     edgefbg train --data BAG... --config tiny -o RUN_DIR --max-minutes 5 --device cuda
     edgefbg train --data sim:paper --sim-setups 24 --val val.npz --config paper -o RUN_DIR
+    edgefbg train --data sim:FIBER.yaml MY_FIBER/ --sim-new-setups --val val.npz -o RUN_DIR
     edgefbg train --data MY_FIBER/ --init-from models/edgefbg_siamese.onnx -o RUN_DIR
 
 ``--config`` is a YAML written by ``edgefbg tune`` / ``save_config`` or a preset name
@@ -26,6 +27,9 @@ file). With ``--val``,
 ``--sim-setups`` setups, session seed ``--sim-seed`` + epoch - 1); it needs ``--val``
 recordings simulated with a seed outside those. ``--sim-new-setups`` draws new setups in
 every epoch as well (indices from ``--sim-first-setup`` on; held-out setups must lie outside).
+``--data sim:FIBER.yaml`` simulates a fitted fiber (``edgefbg twin fit``, docs/design.md §5a)
+instead of a preset's; paths after the ``sim:`` source are recordings that join every epoch
+(a user's own days beside the twin of their fiber).
 """
 
 from __future__ import annotations
@@ -53,7 +57,9 @@ def add_parser(subparsers) -> None:
                               description=__doc__.split('\n\n')[0])
     p.add_argument('--data', nargs='+', required=True, metavar='PATH',
                    help='.npz data set(s), directories of them, or bag directories; or '
-                   'sim:PRESET for new twin recordings every epoch (needs --val)')
+                   'sim:PRESET or sim:FIBER.yaml (a fitted fiber, `edgefbg twin fit`) for new '
+                   'twin recordings every epoch (needs --val), optionally followed by '
+                   'recordings that join every epoch')
     p.add_argument('--val', nargs='+', metavar='PATH', help='validation data (no split then)')
     p.add_argument('--test', nargs='+', metavar='PATH',
                    help='with --val: held-out test data, scored into RUN_DIR/test_metrics.json '
@@ -165,21 +171,27 @@ def _print_result(args, res, metrics: dict | None) -> None:
               f'RMSE {json.dumps(metrics["rmse_mm"])}')
 
 
-def epoch_recordings(args: argparse.Namespace) -> EpochRecordings:
-    """The ``--data sim:PRESET`` source that the ``--sim-*`` options describe."""
+def epoch_recordings(args: argparse.Namespace, with_data=None) -> EpochRecordings:
+    """The ``--data sim:PRESET`` source that the ``--sim-*`` options describe.
+
+    ``with_data``: recorded samples that join every epoch (``--data sim:FIBER.yaml DATA...``).
+    """
     return EpochRecordings(args.data[0][len(SIM_PREFIX):], sessions=args.sim_sessions,
                            setups=args.sim_setups, seconds=args.sim_seconds,
                            seed=args.sim_seed, first_setup=args.sim_first_setup,
                            new_setups=args.sim_new_setups, known_setups=args.sim_known_setups,
-                           overrides=tuple(args.sim_overrides))
+                           overrides=tuple(args.sim_overrides), with_data=with_data)
 
 
 def _run_on_fresh_recordings(args, config, common: dict, kwargs: dict, test) -> int:
     """``--data sim:PRESET``: new recordings every epoch, early stopping on ``--val``."""
-    if len(args.data) != 1 or not args.val:
-        raise ConfigError(f'--data {SIM_PREFIX}PRESET stands alone and needs --val (held-out '
-                          'recordings, e.g. simulated with another seed)')
-    source = epoch_recordings(args)
+    if not args.val:
+        raise ConfigError(f'--data {SIM_PREFIX}PRESET needs --val (held-out recordings, e.g. '
+                          'simulated with another seed)')
+    if any(d.startswith(SIM_PREFIX) for d in args.data[1:]):
+        raise ConfigError(f'--data takes one {SIM_PREFIX} source, first')
+    extra = load_dataset(args.data[1:], **kwargs) if len(args.data) > 1 else None
+    source = epoch_recordings(args, extra)
     most = source.max_epochs()
     if most is not None and config.epochs > most:
         end = source.first_setup + most * source.setups

@@ -41,6 +41,15 @@ def _frame_noise(spectra: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return x, np.diff(x, axis=1).reshape(-1, x.shape[-1]).var(axis=0) / 2.0
 
 
+def bin_noise_variance(spectra: np.ndarray) -> np.ndarray:
+    """Each bin's noise variance ``[bins]`` (counts²) from samples ``[N, k >= 2, bins]``.
+
+    Half the variance of consecutive spectra's differences, bin by bin: the weights of the
+    twin fit's residuals (`sim.twin_fit`).
+    """
+    return _frame_noise(spectra)[1]
+
+
 def frame_noise_variance(spectra: np.ndarray) -> float:
     """Noise variance per bin (counts²) of samples ``[N, k >= 2, bins]`` of consecutive spectra.
 

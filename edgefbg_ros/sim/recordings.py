@@ -23,11 +23,11 @@ docs/experiments/). Those setups are shared like fixed ones.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from edgefbg_ros.data.dataset.arrays import Dataset, concat_datasets, dataset_from_arrays
 from edgefbg_ros.errors import ConfigError, DatasetError
-from edgefbg_ros.sim.presets import get_preset
+from edgefbg_ros.sim.fitted_fiber import source_config
 from edgefbg_ros.sim.simulate import simulate_dataset
 
 SIM_PREFIX = 'sim:'
@@ -62,9 +62,12 @@ class EpochRecordings:
     overrides: tuple[tuple[str, object], ...] = ()
     """``(section.field, value)`` settings on top of the preset (``simulate --set``), e.g. a
     heavier-tailed motion prior for training than the one held-out data are simulated with."""
+    with_data: Dataset | None = field(default=None, compare=False, repr=False)
+    """Recorded samples that join every epoch's simulated ones: a user's own recordings beside
+    the twin of their fiber (``train --data sim:FIBER.yaml DATA...``, docs/design.md §5a)."""
 
     def __post_init__(self):
-        get_preset(self.preset, **dict(self.overrides))
+        source_config(self.preset, **dict(self.overrides))
         if self.known_setups < 0:
             raise ConfigError(f'known_setups must be >= 0, got {self.known_setups}')
         if self.known_setups and not self.new_setups:
@@ -87,7 +90,7 @@ class EpochRecordings:
         """
         if not self.new_setups:
             return None
-        stride = get_preset(self.preset, **dict(self.overrides)).sensor.setups_per_sensor
+        stride = source_config(self.preset, **dict(self.overrides))[0].sensor.setups_per_sensor
         return max(0, (stride - self.first_setup) // self.setups)
 
     def seeds(self, epochs: int) -> range:
@@ -110,7 +113,9 @@ class EpochRecordings:
                 'seconds': self.seconds, 'setups': [setups.start, setups.stop - 1],
                 'new_setups': self.new_setups, 'known_setups': self.known_setups,
                 'seeds': [seeds.start, seeds.stop - 1],
-                **({'overrides': dict(self.overrides)} if self.overrides else {})}
+                **({'overrides': dict(self.overrides)} if self.overrides else {}),
+                **({'with_data': {'samples': len(self.with_data), 'hash': self.with_data.hash}}
+                   if self.with_data is not None else {})}
 
     @classmethod
     def described(cls, desc: dict, seed: int | None = None) -> tuple[EpochRecordings, int]:
@@ -140,13 +145,13 @@ class EpochRecordings:
         draws = [(self.setups, self._first_setup(epoch))]
         if self.known_setups:
             draws.append((self.known_setups, 0))
-        return concat_datasets([
-            dataset_from_arrays(simulate_dataset(self.preset, sessions=self.sessions,
-                                                 seconds=self.seconds, seed=self.seed + epoch - 1,
-                                                 setups=n, first_setup=first,
-                                                 **dict(self.overrides)),
-                                source=f'{SIM_PREFIX}{self.preset} epoch {epoch}')
-            for n, first in draws])
+        parts = [dataset_from_arrays(simulate_dataset(self.preset, sessions=self.sessions,
+                                                      seconds=self.seconds,
+                                                      seed=self.seed + epoch - 1, setups=n,
+                                                      first_setup=first, **dict(self.overrides)),
+                                     source=f'{SIM_PREFIX}{self.preset} epoch {epoch}')
+                 for n, first in draws]
+        return concat_datasets(parts + ([self.with_data] if self.with_data is not None else []))
 
     def check_held_out(self, held_out: Dataset, epochs: int, what: str = 'validation') -> None:
         """DatasetError when ``held_out`` shares a session seed or a drawn setup with training.

@@ -15,7 +15,7 @@ import numpy as np
 from edgefbg_ros.errors import ConfigError, DatasetError
 
 from ..contract import SPECTRA_PER_SAMPLE, wavelength_grid
-from .presets import get_preset
+from .fitted_fiber import source_config
 from .sessions import global_setup_id
 from .shapes import kappa_from_markers, load_real_labels, resample_in_time
 from .twin import SessionStream, Twin
@@ -98,7 +98,9 @@ def simulate_dataset(preset: str | SimConfig = 'paper', sessions: int = 2, secon
     """Simulate ``sensors`` x ``setups`` x ``sessions`` recordings of ``seconds`` each.
 
     Args:
-        preset: name of a preset (`presets.PRESETS`) or a `SimConfig`.
+        preset: name of a preset (`presets.PRESETS`), a fitted-fiber file (``FIBER.yaml``,
+            `fitted_fiber`: that fiber, as sensor ``fiber.sensor``, on its preset) or a
+            `SimConfig`.
         sessions: recordings per setup.
         seconds: samples per session = seconds x rate_hz (real shapes: at most that long).
         rate_hz: frame rate (Hz); consecutive samples overlap by two spectra.
@@ -121,9 +123,17 @@ def simulate_dataset(preset: str | SimConfig = 'paper', sessions: int = 2, secon
     (Bishop curvature at the planes, 1/m) and ``truth_temperature`` (K). Setup ids are global
     (`sessions.global_setup_id`): sensor k's setups are ``k * setups_per_sensor + index``.
     """
-    cfg = preset if isinstance(preset, SimConfig) else get_preset(preset, **overrides)
-    if isinstance(preset, SimConfig) and overrides:
-        raise ValueError('pass overrides with a preset name, not with a SimConfig')
+    fiber = None
+    if isinstance(preset, SimConfig):
+        cfg = preset
+        if overrides:
+            raise ValueError('pass overrides with a preset name, not with a SimConfig')
+    else:
+        cfg, fiber = source_config(preset, **overrides)
+    if fiber is not None:
+        if sensors != 1:
+            raise ConfigError(f'{preset} is one fitted fiber: simulate it with sensors=1')
+        first_sensor = fiber.sensor
     n_setups = 1 if setups is None else int(setups)
     if n_setups < 1 or sessions < 1 or sensors < 1:
         raise ConfigError(f'need at least one sensor, setup and session, got {sensors}, '
@@ -144,7 +154,7 @@ def simulate_dataset(preset: str | SimConfig = 'paper', sessions: int = 2, secon
     sensor_slots = cfg.sensor.setups_per_sensor * 10000
     parts, ids = [], []
     for sensor in range(first_sensor, first_sensor + sensors):
-        twin = Twin(cfg, sensor)
+        twin = Twin(cfg, sensor, gratings=None if fiber is None else fiber.gratings)
         for j in range(first_setup, first_setup + n_setups):
             setup_id = twin.setup_id(j)
             for k in range(sessions if sources is None else len(sources)):
@@ -173,6 +183,7 @@ def simulate_dataset(preset: str | SimConfig = 'paper', sessions: int = 2, secon
     order.append('meta')
     out['meta'] = json.dumps({
         'source': 'edgefbg_ros.sim', 'preset': cfg.name, 'seed': int(seed),
+        **({'fitted_fiber': str(preset)[:200]} if fiber is not None else {}),
         'sessions_per_setup': int(sessions), 'setups': n_setups, 'first_setup': first_setup,
         'sensors': int(sensors), 'first_sensor': int(first_sensor),
         'seconds': float(seconds), 'rate_hz': float(rate_hz),

@@ -9,6 +9,8 @@ the whole spectrum into one matrix product ``[T, 45] @ [45, 125]``.
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from ..contract import wavelength_grid
@@ -36,7 +38,6 @@ class Spectrometer:
 
     def __init__(self, cfg: SimConfig, gr: Gratings, rng: np.random.Generator):
         self.cfg = cfg
-        self.gr = gr
         spec, src, fib = cfg.spectrometer, cfg.source, cfg.fiber
         self.wl = wavelength_grid().astype(float)
         x = np.arange(-FINE_HALF_NM, FINE_HALF_NM + FINE_STEP_NM / 2, FINE_STEP_NM)
@@ -46,16 +47,9 @@ class Spectrometer:
         kern = np.exp(-0.5 * (x / sig) ** 2)
         prof = np.convolve(line, kern / kern.sum(), mode='same')
         prof /= prof.max()
-        d1 = np.gradient(prof, FINE_STEP_NM)
-        d2 = np.gradient(d1, FINE_STEP_NM)
-        off = self.wl[None, :] - gr.bragg_nm[:, None]
-        f0 = np.interp(off, x, prof, left=0, right=0)
-        f1 = -np.interp(off, x, d1, left=0, right=0)
-        f2 = 0.5 * np.interp(off, x, d2, left=0, right=0)
-        self.basis = np.concatenate([f0, f1, f2], axis=0)
+        self._profile = (x, prof, np.gradient(prof, FINE_STEP_NM))
         self.line_ref = np.tanh(q_ref) ** 2 * np.sqrt(q_ref**2 + np.pi**2)
-        q0 = np.arctanh(np.sqrt(gr.reflectivity))
-        self.line0 = np.tanh(q0) ** 2 * np.sqrt(q0**2 + np.pi**2) / self.line_ref
+        self._set_gratings(gr)
         self.prnu = 1 + rng.normal(0, spec.prnu, len(self.wl))
         self.dark = spec.dark_counts + rng.normal(0, spec.dark_pattern, len(self.wl))
         self.ripple_phase = rng.uniform(0, 2 * np.pi)
@@ -64,6 +58,25 @@ class Spectrometer:
         pdl = spec.pdl
         self.pol_ref = 0.5 * (2 - pdl) * 0.5 * (2 - fib.grating_pdr)
         self.full_scale = 2**spec.adc_bits - 1
+
+    def _set_gratings(self, gr: Gratings) -> None:
+        """The line shapes at ``gr``'s Bragg wavelengths and its strengths (the fiber's part)."""
+        x, prof, d1 = self._profile
+        d2 = np.gradient(d1, FINE_STEP_NM)
+        off = self.wl[None, :] - gr.bragg_nm[:, None]
+        f0 = np.interp(off, x, prof, left=0, right=0)
+        f1 = -np.interp(off, x, d1, left=0, right=0)
+        f2 = 0.5 * np.interp(off, x, d2, left=0, right=0)
+        self.gr = gr
+        self.basis = np.concatenate([f0, f1, f2], axis=0)
+        q0 = np.arctanh(np.sqrt(gr.reflectivity))
+        self.line0 = np.tanh(q0) ** 2 * np.sqrt(q0**2 + np.pi**2) / self.line_ref
+
+    def with_gratings(self, gr: Gratings) -> Spectrometer:
+        """The same instrument (pixel pattern, dark, source ripple) reading fiber ``gr``."""
+        other = copy.copy(self)
+        other._set_gratings(gr)
+        return other
 
     def source(self, lam_nm: np.ndarray, center_shift_nm: np.ndarray, blur: float = 1.0):
         """SLED spectrum relative to its nominal peak: Gaussian with ripple (physics §1f)."""

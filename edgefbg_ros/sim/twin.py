@@ -8,6 +8,7 @@ set writer and the live driver share one code path.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from dataclasses import dataclass
 
@@ -17,6 +18,7 @@ from edgefbg_ros.errors import ConfigError
 
 from .optics import (
     BendLossTable,
+    Gratings,
     draw_gratings,
     fiber_jones,
     grating_response,
@@ -63,22 +65,37 @@ class Twin:
 
     Sensor 0 is the preset's reference fiber; sensor k > 0 draws its own fiber from
     ``(hardware_seed, k)`` alone (`SensorConfig`), so it is the same fiber in every data set
-    and a held-out sensor stays held out. The interrogator (source, spectrometer pixel
-    pattern) is the preset's for every sensor: a new fiber on the same instrument.
+    and a held-out sensor stays held out. ``gratings`` (a fiber fitted to recordings,
+    `fitted_fiber`) replaces the drawn fiber; ``sensor`` then only numbers its setups. The
+    interrogator (source, spectrometer pixel pattern) is the preset's for every sensor: a new
+    fiber on the same instrument.
     """
 
-    def __init__(self, cfg: SimConfig, sensor: int = 0):
+    def __init__(self, cfg: SimConfig, sensor: int = 0, gratings: Gratings | None = None):
         if sensor < 0:
             raise ConfigError(f'sensor id must be >= 0, got {sensor}')
         self.cfg = cfg
         self.sensor = int(sensor)
         rng = np.random.default_rng([cfg.hardware_seed, 15485863])
         self.gratings = draw_gratings(cfg.fiber, rng)
-        if sensor:
+        if gratings is not None:
+            self.gratings = gratings
+        elif sensor:
             fiber_rng = np.random.default_rng([cfg.hardware_seed, 15485863, sensor])
             self.gratings = draw_gratings(cfg.fiber, fiber_rng, cfg.sensor)
         self.spectrometer = Spectrometer(cfg, self.gratings, rng)
         self.loss = BendLossTable(cfg.optics, self.gratings.bragg_nm)
+
+    def with_gratings(self, gratings: Gratings) -> Twin:
+        """The same instrument and bend-loss table with another fiber's gratings.
+
+        The fit's trial fibers (`twin_fit`): the table's wavelength dependence is kept from
+        this twin, which is exact to well below the fit's resolution for sub-nm changes.
+        """
+        other = copy.copy(self)
+        other.gratings = gratings
+        other.spectrometer = self.spectrometer.with_gratings(gratings)
+        return other
 
     def setup_id(self, index: int) -> int:
         """Global id of this sensor's setup number ``index`` (`sessions.global_setup_id`)."""
@@ -120,12 +137,16 @@ class Twin:
         return np.asarray(spectra) @ near.T.astype(float)
 
     def expected_spectra(self, kappa: np.ndarray, session: Session, drift: np.ndarray,
-                         wl_jitter: np.ndarray | None = None) -> np.ndarray:
+                         wl_jitter: np.ndarray | None = None, *, polarization: bool = True,
+                         line_gain: np.ndarray | None = None) -> np.ndarray:
         """Noise-free counts ``[T, 125]`` for Bishop curvature ``kappa [T, M, 2]``.
 
         ``drift [T, 5]``: temperature (K), twist (rad), relative power, SLED shift (nm),
         wavelength-calibration drift (nm); the session's calibration offset is added to the
-        last, and ``wl_jitter [T]`` (nm) per frame.
+        last, and ``wl_jitter [T]`` (nm) per frame. The fit's model of a recording
+        (`twin_fit`) turns the polarization chain off (``polarization=False``: each line
+        detected at the chain's reference fraction) and gives each line a day's gain
+        ``line_gain [15]`` instead.
         """
         cfg, gr = self.cfg, self.gratings
         s = gr.plane_s
@@ -135,9 +156,15 @@ class Twin:
         power, shift = grating_response(cfg, gr, k_mat, drift[:, 0])
         mag = np.linalg.norm(kappa, axis=-1)
         power = power * round_trip_loss(mag, cfg.fiber, gr, self.loss)
-        fa, fb = fiber_jones(cfg, gr, kappa, session.setup.twist_rate)
-        power = power * polarization_factor(cfg, gr, fa, fb, session.lead,
-                                            session.setup.analyser_angle, twist[:, gr.plane])
+        if polarization:
+            fa, fb = fiber_jones(cfg, gr, kappa, session.setup.twist_rate)
+            power = power * polarization_factor(cfg, gr, fa, fb, session.lead,
+                                                session.setup.analyser_angle,
+                                                twist[:, gr.plane])
+        else:
+            power = power * self.spectrometer.pol_ref
+        if line_gain is not None:
+            power = power * line_gain
         calib = session.wavelength_offset + drift[:, 4]
         if wl_jitter is not None:
             calib = calib + wl_jitter

@@ -252,7 +252,7 @@ def test_frame_calibration_finds_the_days_twist_of_a_curvature_model(tmp_path):
     d, points, data = _marked_by(turned, tmp_path, seconds=2.0, seed=5)
     out = tmp_path / 'adapted.onnx'
     assert main(['calibrate', '--model', str(base_path), '--data', str(data), '-o', str(out),
-                 '--correction', 'frame', '--steps', '300', '--lr', '0.03', '--threads', '2',
+                 '--correction', 'frame', '--steps', '120', '--lr', '0.06', '--threads', '2',
                  '--quiet']) == 0
     cal = json.loads(ShapeModel(out).metadata['calibrated_on'])
     assert cal['method'] == 'frame' and cal['fitted']['input'] is None
@@ -365,7 +365,7 @@ def test_head_calibration_retrains_the_last_layer_toward_the_days_truth(tmp_path
     d, points, data = _marked_by(base_path, tmp_path, seconds=2.0, seed=6)
     out = tmp_path / 'adapted.onnx'
     assert main(['calibrate', '--model', str(wrong), '--data', str(data), '-o', str(out),
-                 '--correction', 'head', '--steps', '200', '--threads', '2', '--quiet']) == 0
+                 '--correction', 'head', '--steps', '100', '--threads', '2', '--quiet']) == 0
     cal = json.loads(ShapeModel(out).metadata['calibrated_on'])
     assert cal['method'] == 'head' and cal['fitted']['head'] == sorted([weight, bias])
     before = _tip_mm(wrong, d['spectra'], points)
