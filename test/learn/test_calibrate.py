@@ -200,7 +200,10 @@ def test_max_seconds_uses_the_start_of_the_recording(shifted, tmp_path):
     assert (ds.session[idx] == first).all() and np.all(np.diff(ds.stamp_ns[idx]) > 0)
     res = calibrate_file(model, ds, tmp_path / 'a.onnx', 'x',
                          CalibrationConfig(max_seconds=1.5, steps=5), progress=False)
-    assert res.fit_samples + res.holdout_samples == 150
+    # the second before the tail is in neither part (at most a tenth of the fit part)
+    assert res.gap_samples == 12 and res.fit_samples + res.gap_samples + res.holdout_samples == 150
+    cal = json.loads(ShapeModel(tmp_path / 'a.onnx').metadata['calibrated_on'])
+    assert cal['holdout_gap_samples'] == 12 and cal['fit_samples'] == res.fit_samples
 
 
 def test_bad_input_is_one_line_and_exit_2(shifted, tmp_path, capsys):

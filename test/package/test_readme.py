@@ -27,7 +27,8 @@ COMMANDS = [c for c in LINES if c.startswith('edgefbg ') and 'today.npz' not in 
 
 def test_the_section_has_the_commands_it_documents():
     verbs = {c.split()[1] for c in COMMANDS}
-    assert {'check', 'simulate', 'dataset', 'train', 'export', 'evaluate', 'calibrate'} <= verbs
+    assert {'check', 'simulate', 'dataset', 'twin', 'train', 'export', 'evaluate',
+            'calibrate'} <= verbs
 
 
 @pytest.mark.slow

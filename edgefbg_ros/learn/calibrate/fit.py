@@ -18,8 +18,10 @@ The adapted model is the base graph with the corrections spliced in, with the do
 ``calibrated_on.recovered`` says whether the tail came within
 `CalibrationConfig.recovered_factor` of the model's known-day figure (its ``edgefbg.metrics``).
 
-The recording is split in time: the first ``1 - holdout`` part fits, the tail reports the
-before/after error and picks the best step (early stopping on held-out data of the new day).
+The recording is split in time: the first ``1 - holdout`` part fits (less its last
+``holdout_gap_s``, left out so that the tail does not continue the fit's motion), the tail
+reports the before/after error and picks the best step (early stopping on held-out data of
+the new day).
 The tail's predictions are also counted by the plausibility gate of ``infer`` before and after
 (`edgefbg_ros.evaluate.output_checks`), and the recording is scored with the base model's
 input-distribution score, where it has one (docs/design.md §4): how new the day was. The
@@ -73,6 +75,11 @@ class CalibrationConfig:
     holdout: float = 0.2
     """Tail fraction of the (time-ordered) recording held out for the before/after line and
     the choice of the best step."""
+    holdout_gap_s: float = 1.0
+    """Seconds just before the tail left out of the fit (at most a tenth of the fit part), so
+    that the tail does not begin with the motion the fit ended on: a shape decorrelates in
+    about a second (`sim.recordings`), and a tail that continues the fit's last second
+    flatters a correction that learned the recording's motion (issue 34 item 5)."""
     correction: str = corrections.AUTO
     """What is fitted: ``auto`` (all the model supports) or a ``+``-joined list of
     `corrections.Correction` values, e.g. ``bn`` (spectra only) or ``frame+input``."""
@@ -191,6 +198,9 @@ class CalibrationResult:
     after_mm: float
     """... of the adapted model."""
     best_step: int
+    gap_samples: int = 0
+    """Samples between the fit part and the tail, in neither (`CalibrationConfig.holdout_gap_s`).
+    """
     batchnorm: dict[str, np.ndarray] | None = None
     """New BatchNorm statistics by initializer name (``bn``, where it helped)."""
     bn_tail_mm: float | None = None
@@ -261,18 +271,23 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
     idx, seconds = select_seconds(ds, cfg.max_seconds)
     spectra = np.asarray(ds.spectra, np.float32)[idx]
     points = np.asarray(ds.points, np.float32)[idx]
-    n_fit = int(round(len(idx) * (1.0 - cfg.holdout)))
-    if n_fit < 10 or len(idx) - n_fit < 5:
+    n_tail = int(round(len(idx) * (1.0 - cfg.holdout)))
+    if n_tail < 10 or len(idx) - n_tail < 5:
         raise DatasetError(f'{len(idx)} calibration samples are too few (need >= 15); '
                            'record or allow more seconds')
-    x_val, y_val = spectra[n_fit:], points[n_fit:]
+    if not cfg.holdout_gap_s >= 0:
+        raise ConfigError(f'holdout_gap_s must be >= 0, got {cfg.holdout_gap_s}')
+    gap = min(int(round(cfg.holdout_gap_s * len(idx) / seconds)), n_tail // 10)
+    n_fit = n_tail - gap
+    x_val, y_val = spectra[n_tail:], points[n_tail:]
     for part, y in (('fitted part', points[:n_fit]), ('held-out tail', y_val)):
         if not np.isfinite(y[:, -1]).all(axis=-1).any():
             raise DatasetError(f"the recording's {part} has no mocap markers of the tip: "
                                'calibration fits and checks itself on them')
     graph = OnnxGraph(base).eval()
     before = tip_median_mm(graph, x_val, y_val)
-    res = CalibrationResult(chosen, seconds, n_fit, len(idx) - n_fit, before, before, 0)
+    res = CalibrationResult(chosen, seconds, n_fit, len(idx) - n_tail, before, before, 0,
+                            gap_samples=gap)
     meta = model_metadata(base)
     res.implausible_before = output_checks(predict_points(graph, x_val), None,
                                            meta)['implausible']
@@ -442,6 +457,7 @@ def calibrate_file(model_path: str | Path, ds, out_path: str | Path, data_id: st
     meta[METADATA_PREFIX + 'calibrated_on'] = json.dumps({
         'data': data_id, 'hash': ds.hash, 'seconds': round(result.seconds, 3),
         'fit_samples': result.fit_samples, 'holdout_samples': result.holdout_samples,
+        'holdout_gap_samples': result.gap_samples,
         'holdout_tip_median_mm': {
             'before': round(result.before_mm, 3), 'after': round(result.after_mm, 3),
             'bn_alone': None if result.bn_tail_mm is None else round(result.bn_tail_mm, 3)},
