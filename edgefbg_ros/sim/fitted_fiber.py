@@ -9,6 +9,7 @@ YAML, so that a user can read and diff it; its keys are in docs/design.md §5a.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -63,6 +64,11 @@ def _floats(values, digits: int) -> list[float]:
 def is_fiber_file(source: str) -> bool:
     """True when a ``sim:`` source names a fitted-fiber file rather than a preset."""
     return str(source).lower().endswith(SUFFIXES)
+
+
+def fiber_digest(path: str | Path) -> str:
+    """The first 16 hex digits of the file's SHA-256: which fitted fiber a stream simulated."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
 def save_fitted_fiber(path: str | Path, fiber: FittedFiber) -> Path:

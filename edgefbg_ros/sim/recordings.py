@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 from edgefbg_ros.data.dataset.arrays import Dataset, concat_datasets, dataset_from_arrays
 from edgefbg_ros.errors import ConfigError, DatasetError
-from edgefbg_ros.sim.fitted_fiber import source_config
+from edgefbg_ros.sim.fitted_fiber import fiber_digest, is_fiber_file, source_config
 from edgefbg_ros.sim.simulate import simulate_dataset
 
 SIM_PREFIX = 'sim:'
@@ -115,7 +115,9 @@ class EpochRecordings:
                 'seeds': [seeds.start, seeds.stop - 1],
                 **({'overrides': dict(self.overrides)} if self.overrides else {}),
                 **({'with_data': {'samples': len(self.with_data), 'hash': self.with_data.hash}}
-                   if self.with_data is not None else {})}
+                   if self.with_data is not None else {}),
+                **({'fitted_fiber_sha256': fiber_digest(self.preset)}
+                   if is_fiber_file(self.preset) else {})}
 
     @classmethod
     def described(cls, desc: dict, seed: int | None = None) -> tuple[EpochRecordings, int]:
@@ -126,6 +128,9 @@ class EpochRecordings:
         """
         if not str(desc.get('source', '')).startswith(SIM_PREFIX):
             raise ValueError(f'not a {SIM_PREFIX}PRESET stream: {desc!r}')
+        if desc.get('with_data'):
+            raise ValueError('the stream was trained with recordings beside it '
+                             f'({desc["with_data"]}), which its description cannot rebuild')
         epochs = desc['seeds'][1] - desc['seeds'][0] + 1
         span = desc['setups'][1] - desc['setups'][0] + 1
         preset = desc['source'][len(SIM_PREFIX):]

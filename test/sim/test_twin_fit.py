@@ -23,7 +23,7 @@ from edgefbg_ros.cli import main
 from edgefbg_ros.data.dataset.load import load_dataset, save_dataset
 from edgefbg_ros.errors import ConfigError
 from edgefbg_ros.sim import get_preset, simulate_dataset
-from edgefbg_ros.sim.fitted_fiber import FittedFiberError, load_fitted_fiber
+from edgefbg_ros.sim.fitted_fiber import FittedFiberError, fiber_digest, load_fitted_fiber
 from edgefbg_ros.sim.recordings import EpochRecordings
 from edgefbg_ros.sim.twin import Twin
 from edgefbg_ros.sim.twin_fit import _windows, design_gratings
@@ -97,6 +97,8 @@ def test_the_fitted_fiber_simulates_new_days_and_joins_training_with_the_recordi
     epoch = source(1)
     assert len(epoch) == 2 * 20 + len(recorded)
     assert source.describe(1)['with_data'] == {'samples': len(recorded), 'hash': recorded.hash}
+    with pytest.raises(ValueError, match='recordings beside it'):
+        EpochRecordings.described(source.describe(1))
     assert main(['simulate', '--preset', str(path), '--seconds', '0.1', '--sessions', '1',
                  '-o', str(work / 'sim.npz')]) == 0
     # train: new days of the fitted fiber, the recordings beside them in every epoch
@@ -110,6 +112,7 @@ def test_the_fitted_fiber_simulates_new_days_and_joins_training_with_the_recordi
     described = json.loads((work / 'run' / 'result.json').read_text())['train_source']
     assert described['source'] == f'sim:{path}' and described['with_data']['samples'] == len(
         load_dataset(mine))
+    assert described['fitted_fiber_sha256'] == fiber_digest(path)
     assert main(common + ['--data', f'sim:{path}', f'sim:{path}', '-o', str(work / 'x')]) == 2
 
 
