@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from edgefbg_ros.data.dataset.load import load_dataset
-from edgefbg_ros.errors import DatasetError
+from edgefbg_ros.errors import ConfigError, DatasetError
 from edgefbg_ros.sim import PRESETS
 from edgefbg_ros.sim.fitted_fiber import save_fitted_fiber
 from edgefbg_ros.sim.twin_fit import TwinFitConfig, fit_twin
@@ -47,9 +47,9 @@ def add_parser(subparsers) -> None:
 def run(args) -> int:
     """Fit, write FIBER.yaml, print the residual per recording."""
     if not str(args.output).lower().endswith(('.yaml', '.yml')):
-        raise DatasetError(f'{args.output}: the fitted fiber is a YAML file: name it FIBER.yaml')
+        raise ConfigError(f'{args.output}: the fitted fiber is a YAML file: name it FIBER.yaml')
     if args.frames < 10 or args.evaluations < 1:
-        raise DatasetError('--frames must be at least 10 and --evaluations at least 1')
+        raise ConfigError('--frames must be at least 10 and --evaluations at least 1')
     kwargs = {} if args.tolerance_ms is None else {'tolerance_ms': args.tolerance_ms}
     ds = load_dataset(args.data, **kwargs)
     if args.sensor is not None:

@@ -47,7 +47,8 @@ class Spectrometer:
         kern = np.exp(-0.5 * (x / sig) ** 2)
         prof = np.convolve(line, kern / kern.sum(), mode='same')
         prof /= prof.max()
-        self._profile = (x, prof, np.gradient(prof, FINE_STEP_NM))
+        d1 = np.gradient(prof, FINE_STEP_NM)
+        self._profile = (x, prof, d1, np.gradient(d1, FINE_STEP_NM))
         self.line_ref = np.tanh(q_ref) ** 2 * np.sqrt(q_ref**2 + np.pi**2)
         self._set_gratings(gr)
         self.prnu = 1 + rng.normal(0, spec.prnu, len(self.wl))
@@ -61,8 +62,7 @@ class Spectrometer:
 
     def _set_gratings(self, gr: Gratings) -> None:
         """The line shapes at ``gr``'s Bragg wavelengths and its strengths (the fiber's part)."""
-        x, prof, d1 = self._profile
-        d2 = np.gradient(d1, FINE_STEP_NM)
+        x, prof, d1, d2 = self._profile
         off = self.wl[None, :] - gr.bragg_nm[:, None]
         f0 = np.interp(off, x, prof, left=0, right=0)
         f1 = -np.interp(off, x, d1, left=0, right=0)

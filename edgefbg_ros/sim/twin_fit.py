@@ -185,15 +185,16 @@ def _bragg_init(twin: Twin, mean_spectrum: np.ndarray) -> np.ndarray:
 
 
 def _line_log_areas(twin: Twin, y: np.ndarray, half: int) -> np.ndarray:
-    """``[N, 15]`` log of each line's counts above the local background (step 2's feature)."""
+    """``[N, 15]`` log of each line's counts above the local background (step 2's feature).
+
+    `Twin.line_areas` less the median of the three bins beyond each side, per summed bin.
+    """
     wl = twin.spectrometer.wl
     centre = np.argmin(np.abs(wl[None, :] - twin.gratings.bragg_nm[:, None]), axis=1)
-    areas = np.empty((len(y), len(centre)))
-    for j, c in enumerate(centre):
-        lo, hi = max(c - half, 0), min(c + half + 1, len(wl))
-        side = np.r_[max(c - half - 3, 0):lo, hi:min(hi + 3, len(wl))]
-        bg = np.median(y[:, side], axis=1, keepdims=True)
-        areas[:, j] = np.sum(y[:, lo:hi] - bg, axis=1)
+    off = np.abs(np.arange(len(wl))[None, :] - centre[:, None])
+    side = (off > half) & (off <= half + 3)
+    bg = np.nanmedian(np.where(side[None], y[:, None, :], np.nan), axis=-1)
+    areas = twin.line_areas(y, half) - bg * (off <= half).sum(axis=1)
     return np.log(np.maximum(areas, 1.0))
 
 
@@ -204,7 +205,7 @@ def _response_factor(twin: Twin) -> np.ndarray:
     k = np.zeros((2, len(twin.cfg.fiber.plane_s), 2))
     k[0, :, 0], k[1, :, 0] = 0.5, -0.5
     power, _ = grating_response(twin.cfg, gr, k, np.zeros(2))
-    return np.log(power[0] / power[1]) / 1.0
+    return np.log(power[0] / power[1])    # over a curvature step of 1 1/m
 
 
 def _regress(z: np.ndarray, k: np.ndarray, rec: np.ndarray, n_rec: int):
@@ -283,17 +284,15 @@ class _Layout:
         return p
 
     def bounds(self, bragg0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        lo = self.pack({'bragg': bragg0 - 1.0, 'log_refl': np.full(self.n, np.log(1e-3)),
-                        'u': np.full((self.n, 2), -5.0),
-                        'log_gain': np.full((self.r, self.n), -3.0),
-                        'twist': np.full(self.r, -np.pi), 'rate': np.full(self.r, -10.0),
-                        'wl_offset': np.full(self.r, -0.5), 'log_bg': np.full(self.r, -5.0)})
-        hi = self.pack({'bragg': bragg0 + 1.0, 'log_refl': np.full(self.n, np.log(0.6)),
-                        'u': np.full((self.n, 2), 5.0),
-                        'log_gain': np.full((self.r, self.n), 3.0),
-                        'twist': np.full(self.r, np.pi), 'rate': np.full(self.r, 10.0),
-                        'wl_offset': np.full(self.r, 0.5), 'log_bg': np.full(self.r, 3.0)})
-        return lo, hi
+        limits = {'log_refl': (np.log(1e-3), np.log(0.6)), 'u': (-5.0, 5.0),
+                  'log_gain': (-3.0, 3.0), 'twist': (-np.pi, np.pi), 'rate': (-10.0, 10.0),
+                  'wl_offset': (-0.5, 0.5), 'log_bg': (-5.0, 3.0)}
+        shapes = {'log_refl': self.n, 'u': (self.n, 2), 'log_gain': (self.r, self.n),
+                  'twist': self.r, 'rate': self.r, 'wl_offset': self.r, 'log_bg': self.r}
+        lo, hi = ({'bragg': bragg0 + d, **{k: np.full(shapes[k], v[i])
+                                            for k, v in limits.items()}}
+                  for i, d in ((0, -1.0), (1, 1.0)))
+        return self.pack(lo), self.pack(hi)
 
 
 def _gratings_of(base: Gratings, v: dict, segments: np.ndarray, ds: float) -> Gratings:
@@ -305,8 +304,8 @@ def _gratings_of(base: Gratings, v: dict, segments: np.ndarray, ds: float) -> Gr
                                plane_segment=segments, plane_s=(segments + 0.5) * ds)
 
 
-def _session(twin: Twin, v: dict, r: int) -> Session:
-    neutral = twin.neutral_session()
+def _session(neutral: Session, v: dict, r: int) -> Session:
+    """Recording ``r``'s day constants of ``v`` on the neutral session (`Twin.neutral_session`)."""
     setup = dataclasses.replace(neutral.setup, twist_rate=float(v['rate'][r]),
                                 back_reflection=float(np.exp(v['log_bg'][r])))
     return dataclasses.replace(neutral, setup=setup, twist_offset=float(v['twist'][r]),
@@ -418,11 +417,12 @@ def fit_twin(ds: Dataset, preset: str = 'paper', config: TwinFitConfig | None = 
     t0 = time.perf_counter()
     data = _select(ds, fiber, config)
     n_rec = len(data.ids)
-    twin = Twin(cfg, int(sensors[0]), gratings=design_gratings(fiber))
+    design = design_gratings(fiber)
+    twin = Twin(cfg, int(sensors[0]), gratings=design)
     bragg0 = _bragg_init(twin, data.y.mean(axis=0))
-    twin = twin.with_gratings(dataclasses.replace(twin.gratings, bragg_nm=bragg0))
+    twin = twin.with_gratings(dataclasses.replace(design, bragg_nm=bragg0))
     say(f'{n_rec} recording(s), {len(data.y)} frames; Bragg comb found '
-        f'({np.mean(bragg0 - design_gratings(fiber).bragg_nm):+.3f} nm from the design)')
+        f'({np.mean(bragg0 - design.bragg_nm):+.3f} nm from the design)')
     segments, u, intercept, twist, rate = _planes_and_response(twin, data, config)
     ds_m = fiber.length / fiber.n_segments
     say(f'plane positions {np.round((segments + 0.5) * ds_m * 1e3, 1).tolist()} mm')
@@ -437,6 +437,7 @@ def fit_twin(ds: Dataset, preset: str = 'paper', config: TwinFitConfig | None = 
              'log_bg': np.zeros(n_rec)}
     weights = 1.0 / data.sigma[data.rec]
     drift = np.zeros((len(data.y), 5))
+    neutral = twin.neutral_session()
     rows = [np.flatnonzero(data.rec == r) for r in range(n_rec)]
 
     def model(p: np.ndarray, segs: np.ndarray) -> np.ndarray:
@@ -444,7 +445,7 @@ def fit_twin(ds: Dataset, preset: str = 'paper', config: TwinFitConfig | None = 
         trial = twin.with_gratings(_gratings_of(twin.gratings, v, segs, ds_m))
         out = np.empty_like(data.y)
         for r, idx in enumerate(rows):
-            out[idx] = trial.expected_spectra(data.kappa[idx], _session(trial, v, r), drift[idx],
+            out[idx] = trial.expected_spectra(data.kappa[idx], _session(neutral, v, r), drift[idx],
                                               polarization=False,
                                               line_gain=np.exp(v['log_gain'][r]))
         return out

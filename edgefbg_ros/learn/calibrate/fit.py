@@ -271,22 +271,22 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
     idx, seconds = select_seconds(ds, cfg.max_seconds)
     spectra = np.asarray(ds.spectra, np.float32)[idx]
     points = np.asarray(ds.points, np.float32)[idx]
-    n_tail = int(round(len(idx) * (1.0 - cfg.holdout)))
-    if n_tail < 10 or len(idx) - n_tail < 5:
+    tail = int(round(len(idx) * (1.0 - cfg.holdout)))
+    if tail < 10 or len(idx) - tail < 5:
         raise DatasetError(f'{len(idx)} calibration samples are too few (need >= 15); '
                            'record or allow more seconds')
     if not cfg.holdout_gap_s >= 0:
         raise ConfigError(f'holdout_gap_s must be >= 0, got {cfg.holdout_gap_s}')
-    gap = min(int(round(cfg.holdout_gap_s * len(idx) / seconds)), n_tail // 10)
-    n_fit = n_tail - gap
-    x_val, y_val = spectra[n_tail:], points[n_tail:]
+    gap = min(int(round(cfg.holdout_gap_s * len(idx) / seconds)), tail // 10)
+    n_fit = tail - gap
+    x_val, y_val = spectra[tail:], points[tail:]
     for part, y in (('fitted part', points[:n_fit]), ('held-out tail', y_val)):
         if not np.isfinite(y[:, -1]).all(axis=-1).any():
             raise DatasetError(f"the recording's {part} has no mocap markers of the tip: "
                                'calibration fits and checks itself on them')
     graph = OnnxGraph(base).eval()
     before = tip_median_mm(graph, x_val, y_val)
-    res = CalibrationResult(chosen, seconds, n_fit, len(idx) - n_tail, before, before, 0,
+    res = CalibrationResult(chosen, seconds, n_fit, len(idx) - tail, before, before, 0,
                             gap_samples=gap)
     meta = model_metadata(base)
     res.implausible_before = output_checks(predict_points(graph, x_val), None,
