@@ -7,8 +7,9 @@ then a third day (setup 2) whose source is ``--brighter`` brighter. The user's p
 README ("Your own fiber"): ``edgefbg train --init-from MODEL --init-scaling refit`` on the two
 days for ``--minutes`` (with ``--val``), ``edgefbg export --training-data`` (shape limits and
 input score of the user's recordings), then ``edgefbg calibrate`` on the first
-``--calibrate-seconds`` of the third day's first recording (its default corrections; with
-``--weights`` also with the fine-tune of every layer), scored on its second recording.
+``--calibrate-seconds`` of the third day's first recording (its default, ``auto``: the
+corrections and the fine-tune of every layer where it beats them on the tail by a quarter;
+with ``--corrections-alone`` also the corrections alone), scored on its second recording.
 
 ``--arms`` repeats the fine-tuning, export and calibration for each input scaling (issue 34
 item 3), ``NORMALIZATION[:C]``: ``train --input-normalization`` (``none``, the paper's raw
@@ -38,7 +39,7 @@ of the known days' new recordings. Then issue 34's targets, each with its measur
 
     .venv/bin/python benchmarks/bench_your_fiber.py [--minutes 5] [--seconds 30]
         [--recordings 4] [--sensor 3] [--preset paper] [--threads 2]
-        [--arms none,frame,frame:3,twin:frame] [--weights]
+        [--arms none,frame,frame:3,twin:frame] [--corrections-alone]
 
 The issue's own scenario used 8 recordings of 150 s, 30 min of fine-tuning and the smooth
 prior; the defaults here are smaller, so that one run takes minutes on 2 cores.
@@ -93,8 +94,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument('--twin-seconds', type=float, default=12.0,
                     help='twin arms: simulated seconds per day and epoch, in 4 recordings '
                     '(default 12)')
-    ap.add_argument('--weights', action='store_true',
-                    help='also calibrate with the fine-tune of every layer (+weights)')
+    ap.add_argument('--corrections-alone', action='store_true',
+                    help="also calibrate with the corrections alone (auto's fine-tune left out)")
     ap.add_argument('--seed', type=int, default=300)
     ap.add_argument('--threads', type=int, default=2)
     return ap
@@ -188,8 +189,8 @@ def main() -> int:
     return 0
 
 
-CALIBRATED = 'the third day after calibrate (input+frame)'
-WEIGHTS = 'the third day after calibrate --correction input+frame+weights'
+CALIBRATED = 'the third day after calibrate (auto)'
+WEIGHTS = 'the third day after calibrate --correction input+frame'
 
 
 def _arm(args, spec: str, work: Path, paths: dict, known: dict, cal, x3, y3) -> dict:
@@ -228,8 +229,8 @@ def _arm(args, spec: str, work: Path, paths: dict, known: dict, cal, x3, y3) -> 
         'new recordings of the known days': tip_errors(model.predict(known['spectra']),
                                                        known['points']),
         'the third day, uncalibrated': tip_errors(pred3, y3)}
-    for test, correction in ((CALIBRATED, None), (WEIGHTS, 'input+frame+weights'))[
-            :2 if args.weights else 1]:
+    for test, correction in ((CALIBRATED, None), (WEIGHTS, 'input+frame'))[
+            :2 if args.corrections_alone else 1]:
         out = work / f'calibrated_{norm}_{floor}_{correction is None}.onnx'
         cfg = CalibrationConfig(max_seconds=args.calibrate_seconds,
                                 **({} if correction is None else {'correction': correction}))

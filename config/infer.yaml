@@ -25,6 +25,7 @@
     max_curvature: 0.0        # 1/m; 0 = the model file's edgefbg.shape_limits (else the default)
     input_score_warn: 0.0     # input score above this = unlike training; 0 = the file's 99.9th percentile
     input_score_warn_fraction: 0.5  # WARN while more than this fraction of the window scores above it; 1 = off
+    tip_sigma_warn_m: 0.02    # a model with points_sigma: WARN while over half the window's tip sigmas exceed this (m)
     diagnostics_period: 1.0
     log_throttle_s: 2.0
     autostart: true           # configure + activate at start; false = wait for `ros2 lifecycle set`

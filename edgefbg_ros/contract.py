@@ -76,6 +76,13 @@ SPECTRA_STEP = BINS * 4
 
 MODEL_INPUT = 'spectra'
 MODEL_OUTPUT = 'points'
+MODEL_SIGMA_OUTPUT = 'points_sigma'
+"""Optional second output (§4): float32 ``[N, 21]`` (isotropic) or ``[N, 21, 3]`` standard
+deviations of the points in metres."""
+SIGMA_90 = 2.5003
+"""The 90 % point of an isotropic 3-D Gaussian's radius in sigmas (``sqrt(chi2.ppf(0.9, 3))``):
+a calibrated ``points_sigma`` has the tip within this many sigmas for ~90 % of never-seen
+samples (§4)."""
 MODEL_FORMAT_VERSION = '1'
 MODEL_METADATA_KEYS = (
     'format_version', 'wavelength_min_nm', 'wavelength_max_nm', 'bins', 'spectra_per_sample',

@@ -25,6 +25,7 @@ from edgefbg_ros.contract import (
     MODEL_INPUT,
     MODEL_METADATA_KEYS,
     MODEL_OUTPUT,
+    MODEL_SIGMA_OUTPUT,
     POINTS,
     SPECTRA_PER_SAMPLE,
     TARGET_SCALINGS,
@@ -73,6 +74,15 @@ def io_violations(inputs: Sequence, outputs: Sequence) -> list[str]:
             out.append(f"output '{MODEL_OUTPUT}' must be tensor(float), found {o.type}")
         if len(o.shape) != 3 or list(o.shape)[1:] != [POINTS, 3]:
             out.append(f"output '{MODEL_OUTPUT}' must be [N, {POINTS}, 3], found {list(o.shape)}")
+    for o in outputs[1:]:
+        if o.name != MODEL_SIGMA_OUTPUT:
+            out.append(f"outputs are '{MODEL_OUTPUT}' and optionally '{MODEL_SIGMA_OUTPUT}', "
+                       f'found {onames}')
+        elif o.type != 'tensor(float)':
+            out.append(f"output '{MODEL_SIGMA_OUTPUT}' must be tensor(float), found {o.type}")
+        elif len(o.shape) not in (2, 3) or list(o.shape)[1:] not in ([POINTS], [POINTS, 3]):
+            out.append(f"output '{MODEL_SIGMA_OUTPUT}' must be [N, {POINTS}] or "
+                       f'[N, {POINTS}, 3], found {list(o.shape)}')
     return out
 
 
@@ -183,8 +193,9 @@ def optional_violations(md: Mapping[str, str]) -> list[str]:
 def run_violations(session: ort.InferenceSession) -> list[str]:
     """Run a batch of 4 constant spectra; the output must be ``[4, 21, 3]`` and finite."""
     x = np.full((4, SPECTRA_PER_SAMPLE, BINS), PROBE_COUNTS, np.float32)
+    names = [o.name for o in session.get_outputs()]
     try:
-        y = session.run([MODEL_OUTPUT], {MODEL_INPUT: x})[0]
+        y, *sigma = session.run(names, {MODEL_INPUT: x})
     except Exception as exc:  # onnxruntime raises its own exception types
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         return [f'the graph fails when run on a batch of 4: {first}']
@@ -192,6 +203,12 @@ def run_violations(session: ort.InferenceSession) -> list[str]:
         return [f'a batch of 4 gives output shape {list(y.shape)}, not [4, {POINTS}, 3]']
     if not np.isfinite(y).all():
         return ['a batch of 4 constant spectra gives non-finite points']
+    for s in sigma:
+        if s.shape[:2] != (4, POINTS):
+            return [f"a batch of 4 gives '{MODEL_SIGMA_OUTPUT}' of shape {list(s.shape)}"]
+        if not (np.isfinite(s).all() and (s >= 0).all()):
+            return [f"a batch of 4 constant spectra gives '{MODEL_SIGMA_OUTPUT}' that is not "
+                    'finite and >= 0']
     return []
 
 

@@ -35,10 +35,18 @@ VERBS: dict[str, tuple[str, str]] = {
     'train': ('train', 'train a CNN / Siamese model'),
     'export': ('export', 'export a trained run to ONNX'),
     'calibrate': ('calibrate', 'adapt a model to a new setup from a short recording'),
+    'uncertainty': ('uncertainty', 'fit a model\'s sigma per shape on recordings it never saw'),
     'tune': ('tune', 'Hyperband search on Optuna'),
     'compare': ('compare', "reproduce the paper's study on a data set"),
     'demo': ('demo', 'live demo: sim driver -> inference node'),
 }
+
+
+def add_model_io(p: argparse.ArgumentParser, data_help: str) -> None:
+    """``--model MODEL_ONNX --data PATH... -o OUT_ONNX``: the verbs that rewrite a model file."""
+    p.add_argument('--model', required=True, metavar='MODEL_ONNX')
+    p.add_argument('--data', nargs='+', required=True, metavar='PATH', help=data_help)
+    p.add_argument('-o', '--output', required=True, metavar='OUT_ONNX')
 
 
 def _build_parser(verb: str | None) -> argparse.ArgumentParser:

@@ -10,10 +10,11 @@ frame (the day's twist of the fiber in its tube) are fitted on the first part of
 (:mod:`edgefbg_ros.learn.calibrate.fit`); the last ``--holdout`` part gives the before/after
 line and picks the best step. ``--correction bn`` (also) adapts the network's BatchNorm
 statistics to the day's spectra, kept only where that lowers the tail's error; ``head``
-re-trains the network's last dense layer after the others, kept likewise; ``weights`` a
-short fine-tune of every layer (pulled toward the shipped weights, within as many seconds of
-compute as of recording, ``--compute-seconds``), kept likewise: judge it on another recording
-of the day, where it did worse than the corrections alone on the twin (benchmarks/README.md).
+re-trains the network's last dense layer after the others, kept likewise; ``weights`` (in
+``auto``) a short fine-tune of every layer (pulled toward the shipped weights, within as many
+seconds of compute as of recording, ``--compute-seconds``), kept only where it lowers the
+tail by a quarter below the other corrections: a smaller gain on the tail was a loss on
+another recording of the day on the twin (benchmarks/README.md).
 Where the tail stays above 1.5x the model's known-day figure (its ``edgefbg.metrics``),
 calibrate says the day did not recover, records so in the file, and ``infer`` warns while
 serving it. Use at least 15 s (shorter was worse than none on the twin; a warning says so).
@@ -31,6 +32,7 @@ import sys
 import time
 from pathlib import Path
 
+from edgefbg_ros.cli import add_model_io
 from edgefbg_ros.data.dataset.load import load_dataset
 from edgefbg_ros.errors import EdgefbgError
 from edgefbg_ros.learn.calibrate.corrections import AUTO, MIN_RECOMMENDED_S, Correction
@@ -41,17 +43,14 @@ def add_parser(subparsers) -> None:
     """Register the ``calibrate`` verb."""
     p = subparsers.add_parser('calibrate', help='adapt a model to a new setup from a recording',
                               description=__doc__.split('\n\n')[0])
-    p.add_argument('--model', required=True, metavar='MODEL_ONNX')
-    p.add_argument('--data', nargs='+', required=True, metavar='PATH',
-                   help='.npz data set(s) or bag directories of the new setup, with mocap')
-    p.add_argument('-o', '--output', required=True, metavar='OUT_ONNX')
+    add_model_io(p, '.npz data set(s) or bag directories of the new setup, with mocap')
     p.add_argument('--max-seconds', type=float, default=None,
                    help='use at most the first S seconds of the recording (default: all)')
     p.add_argument('--holdout', type=float, default=None,
                    help='tail fraction held out for the before/after line (default 0.2)')
     p.add_argument('--correction', default=None, metavar='WHAT',
-                   help=f"'{AUTO}' (default: input, and frame where the model predicts "
-                   "curvature) or a '+'-joined list of "
+                   help=f"'{AUTO}' (default: input, frame where the model predicts "
+                   "curvature, weights where it beats them by a quarter) or a '+'-joined list of "
                    f"{[c.value for c in Correction]}: 'bn' BatchNorm statistics of the day's "
                    "spectra (kept where they help), 'input' per-bin gain and offset, 'frame' "
                    "rotation of the predicted curvature, 'head' the last dense layer re-trained, "
@@ -59,6 +58,9 @@ def add_parser(subparsers) -> None:
     p.add_argument('--compute-seconds', type=float, default=None, dest='compute_s',
                    help="wall-clock seconds the 'weights' fine-tune may take (default: the "
                    'seconds of recording used)')
+    p.add_argument('--weights-margin', type=float, default=None, dest='weights_margin',
+                   help="keep the 'weights' fine-tune only where it lowers the held-out tail by "
+                   'this fraction below the other corrections (default 0.25)')
     p.add_argument('--steps', type=int, default=None, help='optimizer steps (default 300)')
     p.add_argument('--lr', type=float, default=None, help='Adam step size (default 0.01)')
     p.add_argument('--l2', type=float, default=None,
@@ -82,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     if args.steps is not None and args.steps < 1:
         return fail(f'--steps must be >= 1, got {args.steps}')
     given = {k: getattr(args, k) for k in ('max_seconds', 'holdout', 'correction', 'steps',
-                                           'lr', 'l2', 'compute_s')
+                                           'lr', 'l2', 'compute_s', 'weights_margin')
              if getattr(args, k) is not None}
     try:
         cfg = dataclasses.replace(CalibrationConfig(), **given)

@@ -94,12 +94,14 @@ def _evaluate_model(path: str, name: str, ds, desc: str, out: Path, batch: int,
                     smoothing: SmoothingConfig) -> dict:
 
     model = load_model(path)
-    pred = predict(model, ds.spectra, batch=batch)
+    out_all = predict(model, ds.spectra, batch=batch, packed=True)
+    pred, sigma = out_all[..., :3], (out_all[..., 3:] if out_all.shape[-1] > 3 else None)
     info = {'model': f'{path} ({model_kind(path)})', 'data': desc}
     if smoothing.enabled:
         pred = smoothed(ds, pred, smoothing)
         info['smoothing_ms'] = smoothing.tau_ms
-    checks = output_checks(pred, ds.spectra, getattr(model, 'metadata', None))
+    checks = output_checks(pred, ds.spectra, getattr(model, 'metadata', None), sigma=sigma,
+                           truth=ds.points)
     write_report(out, name, pred, ds.points, info=info, checks=checks)
     print(f'{name}: {checks_line(checks)}')
     return _errors_of(out)

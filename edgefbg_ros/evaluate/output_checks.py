@@ -6,24 +6,52 @@ how many predictions are shapes the fiber cannot take, per reason
 (:class:`~edgefbg_ros.runtime.plausibility.ShapeLimits`: ``infer`` would not publish them), and
 how unlike the model's training data the spectra are
 (:class:`~edgefbg_ros.runtime.input_score.InputScore`: its median, 99th percentile and the
-fraction of samples above the model's threshold, where the file carries a score).
+fraction of samples above the model's threshold, where the file carries a score). For a
+model with ``points_sigma`` (§4) ``edgefbg evaluate`` adds how its sigma holds on the data
+(`uncertainty_summary`: the fraction of tips within ``SIGMA_90`` sigma, which a calibrated
+sigma keeps near 90 %, and the rank correlation of the tip's sigma with its error).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy import stats
 
+from edgefbg_ros.contract import SIGMA_90
 from edgefbg_ros.runtime.input_score import InputScore
 from edgefbg_ros.runtime.plausibility import ShapeLimits, reason_counts
 
 
+def uncertainty_summary(pred: np.ndarray, sigma: np.ndarray, truth: np.ndarray) -> dict:
+    """How a model's sigma ``[N, 21, c]`` (m) holds for predictions ``pred`` against ``truth``.
+
+    ``within_90``: the fraction of the tips (where the truth has one) whose error is below
+    ``SIGMA_90`` times the tip's sigma (per coordinate: their RMS); ``spearman``: the rank
+    correlation of the tip's sigma and error; medians in mm.
+    """
+    tip_sigma = np.sqrt(np.mean(np.asarray(sigma)[:, -1, :] ** 2, axis=-1))
+    err = np.linalg.norm(pred[:, -1] - truth[:, -1], axis=-1)
+    ok = np.isfinite(err) & np.isfinite(tip_sigma)
+    n = int(ok.sum())
+    if n < 2:
+        return {'n': n, 'within_90': None, 'spearman': None, 'tip_sigma_median_mm': None,
+                'tip_error_median_mm': None}
+    return {'n': n, 'within_90': float(np.mean(err[ok] <= SIGMA_90 * tip_sigma[ok])),
+            'spearman': (float(stats.spearmanr(tip_sigma[ok], err[ok]).statistic)
+                         if np.ptp(tip_sigma[ok]) > 0 else None),
+            'tip_sigma_median_mm': float(np.median(tip_sigma[ok]) * 1e3),
+            'tip_error_median_mm': float(np.median(err[ok]) * 1e3)}
+
+
 def output_checks(pred: np.ndarray, spectra: np.ndarray | None,
-                  metadata: dict[str, str] | None) -> dict:
+                  metadata: dict[str, str] | None, *, sigma: np.ndarray | None = None,
+                  truth: np.ndarray | None = None) -> dict:
     """``{'implausible': ..., 'input_score': ...}`` of predictions ``pred`` ``[N, 21, 3]``.
 
     ``spectra``: the inputs ``[N, 3, 125]`` (None: no input score, e.g. recorded shapes);
     ``metadata``: the model file's (without the key prefix; None or {}: a baseline or a run,
-    checked against the default limits and without an input score).
+    checked against the default limits and without an input score). With the model's
+    ``sigma`` and the ``truth``, also ``'uncertainty'`` (`uncertainty_summary`).
     """
     metadata = metadata or {}
     limits = ShapeLimits.from_metadata(metadata)
@@ -33,9 +61,12 @@ def output_checks(pred: np.ndarray, spectra: np.ndarray | None,
                    'fraction': float((codes > 0).mean()) if n else 0.0,
                    'by_reason': reason_counts(codes), 'limits': limits.source}
     score = InputScore.from_metadata(metadata)
-    return {'implausible': implausible,
-            'input_score': (score.summary(spectra) if score is not None and spectra is not None
-                            and len(spectra) else None)}
+    out = {'implausible': implausible,
+           'input_score': (score.summary(spectra) if score is not None and spectra is not None
+                           and len(spectra) else None)}
+    if sigma is not None and truth is not None:
+        out['uncertainty'] = uncertainty_summary(pred, sigma, truth)
+    return out
 
 
 def checks_line(checks: dict) -> str:
@@ -46,6 +77,14 @@ def checks_line(checks: dict) -> str:
             f"({why or 'none'}; limits: {imp['limits']})")
     s = checks['input_score']
     if s is None:
-        return text + '; no input score in the model file'
-    return (text + f"; input score median {s['median']:.4g}, {100 * s['above_threshold']:.1f} % "
-            f"of samples above the model's threshold {s['threshold']:.4g}")
+        text += '; no input score in the model file'
+    else:
+        text += (f"; input score median {s['median']:.4g}, {100 * s['above_threshold']:.1f} % "
+                 f"of samples above the model's threshold {s['threshold']:.4g}")
+    u = checks.get('uncertainty')
+    if u and u['within_90'] is not None:
+        rho = 'none' if u['spearman'] is None else f"{u['spearman']:.2f}"
+        text += (f"; tips within {SIGMA_90:.1f} sigma: {100 * u['within_90']:.1f} % (nominal 90), "
+                 f"tip sigma median {u['tip_sigma_median_mm']:.1f} mm, rank correlation with the "
+                 f'error {rho}')
+    return text

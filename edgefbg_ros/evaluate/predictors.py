@@ -69,10 +69,16 @@ def load_model(path: str | Path) -> Predictor:
     return load_run_predictor(path)
 
 
-def predict(model: Predictor, spectra: np.ndarray, batch: int = DEFAULT_BATCH) -> np.ndarray:
-    """Run ``model`` on ``spectra`` in batches; float32 ``[N, 21, 3]`` m."""
+def predict(model: Predictor, spectra: np.ndarray, batch: int = DEFAULT_BATCH, *,
+            packed: bool = False) -> np.ndarray:
+    """Run ``model`` on ``spectra`` in batches; float32 ``[N, 21, 3]`` m.
+
+    ``packed``: for a model file with ``points_sigma``, ``[N, 21, 3 + c]``, the sigmas after
+    each point (`ShapeModel.predict_packed`); other models give the points alone.
+    """
     spectra = np.asarray(spectra, dtype=np.float32)
-    parts = [np.asarray(model.predict(spectra[i:i + batch]), dtype=np.float32)
+    run = model.predict_packed if packed and getattr(model, 'has_sigma', False) else model.predict
+    parts = [np.asarray(run(spectra[i:i + batch]), dtype=np.float32)
              for i in range(0, len(spectra), batch)]
     if not parts:
         return np.empty((0, POINTS, 3), np.float32)

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseArray
+from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
 from nav_msgs.msg import Path
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import Image
@@ -50,6 +50,7 @@ from edgefbg_ros.contract import (
     TOPIC_PATH,
     TOPIC_SHAPE,
     TOPIC_SPECTRA,
+    TOPIC_TIP,
     TOPIC_WAVELENGTHS,
     node_topic,
 )
@@ -67,7 +68,7 @@ from edgefbg_ros.nodes.common import (
     take_pending,
 )
 from edgefbg_ros.nodes.diagnostics import diagnostic_array
-from edgefbg_ros.nodes.shape_cdr import ShapeCdr
+from edgefbg_ros.nodes.shape_cdr import ShapeCdr, TipCdr
 from edgefbg_ros.params import check_fields
 from edgefbg_ros.params import doc as _doc
 from edgefbg_ros.runtime.batching import LATE_POLICIES, POLICIES, BatchConfig, BatchRunner
@@ -162,6 +163,11 @@ class InferConfig:
     input_score_warn_fraction: float = field(default=DEFAULT_WARN_FRACTION, metadata=_doc(
         '/diagnostics warns while more than this fraction of the frames in its window score '
         'above input_score_warn; 1 = off', ge=0.0, le=1.0, live=True))
+    tip_sigma_warn_m: float = field(default=0.02, metadata=_doc(
+        "for a model with points_sigma: /diagnostics warns while more than half of its "
+        "window's shapes have a tip sigma above this (m; 0.02: the tip's 90 % radius, "
+        '2.5 sigma, above 50 mm); the shapes are still published, /fbg/tip carries the sigma; '
+        '0 = warn on every shape', ge=0.0, live=True))
     diagnostics_period: float = field(default=1.0, metadata=_doc(
         'seconds between /diagnostics', gt=0.0))
     log_throttle_s: float = field(default=2.0, metadata=_doc(
@@ -229,7 +235,7 @@ class InferNode(ManagedNode):
                                                check=self.switch_model)
         self.model: ShapeModel | None = None
         self.gate = self.runner = self.sink = self.health = None
-        self.pub_shape = self.pub_path = self.pub_diag = self.sub_spectra = None
+        self.pub_shape = self.pub_path = self.pub_tip = self.pub_diag = self.sub_spectra = None
         self._sub_wavelengths = self._diag_timer = None
         self._wavelengths = None
         """The axis last received on /fbg/wavelengths (a new model is checked against it)."""
@@ -283,6 +289,9 @@ class InferNode(ManagedNode):
             PoseArray, node_topic(TOPIC_SHAPE), SHAPE_QOS, qos_overriding_options=overrides)
         self.pub_path = self.create_lifecycle_publisher(
             Path, node_topic(TOPIC_PATH), SHAPE_QOS, qos_overriding_options=overrides)
+        self.pub_tip = self.create_lifecycle_publisher(
+            PoseWithCovarianceStamped, node_topic(TOPIC_TIP), SHAPE_QOS,
+            qos_overriding_options=overrides)
         self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS,
                                               DIAGNOSTICS_QOS)
         self.runner.start()
@@ -304,8 +313,10 @@ class InferNode(ManagedNode):
         self.sink = ShapeSink(ShapeCdr(cfg.frame_id).fill, self._publish_shape,
                               lambda: clock.now().nanoseconds, self._on_nonfinite,
                               cfg.smoothing(), limits=cfg.shape_limits(model.metadata),
-                              on_implausible=self._on_implausible)
-        self.runner = BatchRunner(model.predict, self.sink, cfg.batch_config(),
+                              on_implausible=self._on_implausible,
+                              publish_tip=self._publisher_of_tip(),
+                              tip_sigma_warn=cfg.tip_sigma_warn_m)
+        self.runner = BatchRunner(model.predict_packed, self.sink, cfg.batch_config(),
                                   on_error=self._on_model_error)
         self.runner.cost.seed(costs)
         self.health = InferHealth(self.gate, self.runner, self.sink, model, cfg,
@@ -334,12 +345,12 @@ class InferNode(ManagedNode):
             self.destroy_timer(self._diag_timer)
         if self._sub_wavelengths is not None:
             self.destroy_subscription(self._sub_wavelengths)
-        for pub in (self.pub_shape, self.pub_path):
+        for pub in (self.pub_shape, self.pub_path, self.pub_tip):
             if pub is not None:
                 self.destroy_lifecycle_publisher(pub)
         if self.pub_diag is not None:
             self.destroy_publisher(self.pub_diag)
-        self.pub_shape = self.pub_path = self.pub_diag = None
+        self.pub_shape = self.pub_path = self.pub_tip = self.pub_diag = None
         self._sub_wavelengths = self._diag_timer = self._wavelengths = None
         self.model = self.gate = self.runner = self.sink = self.health = None
 
@@ -380,13 +391,14 @@ class InferNode(ManagedNode):
         self.runner.configure(cfg.batch_config())
         self.sink.set_smoothing(cfg.smoothing())
         self.sink.set_limits(cfg.shape_limits(self.model.metadata))
+        self.sink.set_tip_sigma_warn(cfg.tip_sigma_warn_m)
         self.gate.input_score.set_threshold(cfg.input_score_warn)
         self.health.config = cfg
 
     def _swap(self, model: ShapeModel, costs: dict) -> str:
         """Serve with ``model`` from the next model call on; the log line of the switch."""
         old = self.model
-        self.runner.swap_model(model.predict, costs)
+        self.runner.swap_model(model.predict_packed, costs)
         self.gate.set_model(model.check_wavelengths, training_noise(model.metadata),
                             self._wavelengths)
         self.sink.set_limits(self.config.shape_limits(model.metadata))
@@ -477,6 +489,14 @@ class InferNode(ManagedNode):
     def _publish_shape(self, shape: bytes, path: bytes) -> None:
         self.pub_shape.publish(shape)
         self.pub_path.publish(path)
+
+    def _publisher_of_tip(self):
+        """``/fbg/tip``'s publish for the sink: the tip pose and its covariance, serialized."""
+        encode = TipCdr(self.config.frame_id).fill
+
+        def publish(position, quat, variance, stamp_ns: int) -> None:
+            self.pub_tip.publish(encode(position, quat, variance, stamp_ns))
+        return publish
 
     def _publish_diagnostics(self) -> None:
         values = self.health.values()

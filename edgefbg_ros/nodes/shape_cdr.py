@@ -1,4 +1,6 @@
-"""Serialized PoseArray/Path for the shape topics, filled from numpy without per-pose Python.
+"""Serialized shape messages (PoseArray, Path, the tip's pose), filled from numpy.
+
+Without per-pose Python; the tip's ``PoseWithCovarianceStamped`` (`TipCdr`) likewise.
 
 Why not fill reused Python messages and ``publish(msg)``: rclpy converts every nested Python
 message to C on publish, pose by pose, which costs a sizeable part of a model call even when
@@ -15,7 +17,7 @@ from __future__ import annotations
 import struct
 
 import numpy as np
-from geometry_msgs.msg import Pose, PoseArray, PoseStamped
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Path
 from rclpy.serialization import serialize_message
 
@@ -116,3 +118,47 @@ class ShapeCdr:
         self._path[self._path_stamp] = stamp_bytes
         self._path[self._path_poses] = pose_bytes
         return self._pa.tobytes(), self._path.tobytes()
+
+
+ORIENTATION_VARIANCE_UNKNOWN = 1.0e6
+"""rad², the orientation block's diagonal of ``/fbg/tip``: the model estimates the position's
+uncertainty only (docs/design.md §3), and a variance this large says the orientation carries
+no information to a filter that fuses the pose."""
+
+
+class TipCdr:
+    """A reusable CDR buffer of ``/fbg/tip`` (``geometry_msgs/PoseWithCovarianceStamped``).
+
+    ``fill(position [3] m, quat [4] xyzw, position_variance [3] m², stamp_ns)`` returns the
+    bytes for ``Publisher.publish``: the position block of the covariance is diagonal with
+    ``position_variance``, the orientation block :data:`ORIENTATION_VARIANCE_UNKNOWN`, the rest
+    zero (layout found as :class:`ShapeCdr` finds it).
+    """
+
+    def __init__(self, frame_id: str = FRAME_ID) -> None:
+        msg = PoseWithCovarianceStamped()
+        msg.header.frame_id = frame_id
+        msg.header.stamp.sec, msg.header.stamp.nanosec = _SEC0, _NSEC0
+        msg.pose.pose = _sentinel_pose(0)
+        msg.pose.covariance = [_sentinel(1, j) for j in range(36)]
+        self._buf = np.frombuffer(bytearray(serialize_message(msg)), np.uint8)
+        b = self._buf.tobytes()
+        self._stamp = _byte_index(_find_all(b, [struct.pack('<iI', _SEC0, _NSEC0)]), 8)
+        self._pose = _byte_index(_find_all(b, [struct.pack('<d', _sentinel(0, 0))]), 56)
+        self._cov = _byte_index(_find_all(b, [struct.pack('<d', _sentinel(1, 0))]), 288)
+        self._pose7 = np.zeros(7, '<f8')
+        self._cov36 = np.zeros((6, 6), '<f8')
+        self._cov36[[3, 4, 5], [3, 4, 5]] = ORIENTATION_VARIANCE_UNKNOWN
+        self._stamp2 = np.zeros(2, '<i4')
+
+    def fill(self, position: np.ndarray, quat: np.ndarray, position_variance: np.ndarray,
+             stamp_ns: int) -> bytes:
+        """Write one tip pose; return an immutable copy for publishing."""
+        self._stamp2[:] = divmod(int(stamp_ns), 1_000_000_000)
+        self._pose7[:3] = position
+        self._pose7[3:] = quat
+        self._cov36[[0, 1, 2], [0, 1, 2]] = position_variance
+        self._buf[self._stamp] = self._stamp2.view(np.uint8)
+        self._buf[self._pose] = self._pose7.view(np.uint8)
+        self._buf[self._cov] = self._cov36.view(np.uint8).ravel()
+        return self._buf.tobytes()

@@ -123,7 +123,8 @@ more than a check of one shape)."""
 class BatchRunner:
     """Runs ``predict`` over submitted frames on a worker thread and hands results to a sink.
 
-    ``predict``: ``[n,3,125] float32 -> [n,21,3] float32`` (e.g. ``ShapeModel.predict``).
+    ``predict``: ``[n,3,125] float32 -> [n,21,3(+c)] float32`` (e.g. ``ShapeModel.predict``,
+    or ``ShapeModel.predict_packed`` for points with their sigmas, `sink.ShapeSink`).
     A sample whose prediction is not finite is passed with ``valid=False`` and counted in
     ``nonfinite``; the sink must not publish it. A call (or a sink) that raises loses its
     frames (counted in ``failed``, the call in ``errors``) and is reported to

@@ -73,14 +73,15 @@ def build_dummy_model(path: str | Path, *, input_name: str = 'spectra',
                       points: int = POINTS, batch: int | str = 'N',
                       input_dtype: int = 1, extra_output: bool = False,
                       opset: int = 17, flat_batch: int = -1, work: int = 0,
-                      fail_above: float | None = None,
+                      fail_above: float | None = None, sigma: float | None = None,
                       **metadata_overrides: str | None) -> Path:
     """Write a dummy model to ``path`` and return the path.
 
     ``metadata_overrides`` are keys without the ``edgefbg.`` prefix; ``None`` removes a key.
     ``input_dtype=onnx.TensorProto.DOUBLE`` makes a float64 input (default 1 = FLOAT);
     ``batch=1`` fixes the batch; ``flat_batch``, ``work``, ``fail_above``: see the module
-    docstring.
+    docstring; ``sigma=S`` adds a ``points_sigma`` output ``[N, 21]`` of S m everywhere
+    (negative: ``[N, 20]``, a wrong shape); ``extra_output`` an output §4 does not have.
     """
     import onnx
     from onnx import TensorProto, helper, numpy_helper
@@ -137,6 +138,24 @@ def build_dummy_model(path: str | Path, *, input_name: str = 'spectra',
         nodes.append(helper.make_node('Identity', [out_in], ['features']))
         outputs.append(helper.make_tensor_value_info('features', TensorProto.FLOAT,
                                                      [batch, points * 3]))
+    if sigma is not None:
+        # points_sigma (§4): |lin_b| per coordinate's first column + sigma, per point
+        width = points if sigma >= 0 else points - 1
+        inits += [numpy_helper.from_array(np.array([-1, points, 3], np.int64), 'sig_shape'),
+                  numpy_helper.from_array(np.array([0], np.int64), 'sig_start'),
+                  numpy_helper.from_array(np.array([width], np.int64), 'sig_end'),
+                  numpy_helper.from_array(np.array([1], np.int64), 'sig_axis'),
+                  numpy_helper.from_array(np.array(abs(sigma), np.float32), 'sig_floor'),
+                  numpy_helper.from_array(np.array([2], np.int64), 'sig_red')]
+        nodes += [helper.make_node('Reshape', [out_in, 'sig_shape'], ['sig_pts']),
+                  helper.make_node('ReduceSum', ['sig_pts', 'sig_red'], ['sig_sum'], keepdims=0),
+                  helper.make_node('Slice', ['sig_sum', 'sig_start', 'sig_end', 'sig_axis'],
+                                   ['sig_cut']),
+                  helper.make_node('Mul', ['sig_cut', 'zero_s'], ['sig_zero']),
+                  helper.make_node('Add', ['sig_zero', 'sig_floor'], ['points_sigma'])]
+        inits.append(numpy_helper.from_array(np.array(0.0, np.float32), 'zero_s'))
+        outputs.append(helper.make_tensor_value_info('points_sigma', TensorProto.FLOAT,
+                                                     [batch, width]))
     graph = helper.make_graph(
         nodes, 'edgefbg_dummy',
         [helper.make_tensor_value_info(input_name, input_dtype, [batch, spectra, bins])],

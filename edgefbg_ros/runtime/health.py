@@ -29,10 +29,14 @@ from edgefbg_ros.runtime.gate import IMPLAUSIBLE_KEYS, REJECT_REASONS, FrameGate
 from edgefbg_ros.runtime.input_score import DEFAULT_WARN_FRACTION
 from edgefbg_ros.runtime.sink import ShapeSink
 
+TIP_SIGMA_WARN_FRACTION = 0.5
+"""/diagnostics warns while more than this fraction of the window's shapes had a tip sigma
+above the node's ``tip_sigma_warn_m``."""
 DIAGNOSTICS_WINDOW_PERIODS = 5
 """/diagnostics judges rejections, drops and model errors over the last this many periods."""
 WINDOWED = ('rejected', 'dropped', 'model_errors', 'budget_misses', 'lost_in_transport',
-            'implausible', *IMPLAUSIBLE_KEYS, 'input_scored', 'input_score_high')
+            'implausible', *IMPLAUSIBLE_KEYS, 'input_scored', 'input_score_high', 'tip_sigmas',
+            'tip_sigma_high')
 """The totals whose growth over the window decides the level."""
 
 
@@ -179,6 +183,11 @@ class InferHealth:
             'input_score_threshold': gate.input_score.threshold,
             'input_scored': gate.input_score.scored,
             'input_score_high': gate.input_score.high,
+            **{f'tip_sigma_{k}{"" if k == "high_fraction" else "_m"}': v
+               for k, v in sink.tip_sigma.recent().items()},
+            'tip_sigma_warn_m': sink.tip_sigma.threshold,
+            'tip_sigmas': sink.tip_sigma.count,
+            'tip_sigma_high': sink.tip_sigma.high,
             'pending': r.pending,
             'model_calls': r.calls,
             'mean_batch': r.processed / r.calls if r.calls else 0.0,
@@ -201,7 +210,9 @@ class InferHealth:
         ERROR while the wavelengths mismatch or model calls failed in the window, WARN while
         the model gave shapes the fiber cannot take in it (not published), while frames were
         rejected or dropped in it, while more than ``input_score_warn_fraction`` of its frames
-        scored above the input-score threshold (an input unlike the training data), or while
+        scored above the input-score threshold (an input unlike the training data), while more
+        than half of its shapes had a tip sigma above ``tip_sigma_warn_m`` (a model with
+        ``points_sigma``), or while
         the spectra are noisier than the model was trained for (``noise_warn_ratio``), or while
         it serves a calibration that did not recover its day (`unrecovered_calibration`), else
         OK (docs/design.md §3).
@@ -230,6 +241,11 @@ class InferHealth:
                             f'last {window:g} s scored above '
                             f"{values['input_score_threshold']:.4g}: a new day or setup? "
                             'calibrate the model on it (edgefbg calibrate)')
+        shapes, high = recent['tip_sigmas'], recent['tip_sigma_high']
+        if shapes and high > TIP_SIGMA_WARN_FRACTION * shapes:
+            return 'warn', (f'uncertain shapes: the tip sigma of {high} of {shapes} shapes in the '
+                            f"last {window:g} s above {values['tip_sigma_warn_m'] * 1e3:.1f} mm "
+                            f"(median {values['tip_sigma_p50_m'] * 1e3:.1f} mm; /fbg/tip)")
         ratio, limit = values['noise_ratio'], self.config.noise_warn_ratio
         if limit and ratio > limit:
             return 'warn', (f'read-out noise {ratio:.2f}x that of the model\'s training '

@@ -41,6 +41,7 @@ import numpy as np
 
 from edgefbg_ros.errors import DatasetError, ModelContractError
 from edgefbg_ros.runtime.normalization import frame_normalized
+from edgefbg_ros.runtime.stats import ThresholdWindow
 
 METADATA_KEY = 'input_score'
 """``edgefbg.`` metadata key (without the prefix): the fitted score, a JSON object."""
@@ -309,42 +310,47 @@ class InputScoreMonitor:
     def __init__(self, score: InputScore | None, threshold: float | None = None,
                  frames: int = 200) -> None:
         self.score = score
-        self.threshold = math.nan
+        self._window = ThresholdWindow(size=frames)
         self.set_threshold(threshold)
-        self._recent = np.full(int(frames), np.nan)
-        self.scored = 0
-        self.high = 0
 
     @property
     def enabled(self) -> bool:
         return self.score is not None
 
+    @property
+    def threshold(self) -> float:
+        """The score above which a frame counts as high (NaN without a score)."""
+        return self._window.threshold
+
+    @property
+    def scored(self) -> int:
+        """Frames scored since start or the last reset."""
+        return self._window.count
+
+    @property
+    def high(self) -> int:
+        """Of those, the frames above the threshold."""
+        return self._window.high
+
     def reset(self) -> None:
         """No frame scored (the node's ``~/reset``); the score and threshold hold."""
-        self._recent[:] = np.nan
-        self.scored = self.high = 0
+        self._window.reset()
 
     def set_threshold(self, threshold: float | None) -> None:
         """Count frames above ``threshold`` from now on (None or 0: the model's own)."""
         if self.score is None:
-            self.threshold = math.nan
+            self._window.threshold = math.nan
         else:
-            self.threshold = float(threshold) if threshold else self.score.threshold
+            self._window.threshold = float(threshold) if threshold else self.score.threshold
 
     def add(self, frame: np.ndarray) -> float:
         """Score one admitted frame ``[k, bins]``; its score (nan when there is no score)."""
         if self.score is None:
             return math.nan
         s = self.score.frame(frame)
-        self._recent[self.scored % len(self._recent)] = s
-        self.scored += 1
-        self.high += s > self.threshold
+        self._window.add(s)
         return s
 
     def recent(self) -> dict[str, float]:
         """Median, 99th percentile and fraction above the threshold of the recent scores."""
-        s = self._recent[:min(self.scored, len(self._recent))]
-        if not len(s):
-            return {'p50': math.nan, 'p99': math.nan, 'high_fraction': math.nan}
-        return {'p50': float(np.median(s)), 'p99': float(np.percentile(s, 99)),
-                'high_fraction': float(np.mean(s > self.threshold))}
+        return self._window.recent()

@@ -29,6 +29,7 @@ from edgefbg_ros.contract import (
     METADATA_PREFIX,
     MODEL_INPUT,
     MODEL_OUTPUT,
+    MODEL_SIGMA_OUTPUT,
     POINTS,
     SPECTRA_PER_SAMPLE,
 )
@@ -109,6 +110,10 @@ class ShapeModel:
         self.sha256 = digest
         self.model_id = f'{self.path.stem}@{digest[:12]}'
         self._output_names = [MODEL_OUTPUT]
+        sigma = [o for o in self.session.get_outputs() if o.name == MODEL_SIGMA_OUTPUT]
+        self.sigma_columns = 0 if not sigma else (1 if len(sigma[0].shape) == 2 else 3)
+        """Columns of :meth:`predict_packed` after the 3 of a point: 1 (an isotropic sigma),
+        3 (one per coordinate), 0 (the model has no ``points_sigma``, docs/design.md §4)."""
         self._run_options = ort.RunOptions()
         self._run_options.log_severity_level = 4  # a failed call raises; callers report it
         self.warmup(PROBE_BATCHES)
@@ -154,21 +159,57 @@ class ShapeModel:
                     f'({want[0]:.1f}..{want[-1]:.1f} nm, {want.size} bins)')
         return None
 
-    def predict(self, spectra: np.ndarray) -> np.ndarray:
-        """Run the model: float32 ``[N, 3, 125]`` raw counts -> float32 ``[N, 21, 3]`` m.
-
-        Any N: more than `PREDICT_CHUNK` samples run in chunks of that size.
-        """
+    @staticmethod
+    def _checked(spectra: np.ndarray) -> np.ndarray:
         x = np.ascontiguousarray(spectra, dtype=np.float32)
         if x.ndim == 2:
             x = x[None]
         if x.ndim != 3 or x.shape[1:] != (SPECTRA_PER_SAMPLE, BINS):
             raise ValueError(f'spectra must be [N, {SPECTRA_PER_SAMPLE}, {BINS}], '
                              f'got {list(x.shape)}')
+        return x
+
+    def predict(self, spectra: np.ndarray) -> np.ndarray:
+        """Run the model: float32 ``[N, 3, 125]`` raw counts -> float32 ``[N, 21, 3]`` m.
+
+        Any N: more than `PREDICT_CHUNK` samples run in chunks of that size.
+        """
+        x = self._checked(spectra)
         if len(x) > PREDICT_CHUNK:
             return np.concatenate([self._run(x[i:i + PREDICT_CHUNK])
                                    for i in range(0, len(x), PREDICT_CHUNK)])
         return self._run(x)
+
+    @property
+    def has_sigma(self) -> bool:
+        """Whether the model gives ``points_sigma`` (docs/design.md §4)."""
+        return self.sigma_columns > 0
+
+    def predict_packed(self, spectra: np.ndarray) -> np.ndarray:
+        """Points and their sigmas in one array: ``[N, 21, 3 + sigma_columns]`` m.
+
+        What the inference node's batch runner carries from the model to the shape sink
+        (:mod:`edgefbg_ros.runtime.sink`), one array per call so a sample whose sigma is not
+        finite counts as a non-finite prediction. A model without ``points_sigma`` gives the
+        points alone, as :meth:`predict`.
+        """
+        if not self.has_sigma:
+            return self.predict(spectra)
+        x = self._checked(spectra)
+        out = [self._run_both(x[i:i + PREDICT_CHUNK]) for i in range(0, len(x), PREDICT_CHUNK)]
+        return np.concatenate(out) if len(out) != 1 else out[0]
+
+    def _run_both(self, x: np.ndarray) -> np.ndarray:
+        y, sigma = self.session.run([MODEL_OUTPUT, MODEL_SIGMA_OUTPUT], {MODEL_INPUT: x},
+                                    self._run_options)
+        n = x.shape[0]
+        if y.shape != (n, POINTS, 3) or sigma.shape[:2] != (n, POINTS):
+            raise ModelContractError(f'{self.path.name}: output shapes {list(y.shape)} and '
+                                     f'{list(sigma.shape)} for a batch of {n}, expected '
+                                     f'[{n}, {POINTS}, 3] and [{n}, {POINTS}(, 3)]')
+        sigma = sigma.reshape(n, POINTS, self.sigma_columns)
+        # a negative sigma is as wrong as a NaN one: it reaches the sink as non-finite
+        return np.concatenate([y, np.where(sigma >= 0, sigma, np.nan)], axis=-1)
 
     def _run(self, x: np.ndarray) -> np.ndarray:
         y = self.session.run(self._output_names, {MODEL_INPUT: x}, self._run_options)[0]
@@ -193,7 +234,7 @@ class ShapeModel:
             for _ in range(1 + max(0, int(repeats))):
                 t0 = time.perf_counter()
                 try:
-                    self.predict(x)
+                    self.predict_packed(x)
                 except ModelContractError:
                     raise
                 except Exception as exc:  # onnxruntime raises its own exception types

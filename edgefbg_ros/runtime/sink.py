@@ -12,6 +12,15 @@ tangent, :func:`~edgefbg_ros.runtime.poses.tangent_quaternions`), encodes each s
 and keeps the output side of ``/diagnostics``: the latency from stamp to publish, the node's
 own processing time, the output rate and the ``published`` count.
 
+A model with ``points_sigma`` (docs/design.md §4) hands the sink packed predictions
+``[n, 21, 3 + c]`` (:meth:`~edgefbg_ros.runtime.onnx_model.ShapeModel.predict_packed`): the
+points, then one sigma per point (c = 1) or per coordinate (c = 3), in metres. For each shape
+published the sink also hands the tip's position, orientation and position variance to
+``publish_tip`` (``/fbg/tip``, §3) and counts the tip's sigma against ``tip_sigma_warn``
+(:class:`~edgefbg_ros.runtime.stats.ThresholdWindow`; the tip's sigma is the RMS over the
+coordinates). The sigma is the model's, for the unsmoothed shape: what ``smoothing_ms`` does
+to the error (less noise, more lag) is not in it.
+
 No ROS here: the encoder (the node's :class:`~edgefbg_ros.nodes.shape_cdr.ShapeCdr`), the
 publishers and the ROS clock come in as callables.
 """
@@ -26,10 +35,12 @@ import numpy as np
 from edgefbg_ros.runtime.plausibility import REASONS, ShapeLimits
 from edgefbg_ros.runtime.poses import tangent_quaternions
 from edgefbg_ros.runtime.smoothing import ShapeSmoother, SmoothingConfig
-from edgefbg_ros.runtime.stats import LatencyStats, RateMeter
+from edgefbg_ros.runtime.stats import LatencyStats, RateMeter, ThresholdWindow
 
 Encoder = Callable[[np.ndarray, np.ndarray, int], tuple[bytes, bytes]]
 """``encode(points [21,3] m, quats [21,4] xyzw, stamp_ns) -> (posearray, path)`` bytes."""
+TipPublisher = Callable[[np.ndarray, np.ndarray, np.ndarray, int], None]
+"""``publish_tip(position [3] m, quat [4] xyzw, position_variance [3] m², stamp_ns)``."""
 
 
 class ShapeSink:
@@ -42,7 +53,8 @@ class ShapeSink:
     runner's ``received`` values, for processing time. ``limits``: what a shape of the fiber
     can be (None: every finite shape is published); ``on_implausible(reason, n)``: ``n`` shapes
     of a call broke ``reason`` and are left out (e.g. the gate's
-    :meth:`~edgefbg_ros.runtime.gate.FrameGate.refuse_implausible`).
+    :meth:`~edgefbg_ros.runtime.gate.FrameGate.refuse_implausible`). ``publish_tip`` and
+    ``tip_sigma_warn`` (m): for packed predictions with sigmas (module docstring).
     """
 
     def __init__(self, encode: Encoder, publish: Callable[[bytes, bytes], None],
@@ -50,7 +62,9 @@ class ShapeSink:
                  smoothing: SmoothingConfig | None = None,
                  clock: Callable[[], float] = time.perf_counter,
                  limits: ShapeLimits | None = None,
-                 on_implausible: Callable[[str, int], None] | None = None) -> None:
+                 on_implausible: Callable[[str, int], None] | None = None,
+                 publish_tip: TipPublisher | None = None,
+                 tip_sigma_warn: float = float('nan')) -> None:
         self.encode = encode
         self.publish = publish
         self.now_ns = now_ns
@@ -65,6 +79,9 @@ class ShapeSink:
         """Seconds from a frame's arrival at the node to its shape's publishing."""
         self.output_rate = RateMeter()
         self.published = 0
+        self.publish_tip = publish_tip
+        self.tip_sigma = ThresholdWindow(tip_sigma_warn)
+        """The tip's sigma (m) of each shape published, against ``tip_sigma_warn``."""
 
     def set_smoothing(self, smoothing: SmoothingConfig) -> None:
         """Smooth the shapes of the calls that follow with ``smoothing`` (any thread).
@@ -87,6 +104,7 @@ class ShapeSink:
         self.processing.reset()
         self.output_rate.reset()
         self.published = 0
+        self.tip_sigma.reset()
 
     def set_limits(self, limits: ShapeLimits | None) -> None:
         """Check the shapes of the calls that follow against ``limits`` (None: off; any thread).
@@ -102,7 +120,11 @@ class ShapeSink:
         (:data:`~edgefbg_ros.runtime.batching.ResultSink`).
         """
         limits = self.limits
-        return None if limits is None or not len(points) else limits.check(points)
+        return None if limits is None or not len(points) else limits.check(points[..., :3])
+
+    def set_tip_sigma_warn(self, threshold: float) -> None:
+        """Count the shapes whose tip sigma is above ``threshold`` (m) from now on."""
+        self.tip_sigma.threshold = float(threshold)
 
     def __call__(self, points: np.ndarray, stamps: np.ndarray, valid: np.ndarray,
                  received: np.ndarray, codes: np.ndarray | None = None) -> None:
@@ -127,10 +149,18 @@ class ShapeSink:
             points, stamps, received = points[keep], stamps[keep], received[keep]
         if len(points) == 0:
             return
-        points = self.smoother.apply(points, stamps)
+        sigma = points[:, -1, 3:] if points.shape[-1] > 3 else None
+        points = self.smoother.apply(points[..., :3], stamps)
         quats = tangent_quaternions(points)
+        if sigma is not None:
+            variance = np.broadcast_to(sigma ** 2, (len(points), 3))
+            tip_sigma = np.sqrt(variance.mean(axis=1))
         for k in range(len(points)):
             self.publish(*self.encode(points[k], quats[k], stamps[k]))
+            if sigma is not None:
+                if self.publish_tip is not None:
+                    self.publish_tip(points[k, -1], quats[k, -1], variance[k], int(stamps[k]))
+                self.tip_sigma.add(float(tip_sigma[k]))
             self.latency.add((self.now_ns() - int(stamps[k])) * 1e-9)
             self.processing.add(self.clock() - received[k])
         self.published += len(points)

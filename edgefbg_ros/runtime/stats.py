@@ -110,3 +110,39 @@ class RateMeter:
                 span = now - float(recent.min())
         return recent.size / span if span > 1e-3 else 0.0
 
+
+
+class ThresholdWindow:
+    """Values against a threshold: running totals and the recent values' percentiles.
+
+    ``count`` and ``high`` (values above ``threshold``) run since start or the last reset, so
+    ``/diagnostics`` judges their growth over its window (``health.RecentCounts``); the last
+    ``size`` values give the recent median, 99th percentile and fraction above. A NaN
+    threshold counts nothing as high. Used for the input score per frame
+    (``input_score.InputScoreMonitor``) and the tip's sigma per shape (``sink.ShapeSink``).
+    """
+
+    def __init__(self, threshold: float = float('nan'), size: int = 200) -> None:
+        self.threshold = float(threshold)
+        self._recent = np.full(int(size), np.nan)
+        self.count = 0
+        self.high = 0
+
+    def reset(self) -> None:
+        """No value recorded; the threshold holds."""
+        self._recent[:] = np.nan
+        self.count = self.high = 0
+
+    def add(self, value: float) -> None:
+        """Record one value."""
+        self._recent[self.count % len(self._recent)] = value
+        self.count += 1
+        self.high += value > self.threshold
+
+    def recent(self) -> dict[str, float]:
+        """Median, 99th percentile and fraction above the threshold of the recent values."""
+        v = self._recent[:min(self.count, len(self._recent))]
+        if not len(v):
+            return {'p50': float('nan'), 'p99': float('nan'), 'high_fraction': float('nan')}
+        return {'p50': float(np.median(v)), 'p99': float(np.percentile(v, 99)),
+                'high_fraction': float(np.mean(v > self.threshold))}

@@ -331,8 +331,8 @@ def test_auto_picks_what_the_model_supports_and_bad_names_are_refused(shifted):
     model, _, _ = shifted
     shipped = onnx.load(str(REPO / 'models' / 'edgefbg_cnn.onnx'))
     dummy = onnx.load(str(model))
-    assert resolve(shipped, 'auto') == {Correction.INPUT, Correction.FRAME}
-    assert resolve(dummy, 'auto') == {Correction.INPUT}
+    assert resolve(shipped, 'auto') == {Correction.INPUT, Correction.FRAME, Correction.WEIGHTS}
+    assert resolve(dummy, 'auto') == {Correction.INPUT, Correction.WEIGHTS}
     assert resolve(shipped, 'frame+bn') == {Correction.FRAME, Correction.BN}
     assert resolve(shipped, 'head') == {Correction.HEAD}
     # every layer of the network, not the input scaling's matrix
@@ -428,3 +428,19 @@ def test_a_fine_tune_of_every_layer_recovers_a_day_the_corrections_cannot(tmp_pa
     assert unrecovered_calibration(ShapeModel(out).metadata).startswith(
         'the model is a calibration that did not recover its day')
     assert main(['check', 'model', str(out)]) == 0
+    # asked for more than it can give on the tail, the same fine-tune is not kept: the file
+    # is the corrections alone and says what the fine-tune reached
+    strict = tmp_path / 'strict.onnx'
+    res = calibrate_file(base, day, strict, 'day',
+                         CalibrationConfig(correction='input+weights', weights_margin=0.99,
+                                           compute_s=3.0), progress=False)
+    assert res.fine_tune.startswith('not kept: the tail') and res.weights is None
+    assert res.method == 'input' and res.weights_tail_mm < res.after_mm
+    cal = json.loads(ShapeModel(strict).metadata['calibrated_on'])
+    assert cal['fitted']['weights'] is None
+    assert cal['holdout_tip_median_mm']['fine_tune'] == pytest.approx(res.weights_tail_mm,
+                                                                      abs=1e-3)
+    assert _tip_mm(strict, fresh['spectra'], fresh_points) == pytest.approx(
+        _tip_mm(tmp_path / 'input.onnx', fresh['spectra'], fresh_points), rel=0.05)
+    with pytest.raises(ValueError, match='weights_margin'):
+        CalibrationConfig(weights_margin=1.0)

@@ -206,3 +206,33 @@ def test_diagnostics_warn_when_the_spectra_are_noisier_than_the_training(tmp_pat
         assert values['noise_ratio'] == pytest.approx(1.0, rel=0.15)
         assert node.health.level(values, 1e6)[0] == 'ok'
         assert len(feeder.shapes) == 440 and not node.gate.rejected
+
+
+def test_a_model_with_sigma_publishes_the_tip_with_its_covariance(tmp_path):
+    """A model with ``points_sigma`` (§4): beside each shape, ``/fbg/tip`` carries the tip's
+    pose (the shape's last, same stamp and frame) with the position covariance sigma² on the
+    diagonal; above ``tip_sigma_warn_m`` /diagnostics warns and the shapes still arrive."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    model = build_dummy_model(tmp_path / 'sigma.onnx', sigma=0.03)
+    with running_infer(model) as (node, feeder, ex):
+        tips = []
+        feeder.create_subscription(PoseWithCovarianceStamped, '/fbg/tip', tips.append,
+                                   QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        assert spin_until(ex, lambda: node.pub_tip.get_subscription_count() > 0)
+        x = spectra(2)
+        for k in range(3):
+            send_and_wait(node, feeder, ex, image_msg(x, T0 + (k + 1) * 10_000_000))
+        assert spin_until(ex, lambda: len(tips) == 3)
+        tip, shape = tips[-1], feeder.shapes[-1]
+        assert stamp_ns(tip.header) == stamp_ns(shape.header) == T0 + 30_000_000
+        assert tip.header.frame_id == 'fbg_base'
+        np.testing.assert_allclose(positions([tip.pose.pose]), positions(shape.poses)[-1:],
+                                   atol=1e-9)
+        cov = np.asarray(tip.pose.covariance).reshape(6, 6)
+        np.testing.assert_allclose(np.diag(cov)[:3], [0.03 ** 2] * 3, rtol=1e-5)
+        assert spin_until(ex, lambda: feeder.last_diag().get('tip_sigmas') == '3')
+        values = feeder.last_diag()
+        assert float(values['tip_sigma_p50_m']) == pytest.approx(0.03, rel=1e-5)
+        assert feeder.diags[-1].status[0].message.startswith('uncertain shapes')

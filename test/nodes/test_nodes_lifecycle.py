@@ -232,7 +232,7 @@ def test_a_new_model_path_is_swapped_in_and_bad_files_are_refused(active, models
     result = params.set('model_path', str(models['second']))
     assert result.successful, result.reason
     second = node.model.model_id
-    assert second != first and node.runner.predict == node.model.predict
+    assert second != first and node.runner.predict == node.model.predict_packed
     diag_after(feeder, ex, lambda v: v['model_id'] == second)
     assert node.health.values()['trained_on'] == 'second'
 

@@ -41,7 +41,7 @@ INFER_LIVE = {'model_path', 'overload_policy', 'max_pending', 'latency_budget_ms
               'latency_headroom_ms', 'negative_floor', 'saturation_counts', 'max_saturated_bins',
               'min_peak_counts', 'smoothing_ms', 'smoothing_reset_ms', 'noise_warn_ratio',
               'shape_check', 'max_curvature', 'input_score_warn', 'input_score_warn_fraction',
-              'log_throttle_s'}
+              'tip_sigma_warn_m', 'log_throttle_s'}
 
 
 @pytest.fixture(scope='module')

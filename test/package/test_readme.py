@@ -28,7 +28,7 @@ COMMANDS = [c for c in LINES if c.startswith('edgefbg ') and 'today.npz' not in 
 def test_the_section_has_the_commands_it_documents():
     verbs = {c.split()[1] for c in COMMANDS}
     assert {'check', 'simulate', 'dataset', 'twin', 'train', 'export', 'evaluate',
-            'calibrate'} <= verbs
+            'calibrate', 'uncertainty'} <= verbs
 
 
 @pytest.mark.slow

@@ -26,7 +26,8 @@ KEYS = [
     'shape_limits', 'implausible', 'implausible_spacing', 'implausible_curvature',
     'implausible_self_intersection', 'implausible_coil', 'input_score_p50', 'input_score_p99',
     'input_score_high_fraction', 'input_score_threshold', 'input_scored', 'input_score_high',
-    'pending',
+    'tip_sigma_p50_m', 'tip_sigma_p99_m', 'tip_sigma_high_fraction', 'tip_sigma_warn_m',
+    'tip_sigmas', 'tip_sigma_high', 'pending',
     'model_calls', 'mean_batch', 'model_errors', 'model_failed', 'overload_policy', 'model_id',
     'trained_on', 'calibration_recovered', 'providers', 'wavelengths',
     *(f'rejected_{r}' for r in (
@@ -61,6 +62,8 @@ class Model:
     def __init__(self):
         self.fail = False
         self.nonfinite = False
+        self.sigma = None
+        """A sigma (m) of every point: predictions come packed with it (points_sigma)."""
 
     def predict(self, x):
         if self.fail:
@@ -69,6 +72,8 @@ class Model:
         y[:, :, 0] = np.linspace(0, 0.3, 21)
         if self.nonfinite:
             y[0, 3, 1] = np.nan
+        if self.sigma is not None:
+            y = np.concatenate([y, np.full((len(x), 21, 1), self.sigma, np.float32)], axis=-1)
         return y
 
     @staticmethod
@@ -88,8 +93,11 @@ class Parts:
         self.gate = FrameGate(FrameLimits(), self.model.check_wavelengths, noise_reference)
         self.shapes = []
         self.errors = []
+        self.tips = []
         self.sink = ShapeSink(lambda p, q, s: (p.copy(), s), lambda a, b: self.shapes.append(b),
-                              lambda: T0, self.gate.refuse_output)
+                              lambda: T0, self.gate.refuse_output,
+                              publish_tip=lambda *tip: self.tips.append(tip),
+                              tip_sigma_warn=0.02)
         self.runner = BatchRunner(self.model.predict, self.sink, BatchConfig(),
                                   on_error=self.errors.append)
         self.health = InferHealth(self.gate, self.runner, self.sink, self.model, self.config,
@@ -238,3 +246,36 @@ def test_serving_a_calibration_that_did_not_recover_its_day_warns():
         {**cal, 'recovered': True})}
     assert parts.health.values()['calibration_recovered'] == 'yes'
     assert parts.health.level(parts.health.values(), 2.0)[0] == 'ok'
+
+
+def test_a_model_with_sigma_publishes_the_tip_and_warns_while_it_is_uncertain():
+    """Packed predictions (points, then a sigma per point): every published shape also gives
+    its tip's pose with the variance sigma² on each axis (``/fbg/tip``); while more than half
+    of the window's shapes have a tip sigma above ``tip_sigma_warn`` the level is WARN and the
+    shapes are still published; a non-finite sigma is a non-finite prediction."""
+    parts = Parts()
+    window = DIAGNOSTICS_WINDOW_PERIODS * parts.config.diagnostics_period
+    parts.model.sigma = 0.01
+    parts.send()
+    assert len(parts.shapes) == len(parts.tips) == 1
+    position, quat, variance, stamp = parts.tips[0]
+    np.testing.assert_allclose(position, [0.3, 0.0, 0.0], atol=1e-7)
+    np.testing.assert_allclose(variance, [1e-4] * 3, rtol=1e-5)
+    assert stamp == parts.stamp and np.isclose(np.linalg.norm(quat), 1.0)
+    values = parts.health.values()
+    assert values['tip_sigmas'] == 1 and values['tip_sigma_high'] == 0
+    assert values['tip_sigma_p50_m'] == pytest.approx(0.01)
+    assert parts.health.level(values, 1.0)[0] == 'ok'
+    parts.model.sigma = 0.05
+    parts.send()
+    parts.send()
+    level, text = parts.health.level(parts.health.values(), 2.0)
+    assert level == 'warn' and text.startswith('uncertain shapes: the tip sigma of 2 of 3 shapes')
+    assert len(parts.shapes) == 3
+    parts.model.sigma = 0.01
+    for _ in range(3):
+        parts.send()
+    assert parts.health.level(parts.health.values(), 3.0 + window)[0] == 'ok'
+    parts.model.sigma = np.nan
+    parts.send()
+    assert parts.gate.rejected == {'nonfinite_output': 1} and len(parts.tips) == 6

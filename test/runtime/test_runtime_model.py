@@ -74,9 +74,21 @@ def test_contract_violations_are_named(tmp_path, kwargs, message):
         ShapeModel(path)
 
 
-def test_extra_outputs_are_allowed(tmp_path):
-    m = ShapeModel(build_dummy_model(tmp_path / 'extra.onnx', extra_output=True))
-    assert m.predict(np.ones((2, 3, 125), np.float32)).shape == (2, 21, 3)
+def test_a_sigma_output_is_read_and_other_outputs_are_refused(tmp_path):
+    """``points_sigma`` (§4) is the one output beside ``points``: the runtime packs it after
+    each point; an output of another name, or a sigma of another shape, is refused."""
+    m = ShapeModel(build_dummy_model(tmp_path / 'sigma.onnx', sigma=0.004))
+    x = np.ones((2, 3, 125), np.float32)
+    assert m.has_sigma and m.predict(x).shape == (2, 21, 3)
+    packed = m.predict_packed(x)
+    assert packed.shape == (2, 21, 4) and np.allclose(packed[..., 3], 0.004)
+    np.testing.assert_array_equal(packed[..., :3], m.predict(x))
+    plain = ShapeModel(build_dummy_model(tmp_path / 'plain.onnx'))
+    assert not plain.has_sigma and plain.predict_packed(x).shape == (2, 21, 3)
+    with pytest.raises(ModelContractError, match="optionally 'points_sigma', found"):
+        ShapeModel(build_dummy_model(tmp_path / 'extra.onnx', extra_output=True))
+    with pytest.raises(ModelContractError, match=r"'points_sigma' must be \[N, 21\]"):
+        ShapeModel(build_dummy_model(tmp_path / 'short.onnx', sigma=-0.004))
 
 
 def test_garbage_file_and_missing_file(tmp_path):

@@ -44,9 +44,10 @@ frame, and which rotation links them is a property of the day that no spectrum s
   `calibrate.CalibrationConfig.compute_s`: for a day that changed more than a per-bin
   correction and a rotation express (issue 34 item 5: a fiber's own third lab day, where a
   plain fine-tune on its 30 s recovered what the corrections could not). Fitted last, kept
-  only where it lowers the held-out tail; not in ``auto``: on never-seen setups it lowered
-  the tail and raised the error on another recording of the day (benchmarks/README.md,
-  `bench_transfer`).
+  only where it lowers the held-out tail by ``CalibrationConfig.weights_margin`` (a quarter)
+  below the other corrections: on never-seen setups of the twin, fine-tunes that lowered the
+  tail by less raised the error on another recording of the day (benchmarks/README.md,
+  `bench_transfer`), while the one that recovered a fiber's third day lowered it by more.
 
 ``input``, ``frame``, ``head`` and ``weights`` start at identity and are fitted through the
 graph on the recording's markers (`calibrate.calibrate`); `splice` writes them into a copy of
@@ -67,16 +68,20 @@ from torch import nn
 from edgefbg_ros.contract import BINS, MODEL_INPUT, MODEL_OUTPUT
 from edgefbg_ros.errors import ConfigError, ModelContractError
 from edgefbg_ros.learn.calibrate.onnx_graph import OnnxGraph
+from edgefbg_ros.learn.graph_layers import SIGMA_PREFIX, head_layer
 from edgefbg_ros.learn.init_source import exported_input_scaling
 
 CURVATURE_EINSUM = 'mk,nkc->nmc'
 """Equation of the exported `integrator.CurvatureDecoder` step that interpolates the
 station curvature ``[N, K, 2]`` (its second input) to the integration segments."""
 AUTO = 'auto'
-"""``input``, and ``frame`` where the model supports it. Not ``bn``: on never-seen setups
+"""``input``, ``frame`` where the model supports it, and ``weights`` (a fine-tune of every
+layer, kept only where it beats the others on the held-out tail by
+``CalibrationConfig.weights_margin``). Not ``bn``: on never-seen setups
 with 30 s (benchmarks/bench_transfer.py) ``bn+frame+input`` tied ``frame+input`` (no
 significant difference), and where ``bn`` was kept the markers' fit could no longer improve
-on it (on one setup it ended worse than without ``bn``)."""
+on it (on one setup it ended worse than without ``bn``). Not ``head``: ``weights`` includes
+it."""
 MIN_RECOMMENDED_S = 15.0
 """Below this many seconds of recording a calibration was worse than none on the twin (5 s
 ended above the uncalibrated error, and its 1-s held-out tail could not tell;
@@ -123,16 +128,6 @@ def curvature_tensor(proto: onnx.ModelProto) -> tuple[str, int] | None:
     return None
 
 
-def head_layer(proto: onnx.ModelProto) -> tuple[str, str | None] | None:
-    """(weight, bias or None) initializer names of the graph's last Gemm, or None."""
-    inits = {i.name for i in proto.graph.initializer}
-    gemms = [n for n in proto.graph.node if n.op_type == 'Gemm' and n.input[1] in inits]
-    if not gemms:
-        return None
-    ins = list(gemms[-1].input)
-    return ins[1], ins[2] if len(ins) > 2 and ins[2] in inits else None
-
-
 def weight_layers(proto: onnx.ModelProto) -> list[tuple[str, str | None]]:
     """(weight, bias or None) initializer names of every Conv, Gemm and MatMul of the network.
 
@@ -146,7 +141,8 @@ def weight_layers(proto: onnx.ModelProto) -> list[tuple[str, str | None]]:
     out = []
     for node in proto.graph.node:
         if (node.op_type in ('Conv', 'Gemm', 'MatMul') and len(node.input) > 1
-                and node.input[1] in inits and not node.input[1].startswith('scale_in')):
+                and node.input[1] in inits and not node.input[1].startswith('scale_in')
+                and not node.name.startswith(SIGMA_PREFIX)):
             ins = list(node.input)
             bias = ins[2] if node.op_type != 'MatMul' and len(ins) > 2 and ins[2] in inits \
                 else None
@@ -173,7 +169,7 @@ def resolve(proto: onnx.ModelProto, spec: str) -> frozenset[Correction]:
         able.add(Correction.WEIGHTS)
     wanted = Correction.parse(spec)
     if wanted is None:
-        return frozenset(able - {Correction.BN, Correction.HEAD, Correction.WEIGHTS})
+        return frozenset(able - {Correction.BN, Correction.HEAD})
     if Correction.FRAME in wanted - able:
         raise ConfigError("correction 'frame' needs a model that predicts curvature along the "
                           'fiber (target scaling curvature_bishop); this one does not')

@@ -9,10 +9,13 @@ in torch, `onnx_graph.OnnxGraph`, so no training run is needed) on the recording
 with an L2 pull toward identity, and then (if asked) the last dense layer (``head``) on top of
 them, or a fine-tune of every layer (``weights``, pulled toward the shipped weights, within
 `CalibrationConfig.compute_s` of wall clock), each kept only where it lowers the held-out
-tail. Neither is in ``auto``: on never-seen setups a fine-tune chosen on the recording's own
-tail did worse on another recording of the day than the corrections alone, on the shipped
-model's own motion and on realistic motion (benchmarks/README.md, `bench_transfer`): a 6-s
-tail shares the recording's motion, and a fine-tune of the whole network fits that motion.
+tail. ``auto`` has the fine-tune, kept only where it lowers the tail by
+`CalibrationConfig.weights_margin` below the corrections alone: on never-seen setups a
+fine-tune that lowered the recording's own tail by less did worse on another recording of
+the day than the corrections alone, on the shipped model's own motion and on realistic
+motion, with or without the gap before the tail (benchmarks/README.md, `bench_transfer`):
+the tail shares the recording's motion, and a fine-tune of the whole network fits that
+motion.
 The adapted model is the base graph with the corrections spliced in, with the docs/design.md
 §4 metadata ``edgefbg.calibrated_on`` and ``edgefbg.base_model`` added;
 ``calibrated_on.recovered`` says whether the tail came within
@@ -107,11 +110,23 @@ class CalibrationConfig:
     """Wall-clock seconds the ``weights`` fine-tune may take (None: as many as the seconds of
     recording used, so ``--max-seconds`` bounds its compute as well as its data; issue 34
     item 5)."""
+    weights_margin: float = 0.25
+    """The ``weights`` fine-tune is kept only where it lowers the held-out tail's tip median
+    by at least this fraction below the corrections alone. The tail shares the recording's
+    motion, and a whole network fitted to the rest of the recording gains on it by that motion
+    too: on the twin's never-seen setups, fine-tunes that lowered the tail by 7-21 % were worse
+    on another recording of the day (``bench_transfer``, benchmarks/README.md), and the one
+    that lowered it by 35 % (a new day of the user's fiber, ``bench_your_fiber``) was better
+    there."""
     recovered_factor: float = 1.5
     """The day counts as recovered where the held-out tail is within this factor of the
     model's known-day figure (its ``edgefbg.metrics`` test median), issue 34's target for a
     new day after calibration; else calibrate says so, in its output and in the file's
     ``edgefbg.calibrated_on``, and ``infer`` warns while serving the file."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.weights_margin < 1.0:
+            raise ConfigError(f'weights_margin must be in [0, 1), got {self.weights_margin}')
 
 
 def _time_order(ds) -> np.ndarray:
@@ -223,6 +238,8 @@ class CalibrationResult:
     """Every layer's fine-tuned weights by initializer name (``weights``, where it helped)."""
     weights_best_step: int | None = None
     """Best step of the ``weights`` fine-tune (fitted last; 0: dropped)."""
+    weights_tail_mm: float | None = None
+    """The held-out tail's tip median with the fine-tune's best step, kept or not."""
     weights_steps: int | None = None
     """Steps it ran within its compute budget."""
     fine_tune: str | None = None
@@ -332,13 +349,25 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
     if weights is not None:
         # the fine-tune on top of the corrections, chosen against them on the tail
         _train_only(model, (weights,))
+        corrected_mm = res.after_mm
         budget = seconds if cfg.compute_s is None else cfg.compute_s
         res.weights_best_step, res.after_mm, res.weights_steps = _fit(
             model, *fit, res.after_mm, cfg, progress, steps=cfg.weight_steps, lr=cfg.weight_lr,
             budget_s=budget, count=True)
+        res.fine_tune = 'kept'
         if res.weights_best_step == 0:
+            res.fine_tune = 'not kept: no step beat the tail'
+        elif res.after_mm > (1.0 - cfg.weights_margin) * corrected_mm:
+            res.fine_tune = (f'not kept: the tail {corrected_mm:.1f} -> {res.after_mm:.1f} mm, '
+                             f'less than {100 * cfg.weights_margin:.0f} % lower')
+            res.weights_tail_mm, res.after_mm = res.after_mm, corrected_mm
+            with torch.no_grad():
+                for d in weights.delta:
+                    d.zero_()
+        if res.fine_tune != 'kept':
             weights, res.corrections = None, res.corrections - {Correction.WEIGHTS}
-        res.fine_tune = 'kept' if weights is not None else 'not kept: no step beat the tail'
+        else:
+            res.weights_tail_mm = res.after_mm
 
     if inp is not None:
         res.gain, res.offset = inp.arrays()
@@ -460,7 +489,9 @@ def calibrate_file(model_path: str | Path, ds, out_path: str | Path, data_id: st
         'holdout_gap_samples': result.gap_samples,
         'holdout_tip_median_mm': {
             'before': round(result.before_mm, 3), 'after': round(result.after_mm, 3),
-            'bn_alone': None if result.bn_tail_mm is None else round(result.bn_tail_mm, 3)},
+            'bn_alone': None if result.bn_tail_mm is None else round(result.bn_tail_mm, 3),
+            'fine_tune': (None if result.weights_tail_mm is None
+                          else round(result.weights_tail_mm, 3))},
         'best_step': result.best_step, 'head_best_step': result.head_best_step,
         'weights_best_step': result.weights_best_step, 'weights_steps': result.weights_steps,
         'fine_tune': result.fine_tune,

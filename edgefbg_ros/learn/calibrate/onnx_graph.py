@@ -125,6 +125,7 @@ _OPS = {
     'Div': lambda a, b: a / b, 'MatMul': torch.matmul, 'Sigmoid': torch.sigmoid,
     'Relu': torch.relu, 'Tanh': torch.tanh, 'Exp': torch.exp, 'Neg': torch.neg,
     'Identity': lambda x: x, 'Sqrt': torch.sqrt,
+    'Clip': lambda x, lo=None, hi=None: torch.clamp(x, lo, hi),
     'Conv': _conv, 'MaxPool': _maxpool, 'Gemm': _gemm, 'Pad': _pad, 'Slice': _slice,
     'Reshape': _reshape, 'CumSum': _cumsum, 'ReduceSum': _reduce_sum, 'Einsum': _einsum,
     'ReduceMean': _reduce_mean,

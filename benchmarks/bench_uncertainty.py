@@ -1,0 +1,88 @@
+"""How a model's sigma per shape (``edgefbg uncertainty``) holds on recordings never used.
+
+The sigma of ``--model`` is fitted (`learn.uncertainty.fit_uncertainty`) on twin recordings
+the model never saw: new sessions of its known setups 0-23 (seed 1001) and new setups 36-47
+(seed 5151); then judged on the recordings the headline table uses for those columns (known
+setups 0-23, seed 7; new setups 24-35, seed 4242), which neither the model nor the sigma saw.
+Per variant and test set: the fraction of tips within 2.5 sigma (nominal 90 %), the rank
+correlation of the tip's sigma with its error (issue target: >= 0.5), and the medians of the
+tip's sigma and error. ``steps 0`` is the reference without features: one sigma per marker,
+scaled on the held-out recordings alone (its rank correlation is undefined).
+
+    .venv/bin/python benchmarks/bench_uncertainty.py [--model models/edgefbg_siamese.onnx]
+        [--components 4,8,16] [--fit-seconds 3] [--threads 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import onnx
+
+from edgefbg_ros.contract import SHIPPED_MODEL
+from edgefbg_ros.data.dataset.arrays import concat_datasets, dataset_from_arrays
+from edgefbg_ros.evaluate.output_checks import uncertainty_summary
+from edgefbg_ros.learn.uncertainty import UncertaintyConfig, features_and_points, fit_uncertainty
+from edgefbg_ros.sim import simulate_dataset
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _sets(preset: str, fit_s: float) -> dict:
+    def sim(**kw):
+        return dataset_from_arrays(simulate_dataset(preset, **kw), source='bench_uncertainty')
+    return {
+        'fit: known setups': sim(sessions=1, seconds=fit_s, seed=1001, setups=24),
+        'fit: new setups': sim(sessions=2, seconds=fit_s, seed=5151, setups=12, first_setup=36),
+        'sessions of known setups': sim(sessions=2, seconds=0.55, seed=7, setups=24),
+        'new setups': sim(sessions=4, seconds=1.5, seed=4242, setups=12, first_setup=24),
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--model', default=str(REPO / SHIPPED_MODEL))
+    ap.add_argument('--preset', default='paper')
+    ap.add_argument('--components', default='4,8,16')
+    ap.add_argument('--fit-seconds', type=float, default=3.0)
+    ap.add_argument('--threads', type=int, default=2)
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    proto = onnx.load(args.model)
+    sets = _sets(args.preset, args.fit_seconds)
+    outs = {name: features_and_points(proto, ds.spectra, args.threads)
+            for name, ds in sets.items()}
+    fit = concat_datasets([sets['fit: known setups'], sets['fit: new setups']])
+    fit_out = tuple(np.concatenate([outs['fit: known setups'][i], outs['fit: new setups'][i]])
+                    for i in range(2))
+    commit = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], capture_output=True,
+                            text=True, cwd=REPO).stdout.strip()
+    print(f'\n*{time.strftime("%Y-%m-%d")}, `{commit}`, {platform.processor() or "cpu"}, '
+          f'{args.threads} threads; model {Path(args.model).name}, preset {args.preset}; '
+          f'fitted on {len(fit)} samples of {len(np.unique(fit.setup))} setups*\n')
+    print('| sigma | held-out factor | test | tips within 2.5 sigma | rank correlation | '
+          'tip sigma median [mm] | tip error median [mm] |')
+    print('|---|---:|---|---:|---:|---:|---:|')
+    variants = [('per marker (steps 0)', UncertaintyConfig(steps=0))]
+    variants += [(f'{k} components', UncertaintyConfig(components=int(k)))
+                 for k in args.components.split(',')]
+    for label, cfg in variants:
+        res = fit_uncertainty(proto, fit, cfg, outputs=fit_out)
+        for name in ('sessions of known setups', 'new setups'):
+            feats, pred = outs[name]
+            sigma = res.sigma(feats)[..., None]
+            u = uncertainty_summary(pred, sigma, sets[name].points)
+            rho = '–' if u['spearman'] is None else f"{u['spearman']:.2f}"
+            print(f"| {label} | {res.factor:.2f} | {name} | {100 * u['within_90']:.1f} % | "
+                  f"{rho} | {u['tip_sigma_median_mm']:.1f} | {u['tip_error_median_mm']:.1f} |")
+    print(f'\nwall {time.perf_counter() - t0:.0f} s')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,119 @@
+"""``edgefbg uncertainty``: a sigma per shape fitted on never-seen recordings, in the file."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+from helpers_onnx import build_dummy_model
+from scipy import stats
+
+from edgefbg_ros.cli import main
+from edgefbg_ros.contract import MODEL_SIGMA_OUTPUT, SIGMA_90
+from edgefbg_ros.data.dataset.arrays import Dataset
+from edgefbg_ros.data.dataset.load import load_dataset, save_dataset
+from edgefbg_ros.learn.calibrate.corrections import head_layer, weight_layers
+from edgefbg_ros.learn.calibrate.fit import CalibrationConfig, calibrate_file
+from edgefbg_ros.learn.uncertainty import UncertaintyConfig, fit_uncertainty
+from edgefbg_ros.runtime.onnx_model import ShapeModel
+from edgefbg_ros.sim import simulate_dataset
+
+REPO = Path(__file__).resolve().parents[2]
+CNN = REPO / 'models' / 'edgefbg_cnn.onnx'
+
+
+def _synthetic(n_rec: int, per: int, seed: int):
+    """Recordings whose markers' error spread grows with the first feature: (ds, F, pred)."""
+    rng = np.random.default_rng(seed)
+    n = n_rec * per
+    feats = rng.normal(size=(n, 6)).astype(np.float32)
+    sigma = 0.002 * np.exp(0.8 * feats[:, :1]) * np.linspace(0.1, 1.0, 21)[None, :]
+    truth = np.zeros((n, 21, 3), np.float32)
+    truth[:, :, 0] = np.linspace(0.0, 0.3, 21)
+    pred = (truth + sigma[..., None] * rng.normal(size=(n, 21, 3))).astype(np.float32)
+    ds = Dataset(spectra=np.zeros((n, 3, 125), np.float32),
+                 wavelengths=np.linspace(812, 871, 125), points=truth,
+                 stamp_ns=np.arange(n, dtype=np.int64), session=np.repeat(np.arange(n_rec), per),
+                 setup=np.zeros(n, np.int32))
+    return ds, feats, pred
+
+
+def test_the_sigma_follows_the_error_and_its_radius_holds_on_new_recordings():
+    """The Gaussian NLL finds the feature the errors grow with, and the held-out recordings'
+    factor makes the 2.5-sigma radius hold for ~90 % of the tips of recordings never used."""
+    ds, feats, pred = _synthetic(10, 400, 0)
+    res = fit_uncertainty(onnx.load(str(CNN)), ds, UncertaintyConfig(components=4),
+                          outputs=(feats, pred))
+    assert res.fit_recordings == 7 and res.holdout_recordings == 3 and res.best_step > 50
+    assert res.coverage == pytest.approx(0.9, abs=0.01) and res.spearman > 0.5
+    _, f_new, p_new = _synthetic(5, 400, 1)
+    sig = res.sigma(f_new)[:, -1]
+    err = np.linalg.norm(p_new[:, -1] - ds.points[:2000, -1], axis=-1)
+    assert 0.85 <= np.mean(err <= SIGMA_90 * sig) <= 0.95
+    assert stats.spearmanr(sig, err).statistic > 0.5
+
+
+@pytest.fixture(scope='module')
+def recordings(tmp_path_factory):
+    d = simulate_dataset('smooth', sessions=3, seconds=0.6, seed=11, setups=2)
+    return save_dataset(tmp_path_factory.mktemp('sigma') / 'new.npz', d)
+
+
+def test_the_file_gains_points_sigma_and_keeps_its_points(tmp_path, recordings, capsys):
+    """The written file: the same points, a finite positive sigma per point, the metadata,
+    accepted by ``edgefbg check`` and the runtime (packed predictions); fitted again it has
+    one sigma; calibrated, it keeps it and its head is the network's, not the sigma's."""
+    out = tmp_path / 'sigma.onnx'
+    assert main(['uncertainty', '--model', str(CNN), '--data', str(recordings), '-o', str(out),
+                 '--steps', '30', '--threads', '2']) == 0
+    assert 'tips within 2.5 sigma' in capsys.readouterr().out
+    base, model = ShapeModel(CNN), ShapeModel(out)
+    assert not base.has_sigma and model.has_sigma and model.sigma_columns == 1
+    x = load_dataset(recordings).spectra[:50]
+    packed = model.predict_packed(x)
+    assert packed.shape == (50, 21, 4)
+    np.testing.assert_allclose(packed[..., :3], base.predict(x), atol=1e-6)
+    assert np.isfinite(packed[..., 3]).all() and (packed[..., 3] > 0).all()
+    meta = json.loads(model.metadata['uncertainty'])
+    assert meta['kind'] == 'isotropic' and meta['holdout']['recordings'] >= 1
+    assert meta['holdout']['coverage'] == pytest.approx(0.9, abs=0.05)
+    assert main(['check', 'model', str(out)]) == 0
+    assert main(['evaluate', '--model', str(out), '--data', str(recordings), '-o',
+                 str(tmp_path / 'report')]) == 0
+    assert 'tips within 2.5 sigma' in capsys.readouterr().out
+    u = json.loads((tmp_path / 'report' / 'checks.json').read_text())['uncertainty']
+    assert u['n'] == len(load_dataset(recordings)) and 0.5 < u['within_90'] <= 1.0
+    assert u['tip_sigma_median_mm'] > 0
+    again = tmp_path / 'again.onnx'
+    assert main(['uncertainty', '--model', str(out), '--data', str(recordings), '-o',
+                 str(again), '--steps', '5']) == 0
+    proto = onnx.load(str(again))
+    assert [o.name for o in proto.graph.output] == ['points', MODEL_SIGMA_OUTPUT]
+    plain = onnx.load(str(CNN))
+    assert head_layer(proto) == head_layer(plain)
+    assert weight_layers(proto) == weight_layers(plain)
+    day = load_dataset(recordings)
+    calibrated = tmp_path / 'day.onnx'
+    calibrate_file(again, day, calibrated, 'day', CalibrationConfig(correction='input', steps=3),
+                   progress=False)
+    assert ShapeModel(calibrated).has_sigma
+    assert main(['check', 'model', str(calibrated)]) == 0
+
+
+def test_bad_inputs_are_refused_with_one_line(tmp_path, recordings, capsys):
+    one = tmp_path / 'one.npz'
+    ds = load_dataset(recordings)
+    save_dataset(one, ds.subset(ds.session == ds.session[0]))
+    cases = [
+        (['--model', str(tmp_path / 'none.onnx'), '--data', str(recordings)], 'no such file'),
+        (['--model', str(CNN), '--data', str(one)], 'at least 2 recordings'),
+        (['--model', str(build_dummy_model(tmp_path / 'dummy.onnx')), '--data',
+          str(recordings)], 'no dense layer'),
+        (['--model', str(CNN), '--data', str(recordings), '--coverage', '1.2'], 'coverage'),
+    ]
+    for args, want in cases:
+        assert main(['uncertainty', *args, '-o', str(tmp_path / 'o.onnx')]) == 2
+        err = capsys.readouterr().err
+        assert want in err and err.count('\n') == 1, err
+    assert not (tmp_path / 'o.onnx').exists()
