@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import onnx
 import pytest
+from helpers_contract import run_referee
 from helpers_onnx import build_dummy_model
 from scipy import stats
 
@@ -79,6 +80,7 @@ def test_the_file_gains_points_sigma_and_keeps_its_points(tmp_path, recordings, 
     assert meta['kind'] == 'isotropic' and meta['holdout']['recordings'] >= 1
     assert meta['holdout']['coverage'] == pytest.approx(0.9, abs=0.05)
     assert main(['check', 'model', str(out)]) == 0
+    run_referee('model', out)
     assert main(['evaluate', '--model', str(out), '--data', str(recordings), '-o',
                  str(tmp_path / 'report')]) == 0
     assert 'tips within 2.5 sigma' in capsys.readouterr().out
