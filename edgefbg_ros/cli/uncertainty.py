@@ -67,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
           f'{res.holdout_recordings} ({res.holdout_samples} samples): tips within '
           f'{SIGMA_90:.1f} sigma {100 * res.coverage:.1f} % (factor {res.factor:.2f}), tip sigma '
           f'median {res.tip_sigma_mm:.1f} mm against a tip error median {res.tip_error_mm:.1f} '
-          f'mm, rank correlation {res.spearman:.2f}; {time.perf_counter() - t0:.0f} s -> '
+          f"mm, rank correlation {'none' if res.spearman is None else f'{res.spearman:.2f}'}; "
+          f'{time.perf_counter() - t0:.0f} s -> '
           f'{args.output}')
     return 0

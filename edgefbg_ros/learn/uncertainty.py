@@ -42,7 +42,6 @@ import onnx
 import onnxruntime as ort
 import torch
 from onnx import TensorProto, helper, numpy_helper
-from scipy import stats
 from torch import nn
 
 from edgefbg_ros.contract import (
@@ -54,6 +53,7 @@ from edgefbg_ros.contract import (
     SIGMA_90,
 )
 from edgefbg_ros.errors import ConfigError, DatasetError, ModelContractError
+from edgefbg_ros.evaluate.output_checks import uncertainty_summary
 from edgefbg_ros.learn.graph_layers import SIGMA_PREFIX as PREFIX
 from edgefbg_ros.learn.graph_layers import head_layer
 
@@ -193,8 +193,8 @@ class UncertaintyResult:
     best_step: int
     coverage: float
     """Held-out tips within ``SIGMA_90`` sigmas (the factor makes it ``config.coverage``)."""
-    spearman: float
-    """Rank correlation of the held-out tips' sigma and error."""
+    spearman: float | None
+    """Rank correlation of the held-out tips' sigma and error (None: one sigma for all)."""
     tip_sigma_mm: float
     """Median sigma of the held-out tips."""
     tip_error_mm: float
@@ -238,7 +238,8 @@ def fit_uncertainty(proto: onnx.ModelProto, ds, config: UncertaintyConfig | None
                                                                            threads)
     sq = np.sum((pred - ds.points) ** 2, axis=-1)                     # [N, 21], NaN where lost
     valid = np.isfinite(sq)
-    held = holdout_recordings(recording_ids(ds), cfg.holdout, cfg.seed)
+    recording = recording_ids(ds)
+    held = holdout_recordings(recording, cfg.holdout, cfg.seed)
     fit = ~held
     if not valid[fit].any() or not np.isfinite(sq[held, -1]).any():
         raise DatasetError('a part of the recordings has no marker to fit or calibrate on')
@@ -267,21 +268,20 @@ def fit_uncertainty(proto: onnx.ModelProto, ds, config: UncertaintyConfig | None
         opt.step()
     head.load_state_dict(best[2])
     with torch.inference_mode():
-        sigma_tip = head(f_t[held_t]).numpy()[:, -1]
+        sigma_held = head(f_t[held_t]).numpy()
     err_tip = np.sqrt(sq[held, -1])
     ok = np.isfinite(err_tip)
-    ratio = err_tip[ok] / (SIGMA_90 * sigma_tip[ok])
-    factor = float(np.quantile(ratio, cfg.coverage))
-    rho = (stats.spearmanr(sigma_tip[ok], err_tip[ok]).statistic
-           if np.ptp(sigma_tip[ok]) > 0 else float('nan'))      # one sigma for all: no ranks
+    factor = float(np.quantile(err_tip[ok] / (SIGMA_90 * sigma_held[ok, -1]), cfg.coverage))
+    held_out = uncertainty_summary(pred[held], (sigma_held * factor)[..., None],
+                                   ds.points[held])
     return UncertaintyResult(
-        head=head, feature=feature_tensor(without_sigma(proto)), factor=factor,
+        head=head, feature=feature_tensor(proto), factor=factor,
         fit_samples=int(fit.sum()), holdout_samples=int(held.sum()),
-        fit_recordings=len(np.unique(recording_ids(ds)[fit])),
-        holdout_recordings=len(np.unique(recording_ids(ds)[held])), best_step=best[1],
-        coverage=float(np.mean(ratio <= factor)), spearman=float(rho),
-        tip_sigma_mm=float(np.median(sigma_tip[ok]) * factor * 1e3),
-        tip_error_mm=float(np.median(err_tip[ok]) * 1e3))
+        fit_recordings=len(np.unique(recording[fit])),
+        holdout_recordings=len(np.unique(recording[held])), best_step=best[1],
+        coverage=held_out['within_90'], spearman=held_out['spearman'],
+        tip_sigma_mm=held_out['tip_sigma_median_mm'],
+        tip_error_mm=held_out['tip_error_median_mm'])
 
 
 def with_sigma(proto: onnx.ModelProto, result: UncertaintyResult, fitted_on: dict,
@@ -326,7 +326,8 @@ def with_sigma(proto: onnx.ModelProto, result: UncertaintyResult, fitted_on: dic
                 'best_step': result.best_step},
         'holdout': {'samples': result.holdout_samples, 'recordings': result.holdout_recordings,
                     'coverage': round(result.coverage, 4),
-                    'spearman_tip': round(result.spearman, 4),
+                    'spearman_tip': (None if result.spearman is None
+                                     else round(result.spearman, 4)),
                     'tip_sigma_median_mm': round(result.tip_sigma_mm, 3),
                     'tip_error_median_mm': round(result.tip_error_mm, 3)},
         'config': asdict(config)}, separators=(',', ':'))

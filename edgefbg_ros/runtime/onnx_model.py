@@ -174,11 +174,15 @@ class ShapeModel:
 
         Any N: more than `PREDICT_CHUNK` samples run in chunks of that size.
         """
-        x = self._checked(spectra)
+        return self._chunked(self._run, self._checked(spectra))
+
+    @staticmethod
+    def _chunked(run, x: np.ndarray) -> np.ndarray:
+        """``run`` over ``x`` in calls of at most `PREDICT_CHUNK` samples."""
         if len(x) > PREDICT_CHUNK:
-            return np.concatenate([self._run(x[i:i + PREDICT_CHUNK])
+            return np.concatenate([run(x[i:i + PREDICT_CHUNK])
                                    for i in range(0, len(x), PREDICT_CHUNK)])
-        return self._run(x)
+        return run(x)
 
     @property
     def has_sigma(self) -> bool:
@@ -195,9 +199,7 @@ class ShapeModel:
         """
         if not self.has_sigma:
             return self.predict(spectra)
-        x = self._checked(spectra)
-        out = [self._run_both(x[i:i + PREDICT_CHUNK]) for i in range(0, len(x), PREDICT_CHUNK)]
-        return np.concatenate(out) if len(out) != 1 else out[0]
+        return self._chunked(self._run_both, self._checked(spectra))
 
     def _run_both(self, x: np.ndarray) -> np.ndarray:
         y, sigma = self.session.run([MODEL_OUTPUT, MODEL_SIGMA_OUTPUT], {MODEL_INPUT: x},
