@@ -83,6 +83,18 @@ SIGMA_90 = 2.5003
 """The 90 % point of an isotropic 3-D Gaussian's radius in sigmas (``sqrt(chi2.ppf(0.9, 3))``):
 a calibrated ``points_sigma`` has the tip within this many sigmas for ~90 % of never-seen
 samples (§4)."""
+MODEL_STATE_PREFIX = 'state_'
+"""Name prefix of a recurrent-state input of a model of the recent past (docs/design.md §4):
+input ``state_<name>`` is fed back from the output of the same name plus
+:data:`MODEL_STATE_OUTPUT_SUFFIX`, of the same shape, float32, dynamic batch first."""
+MODEL_STATE_OUTPUT_SUFFIX = '_out'
+"""Suffix of the output that gives the next frame's value of a state input (``state_past`` ->
+``state_past_out``, docs/design.md §4)."""
+MODEL_STATE_KEY = 'state'
+"""The metadata key (``edgefbg.state``, docs/design.md §4) listing a model's states: a JSON
+list of ``{"name": "state_<name>", "reset_after_ms": ms}``; the node starts a state from zeros
+at start-up and after a stamp step longer than ``reset_after_ms`` (or one that does not
+increase). Absent or ``[]``: a model without a state."""
 MODEL_FORMAT_VERSION = '1'
 MODEL_METADATA_KEYS = (
     'format_version', 'wavelength_min_nm', 'wavelength_max_nm', 'bins', 'spectra_per_sample',

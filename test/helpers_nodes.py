@@ -177,12 +177,14 @@ def quaternions(poses) -> np.ndarray:
 
 
 @contextlib.contextmanager
-def running_infer(model, diagnostics_period: float = 0.2):
-    """``(node, feeder, executor)``: an in-process InferNode on ``model`` fed by a Feeder."""
+def running_infer(model, diagnostics_period: float = 0.2, **params):
+    """``(node, feeder, executor)``: an in-process InferNode on ``model`` fed by a Feeder;
+    ``params``: more parameters of the node."""
     with ros_context() as ctx:
         node = InferNode(context=ctx, parameter_overrides=[
             Parameter('model_path', value=str(model)),
-            Parameter('diagnostics_period', value=diagnostics_period)])
+            Parameter('diagnostics_period', value=diagnostics_period),
+            *(Parameter(k, value=v) for k, v in params.items())])
         feeder = Feeder(ctx)
         ex = make_executor(ctx, node, feeder)
         assert spin_until(ex, feeder.connected)

@@ -5,11 +5,19 @@ reports, shared by ``edgefbg check model`` and the inference node's load-time ch
 (`runtime.onnx_model`), so the node refuses exactly what the check reports. :func:`check_model`
 also runs the file once on a batch of 4 constant spectra: a graph that loads but fails or
 gives non-finite points when run is refused before it reaches a robot.
+
+A model of the recent past with a recurrent state (§4) has, beside ``spectra``, inputs
+``state_<name>`` listed in ``edgefbg.state`` (:func:`declared_states`), each fed back from an
+output ``state_<name>_out`` of the same shape: the inputs are checked against that list (every
+other input is a listed state, every listed state has its input and output, float32, the same
+fixed shape after a dynamic batch), and the probe runs it from zero states, as the node starts
+it, then once more on the state it gave (the node's second frame).
 """
 
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -26,6 +34,9 @@ from edgefbg_ros.contract import (
     MODEL_METADATA_KEYS,
     MODEL_OUTPUT,
     MODEL_SIGMA_OUTPUT,
+    MODEL_STATE_KEY,
+    MODEL_STATE_OUTPUT_SUFFIX,
+    MODEL_STATE_PREFIX,
     POINTS,
     SPECTRA_PER_SAMPLE,
     TARGET_SCALINGS,
@@ -48,14 +59,65 @@ def _is_dynamic(dim) -> bool:
     return not isinstance(dim, int) or dim <= 0
 
 
-def io_violations(inputs: Sequence, outputs: Sequence) -> list[str]:
-    """Rules on the graph's inputs and outputs (onnxruntime ``NodeArg`` lists)."""
+STATE_KEY = METADATA_PREFIX + MODEL_STATE_KEY
+"""``edgefbg.state``, the list of a model's recurrent states (docs/design.md §4)."""
+
+
+def declared_states(custom: Mapping[str, str]) -> tuple[dict[str, float | None], list[str]]:
+    """The states ``edgefbg.state`` lists, ``{name: reset_after_ms}``, and what is wrong with it.
+
+    ``custom``: the raw ``metadata_props`` (prefixed keys). No key is no state. A listed name
+    with a bad ``reset_after_ms`` maps to None (still listed, so the inputs are judged
+    against it); the problems name each bad entry (docs/design.md §4).
+    """
+    text = custom.get(STATE_KEY)
+    if text is None:
+        return {}, []
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        return {}, [f'{STATE_KEY} is not JSON: {exc}']
+    form = '{"name": "state_<name>", "reset_after_ms": ms}'
+    if not isinstance(value, list):
+        return {}, [f'{STATE_KEY} must be a JSON list of {form}, found {text[:80]!r}']
+    states: dict[str, float | None] = {}
+    out = []
+    for item in value:
+        name = item.get('name') if isinstance(item, dict) else None
+        if not isinstance(name, str):
+            out.append(f'{STATE_KEY} entry {item!r} is not {form}')
+            continue
+        if name in states:
+            out.append(f"{STATE_KEY} lists '{name}' twice")
+            continue
+        if not name.startswith(MODEL_STATE_PREFIX):
+            out.append(f"{STATE_KEY} names '{name}': a state's name starts with "
+                       f"'{MODEL_STATE_PREFIX}'")
+        ms = item.get('reset_after_ms')
+        good = (isinstance(ms, (int, float)) and not isinstance(ms, bool)
+                and math.isfinite(ms) and ms > 0)
+        if not good:
+            out.append(f"{STATE_KEY} '{name}': reset_after_ms must be a positive number of "
+                       f'milliseconds, found {ms!r}')
+        states[name] = float(ms) if good else None
+    return states, out
+
+
+def io_violations(inputs: Sequence, outputs: Sequence,
+                  custom: Mapping[str, str] | None = None) -> list[str]:
+    """Rules on the graph's inputs and outputs (onnxruntime ``NodeArg`` lists).
+
+    ``custom``: the raw ``metadata_props``, for the states ``edgefbg.state`` lists (none
+    without it).
+    """
+    states = declared_states(custom or {})[0]
     out = []
     names = [i.name for i in inputs]
-    if names != [MODEL_INPUT]:
-        out.append(f"expected one input named '{MODEL_INPUT}', found {names}")
+    by_name = {i.name: i for i in inputs}
+    if MODEL_INPUT not in by_name:
+        out.append(f"expected an input named '{MODEL_INPUT}', found {names}")
     else:
-        inp = inputs[0]
+        inp = by_name[MODEL_INPUT]
         if inp.type != 'tensor(float)':
             out.append(f"input '{MODEL_INPUT}' must be tensor(float) (float32), found {inp.type}")
         shape = list(inp.shape)
@@ -65,7 +127,15 @@ def io_violations(inputs: Sequence, outputs: Sequence) -> list[str]:
         elif not _is_dynamic(shape[0]):
             out.append(f"input '{MODEL_INPUT}' must have a dynamic batch dimension, "
                        f'found {shape[0]}')
+    unlisted = [n for n in names if n != MODEL_INPUT and n not in states]
+    if unlisted:
+        out.append(f"inputs besides '{MODEL_INPUT}' must be recurrent states listed in "
+                   f'{STATE_KEY}, found {unlisted} (listed: {sorted(states)})')
     onames = [o.name for o in outputs]
+    by_out = {o.name: o for o in outputs}
+    for name in states:
+        out += _state_violations(name, by_name.get(name),
+                                 by_out.get(name + MODEL_STATE_OUTPUT_SUFFIX))
     if not onames or onames[0] != MODEL_OUTPUT:
         out.append(f"expected the first output named '{MODEL_OUTPUT}', found {onames}")
     else:
@@ -74,15 +144,38 @@ def io_violations(inputs: Sequence, outputs: Sequence) -> list[str]:
             out.append(f"output '{MODEL_OUTPUT}' must be tensor(float), found {o.type}")
         if len(o.shape) != 3 or list(o.shape)[1:] != [POINTS, 3]:
             out.append(f"output '{MODEL_OUTPUT}' must be [N, {POINTS}, 3], found {list(o.shape)}")
+    state_outputs = {n + MODEL_STATE_OUTPUT_SUFFIX for n in states}
     for o in outputs[1:]:
+        if o.name in state_outputs:
+            continue
         if o.name != MODEL_SIGMA_OUTPUT:
-            out.append(f"outputs are '{MODEL_OUTPUT}' and optionally '{MODEL_SIGMA_OUTPUT}', "
-                       f'found {onames}')
+            fed = f', the state outputs {sorted(state_outputs)} of {STATE_KEY}' if states else ''
+            out.append(f"outputs are '{MODEL_OUTPUT}'{fed} and optionally "
+                       f"'{MODEL_SIGMA_OUTPUT}', found {onames}")
         elif o.type != 'tensor(float)':
             out.append(f"output '{MODEL_SIGMA_OUTPUT}' must be tensor(float), found {o.type}")
         elif len(o.shape) not in (2, 3) or list(o.shape)[1:] not in ([POINTS], [POINTS, 3]):
             out.append(f"output '{MODEL_SIGMA_OUTPUT}' must be [N, {POINTS}] or "
                        f'[N, {POINTS}, 3], found {list(o.shape)}')
+    return out
+
+
+def _state_violations(name: str, inp, outp) -> list[str]:
+    """Rules on one listed state: its input ``inp`` and output ``outp`` (None: missing)."""
+    feed = name + MODEL_STATE_OUTPUT_SUFFIX
+    if inp is None:
+        return [f"{STATE_KEY} lists '{name}', but the graph has no input '{name}'"]
+    if outp is None:
+        return [f"state input '{name}' has no output '{feed}' to feed it back"]
+    out = [f"state '{arg.name}' must be tensor(float) (float32), found {arg.type}"
+           for arg in (inp, outp) if arg.type != 'tensor(float)']
+    shape, fed = list(inp.shape), list(outp.shape)
+    if len(shape) < 2 or not _is_dynamic(shape[0]) or any(_is_dynamic(d) for d in shape[1:]):
+        out.append(f"state input '{name}' must be [N, ...] with a dynamic batch and fixed "
+                   f'dimensions after it, found {shape}')
+    elif fed[1:] != shape[1:] or len(fed) != len(shape):
+        out.append(f"state output '{feed}' is {fed}, its input '{name}' {shape}: they must "
+                   'have the same shape after the batch')
     return out
 
 
@@ -162,6 +255,7 @@ def metadata_violations(custom: Mapping[str, str]) -> list[str]:
                    'edgefbg.base_model')
     if 'calibrated_on' in md:
         _json(md, 'calibrated_on', out)
+    out += declared_states(custom)[1]
     out += optional_violations(md)
     return out
 
@@ -190,25 +284,60 @@ def optional_violations(md: Mapping[str, str]) -> list[str]:
     return out
 
 
+def probe_feeds(inputs: Sequence, n: int, value: float = PROBE_COUNTS) -> dict[str, np.ndarray]:
+    """A probe batch: ``n`` constant spectra and every other input (the states) zeros."""
+    feeds = {MODEL_INPUT: np.full((n, SPECTRA_PER_SAMPLE, BINS), value, np.float32)}
+    for arg in inputs:
+        if arg.name != MODEL_INPUT:
+            feeds[arg.name] = np.zeros((n, *(int(d) for d in arg.shape[1:])), np.float32)
+    return feeds
+
+
 def run_violations(session: ort.InferenceSession) -> list[str]:
-    """Run a batch of 4 constant spectra; the output must be ``[4, 21, 3]`` and finite."""
-    x = np.full((4, SPECTRA_PER_SAMPLE, BINS), PROBE_COUNTS, np.float32)
+    """Run a batch of 4 constant spectra; the output must be ``[4, 21, 3]`` and finite.
+
+    A model with states runs from zero states, then again on the states it gave (the node's
+    first two frames); the states too must come back finite and of their input's shape.
+    """
     names = [o.name for o in session.get_outputs()]
-    try:
-        y, *sigma = session.run(names, {MODEL_INPUT: x})
-    except Exception as exc:  # onnxruntime raises its own exception types
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        return [f'the graph fails when run on a batch of 4: {first}']
+    feeds = probe_feeds(session.get_inputs(), 4)
+    states = [k for k in feeds if k != MODEL_INPUT]
+    for rnd in range(2 if states else 1):
+        what = 'a batch of 4 constant spectra' + ('' if not states else
+                                 ' from zero states' if rnd == 0 else ' on its own state')
+        try:
+            got = dict(zip(names, session.run(names, feeds)))
+        except Exception as exc:  # onnxruntime raises its own exception types
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            return [f'the graph fails when run on {what}: {first}']
+        problems = _probe_violations(got, what, {k: feeds[k].shape for k in states})
+        if problems:
+            return problems
+        feeds.update({k: got[k + MODEL_STATE_OUTPUT_SUFFIX] for k in states})
+    return []
+
+
+def _probe_violations(got: dict[str, np.ndarray], what: str,
+                      state_shapes: dict[str, tuple]) -> list[str]:
+    """What is wrong with the outputs ``got`` of the probe ``what``."""
+    y = got[MODEL_OUTPUT]
     if y.shape != (4, POINTS, 3):
-        return [f'a batch of 4 gives output shape {list(y.shape)}, not [4, {POINTS}, 3]']
+        return [f'{what} gives output shape {list(y.shape)}, not [4, {POINTS}, 3]']
     if not np.isfinite(y).all():
-        return ['a batch of 4 constant spectra gives non-finite points']
-    for s in sigma:
+        return [f'{what} gives non-finite points']
+    s = got.get(MODEL_SIGMA_OUTPUT)
+    if s is not None:
         if s.shape[:2] != (4, POINTS):
-            return [f"a batch of 4 gives '{MODEL_SIGMA_OUTPUT}' of shape {list(s.shape)}"]
+            return [f"{what} gives '{MODEL_SIGMA_OUTPUT}' of shape {list(s.shape)}"]
         if not (np.isfinite(s).all() and (s >= 0).all()):
-            return [f"a batch of 4 constant spectra gives '{MODEL_SIGMA_OUTPUT}' that is not "
-                    'finite and >= 0']
+            return [f"{what} gives '{MODEL_SIGMA_OUTPUT}' that is not finite and >= 0"]
+    for name, shape in state_shapes.items():
+        fed = got[name + MODEL_STATE_OUTPUT_SUFFIX]
+        if fed.shape != shape:
+            return [f"{what} gives '{name}{MODEL_STATE_OUTPUT_SUFFIX}' of shape "
+                    f"{list(fed.shape)}, its input '{name}' is {list(shape)}"]
+        if not np.isfinite(fed).all():
+            return [f"{what} gives a non-finite '{name}{MODEL_STATE_OUTPUT_SUFFIX}'"]
     return []
 
 
@@ -220,8 +349,9 @@ def check_model(path: Path) -> list[str]:
         session = ort.InferenceSession(str(path), providers=['CPUExecutionProvider'])
     except Exception as exc:  # onnxruntime raises its own exception types
         return [f'{path}: not a loadable ONNX model: {str(exc).strip().splitlines()[0]}']
-    out = io_violations(session.get_inputs(), session.get_outputs())
-    out += metadata_violations(session.get_modelmeta().custom_metadata_map)
+    custom = session.get_modelmeta().custom_metadata_map
+    out = io_violations(session.get_inputs(), session.get_outputs(), custom)
+    out += metadata_violations(custom)
     if not out:
         out += run_violations(session)
     return out

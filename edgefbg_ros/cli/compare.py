@@ -46,7 +46,7 @@ from edgefbg_ros.data.dataset.splits import split_indices
 from edgefbg_ros.errors import ConfigError
 from edgefbg_ros.evaluate.method_comparison import compare_methods
 from edgefbg_ros.evaluate.metrics import per_sample_errors
-from edgefbg_ros.evaluate.predictors import predict
+from edgefbg_ros.evaluate.predictors import predict, recording_ids
 from edgefbg_ros.learn.network import predict_points
 from edgefbg_ros.learn.train_config import PRECISIONS, OptimConfig, preset
 from edgefbg_ros.learn.trainer import fit
@@ -149,10 +149,10 @@ def _fit_method(method, train, val, run_dir, args):
     return res.model, time.monotonic() - t0
 
 
-def _predict(model, spectra):
+def _predict(model, ds):
     if hasattr(model, 'regressor'):
-        return predict_points(model, spectra)
-    return predict(model, spectra)
+        return predict_points(model, ds.spectra)
+    return predict(model, ds.spectra, recordings=recording_ids(ds), stamps=ds.stamp_ns)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -181,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
                 continue
             print(f'  {method} ...', flush=True)
             model, seconds = _fit_method(method, train, val, out / 'runs' / kind / method, args)
-            tip, r = per_sample_errors(_predict(model, test.spectra), test.points)
+            tip, r = per_sample_errors(_predict(model, test), test.points)
             cache.parent.mkdir(parents=True, exist_ok=True)
             np.savez(cache, tip_mm=tip, rmse_mm=r, seconds=seconds)
             errors[method], rmse[method], timing[method] = tip, r, seconds

@@ -28,7 +28,13 @@ from edgefbg_ros.data.dataset.splits import SPLIT_CHOICES, split_indices
 from edgefbg_ros.errors import ConfigError, DatasetError, FileContentError
 from edgefbg_ros.evaluate.method_comparison import compare_methods
 from edgefbg_ros.evaluate.output_checks import checks_line, output_checks
-from edgefbg_ros.evaluate.predictors import load_model, model_kind, predict, smoothed
+from edgefbg_ros.evaluate.predictors import (
+    load_model,
+    model_kind,
+    predict,
+    recording_ids,
+    smoothed,
+)
 from edgefbg_ros.evaluate.recorded import recorded_shapes
 from edgefbg_ros.evaluate.report import load_errors, write_report
 from edgefbg_ros.runtime.onnx_model import ModelContractError
@@ -94,7 +100,8 @@ def _evaluate_model(path: str, name: str, ds, desc: str, out: Path, batch: int,
                     smoothing: SmoothingConfig) -> dict:
 
     model = load_model(path)
-    out_all = predict(model, ds.spectra, batch=batch, packed=True)
+    out_all = predict(model, ds.spectra, batch=batch, packed=True,
+                      recordings=recording_ids(ds), stamps=ds.stamp_ns)
     pred, sigma = out_all[..., :3], (out_all[..., 3:] if out_all.shape[-1] > 3 else None)
     info = {'model': f'{path} ({model_kind(path)})', 'data': desc}
     if smoothing.enabled:

@@ -35,6 +35,7 @@ instead of a preset's; paths after the ``sim:`` source are recordings that join 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 
@@ -89,6 +90,11 @@ def add_parser(subparsers) -> None:
     p.add_argument('--input-noise-floor', type=float, default=None, metavar='C',
                    help='zscore_multi: regularize the whitening, a direction of noise alone '
                    "keeps variance 1 / (1 + C) (default: the config's)")
+    p.add_argument('--temporal-frames', type=int, default=None, metavar='F',
+                   help='a model of the recent past: a causal filter over the last F frames '
+                   "(11 = 100 ms before the current one at 100 Hz; 1 = none; default: the "
+                   "config's), exported with a state the node resets after a gap "
+                   '(docs/design.md §4)')
     p.add_argument('--threads', type=int, default=None, help='torch intra-op threads')
     p.add_argument('--precision', choices=PRECISIONS, default=None,
                    help='training precision; auto (the presets\' default): bf16 only where the '
@@ -133,6 +139,8 @@ def run(args: argparse.Namespace) -> int:
         value = getattr(args, name)
         if value is not None:
             setattr(config, name, value)
+    if args.temporal_frames is not None:
+        config.temporal = dataclasses.replace(config.temporal, frames=args.temporal_frames)
     config.validate()
     kwargs = {} if args.tolerance_ms is None else {'tolerance_ms': args.tolerance_ms}
     common = {'run_dir': args.output, 'device': config.device,

@@ -9,6 +9,11 @@ A predictor is any object with ``predict(spectra float32 [N, 3, 125] counts) -> 
 - a directory — a training run, loaded by ``edgefbg_ros.learn.run_predictor.load_run_predictor``.
   It is imported only here and only then, so evaluating ONNX files and baselines never pulls
   in torch (brief: only ``learn/`` imports torch).
+
+A model file with a recurrent state (docs/design.md §4) predicts a frame from the frames
+before it: :func:`predict` then runs each recording frame by frame in stamp order
+(`ShapeModel.predict_recordings`) and needs the samples' recordings (:func:`recording_ids`)
+and stamps.
 """
 
 from __future__ import annotations
@@ -69,14 +74,25 @@ def load_model(path: str | Path) -> Predictor:
     return load_run_predictor(path)
 
 
+def recording_ids(ds: Dataset) -> np.ndarray:
+    """``[N, 3]`` ids of each sample's recording: sensor, setup and session."""
+    return np.stack([ds.sensor, ds.setup, ds.session], 1)
+
+
 def predict(model: Predictor, spectra: np.ndarray, batch: int = DEFAULT_BATCH, *,
-            packed: bool = False) -> np.ndarray:
+            packed: bool = False, recordings: np.ndarray | None = None,
+            stamps: np.ndarray | None = None) -> np.ndarray:
     """Run ``model`` on ``spectra`` in batches; float32 ``[N, 21, 3]`` m.
 
     ``packed``: for a model file with ``points_sigma``, ``[N, 21, 3 + c]``, the sigmas after
     each point (`ShapeModel.predict_packed`); other models give the points alone.
+    ``recordings`` (``[N]`` or ``[N, k]`` ids, :func:`recording_ids`) and ``stamps``
+    (``[N]`` ns): needed by a model with a recurrent state, which runs each recording in
+    stamp order (module docstring; ``batch`` does not apply); other models ignore them.
     """
     spectra = np.asarray(spectra, dtype=np.float32)
+    if getattr(model, 'is_stateful', False):
+        return _predict_recordings(model, spectra, recordings, stamps, packed)
     run = model.predict_packed if packed and getattr(model, 'has_sigma', False) else model.predict
     parts = [np.asarray(run(spectra[i:i + batch]), dtype=np.float32)
              for i in range(0, len(spectra), batch)]
@@ -87,6 +103,17 @@ def predict(model: Predictor, spectra: np.ndarray, batch: int = DEFAULT_BATCH, *
         raise ModelContractError(f'model returned {out.shape[0]} shapes for {spectra.shape[0]} '
                                  'inputs')
     return out
+
+
+def _predict_recordings(model, spectra: np.ndarray, recordings, stamps,
+                        packed: bool) -> np.ndarray:
+    """A model with a state over whole recordings (:func:`predict`)."""
+    if recordings is None or stamps is None:
+        raise ConfigError(f'{getattr(model, "model_id", "the model")} has a recurrent state '
+                          '(docs/design.md §4): it runs each recording frame by frame in stamp '
+                          'order and needs the recording ids and stamps of the samples')
+    out = np.asarray(model.predict_recordings(spectra, recordings, stamps), np.float32)
+    return out if packed else out[..., :3]
 
 
 def smoothed(ds: Dataset, pred: np.ndarray, config: SmoothingConfig) -> np.ndarray:

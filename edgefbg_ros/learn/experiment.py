@@ -21,7 +21,7 @@ from edgefbg_ros.data.dataset.splits import split_indices
 from edgefbg_ros.errors import DatasetError
 from edgefbg_ros.evaluate.metrics import shape_metrics
 
-from .network import predict_points
+from .sequences import predict_dataset
 from .train_config import TrainConfig
 from .trainer import FitResult, fit
 
@@ -70,7 +70,7 @@ def score_test(result: FitResult, test, run_dir: str | Path | None,
     ``label`` says what the test part is (a split and its seed, or held-out data by source
     and hash); with ``run_dir`` the metrics go to ``test_metrics.json``.
     """
-    pred = predict_points(result.model, test.spectra)
+    pred = predict_dataset(result.model, test)
     metrics = {**label, **shape_metrics(pred, test.points)}
     if run_dir is not None:
         (Path(run_dir) / 'test_metrics.json').write_text(json.dumps(metrics, indent=2))

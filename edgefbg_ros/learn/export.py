@@ -32,6 +32,9 @@ from edgefbg_ros.contract import (
     MODEL_INPUT,
     MODEL_METADATA_KEYS,
     MODEL_OUTPUT,
+    MODEL_STATE_KEY,
+    MODEL_STATE_OUTPUT_SUFFIX,
+    MODEL_STATE_PREFIX,
     POINTS,
     SPECTRA_PER_SAMPLE,
     WAVELENGTH_MAX_NM,
@@ -51,6 +54,8 @@ from .init_source import source_input_scaling
 from .network import ShapeNet, predict_points
 from .run_files import load_json, run_info
 from .run_predictor import load_run_weights
+from .sequences import is_temporal
+from .temporal import TemporalStepNet
 from .train_config import CURVATURE_TARGET, TrainConfig
 
 OPSET = 17
@@ -80,12 +85,15 @@ def model_metadata(config: TrainConfig, trained_on: Any, metrics: dict[str, Any]
     """The docs/design.md §4 ``metadata_props`` (prefixed keys, string values).
 
     ``edgefbg.architecture`` holds the network's layers and, for the ``curvature_bishop``
-    target, its stations and segments, so that the file alone rebuilds the configuration.
+    target, its stations and segments, and for a model of the recent past its ``temporal``
+    settings, so that the file alone rebuilds the configuration.
     """
     arch = {'model': config.model, 'exported': 'regression arm',
             **dataclasses.asdict(config.arch)}
     if config.target_scaling == CURVATURE_TARGET:
         arch['curvature'] = dataclasses.asdict(config.curvature)
+    if config.temporal.enabled:
+        arch['temporal'] = dataclasses.asdict(config.temporal)
     meta = {'format_version': MODEL_FORMAT_VERSION, 'wavelength_min_nm': str(WAVELENGTH_MIN_NM),
             'wavelength_max_nm': str(WAVELENGTH_MAX_NM), 'bins': str(BINS),
             'spectra_per_sample': str(SPECTRA_PER_SAMPLE), 'points': str(POINTS),
@@ -126,13 +134,7 @@ def export_onnx(run_dir_or_result, out_path: str | Path,
     out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     model = model.cpu().eval()
-    dummy = torch.full((2, SPECTRA_PER_SAMPLE, BINS), 1000.0)
-    with warnings.catch_warnings():
-        warnings.simplefilter('ignore')
-        torch.onnx.export(model, (dummy,), str(out), input_names=[MODEL_INPUT],
-                          output_names=[MODEL_OUTPUT], opset_version=OPSET, dynamo=False,
-                          dynamic_axes={MODEL_INPUT: {0: 'N'}, MODEL_OUTPUT: {0: 'N'}},
-                          do_constant_folding=True)
+    state_meta = _export_graph(model, out)
     proto = onnx.load(str(out))
     trained_on = {'train': info.get('train'), 'val': info.get('val')}
     if info.get('train_source'):
@@ -146,6 +148,8 @@ def export_onnx(run_dir_or_result, out_path: str | Path,
         trained_on['weights'] = {'state': 'best', 'epoch': int(info['best_epoch']),
                                  'select_on': config.select_on}
     extra = dict(metadata_extra or {})
+    if state_meta:
+        extra[MODEL_STATE_KEY] = state_meta
     if info.get(NOISE_METADATA_KEY):
         extra.setdefault(NOISE_METADATA_KEY, f'{float(info[NOISE_METADATA_KEY]):.6g}')
     meta = model_metadata(config, trained_on, _run_metrics(run, info, last), extra)
@@ -156,6 +160,29 @@ def export_onnx(run_dir_or_result, out_path: str | Path,
     onnx.checker.check_model(proto)
     onnx.save(proto, str(out))
     return out
+
+
+def _export_graph(model: ShapeNet, out: Path) -> list[dict[str, Any]]:
+    """Write ``model``'s graph to ``out``; the ``edgefbg.state`` list (empty: no state).
+
+    A model of the recent past (``temporal.TemporalRegressor``) is exported one frame at a
+    time, its past in the state ``state_past`` (docs/design.md §4).
+    """
+    dummy = torch.full((2, SPECTRA_PER_SAMPLE, BINS), 1000.0)
+    names, outputs, args, graph, states = [MODEL_INPUT], [MODEL_OUTPUT], (dummy,), model, []
+    if is_temporal(model):
+        reg = model.regressor
+        state = f'{MODEL_STATE_PREFIX}past'
+        names, outputs = names + [state], outputs + [state + MODEL_STATE_OUTPUT_SUFFIX]
+        args, graph = (dummy, reg.zero_state(2)), TemporalStepNet(model).eval()
+        states = [{'name': state, 'reset_after_ms': reg.reset_after_ms}]
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore')
+        torch.onnx.export(graph, args, str(out), input_names=names, output_names=outputs,
+                          opset_version=OPSET, dynamo=False,
+                          dynamic_axes={n: {0: 'N'} for n in names + outputs},
+                          do_constant_folding=True)
+    return states
 
 
 def training_metadata(ds, margin: float = DEFAULT_MARGIN,
@@ -246,9 +273,12 @@ class Parity:
 
 
 def _ort_points(onnx_path: str | Path, x: np.ndarray) -> np.ndarray:
+    """Points of ``x`` by onnxruntime, each sample alone (a state input starts from zeros)."""
     import onnxruntime as ort
     sess = ort.InferenceSession(str(onnx_path), providers=['CPUExecutionProvider'])
-    return sess.run([MODEL_OUTPUT], {MODEL_INPUT: x})[0].astype(np.float64)
+    feeds = {i.name: np.zeros((len(x), *i.shape[1:]), np.float32)
+             for i in sess.get_inputs() if i.name != MODEL_INPUT}
+    return sess.run([MODEL_OUTPUT], {MODEL_INPUT: x, **feeds})[0].astype(np.float64)
 
 
 def _max_mm(a: np.ndarray, b: np.ndarray) -> float:

@@ -148,10 +148,11 @@ def config_from_source(source: str | Path) -> tuple[TrainConfig, str]:
     try:
         arch = _exported_architecture(proto)
         curvature = arch.pop('curvature', base['curvature'])
+        temporal = arch.pop('temporal', base['temporal'])
         for key in ('model', 'exported'):
             arch.pop(key, None)
         config = TrainConfig.from_dict({
-            **base, 'arch': arch, 'curvature': curvature,
+            **base, 'arch': arch, 'curvature': curvature, 'temporal': temporal,
             'input_scaling': meta.get('input_scaling'),
             'input_normalization': meta.get('input_normalization', 'none'),
             'target_scaling': meta.get('target_scaling')}).validate()

@@ -17,6 +17,8 @@ from edgefbg_ros.learn.integrator import CurvatureDecoder
 from edgefbg_ros.learn.network import ShapeNet, ShapeRegressor, predict_points
 from edgefbg_ros.learn.run_files import load_json, load_scalers, load_torch_file
 from edgefbg_ros.learn.scaling import InputScaling, TargetScaling
+from edgefbg_ros.learn.sequences import is_temporal, predict_recordings
+from edgefbg_ros.learn.temporal import TemporalRegressor
 from edgefbg_ros.learn.train_config import CURVATURE_TARGET, TrainConfig, load_config
 
 WEIGHTS = ('best', 'last')
@@ -54,6 +56,9 @@ def regressor_for(config: TrainConfig) -> ShapeRegressor:
     """
     decoder = (CurvatureDecoder(config.curvature) if config.target_scaling == CURVATURE_TARGET
                else None)
+    if config.temporal.enabled:
+        return TemporalRegressor(config.arch, config.temporal.frames, decoder,
+                                 config.temporal.reset_after_ms)
     return ShapeRegressor(config.arch, decoder)
 
 
@@ -109,8 +114,25 @@ class RunPredictor:
         self.info = load_json(result) if result.exists() else {}
         self.name = f'{self.config.model}:{self.run_dir.name}'
 
+    @property
+    def is_stateful(self) -> bool:
+        """Whether the run's model reads the recent past (then use :meth:`predict_recordings`)."""
+        return is_temporal(self.model)
+
+    def predict_recordings(self, spectra: np.ndarray, recording: np.ndarray,
+                           stamp_ns: np.ndarray) -> np.ndarray:
+        """Points of recordings, as ``ShapeModel.predict_recordings``.
+
+        Each sample alone for a 3-spectra model; run by run for a model of the recent past.
+        """
+        return predict_recordings(self.model, self._checked(spectra), recording, stamp_ns)
+
     def predict(self, spectra: np.ndarray) -> np.ndarray:
-        """Predict absolute marker positions in metres (float32)."""
+        """Predict absolute marker positions in metres (float32); each sample without a past."""
+        return predict_points(self.model, self._checked(spectra), self.batch)
+
+    @staticmethod
+    def _checked(spectra: np.ndarray) -> np.ndarray:
         x = np.asarray(spectra, np.float32)
         if x.ndim == 2:
             x = x[None]
@@ -119,7 +141,7 @@ class RunPredictor:
                              f'got {list(x.shape)}')
         if not np.isfinite(x).all():
             raise ValueError('spectra contain NaN or inf')
-        return predict_points(self.model, x, self.batch)
+        return x
 
 
 def load_run_predictor(run_dir: str | Path) -> RunPredictor:

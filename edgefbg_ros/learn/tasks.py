@@ -13,7 +13,9 @@ import torch
 from .losses import regression_loss, siamese_loss
 from .network import ShapeRegressor
 from .pairs import PairPool, build_pairs, pair_groups
+from .sequences import chunk_index, dataset_runs, predict_runs
 from .siamese import SiameseNet
+from .temporal import TemporalRegressor
 from .train_config import TrainConfig
 
 
@@ -131,11 +133,70 @@ class SiameseTask:
         return total / max(n, 1)
 
 
+class SequenceTask(PlainTask):
+    """Regression on chunks of consecutive frames, for a model of the recent past.
+
+    A batch is ``batch_size / temporal.chunk`` chunks of ``temporal.chunk`` frames of one run
+    each (``sequences.chunk_index``; -1 past a short run's end, left out of the loss), every
+    frame's prediction in the loss; the validation samples are predicted run by run
+    (:meth:`predict`) as the node would.
+    """
+
+    def __init__(self, cfg: TrainConfig, x, y, xv, yv, train, val, decoder=None):
+        self.cfg, self.x, self.y, self.xv, self.yv = cfg, x, y, xv, yv
+        self.loss_fn = regression_loss(cfg.loss.name, cfg.loss.delta)
+        self.model = TemporalRegressor(cfg.arch, cfg.temporal.frames, decoder,
+                                       cfg.temporal.reset_after_ms)
+        self.runs = dataset_runs(train, cfg.temporal.reset_after_ms)
+        self.val_runs = dataset_runs(val, cfg.temporal.reset_after_ms)
+
+    def train_mode(self) -> None:
+        """Training mode; BatchNorm keeps its running statistics with ``freeze_norm``."""
+        self.model.train()
+        if self.cfg.temporal.freeze_norm:
+            for m in self.model.modules():
+                if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                    m.eval()
+
+    def stats(self) -> dict:
+        """Runs of consecutive frames, for ``result.json``."""
+        return {'runs': {'train': len(self.runs), 'val': len(self.val_runs)}}
+
+    def refresh(self, x, y, train, epoch: int) -> None:
+        """Train on new samples from now on (``Trainer``'s ``train_source``)."""
+        self.x, self.y = x, y
+        self.runs = dataset_runs(train, self.cfg.temporal.reset_after_ms)
+
+    def batches(self, epoch: int):
+        """Chunk index batches ``[B, chunk]`` of one epoch, shuffled."""
+        rng = np.random.default_rng([self.cfg.seed, 4, epoch])
+        length = self.cfg.temporal.chunk
+        idx = chunk_index(self.runs, length, rng)
+        idx = torch.as_tensor(idx[rng.permutation(len(idx))], device=self.x.device)
+        per_batch = max(1, round(self.cfg.batch_size / length))
+        for part in idx.split(per_batch):
+            if int((part >= 0).sum()) > 1:
+                yield (part,)
+
+    def loss(self, idx) -> torch.Tensor:
+        """Training loss over every frame of a batch of chunks."""
+        pred = self.model(self.x[idx.clamp_min(0)]).float()
+        real = idx >= 0
+        return self.loss_fn(pred[real], self.y[idx[real]])
+
+    def predict(self, reg, xv) -> torch.Tensor:
+        """``reg``'s predictions of the validation samples, run by run."""
+        return predict_runs(reg, xv, self.val_runs, reg.temporal.past)
+
+
 def make_task(cfg: TrainConfig, x, y, xv, yv, train, val, decoder=None):
     """The task of ``cfg.model`` on scaled tensors ``x, y`` (train) and ``xv, yv`` (val).
 
-    ``decoder`` (``integrator.CurvatureDecoder``) ends the regressor for the curvature target.
+    ``decoder`` (``integrator.CurvatureDecoder``) ends the regressor for the curvature target;
+    ``cfg.temporal`` with more than one frame makes it a model of the recent past.
     """
+    if cfg.temporal.enabled:
+        return SequenceTask(cfg, x, y, xv, yv, train, val, decoder)
     if cfg.model == 'siamese':
         return SiameseTask(cfg, x, y, xv, yv, train, val, decoder)
     return PlainTask(cfg, x, y, xv, yv, decoder)

@@ -245,6 +245,39 @@ class CurvatureConfig:
         return self
 
 
+@dataclass
+class TemporalConfig:
+    """The recent past (docs/design.md §4; ``temporal.TemporalRegressor``).
+
+    ``frames`` > 1 puts a causal filter over the last ``frames`` frames' features between the
+    CNN and its head: a model of the recent past, exported with a recurrent state that the
+    node resets after a gap of ``reset_after_ms``. Training then draws chunks of ``chunk``
+    consecutive frames of a recording. 1 (default): the 3-spectra model. At the twin's 100 Hz,
+    11 frames are the current one and 100 ms before it.
+    """
+
+    frames: int = field(default=1, metadata=doc(
+        'frames the causal filter reads, the current one included; 1 = none', ge=1))
+    reset_after_ms: float = field(default=50.0, metadata=doc(
+        'a stamp step longer than this starts the past again', gt=0))
+    chunk: int = field(default=32, metadata=doc(
+        'consecutive frames per training chunk', ge=2))
+    freeze_norm: bool = True
+    """BatchNorm normalizes with its running statistics while training (they are not updated).
+    A batch is a few chunks of a few recordings, whose frames are alike: statistics of such a
+    batch move the running ones off what the network was trained on."""
+
+    @property
+    def enabled(self) -> bool:
+        """Whether the model reads a past."""
+        return self.frames > 1
+
+    def validate(self) -> TemporalConfig:
+        """:class:`ParameterError` naming a field out of its range."""
+        check_fields(self, named='temporal.{}')
+        return self
+
+
 LR_SCHEDULES = ('constant', 'plateau')
 SELECT_ON = {'rmse': 'val_rmse_mm', 'tip_median': 'val_tip_median_mm'}
 """``TrainConfig.select_on`` names and the history column each one reads."""
@@ -290,6 +323,7 @@ class TrainConfig:
     """``M1``..``M4`` (the paper's) or ``curvature_bishop`` (curvature integrated in the
     graph, settings in ``curvature``)."""
     curvature: CurvatureConfig = field(default_factory=CurvatureConfig)
+    temporal: TemporalConfig = field(default_factory=TemporalConfig)
     epochs: int = field(default=100, metadata=doc('most epochs', ge=1))
     batch_size: int = field(default=128, metadata=doc('samples per optimizer step', ge=1))
     patience: int = field(default=10, metadata=doc(
@@ -378,6 +412,9 @@ class TrainConfig:
                               f'not {self.input_scaling!r}')
         self.arch.validate()
         self.curvature.validate()
+        self.temporal.validate()
+        if self.temporal.enabled and self.model != 'cnn':
+            raise ConfigError(f'temporal.frames > 1 trains model cnn only, not {self.model!r}')
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -436,7 +473,8 @@ def _check_scalar(where: str, value, hint) -> None:
 
 _NESTED = {(TrainConfig, 'arch'): ArchSpec, (TrainConfig, 'optim'): OptimConfig,
            (TrainConfig, 'loss'): LossConfig, (TrainConfig, 'siamese'): SiameseConfig,
-           (TrainConfig, 'curvature'): CurvatureConfig, (ArchSpec, 'conv'): ConvLayer}
+           (TrainConfig, 'curvature'): CurvatureConfig, (TrainConfig, 'temporal'): TemporalConfig,
+           (ArchSpec, 'conv'): ConvLayer}
 
 
 def save_config(config: TrainConfig, path: str | Path) -> Path:

@@ -220,7 +220,9 @@ class Trainer:
         """
         copied, skipped = init_weights(self.model, self.source, self.config.arch.activation)
         arm = self.task.regressor()
-        missing = sorted(n for n, _ in arm.named_parameters() if n not in self.source.state)
+        # a temporal filter is new by design (it starts as the identity), not folded away
+        missing = sorted(n for n, _ in arm.named_parameters()
+                         if n not in self.source.state and not n.startswith('temporal.'))
         residual = None
         if missing and self.source.exported and not skipped and self.source.scaling:
             idx = np.linspace(0, len(train.spectra) - 1,
@@ -293,7 +295,7 @@ class Trainer:
     def train_epoch(self, epoch: int) -> tuple[float, int, str | None]:
         """One pass over the task's batches: (mean loss, samples, stop reason or None)."""
         torch.manual_seed(epoch_seed(self.config.seed, epoch))
-        self.model.train()
+        getattr(self.task, 'train_mode', self.model.train)()
         autocast = torch.autocast(self.device.type, dtype=torch.bfloat16,
                                   enabled=self.precision == 'bf16')
         total, count = 0.0, 0
@@ -306,8 +308,9 @@ class Trainer:
             self.optimizer.step()
             if self.ema is not None:
                 self.ema.update_parameters(self.task.regressor())
-            total += float(loss.detach()) * len(batch[0])
-            count += len(batch[0])
+            samples = int((batch[0] >= 0).sum())      # a chunk batch pads with -1
+            total += float(loss.detach()) * samples
+            count += samples
             reason = self._stop_reason('on_batch_end')
             if reason:
                 return total / max(count, 1), count, reason
@@ -333,7 +336,10 @@ class Trainer:
         reg = reg if reg is not None else self.scored()
         reg.eval()
         xv = self.xv
-        pred = torch.cat([reg(xv[k:k + VAL_BATCH]) for k in range(0, len(xv), VAL_BATCH)])
+        if hasattr(self.task, 'predict'):               # a model of the recent past
+            pred = self.task.predict(reg, xv)
+        else:
+            pred = torch.cat([reg(xv[k:k + VAL_BATCH]) for k in range(0, len(xv), VAL_BATCH)])
         points = self.inverse(pred)
         rmse, tip = val_scores_mm(points, self.truth_val)
         groups = {setup_group_column(k): val_scores_mm(points[m], self.truth_val[m])[1]

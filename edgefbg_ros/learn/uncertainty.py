@@ -55,7 +55,7 @@ from edgefbg_ros.contract import (
 from edgefbg_ros.errors import ConfigError, DatasetError, ModelContractError
 from edgefbg_ros.evaluate.output_checks import uncertainty_summary
 from edgefbg_ros.learn.graph_layers import SIGMA_PREFIX as PREFIX
-from edgefbg_ros.learn.graph_layers import head_layer
+from edgefbg_ros.learn.graph_layers import head_layer, refuse_state
 
 METADATA_KEY = 'uncertainty'
 """``edgefbg.uncertainty`` (docs/design.md §4)."""
@@ -231,6 +231,7 @@ def fit_uncertainty(proto: onnx.ModelProto, ds, config: UncertaintyConfig | None
 
     ``outputs``: `features_and_points` of ``ds.spectra``, where the caller has them already.
     """
+    refuse_state(proto, 'uncertainty')
     cfg = config or UncertaintyConfig()
     if not np.isfinite(ds.points).any():
         raise DatasetError('the data have no mocap markers: the uncertainty is fitted to errors')

@@ -23,6 +23,13 @@ ROS-free runtime, which decides everything else. One frame's path:
    orients them and publishes them serialized (:class:`~edgefbg_ros.nodes.shape_cdr.ShapeCdr`)
    with the spectra's stamp copied.
 
+A model with a recurrent state (docs/design.md §4) runs through a
+:class:`~edgefbg_ros.runtime.recurrent.StreamStepper` as the runner's predictor: frame by
+frame in stamp order, its state carried from call to call, from zeros at the first frame and
+after a gap. The state also starts from zeros on ``~/reset``, a model switch or reload, and
+at activate (the frames sent while inactive were never seen); ``/diagnostics`` says
+``state`` (the names) and counts ``state_resets``.
+
 :class:`~edgefbg_ros.runtime.health.InferHealth` reads the three parts for ``/diagnostics``.
 Every frame received is, in the end, published, rejected (per reason), dropped or lost to
 a failed model call: ``received = published + rejected + dropped + model_failed (+ pending)``,
@@ -79,6 +86,7 @@ from edgefbg_ros.runtime.input_score import DEFAULT_WARN_FRACTION, InputScore, I
 from edgefbg_ros.runtime.noise import training_noise
 from edgefbg_ros.runtime.onnx_model import ShapeModel
 from edgefbg_ros.runtime.plausibility import ShapeLimits
+from edgefbg_ros.runtime.recurrent import StreamStepper
 from edgefbg_ros.runtime.sink import ShapeSink
 from edgefbg_ros.runtime.smoothing import SmoothingConfig
 
@@ -235,6 +243,8 @@ class InferNode(ManagedNode):
                                                check=self.switch_model)
         self.model: ShapeModel | None = None
         self.gate = self.runner = self.sink = self.health = None
+        self.stepper: StreamStepper | None = None
+        """The runner's predictor for a model with a state (None for one without)."""
         self.pub_shape = self.pub_path = self.pub_tip = self.pub_diag = self.sub_spectra = None
         self._sub_wavelengths = self._diag_timer = None
         self._wavelengths = None
@@ -270,7 +280,8 @@ class InferNode(ManagedNode):
                 raise ModelContractError(f'{model.path.name}: does not match the '
                                          f'/fbg/wavelengths received: {error}')
         sizes = tuple(sorted({1, 2, 4, 8, 16, cfg.max_batch}))
-        costs = model.warmup(sizes, repeats=2) if cfg.warmup else {}
+        timed = StreamStepper(model) if model.is_stateful else model
+        costs = timed.warmup(sizes, repeats=2) if cfg.warmup else {}
         if costs and cfg.latency_budget_ms and costs[1] * 1e3 > cfg.latency_budget_ms:
             self.get_logger().warning(
                 f'one model call takes {costs[1] * 1e3:.1f} ms, more than latency_budget_ms '
@@ -316,14 +327,27 @@ class InferNode(ManagedNode):
                               on_implausible=self._on_implausible,
                               publish_tip=self._publisher_of_tip(),
                               tip_sigma_warn=cfg.tip_sigma_warn_m)
-        self.runner = BatchRunner(model.predict_packed, self.sink, cfg.batch_config(),
+        self.runner = BatchRunner(self._predictor(model), self.sink, cfg.batch_config(),
                                   on_error=self._on_model_error)
         self.runner.cost.seed(costs)
         self.health = InferHealth(self.gate, self.runner, self.sink, model, cfg,
                                   self._spectra_publishers)
 
+    def _predictor(self, model: ShapeModel):
+        """What the runner calls for ``model``: its packed predictions, or a stream stepper.
+
+        A model with a state gets a new :class:`StreamStepper` (held in ``stepper``, its state
+        from zeros; the count of state resets goes on from the one before).
+        """
+        before = self.stepper.resets if self.stepper is not None else 0
+        self.stepper = StreamStepper(model, resets=before) if model.is_stateful else None
+        return self.stepper or model.predict_packed
+
     def _activate(self) -> None:
         self.gate.restart_stream()
+        if self.stepper is not None:
+            with self.runner.between_calls():
+                self.stepper.reset()
         self.sub_spectra = self.create_subscription(
             Image, node_topic(TOPIC_SPECTRA), self._on_spectra, SPECTRA_SUB_QOS,
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
@@ -352,7 +376,7 @@ class InferNode(ManagedNode):
             self.destroy_publisher(self.pub_diag)
         self.pub_shape = self.pub_path = self.pub_tip = self.pub_diag = None
         self._sub_wavelengths = self._diag_timer = self._wavelengths = None
-        self.model = self.gate = self.runner = self.sink = self.health = None
+        self.model = self.gate = self.runner = self.sink = self.health = self.stepper = None
 
     def _spectra_publishers(self) -> int:
         return 0 if self.sub_spectra is None else self.sub_spectra.get_publisher_count()
@@ -398,7 +422,7 @@ class InferNode(ManagedNode):
     def _swap(self, model: ShapeModel, costs: dict) -> str:
         """Serve with ``model`` from the next model call on; the log line of the switch."""
         old = self.model
-        self.runner.swap_model(model.predict_packed, costs)
+        self.runner.swap_model(self._predictor(model), costs)
         self.gate.set_model(model.check_wavelengths, training_noise(model.metadata),
                             self._wavelengths)
         self.sink.set_limits(self.config.shape_limits(model.metadata))
@@ -411,18 +435,20 @@ class InferNode(ManagedNode):
     def reset(self) -> str:
         """``~/reset``: the counts, statistics and temporal state start again.
 
-        Every count and statistic of /diagnostics, the stamp history, the noise window and the
-        smoothing filter (frames still pending are discarded); made between two model calls,
-        so no count is half-reset (docs/design.md §3).
+        Every count and statistic of /diagnostics, the stamp history, the noise window, the
+        smoothing filter and a model's recurrent state (frames still pending are discarded);
+        made between two model calls, so no count is half-reset (docs/design.md §3).
         """
         with self.runner.between_calls():
             self.runner.reset()
             self.sink.reset()
             self.gate.reset()
             self.health.reset()
-        self.get_logger().info('reset: counts, statistics, stamp history, smoothing')
+            if self.stepper is not None:
+                self.stepper.reset(counts=True)
+        self.get_logger().info('reset: counts, statistics, stamp history, smoothing, state')
         return ('reset: frame counts, rejections, drops, latencies, rates, model-call counts, '
-                'stamp history, noise window and smoothing filter')
+                "stamp history, noise window, smoothing filter and the model's state")
 
     def reload_model(self) -> str:
         """``~/reload_model``: load ``model_path`` again and swap it in as a switch does.

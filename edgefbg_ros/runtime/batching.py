@@ -124,7 +124,11 @@ class BatchRunner:
     """Runs ``predict`` over submitted frames on a worker thread and hands results to a sink.
 
     ``predict``: ``[n,3,125] float32 -> [n,21,3(+c)] float32`` (e.g. ``ShapeModel.predict``,
-    or ``ShapeModel.predict_packed`` for points with their sigmas, `sink.ShapeSink`).
+    or ``ShapeModel.predict_packed`` for points with their sigmas, `sink.ShapeSink`). A
+    predictor whose ``takes_stamps`` is true is called ``predict(spectra, stamps_ns)`` with the
+    frames' stamps (int64 ``[n]``, in stamp order): a model with a recurrent state, run frame
+    by frame by :class:`~edgefbg_ros.runtime.recurrent.StreamStepper` (docs/design.md §4),
+    whose warm-up timings are of such calls.
     A sample whose prediction is not finite is passed with ``valid=False`` and counted in
     ``nonfinite``; the sink must not publish it. A call (or a sink) that raises loses its
     frames (counted in ``failed``, the call in ``errors``) and is reported to
@@ -401,7 +405,8 @@ class BatchRunner:
         received = np.fromiter((f[2] for f in frames), dtype=np.float64, count=n)
         t0 = self.clock()
         try:
-            y = self.predict(x)
+            y = (self.predict(x, stamps) if getattr(self.predict, 'takes_stamps', False)
+                 else self.predict(x))
         except Exception as exc:  # a failing call must not kill the worker
             self._failed(n, 'model call', exc)
             return

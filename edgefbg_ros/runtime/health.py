@@ -116,7 +116,9 @@ class InferHealth:
     """``/diagnostics`` of the inference node from its gate, runner and sink (module docstring).
 
     ``model``: the running :class:`~edgefbg_ros.runtime.onnx_model.ShapeModel` (its
-    ``model_id``, ``metadata``, ``providers``). ``config``: the node's parameters
+    ``model_id``, ``metadata``, ``providers``, ``states``; the count of state resets is the
+    runner's predictor's, a :class:`~edgefbg_ros.runtime.recurrent.StreamStepper` for a
+    model with a state). ``config``: the node's parameters
     (:class:`~edgefbg_ros.nodes.infer.InferConfig`; read: ``latency_budget_ms``,
     ``latency_headroom_ms``, ``smoothing_ms``, ``overload_policy``, ``noise_warn_ratio``,
     ``diagnostics_period``, and ``input_score_warn_fraction`` where it has it).
@@ -195,6 +197,9 @@ class InferHealth:
             'model_failed': r.failed,
             'overload_policy': cfg.overload_policy,
             'model_id': model.model_id,
+            'state': ','.join(st.name for st in getattr(model, 'states', ())) or 'none',
+            # the runner's predictor is the stream stepper for a model with a state
+            'state_resets': getattr(r.predict, 'resets', 0),
             'trained_on': model.metadata.get('trained_on', ''),
             'calibration_recovered': _recovered(model.metadata),
             'providers': ','.join(model.providers),

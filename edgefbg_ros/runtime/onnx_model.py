@@ -11,6 +11,14 @@ operator the provider lacks): the model is therefore also run once on batches of
 load (:data:`PROBE_BATCHES`), and :meth:`ShapeModel.warmup` runs every batch size the node
 will use; a failure is a :class:`ModelContractError` naming the file and the batch size, so
 ``infer``, ``edgefbg evaluate`` and ``edgefbg demo`` refuse the file at start with one line.
+
+A model of the recent past with a recurrent state (docs/design.md §4: inputs ``state_<name>``
+fed back from outputs ``state_<name>_out``, listed in ``edgefbg.state``) is read into
+:attr:`ShapeModel.states`. :meth:`ShapeModel.step_packed` runs one frame per sample with the
+states given; :meth:`ShapeModel.predict` and :meth:`ShapeModel.predict_packed` run every
+sample from zero states, as after a reset (the load-time probe and the warm-up), and
+:meth:`ShapeModel.predict_recordings` runs whole recordings frame by frame in stamp order
+(:mod:`edgefbg_ros.runtime.recurrent`, which the node's stream stepper shares).
 """
 
 from __future__ import annotations
@@ -18,22 +26,30 @@ from __future__ import annotations
 import hashlib
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
 
-from edgefbg_ros.checks.model_file import WAVELENGTH_TOL_NM, io_violations, metadata_violations
+from edgefbg_ros.checks.model_file import (
+    WAVELENGTH_TOL_NM,
+    declared_states,
+    io_violations,
+    metadata_violations,
+)
 from edgefbg_ros.contract import (
     BINS,
     METADATA_PREFIX,
     MODEL_INPUT,
     MODEL_OUTPUT,
     MODEL_SIGMA_OUTPUT,
+    MODEL_STATE_OUTPUT_SUFFIX,
     POINTS,
     SPECTRA_PER_SAMPLE,
 )
 from edgefbg_ros.errors import ModelContractError  # noqa: F401 (re-exported)
+from edgefbg_ros.runtime.recurrent import run_recordings
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +94,25 @@ activations take ~0.45 MB per sample, so one call on a 52,800-sample data set to
 was killed for memory (59fbb29)."""
 
 
+@dataclass(frozen=True)
+class StateSpec:
+    """One recurrent state of a model of the recent past (docs/design.md §4).
+
+    ``name``: the input (``state_<name>``; the output is ``name + '_out'``); ``shape``: its
+    dimensions after the batch (fixed ints); ``reset_after_ms``: a stamp step longer than this
+    starts the state again from zeros.
+    """
+
+    name: str
+    shape: tuple[int, ...]
+    reset_after_ms: float
+
+    @property
+    def output(self) -> str:
+        """The output that gives the next frame's value of this state."""
+        return self.name + MODEL_STATE_OUTPUT_SUFFIX
+
+
 class ShapeModel:
     """An ONNX shape model: ``predict(spectra [N,3,125] counts) -> points [N,21,3] m``.
 
@@ -114,6 +149,10 @@ class ShapeModel:
         self.sigma_columns = 0 if not sigma else (1 if len(sigma[0].shape) == 2 else 3)
         """Columns of :meth:`predict_packed` after the 3 of a point: 1 (an isotropic sigma),
         3 (one per coordinate), 0 (the model has no ``points_sigma``, docs/design.md §4)."""
+        self.states = self._read_states()
+        """The recurrent states, in ``edgefbg.state``'s order; empty for a model without."""
+        self._step_outputs = [MODEL_OUTPUT, *([MODEL_SIGMA_OUTPUT] if sigma else []),
+                              *(st.output for st in self.states)]
         self._run_options = ort.RunOptions()
         self._run_options.log_severity_level = 4  # a failed call raises; callers report it
         self.warmup(PROBE_BATCHES)
@@ -127,7 +166,8 @@ class ShapeModel:
                 if k.startswith(METADATA_PREFIX)}
 
     def _validate_io(self) -> None:
-        problems = io_violations(self.session.get_inputs(), self.session.get_outputs())
+        problems = io_violations(self.session.get_inputs(), self.session.get_outputs(),
+                                 self.session.get_modelmeta().custom_metadata_map)
         if problems:
             raise self._fail('; '.join(problems))
 
@@ -136,6 +176,22 @@ class ShapeModel:
         problems = metadata_violations(raw)
         if problems:
             raise self._fail('; '.join(problems))
+
+    def _read_states(self) -> list[StateSpec]:
+        """The states of ``edgefbg.state`` with their shapes from the graph (already checked)."""
+        listed = declared_states(self.session.get_modelmeta().custom_metadata_map)[0]
+        inputs = {i.name: i for i in self.session.get_inputs()}
+        return [StateSpec(name, tuple(int(d) for d in inputs[name].shape[1:]), float(ms))
+                for name, ms in listed.items()]
+
+    @property
+    def is_stateful(self) -> bool:
+        """Whether the model has a recurrent state (docs/design.md §4)."""
+        return bool(self.states)
+
+    def zero_states(self, n: int) -> dict[str, np.ndarray]:
+        """Every state of ``n`` samples at zero: how a stream starts, and after a reset."""
+        return {st.name: np.zeros((int(n), *st.shape), np.float32) for st in self.states}
 
     @property
     def wavelength_axis(self) -> np.ndarray:
@@ -172,7 +228,9 @@ class ShapeModel:
     def predict(self, spectra: np.ndarray) -> np.ndarray:
         """Run the model: float32 ``[N, 3, 125]`` raw counts -> float32 ``[N, 21, 3]`` m.
 
-        Any N: more than `PREDICT_CHUNK` samples run in chunks of that size.
+        Any N: more than `PREDICT_CHUNK` samples run in chunks of that size. A model with a
+        state runs each sample from zero states, as after a reset (:meth:`predict_recordings`
+        carries the state along a recording).
         """
         return self._chunked(self._run, self._checked(spectra))
 
@@ -195,40 +253,88 @@ class ShapeModel:
         What the inference node's batch runner carries from the model to the shape sink
         (:mod:`edgefbg_ros.runtime.sink`), one array per call so a sample whose sigma is not
         finite counts as a non-finite prediction. A model without ``points_sigma`` gives the
-        points alone, as :meth:`predict`.
+        points alone, as :meth:`predict`; a model with a state runs each sample from zero
+        states, as :meth:`predict` does.
         """
         if not self.has_sigma:
             return self.predict(spectra)
         return self._chunked(self._run_both, self._checked(spectra))
 
+    def step_packed(self, spectra: np.ndarray, states: dict[str, np.ndarray]
+                    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """One frame of each of ``n`` streams: ``(packed [n, 21, 3 + c], next states)``.
+
+        ``spectra`` ``[n, 3, 125]`` counts; ``states``: each state's ``[n, *shape]`` (e.g.
+        :meth:`zero_states`); the next states are the ``<name>_out`` outputs of this one call.
+        The points and sigmas are packed as :meth:`predict_packed` packs them (a negative sigma
+        is NaN). What the stream stepper and :meth:`predict_recordings` call
+        (:mod:`edgefbg_ros.runtime.recurrent`, docs/design.md §4).
+        """
+        x = self._checked(spectra)
+        missing = [st.name for st in self.states if st.name not in states]
+        if missing:
+            raise ValueError(f'{self.path.name}: step_packed needs the states {missing}')
+        feeds = {MODEL_INPUT: x, **{st.name: np.ascontiguousarray(states[st.name], np.float32)
+                                    for st in self.states}}
+        got = self.session.run(self._step_outputs, feeds, self._run_options)
+        sigma = got[1] if self.has_sigma else None
+        nxt = {st.name: v for st, v in zip(self.states, got[len(got) - len(self.states):])}
+        return self._packed(got[0], sigma, len(x)), nxt
+
+    def _feeds(self, x: np.ndarray) -> dict[str, np.ndarray]:
+        """The inputs of one call on ``x``: the spectra and, for a state model, zero states."""
+        return {MODEL_INPUT: x, **self.zero_states(len(x))}
+
     def _run_both(self, x: np.ndarray) -> np.ndarray:
-        y, sigma = self.session.run([MODEL_OUTPUT, MODEL_SIGMA_OUTPUT], {MODEL_INPUT: x},
+        y, sigma = self.session.run([MODEL_OUTPUT, MODEL_SIGMA_OUTPUT], self._feeds(x),
                                     self._run_options)
-        n = x.shape[0]
-        if y.shape != (n, POINTS, 3) or sigma.shape[:2] != (n, POINTS):
-            raise ModelContractError(f'{self.path.name}: output shapes {list(y.shape)} and '
-                                     f'{list(sigma.shape)} for a batch of {n}, expected '
-                                     f'[{n}, {POINTS}, 3] and [{n}, {POINTS}(, 3)]')
+        return self._packed(y, sigma, x.shape[0])
+
+    def _packed(self, y: np.ndarray, sigma: np.ndarray | None, n: int) -> np.ndarray:
+        """Points ``y`` of ``n`` samples checked, with their sigmas after them (if any)."""
+        if y.shape != (n, POINTS, 3) or (sigma is not None and sigma.shape[:2] != (n, POINTS)):
+            got = ' and '.join(str(list(a.shape)) for a in (y, sigma) if a is not None)
+            want = f'[{n}, {POINTS}, 3]' + ('' if sigma is None else f' and [{n}, {POINTS}(, 3)]')
+            raise ModelContractError(f'{self.path.name}: output shape {got} for a batch of '
+                                     f'{n}, expected {want}')
+        if sigma is None:
+            return y
         sigma = sigma.reshape(n, POINTS, self.sigma_columns)
         # a negative sigma is as wrong as a NaN one: it reaches the sink as non-finite
         return np.concatenate([y, np.where(sigma >= 0, sigma, np.nan)], axis=-1)
 
     def _run(self, x: np.ndarray) -> np.ndarray:
-        y = self.session.run(self._output_names, {MODEL_INPUT: x}, self._run_options)[0]
-        if y.shape != (x.shape[0], POINTS, 3):
-            n = x.shape[0]
-            raise ModelContractError(f'{self.path.name}: output shape {list(y.shape)} for a '
-                                     f'batch of {n}, expected [{n}, {POINTS}, 3]')
-        return y
+        y = self.session.run(self._output_names, self._feeds(x), self._run_options)[0]
+        return self._packed(y, None, x.shape[0])
+
+    def predict_recordings(self, spectra: np.ndarray, recording: np.ndarray,
+                           stamp_ns: np.ndarray) -> np.ndarray:
+        """Packed predictions ``[N, 21, 3 + c]`` of whole recordings, in the caller's order.
+
+        ``recording``: ``[N]`` or ``[N, k]`` integer ids (e.g. sensor, setup, session);
+        ``stamp_ns``: ``[N]``. A model without a state is :meth:`predict_packed`. A model with
+        one runs each recording frame by frame in stamp order as the node runs a stream,
+        starting from zeros at its first frame and after each stamp step longer than the
+        smallest ``reset_after_ms`` or not increasing (docs/design.md §4), batched across the
+        recordings (:func:`~edgefbg_ros.runtime.recurrent.run_recordings`).
+        """
+        x = self._checked(spectra)
+        if not self.is_stateful:
+            return self.predict_packed(x)
+        return run_recordings(self, x, recording, stamp_ns, chunk=PREDICT_CHUNK)
 
     def warmup(self, batch_sizes=(1, 2, 4, 8, 16), value: float = 1000.0,
-               repeats: int = 1) -> dict[int, float]:
+               repeats: int = 1, run=None) -> dict[int, float]:
         """Run each batch size so the first real frames see no allocation stalls.
 
         Returns the seconds of the fastest of ``repeats`` timed calls per batch size (after
         one untimed call), which seed the node's cost model (:mod:`edgefbg_ros.runtime.cost`).
-        A call that fails raises :class:`ModelContractError` naming the batch size.
+        A call that fails raises :class:`ModelContractError` naming the batch size. ``run``:
+        what is called on each batch ``[n, 3, 125]`` (default :meth:`predict_packed`, from
+        zero states for a model with a state; the node's stream stepper times its own
+        frame-by-frame calls, :meth:`~edgefbg_ros.runtime.recurrent.StreamStepper.warmup`).
         """
+        run = run or self.predict_packed
         costs = {}
         for n in batch_sizes:
             x = np.full((n, SPECTRA_PER_SAMPLE, BINS), value, np.float32)
@@ -236,7 +342,7 @@ class ShapeModel:
             for _ in range(1 + max(0, int(repeats))):
                 t0 = time.perf_counter()
                 try:
-                    self.predict_packed(x)
+                    run(x)
                 except ModelContractError:
                     raise
                 except Exception as exc:  # onnxruntime raises its own exception types

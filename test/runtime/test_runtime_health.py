@@ -29,7 +29,7 @@ KEYS = [
     'tip_sigma_p50_m', 'tip_sigma_p99_m', 'tip_sigma_high_fraction', 'tip_sigma_warn_m',
     'tip_sigmas', 'tip_sigma_high', 'pending',
     'model_calls', 'mean_batch', 'model_errors', 'model_failed', 'overload_policy', 'model_id',
-    'trained_on', 'calibration_recovered', 'providers', 'wavelengths',
+    'state', 'state_resets', 'trained_on', 'calibration_recovered', 'providers', 'wavelengths',
     *(f'rejected_{r}' for r in (
         'encoding', 'height', 'width', 'step', 'data_size', 'nonfinite', 'negative',
         'saturated', 'low_signal', 'zero_stamp', 'duplicate_stamp', 'stamp_backwards',
@@ -136,6 +136,7 @@ def test_values_keep_every_key_in_order_and_the_accounting_adds_up():
     assert values['mean_batch'] == 1.0 and values['wavelengths'] == 'not received'
     assert (values['model_id'], values['trained_on'], values['providers']) == \
         ('stand-in', 'twin', 'CPUExecutionProvider')
+    assert (values['state'], values['state_resets']) == ('none', 0)     # no recurrent state
     assert values['overload_policy'] == 'batch' and values['latency_budget_ms'] == 0.0
     assert math.isnan(values['trained_noise_fano']) and math.isnan(values['noise_ratio'])
     counts = parts.health.counts()

@@ -65,6 +65,7 @@ from edgefbg_ros.learn.calibrate.corrections import (
     WeightCorrection,
 )
 from edgefbg_ros.learn.calibrate.onnx_graph import OnnxGraph
+from edgefbg_ros.learn.graph_layers import refuse_state
 from edgefbg_ros.runtime.input_score import METADATA_KEY as INPUT_SCORE_KEY
 from edgefbg_ros.runtime.input_score import InputScore
 
@@ -281,6 +282,7 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
     itself, but alone it helped on two never-seen setups of three and hurt on the third:
     models/README.md), so every adapted file is checked against markers of its day.
     """
+    refuse_state(base, 'calibrate')
     cfg = config or CalibrationConfig()
     if not 0.0 < cfg.holdout < 1.0:
         raise ConfigError(f'holdout must be in (0, 1), got {cfg.holdout}')

@@ -1,0 +1,172 @@
+"""A model of the recent past against the 3-spectra model at equal training time (issue 36 item 1).
+
+Both arms continue the shipped model (``contract.SHIPPED_MODEL``) for ``--epochs`` each (at
+most ``--minutes``; the wall time of each is printed) on the same stream of fresh twin
+recordings (``edgefbg train --data sim:PRESET``, the ``finetune`` preset's settings from the
+file at ``--lr``, epoch chosen on the validation tip median): the 3-spectra
+network as it is, and the same network with a causal filter over the last ``--frames`` frames'
+features (``edgefbg train --temporal-frames``; docs/design.md §4, exported with the state
+``state_past``). Both are exported, and the test recordings run through the files the way
+``infer`` runs them (``ShapeModel.predict_recordings``: each recording frame by frame in stamp
+order, the state from zeros at its start). The 3-spectra continuation is also shown with the
+node's low-pass (``--smooth-ms``, ``infer``'s ``smoothing_ms``), which needs no training.
+
+Columns (realistic prior, preset ``paper``; recordings no training stream drew):
+never-seen recordings of the known setups 0-23 (2 x 0.55 s, seed 7, the headline's first
+column); a 60-s recording of setup 0 (seed 7); never-seen setups 24-29 (2 x 5 s, seed 4242).
+Tip median [mm] (mean) against the twin's noise-free markers, and Tukey's HSD on per-sample
+tip errors (consecutive samples are correlated: the p-values are optimistic). The per-frame
+cost of the two files is timed after the training, batch 1, one thread, on an idle machine.
+
+    .venv/bin/python benchmarks/bench_temporal.py [--minutes 15] [--frames 11] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_references as br  # noqa: E402
+from bench_tables import as_dataset, print_tukey, tip_errors  # noqa: E402
+
+from edgefbg_ros.cli import main as edgefbg  # noqa: E402
+from edgefbg_ros.contract import SHIPPED_MODEL  # noqa: E402
+from edgefbg_ros.data.dataset.load import save_dataset  # noqa: E402
+from edgefbg_ros.evaluate.predictors import predict, smoothed  # noqa: E402
+from edgefbg_ros.learn.init_source import config_from_source  # noqa: E402
+from edgefbg_ros.learn.train_config import save_config  # noqa: E402
+from edgefbg_ros.runtime.onnx_model import ShapeModel  # noqa: E402
+from edgefbg_ros.runtime.smoothing import SmoothingConfig  # noqa: E402
+from edgefbg_ros.sim import simulate_dataset  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+COLUMNS = ('sessions of known setups', '60 s, setup 0', 'new setups 24-29')
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    p.add_argument('--minutes', type=float, default=20.0, help='most training minutes per arm')
+    p.add_argument('--epochs', type=int, default=6, help='training epochs per arm')
+    p.add_argument('--lr', type=float, default=5e-5, help='learning rate of both arms')
+    p.add_argument('--frames', type=int, default=11, help='frames of the temporal arm')
+    p.add_argument('--smooth-ms', type=float, default=30.0, help="infer's smoothing_ms")
+    p.add_argument('--preset', default='paper', help='twin preset of training and tests')
+    p.add_argument('--base', default=str(REPO / SHIPPED_MODEL), help='model both arms continue')
+    p.add_argument('--threads', type=int, default=2)
+    p.add_argument('--sim-sessions', type=int, default=10, help='recordings per setup, epoch')
+    p.add_argument('--out', default=str(REPO / 'runs' / 'bench_temporal'))
+    p.add_argument('--quick', action='store_true', help='a smoke run (minutes, few setups)')
+    return p
+
+
+def test_sets(preset: str, quick: bool) -> dict[str, dict]:
+    """The simulated recordings of each column (dicts of ``simulate_dataset``)."""
+    return {
+        COLUMNS[0]: simulate_dataset(preset, sessions=1 if quick else 2, seconds=0.55, seed=7,
+                                     setups=4 if quick else 24),
+        COLUMNS[1]: simulate_dataset(preset, sessions=1, seconds=5.0 if quick else 60.0,
+                                     seed=7),
+        COLUMNS[2]: simulate_dataset(preset, sessions=1 if quick else 2,
+                                     seconds=2.0 if quick else 5.0, seed=4242,
+                                     setups=2 if quick else 6, first_setup=24),
+    }
+
+
+def train_arm(args, name: str, frames: int, val: Path) -> Path:
+    """Train one arm from ``--base``; the exported file."""
+    out = Path(args.out)
+    config, _ = config_from_source(args.base)
+    config.select_on = 'tip_median'
+    config.optim.lr = args.lr
+    config.temporal = dataclasses.replace(config.temporal, frames=frames)
+    cfg_path = save_config(config, out / f'{name}.yaml')
+    run = out / name
+    setups = 4 if args.quick else 24
+    code = edgefbg(['train', '--data', f'sim:{args.preset}', '--sim-setups', str(setups),
+                    '--sim-sessions', str(args.sim_sessions), '--sim-seconds', '0.55',
+                    '--sim-seed', '6500', '--val', str(val), '--config', str(cfg_path),
+                    '--init-from', args.base, '--max-minutes', str(args.minutes),
+                    '--epochs', str(args.epochs),
+                    '--threads', str(args.threads), '--no-progress', '-o', str(run)])
+    if code != 0:
+        raise SystemExit(f'training {name} failed ({code})')
+    onnx_path = out / f'{name}.onnx'
+    if edgefbg(['export', str(run), '-o', str(onnx_path)]) != 0:
+        raise SystemExit(f'exporting {name} failed')
+    return onnx_path
+
+
+def frame_cost_ms(path: Path, frames: int = 400) -> float:
+    """Median ms of one batch-1 call, one thread (a state model with its state fed back)."""
+    model = ShapeModel(path, intra_op_threads=1)
+    x = np.full((1, 3, 125), 1000.0, np.float32)
+    states = model.zero_states(1) if model.is_stateful else None
+    times = []
+    for _ in range(frames):
+        t0 = time.perf_counter()
+        if states is None:
+            model.predict_packed(x)
+        else:
+            _, states = model.step_packed(x, states)
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times[20:]))
+
+
+def main() -> int:
+    args = parser().parse_args()
+    t0 = time.time()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    val = save_dataset(out / 'val.npz', simulate_dataset(
+        args.preset, sessions=1, seconds=0.55, seed=8, setups=4 if args.quick else 24))
+    files = {'shipped (3 spectra)': Path(args.base)}
+    files['3 spectra, continued'] = train_arm(args, 'plain', 1, val)
+    files[f'{args.frames} frames, continued'] = train_arm(args, 'temporal', args.frames, val)
+    smooth_name = f'3 spectra, continued, smoothing_ms {args.smooth_ms:g}'
+    errors: dict[str, dict[str, np.ndarray]] = {}
+    for col, d in test_sets(args.preset, args.quick).items():
+        ds = as_dataset(d, 'bench_temporal')
+        keys = np.stack([ds.setup, ds.session], 1)
+        errors[col] = {}
+        for name, path in files.items():
+            pred = predict(ShapeModel(path), ds.spectra, recordings=keys, stamps=ds.stamp_ns)
+            errors[col][name] = tip_errors(pred, d['truth_points'])
+            if name == '3 spectra, continued':
+                smooth = smoothed(ds, pred, SmoothingConfig(tau_ms=args.smooth_ms))
+                errors[col][smooth_name] = tip_errors(smooth, d['truth_points'])
+    costs = {name: frame_cost_ms(path) for name, path in files.items()
+             if name != 'shipped (3 spectra)'}
+
+    print(f'*{br.stamp()}; `bench_temporal.py --epochs {args.epochs} --lr {args.lr:g} '
+          f'--frames {args.frames}{" --quick" if args.quick else ""}`, '
+          f'{time.time() - t0:.0f} s.*\n')
+    rows = list(next(iter(errors.values())))
+    print('| model | ' + ' | '.join(COLUMNS) + ' | ms per frame (batch 1, 1 thread) |')
+    print('|---|' + '---:|' * (len(COLUMNS) + 1))
+    for name in rows:
+        cells = [f'{np.median(errors[c][name]):.1f} ({np.mean(errors[c][name]):.1f})'
+                 for c in COLUMNS]
+        cost = costs.get(name.replace(f', smoothing_ms {args.smooth_ms:g}', ''))
+        cells.append(f'{cost:.2f}' if cost is not None and 'smoothing' not in name else '')
+        print(f'| {name} | ' + ' | '.join(cells) + ' |')
+    print()
+    for name in ('plain', 'temporal'):
+        info = json.loads((Path(args.out) / name / 'result.json').read_text())
+        history = (Path(args.out) / name / 'history.csv').read_text().splitlines()
+        print(f'- training {name}: {info.get("wall_s", float("nan")):.0f} s, '
+              f'{len(history) - 1} epochs, best epoch {info.get("best_epoch")}')
+    for col in COLUMNS:
+        print_tukey({k: v for k, v in errors[col].items() if k != 'shipped (3 spectra)'},
+                    label=col)
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

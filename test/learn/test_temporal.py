@@ -1,0 +1,146 @@
+"""A model of the recent past (docs/design.md §4): the causal filter, chunks of recordings,
+training, export with the state ``state_past``, and onnxruntime stepping it frame by frame as
+the node does."""
+
+import dataclasses
+import json
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+import torch
+from helpers_contract import assert_honours_contract
+
+from edgefbg_ros.data.dataset.load import save_dataset
+from edgefbg_ros.data.dataset.splits import split_indices
+from edgefbg_ros.learn import export_onnx, fit, load_run_predictor, preset
+from edgefbg_ros.learn.export import parity_mm
+from edgefbg_ros.learn.sequences import chunk_index, predict_dataset, predict_runs
+from edgefbg_ros.learn.temporal import CausalFeatureFilter, TemporalRegressor
+from edgefbg_ros.runtime.runs import recording_runs
+from edgefbg_ros.sim import simulate_dataset
+
+
+def test_filter_over_a_chunk_equals_stepping_it_from_a_zero_state():
+    torch.manual_seed(0)
+    filt = CausalFeatureFilter(5, 4)
+    with torch.no_grad():
+        filt.weight.normal_()
+    x = torch.randn(2, 9, 5)
+    whole = filt(x)
+    state = torch.zeros(2, 3, 6)
+    steps = []
+    for t in range(9):
+        g, state = filt.step(x[:, t], state)
+        steps.append(g)
+    torch.testing.assert_close(torch.stack(steps, 1), whole, rtol=1e-5, atol=1e-5)
+    # a missing past is the current frame repeated: the first output is sum(w) * x_0
+    torch.testing.assert_close(whole[:, 0], x[:, 0] * filt.weight.sum(1), rtol=1e-5, atol=1e-5)
+    # and the identity at the start
+    fresh = CausalFeatureFilter(5, 4)
+    torch.testing.assert_close(fresh(x), x)
+
+
+def test_runs_cut_recordings_at_gaps_and_chunks_cover_every_sample_once():
+    keys = np.array([0, 0, 0, 1, 1, 0, 0])
+    stamps = np.array([0, 10, 20, 0, 10, 200, 210]) * 1_000_000      # ms -> ns
+    runs = recording_runs(keys, stamps, reset_after_ms=50)
+    assert [r.tolist() for r in runs] == [[0, 1, 2], [5, 6], [3, 4]]
+    assert [r.tolist() for r in recording_runs(keys, stamps, 500)] == [[0, 1, 2, 5, 6], [3, 4]]
+    long = [np.arange(100, 170)]
+    idx = chunk_index(long, 16, np.random.default_rng(1))
+    real = idx[idx >= 0]
+    assert sorted(real.tolist()) == list(range(100, 170))
+    for row in idx:                                   # consecutive frames, padding at the end
+        r = row[row >= 0]
+        assert (np.diff(r) == 1).all() and (row[len(r):] == -1).all()
+
+
+def test_predict_runs_in_segments_equals_the_runs_processed_whole():
+    torch.manual_seed(1)
+    filt = CausalFeatureFilter(3, 5)
+    with torch.no_grad():
+        filt.weight.normal_()
+    x = torch.randn(60, 3)
+    runs = [np.arange(0, 37), np.arange(37, 60)[::-1].copy()[::-1].copy()]
+    got = predict_runs(filt, x, runs, past=4, segment=8, batch=3)
+    for run in runs:
+        torch.testing.assert_close(got[torch.as_tensor(run)], filt(x[run][None])[0])
+
+
+@pytest.fixture(scope='module')
+def recordings(tmp_path_factory):
+    arrays = simulate_dataset('paper', sessions=3, seconds=1.5, seed=3)
+    return save_dataset(tmp_path_factory.mktemp('data') / 'tiny.npz', arrays)
+
+
+@pytest.mark.slow
+def test_train_export_and_step_the_state_like_the_node(tmp_path, recordings):
+    from edgefbg_ros.data.dataset.load import load_dataset
+    ds = load_dataset(recordings)
+    s = split_indices(ds, 'sessions', seed=0)
+    train, val, test = (ds.subset(p) for p in (s.train, s.val, s.test))
+    cfg = preset('tiny')
+    cfg.epochs = 2
+    cfg.temporal = dataclasses.replace(cfg.temporal, frames=6, chunk=16)
+    res = fit(cfg, train, val, run_dir=tmp_path / 'run', progress=False)
+    assert isinstance(res.model.regressor, TemporalRegressor)
+    assert res.info['runs'] == {'train': 1, 'val': 1}
+    assert res.model.regressor.temporal.weight[:, :-1].abs().max() > 0     # it learned a past
+    with torch.no_grad():                     # two epochs move it little: a plain average
+        res.model.regressor.temporal.weight.fill_(1 / 6)
+
+    onnx_path = export_onnx(res, tmp_path / 'temporal.onnx')
+    sess = ort.InferenceSession(str(onnx_path), providers=['CPUExecutionProvider'])
+    meta = sess.get_modelmeta().custom_metadata_map
+    assert json.loads(meta['edgefbg.state']) == [{'name': 'state_past', 'reset_after_ms': 50.0}]
+    assert [i.name for i in sess.get_inputs()] == ['spectra', 'state_past']
+    assert [o.name for o in sess.get_outputs()] == ['points', 'state_past_out']
+    past, dim = res.model.regressor.state_shape
+    assert sess.get_inputs()[1].shape[1:] == [past, dim] == [5, res.model.regressor.features.dim
+                                                             + 1]
+    assert parity_mm(res.model, onnx_path, test.spectra[:64]) <= 1e-3    # each sample alone
+
+    # onnxruntime, one frame at a time from a zero state, equals the chunked torch predictions
+    want = predict_dataset(res.model, test)
+    order = np.argsort(test.stamp_ns)
+    state = np.zeros((1, past, dim), np.float32)
+    got = np.zeros_like(want)
+    for i in order:
+        y, state = sess.run(None, {'spectra': test.spectra[i:i + 1], 'state_past': state})
+        got[i] = y[0]
+    assert np.abs(got - want).max() * 1e3 < 1e-2
+    # the state is live: a past unlike the zeros of a reset moves the shape
+    rng = np.random.default_rng(0)
+    other = rng.normal(0, 1, (1, past, dim)).astype(np.float32)
+    other[..., -1] = 1.0
+    one = test.spectra[:1]
+    fresh = sess.run(['points'], {'spectra': one, 'state_past': np.zeros_like(other)})[0]
+    carried = sess.run(['points'], {'spectra': one, 'state_past': other})[0]
+    assert np.abs(carried - fresh).max() * 1e3 > 0.1
+
+    run = load_run_predictor(tmp_path / 'run')
+    assert run.is_stateful
+    keys = np.stack([test.sensor, test.setup, test.session], 1)
+    mixed = np.random.default_rng(2).permutation(len(test))      # any sample order
+    got = run.predict_recordings(test.spectra[mixed], keys[mixed], test.stamp_ns[mixed])
+    np.testing.assert_allclose(got, predict_dataset(run.model, test)[mixed], atol=1e-6)
+    assert_honours_contract('model', onnx_path)
+
+    # the verbs that rewrite one frame's network refuse it by name
+    import onnx
+
+    from edgefbg_ros.errors import ModelContractError
+    from edgefbg_ros.learn.calibrate.fit import calibrate
+    from edgefbg_ros.learn.uncertainty import fit_uncertainty
+    for verb in (calibrate, fit_uncertainty):
+        with pytest.raises(ModelContractError, match='recent past.*state_past'):
+            verb(onnx.load(str(onnx_path)), test)
+
+
+def test_a_temporal_siamese_is_refused():
+    cfg = preset('tiny')
+    cfg.model = 'siamese'
+    cfg.temporal = dataclasses.replace(cfg.temporal, frames=3)
+    with pytest.raises(ValueError, match='temporal'):
+        cfg.validate()
