@@ -133,10 +133,10 @@ def main() -> int:
     errors: dict[str, dict[str, np.ndarray]] = {}
     for col, d in test_sets(args.preset, args.quick).items():
         ds = as_dataset(d, 'bench_temporal')
-        keys = np.stack([ds.setup, ds.session], 1)
         errors[col] = {}
         for name, path in files.items():
-            pred = predict(ShapeModel(path), ds.spectra, recordings=keys, stamps=ds.stamp_ns)
+            pred = predict(ShapeModel(path), ds.spectra, recordings=ds.recording_keys(),
+                           stamps=ds.stamp_ns)
             errors[col][name] = tip_errors(pred, d['truth_points'])
             if name == '3 spectra, continued':
                 smooth = smoothed(ds, pred, SmoothingConfig(tau_ms=args.smooth_ms))

@@ -46,8 +46,8 @@ from edgefbg_ros.data.dataset.splits import split_indices
 from edgefbg_ros.errors import ConfigError
 from edgefbg_ros.evaluate.method_comparison import compare_methods
 from edgefbg_ros.evaluate.metrics import per_sample_errors
-from edgefbg_ros.evaluate.predictors import predict, recording_ids
-from edgefbg_ros.learn.network import predict_points
+from edgefbg_ros.evaluate.predictors import predict
+from edgefbg_ros.learn.sequences import predict_dataset
 from edgefbg_ros.learn.train_config import PRECISIONS, OptimConfig, preset
 from edgefbg_ros.learn.trainer import fit
 
@@ -150,9 +150,9 @@ def _fit_method(method, train, val, run_dir, args):
 
 
 def _predict(model, ds):
-    if hasattr(model, 'regressor'):
-        return predict_points(model, ds.spectra)
-    return predict(model, ds.spectra, recordings=recording_ids(ds), stamps=ds.stamp_ns)
+    if hasattr(model, 'regressor'):            # a trained torch network, run as the node would
+        return predict_dataset(model, ds)
+    return predict(model, ds.spectra, recordings=ds.recording_keys(), stamps=ds.stamp_ns)
 
 
 def run(args: argparse.Namespace) -> int:

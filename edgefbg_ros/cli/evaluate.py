@@ -32,7 +32,6 @@ from edgefbg_ros.evaluate.predictors import (
     load_model,
     model_kind,
     predict,
-    recording_ids,
     smoothed,
 )
 from edgefbg_ros.evaluate.recorded import recorded_shapes
@@ -101,7 +100,7 @@ def _evaluate_model(path: str, name: str, ds, desc: str, out: Path, batch: int,
 
     model = load_model(path)
     out_all = predict(model, ds.spectra, batch=batch, packed=True,
-                      recordings=recording_ids(ds), stamps=ds.stamp_ns)
+                      recordings=ds.recording_keys(), stamps=ds.stamp_ns)
     pred, sigma = out_all[..., :3], (out_all[..., 3:] if out_all.shape[-1] > 3 else None)
     info = {'model': f'{path} ({model_kind(path)})', 'data': desc}
     if smoothing.enabled:

@@ -12,7 +12,7 @@ A predictor is any object with ``predict(spectra float32 [N, 3, 125] counts) -> 
 
 A model file with a recurrent state (docs/design.md §4) predicts a frame from the frames
 before it: :func:`predict` then runs each recording frame by frame in stamp order
-(`ShapeModel.predict_recordings`) and needs the samples' recordings (:func:`recording_ids`)
+(`ShapeModel.predict_recordings`) and needs the samples' recordings (``Dataset.recording_keys``)
 and stamps.
 """
 
@@ -74,11 +74,6 @@ def load_model(path: str | Path) -> Predictor:
     return load_run_predictor(path)
 
 
-def recording_ids(ds: Dataset) -> np.ndarray:
-    """``[N, 3]`` ids of each sample's recording: sensor, setup and session."""
-    return np.stack([ds.sensor, ds.setup, ds.session], 1)
-
-
 def predict(model: Predictor, spectra: np.ndarray, batch: int = DEFAULT_BATCH, *,
             packed: bool = False, recordings: np.ndarray | None = None,
             stamps: np.ndarray | None = None) -> np.ndarray:
@@ -86,7 +81,7 @@ def predict(model: Predictor, spectra: np.ndarray, batch: int = DEFAULT_BATCH, *
 
     ``packed``: for a model file with ``points_sigma``, ``[N, 21, 3 + c]``, the sigmas after
     each point (`ShapeModel.predict_packed`); other models give the points alone.
-    ``recordings`` (``[N]`` or ``[N, k]`` ids, :func:`recording_ids`) and ``stamps``
+    ``recordings`` (``[N]`` or ``[N, k]`` ids, ``Dataset.recording_keys``) and ``stamps``
     (``[N]`` ns): needed by a model with a recurrent state, which runs each recording in
     stamp order (module docstring; ``batch`` does not apply); other models ignore them.
     """

@@ -197,7 +197,7 @@ def training_metadata(ds, margin: float = DEFAULT_MARGIN,
     """
     limits = fit_shape_limits(ds.points, margin)
     score = fit_input_score(ds.spectra, np.stack([ds.sensor, ds.setup], axis=1),
-                            np.stack([ds.sensor, ds.setup, ds.session], axis=1),
+                            ds.recording_keys(),
                             frame_reference=frame_reference)
     provenance = {'margin': margin, 'percentile': FIT_PERCENTILE, 'shapes': len(ds.points),
                   'data_hash': ds.hash}

@@ -24,31 +24,28 @@ from edgefbg_ros.runtime.runs import recording_runs
 from .network import predict_points
 
 
-def recording_keys(ds) -> np.ndarray:
-    """``[N, 3]`` (sensor, setup, session) of a data set's samples: which recording."""
-    return np.stack([np.asarray(getattr(ds, k)) for k in ('sensor', 'setup', 'session')], 1)
-
-
 def dataset_runs(ds, reset_after_ms: float) -> list[np.ndarray]:
     """The runs of a data set (``sensor``, ``setup``, ``session``, ``stamp_ns``)."""
-    return recording_runs(recording_keys(ds), np.asarray(ds.stamp_ns), reset_after_ms)
+    return recording_runs(ds.recording_keys(), np.asarray(ds.stamp_ns), reset_after_ms)
 
 
 def chunk_index(runs: list[np.ndarray], length: int,
                 rng: np.random.Generator | None = None) -> np.ndarray:
     """``[C, length]`` sample indices of consecutive frames, -1 after the end of a short run.
 
-    Each run is cut into chunks of ``length`` from a random offset (``rng``; none: from its
-    start), the part before the offset being a chunk of its own, so every sample is in one
-    chunk and where chunks start changes from epoch to epoch.
+    Each run is cut into its fewest chunks of at most ``length`` frames, the cuts shifted by a
+    random amount (``rng``; none: from its start) within what keeps them fewest, so every
+    sample is in one chunk, few slots are padding, and where chunks start changes from epoch
+    to epoch.
     """
     rows = []
     for run in runs:
         n = len(run)
-        first = int(rng.integers(0, length)) if rng is not None and n > length else 0
-        starts = ([0] if first else []) + list(range(first, n, length))
-        for k, s in enumerate(starts):
-            end = starts[k + 1] if k + 1 < len(starts) else n
+        count = -(-n // length)
+        slack = count * length - n
+        shift = int(rng.integers(0, min(slack, length - 1) + 1)) if rng is not None else 0
+        cuts = [0] + [k * length - shift for k in range(1, count)] + [n]
+        for s, end in zip(cuts[:-1], cuts[1:]):
             row = np.full(length, -1, np.int64)
             row[:end - s] = run[s:end]
             rows.append(row)
@@ -72,7 +69,7 @@ def predict_runs(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor,
             windows.append(run[lo:s + segment])
             keep.append(s - lo)
     out = None
-    width = segment + past
+    width = max(len(w) for w in windows) if windows else 0
     for k in range(0, len(windows), batch):
         part = windows[k:k + batch]
         idx = np.zeros((len(part), width), np.int64)
@@ -116,4 +113,4 @@ def predict_recordings(model, spectra: np.ndarray, recording: np.ndarray,
 
 def predict_dataset(model, ds) -> np.ndarray:
     """:func:`predict_recordings` over a data set's recordings (sensor, setup, session)."""
-    return predict_recordings(model, ds.spectra, recording_keys(ds), ds.stamp_ns)
+    return predict_recordings(model, ds.spectra, ds.recording_keys(), ds.stamp_ns)

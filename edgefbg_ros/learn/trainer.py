@@ -434,8 +434,7 @@ def _recordings_noise(train) -> float | None:
     where it cannot be estimated (one spectrum per sample).
     """
     try:
-        return typical_noise(train.spectra, np.stack([train.sensor, train.setup, train.session],
-                                                     axis=1))
+        return typical_noise(train.spectra, train.recording_keys())
     except ValueError:
         return None
 

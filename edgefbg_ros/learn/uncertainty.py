@@ -209,8 +209,7 @@ class UncertaintyResult:
 
 def recording_ids(ds) -> np.ndarray:
     """One integer per sample naming its recording (sensor, setup and session together)."""
-    keys = np.stack([ds.sensor, ds.setup, ds.session], axis=1)
-    return np.unique(keys, axis=0, return_inverse=True)[1].ravel()
+    return np.unique(ds.recording_keys(), axis=0, return_inverse=True)[1].ravel()
 
 
 def holdout_recordings(recording: np.ndarray, fraction: float, seed: int) -> np.ndarray:

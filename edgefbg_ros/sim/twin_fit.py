@@ -123,7 +123,7 @@ def _select(ds: Dataset, fiber, config: TwinFitConfig) -> _Data:
     while the shape moves little within it; a fit whose curvature is noisy underestimates the
     bend sensitivities (errors in the regressor attenuate the slope).
     """
-    keys = np.stack([ds.sensor, ds.setup, ds.session], axis=1)
+    keys = ds.recording_keys()
     ids, which = np.unique(keys, axis=0, return_inverse=True)
     which = which.reshape(-1)
     tracked = np.isfinite(ds.points).all(axis=(1, 2))

@@ -14,7 +14,7 @@ from edgefbg_ros.cli import main
 from edgefbg_ros.data.dataset.load import load_dataset, save_dataset
 from edgefbg_ros.errors import ConfigError
 from edgefbg_ros.evaluate.metrics import per_sample_errors
-from edgefbg_ros.evaluate.predictors import predict, recording_ids
+from edgefbg_ros.evaluate.predictors import predict
 from edgefbg_ros.evaluate.report import load_errors
 from edgefbg_ros.runtime.onnx_model import ShapeModel
 
@@ -42,7 +42,7 @@ def test_evaluate_runs_each_recording_in_stamp_order(files, tmp_path):
                  str(rep)]) == 0
     ds = load_dataset(data)
     model = ShapeModel(model_path)
-    want = model.predict_recordings(ds.spectra, recording_ids(ds), ds.stamp_ns)
+    want = model.predict_recordings(ds.spectra, ds.recording_keys(), ds.stamp_ns)
     tip, rmse = per_sample_errors(want[..., :3], ds.points)
     got = load_errors(rep)
     np.testing.assert_allclose(got['tip_mm'], tip, rtol=1e-5, equal_nan=True)
@@ -58,6 +58,6 @@ def test_predict_needs_the_recordings_of_a_stateful_model(files):
     model = ShapeModel(model_path)
     with pytest.raises(ConfigError, match='recurrent state'):
         predict(model, ds.spectra)
-    got = predict(model, ds.spectra, recordings=recording_ids(ds), stamps=ds.stamp_ns)
+    got = predict(model, ds.spectra, recordings=ds.recording_keys(), stamps=ds.stamp_ns)
     np.testing.assert_allclose(
-        got, model.predict_recordings(ds.spectra, recording_ids(ds), ds.stamp_ns), atol=1e-7)
+        got, model.predict_recordings(ds.spectra, ds.recording_keys(), ds.stamp_ns), atol=1e-7)

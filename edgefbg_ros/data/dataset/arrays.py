@@ -57,6 +57,14 @@ class Dataset:
     def __len__(self) -> int:
         return len(self.spectra)
 
+    def recording_keys(self) -> np.ndarray:
+        """``[N, 3]`` (sensor, setup, session): which recording each sample is of (§5).
+
+        What a model of the recent past is run along, recording by recording
+        (docs/design.md §4), and what splits of whole recordings group by.
+        """
+        return np.stack([self.sensor, self.setup, self.session], axis=1)
+
     def subset(self, idx) -> Dataset:
         """Samples ``idx`` (index array, slice or boolean mask) as a new data set."""
         per_sample = {f.name: getattr(self, f.name)[idx]
