@@ -144,7 +144,8 @@ def main() -> int:
     costs = {name: frame_cost_ms(path) for name, path in files.items()
              if name != 'shipped (3 spectra)'}
 
-    print(f'*{br.stamp()}; `bench_temporal.py --epochs {args.epochs} --lr {args.lr:g} '
+    print(f'*{br.stamp()}; `bench_temporal.py --preset {args.preset} --epochs {args.epochs} '
+          f'--minutes {args.minutes:g} --lr {args.lr:g} '
           f'--frames {args.frames}{" --quick" if args.quick else ""}`, '
           f'{time.time() - t0:.0f} s.*\n')
     rows = list(next(iter(errors.values())))
