@@ -43,6 +43,7 @@ from edgefbg_ros.evaluate.predictors import predict, smoothed  # noqa: E402
 from edgefbg_ros.learn.init_source import config_from_source  # noqa: E402
 from edgefbg_ros.learn.train_config import save_config  # noqa: E402
 from edgefbg_ros.runtime.onnx_model import ShapeModel  # noqa: E402
+from edgefbg_ros.runtime.recurrent import StreamStepper  # noqa: E402
 from edgefbg_ros.runtime.smoothing import SmoothingConfig  # noqa: E402
 from edgefbg_ros.sim import simulate_dataset  # noqa: E402
 
@@ -104,17 +105,15 @@ def train_arm(args, name: str, frames: int, val: Path) -> Path:
 
 
 def frame_cost_ms(path: Path, frames: int = 400) -> float:
-    """Median ms of one batch-1 call, one thread (a state model with its state fed back)."""
+    """Median ms of one batch-1 call, one thread, as ``infer`` calls it (a state model through
+    its stream stepper, 10 ms between frames)."""
     model = ShapeModel(path, intra_op_threads=1)
+    run = StreamStepper(model) if model.is_stateful else (lambda x, _: model.predict_packed(x))
     x = np.full((1, 3, 125), 1000.0, np.float32)
-    states = model.zero_states(1) if model.is_stateful else None
     times = []
-    for _ in range(frames):
+    for k in range(frames):
         t0 = time.perf_counter()
-        if states is None:
-            model.predict_packed(x)
-        else:
-            _, states = model.step_packed(x, states)
+        run(x, np.array([k * 10_000_000], np.int64))
         times.append(time.perf_counter() - t0)
     return 1e3 * float(np.median(times[20:]))
 

@@ -18,7 +18,7 @@ from edgefbg_ros.learn.network import ShapeNet, ShapeRegressor, predict_points
 from edgefbg_ros.learn.run_files import load_json, load_scalers, load_torch_file
 from edgefbg_ros.learn.scaling import InputScaling, TargetScaling
 from edgefbg_ros.learn.sequences import is_temporal, predict_recordings
-from edgefbg_ros.learn.temporal import TemporalRegressor
+from edgefbg_ros.learn.temporal import regressor_of
 from edgefbg_ros.learn.train_config import CURVATURE_TARGET, TrainConfig, load_config
 
 WEIGHTS = ('best', 'last')
@@ -56,10 +56,7 @@ def regressor_for(config: TrainConfig) -> ShapeRegressor:
     """
     decoder = (CurvatureDecoder(config.curvature) if config.target_scaling == CURVATURE_TARGET
                else None)
-    if config.temporal.enabled:
-        return TemporalRegressor(config.arch, config.temporal.frames, decoder,
-                                 config.temporal.reset_after_ms)
-    return ShapeRegressor(config.arch, decoder)
+    return regressor_of(config, decoder)
 
 
 def load_shape_model(run_dir: str | Path, weights: str = 'best') -> tuple[ShapeNet, TrainConfig]:

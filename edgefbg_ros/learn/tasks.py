@@ -15,7 +15,7 @@ from .network import ShapeRegressor
 from .pairs import PairPool, build_pairs, pair_groups
 from .sequences import chunk_index, dataset_runs, predict_runs
 from .siamese import SiameseNet
-from .temporal import TemporalRegressor
+from .temporal import regressor_of
 from .train_config import TrainConfig
 
 
@@ -24,13 +24,31 @@ def epoch_seed(seed: int, epoch: int) -> int:
     return (seed * 1_000_003 + epoch * 7919) % (2 ** 63)
 
 
-class PlainTask:
-    """Regression on single samples with a Table A2 loss."""
+VAL_BATCH = 1024
+"""Validation samples per forward pass of a single-frame model."""
+
+
+class Task:
+    """What every task gives the trainer by default: training mode, validation predictions."""
+
+    model: torch.nn.Module
+
+    def train_mode(self) -> None:
+        """Put the model in training mode for an epoch."""
+        self.model.train()
+
+    def predict(self, reg, xv) -> torch.Tensor:
+        """``reg``'s predictions of the validation samples ``xv``, each sample alone."""
+        return torch.cat([reg(xv[k:k + VAL_BATCH]) for k in range(0, len(xv), VAL_BATCH)])
+
+
+class PlainTask(Task):
+    """Regression on single samples with a Table A2 loss (on chunks: :class:`SequenceTask`)."""
 
     def __init__(self, cfg: TrainConfig, x, y, xv, yv, decoder=None):
         self.cfg, self.x, self.y, self.xv, self.yv = cfg, x, y, xv, yv
         self.loss_fn = regression_loss(cfg.loss.name, cfg.loss.delta)
-        self.model = ShapeRegressor(cfg.arch, decoder)
+        self.model = regressor_of(cfg, decoder)
 
     def regressor(self) -> ShapeRegressor:
         """The part that is exported (here the whole model)."""
@@ -61,7 +79,7 @@ class PlainTask:
         return float(self.loss_fn(pred_val, self.yv))
 
 
-class SiameseTask:
+class SiameseTask(Task):
     """Pairs of samples with the Eq. 2 loss.
 
     Validation pairs are labelled with the training thresholds and drawn once.
@@ -143,16 +161,13 @@ class SequenceTask(PlainTask):
     """
 
     def __init__(self, cfg: TrainConfig, x, y, xv, yv, train, val, decoder=None):
-        self.cfg, self.x, self.y, self.xv, self.yv = cfg, x, y, xv, yv
-        self.loss_fn = regression_loss(cfg.loss.name, cfg.loss.delta)
-        self.model = TemporalRegressor(cfg.arch, cfg.temporal.frames, decoder,
-                                       cfg.temporal.reset_after_ms)
+        super().__init__(cfg, x, y, xv, yv, decoder)
         self.runs = dataset_runs(train, cfg.temporal.reset_after_ms)
         self.val_runs = dataset_runs(val, cfg.temporal.reset_after_ms)
 
     def train_mode(self) -> None:
         """Training mode; BatchNorm keeps its running statistics with ``freeze_norm``."""
-        self.model.train()
+        super().train_mode()
         if self.cfg.temporal.freeze_norm:
             for m in self.model.modules():
                 if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):

@@ -116,6 +116,18 @@ class TemporalRegressor(ShapeRegressor):
         return torch.zeros(n, *self.state_shape, device=device)
 
 
+def regressor_of(config, decoder: nn.Module | None = None) -> ShapeRegressor:
+    """The regressor ``config`` trains.
+
+    A :class:`TemporalRegressor` where ``config.temporal`` reads a past, else the 3-spectra
+    ``ShapeRegressor``.
+    """
+    t = config.temporal
+    if t.enabled:
+        return TemporalRegressor(config.arch, t.frames, decoder, t.reset_after_ms)
+    return ShapeRegressor(config.arch, decoder)
+
+
 class TemporalStepNet(nn.Module):
     """The exported graph of a :class:`TemporalRegressor` inside ``ShapeNet``'s scalers.
 

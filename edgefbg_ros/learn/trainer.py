@@ -58,7 +58,6 @@ from .train_config import (
     setup_group_column,
 )
 
-VAL_BATCH = 1024
 RECOVERY_SAMPLES = 512
 """Training samples on which an exported source's folded parameters are recovered."""
 
@@ -295,7 +294,7 @@ class Trainer:
     def train_epoch(self, epoch: int) -> tuple[float, int, str | None]:
         """One pass over the task's batches: (mean loss, samples, stop reason or None)."""
         torch.manual_seed(epoch_seed(self.config.seed, epoch))
-        getattr(self.task, 'train_mode', self.model.train)()
+        self.task.train_mode()
         autocast = torch.autocast(self.device.type, dtype=torch.bfloat16,
                                   enabled=self.precision == 'bf16')
         total, count = 0.0, 0
@@ -335,11 +334,7 @@ class Trainer:
         self.model.eval()
         reg = reg if reg is not None else self.scored()
         reg.eval()
-        xv = self.xv
-        if hasattr(self.task, 'predict'):               # a model of the recent past
-            pred = self.task.predict(reg, xv)
-        else:
-            pred = torch.cat([reg(xv[k:k + VAL_BATCH]) for k in range(0, len(xv), VAL_BATCH)])
+        pred = self.task.predict(reg, self.xv)
         points = self.inverse(pred)
         rmse, tip = val_scores_mm(points, self.truth_val)
         groups = {setup_group_column(k): val_scores_mm(points[m], self.truth_val[m])[1]
