@@ -80,13 +80,18 @@ def test_sets(preset: str, quick: bool) -> dict[str, dict]:
     }
 
 
-def train_arm(args, name: str, frames: int, val: Path) -> Path:
-    """Train one arm from ``--base``; the exported file."""
+def train_arm(args, name: str, val: Path, edit=None) -> Path:
+    """Train one arm from ``--base`` (its configuration changed by ``edit``); the exported file.
+
+    ``args`` needs ``out``, ``base``, ``lr``, ``preset``, ``quick``, ``sim_sessions``,
+    ``minutes``, ``epochs`` and ``threads`` (this benchmark's options).
+    """
     out = Path(args.out)
     config, _ = config_from_source(args.base)
     config.select_on = 'tip_median'
     config.optim.lr = args.lr
-    config.temporal = dataclasses.replace(config.temporal, frames=frames)
+    if edit is not None:
+        edit(config)
     cfg_path = save_config(config, out / f'{name}.yaml')
     run = out / name
     setups = 4 if args.quick else 24
@@ -126,8 +131,12 @@ def main() -> int:
     val = save_dataset(out / 'val.npz', simulate_dataset(
         args.preset, sessions=1, seconds=0.55, seed=8, setups=4 if args.quick else 24))
     files = {'shipped (3 spectra)': Path(args.base)}
-    files['3 spectra, continued'] = train_arm(args, 'plain', 1, val)
-    files[f'{args.frames} frames, continued'] = train_arm(args, 'temporal', args.frames, val)
+    files['3 spectra, continued'] = train_arm(args, 'plain', val)
+
+    def temporal(config):
+        config.temporal = dataclasses.replace(config.temporal, frames=args.frames)
+
+    files[f'{args.frames} frames, continued'] = train_arm(args, 'temporal', val, temporal)
     smooth_name = f'3 spectra, continued, smoothing_ms {args.smooth_ms:g}'
     errors: dict[str, dict[str, np.ndarray]] = {}
     for col, d in test_sets(args.preset, args.quick).items():

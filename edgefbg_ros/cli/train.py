@@ -47,7 +47,7 @@ from edgefbg_ros.errors import ConfigError
 from edgefbg_ros.learn.experiment import score_test, train_on_split
 from edgefbg_ros.learn.init_source import config_from_source
 from edgefbg_ros.learn.run_files import epoch_record
-from edgefbg_ros.learn.train_config import INIT_SCALINGS, PRECISIONS, load_config
+from edgefbg_ros.learn.train_config import INIT_SCALINGS, PRECISIONS, SHAPE_PRIORS, load_config
 from edgefbg_ros.learn.trainer import fit
 from edgefbg_ros.sim.recordings import SETUPS_PER_SENSOR, SIM_PREFIX, EpochRecordings
 
@@ -95,6 +95,12 @@ def add_parser(subparsers) -> None:
                    "(11 = 100 ms before the current one at 100 Hz; 1 = none; default: the "
                    "config's), exported with a state the node resets after a gap "
                    '(docs/design.md §4)')
+    p.add_argument('--shape-prior', choices=SHAPE_PRIORS, default=None,
+                   help="curvature_bishop target: what the head predicts; pca: a code of the "
+                   'station fields the training shapes take (a learned shape prior), spline: '
+                   "the stations themselves (default: the config's)")
+    p.add_argument('--prior-components', type=int, default=None, metavar='C',
+                   help="with --shape-prior pca: the code's length (default: the config's)")
     p.add_argument('--threads', type=int, default=None, help='torch intra-op threads')
     p.add_argument('--precision', choices=PRECISIONS, default=None,
                    help='training precision; auto (the presets\' default): bf16 only where the '
@@ -141,6 +147,9 @@ def run(args: argparse.Namespace) -> int:
             setattr(config, name, value)
     if args.temporal_frames is not None:
         config.temporal = dataclasses.replace(config.temporal, frames=args.temporal_frames)
+    for flag, key in ((args.shape_prior, 'prior'), (args.prior_components, 'components')):
+        if flag is not None:
+            config.curvature = dataclasses.replace(config.curvature, **{key: flag})
     config.validate()
     kwargs = {} if args.tolerance_ms is None else {'tolerance_ms': args.tolerance_ms}
     common = {'run_dir': args.output, 'device': config.device,

@@ -56,7 +56,7 @@ from .run_files import load_json, run_info
 from .run_predictor import load_run_weights
 from .sequences import is_temporal
 from .temporal import TemporalStepNet
-from .train_config import CURVATURE_TARGET, TrainConfig
+from .train_config import CURVATURE_TARGET, SPLINE_PRIOR, TrainConfig
 
 OPSET = 17
 
@@ -85,13 +85,17 @@ def model_metadata(config: TrainConfig, trained_on: Any, metrics: dict[str, Any]
     """The docs/design.md §4 ``metadata_props`` (prefixed keys, string values).
 
     ``edgefbg.architecture`` holds the network's layers and, for the ``curvature_bishop``
-    target, its stations and segments, and for a model of the recent past its ``temporal``
+    target, its stations and segments (and a learned prior's ``prior`` and ``components``),
+    and for a model of the recent past its ``temporal``
     settings, so that the file alone rebuilds the configuration.
     """
     arch = {'model': config.model, 'exported': 'regression arm',
             **dataclasses.asdict(config.arch)}
     if config.target_scaling == CURVATURE_TARGET:
         arch['curvature'] = dataclasses.asdict(config.curvature)
+        if config.curvature.prior == SPLINE_PRIOR:     # the keys files had before the prior
+            for key in ('prior', 'components'):
+                arch['curvature'].pop(key)
     if config.temporal.enabled:
         arch['temporal'] = dataclasses.asdict(config.temporal)
     meta = {'format_version': MODEL_FORMAT_VERSION, 'wavelength_min_nm': str(WAVELENGTH_MIN_NM),

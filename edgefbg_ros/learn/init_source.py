@@ -18,6 +18,7 @@ them and must start from the source's whole regressor:
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import sys
@@ -33,6 +34,7 @@ from edgefbg_ros.contract import INPUT_NORMALIZATIONS, INPUT_SCALINGS, METADATA_
 from edgefbg_ros.errors import ConfigError, ModelContractError
 from edgefbg_ros.runtime.onnx_model import ShapeModel
 
+from .integrator import PriorCurvatureDecoder
 from .run_files import RunFileError, load_scalers, load_torch_file
 from .run_predictor import regressor_for
 from .scaling import InputScaling
@@ -262,6 +264,31 @@ def init_weights(model: torch.nn.Module, source: InitSource,
     target.update(copied)
     model.load_state_dict(target)
     return len(copied), skipped
+
+
+def station_head_to_code(source: InitSource, regressor: torch.nn.Module) -> InitSource:
+    """``source`` as a start for ``regressor`` when that predicts a shape prior's code.
+
+    A source whose head predicts station curvature (the ``spline`` prior) continued by a
+    ``pca``-prior regressor (``integrator.PriorCurvatureDecoder``): its last head layer becomes
+    the code head whose output is the least-squares projection of the source's on the prior
+    (``code_head``), and the source's decoder geometry gives way to the one fitted with the
+    prior on the new training markers (the prior is in its units). Any other pair is returned
+    as it is.
+    """
+    decoder = getattr(regressor, 'decoder', None)
+    if not isinstance(decoder, PriorCurvatureDecoder) or 'decoder.prior_basis' in source.state:
+        return source
+    last = [n for n, m in regressor.head.named_modules() if isinstance(m, torch.nn.Linear)][-1]
+    weight, bias = f'head.{last}.weight', f'head.{last}.bias'
+    if weight not in source.state or bias not in source.state or source.state[weight].shape[0] % 2:
+        return source
+    scale = float(source.state.get('decoder.kappa_scale', decoder.kappa_scale))
+    state = {k: v for k, v in source.state.items() if not k.startswith('decoder.')
+             or k.removeprefix('decoder.') in dict(decoder.named_parameters())}
+    state[weight], state[bias] = decoder.code_head(source.state[weight], source.state[bias],
+                                                   scale)
+    return dataclasses.replace(source, state=state)
 
 
 def recover_folded(regressor: torch.nn.Module, names: list[str], source: InitSource,

@@ -38,7 +38,7 @@ from edgefbg_ros.contract import POINTS
 from edgefbg_ros.errors import DatasetError
 from edgefbg_ros.geometry import discrete_curvature
 
-from .train_config import CurvatureConfig
+from .train_config import PCA_PRIOR, CurvatureConfig
 
 SERIES_BELOW_RAD = 0.02
 """Below this angle ``sin θ / θ`` uses its Taylor series."""
@@ -218,3 +218,235 @@ class CurvatureDecoder(nn.Module):
         markers = axis + _mv3(normals, self.offset)
         markers = (markers - markers[:, :1]) @ _rotation(self.base_rotvec).T
         return MM_PER_M * markers.reshape(n, -1)
+
+
+FIELD_FIT_SAMPLES = 1024
+"""Training shapes whose station fields the shape prior is fitted on (evenly drawn)."""
+FIELD_FIT_ITERATIONS = 60
+"""L-BFGS iterations refining the direct estimate (`fit_station_fields`)."""
+PRIOR_SD_FLOOR = 1e-3
+"""A component's scale is at least this share of the first's, so a direction the training
+shapes hardly took keeps a usable unit (and the projection a well-posed system)."""
+FIELD_FIT_RIDGE = 1e-4
+"""Ridge on the fitted station values (curvature units squared against mm squared): keeps a
+station that a marker gap leaves unseen at zero instead of at whatever the optimizer found."""
+
+
+def _fill_lost(points: np.ndarray) -> np.ndarray:
+    """Markers ``[N, 21, 3]`` with each lost (NaN) one interpolated from its neighbours."""
+    p = points.copy()
+    index = np.arange(p.shape[1])
+    for n in np.flatnonzero(~np.isfinite(p).all(axis=(1, 2))):
+        seen = np.isfinite(p[n]).all(-1)
+        if not seen.any():
+            p[n] = 0.0
+            continue
+        for c in range(3):
+            p[n, :, c] = np.interp(index, index[seen], p[n, seen, c])
+    return p
+
+
+def station_fields_from_markers(decoder: CurvatureDecoder, points: np.ndarray) -> np.ndarray:
+    """A direct estimate of the station values ``[N, 2 K]`` of markers ``[N, 21, 3]`` (m).
+
+    The turn between consecutive marker chords (axis ``t_a x t_b``, angle between them) over
+    their mean length is the curvature vector at their junction; a frame transported from the
+    clamped base (tangent +x, normals +y, +z: docs/design.md §2) by the same turns gives its
+    two Bishop components in `arc_transforms`' convention. A least-squares fit of the spline
+    through the stations to the junctions gives the stations. Markers off the axis bias it a
+    little: `fit_station_fields` refines it through the integrator.
+    """
+    p = _fill_lost(np.asarray(points, float))
+    p = p - p[:, :1]
+    chord = np.diff(p, axis=1)
+    length = np.linalg.norm(chord, axis=-1, keepdims=True)
+    tangent = chord / np.maximum(length, 1e-9)
+    n = len(p)
+    prev = np.broadcast_to(np.array([1.0, 0.0, 0.0]), (n, 3))
+    frame = np.broadcast_to(np.eye(3)[1:], (n, 2, 3)).copy()       # N1, N2 rows
+    s = np.r_[0.0, np.cumsum(np.nanmean(length[..., 0], axis=0))]
+    junction = np.r_[s[1] / 2.0, s[1:-1]]                           # base half-chord, then joints
+    span = np.r_[s[1] / 2.0, (s[2:] - s[:-2]) / 2.0]
+    kappa = np.zeros((n, len(junction), 2))
+    for j in range(len(junction)):
+        axis = np.cross(prev, tangent[:, j])
+        sin, cos = np.linalg.norm(axis, axis=-1), np.einsum('nc,nc->n', prev, tangent[:, j])
+        angle = np.arctan2(sin, cos)
+        unit = axis / np.maximum(sin, 1e-12)[:, None]
+        omega = unit * angle[:, None]
+        kappa[:, j, 0] = np.einsum('nc,nc->n', omega, frame[:, 1]) / span[j]
+        kappa[:, j, 1] = -np.einsum('nc,nc->n', omega, frame[:, 0]) / span[j]
+        for r in range(2):                                          # Rodrigues on N1, N2
+            v = frame[:, r]
+            frame[:, r] = (v * cos[:, None] + np.cross(unit, v) * sin[:, None]
+                           + unit * np.einsum('nc,nc->n', unit, v)[:, None] * (1.0 - cos)[:, None])
+        prev = tangent[:, j]
+    stations = np.linspace(0.0, float(decoder.ds) * decoder.segments, decoder.stations)
+    lsq = np.linalg.pinv(spline_matrix(stations, junction))         # [K, J]
+    out = np.einsum('kj,njc->nkc', lsq, kappa) / float(decoder.kappa_scale)
+    return out.reshape(n, -1)
+
+
+def fit_station_fields(decoder: CurvatureDecoder, points: np.ndarray,
+                       samples: int = FIELD_FIT_SAMPLES) -> tuple[np.ndarray, float]:
+    """The station values ``[n, 2 K]`` whose integration best reproduces training shapes.
+
+    ``points [N, 21, 3]`` (m) are the training markers; up to ``samples`` of them (evenly
+    drawn) start from `station_fields_from_markers` and are refined through ``decoder``'s own
+    spline and integrator (markers on the axis, no base rotation) by L-BFGS on the squared
+    marker error in mm, in float64; a lost (NaN) marker is interpolated for the start and left
+    out of the error. Fitting through the decoder puts the
+    fields in exactly the coordinates the head predicts (frame, signs, units of
+    ``kappa_scale``). Returns the fields and the RMS marker residual (mm).
+    """
+    p = np.asarray(points, float)
+    idx = np.linspace(0, len(p) - 1, min(samples, len(p))).astype(int)
+    want = torch.as_tensor(MM_PER_M * (p[idx] - p[idx, :1]).reshape(len(idx), -1))
+    seen = torch.isfinite(want)
+    want = torch.where(seen, want, torch.zeros_like(want))
+    plain = _plain_copy(decoder)
+    start = station_fields_from_markers(plain, p[idx])
+    y = torch.tensor(start, dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.LBFGS([y], lr=1.0, max_iter=FIELD_FIT_ITERATIONS, history_size=20,
+                            tolerance_grad=1e-9, tolerance_change=1e-12,
+                            line_search_fn='strong_wolfe')
+
+    def residual():
+        return torch.where(seen, plain._integrate(y) - want, torch.zeros_like(want))
+
+    def closure():
+        opt.zero_grad()
+        loss = ((residual() ** 2).sum() + FIELD_FIT_RIDGE * (y ** 2).sum()) / len(idx)
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    with torch.no_grad():
+        rms = float(torch.sqrt((residual() ** 2).sum() / seen.sum().clamp(min=1)))
+    return y.detach().numpy(), rms
+
+
+def marker_jacobian(decoder: CurvatureDecoder, field: np.ndarray) -> np.ndarray:
+    """``[3 x markers, 2 K]``: how the markers (mm) move with the station values at ``field``.
+
+    Through ``decoder``'s spline and integrator (markers on the axis, float64).
+    """
+    plain = _plain_copy(decoder)
+    y = torch.as_tensor(np.asarray(field, float))
+    return torch.autograd.functional.jacobian(lambda v: plain._integrate(v[None])[0],
+                                              y).numpy()
+
+
+def _plain_copy(decoder: CurvatureDecoder) -> CurvatureDecoder:
+    """A float64 spline decoder with ``decoder``'s geometry, markers on the axis."""
+    plain = CurvatureDecoder(CurvatureConfig(stations=decoder.stations,
+                                             segments=decoder.segments), decoder.markers)
+    plain.load_state_dict({k: v for k, v in decoder.state_dict().items()
+                           if k in plain.state_dict()})
+    with torch.no_grad():
+        plain.offset.zero_()
+        plain.base_rotvec.zero_()
+    return plain.double().requires_grad_(False)
+
+
+class PriorCurvatureDecoder(CurvatureDecoder):
+    """A learned shape prior (issue 36 item 2): the head's code ``[N, C]`` -> the markers.
+
+    The code is the coordinates of the station field in its ``C`` leading principal
+    components over the training shapes (``fit_station_fields`` then an SVD), each scaled to
+    unit variance: ``stations = prior_mean + code @ prior_basis.T``, then the spline and the
+    integrator of `CurvatureDecoder`. A prediction is then the mean training field plus a
+    combination of the ways the training shapes varied, never a field they did not span. The
+    exported graph keeps the spline step's einsum (`calibrate`'s frame correction rotates its
+    station input).
+    """
+
+    def __init__(self, cfg: CurvatureConfig, markers: int = POINTS):
+        super().__init__(cfg, markers)
+        self.register_buffer('prior_mean', torch.zeros(2 * cfg.stations))
+        self.register_buffer('prior_basis', torch.zeros(2 * cfg.stations, cfg.components))
+        self.register_buffer('prior_project', torch.zeros(cfg.components, 2 * cfg.stations))
+
+    @property
+    def inputs(self) -> int:
+        """Head outputs the decoder takes: the code's length."""
+        return self.prior_basis.shape[1]
+
+    def stations_of(self, code: torch.Tensor) -> torch.Tensor:
+        """Code ``[N, C]`` -> station values ``[N, 2 K]`` (units of ``kappa_scale``)."""
+        return self.prior_mean + code @ self.prior_basis.T
+
+    def curvature(self, y: torch.Tensor) -> torch.Tensor:
+        return super().curvature(self.stations_of(y))
+
+    def set_prior(self, fields: np.ndarray, metric: np.ndarray | None = None) -> dict:
+        """Fit mean and basis to station fields ``[n, 2 K]``; returns what the prior keeps.
+
+        ``metric [2 K, 2 K]`` (default: the identity) measures a field change; `fitted` passes
+        ``J^T J`` of the markers' Jacobian at the mean field, so the components are the ways
+        the training *shapes* varied most, not the station values: a station near the tip
+        varies much and moves little, one near the base the other way round. The basis holds
+        the ``C`` leading principal directions times their standard deviation (a unit code is
+        one standard deviation of the training shapes); ``prior_project`` is the projection
+        on them in the same metric. ``explained``: the share of the (metric) variance kept.
+        """
+        f = np.asarray(fields, float)
+        k = f.shape[1]
+        w = np.eye(k) if metric is None else np.asarray(metric, float)
+        w = w + 1e-9 * max(np.trace(w) / k, 1e-12) * np.eye(k)
+        root = np.linalg.cholesky(w)                                # w = root @ root.T
+        mean = f.mean(0)
+        _, sv, vt = np.linalg.svd((f - mean) @ root, full_matrices=False)
+        c = self.inputs
+        if len(sv) < c:
+            raise DatasetError(f'shape prior: {c} components need at least {c} training '
+                               f'shapes, got {len(f)}')
+        sd = sv[:c] / np.sqrt(max(len(f) - 1, 1))
+        sd = np.maximum(sd, PRIOR_SD_FLOOR * max(sd[0], 1e-12))   # shapes that vary in fewer ways
+        basis = (vt[:c] * sd[:, None]) @ np.linalg.inv(root)       # [C, 2 K] in field units
+        project = np.linalg.solve(basis @ w @ basis.T, basis @ w)  # [C, 2 K]
+        with torch.no_grad():
+            self.prior_mean.copy_(torch.as_tensor(mean))
+            self.prior_basis.copy_(torch.as_tensor(basis.T))
+            self.prior_project.copy_(torch.as_tensor(project))
+        total = float((sv ** 2).sum())
+        return {'components': c,
+                'explained': float((sv[:c] ** 2).sum() / total) if total > 0 else 1.0}
+
+    @classmethod
+    def fitted(cls, points: np.ndarray, cfg: CurvatureConfig) -> PriorCurvatureDecoder:
+        """Geometry as `CurvatureDecoder.fitted`, then the prior fitted on the same markers."""
+        decoder = super().fitted(points, cfg)
+        fields, rms = fit_station_fields(decoder, points)
+        jac = marker_jacobian(decoder, fields.mean(0))
+        decoder.prior_info = {**decoder.set_prior(fields, jac.T @ jac),
+                              'field_fit_rms_mm': rms, 'shapes': len(fields)}
+        return decoder
+
+    def code_head(self, weight: torch.Tensor, bias: torch.Tensor,
+                  source_scale: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """A station head's last layer as the code head that projects its output on the prior.
+
+        ``weight [2 K_s, W]``, ``bias [2 K_s]``: the source's ``K_s`` stations (equally spaced
+        over the same fiber, in units of ``source_scale``) are carried to this decoder's by
+        the natural spline, then projected on the basis (``prior_project``): the continued
+        model starts as the source restricted to the prior.
+        """
+        k_src = weight.shape[0] // 2
+        length = float(self.ds) * self.segments
+        resample = spline_matrix(np.linspace(0.0, length, k_src),
+                                 np.linspace(0.0, length, self.stations))
+        carry = np.kron(resample, np.eye(2)) * (source_scale / float(self.kappa_scale))
+        proj = self.prior_project.double().numpy()
+        w = proj @ carry @ weight.double().numpy()
+        b = proj @ (carry @ bias.double().numpy() - self.prior_mean.double().numpy())
+        return (torch.as_tensor(w, dtype=weight.dtype), torch.as_tensor(b, dtype=bias.dtype))
+
+
+def curvature_decoder(cfg: CurvatureConfig, points: np.ndarray | None = None):
+    """The decoder ``cfg`` names (``prior``), fitted to training markers ``points``.
+
+    Without ``points``: placeholder geometry, to load a saved state into.
+    """
+    kind = PriorCurvatureDecoder if cfg.prior == PCA_PRIOR else CurvatureDecoder
+    return kind(cfg) if points is None else kind.fitted(points, cfg)

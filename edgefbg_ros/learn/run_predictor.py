@@ -13,7 +13,7 @@ import numpy as np
 
 from edgefbg_ros.contract import BINS, SPECTRA_PER_SAMPLE
 from edgefbg_ros.errors import RunFileError
-from edgefbg_ros.learn.integrator import CurvatureDecoder
+from edgefbg_ros.learn.integrator import curvature_decoder
 from edgefbg_ros.learn.network import ShapeNet, ShapeRegressor, predict_points
 from edgefbg_ros.learn.run_files import load_json, load_scalers, load_torch_file
 from edgefbg_ros.learn.scaling import InputScaling, TargetScaling
@@ -54,7 +54,7 @@ def regressor_for(config: TrainConfig) -> ShapeRegressor:
 
     It has the tensor names and shapes of the network's trained weights.
     """
-    decoder = (CurvatureDecoder(config.curvature) if config.target_scaling == CURVATURE_TARGET
+    decoder = (curvature_decoder(config.curvature) if config.target_scaling == CURVATURE_TARGET
                else None)
     return regressor_of(config, decoder)
 

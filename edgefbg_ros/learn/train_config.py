@@ -49,6 +49,8 @@ MODELS = ('cnn', 'siamese')
 PRECISIONS = ('auto', 'fp32', 'bf16')
 GENUINE_FROM = ('any', 'other_sessions', 'other_setups')
 ACTIVATIONS = ('sigmoid', 'relu', 'silu')
+SPLINE_PRIOR, PCA_PRIOR = 'spline', 'pca'
+SHAPE_PRIORS = (SPLINE_PRIOR, PCA_PRIOR)
 """Nonlinearities of the conv blocks and the hidden head layer: the paper's Sigmoid, ReLU, and
 SiLU (x·sigmoid(x), Ramachandran et al. 2017). Each exports to ONNX operators that
 ``onnx_graph`` runs (Sigmoid; Relu; Sigmoid and Mul)."""
@@ -231,17 +233,32 @@ class CurvatureConfig:
     The head predicts the two Bishop curvature components at ``stations`` points equally
     spaced from the base to the last marker; a natural cubic spline carries them to
     ``segments`` exact arcs that are integrated into the markers. 9 stations are 4 per plane
-    gap of the 5 sensing planes: room for what bend loss beyond a plane tells.
+    gap of the 5 sensing planes: room for what bend loss beyond a plane tells. With ``prior``
+    ``pca`` the head predicts ``components`` coefficients of the station fields that the
+    training shapes take instead (issue 36 item 2; ``integrator.PriorCurvatureDecoder``).
     """
 
     stations: int = field(default=9, metadata=doc(
         'curvature stations from the base to the last marker', ge=2))
     segments: int = field(default=60, metadata=doc(
         'constant-curvature arcs integrated into the markers', ge=1))
+    prior: str = field(default=SPLINE_PRIOR, metadata=doc(
+        'what the head predicts: the stations themselves (spline) or a code of a field '
+        'fitted on the training shapes (pca: a learned shape prior)', choices=SHAPE_PRIORS))
+    components: int = field(default=8, metadata=doc(
+        'with prior pca: the code length (leading components of the training fields)', ge=1))
 
     def validate(self) -> CurvatureConfig:
-        """:class:`ParameterError` unless there are >= 2 stations and >= 1 segment."""
+        """:class:`ParameterError` unless the fields are in range.
+
+        That is >= 2 stations, >= 1 segment, and a pca code no longer than the station values
+        it spans.
+        """
         check_fields(self, named='curvature.{}')
+        if self.prior == PCA_PRIOR and self.components > 2 * self.stations:
+            raise ParameterError(f'curvature.components {self.components} exceeds the '
+                                 f'{2 * self.stations} station values it codes '
+                                 f'(curvature.stations {self.stations})')
         return self
 
 

@@ -42,8 +42,14 @@ from .callbacks import (
     StopOnDivergence,
     TimeBudget,
 )
-from .init_source import describe, init_weights, load_init_source, recover_folded
-from .integrator import CurvatureDecoder
+from .init_source import (
+    describe,
+    init_weights,
+    load_init_source,
+    recover_folded,
+    station_head_to_code,
+)
+from .integrator import curvature_decoder
 from .network import ShapeNet, ShapeRegressor, TargetInverse
 from .optim import make_optimizer
 from .precision import resolve_precision
@@ -175,7 +181,7 @@ class Trainer:
         self.source = load_init_source(config.init_from) if config.init_from else None
         self._fit_scalers(train, val)
         torch.manual_seed(config.seed)
-        decoder = (CurvatureDecoder.fitted(train.points, config.curvature)
+        decoder = (curvature_decoder(config.curvature, train.points)
                    if config.target_scaling == CURVATURE_TARGET else None)
         self.task = make_task(config, self.x, self.y, self.xv, self.yv, train, val, decoder)
         self.model = self.task.model
@@ -184,6 +190,9 @@ class Trainer:
         self.info: dict[str, Any] = {
             'train': dataset_id(train), 'val': dataset_id(val),
             'parameters': sum(p.numel() for p in self.model.parameters()), **self.task.stats()}
+        prior = getattr(decoder, 'prior_info', None)
+        if prior is not None:
+            self.info['shape_prior'] = prior
         noise = _recordings_noise(train)
         if noise is not None:
             self.info[NOISE_METADATA_KEY] = noise
@@ -217,8 +226,9 @@ class Trainer:
         Only when every source tensor fitted: otherwise this is not the source's model (a new
         head, another target space) and its new parameters start fresh.
         """
-        copied, skipped = init_weights(self.model, self.source, self.config.arch.activation)
         arm = self.task.regressor()
+        self.source = station_head_to_code(self.source, arm)
+        copied, skipped = init_weights(self.model, self.source, self.config.arch.activation)
         # a temporal filter is new by design (it starts as the identity), not folded away
         missing = sorted(n for n, _ in arm.named_parameters()
                          if n not in self.source.state and not n.startswith('temporal.'))

@@ -1,0 +1,115 @@
+"""A learned shape prior at the output against the spline between stations, at equal time
+(issue 36 item 2).
+
+Both arms continue the shipped model (``contract.SHIPPED_MODEL``) for at most ``--minutes``
+each on the same stream of fresh twin recordings, exactly as ``bench_temporal.py`` trains its
+3-spectra arm (``edgefbg train --data sim:PRESET``, the ``finetune`` preset's settings from the
+file at ``--lr``, epoch chosen on the validation tip median):
+
+- **spline**: the head predicts the curvature at the 9 stations, a natural spline carries it
+  between them (the shipped decoder);
+- **pca C**: the head predicts a code of ``C`` components fitted on the training shapes
+  (``curvature.prior: pca``, ``integrator.PriorCurvatureDecoder``); it starts as the shipped
+  head's output projected on the prior (``init_source.station_head_to_code``).
+
+The test columns are ``bench_temporal.py``'s (never-seen sessions of the known setups, a 60-s
+recording of setup 0, never-seen setups 24-29), each recording run through the exported file
+as ``infer`` runs it. Tip median [mm] (mean) against the twin's noise-free markers, and Tukey's
+HSD on per-sample tip errors (consecutive samples are correlated: the p-values are
+optimistic). What the prior keeps of the training shapes (``result.json``'s ``shape_prior``)
+is printed beside it.
+
+    .venv/bin/python benchmarks/bench_prior.py [--minutes 12] [--components 8] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_references as br  # noqa: E402
+from bench_tables import as_dataset, print_tukey, tip_errors  # noqa: E402
+from bench_temporal import COLUMNS, test_sets, train_arm  # noqa: E402
+
+from edgefbg_ros.contract import SHIPPED_MODEL  # noqa: E402
+from edgefbg_ros.data.dataset.load import save_dataset  # noqa: E402
+from edgefbg_ros.evaluate.predictors import predict  # noqa: E402
+from edgefbg_ros.runtime.onnx_model import ShapeModel  # noqa: E402
+from edgefbg_ros.sim import simulate_dataset  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED = 'shipped (spline)'
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    p.add_argument('--minutes', type=float, default=12.0, help='most training minutes per arm')
+    p.add_argument('--epochs', type=int, default=100, help='most training epochs per arm')
+    p.add_argument('--lr', type=float, default=5e-5, help='learning rate of both arms')
+    p.add_argument('--components', type=int, nargs='+', default=[8],
+                   help='code lengths of the prior arms')
+    p.add_argument('--preset', default='paper', help='twin preset of training and tests')
+    p.add_argument('--base', default=str(REPO / SHIPPED_MODEL), help='model the arms continue')
+    p.add_argument('--threads', type=int, default=2)
+    p.add_argument('--sim-sessions', type=int, default=10, help='recordings per setup, epoch')
+    p.add_argument('--out', default=str(REPO / 'runs' / 'bench_prior'))
+    p.add_argument('--quick', action='store_true', help='a smoke run (minutes, few setups)')
+    return p
+
+
+def main() -> int:
+    args = parser().parse_args()
+    t0 = time.time()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    val = save_dataset(out / 'val.npz', simulate_dataset(
+        args.preset, sessions=1, seconds=0.55, seed=8, setups=4 if args.quick else 24))
+    files = {SHIPPED: Path(args.base), 'spline, continued': train_arm(args, 'spline', val)}
+    runs = {'spline, continued': 'spline'}
+    for c in args.components:
+        def prior(config, c=c):
+            config.curvature = dataclasses.replace(config.curvature, prior='pca', components=c)
+        name = f'pca {c}, continued'
+        files[name], runs[name] = train_arm(args, f'pca{c}', val, prior), f'pca{c}'
+    errors: dict[str, dict[str, np.ndarray]] = {}
+    for col, d in test_sets(args.preset, args.quick).items():
+        ds = as_dataset(d, 'bench_prior')
+        errors[col] = {name: tip_errors(predict(ShapeModel(path), ds.spectra,
+                                                recordings=ds.recording_keys(),
+                                                stamps=ds.stamp_ns), d['truth_points'])
+                       for name, path in files.items()}
+
+    print(f'*{br.stamp()}; `bench_prior.py --preset {args.preset} --epochs {args.epochs} '
+          f'--minutes {args.minutes:g} --lr {args.lr:g} --components '
+          f'{" ".join(map(str, args.components))}{" --quick" if args.quick else ""}`, '
+          f'{time.time() - t0:.0f} s.*\n')
+    print('| model | ' + ' | '.join(COLUMNS) + ' |')
+    print('|---|' + '---:|' * len(COLUMNS))
+    for name in files:
+        cells = [f'{np.median(errors[c][name]):.1f} ({np.mean(errors[c][name]):.1f})'
+                 for c in COLUMNS]
+        print(f'| {name} | ' + ' | '.join(cells) + ' |')
+    print()
+    for name, run in runs.items():
+        info = json.loads((out / run / 'result.json').read_text())
+        history = (out / run / 'history.csv').read_text().splitlines()
+        prior = info.get('shape_prior')
+        kept = (f'; the prior keeps {100 * prior["explained"]:.3f} % of the training shapes\' '
+                f'variance (markers\' metric), fields fitted to {prior["field_fit_rms_mm"]:.2f} '
+                f'mm RMS on {prior["shapes"]} shapes' if prior else '')
+        print(f'- {name}: {info.get("wall_s", float("nan")):.0f} s, {len(history) - 1} epochs, '
+              f'best epoch {info.get("best_epoch")}{kept}')
+    for col in COLUMNS:
+        print_tukey({k: v for k, v in errors[col].items() if k != SHIPPED}, label=col)
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
