@@ -36,41 +36,31 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_references as br  # noqa: E402
 from bench_tables import as_dataset, print_tukey, tip_errors  # noqa: E402
-from bench_temporal import COLUMNS, test_sets, train_arm  # noqa: E402
+from bench_temporal import (  # noqa: E402
+    COLUMNS,
+    add_arm_options,
+    test_sets,
+    train_arm,
+    validation_set,
+)
 
-from edgefbg_ros.contract import SHIPPED_MODEL  # noqa: E402
-from edgefbg_ros.data.dataset.load import save_dataset  # noqa: E402
 from edgefbg_ros.evaluate.predictors import predict  # noqa: E402
 from edgefbg_ros.runtime.onnx_model import ShapeModel  # noqa: E402
-from edgefbg_ros.sim import simulate_dataset  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
 SHIPPED = 'shipped (spline)'
 
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    p.add_argument('--minutes', type=float, default=12.0, help='most training minutes per arm')
-    p.add_argument('--epochs', type=int, default=100, help='most training epochs per arm')
-    p.add_argument('--lr', type=float, default=5e-5, help='learning rate of both arms')
     p.add_argument('--components', type=int, nargs='+', default=[8],
                    help='code lengths of the prior arms')
-    p.add_argument('--preset', default='paper', help='twin preset of training and tests')
-    p.add_argument('--base', default=str(REPO / SHIPPED_MODEL), help='model the arms continue')
-    p.add_argument('--threads', type=int, default=2)
-    p.add_argument('--sim-sessions', type=int, default=10, help='recordings per setup, epoch')
-    p.add_argument('--out', default=str(REPO / 'runs' / 'bench_prior'))
-    p.add_argument('--quick', action='store_true', help='a smoke run (minutes, few setups)')
-    return p
+    return add_arm_options(p, 'bench_prior', minutes=12.0, epochs=100)
 
 
 def main() -> int:
     args = parser().parse_args()
     t0 = time.time()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    val = save_dataset(out / 'val.npz', simulate_dataset(
-        args.preset, sessions=1, seconds=0.55, seed=8, setups=4 if args.quick else 24))
+    out, val = Path(args.out), validation_set(args)
     files = {SHIPPED: Path(args.base), 'spline, continued': train_arm(args, 'spline', val)}
     runs = {'spline, continued': 'spline'}
     for c in args.components:

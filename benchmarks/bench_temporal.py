@@ -51,20 +51,26 @@ REPO = Path(__file__).resolve().parents[1]
 COLUMNS = ('sessions of known setups', '60 s, setup 0', 'new setups 24-29')
 
 
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    p.add_argument('--minutes', type=float, default=20.0, help='most training minutes per arm')
-    p.add_argument('--epochs', type=int, default=6, help='training epochs per arm')
-    p.add_argument('--lr', type=float, default=5e-5, help='learning rate of both arms')
-    p.add_argument('--frames', type=int, default=11, help='frames of the temporal arm')
-    p.add_argument('--smooth-ms', type=float, default=30.0, help="infer's smoothing_ms")
+def add_arm_options(p: argparse.ArgumentParser, out: str, minutes: float,
+                    epochs: int) -> argparse.ArgumentParser:
+    """The options `train_arm` reads, on ``p`` (``out``: the default folder under runs/)."""
+    p.add_argument('--minutes', type=float, default=minutes, help='most training minutes per arm')
+    p.add_argument('--epochs', type=int, default=epochs, help='most training epochs per arm')
+    p.add_argument('--lr', type=float, default=5e-5, help='learning rate of every arm')
     p.add_argument('--preset', default='paper', help='twin preset of training and tests')
-    p.add_argument('--base', default=str(REPO / SHIPPED_MODEL), help='model both arms continue')
+    p.add_argument('--base', default=str(REPO / SHIPPED_MODEL), help='model every arm continues')
     p.add_argument('--threads', type=int, default=2)
     p.add_argument('--sim-sessions', type=int, default=10, help='recordings per setup, epoch')
-    p.add_argument('--out', default=str(REPO / 'runs' / 'bench_temporal'))
+    p.add_argument('--out', default=str(REPO / 'runs' / out))
     p.add_argument('--quick', action='store_true', help='a smoke run (minutes, few setups)')
     return p
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    p.add_argument('--frames', type=int, default=11, help='frames of the temporal arm')
+    p.add_argument('--smooth-ms', type=float, default=30.0, help="infer's smoothing_ms")
+    return add_arm_options(p, 'bench_temporal', minutes=20.0, epochs=6)
 
 
 def test_sets(preset: str, quick: bool) -> dict[str, dict]:
@@ -83,8 +89,7 @@ def test_sets(preset: str, quick: bool) -> dict[str, dict]:
 def train_arm(args, name: str, val: Path, edit=None) -> Path:
     """Train one arm from ``--base`` (its configuration changed by ``edit``); the exported file.
 
-    ``args`` needs ``out``, ``base``, ``lr``, ``preset``, ``quick``, ``sim_sessions``,
-    ``minutes``, ``epochs`` and ``threads`` (this benchmark's options).
+    ``args``: the options of `add_arm_options`.
     """
     out = Path(args.out)
     config, _ = config_from_source(args.base)
@@ -109,6 +114,14 @@ def train_arm(args, name: str, val: Path, edit=None) -> Path:
     return onnx_path
 
 
+def validation_set(args) -> Path:
+    """The validation recordings every arm selects its epoch on, saved under ``--out``."""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    return save_dataset(out / 'val.npz', simulate_dataset(
+        args.preset, sessions=1, seconds=0.55, seed=8, setups=4 if args.quick else 24))
+
+
 def frame_cost_ms(path: Path, frames: int = 400) -> float:
     """Median ms of one batch-1 call, one thread, as ``infer`` calls it (a state model through
     its stream stepper, 10 ms between frames)."""
@@ -126,10 +139,7 @@ def frame_cost_ms(path: Path, frames: int = 400) -> float:
 def main() -> int:
     args = parser().parse_args()
     t0 = time.time()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    val = save_dataset(out / 'val.npz', simulate_dataset(
-        args.preset, sessions=1, seconds=0.55, seed=8, setups=4 if args.quick else 24))
+    val = validation_set(args)
     files = {'shipped (3 spectra)': Path(args.base)}
     files['3 spectra, continued'] = train_arm(args, 'plain', val)
 

@@ -37,6 +37,14 @@ def _geometry():
                                    CurvatureConfig())
 
 
+def _tiny_curvature(epochs):
+    """The tiny network on the curvature target, and a toy data set's two parts."""
+    ds = synthetic_dataset(300, 4, seed=3)
+    cfg = preset('tiny')
+    cfg.epochs, cfg.target_scaling = epochs, 'curvature_bishop'
+    return cfg, ds.subset(np.arange(240)), ds.subset(np.arange(240, 300))
+
+
 def _markers(decoder, fields):
     with torch.no_grad():
         return decoder(torch.as_tensor(fields, dtype=torch.float32)).numpy().reshape(
@@ -88,10 +96,7 @@ def test_the_prior_spans_the_ways_the_shapes_varied_measured_by_the_markers():
 
 @pytest.mark.slow
 def test_a_pca_prior_trains_exports_and_runs_the_same_in_every_runtime(tmp_path):
-    ds = synthetic_dataset(300, 4, seed=3)
-    train, val = ds.subset(np.arange(240)), ds.subset(np.arange(240, 300))
-    cfg = preset('tiny')
-    cfg.epochs, cfg.target_scaling = 2, 'curvature_bishop'
+    cfg, train, val = _tiny_curvature(epochs=2)
     cfg.curvature = CurvatureConfig(prior='pca', components=4)
     res = fit(cfg, train, val, run_dir=tmp_path / 'r', progress=False)
     assert np.isfinite(res.best_val_rmse_mm)
@@ -114,10 +119,7 @@ def test_a_pca_prior_trains_exports_and_runs_the_same_in_every_runtime(tmp_path)
 
 @pytest.mark.slow
 def test_a_station_head_continued_under_a_prior_starts_as_its_projection(tmp_path):
-    ds = synthetic_dataset(300, 4, seed=3)
-    train, val = ds.subset(np.arange(240)), ds.subset(np.arange(240, 300))
-    cfg = preset('tiny')
-    cfg.epochs, cfg.target_scaling = 1, 'curvature_bishop'
+    cfg, train, val = _tiny_curvature(epochs=1)
     fit(cfg, train, val, run_dir=tmp_path / 'src', progress=False)
     src = export_onnx(tmp_path / 'src', tmp_path / 'src.onnx')
     want = ShapeModel(src).predict(val.spectra)
