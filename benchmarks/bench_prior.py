@@ -1,10 +1,13 @@
-"""A learned shape prior at the output against the spline between stations, at equal time
+"""A learned shape prior at the output against the spline between stations, at equal training
 (issue 36 item 2).
 
-Both arms continue the shipped model (``contract.SHIPPED_MODEL``) for at most ``--minutes``
-each on the same stream of fresh twin recordings, exactly as ``bench_temporal.py`` trains its
-3-spectra arm (``edgefbg train --data sim:PRESET``, the ``finetune`` preset's settings from the
-file at ``--lr``, epoch chosen on the validation tip median):
+Both arms continue the shipped model (``contract.SHIPPED_MODEL``) for ``--epochs`` each (at
+most ``--minutes``; the training seconds of each are printed: equal epochs cost equal time
+here, the prior adding one small matrix product and its fit before the first epoch, and unlike
+a wall-time budget they do not depend on what else the machine runs) on the same stream of
+fresh twin recordings, exactly as ``bench_temporal.py`` trains its 3-spectra arm (``edgefbg
+train --data sim:PRESET``, the ``finetune`` preset's settings from the file at ``--lr``, epoch
+chosen on the validation tip median):
 
 - **spline**: the head predicts the curvature at the 9 stations, a natural spline carries it
   between them (the shipped decoder);
@@ -19,7 +22,7 @@ HSD on per-sample tip errors (consecutive samples are correlated: the p-values a
 optimistic). What the prior keeps of the training shapes (``result.json``'s ``shape_prior``)
 is printed beside it.
 
-    .venv/bin/python benchmarks/bench_prior.py [--minutes 12] [--components 8] [--quick]
+    .venv/bin/python benchmarks/bench_prior.py [--epochs 5] [--components 8 12] [--quick]
 """
 
 from __future__ import annotations
@@ -54,7 +57,7 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     p.add_argument('--components', type=int, nargs='+', default=[8],
                    help='code lengths of the prior arms')
-    return add_arm_options(p, 'bench_prior', minutes=12.0, epochs=100)
+    return add_arm_options(p, 'bench_prior', minutes=30.0, epochs=5)
 
 
 def main() -> int:

@@ -308,7 +308,7 @@ def fit_station_fields(decoder: CurvatureDecoder, points: np.ndarray,
     start = station_fields_from_markers(plain, p[idx])
     y = torch.tensor(start, dtype=torch.float64, requires_grad=True)
     opt = torch.optim.LBFGS([y], lr=1.0, max_iter=FIELD_FIT_ITERATIONS, history_size=20,
-                            tolerance_grad=1e-9, tolerance_change=1e-12,
+                            tolerance_grad=1e-7, tolerance_change=1e-7,
                             line_search_fn='strong_wolfe')
 
     def residual():

@@ -1,5 +1,6 @@
 """``edgefbg calibrate``: the ONNX graph in torch, the input correction, the adapted file."""
 
+import copy
 import json
 from pathlib import Path
 
@@ -255,7 +256,7 @@ def test_frame_calibration_finds_the_days_twist_of_a_curvature_model(tmp_path):
     d, points, data = _marked_by(turned, tmp_path, seconds=2.0, seed=5)
     out = tmp_path / 'adapted.onnx'
     assert main(['calibrate', '--model', str(base_path), '--data', str(data), '-o', str(out),
-                 '--correction', 'frame', '--steps', '120', '--lr', '0.06', '--threads', '2',
+                 '--correction', 'frame', '--steps', '60', '--lr', '0.06', '--threads', '2',
                  '--quiet']) == 0
     cal = json.loads(ShapeModel(out).metadata['calibrated_on'])
     assert cal['method'] == 'frame' and cal['fitted']['input'] is None
@@ -292,6 +293,7 @@ def test_bn_statistics_are_the_days_and_kept_only_where_the_tail_improves(tmp_pa
     shipped = {i.name: numpy_helper.to_array(i)
                for i in onnx.load(str(base_path)).graph.initializer}
     day = _recording(30.0, 41, 25)
+    other = copy.deepcopy(day)                        # the same setup as simulated, untilted
     day.spectra[:] = day.spectra * np.linspace(0.7, 1.3, 125, dtype=np.float32)
     out = tmp_path / 'bn.onnx'
     res = calibrate_file(base_path, day, out, 'day', CalibrationConfig(correction='bn'),
@@ -312,7 +314,6 @@ def test_bn_statistics_are_the_days_and_kept_only_where_the_tail_improves(tmp_pa
                for n in stats)
     assert main(['check', 'model', str(out)]) == 0
 
-    other = _recording(30.0, 41, 25)
     res = calibrate_file(base_path, other, tmp_path / 'kept_out.onnx', 'other',
                          CalibrationConfig(correction='bn'), progress=False)
     assert res.bn_tail_mm > res.before_mm == res.after_mm and res.batchnorm is None
@@ -368,7 +369,7 @@ def test_head_calibration_retrains_the_last_layer_toward_the_days_truth(tmp_path
     d, points, data = _marked_by(base_path, tmp_path, seconds=2.0, seed=6)
     out = tmp_path / 'adapted.onnx'
     assert main(['calibrate', '--model', str(wrong), '--data', str(data), '-o', str(out),
-                 '--correction', 'head', '--steps', '100', '--threads', '2', '--quiet']) == 0
+                 '--correction', 'head', '--steps', '50', '--threads', '2', '--quiet']) == 0
     cal = json.loads(ShapeModel(out).metadata['calibrated_on'])
     assert cal['method'] == 'head' and cal['fitted']['head'] == sorted([weight, bias])
     before = _tip_mm(wrong, d['spectra'], points)

@@ -96,7 +96,7 @@ def test_the_prior_spans_the_ways_the_shapes_varied_measured_by_the_markers():
 
 @pytest.mark.slow
 def test_a_pca_prior_trains_exports_and_runs_the_same_in_every_runtime(tmp_path):
-    cfg, train, val = _tiny_curvature(epochs=2)
+    cfg, train, val = _tiny_curvature(epochs=1)
     cfg.curvature = CurvatureConfig(prior='pca', components=4)
     res = fit(cfg, train, val, run_dir=tmp_path / 'r', progress=False)
     assert np.isfinite(res.best_val_rmse_mm)
@@ -128,17 +128,18 @@ def test_a_station_head_continued_under_a_prior_starts_as_its_projection(tmp_pat
         again = dataclasses.replace(cfg, init_from=str(src),
                                     curvature=CurvatureConfig(prior='pca', components=components))
         trainer = Trainer(again, train, val)
+        return trainer, error_mm(trainer)
+
+    def error_mm(trainer):
         net = ShapeNet(trainer.task.regressor(), trainer.in_scale, trainer.out_scale).eval()
         with torch.no_grad():
-            return trainer, np.abs(net(torch.as_tensor(val.spectra)).numpy() - want).max() * 1e3
+            return np.abs(net(torch.as_tensor(val.spectra)).numpy() - want).max() * 1e3
 
     full, err_full = start(18)                     # every station direction kept: the source
     assert not full.info['init_from']['not_fitting']
     assert err_full < 0.05
-    _, err_short = start(2)                        # two ways kept: near it, not at it
-    fresh_cfg = dataclasses.replace(cfg, curvature=CurvatureConfig(prior='pca', components=2))
-    fresh = Trainer(fresh_cfg, train, val)
-    net = ShapeNet(fresh.task.regressor(), fresh.in_scale, fresh.out_scale).eval()
-    with torch.no_grad():
-        err_fresh = np.abs(net(torch.as_tensor(val.spectra)).numpy() - want).max() * 1e3
-    assert err_full < err_short < 0.5 * err_fresh
+    short, err_short = start(2)                    # two ways kept: near it, not at it
+    with torch.no_grad():                          # a zero code: the prior's mean shape
+        for p in short.task.regressor().head[-1].parameters():
+            p.zero_()
+    assert err_full < err_short < 0.5 * error_mm(short)
