@@ -284,8 +284,9 @@ def station_head_to_code(source: InitSource, regressor: torch.nn.Module) -> Init
     if weight not in source.state or bias not in source.state or source.state[weight].shape[0] % 2:
         return source
     scale = float(source.state.get('decoder.kappa_scale', decoder.kappa_scale))
-    state = {k: v for k, v in source.state.items() if not k.startswith('decoder.')
-             or k.removeprefix('decoder.') in dict(decoder.named_parameters())}
+    params = {f'decoder.{n}' for n, _ in decoder.named_parameters()}
+    state = {k: v for k, v in source.state.items()
+             if not k.startswith('decoder.') or k in params}
     state[weight], state[bias] = decoder.code_head(source.state[weight], source.state[bias],
                                                    scale)
     return dataclasses.replace(source, state=state)

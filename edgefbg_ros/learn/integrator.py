@@ -32,6 +32,7 @@ import warnings
 import numpy as np
 import torch
 from scipy.interpolate import CubicSpline
+from scipy.spatial.transform import Rotation
 from torch import nn
 
 from edgefbg_ros.contract import POINTS
@@ -271,15 +272,11 @@ def station_fields_from_markers(decoder: CurvatureDecoder, points: np.ndarray) -
     for j in range(len(junction)):
         axis = np.cross(prev, tangent[:, j])
         sin, cos = np.linalg.norm(axis, axis=-1), np.einsum('nc,nc->n', prev, tangent[:, j])
-        angle = np.arctan2(sin, cos)
-        unit = axis / np.maximum(sin, 1e-12)[:, None]
-        omega = unit * angle[:, None]
+        omega = axis / np.maximum(sin, 1e-12)[:, None] * np.arctan2(sin, cos)[:, None]
         kappa[:, j, 0] = np.einsum('nc,nc->n', omega, frame[:, 1]) / span[j]
         kappa[:, j, 1] = -np.einsum('nc,nc->n', omega, frame[:, 0]) / span[j]
-        for r in range(2):                                          # Rodrigues on N1, N2
-            v = frame[:, r]
-            frame[:, r] = (v * cos[:, None] + np.cross(unit, v) * sin[:, None]
-                           + unit * np.einsum('nc,nc->n', unit, v)[:, None] * (1.0 - cos)[:, None])
+        turn = Rotation.from_rotvec(omega)                          # carries N1, N2 along
+        frame = np.stack([turn.apply(frame[:, 0]), turn.apply(frame[:, 1])], axis=1)
         prev = tangent[:, j]
     stations = np.linspace(0.0, float(decoder.ds) * decoder.segments, decoder.stations)
     lsq = np.linalg.pinv(spline_matrix(stations, junction))         # [K, J]
@@ -295,9 +292,9 @@ def fit_station_fields(decoder: CurvatureDecoder, points: np.ndarray,
     drawn) start from `station_fields_from_markers` and are refined through ``decoder``'s own
     spline and integrator (markers on the axis, no base rotation) by L-BFGS on the squared
     marker error in mm, in float64; a lost (NaN) marker is interpolated for the start and left
-    out of the error. Fitting through the decoder puts the
-    fields in exactly the coordinates the head predicts (frame, signs, units of
-    ``kappa_scale``). Returns the fields and the RMS marker residual (mm).
+    out of the error. Fitting through the decoder puts the fields in exactly the coordinates
+    the head predicts (frame, signs, units of ``kappa_scale``). Returns the fields and the
+    RMS marker residual (mm).
     """
     p = np.asarray(points, float)
     idx = np.linspace(0, len(p) - 1, min(samples, len(p))).astype(int)
@@ -366,6 +363,9 @@ class PriorCurvatureDecoder(CurvatureDecoder):
         self.register_buffer('prior_mean', torch.zeros(2 * cfg.stations))
         self.register_buffer('prior_basis', torch.zeros(2 * cfg.stations, cfg.components))
         self.register_buffer('prior_project', torch.zeros(cfg.components, 2 * cfg.stations))
+        self.prior_info: dict | None = None
+        """What `fitted` kept of the training shapes (the run's ``shape_prior``); None until
+        fitted."""
 
     @property
     def inputs(self) -> int:
