@@ -51,3 +51,26 @@ def synthetic_dataset(n: int = 300, sessions: int = 3, seed: int = 0, nan_rate: 
                    session=session, setup=setup, meta={'source': 'helpers_learn', 'seed': seed})
 
 
+
+
+TWIST_RAD = (0.2, -0.15)
+"""The day's twist of the fiber in its tube that the frame tests plant: 11.5° at the base,
+2.9° at the tip (a frame correction's two angles)."""
+
+
+def twisted(base_path, out_path):
+    """A copy of the curvature model at ``base_path`` whose station curvature is turned by
+    :data:`TWIST_RAD`, written to ``out_path``: its output is the markers of a twisted day."""
+    import onnx
+    import torch
+
+    from edgefbg_ros.learn.calibrate.corrections import FrameCorrection, curvature_tensor, splice
+    base = onnx.load(str(base_path))
+    found = curvature_tensor(base)
+    assert found is not None and found[1] >= 5
+    truth = FrameCorrection(found[1])
+    with torch.no_grad():
+        truth.angle.copy_(torch.tensor(TWIST_RAD))
+        rot = truth.rotations().numpy()
+    onnx.save(splice(base, rotations=rot, curvature=found[0]), str(out_path))
+    return out_path

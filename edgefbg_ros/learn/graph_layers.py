@@ -3,14 +3,15 @@
 Shared by the verbs that rewrite an exported file: day calibration
 (`edgefbg_ros.learn.calibrate.corrections`, which adapts the network's layers) and the
 uncertainty (`edgefbg_ros.learn.uncertainty`, which reads the network's head's input and adds
-a ``points_sigma`` head beside it, whose nodes are not the network's).
+a ``points_sigma`` head beside it, whose nodes are not the network's); both run a model of the
+recent past along its recordings by its states' reset gap (`state_reset_ms`).
 """
 
 from __future__ import annotations
 
 import onnx
 
-from edgefbg_ros.contract import MODEL_STATE_PREFIX
+from edgefbg_ros.checks.model_file import declared_states
 from edgefbg_ros.errors import ModelContractError
 
 SIGMA_PREFIX = 'uncertainty/'
@@ -32,17 +33,17 @@ def head_layer(proto: onnx.ModelProto) -> tuple[str, str | None] | None:
     return ins[1], ins[2] if len(ins) > 2 and ins[2] in inits else None
 
 
-def refuse_state(proto: onnx.ModelProto, verb: str) -> None:
-    """:class:`ModelContractError` where ``proto`` is a model of the recent past.
+def state_reset_ms(proto: onnx.ModelProto) -> float | None:
+    """The gap (ms) after which a model of the recent past starts its state again.
 
-    Its graph takes a recurrent state (docs/design.md §4, inputs ``state_*``) that the verbs
-    rewriting one frame's network (``calibrate``, ``uncertainty``) do not carry along a
-    recording yet: refused by name rather than fitted on frames without their past.
+    The smallest ``reset_after_ms`` its ``edgefbg.state`` lists (docs/design.md §4), what the
+    verbs that rewrite a file run it along recordings by, as ``evaluate`` and the node do;
+    None for a model of one frame.
     """
-    states = [i.name for i in proto.graph.input if i.name.startswith(MODEL_STATE_PREFIX)]
-    if states:
-        raise ModelContractError(
-            f'edgefbg {verb}: the model is a model of the recent past (state inputs '
-            f'{", ".join(states)}, docs/design.md §4), which {verb} does not adapt yet; '
-            f'{verb} a 3-spectra model, or train the new day into the temporal model '
-            '(edgefbg train --init-from MODEL.onnx)')
+    states = declared_states({p.key: p.value for p in proto.metadata_props})[0]
+    if not states:
+        return None
+    if any(ms is None for ms in states.values()):
+        raise ModelContractError(f'the model lists its states {sorted(states)} without a valid '
+                                 'reset_after_ms (docs/design.md §4)')
+    return min(states.values())

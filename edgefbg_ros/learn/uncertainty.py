@@ -49,13 +49,16 @@ from edgefbg_ros.contract import (
     MODEL_INPUT,
     MODEL_OUTPUT,
     MODEL_SIGMA_OUTPUT,
+    MODEL_STATE_OUTPUT_SUFFIX,
+    MODEL_STATE_PREFIX,
     POINTS,
     SIGMA_90,
 )
 from edgefbg_ros.errors import ConfigError, DatasetError, ModelContractError
 from edgefbg_ros.evaluate.output_checks import uncertainty_summary
 from edgefbg_ros.learn.graph_layers import SIGMA_PREFIX as PREFIX
-from edgefbg_ros.learn.graph_layers import head_layer, refuse_state
+from edgefbg_ros.learn.graph_layers import head_layer, state_reset_ms
+from edgefbg_ros.runtime.recurrent import step_recordings
 
 METADATA_KEY = 'uncertainty'
 """``edgefbg.uncertainty`` (docs/design.md §4)."""
@@ -121,8 +124,15 @@ def without_sigma(proto: onnx.ModelProto) -> onnx.ModelProto:
 
 
 def features_and_points(proto: onnx.ModelProto, spectra: np.ndarray, threads: int = 0,
-                        batch: int = 4096) -> tuple[np.ndarray, np.ndarray]:
-    """The head's input features ``[N, F]`` and the points ``[N, 21, 3]`` of ``spectra``."""
+                        batch: int = 4096, recording: np.ndarray | None = None,
+                        stamp_ns: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The head's input features ``[N, F]`` and the points ``[N, 21, 3]`` of ``spectra``.
+
+    A model of the recent past (docs/design.md §4) runs along its recordings as ``evaluate``
+    and the node run it (`edgefbg_ros.runtime.recurrent.step_recordings`; ``recording``
+    ``[N]`` or ``[N, k]`` ids and ``stamp_ns`` needed): its features are those of each frame
+    with the past it had, which is what the spliced sigma reads in the node.
+    """
     model = without_sigma(proto)
     name = feature_tensor(model)
     model.graph.output.append(helper.make_tensor_value_info(name, TensorProto.FLOAT, None))
@@ -130,6 +140,14 @@ def features_and_points(proto: onnx.ModelProto, spectra: np.ndarray, threads: in
     opts.intra_op_num_threads = int(threads)
     session = ort.InferenceSession(model.SerializeToString(), sess_options=opts,
                                    providers=['CPUExecutionProvider'])
+    states = {i.name: tuple(i.shape[1:]) for i in session.get_inputs()
+              if i.name.startswith(MODEL_STATE_PREFIX)}
+    if states:
+        if recording is None or stamp_ns is None:
+            raise ValueError('a model of the recent past runs along recordings: give their '
+                             'ids and stamps')
+        return _features_along_recordings(session, name, states, state_reset_ms(proto),
+                                          spectra, recording, stamp_ns, batch)
     feats, points = [], []
     for k in range(0, len(spectra), batch):
         x = np.ascontiguousarray(spectra[k:k + batch], np.float32)
@@ -137,6 +155,22 @@ def features_and_points(proto: onnx.ModelProto, spectra: np.ndarray, threads: in
         feats.append(f.reshape(len(x), -1))
         points.append(p)
     return np.concatenate(feats), np.concatenate(points)
+
+
+def _features_along_recordings(session, name: str, states: dict[str, tuple], reset_ms: float,
+                               spectra, recording, stamp_ns, batch: int):
+    """`features_and_points` of a model with a state: one call per frame of every run."""
+    outputs = [MODEL_OUTPUT, name, *(k + MODEL_STATE_OUTPUT_SUFFIX for k in states)]
+
+    def step(x: np.ndarray, state: dict[str, np.ndarray]):
+        got = session.run(outputs, {MODEL_INPUT: x, **state})
+        packed = np.concatenate([got[0].reshape(len(x), -1), got[1].reshape(len(x), -1)], 1)
+        return packed, dict(zip(states, got[2:]))
+
+    def zeros(n: int) -> dict[str, np.ndarray]:
+        return {k: np.zeros((n, *shape), np.float32) for k, shape in states.items()}
+    packed = step_recordings(step, zeros, spectra, recording, stamp_ns, reset_ms, chunk=batch)
+    return packed[:, POINTS * 3:], packed[:, :POINTS * 3].reshape(len(packed), POINTS, 3)
 
 
 class SigmaHead(nn.Module):
@@ -230,12 +264,11 @@ def fit_uncertainty(proto: onnx.ModelProto, ds, config: UncertaintyConfig | None
 
     ``outputs``: `features_and_points` of ``ds.spectra``, where the caller has them already.
     """
-    refuse_state(proto, 'uncertainty')
     cfg = config or UncertaintyConfig()
     if not np.isfinite(ds.points).any():
         raise DatasetError('the data have no mocap markers: the uncertainty is fitted to errors')
-    feats, pred = outputs if outputs is not None else features_and_points(proto, ds.spectra,
-                                                                           threads)
+    feats, pred = outputs if outputs is not None else features_and_points(
+        proto, ds.spectra, threads, recording=ds.recording_keys(), stamp_ns=ds.stamp_ns)
     sq = np.sum((pred - ds.points) ** 2, axis=-1)                     # [N, 21], NaN where lost
     valid = np.isfinite(sq)
     recording = recording_ids(ds)

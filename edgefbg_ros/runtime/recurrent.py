@@ -16,7 +16,9 @@ saw in training.
   :meth:`~edgefbg_ros.runtime.onnx_model.ShapeModel.predict_recordings`): every recording is
   cut into runs by the same rule, and step ``t`` runs the ``t``-th frame of every run still
   going as one batch, so a test set of many recordings takes about as many calls as its
-  longest run has frames, not one per sample.
+  longest run has frames, not one per sample; :func:`step_recordings` is the same schedule
+  for any step function (the torch graph of ``calibrate``, the feature output of
+  ``uncertainty``).
 
 A state that comes back non-finite would poison every later frame of its stream until the
 next gap (a robot's stream may have none for hours): the next frame starts from zeros instead,
@@ -134,28 +136,47 @@ def run_recordings(model, spectra: np.ndarray, recording, stamp_ns,
     step ``t`` is one call over the ``t``-th frame of every run that long (at most ``chunk``
     samples per call). The result is in the caller's sample order.
     """
+    return step_recordings(model.step_packed, model.zero_states, spectra, recording, stamp_ns,
+                           reset_after_ms(model), chunk,
+                           out_shape=(POINTS, 3 + model.sigma_columns))
+
+
+def step_recordings(step, zero_states, spectra: np.ndarray, recording, stamp_ns,
+                    reset_ms: float, chunk: int | None = None,
+                    out_shape: tuple[int, ...] | None = None) -> np.ndarray:
+    """:func:`run_recordings` for any step function: its outputs ``[N, ...]``, caller's order.
+
+    ``step(spectra [n, 3, 125], states) -> (out [n, ...], next states)`` and
+    ``zero_states(n)`` are a model's (:meth:`ShapeModel.step_packed`) or another runner of the
+    same graph: the verbs that rewrite a file run its graph in torch, or with an extra output,
+    along recordings exactly as ``evaluate`` and the node do (``edgefbg calibrate``,
+    ``edgefbg uncertainty``). ``out_shape``: the shape of one sample's output (None: the first
+    call's).
+    """
     x = np.asarray(spectra, np.float32)
     stamps = np.asarray(stamp_ns, np.int64).reshape(-1)
     ids = np.asarray(recording)
     if not len(x) == len(stamps) == len(ids):
         raise ValueError(f'{len(x)} samples, {len(ids)} recording ids and {len(stamps)} stamps')
-    out = np.empty((len(x), POINTS, 3 + model.sigma_columns), np.float32)
-    runs = sorted(recording_runs(ids, stamps, reset_after_ms(model)), key=len, reverse=True)
+    out = None if out_shape is None else np.empty((len(x), *out_shape), np.float32)
+    runs = sorted(recording_runs(ids, stamps, reset_ms), key=len, reverse=True)
     if not runs:
-        return out
+        return np.empty((0, *(out_shape or ())), np.float32) if out is None else out
     # longest first: the runs still going at step t are the first alive(t) of them
     lengths = np.array([len(r) for r in runs])
     order = np.concatenate(runs)
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-    states = model.zero_states(len(runs))
+    states = zero_states(len(runs))
     chunk = int(chunk or len(runs))
     for t in range(int(lengths[0])):
         alive = int(np.searchsorted(-lengths, -t, side='left'))
         idx = order[starts[:alive] + t]
         for a in range(0, alive, chunk):
             b = min(alive, a + chunk)
-            out[idx[a:b]], nxt = model.step_packed(
-                x[idx[a:b]], {k: v[a:b] for k, v in states.items()})
+            got, nxt = step(x[idx[a:b]], {k: v[a:b] for k, v in states.items()})
+            if out is None:
+                out = np.empty((len(x), *got.shape[1:]), np.float32)
+            out[idx[a:b]] = got
             bad = ~_finite_rows(nxt)
             for k, v in nxt.items():
                 states[k][a:b] = np.where(bad.reshape(-1, *[1] * (v.ndim - 1)), 0.0, v)

@@ -10,6 +10,7 @@ import onnxruntime as ort
 import pytest
 import torch
 from helpers_contract import run_referee
+from helpers_learn import twisted
 from helpers_onnx import DEFAULT_METADATA, build_dummy_model, dummy_points
 from onnx import TensorProto, helper, numpy_helper
 
@@ -18,13 +19,10 @@ from edgefbg_ros.contract import METADATA_PREFIX
 from edgefbg_ros.data.dataset.load import Dataset, load_dataset, save_dataset
 from edgefbg_ros.learn.calibrate.corrections import (
     Correction,
-    FrameCorrection,
     InputCorrection,
-    curvature_tensor,
     head_layer,
     input_bin_scale,
     resolve,
-    splice,
     weight_layers,
     with_initializers,
 )
@@ -244,15 +242,7 @@ def test_frame_calibration_finds_the_days_twist_of_a_curvature_model(tmp_path):
     base, 2.9° at the tip). The frame correction must find that frame, and the written file
     (onnxruntime) must reproduce the markers and load in the runtime unchanged."""
     base_path = REPO / 'models' / 'edgefbg_cnn.onnx'
-    base = onnx.load(str(base_path))
-    found = curvature_tensor(base)
-    assert found is not None and found[1] >= 5
-    truth = FrameCorrection(found[1])
-    with torch.no_grad():
-        truth.angle.copy_(torch.tensor([0.2, -0.15]))
-        rot = truth.rotations().numpy()
-    turned = tmp_path / 'turned.onnx'
-    onnx.save(splice(base, rotations=rot, curvature=found[0]), str(turned))
+    turned = twisted(base_path, tmp_path / 'turned.onnx')
     d, points, data = _marked_by(turned, tmp_path, seconds=2.0, seed=5)
     out = tmp_path / 'adapted.onnx'
     assert main(['calibrate', '--model', str(base_path), '--data', str(data), '-o', str(out),

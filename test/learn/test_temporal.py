@@ -4,21 +4,28 @@ the node does."""
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
+import onnx
 import onnxruntime as ort
 import pytest
 import torch
 from helpers_contract import assert_honours_contract
+from helpers_learn import twisted
 
 from edgefbg_ros.data.dataset.load import save_dataset
 from edgefbg_ros.data.dataset.splits import split_indices
 from edgefbg_ros.learn import export_onnx, fit, load_run_predictor, preset
 from edgefbg_ros.learn.export import parity_mm
+from edgefbg_ros.learn.init_source import config_from_source
 from edgefbg_ros.learn.sequences import chunk_index, predict_dataset, predict_runs
 from edgefbg_ros.learn.temporal import CausalFeatureFilter, TemporalRegressor
+from edgefbg_ros.runtime.onnx_model import ShapeModel
 from edgefbg_ros.runtime.runs import recording_runs
 from edgefbg_ros.sim import simulate_dataset
+
+SHIPPED = Path(__file__).resolve().parents[2] / 'models' / 'edgefbg_cnn.onnx'
 
 
 def test_filter_over_a_chunk_equals_stepping_it_from_a_zero_state():
@@ -80,14 +87,14 @@ def test_train_export_and_step_the_state_like_the_node(tmp_path, recordings):
     ds = load_dataset(recordings)
     s = split_indices(ds, 'sessions', seed=0)
     train, val, test = (ds.subset(p) for p in (s.train, s.val, s.test))
-    cfg = preset('tiny')
-    cfg.epochs = 2
+    cfg, _ = config_from_source(SHIPPED)         # the shipped curvature network, continued
+    cfg.init_from, cfg.epochs = str(SHIPPED), 1
     cfg.temporal = dataclasses.replace(cfg.temporal, frames=6, chunk=16)
     res = fit(cfg, train, val, run_dir=tmp_path / 'run', progress=False)
     assert isinstance(res.model.regressor, TemporalRegressor)
     assert res.info['runs'] == {'train': 1, 'val': 1}
     assert res.model.regressor.temporal.weight[:, :-1].abs().max() > 0     # it learned a past
-    with torch.no_grad():                     # two epochs move it little: a plain average
+    with torch.no_grad():                     # an epoch moves it little: a plain average
         res.model.regressor.temporal.weight.fill_(1 / 6)
 
     onnx_path = export_onnx(res, tmp_path / 'temporal.onnx')
@@ -127,15 +134,58 @@ def test_train_export_and_step_the_state_like_the_node(tmp_path, recordings):
     np.testing.assert_allclose(got, predict_dataset(run.model, test)[mixed], atol=1e-6)
     assert_honours_contract('model', onnx_path)
 
-    # the verbs that rewrite one frame's network refuse it by name
-    import onnx
+    _calibrate_and_uncertainty_run_it_along_recordings(onnx_path, recordings, tmp_path)
 
-    from edgefbg_ros.errors import ModelContractError
-    from edgefbg_ros.learn.calibrate.fit import calibrate
-    from edgefbg_ros.learn.uncertainty import fit_uncertainty
-    for verb in (calibrate, fit_uncertainty):
-        with pytest.raises(ModelContractError, match='recent past.*state_past'):
-            verb(onnx.load(str(onnx_path)), test)
+
+def _calibrate_and_uncertainty_run_it_along_recordings(onnx_path, recordings, tmp_path):
+    """The verbs that rewrite a file run a state model as ``evaluate`` does (docs/design.md §8).
+
+    A day whose fiber sits twisted in its tube (the model's own output with its station
+    curvature turned by a known frame, 11.5° at the base, 2.9° at the tip, run along the
+    recordings): the frame correction finds it and the written file keeps its state. The
+    sigma's features are each frame's with its past: the file's sigma, stepped by the
+    runtime, is the fitted map of them.
+    """
+    from edgefbg_ros.data.dataset.load import load_dataset
+    from edgefbg_ros.learn.calibrate.fit import CalibrationConfig, calibrate_file
+    from edgefbg_ros.learn.uncertainty import features_and_points, uncertainty_file
+    base = onnx.load(str(onnx_path))
+    turned = twisted(onnx_path, tmp_path / 'turned.onnx')
+    day = load_dataset(recordings)
+    keys, stamps = day.recording_keys(), day.stamp_ns
+    day.points[:] = ShapeModel(turned).predict_recordings(day.spectra, keys, stamps)
+    out = tmp_path / 'adapted.onnx'
+    res = calibrate_file(onnx_path, day, out, 'day', CalibrationConfig(
+        correction='frame', steps=60, lr=0.06), progress=False)
+    assert res.frame_deg[0] == pytest.approx(11.46, abs=1.0)
+    assert res.frame_deg[1] == pytest.approx(2.86, abs=1.0)
+    adapted = ShapeModel(out)
+    assert adapted.is_stateful
+
+    def tip_mm(model):
+        pred = model.predict_recordings(day.spectra, keys, stamps)
+        return np.median(np.linalg.norm(pred[:, -1] - day.points[:, -1], axis=-1)) * 1e3
+    before = tip_mm(ShapeModel(onnx_path))
+    assert before > 5.0 and tip_mm(adapted) < 0.1 * before
+    assert_honours_contract('model', out)
+
+    ds = load_dataset(recordings)
+    sig = uncertainty_file(onnx_path, ds, tmp_path / 'sigma.onnx', 'new')
+    with_sigma = ShapeModel(tmp_path / 'sigma.onnx')
+    assert with_sigma.is_stateful and with_sigma.sigma_columns == 1
+    packed = with_sigma.predict_recordings(ds.spectra, ds.recording_keys(), ds.stamp_ns)
+    feats, points = features_and_points(base, ds.spectra, recording=ds.recording_keys(),
+                                        stamp_ns=ds.stamp_ns)
+    np.testing.assert_allclose(packed[..., :3], points, atol=1e-7)
+    np.testing.assert_allclose(packed[..., 3], sig.sigma(feats), rtol=1e-4)
+    # each frame alone (its own recording) has the features of a frame without a past
+    alone = features_and_points(base, ds.spectra, recording=np.arange(len(ds)),
+                                stamp_ns=ds.stamp_ns)[0]
+    first = [np.flatnonzero(ds.session == k)[np.argmin(ds.stamp_ns[ds.session == k])]
+             for k in np.unique(ds.session)]
+    np.testing.assert_allclose(alone[first], feats[first], atol=1e-5)
+    assert np.abs(alone - feats).max() > 100 * np.abs(alone[first] - feats[first]).max()
+    assert_honours_contract('model', tmp_path / 'sigma.onnx')
 
 
 def test_a_temporal_siamese_is_refused():

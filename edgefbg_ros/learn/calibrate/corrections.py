@@ -116,6 +116,10 @@ def describe(corrections: Iterable[Correction]) -> str:
     return '+'.join(c.value for c in Correction if c in set(corrections))
 
 
+FOLDED_PREFIX = 'onnx::'
+"""How torch's exporter names a constant it folded from an expression, not a parameter."""
+
+
 def curvature_tensor(proto: onnx.ModelProto) -> tuple[str, int] | None:
     """(name, K) of the graph's station-curvature tensor ``[N, K, 2]``, or None without one."""
     inits = {i.name: i for i in proto.graph.initializer}
@@ -135,13 +139,16 @@ def weight_layers(proto: onnx.ModelProto) -> list[tuple[str, str | None]]:
     last Gemm, `head_layer`, where it has one): what follows it is the target scaling's fixed
     geometry (the station-to-marker integration of ``curvature_bishop``, docs/design.md §4),
     not a learned layer. The input scaling's matrix (``scale_in.*``) is the ``input``
-    correction's business and left out.
+    correction's business and left out, and so is a constant the exporter folded from an
+    expression (named ``onnx::*``, such as a model of the recent past's filter taps, docs/design.md
+    §4, which reach the graph in several folds): changing one fold alone is no layer's change.
     """
     inits = {i.name for i in proto.graph.initializer}
     out = []
     for node in proto.graph.node:
         if (node.op_type in ('Conv', 'Gemm', 'MatMul') and len(node.input) > 1
                 and node.input[1] in inits and not node.input[1].startswith('scale_in')
+                and not node.input[1].startswith(FOLDED_PREFIX)
                 and not node.name.startswith(SIGMA_PREFIX)):
             ins = list(node.input)
             bias = ins[2] if node.op_type != 'MatMul' and len(ins) > 2 and ins[2] in inits \

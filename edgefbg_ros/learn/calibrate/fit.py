@@ -54,7 +54,7 @@ import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
 
-from edgefbg_ros.contract import METADATA_PREFIX, MODEL_INPUT
+from edgefbg_ros.contract import METADATA_PREFIX, MODEL_INPUT, MODEL_STATE_PREFIX
 from edgefbg_ros.errors import ConfigError, DatasetError, ModelContractError
 from edgefbg_ros.evaluate.output_checks import output_checks
 from edgefbg_ros.learn.calibrate import corrections
@@ -65,9 +65,11 @@ from edgefbg_ros.learn.calibrate.corrections import (
     WeightCorrection,
 )
 from edgefbg_ros.learn.calibrate.onnx_graph import OnnxGraph
-from edgefbg_ros.learn.graph_layers import refuse_state
+from edgefbg_ros.learn.graph_layers import state_reset_ms
+from edgefbg_ros.learn.sequences import chunk_index
 from edgefbg_ros.runtime.input_score import METADATA_KEY as INPUT_SCORE_KEY
 from edgefbg_ros.runtime.input_score import InputScore
+from edgefbg_ros.runtime.runs import recording_runs
 
 
 @dataclass
@@ -159,8 +161,39 @@ def select_seconds(ds, max_seconds: float | None) -> tuple[np.ndarray, float]:
     return order, len(order) * period
 
 
+@dataclass
+class Frames:
+    """Samples of the calibration recording in time order, and what a state model runs by.
+
+    ``keys`` ``[N, 3]`` (sensor, setup, session) and ``stamp_ns`` cut the samples into the
+    runs a model of the recent past steps through from zero states, as ``evaluate`` and the
+    node do (`edgefbg_ros.runtime.runs`); ``reset_after_ms``: the model's (None: a model of
+    one frame, each sample alone).
+    """
+
+    spectra: np.ndarray
+    points: np.ndarray
+    keys: np.ndarray
+    stamp_ns: np.ndarray
+    reset_after_ms: float | None = None
+
+    def __len__(self) -> int:
+        return len(self.spectra)
+
+    def part(self, start: int, stop: int | None = None) -> Frames:
+        """The samples ``start:stop``."""
+        sl = slice(start, stop)
+        return Frames(self.spectra[sl], self.points[sl], self.keys[sl], self.stamp_ns[sl],
+                      self.reset_after_ms)
+
+
 class CalibratedModel(nn.Module):
-    """The frozen base graph with the corrections in place (any may be None)."""
+    """The frozen base graph with the corrections in place (any may be None).
+
+    For a model of the recent past (`OnnxGraph.stateful`) :meth:`step` runs one frame per
+    stream with its state; the input correction applies to every frame before the network,
+    so the past the state carries is of corrected frames, as in the spliced file.
+    """
 
     def __init__(self, graph: OnnxGraph, inp: InputCorrection | None,
                  frame: FrameCorrection | None, curvature: str | None,
@@ -173,8 +206,23 @@ class CalibratedModel(nn.Module):
         """Marker positions ``[N, 21, 3]`` (m) of spectra ``x [N, 3, 125]``."""
         x = x if self.inp is None else self.inp(x)
         taps = {} if self.frame is None else {self.curvature: self.frame}
-        return self.graph(x, taps, initializers=(None if self.layers is None
-                                                 else self.layers.initializers()))
+        return self.graph(x, taps, initializers=self._initializers())
+
+    @property
+    def stateful(self) -> bool:
+        return self.graph.stateful
+
+    def zero_states(self, n: int) -> dict[str, torch.Tensor]:
+        return self.graph.zero_states(n)
+
+    def step(self, x: torch.Tensor, states) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """One frame of each stream: (points ``[n, 21, 3]`` m, the next states)."""
+        x = x if self.inp is None else self.inp(x)
+        taps = {} if self.frame is None else {self.curvature: self.frame}
+        return self.graph.step(x, states, taps, initializers=self._initializers())
+
+    def _initializers(self) -> dict[str, torch.Tensor] | None:
+        return None if self.layers is None else self.layers.initializers()
 
     def penalty(self) -> torch.Tensor:
         """Sum of the corrections' distances from identity."""
@@ -182,17 +230,79 @@ class CalibratedModel(nn.Module):
                    torch.zeros(()))
 
 
-def predict_points(model: nn.Module, spectra: np.ndarray) -> np.ndarray:
-    """``model``'s points ``[N, 21, 3]`` (m) of ``spectra``, in batches of 512."""
+def predict_points(model: nn.Module, frames: Frames) -> np.ndarray:
+    """``model``'s points ``[N, 21, 3]`` (m) of ``frames``.
+
+    A model of one frame: batches of 512. A model of the recent past (an `OnnxGraph` or
+    `CalibratedModel` with a state): every frame with the frames before it in its run, up to
+    the past its state holds (`state_window`), stepped from zero states, many frames at once
+    (`window_rows`). For the exporter's state (docs/design.md §4 ``state_past``: the features
+    of that many past frames) that is the frame as ``evaluate`` and the node compute it along
+    the whole run; a state that remembered further back would see a reset that many frames
+    before.
+    """
+    if not getattr(model, 'stateful', False):
+        with torch.no_grad():
+            return torch.cat([model(torch.from_numpy(frames.spectra[k:k + 512]))
+                              for k in range(0, len(frames), 512)]).numpy()
+    past = state_window(model.graph if isinstance(model, CalibratedModel) else model)
+    runs = recording_runs(frames.keys, frames.stamp_ns, frames.reset_after_ms)
+    rows, scored = window_rows(runs, past, past + 1)
+    x = torch.from_numpy(frames.spectra)
+    out = np.full((len(frames), *frames.points.shape[1:]), np.nan, np.float32)
     with torch.no_grad():
-        return torch.cat([model(torch.from_numpy(spectra[k:k + 512]))
-                          for k in range(0, len(spectra), 512)]).numpy()
+        for k in range(0, len(rows), 512):
+            r, keep = rows[k:k + 512], scored[k:k + 512]
+            out[r[keep]] = step_rows(model, x, r)[torch.from_numpy(keep)].numpy()
+    return out
 
 
-def tip_median_mm(model: nn.Module, spectra: np.ndarray, points: np.ndarray) -> float:
-    """Median tip error (mm) of ``model`` on ``spectra``/``points``."""
-    pred = predict_points(model, spectra)
-    return float(np.nanmedian(np.linalg.norm(pred[:, -1] - points[:, -1], axis=-1)) * 1e3)
+def state_window(graph: OnnxGraph) -> int:
+    """Past frames a state model's state holds: its states' first dimension (the largest)."""
+    return max(shape[0] for shape in graph.state_shapes.values())
+
+
+def window_rows(runs: list[np.ndarray], past: int, span: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(rows [C, past + span], scored [C, past + span])``: every frame of ``runs`` scored once.
+
+    Each row is ``span`` consecutive frames of one run after the (up to) ``past`` frames
+    before them in it, left-aligned (a run's first frames have fewer before them), -1 after
+    its end; ``scored`` marks the ``span`` frames.
+    """
+    rows, scored = [], []
+    for run in runs:
+        for a in range(0, len(run), span):
+            lead = min(past, a)
+            seg = run[a - lead:a + span]
+            row = np.full(past + span, -1, np.int64)
+            row[:len(seg)] = seg
+            mark = np.zeros(past + span, bool)
+            mark[lead:len(seg)] = True
+            rows.append(row)
+            scored.append(mark)
+    if not rows:
+        return np.zeros((0, past + span), np.int64), np.zeros((0, past + span), bool)
+    return np.stack(rows), np.stack(scored)
+
+
+def step_rows(model, x: torch.Tensor, rows: np.ndarray | torch.Tensor) -> torch.Tensor:
+    """Points ``[C, L, 21, 3]`` of the frames ``rows [C, L]`` of ``x``, rows from zero states.
+
+    A -1 after a row's end runs frame 0, for the caller to mask out.
+    """
+    idx = torch.as_tensor(rows).clamp_min(0)
+    states, pred = model.zero_states(len(idx)), []
+    for t in range(idx.shape[1]):
+        p, states = model.step(x[idx[:, t]], states)
+        pred.append(p)
+    return torch.stack(pred, 1)
+
+
+def tip_median_mm(model: nn.Module, frames: Frames) -> float:
+    """Median tip error (mm) of ``model`` on ``frames``."""
+    pred = predict_points(model, frames)
+    return float(np.nanmedian(np.linalg.norm(pred[:, -1] - frames.points[:, -1], axis=-1))
+                 * 1e3)
 
 
 def model_metadata(proto: onnx.ModelProto) -> dict[str, str]:
@@ -282,7 +392,6 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
     itself, but alone it helped on two never-seen setups of three and hurt on the third:
     models/README.md), so every adapted file is checked against markers of its day.
     """
-    refuse_state(base, 'calibrate')
     cfg = config or CalibrationConfig()
     if not 0.0 < cfg.holdout < 1.0:
         raise ConfigError(f'holdout must be in (0, 1), got {cfg.holdout}')
@@ -290,6 +399,8 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
     idx, seconds = select_seconds(ds, cfg.max_seconds)
     spectra = np.asarray(ds.spectra, np.float32)[idx]
     points = np.asarray(ds.points, np.float32)[idx]
+    whole = Frames(spectra, points, ds.recording_keys()[idx], np.asarray(ds.stamp_ns)[idx],
+                   state_reset_ms(base))
     tail = int(round(len(idx) * (1.0 - cfg.holdout)))
     if tail < 10 or len(idx) - tail < 5:
         raise DatasetError(f'{len(idx)} calibration samples are too few (need >= 15); '
@@ -298,17 +409,17 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
         raise ConfigError(f'holdout_gap_s must be >= 0, got {cfg.holdout_gap_s}')
     gap = min(int(round(cfg.holdout_gap_s * len(idx) / seconds)), tail // 10)
     n_fit = tail - gap
-    x_val, y_val = spectra[tail:], points[tail:]
-    for part, y in (('fitted part', points[:n_fit]), ('held-out tail', y_val)):
+    held = whole.part(tail)
+    for part, y in (('fitted part', points[:n_fit]), ('held-out tail', held.points)):
         if not np.isfinite(y[:, -1]).all(axis=-1).any():
             raise DatasetError(f"the recording's {part} has no mocap markers of the tip: "
                                'calibration fits and checks itself on them')
     graph = OnnxGraph(base).eval()
-    before = tip_median_mm(graph, x_val, y_val)
+    before = tip_median_mm(graph, held)
     res = CalibrationResult(chosen, seconds, n_fit, len(idx) - tail, before, before, 0,
                             gap_samples=gap)
     meta = model_metadata(base)
-    res.implausible_before = output_checks(predict_points(graph, x_val), None,
+    res.implausible_before = output_checks(predict_points(graph, held), None,
                                            meta)['implausible']
     score = InputScore.from_metadata(meta)
     if score is not None:
@@ -320,7 +431,7 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
         stats = corrections.batchnorm_statistics(graph, spectra[pick])
         adapted = corrections.with_initializers(base, stats)
         adapted_graph = OnnxGraph(adapted).eval()
-        res.bn_tail_mm = tip_median_mm(adapted_graph, x_val, y_val)
+        res.bn_tail_mm = tip_median_mm(adapted_graph, held)
         if res.bn_tail_mm < before:
             res.batchnorm, proto, graph = stats, adapted, adapted_graph
             res.after_mm = res.bn_tail_mm
@@ -338,7 +449,7 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
                if Correction.WEIGHTS in chosen else None)
     layers = head or weights
     model = CalibratedModel(graph, inp, frame, None if found is None else found[0], layers)
-    fit = (spectra[:n_fit], points[:n_fit], x_val, y_val)
+    fit = (whole.part(0, n_fit), held)
     if graded - {Correction.HEAD, Correction.WEIGHTS}:
         _train_only(model, (inp, frame))
         res.best_step, res.after_mm = _fit(model, *fit, res.after_mm, cfg, progress)
@@ -381,7 +492,7 @@ def calibrate(base: onnx.ModelProto, ds, config: CalibrationConfig | None = None
         with torch.no_grad():
             res.rotations = frame.rotations().numpy().astype(np.float32)
         res.frame_deg, res.curvature = frame.degrees(), found[0]
-    res.implausible_after = output_checks(predict_points(model, x_val), None,
+    res.implausible_after = output_checks(predict_points(model, held), None,
                                           meta)['implausible']
     if res.known_mm is not None:
         res.recovered = bool(res.after_mm <= cfg.recovered_factor * res.known_mm)
@@ -404,11 +515,41 @@ def _train_only(model: CalibratedModel, parts: tuple[nn.Module | None, ...]) -> 
         p.requires_grad_(id(p) in keep)
 
 
-def _fit(model: CalibratedModel, x_fit: np.ndarray, y_fit: np.ndarray, x_val: np.ndarray,
-         y_val: np.ndarray, start_mm: float, cfg: CalibrationConfig, progress: bool,
-         steps: int | None = None, lr: float | None = None, budget_s: float | None = None,
-         count: bool = False) -> tuple:
-    """Adam on the markers; keeps the step with the best held-out tail (step 0 included).
+def _batches(model: CalibratedModel, part: Frames, cfg: CalibrationConfig):
+    """The fit's batches: ``draw()`` -> (points, markers, mask) of ``cfg.batch`` frames.
+
+    A model of one frame: frames drawn at random. A model of the recent past: chunks of
+    consecutive frames of the fit part's runs (`edgefbg_ros.learn.sequences.chunk_index`),
+    each stepped from zero states, as training ran it (`temporal`), ``cfg.batch`` frames in
+    all; a chunk is as long as the state's past plus the current frame, so its last frame
+    sees the whole window the node's state holds.
+    """
+    x, y = torch.from_numpy(part.spectra), torch.from_numpy(part.points)
+    mask = torch.isfinite(y)
+    y = torch.nan_to_num(y)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    if not model.stateful:
+        def draw():
+            b = torch.randint(0, len(x), (min(cfg.batch, len(x)),), generator=gen)
+            return model(x[b]), y[b], mask[b]
+        return draw
+    length = state_window(model.graph) + 1
+    runs = recording_runs(part.keys, part.stamp_ns, part.reset_after_ms)
+    rows = torch.from_numpy(chunk_index(runs, length, np.random.default_rng(cfg.seed)))
+    per_step = min(len(rows), -(-cfg.batch // length))
+
+    def draw_chunks():
+        chunk = rows[torch.randint(0, len(rows), (per_step,), generator=gen)]   # [B, L]
+        idx = chunk.clamp_min(0)
+        keep = mask[idx] & (chunk >= 0)[:, :, None, None]    # padding after a run's end
+        return step_rows(model, x, chunk), y[idx], keep
+    return draw_chunks
+
+
+def _fit(model: CalibratedModel, part: Frames, held: Frames, start_mm: float,
+         cfg: CalibrationConfig, progress: bool, steps: int | None = None,
+         lr: float | None = None, budget_s: float | None = None, count: bool = False) -> tuple:
+    """Adam on ``part``'s markers; keeps the step with the best tail ``held`` (step 0 too).
 
     ``steps``/``lr``: the stage's (default the config's); ``budget_s``: stop after this many
     wall-clock seconds (the tail is evaluated at the last step run). Returns (best step, its
@@ -416,19 +557,16 @@ def _fit(model: CalibratedModel, x_fit: np.ndarray, y_fit: np.ndarray, x_val: np
     """
     steps = cfg.steps if steps is None else steps
     deadline = None if budget_s is None else time.perf_counter() + budget_s
-    x, y = torch.from_numpy(x_fit), torch.from_numpy(y_fit)
-    mask = torch.isfinite(y)
-    y = torch.nan_to_num(y)
+    draw = _batches(model, part, cfg)
     params = [p for p in model.parameters() if p.requires_grad]
     best, best_step, best_state = start_mm, 0, _state(model)
     opt = torch.optim.Adam(params, lr=cfg.lr if lr is None else lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=steps)
-    gen = torch.Generator().manual_seed(cfg.seed)
     bar = tqdm(range(1, steps + 1), desc='calibrate', unit='step', disable=not progress)
     ran = 0
     for step in bar:
-        b = torch.randint(0, len(x), (min(cfg.batch, len(x)),), generator=gen)
-        diff = (model(x[b]) - y[b]) * 1e3 * mask[b]
+        pred, y, mask = draw()
+        diff = (pred - y) * 1e3 * mask
         loss = F.huber_loss(diff, torch.zeros_like(diff), delta=1.0) + cfg.l2 * model.penalty()
         opt.zero_grad()
         loss.backward()
@@ -437,7 +575,7 @@ def _fit(model: CalibratedModel, x_fit: np.ndarray, y_fit: np.ndarray, x_val: np
         ran = step
         late = deadline is not None and time.perf_counter() > deadline
         if step % cfg.eval_every == 0 or step == steps or late:
-            tip = tip_median_mm(model, x_val, y_val)
+            tip = tip_median_mm(model, held)
             if tip < best:
                 best, best_step, best_state = tip, step, _state(model)
             bar.set_postfix(loss=f'{loss.item():.3f}', tail_mm=f'{tip:.1f}')
@@ -472,8 +610,12 @@ def calibrate_file(model_path: str | Path, ds, out_path: str | Path, data_id: st
     except Exception as exc:  # protobuf's DecodeError, a truncated file
         raise ModelContractError(f'{model_path}: not a readable ONNX model '
                                  f'({type(exc).__name__})') from None
-    if len(base.graph.input) != 1 or base.graph.input[0].name != MODEL_INPUT:
-        raise ModelContractError(f"{model_path}: expected one input named '{MODEL_INPUT}'")
+    names = [i.name for i in base.graph.input]
+    if (not names or names[0] != MODEL_INPUT
+            or not all(n.startswith(MODEL_STATE_PREFIX) for n in names[1:])):
+        raise ModelContractError(f"{model_path}: expected the input '{MODEL_INPUT}' and "
+                                 f"recurrent states '{MODEL_STATE_PREFIX}*' only, found "
+                                 f'{names} (docs/design.md §4)')
     result = calibrate(base, ds, cfg, progress)
     out = result.adapted(base)
     meta = {p.key: p.value for p in out.metadata_props}

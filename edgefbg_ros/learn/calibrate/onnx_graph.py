@@ -25,6 +25,7 @@ import torch.nn.functional as F
 from onnx import helper, numpy_helper
 from torch import nn
 
+from edgefbg_ros.contract import MODEL_STATE_OUTPUT_SUFFIX, MODEL_STATE_PREFIX
 from edgefbg_ros.errors import ModelContractError
 
 _DTYPES = {1: torch.float32, 6: torch.int32, 7: torch.int64, 9: torch.bool, 11: torch.float64}
@@ -146,7 +147,8 @@ _OPS = {
     'Squeeze': lambda x, axes=None: (x.squeeze() if axes is None
                                      else x.squeeze(tuple(_ints(axes)))),
     'Shape': lambda x, **_: torch.tensor(x.shape, dtype=torch.int64),
-    'Gather': lambda x, i, *, axis=0: torch.index_select(x, axis, i.reshape(-1)).reshape(
+    'Gather': lambda x, i, *, axis=0: torch.index_select(  # ONNX counts negatives from the end
+        x, axis, i.reshape(-1) % x.shape[axis]).reshape(
         x.shape[:axis] + i.shape + x.shape[axis + 1:]),
 }
 
@@ -159,7 +161,12 @@ def _unsqueezed(shape, axes):
 
 
 class OnnxGraph(nn.Module):
-    """The ONNX model's graph as a torch module (frozen initializers, eval semantics)."""
+    """The ONNX model's graph as a torch module (frozen initializers, eval semantics).
+
+    A model of the recent past (docs/design.md §4: inputs ``state_*`` besides ``spectra``,
+    outputs ``state_*_out``) runs one frame per stream with :meth:`step`; its
+    :meth:`forward` is a frame without a past (zero states), as the node's first frame.
+    """
 
     def __init__(self, proto: onnx.ModelProto):
         super().__init__()
@@ -174,9 +181,34 @@ class OnnxGraph(nn.Module):
             self.register_buffer(name, torch.from_numpy(numpy_helper.to_array(init).copy()))
             self.consts[init.name] = name
         self.nodes = [(n.op_type, list(n.input), list(n.output), _attrs(n)) for n in g.node]
+        self.constants = {outs[0]: torch.from_numpy(numpy_helper.to_array(attrs['value']).copy())
+                          for op, _, outs, attrs in self.nodes if op == 'Constant'}
+        """The ``Constant`` nodes' values, converted once (a state model runs the graph once per
+        frame)."""
         self.input_name = g.input[0].name
         self.output_name = g.output[0].name
+        self.state_shapes = {
+            i.name: tuple(int(d.dim_value) for d in i.type.tensor_type.shape.dim[1:])
+            for i in g.input if i.name.startswith(MODEL_STATE_PREFIX)}
+        """Each state input's dimensions after the batch (empty: a model of one frame)."""
+        outputs = {o.name for o in g.output}
+        missing = [s + MODEL_STATE_OUTPUT_SUFFIX for s in self.state_shapes
+                   if s + MODEL_STATE_OUTPUT_SUFFIX not in outputs]
+        bad = [s for s, shape in self.state_shapes.items() if not all(d > 0 for d in shape)]
+        if missing or bad:
+            raise ModelContractError(f'the model\'s state inputs {sorted(self.state_shapes)} '
+                                     f'need outputs {missing} and fixed shapes (not {bad}) '
+                                     '(docs/design.md §4)')
         self.tensor_names = {o for n in g.node for o in n.output}
+
+    @property
+    def stateful(self) -> bool:
+        """Whether the graph takes a recurrent state (docs/design.md §4)."""
+        return bool(self.state_shapes)
+
+    def zero_states(self, n: int) -> dict[str, torch.Tensor]:
+        """Every state of ``n`` streams at zero: a stream's start, and after a reset."""
+        return {k: torch.zeros(n, *shape) for k, shape in self.state_shapes.items()}
 
     def initializer(self, name: str) -> torch.Tensor:
         """The stored value of initializer ``name``."""
@@ -194,7 +226,21 @@ class OnnxGraph(nn.Module):
         ``batch_statistics``: when given (a dict, filled here), each BatchNormalization
         normalizes with its input's per-channel mean and (biased) variance over this batch,
         stored under the names of the node's mean and variance initializers.
+        A state model's frames run from zero states (each without a past).
         """
+        env = self._run(x, self.zero_states(len(x)), taps, batch_statistics, initializers)
+        return env[self.output_name]
+
+    def step(self, x: torch.Tensor, states: Mapping[str, torch.Tensor],
+             taps: Mapping[str, Callable[[torch.Tensor], torch.Tensor]] | None = None,
+             initializers: Mapping[str, torch.Tensor] | None = None
+             ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """One frame of each of ``n`` streams: (first output, the next states ``state_*``)."""
+        env = self._run(x, states, taps, None, initializers)
+        return env[self.output_name], {k: env[k + MODEL_STATE_OUTPUT_SUFFIX]
+                                       for k in self.state_shapes}
+
+    def _run(self, x, states, taps, batch_statistics, initializers) -> dict:
         taps = taps or {}
         unknown = sorted(set(taps) - self.tensor_names)
         if unknown:
@@ -202,12 +248,16 @@ class OnnxGraph(nn.Module):
         unknown = sorted(set(initializers or {}) - set(self.consts))
         if unknown:
             raise ValueError(f'the graph has no initializer(s) {unknown}')
+        missing = sorted(set(self.state_shapes) - set(states))
+        if missing:
+            raise ValueError(f'the graph needs the states {missing}')
         env = {k: getattr(self, v) for k, v in self.consts.items()}
         env.update(initializers or {})
         env[self.input_name] = x
+        env.update({k: states[k] for k in self.state_shapes})
         for op, ins, outs, attrs in self.nodes:
             if op == 'Constant':
-                env[outs[0]] = torch.from_numpy(numpy_helper.to_array(attrs['value']).copy())
+                env[outs[0]] = self.constants[outs[0]]
                 continue
             args = [env[i] if i else None for i in ins]
             while args and args[-1] is None:
@@ -220,4 +270,4 @@ class OnnxGraph(nn.Module):
             env[outs[0]] = _OPS[op](*args, **attrs)
             if outs[0] in taps:
                 env[outs[0]] = taps[outs[0]](env[outs[0]])
-        return env[self.output_name]
+        return env
