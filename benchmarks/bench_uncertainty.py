@@ -7,7 +7,10 @@ setups 0-23, seed 7; new setups 24-35, seed 4242), which neither the model nor t
 Per variant and test set: the fraction of tips within 2.5 sigma (nominal 90 %), the rank
 correlation of the tip's sigma with its error (issue target: >= 0.5), and the medians of the
 tip's sigma and error. ``steps 0`` is the reference without features: one sigma per marker,
-scaled on the held-out recordings alone (its rank correlation is undefined).
+scaled out of fold alone (its rank correlation is undefined). The variants are what the map
+reads (`UncertaintyConfig.inputs`): the network's features (``--components`` of them), the
+predicted tip's bend, and both. The reference row ranks the errors by the true tip's bend (it
+reads the twin's truth): how much of the error the shape's bend alone can rank.
 
     .venv/bin/python benchmarks/bench_uncertainty.py [--model models/edgefbg_siamese.onnx]
         [--components 4,8,16] [--fit-seconds 3] [--threads 2]
@@ -23,11 +26,17 @@ from pathlib import Path
 
 import numpy as np
 import onnx
+from scipy import stats
 
 from edgefbg_ros.contract import SHIPPED_MODEL
 from edgefbg_ros.data.dataset.arrays import concat_datasets, dataset_from_arrays
 from edgefbg_ros.evaluate.output_checks import uncertainty_summary
-from edgefbg_ros.learn.uncertainty import UncertaintyConfig, features_and_points, fit_uncertainty
+from edgefbg_ros.learn.uncertainty import (
+    UncertaintyConfig,
+    bend_input,
+    features_and_points,
+    fit_uncertainty,
+)
 from edgefbg_ros.sim import simulate_dataset
 
 REPO = Path(__file__).resolve().parents[1]
@@ -65,21 +74,30 @@ def main() -> int:
     print(f'\n*{time.strftime("%Y-%m-%d")}, `{commit}`, {platform.processor() or "cpu"}, '
           f'{args.threads} threads; model {Path(args.model).name}, preset {args.preset}; '
           f'fitted on {len(fit)} samples of {len(np.unique(fit.setup))} setups*\n')
-    print('| sigma | held-out factor | test | tips within 2.5 sigma | rank correlation | '
+    print('| sigma | out-of-fold factor | test | tips within 2.5 sigma | rank correlation | '
           'tip sigma median [mm] | tip error median [mm] |')
     print('|---|---:|---|---:|---:|---:|---:|')
     variants = [('per marker (steps 0)', UncertaintyConfig(steps=0))]
-    variants += [(f'{k} components', UncertaintyConfig(components=int(k)))
+    variants += [(f'features, {k} components', UncertaintyConfig(components=int(k)))
                  for k in args.components.split(',')]
+    variants += [('bend', UncertaintyConfig(inputs='bend')),
+                 ('bend + features, 4 components', UncertaintyConfig(inputs='bend+features'))]
     for label, cfg in variants:
         res = fit_uncertainty(proto, fit, cfg, outputs=fit_out)
         for name in ('sessions of known setups', 'new setups'):
             feats, pred = outs[name]
-            sigma = res.sigma(feats)[..., None]
+            sigma = res.sigma(feats, pred)[..., None]
             u = uncertainty_summary(pred, sigma, sets[name].points)
             rho = '–' if u['spearman'] is None else f"{u['spearman']:.2f}"
             print(f"| {label} | {res.factor:.2f} | {name} | {100 * u['within_90']:.1f} % | "
                   f"{rho} | {u['tip_sigma_median_mm']:.1f} | {u['tip_error_median_mm']:.1f} |")
+    for name in ('sessions of known setups', 'new setups'):
+        truth = sets[name].points
+        err = np.linalg.norm(outs[name][1][:, -1] - truth[:, -1], axis=-1)
+        ok = np.isfinite(err) & np.isfinite(truth[:, -1]).all(axis=-1)
+        rho = stats.spearmanr(bend_input(truth[ok])[:, 0], err[ok]).statistic
+        print(f'| reference: the true tip\'s bend (reads the truth) | – | {name} | – | {rho:.2f} '
+              f'| – | {np.median(err[ok]) * 1e3:.1f} |')
     print(f'\nwall {time.perf_counter() - t0:.0f} s')
     return 0
 

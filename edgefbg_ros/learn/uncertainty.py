@@ -9,23 +9,31 @@ sigma is fitted where the errors are honest:
 
 1. The network's penultimate features (the input of its last dense layer, `feature_tensor`:
    what the head maps to the shape) are read with the points for every given sample, in one
-   onnxruntime pass.
-2. A linear map from the features' leading principal components (whitened; ``components``
-   of them: a few thousand frames of a handful of recordings do not pin down a map from
-   every feature) to ``log sigma`` per marker (`SigmaHead`) is fitted by the isotropic
+   onnxruntime pass (a model of the recent past: along its recordings, each frame with its
+   past).
+2. A linear map to ``log sigma`` per marker (`SigmaHead`) is fitted by the isotropic
    Gaussian negative log-likelihood of the markers' 3-D errors (a proper scoring rule: it
-   is minimized by the errors' true spread), with an L2 pull on the map, on ``1 - holdout``
-   of the recordings (whole recordings: neighbouring frames of one recording share their
-   error), early-stopped on the others.
-3. The held-out recordings then set one factor on every sigma so that the tip's error is below
-   ``SIGMA_90`` sigmas for ``coverage`` (0.9) of their samples: the split-conformal step, so
-   the nominal 90 % radius holds on recordings the fit did not see, whatever the Gaussian
-   misses (heavy tails).
+   is minimized by the errors' true spread), with an L2 pull on the map. It reads what
+   ``inputs`` names (`sigma_inputs`): the features' leading principal components (whitened;
+   ``components`` of them: a few thousand frames of a handful of recordings do not pin down
+   a map from every feature), or the predicted tip's bend (the log of its distance from the
+   straight fiber's axis: a bent fiber's errors are larger, and the shape says how bent it
+   is), or both.
+3. Cross-conformal over whole recordings (neighbouring frames of one recording share their
+   error): the recordings are dealt to ``round(1 / holdout)`` folds; each fold's sigmas come
+   from a map fitted on the other folds and early-stopped on it. One factor on every sigma
+   makes the tip's error lie below ``SIGMA_90`` sigmas for ``coverage`` (0.9) of those
+   out-of-fold samples, so the nominal 90 % radius holds on recordings a map did not see,
+   whatever the Gaussian misses (heavy tails). Every recording calibrates the factor, not one
+   held-out part: the factor of one part of a few dozen recordings varied by ±15 % from one
+   draw of the part to the next, and came out low (benchmarks/README.md,
+   ``bench_uncertainty``). The map written is fitted on all the recordings for the folds'
+   median number of steps.
 
 The map and the factor are spliced into the file's graph as a second output ``points_sigma``
 ``[N, 21]`` (isotropic, metres; the points output and its graph are unchanged) with the
-``edgefbg.uncertainty`` metadata: what it was fitted on and what it measured on the held-out
-recordings (coverage, the rank correlation of the tip's sigma with its error). A file that has
+``edgefbg.uncertainty`` metadata: what it was fitted on and what it measured out of fold
+(coverage, the rank correlation of the tip's sigma with its error). A file that has
 a sigma already gets the new one instead. Give it recordings like those it will serve: new
 sessions and, where there are some, new days; a sigma fitted on known days only is too narrow
 on a new day (the input score, §4, is the warning there).
@@ -68,6 +76,12 @@ SIGMA_RANGE_M = (1e-5, 1.0)
 fibers' length, already says the shape is unknown."""
 MIN_RECORDINGS = 2
 """Recordings needed: at least one to fit and one to calibrate on."""
+SIGMA_INPUTS = ('features', 'bend', 'bend+features')
+"""What the sigma's map reads (`UncertaintyConfig.inputs`)."""
+BEND_FLOOR_M = 1e-3
+"""Added to the predicted tip's distance from the straight fiber's axis before ``bend`` takes
+its logarithm (m): a straight fiber's sigma stays finite, and tips a few mm off the axis do
+not span decades of the map's input."""
 
 
 @dataclass
@@ -75,9 +89,11 @@ class UncertaintyConfig:
     """How the sigma is fitted (module docstring)."""
 
     holdout: float = 0.3
-    """Fraction of the recordings (at least one) that calibrates the factor and early-stops."""
+    """Fraction of the recordings in each fold: the recordings are cut into
+    ``round(1 / holdout)`` folds (at least 2, at most one per recording), each held out once
+    (it early-stops the map fitted on the others and gives its out-of-fold sigmas)."""
     coverage: float = 0.9
-    """Fraction of held-out tips within ``SIGMA_90`` sigmas."""
+    """Fraction of the out-of-fold tips within ``SIGMA_90`` sigmas."""
     steps: int = 400
     """Adam steps (0: a sigma per marker alone, the features unused)."""
     lr: float = 0.02
@@ -85,6 +101,14 @@ class UncertaintyConfig:
     """Pull of the feature map toward zero (a sigma per marker alone), per weight squared."""
     components: int = 4
     """Principal components of the features the map reads."""
+    inputs: str = 'bend'
+    """What the map reads (:data:`SIGMA_INPUTS`): ``features``, the ``components`` leading
+    principal components of the network's head input; ``bend`` (the default), the logarithm
+    of the predicted tip's distance from the straight fiber's axis (the base frame's x,
+    :data:`BEND_FLOOR_M` added), read off the points output; ``bend+features``, both. On the
+    twin's never-seen sessions and setups the bend ranked the shipped model's tip errors
+    better than the features, and its radius held closer to the nominal 90 %
+    (``bench_uncertainty``, benchmarks/README.md)."""
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -96,6 +120,14 @@ class UncertaintyConfig:
             raise ConfigError(f'steps must be >= 0, got {self.steps}')
         if self.components < 1:
             raise ConfigError(f'components must be >= 1, got {self.components}')
+        if self.inputs not in SIGMA_INPUTS:
+            raise ConfigError(f'inputs must be one of {", ".join(SIGMA_INPUTS)}, got '
+                              f'{self.inputs!r}')
+
+    @property
+    def folds(self) -> int:
+        """Folds of the recordings before the cap at their number (`holdout`)."""
+        return max(2, int(round(1.0 / self.holdout)))
 
 
 def feature_tensor(proto: onnx.ModelProto) -> str:
@@ -188,8 +220,12 @@ class SigmaHead(nn.Module):
         with torch.no_grad():
             self.linear.bias.copy_(torch.as_tensor(log_sigma, dtype=torch.float32))
 
+    def whiten(self, f: torch.Tensor) -> torch.Tensor:
+        """``[N, K]``: the inputs' whitened principal coordinates, what the map reads."""
+        return (f - self.mean) @ self.projection
+
     def log_sigma(self, f: torch.Tensor) -> torch.Tensor:
-        return self.linear((f - self.mean) @ self.projection)
+        return self.linear(self.whiten(f))
 
     def forward(self, f: torch.Tensor) -> torch.Tensor:
         return torch.exp(self.log_sigma(f))
@@ -203,6 +239,44 @@ def principal(features: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     k = min(k, int(keep.sum()))
     scale = sv[:k] / np.sqrt(max(len(features) - 1, 1))
     return mean, (vt[:k].T / scale).astype(np.float32)
+
+
+def bend_input(points: np.ndarray) -> np.ndarray:
+    """``[N, 1]``: log of each predicted tip's distance from the fiber's straight axis (m).
+
+    The points are in the base frame (docs/design.md §3: the fiber leaves the clamp along
+    +x), so the distance is that of the tip's y and z; :data:`BEND_FLOOR_M` is added.
+    """
+    lateral = np.linalg.norm(np.asarray(points, np.float64)[:, -1, 1:3], axis=-1)
+    return np.log(lateral + BEND_FLOOR_M).astype(np.float32)[:, None]
+
+
+def sigma_inputs(features: np.ndarray, points: np.ndarray, inputs: str) -> np.ndarray:
+    """What the map of ``inputs`` reads (`UncertaintyConfig.inputs`): ``[N, F']``."""
+    if inputs == 'features':
+        return np.asarray(features, np.float32)
+    bend = bend_input(points)
+    if inputs == 'bend':
+        return bend
+    return np.concatenate([bend, np.asarray(features, np.float32)], axis=1)
+
+
+def input_basis(x: np.ndarray, inputs: str, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(mean [F'], P [F', k'])`` the map whitens its inputs ``x`` with.
+
+    The features by their ``k`` leading principal directions (`principal`); the bend by its
+    spread alone, beside them where both are read (its own column of ``P``).
+    """
+    if inputs == 'features':
+        return principal(x, k)
+    bend = x[:, :1]
+    spread = max(float(bend.std()), 1e-6)
+    if inputs == 'bend':
+        return bend.mean(axis=0), np.array([[1.0 / spread]], np.float32)
+    mean, proj = principal(x[:, 1:], k)
+    both = np.zeros((x.shape[1], proj.shape[1] + 1), np.float32)
+    both[0, 0], both[1:, 1:] = 1.0 / spread, proj
+    return np.concatenate([bend.mean(axis=0), mean]), both
 
 
 def gaussian_nll(log_sigma: torch.Tensor, sq_error: torch.Tensor, valid: torch.Tensor
@@ -219,25 +293,31 @@ class UncertaintyResult:
     head: SigmaHead
     feature: str
     factor: float
-    """The held-out recordings' conformal factor, folded into the spliced graph's sigma."""
+    """The out-of-fold conformal factor, folded into the spliced graph's sigma."""
     fit_samples: int
     holdout_samples: int
     fit_recordings: int
     holdout_recordings: int
     best_step: int
+    """Steps of the map written (the median of the folds' early-stopped steps)."""
     coverage: float
-    """Held-out tips within ``SIGMA_90`` sigmas (the factor makes it ``config.coverage``)."""
+    """Out-of-fold tips within ``SIGMA_90`` sigmas (the factor makes it ``config.coverage``)."""
     spearman: float | None
     """Rank correlation of the held-out tips' sigma and error (None: one sigma for all)."""
     tip_sigma_mm: float
     """Median sigma of the held-out tips."""
     tip_error_mm: float
     """Median error of the held-out tips."""
+    inputs: str = 'features'
+    """What the map reads (`UncertaintyConfig.inputs`)."""
+    folds: int = 2
+    """Folds of the recordings the factor was taken out of fold on."""
 
-    def sigma(self, features: np.ndarray) -> np.ndarray:
-        """``[N, 21]`` sigmas (m) of ``features``, the factor applied."""
+    def sigma(self, features: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """``[N, 21]`` sigmas (m) of the head's ``features`` and ``points``, factor applied."""
+        x = sigma_inputs(features, points, self.inputs)
         with torch.inference_mode():
-            s = self.head(torch.as_tensor(features, dtype=torch.float32)).numpy()
+            s = self.head(torch.as_tensor(x, dtype=torch.float32)).numpy()
         return s * self.factor
 
 
@@ -246,15 +326,61 @@ def recording_ids(ds) -> np.ndarray:
     return np.unique(ds.recording_keys(), axis=0, return_inverse=True)[1].ravel()
 
 
-def holdout_recordings(recording: np.ndarray, fraction: float, seed: int) -> np.ndarray:
-    """Boolean mask of the samples of ``fraction`` of the recordings (at least one), drawn."""
+def recording_folds(recording: np.ndarray, folds: int, seed: int) -> np.ndarray:
+    """``[N]`` fold of each sample: its recording's, recordings dealt to ``folds`` at random.
+
+    At most one fold per recording; :class:`DatasetError` below :data:`MIN_RECORDINGS`.
+    """
     ids = np.unique(recording)
     if len(ids) < MIN_RECORDINGS:
         raise DatasetError(f'the uncertainty needs at least {MIN_RECORDINGS} recordings (one to '
                            f'fit, one to calibrate on), got {len(ids)}')
-    n = min(len(ids) - 1, max(1, int(round(fraction * len(ids)))))
-    held = np.random.default_rng(seed).choice(ids, n, replace=False)
-    return np.isin(recording, held)
+    k = min(folds, len(ids))
+    dealt = np.empty(len(ids), np.int64)
+    dealt[np.random.default_rng(seed).permutation(len(ids))] = np.arange(len(ids)) % k
+    return dealt[np.searchsorted(ids, recording)]
+
+
+def _fit_map(x: np.ndarray, sq: np.ndarray, valid: np.ndarray, fit: np.ndarray,
+             stop: np.ndarray | None, cfg: UncertaintyConfig, steps: int
+             ) -> tuple[SigmaHead, int]:
+    """The map fitted by the Gaussian NLL on the samples ``fit``: (head, its step).
+
+    ``stop``: the samples whose NLL picks the best of ``steps`` steps (step 0 included);
+    None: the map after ``steps`` steps.
+    """
+    mean, projection = input_basis(x[fit], cfg.inputs, cfg.components)
+    rms = np.sqrt(np.nanmean(np.where(valid[fit], sq[fit], np.nan), axis=0) / 3.0)
+    head = SigmaHead(mean, projection, np.log(np.maximum(np.nan_to_num(rms, nan=1e-3), 1e-6)))
+    torch.manual_seed(cfg.seed)
+    with torch.no_grad():                 # the whitening is fixed: project once, fit the map
+        z = head.whiten(torch.as_tensor(x, dtype=torch.float32))
+    sq_t = torch.as_tensor(np.nan_to_num(sq), dtype=torch.float32)
+    v_t = torch.as_tensor(valid, dtype=torch.float32)
+    parts = {'fit': torch.as_tensor(fit)}
+    if stop is not None:
+        parts['stop'] = torch.as_tensor(stop)
+    z, sq_t, v_t = ({k: t[m] for k, m in parts.items()} for t in (z, sq_t, v_t))
+    opt = torch.optim.Adam(head.parameters(), lr=cfg.lr)
+    best = (float('inf'), 0, {k: v.clone() for k, v in head.state_dict().items()})
+    for step in range(steps + 1):
+        if stop is not None:
+            with torch.no_grad():
+                held_nll = float(gaussian_nll(head.linear(z['stop']), sq_t['stop'],
+                                              v_t['stop']))
+            if held_nll < best[0]:
+                best = (held_nll, step, {k: v.clone() for k, v in head.state_dict().items()})
+        if step == steps:
+            break
+        opt.zero_grad()
+        loss = (gaussian_nll(head.linear(z['fit']), sq_t['fit'], v_t['fit'])
+                + cfg.l2 * head.linear.weight.pow(2).sum())
+        loss.backward()
+        opt.step()
+    if stop is None:
+        return head, steps
+    head.load_state_dict(best[2])
+    return head, best[1]
 
 
 def fit_uncertainty(proto: onnx.ModelProto, ds, config: UncertaintyConfig | None = None,
@@ -269,52 +395,37 @@ def fit_uncertainty(proto: onnx.ModelProto, ds, config: UncertaintyConfig | None
         raise DatasetError('the data have no mocap markers: the uncertainty is fitted to errors')
     feats, pred = outputs if outputs is not None else features_and_points(
         proto, ds.spectra, threads, recording=ds.recording_keys(), stamp_ns=ds.stamp_ns)
+    x = sigma_inputs(feats, pred, cfg.inputs)
     sq = np.sum((pred - ds.points) ** 2, axis=-1)                     # [N, 21], NaN where lost
     valid = np.isfinite(sq)
     recording = recording_ids(ds)
-    held = holdout_recordings(recording, cfg.holdout, cfg.seed)
-    fit = ~held
-    if not valid[fit].any() or not np.isfinite(sq[held, -1]).any():
+    fold = recording_folds(recording, cfg.folds, cfg.seed)
+    folds = int(fold.max()) + 1
+    if not np.isfinite(sq[:, -1]).any() or any(not valid[fold != k].any()
+                                               for k in range(folds)):
         raise DatasetError('a part of the recordings has no marker to fit or calibrate on')
-    mean, projection = principal(feats[fit], cfg.components)
-    rms = np.sqrt(np.nanmean(np.where(valid[fit], sq[fit], np.nan), axis=0) / 3.0)
-    head = SigmaHead(mean, projection, np.log(np.maximum(np.nan_to_num(rms, nan=1e-3), 1e-6)))
-    torch.manual_seed(cfg.seed)
-    f_t = torch.as_tensor(feats, dtype=torch.float32)
-    sq_t = torch.as_tensor(np.nan_to_num(sq), dtype=torch.float32)
-    v_t = torch.as_tensor(valid, dtype=torch.float32)
-    fit_t, held_t = torch.as_tensor(fit), torch.as_tensor(held)
-    opt = torch.optim.Adam(head.parameters(), lr=cfg.lr)
-    best = (float('inf'), 0, {k: v.clone() for k, v in head.state_dict().items()})
-    for step in range(cfg.steps + 1):
-        with torch.no_grad():
-            held_nll = float(gaussian_nll(head.log_sigma(f_t[held_t]), sq_t[held_t],
-                                          v_t[held_t]))
-        if held_nll < best[0]:
-            best = (held_nll, step, {k: v.clone() for k, v in head.state_dict().items()})
-        if step == cfg.steps:
-            break
-        opt.zero_grad()
-        loss = (gaussian_nll(head.log_sigma(f_t[fit_t]), sq_t[fit_t], v_t[fit_t])
-                + cfg.l2 * head.linear.weight.pow(2).sum())
-        loss.backward()
-        opt.step()
-    head.load_state_dict(best[2])
-    with torch.inference_mode():
-        sigma_held = head(f_t[held_t]).numpy()
-    err_tip = np.sqrt(sq[held, -1])
+    oof = np.empty(sq.shape, np.float32)                     # each sample's out-of-fold sigma
+    steps = []
+    for k in range(folds):
+        held = fold == k
+        head, step = _fit_map(x, sq, valid, ~held, held, cfg, cfg.steps)
+        with torch.inference_mode():
+            oof[held] = head(torch.as_tensor(x[held])).numpy()
+        steps.append(step)
+    err_tip = np.sqrt(sq[:, -1])
     ok = np.isfinite(err_tip)
-    factor = float(np.quantile(err_tip[ok] / (SIGMA_90 * sigma_held[ok, -1]), cfg.coverage))
-    held_out = uncertainty_summary(pred[held], (sigma_held * factor)[..., None],
-                                   ds.points[held])
+    factor = float(np.quantile(err_tip[ok] / (SIGMA_90 * oof[ok, -1]), cfg.coverage))
+    best_step = int(round(float(np.median(steps))))
+    head, _ = _fit_map(x, sq, valid, np.ones(len(x), bool), None, cfg, best_step)
+    held_out = uncertainty_summary(pred, (oof * factor)[..., None], ds.points)
+    n_rec = len(np.unique(recording))
     return UncertaintyResult(
         head=head, feature=feature_tensor(proto), factor=factor,
-        fit_samples=int(fit.sum()), holdout_samples=int(held.sum()),
-        fit_recordings=len(np.unique(recording[fit])),
-        holdout_recordings=len(np.unique(recording[held])), best_step=best[1],
+        fit_samples=len(x), holdout_samples=len(x), fit_recordings=n_rec,
+        holdout_recordings=n_rec, best_step=best_step,
         coverage=held_out['within_90'], spearman=held_out['spearman'],
         tip_sigma_mm=held_out['tip_sigma_median_mm'],
-        tip_error_mm=held_out['tip_error_median_mm'])
+        tip_error_mm=held_out['tip_error_median_mm'], inputs=cfg.inputs, folds=folds)
 
 
 def with_sigma(proto: onnx.ModelProto, result: UncertaintyResult, fitted_on: dict,
@@ -335,8 +446,9 @@ def with_sigma(proto: onnx.ModelProto, result: UncertaintyResult, fitted_on: dic
                                 PREFIX + 'log_min'),
         numpy_helper.from_array(np.array(np.log(SIGMA_RANGE_M[1]), np.float32),
                                 PREFIX + 'log_max')])
+    g.node.extend(_input_nodes(g, result.feature, result.inputs))
     g.node.extend([
-        helper.make_node('Sub', [result.feature, PREFIX + 'mean'], [PREFIX + 'centered'],
+        helper.make_node('Sub', [PREFIX + 'inputs', PREFIX + 'mean'], [PREFIX + 'centered'],
                          name=PREFIX + 'Sub'),
         helper.make_node('MatMul', [PREFIX + 'centered', PREFIX + 'projection'],
                          [PREFIX + 'components'], name=PREFIX + 'MatMul'),
@@ -352,7 +464,8 @@ def with_sigma(proto: onnx.ModelProto, result: UncertaintyResult, fitted_on: dic
     g.output.append(out)
     meta = {p.key: p.value for p in model.metadata_props}
     meta[METADATA_PREFIX + METADATA_KEY] = json.dumps({
-        'version': 1, 'kind': 'isotropic', 'feature': result.feature,
+        'version': 1, 'kind': 'isotropic', 'feature': result.feature, 'inputs': result.inputs,
+        'folds': result.folds,
         'sigma_90': SIGMA_90, 'coverage_target': config.coverage,
         'factor': round(result.factor, 6), 'fitted_on': fitted_on,
         'fit': {'samples': result.fit_samples, 'recordings': result.fit_recordings,
@@ -369,6 +482,43 @@ def with_sigma(proto: onnx.ModelProto, result: UncertaintyResult, fitted_on: dic
         model.metadata_props.add(key=key, value=value)
     onnx.checker.check_model(model)
     return model
+
+
+def _input_nodes(g, feature: str, inputs: str) -> list:
+    """Nodes computing the map's input ``uncertainty/inputs`` (`sigma_inputs`) in the graph.
+
+    ``bend`` reads the points output: the tip's (marker 20) y and z, their length, plus
+    :data:`BEND_FLOOR_M`, its logarithm, ``[N, 1]``.
+    """
+    if inputs == 'features':
+        return [helper.make_node('Identity', [feature], [PREFIX + 'inputs'],
+                                 name=PREFIX + 'Inputs')]
+    g.initializer.extend([
+        numpy_helper.from_array(np.array(POINTS - 1, np.int64), PREFIX + 'tip'),
+        numpy_helper.from_array(np.array([1], np.int64), PREFIX + 'lateral_start'),
+        numpy_helper.from_array(np.array([3], np.int64), PREFIX + 'lateral_end'),
+        numpy_helper.from_array(np.array([1], np.int64), PREFIX + 'axis'),
+        numpy_helper.from_array(np.array(BEND_FLOOR_M, np.float32), PREFIX + 'bend_floor')])
+    bend = PREFIX + ('inputs' if inputs == 'bend' else 'bend')
+    nodes = [
+        helper.make_node('Gather', [MODEL_OUTPUT, PREFIX + 'tip'], [PREFIX + 'tip_point'],
+                         axis=1, name=PREFIX + 'Tip'),
+        helper.make_node('Slice', [PREFIX + 'tip_point', PREFIX + 'lateral_start',
+                                   PREFIX + 'lateral_end', PREFIX + 'axis'],
+                         [PREFIX + 'lateral'], name=PREFIX + 'Lateral'),
+        helper.make_node('Mul', [PREFIX + 'lateral', PREFIX + 'lateral'],
+                         [PREFIX + 'lateral_sq'], name=PREFIX + 'Square'),
+        helper.make_node('ReduceSum', [PREFIX + 'lateral_sq', PREFIX + 'axis'],
+                         [PREFIX + 'deflection_sq'], keepdims=1, name=PREFIX + 'Sum'),
+        helper.make_node('Sqrt', [PREFIX + 'deflection_sq'], [PREFIX + 'deflection'],
+                         name=PREFIX + 'Sqrt'),
+        helper.make_node('Add', [PREFIX + 'deflection', PREFIX + 'bend_floor'],
+                         [PREFIX + 'deflection_floored'], name=PREFIX + 'Floor'),
+        helper.make_node('Log', [PREFIX + 'deflection_floored'], [bend], name=PREFIX + 'Log')]
+    if inputs == 'bend+features':
+        nodes.append(helper.make_node('Concat', [bend, feature], [PREFIX + 'inputs'], axis=1,
+                                      name=PREFIX + 'Inputs'))
+    return nodes
 
 
 def uncertainty_file(model_path: str | Path, ds, out_path: str | Path, data_id: str,

@@ -148,7 +148,11 @@ def _calibrate_and_uncertainty_run_it_along_recordings(onnx_path, recordings, tm
     """
     from edgefbg_ros.data.dataset.load import load_dataset
     from edgefbg_ros.learn.calibrate.fit import CalibrationConfig, calibrate_file
-    from edgefbg_ros.learn.uncertainty import features_and_points, uncertainty_file
+    from edgefbg_ros.learn.uncertainty import (
+        UncertaintyConfig,
+        features_and_points,
+        uncertainty_file,
+    )
     base = onnx.load(str(onnx_path))
     turned = twisted(onnx_path, tmp_path / 'turned.onnx')
     day = load_dataset(recordings)
@@ -170,14 +174,15 @@ def _calibrate_and_uncertainty_run_it_along_recordings(onnx_path, recordings, tm
     assert_honours_contract('model', out)
 
     ds = load_dataset(recordings)
-    sig = uncertainty_file(onnx_path, ds, tmp_path / 'sigma.onnx', 'new')
+    sig = uncertainty_file(onnx_path, ds, tmp_path / 'sigma.onnx', 'new',
+                           UncertaintyConfig(inputs='bend+features'))
     with_sigma = ShapeModel(tmp_path / 'sigma.onnx')
     assert with_sigma.is_stateful and with_sigma.sigma_columns == 1
     packed = with_sigma.predict_recordings(ds.spectra, ds.recording_keys(), ds.stamp_ns)
     feats, points = features_and_points(base, ds.spectra, recording=ds.recording_keys(),
                                         stamp_ns=ds.stamp_ns)
     np.testing.assert_allclose(packed[..., :3], points, atol=1e-7)
-    np.testing.assert_allclose(packed[..., 3], sig.sigma(feats), rtol=1e-4)
+    np.testing.assert_allclose(packed[..., 3], sig.sigma(feats, points), rtol=1e-4)
     # each frame alone (its own recording) has the features of a frame without a past
     alone = features_and_points(base, ds.spectra, recording=np.arange(len(ds)),
                                 stamp_ns=ds.stamp_ns)[0]

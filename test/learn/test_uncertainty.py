@@ -16,7 +16,13 @@ from edgefbg_ros.data.dataset.arrays import Dataset
 from edgefbg_ros.data.dataset.load import load_dataset, save_dataset
 from edgefbg_ros.learn.calibrate.corrections import head_layer, weight_layers
 from edgefbg_ros.learn.calibrate.fit import CalibrationConfig, calibrate_file
-from edgefbg_ros.learn.uncertainty import UncertaintyConfig, fit_uncertainty
+from edgefbg_ros.learn.uncertainty import (
+    BEND_FLOOR_M,
+    UncertaintyConfig,
+    features_and_points,
+    fit_uncertainty,
+    uncertainty_file,
+)
 from edgefbg_ros.runtime.onnx_model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
 
@@ -41,18 +47,55 @@ def _synthetic(n_rec: int, per: int, seed: int):
 
 
 def test_the_sigma_follows_the_error_and_its_radius_holds_on_new_recordings():
-    """The Gaussian NLL finds the feature the errors grow with, and the held-out recordings'
-    factor makes the 2.5-sigma radius hold for ~90 % of the tips of recordings never used."""
+    """The Gaussian NLL finds the feature the errors grow with, and the out-of-fold factor
+    makes the 2.5-sigma radius hold for ~90 % of the tips of recordings never used."""
     ds, feats, pred = _synthetic(10, 400, 0)
-    res = fit_uncertainty(onnx.load(str(CNN)), ds, UncertaintyConfig(components=4),
-                          outputs=(feats, pred))
-    assert res.fit_recordings == 7 and res.holdout_recordings == 3 and res.best_step > 50
+    res = fit_uncertainty(onnx.load(str(CNN)), ds, UncertaintyConfig(
+        inputs='features', components=4), outputs=(feats, pred))
+    assert res.folds == 3 and res.fit_recordings == res.holdout_recordings == 10
+    assert res.best_step > 50
     assert res.coverage == pytest.approx(0.9, abs=0.01) and res.spearman > 0.5
     _, f_new, p_new = _synthetic(5, 400, 1)
-    sig = res.sigma(f_new)[:, -1]
+    sig = res.sigma(f_new, p_new)[:, -1]
     err = np.linalg.norm(p_new[:, -1] - ds.points[:2000, -1], axis=-1)
     assert 0.85 <= np.mean(err <= SIGMA_90 * sig) <= 0.95
     assert stats.spearmanr(sig, err).statistic > 0.5
+
+
+def _bent(n_rec: int, per: int, seed: int):
+    """Recordings whose tip error grows with how far the predicted tip is off the fiber's
+    axis, and with no feature: (ds, F, pred)."""
+    rng = np.random.default_rng(seed)
+    n = n_rec * per
+    off = rng.uniform(0.0, 0.15, n)                               # predicted tip deflection, m
+    pred = np.zeros((n, 21, 3), np.float32)
+    pred[:, :, 0] = np.linspace(0.0, 0.3, 21)
+    pred[:, :, 1] = off[:, None] * np.linspace(0.0, 1.0, 21) ** 2
+    spread = 0.1 * (off + BEND_FLOOR_M)[:, None, None] * np.linspace(0.1, 1.0, 21)[None, :, None]
+    truth = (pred - spread * rng.normal(size=(n, 21, 3))).astype(np.float32)
+    ds = Dataset(spectra=np.zeros((n, 3, 125), np.float32),
+                 wavelengths=np.linspace(812, 871, 125), points=truth,
+                 stamp_ns=np.arange(n, dtype=np.int64), session=np.repeat(np.arange(n_rec), per),
+                 setup=np.zeros(n, np.int32))
+    return ds, rng.normal(size=(n, 6)).astype(np.float32), pred
+
+
+def test_the_bend_sigma_grows_with_the_predicted_tips_deflection():
+    """``inputs='bend'`` reads the predicted points alone: where the error grows with the
+    bend (and no feature says so) it ranks the errors and its radius holds on new
+    recordings; the features alone cannot."""
+    ds, feats, pred = _bent(10, 400, 2)
+    bend = fit_uncertainty(onnx.load(str(CNN)), ds, UncertaintyConfig(inputs='bend'),
+                           outputs=(feats, pred))
+    blind = fit_uncertainty(onnx.load(str(CNN)), ds, UncertaintyConfig(
+        inputs='features', components=4), outputs=(feats, pred))
+    new, f_new, p_new = _bent(5, 400, 3)
+    err = np.linalg.norm(p_new[:, -1] - new.points[:, -1], axis=-1)
+    sig = bend.sigma(f_new, p_new)[:, -1]
+    assert 0.85 <= np.mean(err <= SIGMA_90 * sig) <= 0.95
+    assert stats.spearmanr(sig, err).statistic > 0.5
+    blind_sig = blind.sigma(f_new, p_new)[:, -1]          # one sigma for all, or no ranking
+    assert np.ptp(blind_sig) == 0 or abs(stats.spearmanr(blind_sig, err).statistic) < 0.2
 
 
 @pytest.fixture(scope='module')
@@ -87,11 +130,14 @@ def test_the_file_gains_points_sigma_and_keeps_its_points(tmp_path, recordings, 
     u = json.loads((tmp_path / 'report' / 'checks.json').read_text())['uncertainty']
     assert u['n'] == len(load_dataset(recordings)) and 0.5 < u['within_90'] <= 1.0
     assert u['tip_sigma_median_mm'] > 0
-    again = tmp_path / 'again.onnx'
-    assert main(['uncertainty', '--model', str(out), '--data', str(recordings), '-o',
-                 str(again), '--steps', '5']) == 0
+    again = tmp_path / 'again.onnx'                  # fitted again, reading the bend as well
+    res = uncertainty_file(out, load_dataset(recordings), again, 'again',
+                           UncertaintyConfig(steps=5, inputs='bend+features'))
     proto = onnx.load(str(again))
     assert [o.name for o in proto.graph.output] == ['points', MODEL_SIGMA_OUTPUT]
+    assert json.loads(ShapeModel(again).metadata['uncertainty'])['inputs'] == 'bend+features'
+    np.testing.assert_allclose(ShapeModel(again).predict_packed(x)[..., 3],
+                               res.sigma(*features_and_points(proto, x)), rtol=1e-4)
     plain = onnx.load(str(CNN))
     assert head_layer(proto) == head_layer(plain)
     assert weight_layers(proto) == weight_layers(plain)

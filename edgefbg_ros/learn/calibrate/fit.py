@@ -21,6 +21,12 @@ The adapted model is the base graph with the corrections spliced in, with the do
 ``calibrated_on.recovered`` says whether the tail came within
 `CalibrationConfig.recovered_factor` of the model's known-day figure (its ``edgefbg.metrics``).
 
+A model of the recent past (docs/design.md §4, a state ``state_*``) is calibrated as it runs:
+the fit steps chunks of consecutive frames of the recording's runs (the state's past plus the
+current frame) from zero states through the corrected graph, and the tail scores every frame
+with the frames before it in its run (`predict_points`); the BatchNorm statistics are the
+per-frame network's, so a frame without its past gives them. The adapted file keeps the state.
+
 The recording is split in time: the first ``1 - holdout`` part fits (less its last
 ``holdout_gap_s``, left out so that the tail does not continue the fit's motion), the tail
 reports the before/after error and picks the best step (early stopping on held-out data of

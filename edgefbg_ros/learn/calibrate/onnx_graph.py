@@ -125,7 +125,7 @@ _OPS = {
     'Add': lambda a, b: a + b, 'Sub': lambda a, b: a - b, 'Mul': lambda a, b: a * b,
     'Div': lambda a, b: a / b, 'MatMul': torch.matmul, 'Sigmoid': torch.sigmoid,
     'Relu': torch.relu, 'Tanh': torch.tanh, 'Exp': torch.exp, 'Neg': torch.neg,
-    'Identity': lambda x: x, 'Sqrt': torch.sqrt,
+    'Identity': lambda x: x, 'Sqrt': torch.sqrt, 'Log': torch.log,
     'Clip': lambda x, lo=None, hi=None: torch.clamp(x, lo, hi),
     'Conv': _conv, 'MaxPool': _maxpool, 'Gemm': _gemm, 'Pad': _pad, 'Slice': _slice,
     'Reshape': _reshape, 'CumSum': _cumsum, 'ReduceSum': _reduce_sum, 'Einsum': _einsum,
