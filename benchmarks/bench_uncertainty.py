@@ -78,7 +78,8 @@ def main() -> int:
           'tip sigma median [mm] | tip error median [mm] |')
     print('|---|---:|---|---:|---:|---:|---:|')
     variants = [('per marker (steps 0)', UncertaintyConfig(steps=0))]
-    variants += [(f'features, {k} components', UncertaintyConfig(components=int(k)))
+    variants += [(f'features, {k} components', UncertaintyConfig(inputs='features',
+                                                                components=int(k)))
                  for k in args.components.split(',')]
     variants += [('bend', UncertaintyConfig(inputs='bend')),
                  ('bend + features, 4 components', UncertaintyConfig(inputs='bend+features'))]
