@@ -64,7 +64,9 @@ def main() -> int:
     t0 = time.perf_counter()
     proto = onnx.load(args.model)
     sets = _sets(args.preset, args.fit_seconds)
-    outs = {name: features_and_points(proto, ds.spectra, args.threads)
+    outs = {name: features_and_points(proto, ds.spectra, args.threads,  # a state model: along
+                                      recording=ds.recording_keys(),   # its recordings
+                                      stamp_ns=ds.stamp_ns)
             for name, ds in sets.items()}
     fit = concat_datasets([sets['fit: known setups'], sets['fit: new setups']])
     fit_out = tuple(np.concatenate([outs['fit: known setups'][i], outs['fit: new setups'][i]])
