@@ -59,13 +59,21 @@ from edgefbg_ros.sim import simulate_dataset
 REPO = Path(__file__).resolve().parents[1]
 
 
-def calibrated_predict(base: onnx.ModelProto, result: CalibrationResult,
-                       spectra: np.ndarray) -> np.ndarray:
-    """The adapted model file's output (onnxruntime), as `edgefbg calibrate` writes it."""
+def recording_predict(path, d: dict) -> np.ndarray:
+    """The points of model file ``path`` (onnxruntime) on the simulated recordings ``d``, run
+    as ``evaluate`` runs them (a model of the recent past frame by frame along each)."""
+    keys = np.stack([d['setup'], d['session']], axis=1)
+    packed = ShapeModel(path, intra_op_threads=1).predict_recordings(d['spectra'], keys,
+                                                                     d['stamp_ns'])
+    return packed[..., :3]
+
+
+def calibrated_predict(base: onnx.ModelProto, result: CalibrationResult, d: dict) -> np.ndarray:
+    """The adapted model file's output on ``d``, as `edgefbg calibrate` writes it."""
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / 'adapted.onnx'
         onnx.save(result.adapted(base), str(path))
-        return ShapeModel(path, intra_op_threads=1).predict(spectra)
+        return recording_predict(path, d)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -127,8 +135,7 @@ def transfer_errors(args: argparse.Namespace) -> tuple[dict[str, dict[float, lis
                                                            test['points']))
         for path, name in zip(args.models, names):
             base = onnx.load(path)
-            plain = tip_errors(ShapeModel(path, intra_op_threads=1).predict(test['spectra']),
-                               test['points'])
+            plain = tip_errors(recording_predict(path, test), test['points'])
             for row, corr in zip(rows[name], args.corrections):
                 for L in args.lengths:
                     if L == 0:
@@ -140,7 +147,7 @@ def transfer_errors(args: argparse.Namespace) -> tuple[dict[str, dict[float, lis
                                               lr=args.lr, eval_every=max(args.steps // 6, 1),
                                               correction=corr)
                     res = calibrate(base, cal, cfg, progress=False)
-                    pred = calibrated_predict(base, res, test['spectra'])
+                    pred = calibrated_predict(base, res, test)
                     fitted = ('' if res.frame_deg is None else
                               ', frame {:+.1f}° base {:+.1f}° tip'.format(*res.frame_deg))
                     if res.head_best_step is not None:

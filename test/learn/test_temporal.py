@@ -147,7 +147,14 @@ def _calibrate_and_uncertainty_run_it_along_recordings(onnx_path, recordings, tm
     runtime, is the fitted map of them.
     """
     from edgefbg_ros.data.dataset.load import load_dataset
-    from edgefbg_ros.learn.calibrate.fit import CalibrationConfig, calibrate_file
+    from edgefbg_ros.learn.calibrate.fit import (
+        CalibrationConfig,
+        Frames,
+        calibrate_file,
+        predict_points,
+    )
+    from edgefbg_ros.learn.calibrate.onnx_graph import OnnxGraph
+    from edgefbg_ros.learn.graph_layers import state_reset_ms
     from edgefbg_ros.learn.uncertainty import (
         UncertaintyConfig,
         features_and_points,
@@ -158,6 +165,11 @@ def _calibrate_and_uncertainty_run_it_along_recordings(onnx_path, recordings, tm
     day = load_dataset(recordings)
     keys, stamps = day.recording_keys(), day.stamp_ns
     day.points[:] = ShapeModel(turned).predict_recordings(day.spectra, keys, stamps)
+    # the graph in torch, each frame with its window of past frames, is the file stepped along
+    # the recordings by onnxruntime
+    frames = Frames(day.spectra, day.points, keys, stamps, state_reset_ms(base))
+    along = ShapeModel(onnx_path).predict_recordings(day.spectra, keys, stamps)
+    assert np.abs(predict_points(OnnxGraph(base).eval(), frames) - along).max() < 1e-6
     out = tmp_path / 'adapted.onnx'
     res = calibrate_file(onnx_path, day, out, 'day', CalibrationConfig(
         correction='frame', steps=60, lr=0.06), progress=False)
