@@ -10,7 +10,10 @@ tip's sigma and error. ``steps 0`` is the reference without features: one sigma 
 scaled out of fold alone (its rank correlation is undefined). The variants are what the map
 reads (`UncertaintyConfig.inputs`): the network's features (``--components`` of them), the
 predicted tip's bend, and both. The reference row ranks the errors by the true tip's bend (it
-reads the twin's truth): how much of the error the shape's bend alone can rank.
+reads the twin's truth): how much of the error the shape's bend alone can rank. ``a factor
+per group`` takes the fit recordings as two groups (known setups, new setups; what
+``edgefbg uncertainty`` does with one ``--data`` per group) and writes the larger of the two
+groups' factors (both printed).
 
     .venv/bin/python benchmarks/bench_uncertainty.py [--model models/edgefbg_siamese.onnx]
         [--components 4,8,16] [--fit-seconds 3] [--threads 2]
@@ -85,14 +88,17 @@ def main() -> int:
                  for k in args.components.split(',')]
     variants += [('bend', UncertaintyConfig(inputs='bend')),
                  ('bend + features, 4 components', UncertaintyConfig(inputs='bend+features'))]
-    for label, cfg in variants:
-        res = fit_uncertainty(proto, fit, cfg, outputs=fit_out)
+    groups = np.repeat([0, 1], [len(sets['fit: known setups']), len(sets['fit: new setups'])])
+    for label, cfg in variants + [('bend, a factor per group', UncertaintyConfig(inputs='bend'))]:
+        res = fit_uncertainty(proto, fit, cfg, outputs=fit_out,
+                              groups=groups if 'per group' in label else None)
+        factor = '/'.join(f'{f:.2f}' for f in res.group_factors)
         for name in ('sessions of known setups', 'new setups'):
             feats, pred = outs[name]
             sigma = res.sigma(feats, pred)[..., None]
             u = uncertainty_summary(pred, sigma, sets[name].points)
             rho = '–' if u['spearman'] is None else f"{u['spearman']:.2f}"
-            print(f"| {label} | {res.factor:.2f} | {name} | {100 * u['within_90']:.1f} % | "
+            print(f"| {label} | {factor} | {name} | {100 * u['within_90']:.1f} % | "
                   f"{rho} | {u['tip_sigma_median_mm']:.1f} | {u['tip_error_median_mm']:.1f} |")
     for name in ('sessions of known setups', 'new setups'):
         truth = sets[name].points

@@ -29,6 +29,12 @@ sigma is fitted where the errors are honest:
    draw of the part to the next, and came out low (benchmarks/README.md,
    ``bench_uncertainty``). The map written is fitted on all the recordings for the folds'
    median number of steps.
+4. Per group (Mondrian): where the recordings come in groups (``edgefbg uncertainty --data``
+   takes one per path: known lab days, new setups), each group's out-of-fold samples give
+   their own factor and the largest is written, so the radius holds on each kind of
+   recording, not only on their mix (one factor over a mix of known and new setups was too
+   small on new setups, where the errors are larger: ``bench_uncertainty``). The folds are
+   dealt within each group.
 
 The map and the factor are spliced into the file's graph as a second output ``points_sigma``
 ``[N, 21]`` (isotropic, metres; the points output and its graph are unchanged) with the
@@ -312,6 +318,9 @@ class UncertaintyResult:
     """What the map reads (`UncertaintyConfig.inputs`)."""
     folds: int = 2
     """Folds of the recordings the factor was taken out of fold on."""
+    group_factors: tuple[float, ...] = ()
+    """Each group's out-of-fold factor (`fit_uncertainty` ``groups``); ``factor`` is the
+    largest."""
 
     def sigma(self, features: np.ndarray, points: np.ndarray) -> np.ndarray:
         """``[N, 21]`` sigmas (m) of the head's ``features`` and ``points``, factor applied."""
@@ -326,18 +335,23 @@ def recording_ids(ds) -> np.ndarray:
     return np.unique(ds.recording_keys(), axis=0, return_inverse=True)[1].ravel()
 
 
-def recording_folds(recording: np.ndarray, folds: int, seed: int) -> np.ndarray:
+def recording_folds(recording: np.ndarray, folds: int, seed: int,
+                    groups: np.ndarray | None = None) -> np.ndarray:
     """``[N]`` fold of each sample: its recording's, recordings dealt to ``folds`` at random.
 
-    At most one fold per recording; :class:`DatasetError` below :data:`MIN_RECORDINGS`.
+    ``groups`` (``[N]``, constant within a recording): the recordings are dealt group by
+    group, so each fold holds its share of every group. At most one fold per recording;
+    :class:`DatasetError` below :data:`MIN_RECORDINGS`.
     """
-    ids = np.unique(recording)
+    ids, first = np.unique(recording, return_index=True)
     if len(ids) < MIN_RECORDINGS:
         raise DatasetError(f'the uncertainty needs at least {MIN_RECORDINGS} recordings (one to '
                            f'fit, one to calibrate on), got {len(ids)}')
     k = min(folds, len(ids))
+    group = np.zeros(len(ids), np.int64) if groups is None else np.asarray(groups)[first]
+    order = np.lexsort((np.random.default_rng(seed).permutation(len(ids)), group))
     dealt = np.empty(len(ids), np.int64)
-    dealt[np.random.default_rng(seed).permutation(len(ids))] = np.arange(len(ids)) % k
+    dealt[order] = np.arange(len(ids)) % k
     return dealt[np.searchsorted(ids, recording)]
 
 
@@ -384,11 +398,13 @@ def _fit_map(x: np.ndarray, sq: np.ndarray, valid: np.ndarray, fit: np.ndarray,
 
 
 def fit_uncertainty(proto: onnx.ModelProto, ds, config: UncertaintyConfig | None = None,
-                    threads: int = 0, outputs: tuple[np.ndarray, np.ndarray] | None = None
-                    ) -> UncertaintyResult:
+                    threads: int = 0, outputs: tuple[np.ndarray, np.ndarray] | None = None,
+                    groups: np.ndarray | None = None) -> UncertaintyResult:
     """Fit the sigma of ``proto`` on the recordings ``ds`` (never seen by it; docstring).
 
     ``outputs``: `features_and_points` of ``ds.spectra``, where the caller has them already.
+    ``groups``: ``[N]`` integers, the kind of recording of each sample (item 4 of the module
+    docstring); None: one group.
     """
     cfg = config or UncertaintyConfig()
     if not np.isfinite(ds.points).any():
@@ -398,8 +414,13 @@ def fit_uncertainty(proto: onnx.ModelProto, ds, config: UncertaintyConfig | None
     x = sigma_inputs(feats, pred, cfg.inputs)
     sq = np.sum((pred - ds.points) ** 2, axis=-1)                     # [N, 21], NaN where lost
     valid = np.isfinite(sq)
-    recording = recording_ids(ds)
-    fold = recording_folds(recording, cfg.folds, cfg.seed)
+    groups = np.zeros(len(ds), np.int64) if groups is None else np.asarray(groups)
+    if groups.shape != (len(ds),):
+        raise DatasetError(f'groups: one per sample ({len(ds)}), got shape {groups.shape}')
+    # two groups' files may reuse (sensor, setup, session): a recording is one of a group
+    recording = np.unique(np.stack([recording_ids(ds), groups], axis=1), axis=0,
+                          return_inverse=True)[1].ravel()
+    fold = recording_folds(recording, cfg.folds, cfg.seed, groups)
     folds = int(fold.max()) + 1
     if not np.isfinite(sq[:, -1]).any() or any(not valid[fold != k].any()
                                                for k in range(folds)):
@@ -414,7 +435,10 @@ def fit_uncertainty(proto: onnx.ModelProto, ds, config: UncertaintyConfig | None
         steps.append(step)
     err_tip = np.sqrt(sq[:, -1])
     ok = np.isfinite(err_tip)
-    factor = float(np.quantile(err_tip[ok] / (SIGMA_90 * oof[ok, -1]), cfg.coverage))
+    scores = err_tip / (SIGMA_90 * oof[:, -1])
+    group_factors = tuple(float(np.quantile(scores[ok & (groups == g)], cfg.coverage))
+                          for g in np.unique(groups) if (ok & (groups == g)).any())
+    factor = max(group_factors)
     best_step = int(round(float(np.median(steps))))
     head, _ = _fit_map(x, sq, valid, np.ones(len(x), bool), None, cfg, best_step)
     held_out = uncertainty_summary(pred, (oof * factor)[..., None], ds.points)
@@ -425,7 +449,8 @@ def fit_uncertainty(proto: onnx.ModelProto, ds, config: UncertaintyConfig | None
         holdout_recordings=n_rec, best_step=best_step,
         coverage=held_out['within_90'], spearman=held_out['spearman'],
         tip_sigma_mm=held_out['tip_sigma_median_mm'],
-        tip_error_mm=held_out['tip_error_median_mm'], inputs=cfg.inputs, folds=folds)
+        tip_error_mm=held_out['tip_error_median_mm'], inputs=cfg.inputs, folds=folds,
+        group_factors=group_factors)
 
 
 def with_sigma(proto: onnx.ModelProto, result: UncertaintyResult, fitted_on: dict,
@@ -467,7 +492,8 @@ def with_sigma(proto: onnx.ModelProto, result: UncertaintyResult, fitted_on: dic
         'version': 1, 'kind': 'isotropic', 'feature': result.feature, 'inputs': result.inputs,
         'folds': result.folds,
         'sigma_90': SIGMA_90, 'coverage_target': config.coverage,
-        'factor': round(result.factor, 6), 'fitted_on': fitted_on,
+        'factor': round(result.factor, 6),
+        'group_factors': [round(f, 6) for f in result.group_factors], 'fitted_on': fitted_on,
         'fit': {'samples': result.fit_samples, 'recordings': result.fit_recordings,
                 'best_step': result.best_step},
         'holdout': {'samples': result.holdout_samples, 'recordings': result.holdout_recordings,
@@ -522,16 +548,19 @@ def _input_nodes(g, feature: str, inputs: str) -> list:
 
 
 def uncertainty_file(model_path: str | Path, ds, out_path: str | Path, data_id: str,
-                     config: UncertaintyConfig | None = None, threads: int = 0
-                     ) -> UncertaintyResult:
-    """Fit the sigma of the file ``model_path`` on ``ds`` and write the file with it."""
+                     config: UncertaintyConfig | None = None, threads: int = 0,
+                     groups: np.ndarray | None = None) -> UncertaintyResult:
+    """Fit the sigma of the file ``model_path`` on ``ds`` and write the file with it.
+
+    ``groups``: each sample's group (`fit_uncertainty`).
+    """
     cfg = config or UncertaintyConfig()
     try:
         proto = onnx.load(str(model_path))
     except Exception as exc:  # protobuf's DecodeError, a truncated file
         raise ModelContractError(f'{model_path}: not a readable ONNX model '
                                  f'({type(exc).__name__})') from None
-    result = fit_uncertainty(proto, ds, cfg, threads)
+    result = fit_uncertainty(proto, ds, cfg, threads, groups=groups)
     out = with_sigma(proto, result, {'data': data_id, 'hash': ds.hash, 'samples': len(ds)}, cfg)
     path = Path(out_path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -12,8 +12,9 @@ from scipy import stats
 
 from edgefbg_ros.cli import main
 from edgefbg_ros.contract import MODEL_SIGMA_OUTPUT, SIGMA_90
-from edgefbg_ros.data.dataset.arrays import Dataset
+from edgefbg_ros.data.dataset.arrays import Dataset, concat_datasets
 from edgefbg_ros.data.dataset.load import load_dataset, save_dataset
+from edgefbg_ros.errors import DatasetError
 from edgefbg_ros.learn.calibrate.corrections import head_layer, weight_layers
 from edgefbg_ros.learn.calibrate.fit import CalibrationConfig, calibrate_file
 from edgefbg_ros.learn.uncertainty import (
@@ -96,6 +97,39 @@ def test_the_bend_sigma_grows_with_the_predicted_tips_deflection():
     assert stats.spearmanr(sig, err).statistic > 0.5
     blind_sig = blind.sigma(f_new, p_new)[:, -1]          # one sigma for all, or no ranking
     assert np.ptp(blind_sig) == 0 or abs(stats.spearmanr(blind_sig, err).statistic) < 0.2
+
+
+def _two_kinds(seed: int):
+    """Recordings of two kinds whose errors differ 2.5x for the same features (a known and a
+    new setup): (ds, F, pred, group)."""
+    known, f_known, p_known = _synthetic(6, 300, seed)
+    new, f_new, p_new = _synthetic(6, 300, seed + 100)
+    p_new = new.points + 2.5 * (p_new - new.points)
+    new.session += 6
+    return (concat_datasets([known, new]), np.concatenate([f_known, f_new]),
+            np.concatenate([p_known, p_new]), np.repeat([0, 1], [len(known), len(new)]))
+
+
+def test_a_factor_per_group_holds_the_radius_on_each_kind_of_recording():
+    """One factor over a mix is too small on the kind whose errors are larger; the groups'
+    largest factor holds the radius there too (on recordings never used), and the other kind
+    gets a wider radius, not a narrower one."""
+    ds, feats, pred, group = _two_kinds(4)
+    cfg = UncertaintyConfig(inputs='features', components=4)
+    mixed = fit_uncertainty(onnx.load(str(CNN)), ds, cfg, outputs=(feats, pred))
+    grouped = fit_uncertainty(onnx.load(str(CNN)), ds, cfg, outputs=(feats, pred), groups=group)
+    assert len(mixed.group_factors) == 1 and len(grouped.group_factors) == 2
+    assert grouped.factor == max(grouped.group_factors) > 1.5 * min(grouped.group_factors)
+    test, f_t, p_t, g_t = _two_kinds(9)
+    err = np.linalg.norm(p_t[:, -1] - test.points[:, -1], axis=-1)
+
+    def within(res, g):
+        return np.mean((err <= SIGMA_90 * res.sigma(f_t, p_t)[:, -1])[g_t == g])
+
+    assert within(mixed, 1) < 0.85 and within(grouped, 1) >= 0.85
+    assert within(grouped, 0) >= within(mixed, 0)
+    with pytest.raises(DatasetError, match='one per sample'):
+        fit_uncertainty(onnx.load(str(CNN)), ds, cfg, outputs=(feats, pred), groups=group[1:])
 
 
 @pytest.fixture(scope='module')
