@@ -58,8 +58,11 @@ def main(argv=None) -> int:
     from rclpy.qos import QoSProfile
 
     from edgefbg_ros.data.bag.reader import bag_topics
+    from edgefbg_ros.runtime.onnx_model import ShapeModel
 
     n = bag_topics(args.calib)['/fbg/spectra'].message_count
+    live = ['/fbg/shape', '/fbg/path'] + (['/fbg/tip'] if ShapeModel(args.model).has_sigma
+                                          else [])
     rclpy.init()
     node = Node('live_monitor')
     shapes, written = [], {}
@@ -90,8 +93,8 @@ def main(argv=None) -> int:
                 'qos_overrides./fbg/spectra.subscription.reliability:=reliable',
                 'qos_overrides./fbg/spectra.subscription.depth:=100')
     try:
-        _wait(lambda: recording('/fbg/shape') and recording('/fbg/path'), 60,
-              'the recorder to subscribe to /fbg/shape and /fbg/path', spin, (recorder, infer))
+        _wait(lambda: all(recording(t) for t in live), 60,
+              f'the recorder to subscribe to {", ".join(live)}', spin, (recorder, infer))
         player = ros('player', f'bag:={args.calib}', f'rate:={args.rate}',
                      "topics:=['/fbg/spectra', '/fbg/wavelengths', '/mocap/markers']",
                      "wait_for_topics:=['/fbg/spectra:=2', '/fbg/wavelengths:=2', "
@@ -100,8 +103,8 @@ def main(argv=None) -> int:
         if player.returncode:
             sys.exit(f'player failed ({player.returncode})')
         _wait(lambda: len(shapes) >= n, 60, f'{n} shapes', spin, (infer,))
-        _wait(lambda: written.get('/fbg/shape messages') == str(n), 60,
-              f'the recorder to write {n} shapes', spin, (recorder,))
+        _wait(lambda: all(written.get(f'{t} messages') == str(n) for t in live), 60,
+              f'the recorder to write {n} messages of {", ".join(live)}', spin, (recorder,))
     finally:
         for proc in (recorder, infer):
             if proc.poll() is None:

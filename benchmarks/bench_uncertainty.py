@@ -1,19 +1,22 @@
 """How a model's sigma per shape (``edgefbg uncertainty``) holds on recordings never used.
 
-The sigma of ``--model`` is fitted (`learn.uncertainty.fit_uncertainty`) on twin recordings
-the model never saw: new sessions of its known setups 0-23 (seed 1001) and new setups 36-47
-(seed 5151); then judged on the recordings the headline table uses for those columns (known
-setups 0-23, seed 7; new setups 24-35, seed 4242), which neither the model nor the sigma saw.
-Per variant and test set: the fraction of tips within 2.5 sigma (nominal 90 %), the rank
-correlation of the tip's sigma with its error (issue target: >= 0.5), and the medians of the
-tip's sigma and error. ``steps 0`` is the reference without features: one sigma per marker,
-scaled out of fold alone (its rank correlation is undefined). The variants are what the map
-reads (`UncertaintyConfig.inputs`): the network's features (``--components`` of them), the
-predicted tip's bend, and both. The reference row ranks the errors by the true tip's bend (it
-reads the twin's truth): how much of the error the shape's bend alone can rank. ``a factor
-per group`` takes the fit recordings as two groups (known setups, new setups; what
-``edgefbg uncertainty`` does with one ``--data`` per group) and writes the larger of the two
-groups' factors (both printed).
+The sigma of ``--model`` is fitted (`learn.uncertainty.fit_uncertainty`) on twin recordings the
+model never saw: new sessions of its known setups 0-23 (seed 1001) and new setups 36-47 (seed
+5151); then judged on the recordings the headline table uses for those columns (known setups
+0-23, seed 7; new setups 24-35, seed 4242), which neither the model nor the sigma saw. Per
+variant and test set: the fraction of tips within 2.5 sigma (nominal 90 %), the rank
+correlation of the tip's sigma with its error (issue target: >= 0.5), the medians of the tip's
+sigma and error, and per recording (the fraction holds over all samples, not in each
+recording): the 10th percentile of the recordings' fractions within 2.5 sigma and how many
+recordings have under 75 % of their tips within it. A ``--model`` with a sigma of its own gets
+the row ``the file's own sigma`` first (its factors from its metadata). ``steps 0`` is the
+reference without features: one sigma per marker, scaled out of fold alone (its rank
+correlation is undefined). The variants are what the map reads (`UncertaintyConfig.inputs`):
+the network's features (``--components`` of them), the predicted tip's bend, and both. The
+reference row ranks the errors by the true tip's bend (it reads the twin's truth): how much of
+the error the shape's bend alone can rank. ``a factor per group`` takes the fit recordings as
+two groups (known setups, new setups; what ``edgefbg uncertainty`` does with one ``--data`` per
+group) and writes the larger of the two groups' factors (both printed).
 
     .venv/bin/python benchmarks/bench_uncertainty.py [--model models/edgefbg_siamese.onnx]
         [--components 4,8,16] [--fit-seconds 3] [--threads 2]
@@ -22,6 +25,7 @@ groups' factors (both printed).
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import subprocess
 import time
@@ -40,9 +44,11 @@ from edgefbg_ros.learn.uncertainty import (
     features_and_points,
     fit_uncertainty,
 )
+from edgefbg_ros.runtime.onnx_model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
 
 REPO = Path(__file__).resolve().parents[1]
+TESTS = ('sessions of known setups', 'new setups')
 
 
 def _sets(preset: str, fit_s: float) -> dict:
@@ -80,8 +86,27 @@ def main() -> int:
           f'{args.threads} threads; model {Path(args.model).name}, preset {args.preset}; '
           f'fitted on {len(fit)} samples of {len(np.unique(fit.setup))} setups*\n')
     print('| sigma | out-of-fold factor | test | tips within 2.5 sigma | rank correlation | '
-          'tip sigma median [mm] | tip error median [mm] |')
-    print('|---|---:|---|---:|---:|---:|---:|')
+          'tip sigma median [mm] | tip error median [mm] | per recording: p10 within, '
+          'recordings below 75 % |')
+    print('|---|---:|---|---:|---:|---:|---:|---:|')
+
+    def row(label: str, factor: str, name: str, sigma: np.ndarray) -> None:
+        ds = sets[name]
+        u = uncertainty_summary(outs[name][1], sigma, ds.points, ds.recording_keys())
+        rho = '–' if u['spearman'] is None else f"{u['spearman']:.2f}"
+        print(f"| {label} | {factor} | {name} | {100 * u['within_90']:.1f} % | "
+              f"{rho} | {u['tip_sigma_median_mm']:.1f} | {u['tip_error_median_mm']:.1f} | "
+              f"{100 * u['within_90_recording_p10']:.0f} %, {u['recordings_below_75']} of "
+              f"{u['recordings']} |")
+
+    if ShapeModel(args.model).has_sigma:
+        meta = json.loads(ShapeModel(args.model).metadata['uncertainty'])
+        factor = '/'.join(f'{f:.2f}' for f in meta.get('group_factors', [meta['factor']]))
+        for name in TESTS:
+            ds = sets[name]
+            packed = ShapeModel(args.model, intra_op_threads=args.threads).predict_recordings(
+                ds.spectra, ds.recording_keys(), ds.stamp_ns)
+            row("the file's own sigma", factor, name, packed[..., 3:])
     variants = [('per marker (steps 0)', UncertaintyConfig(steps=0))]
     variants += [(f'features, {k} components', UncertaintyConfig(inputs='features',
                                                                 components=int(k)))
@@ -93,20 +118,15 @@ def main() -> int:
         res = fit_uncertainty(proto, fit, cfg, outputs=fit_out,
                               groups=groups if 'per group' in label else None)
         factor = '/'.join(f'{f:.2f}' for f in res.group_factors)
-        for name in ('sessions of known setups', 'new setups'):
-            feats, pred = outs[name]
-            sigma = res.sigma(feats, pred)[..., None]
-            u = uncertainty_summary(pred, sigma, sets[name].points)
-            rho = '–' if u['spearman'] is None else f"{u['spearman']:.2f}"
-            print(f"| {label} | {factor} | {name} | {100 * u['within_90']:.1f} % | "
-                  f"{rho} | {u['tip_sigma_median_mm']:.1f} | {u['tip_error_median_mm']:.1f} |")
-    for name in ('sessions of known setups', 'new setups'):
+        for name in TESTS:
+            row(label, factor, name, res.sigma(*outs[name])[..., None])
+    for name in TESTS:
         truth = sets[name].points
         err = np.linalg.norm(outs[name][1][:, -1] - truth[:, -1], axis=-1)
         ok = np.isfinite(err) & np.isfinite(truth[:, -1]).all(axis=-1)
         rho = stats.spearmanr(bend_input(truth[ok])[:, 0], err[ok]).statistic
         print(f'| reference: the true tip\'s bend (reads the truth) | – | {name} | – | {rho:.2f} '
-              f'| – | {np.median(err[ok]) * 1e3:.1f} |')
+              f'| – | {np.median(err[ok]) * 1e3:.1f} | |')
     print(f'\nwall {time.perf_counter() - t0:.0f} s')
     return 0
 

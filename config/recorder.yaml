@@ -5,7 +5,7 @@
     output: ""                # "" = edgefbg_YYYY_MM_DD-HH_MM_SS in the working directory;
                               # the parent directory must exist (a missing one is refused)
     topics: ["/fbg/spectra", "/fbg/wavelengths", "/fbg/shape", "/fbg/path",
-             "/mocap/markers", "/diagnostics"]
+             "/mocap/markers", "/diagnostics", "/fbg/tip"]
     regex: ""                 # also record topics matching this, e.g. "/fbg/.*"
     compression: "zstd"       # MCAP chunk compression: zstd, lz4, none
     max_bag_size: 0           # bytes per .mcap before a new file; 0 = no split

@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 10200080796
+    nanoseconds: 13200399695
   starting_time:
-    nanoseconds_since_epoch: 1798086174646950268
-  message_count: 1662
+    nanoseconds_since_epoch: 1798156154741849847
+  message_count: 2080
   topics_with_message_count:
   - topic_metadata:
       name: /diagnostics
@@ -28,7 +28,7 @@ rosbag2_bagfile_information:
           nsec: 854775807
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
-    message_count: 61
+    message_count: 79
   - topic_metadata:
       name: /fbg/path
       type: nav_msgs/msg/Path
@@ -72,6 +72,28 @@ rosbag2_bagfile_information:
           nsec: 854775807
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_af0cc36d190e104d546d168d6b39df04fa4b4ccecf59cb4c9ed328d3d5004aa0
+    message_count: 400
+  - topic_metadata:
+      name: /fbg/tip
+      type: geometry_msgs/msg/PoseWithCovarianceStamped
+      serialization_format: cdr
+      offered_qos_profiles:
+      - history: unknown
+        depth: 0
+        reliability: reliable
+        durability: volatile
+        deadline:
+          sec: 9223372036
+          nsec: 854775807
+        lifespan:
+          sec: 9223372036
+          nsec: 854775807
+        liveliness: automatic
+        liveliness_lease_duration:
+          sec: 9223372036
+          nsec: 854775807
+        avoid_ros_namespace_conventions: false
+      type_description_hash: RIHS01_26432f9803e43727d3c8f668d1fdb3c630f548af631e2f4e31382371bfea3b6e
     message_count: 400
   - topic_metadata:
       name: /fbg/spectra
@@ -146,9 +168,9 @@ rosbag2_bagfile_information:
   files:
   - path: live_session703_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1798086174646950268
+      nanoseconds_since_epoch: 1798156154741849847
     duration:
-      nanoseconds: 10200080796
-    message_count: 1662
+      nanoseconds: 13200399695
+    message_count: 2080
   custom_data: null
   ros_distro: jazzy

@@ -107,7 +107,7 @@ def _evaluate_model(path: str, name: str, ds, desc: str, out: Path, batch: int,
         pred = smoothed(ds, pred, smoothing)
         info['smoothing_ms'] = smoothing.tau_ms
     checks = output_checks(pred, ds.spectra, getattr(model, 'metadata', None), sigma=sigma,
-                           truth=ds.points)
+                           truth=ds.points, recording=ds.recording_keys())
     write_report(out, name, pred, ds.points, info=info, checks=checks)
     print(f'{name}: {checks_line(checks)}')
     return _errors_of(out)

@@ -15,6 +15,7 @@ from edgefbg_ros.contract import MODEL_SIGMA_OUTPUT, SIGMA_90
 from edgefbg_ros.data.dataset.arrays import Dataset, concat_datasets
 from edgefbg_ros.data.dataset.load import load_dataset, save_dataset
 from edgefbg_ros.errors import DatasetError
+from edgefbg_ros.evaluate.output_checks import recording_coverage
 from edgefbg_ros.learn.calibrate.corrections import head_layer, weight_layers
 from edgefbg_ros.learn.calibrate.fit import CalibrationConfig, calibrate_file
 from edgefbg_ros.learn.uncertainty import (
@@ -132,6 +133,15 @@ def test_a_factor_per_group_holds_the_radius_on_each_kind_of_recording():
         fit_uncertainty(onnx.load(str(CNN)), ds, cfg, outputs=(feats, pred), groups=group[1:])
 
 
+def test_the_coverage_per_recording_says_which_recordings_the_radius_misses():
+    within = np.array([1, 1, 0, 0, 1, 1, 1, 1, 1, 0], bool)
+    keys = np.array([[0, 0]] * 4 + [[0, 1]] * 4 + [[1, 0]] * 2)
+    u = recording_coverage(within, keys)
+    assert u == {'recordings': 3, 'within_90_recording_min': 0.5,
+                 'within_90_recording_p10': pytest.approx(0.5), 'within_90_recording_median': 0.5,
+                 'recordings_below_75': 2}
+
+
 @pytest.fixture(scope='module')
 def recordings(tmp_path_factory):
     d = simulate_dataset('smooth', sessions=3, seconds=0.6, seed=11, setups=2)
@@ -164,6 +174,15 @@ def test_the_file_gains_points_sigma_and_keeps_its_points(tmp_path, recordings, 
     u = json.loads((tmp_path / 'report' / 'checks.json').read_text())['uncertainty']
     assert u['n'] == len(load_dataset(recordings)) and 0.5 < u['within_90'] <= 1.0
     assert u['tip_sigma_median_mm'] > 0
+    assert u['recordings'] == 6                                     # 2 setups x 3 sessions
+    assert (0.0 <= u['within_90_recording_min'] <= u['within_90_recording_p10']
+            <= u['within_90_recording_median'] <= 1.0)
+    grouped = tmp_path / 'grouped.onnx'            # one group per --data path
+    assert main(['uncertainty', '--model', str(CNN), '--data', str(recordings), str(recordings),
+                 '-o', str(grouped), '--steps', '0']) == 0
+    meta_g = json.loads(ShapeModel(grouped).metadata['uncertainty'])
+    assert len(meta_g['group_factors']) == 2 and meta_g['factor'] == max(meta_g['group_factors'])
+    assert meta_g['fit']['recordings'] == 12       # the same file twice: two groups' recordings
     again = tmp_path / 'again.onnx'                  # fitted again, reading the bend as well
     res = uncertainty_file(out, load_dataset(recordings), again, 'again',
                            UncertaintyConfig(steps=5, inputs='bend+features'))

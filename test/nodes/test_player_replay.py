@@ -51,8 +51,10 @@ from edgefbg_ros.contract import (
     TOPIC_MOCAP,
     TOPIC_SHAPE,
     TOPIC_SPECTRA,
+    TOPIC_TIP,
     TYPE_DIAGNOSTICS,
     TYPE_SHAPE,
+    TYPE_TIP,
 )
 from edgefbg_ros.data.bag import messages as m
 from edgefbg_ros.data.bag.reader import bag_topics, read_messages, read_metadata
@@ -142,7 +144,7 @@ def replays(model, request):
     if not BAGS:
         pytest.fail('bags/ holds no bag')
     out = {}
-    topics = {TOPIC_SHAPE: TYPE_SHAPE, TOPIC_DIAGNOSTICS: TYPE_DIAGNOSTICS}
+    topics = {TOPIC_SHAPE: TYPE_SHAPE, TOPIC_DIAGNOSTICS: TYPE_DIAGNOSTICS, TOPIC_TIP: TYPE_TIP}
     with ros_context() as ctx:
         col = Collector(ctx, topics, name='replay_collector')
         ex = make_executor(ctx, col)
@@ -263,6 +265,40 @@ def test_live_bag_shapes_are_what_the_replay_computes(replays, bag, model):
     assert recorded.keys() == replayed.keys()
     np.testing.assert_allclose(np.stack([replayed[s] for s in sorted(recorded)]),
                                np.stack([recorded[s] for s in sorted(recorded)]), atol=1e-5)
+
+
+def _tips_by_stamp(raws):
+    """``{stamp_ns: (tip position [3], position covariance [3, 3])}`` of /fbg/tip messages."""
+    out = {}
+    for raw in raws:
+        msg = m.deserialize(raw, TYPE_TIP)
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        p = msg.pose.pose.position
+        cov = np.asarray(msg.pose.covariance, float).reshape(6, 6)[:3, :3]
+        out[stamp] = (np.array([p.x, p.y, p.z]), cov)
+    return out
+
+
+TIPPED = [b for b in LIVE if TOPIC_TIP in bag_topics(b)]
+
+
+@pytest.mark.parametrize('bag', TIPPED,
+                         ids=[p.relative_to(REPO / 'bags').as_posix() for p in TIPPED])
+def test_live_bag_tips_and_their_covariance_are_what_the_replay_computes(replays, bag, model):
+    """A live bag of a model with a sigma holds one /fbg/tip per shape, at the shape's stamp
+    and tip, with the covariance the replay computes."""
+    recorded_id = _recorded_model_id(bag)
+    if recorded_id != ShapeModel(model).model_id:
+        pytest.skip(f'{bag.name} was recorded with model {recorded_id}, not {model.name}')
+    recorded = _tips_by_stamp(r.rawdata for r in read_messages(bag, [TOPIC_TIP]))
+    replayed = _tips_by_stamp(replays[bag][TOPIC_TIP])
+    shapes = _by_stamp(r.rawdata for r in read_messages(bag, [TOPIC_SHAPE]))
+    assert recorded.keys() == replayed.keys() == shapes.keys()
+    for stamp, (tip, cov) in recorded.items():
+        np.testing.assert_allclose(tip, shapes[stamp][-1], atol=1e-6)
+        np.testing.assert_allclose(replayed[stamp][0], tip, atol=1e-5)
+        np.testing.assert_allclose(replayed[stamp][1], cov, rtol=1e-4, atol=1e-12)
+        assert np.all(np.diag(cov) > 0)
 
 
 def _needs_shipped(model) -> None:

@@ -24,16 +24,17 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from edgefbg_ros.contract import TOPIC_TYPES, node_topic
+from edgefbg_ros.contract import TOPIC_TIP, TOPIC_TYPES, node_topic
 from edgefbg_ros.data.bag.format import BagError
 from edgefbg_ros.data.bag.writer import COMPRESSIONS, BagWriter
 from edgefbg_ros.data.dataset.session_bags import custom_data
 from edgefbg_ros.errors import ParameterError
 from edgefbg_ros.params import check_fields, doc
 
-DEFAULT_TOPICS = tuple(TOPIC_TYPES)
-"""docs/design.md §3: spectra, wavelengths, shape, path, mocap markers, diagnostics (the names
-bags store; :meth:`RecorderConfig.bag_names` says what is subscribed to)."""
+DEFAULT_TOPICS = (*TOPIC_TYPES, TOPIC_TIP)
+"""docs/design.md §3: spectra, wavelengths, shape, path, mocap markers, diagnostics, and the
+tip with its covariance where the model has a sigma (the names bags store;
+:meth:`RecorderConfig.bag_names` says what is subscribed to)."""
 UNKNOWN_ID = -1
 """``session``/``setup``/``sensor`` value that leaves the id out of the bag's metadata."""
 
