@@ -4,7 +4,9 @@ Two arms share one ``ShapeRegressor`` (the feature extractor and its regression 
 (1344) + Sigmoid -> Dense(63), or a curvature decoder after it). The similarity arm takes the
 Euclidean distance between the two feature vectors -> BatchNorm -> Dense(1) -> Sigmoid: near
 0 for close feature vectors (genuine pairs), near 1 for distant ones (imposters). Only one
-regression arm is exported.
+regression arm is exported. The arm may be a model of the recent past
+(``temporal.TemporalRegressor``): the pairs then compare the per-frame encoder's features, and
+``tasks.SiameseSequenceTask`` runs the arm's filter over each anchor's chunk.
 """
 
 from __future__ import annotations
@@ -19,9 +21,10 @@ from .train_config import ArchSpec
 class SiameseNet(nn.Module):
     """``(x_a, x_b) -> (y_a, y_b, similarity)`` with shared weights."""
 
-    def __init__(self, arch: ArchSpec, decoder: nn.Module | None = None):
+    def __init__(self, arch: ArchSpec, decoder: nn.Module | None = None,
+                 arm: ShapeRegressor | None = None):
         super().__init__()
-        self.arm = ShapeRegressor(arch, decoder)
+        self.arm = arm if arm is not None else ShapeRegressor(arch, decoder)
         self.similarity = nn.Sequential(nn.BatchNorm1d(1), nn.Linear(1, 1), nn.Sigmoid())
 
     def forward(self, x_a: torch.Tensor, x_b: torch.Tensor, partner_grad: bool = True):

@@ -79,14 +79,15 @@ class PlainTask(Task):
         return float(self.loss_fn(pred_val, self.yv))
 
 
-class SiameseTask(Task):
-    """Pairs of samples with the Eq. 2 loss.
+class Pairs:
+    """The pairs of a Siamese task: the training pool and the fixed validation pairs.
 
-    Validation pairs are labelled with the training thresholds and drawn once.
+    Validation pairs are labelled with the training thresholds and drawn once; a new training
+    stream (``refresh``) is labelled with the first thresholds too.
     """
 
-    def __init__(self, cfg: TrainConfig, x, y, xv, yv, train, val, decoder=None):
-        self.cfg, self.x, self.y, self.xv, self.yv = cfg, x, y, xv, yv
+    def __init__(self, cfg: TrainConfig, train, val, device):
+        self.cfg = cfg
         rng = np.random.default_rng([cfg.seed, 1])
         self.pool: PairPool = build_pairs(train.points, cfg.siamese, rng,
                                           groups=pair_groups(cfg.siamese, train))
@@ -94,13 +95,31 @@ class SiameseTask(Task):
                                groups=pair_groups(cfg.siamese, val))
         anchors = np.arange(len(val.points))
         partners, labels = val_pool.sample(anchors, rng)
-        dev = x.device
-        self.val_pairs = (torch.as_tensor(anchors, device=dev),
-                          torch.as_tensor(partners, device=dev),
-                          torch.as_tensor(labels, device=dev))
-        self.model = SiameseNet(cfg.arch, decoder)
+        self.val = tuple(torch.as_tensor(v, device=device) for v in (anchors, partners, labels))
         s = cfg.siamese
         self.kw = {'alpha': s.alpha, 'delta': s.delta, 'margin': s.margin}
+
+    def refresh(self, train, epoch: int) -> None:
+        """The pool of a new training stream."""
+        rng = np.random.default_rng([self.cfg.seed, 3, epoch])
+        self.pool = build_pairs(train.points, self.cfg.siamese, rng,
+                                (self.pool.low, self.pool.high),
+                                groups=pair_groups(self.cfg.siamese, train))
+
+
+class SiameseTask(Task):
+    """Pairs of samples with the Eq. 2 loss (:class:`Pairs`)."""
+
+    def __init__(self, cfg: TrainConfig, x, y, xv, yv, train, val, decoder=None):
+        self.cfg, self.x, self.y, self.xv, self.yv = cfg, x, y, xv, yv
+        self.pairs = Pairs(cfg, train, val, x.device)
+        self.val_pairs, self.kw = self.pairs.val, self.pairs.kw
+        self.model = SiameseNet(cfg.arch, decoder)
+
+    @property
+    def pool(self) -> PairPool:
+        """The training pairs."""
+        return self.pairs.pool
 
     def regressor(self) -> ShapeRegressor:
         """The regression arm (what is exported)."""
@@ -113,10 +132,7 @@ class SiameseTask(Task):
     def refresh(self, x, y, train, epoch: int) -> None:
         """Train on new samples from now on: their pairs, labelled with the first thresholds."""
         self.x, self.y = x, y
-        rng = np.random.default_rng([self.cfg.seed, 3, epoch])
-        self.pool = build_pairs(train.points, self.cfg.siamese, rng,
-                                (self.pool.low, self.pool.high),
-                                groups=pair_groups(self.cfg.siamese, train))
+        self.pairs.refresh(train, epoch)
 
     def batches(self, epoch: int):
         """(anchor, partner, label) batches of one epoch."""
@@ -166,10 +182,10 @@ class SequenceTask(PlainTask):
         self.val_runs = dataset_runs(val, cfg.temporal.reset_after_ms)
 
     def train_mode(self) -> None:
-        """Training mode; BatchNorm keeps its running statistics with ``freeze_norm``."""
+        """Training mode; the arm's BatchNorm keeps its statistics with ``freeze_norm``."""
         super().train_mode()
         if self.cfg.temporal.freeze_norm:
-            for m in self.model.modules():
+            for m in self.regressor().modules():
                 if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
                     m.eval()
 
@@ -204,14 +220,99 @@ class SequenceTask(PlainTask):
         return predict_runs(reg, xv, self.val_runs, reg.temporal.past)
 
 
+class SiameseSequenceTask(SequenceTask):
+    """The Eq. 2 loss for a model of the recent past, on chunks of consecutive frames.
+
+    Each frame is paired with a partner from the pool (:class:`Pairs`, the same pairs as
+    `SiameseTask`). The contrastive term compares the per-frame encoder's features of a frame
+    and its partner (the encoder is what the pairs shape, as in the 3-spectra network); the
+    anchor's
+    regression is the arm's over its chunk (the filter reads the chunk's past frames, as in
+    :class:`SequenceTask`), the partner's is the arm's on the partner alone (no past: the
+    prediction right after a state reset, docs/design.md §4). The validation predictions run
+    along the runs; the validation loss is Eq. 2 over the fixed validation pairs with those
+    predictions for the anchors.
+    """
+
+    def __init__(self, cfg: TrainConfig, x, y, xv, yv, train, val, decoder=None):
+        super().__init__(cfg, x, y, xv, yv, train, val, decoder)
+        self.pairs = Pairs(cfg, train, val, x.device)
+        self.model = SiameseNet(cfg.arch, arm=self.model)
+
+    def regressor(self) -> ShapeRegressor:
+        """The regression arm (what is exported)."""
+        return self.model.arm
+
+    def stats(self) -> dict:
+        """Runs and pair statistics for ``result.json``."""
+        return super().stats() | {'pairs': self.pairs.pool.stats()}
+
+    def refresh(self, x, y, train, epoch: int) -> None:
+        """Train on new samples from now on: their runs and pairs."""
+        super().refresh(x, y, train, epoch)
+        self.pairs.refresh(train, epoch)
+
+    def batches(self, epoch: int):
+        """(chunks ``[B, chunk]``, each frame's partner and label) batches of one epoch."""
+        rng = np.random.default_rng([self.cfg.seed, 5, epoch])
+        for (part,) in super().batches(epoch):
+            real = (part >= 0).cpu().numpy()
+            partner = np.full(real.shape, -1, np.int64)
+            label = np.zeros(real.shape, np.float32)
+            partner[real], label[real] = self.pairs.pool.sample(part.cpu().numpy()[real], rng)
+            dev = part.device
+            yield part, torch.as_tensor(partner, device=dev), torch.as_tensor(label, device=dev)
+
+    def _alone(self, f: torch.Tensor) -> torch.Tensor:
+        """The arm's output for frames without a past, from their features ``[N, D]``."""
+        arm = self.model.arm
+        return arm.output(arm.temporal(f.unsqueeze(1)).squeeze(1))
+
+    def _partner_loss(self, f_a, y_a, t_a, xb, t_b, label) -> torch.Tensor:
+        """Eq. 2 from the anchors' features and outputs and the partners' inputs."""
+        arm = self.model.arm
+        with torch.set_grad_enabled(self.cfg.siamese.partner_grad and torch.is_grad_enabled()):
+            f_b = arm.features(xb)
+            y_b = self._alone(f_b)
+        distance = torch.linalg.vector_norm(f_a - f_b, dim=1, keepdim=True)
+        s = self.model.similarity(distance).squeeze(1)
+        return siamese_loss(s.float(), label, y_a.float(), t_a, y_b.float(), t_b,
+                            **self.pairs.kw)
+
+    def loss(self, part, partner, label) -> torch.Tensor:
+        """Eq. 2 over every real frame of a batch of chunks."""
+        arm = self.model.arm
+        b, length = part.shape
+        f = arm.features(self.x[part.clamp_min(0)].flatten(0, 1)).view(b, length, -1)
+        y = arm.output(arm.temporal(f).flatten(0, 1)).view(b, length, -1)
+        real = part >= 0
+        a, p = part[real], partner[real]
+        return self._partner_loss(f[real], y[real], self.y[a], self.x[p], self.y[p], label[real])
+
+    def val_loss(self, pred_val: torch.Tensor) -> float:
+        """Eq. 2 over the fixed validation pairs, the anchors predicted along their runs."""
+        a, b, t = self.pairs.val
+        total = 0.0
+        with torch.no_grad():
+            for k in range(0, len(a), VAL_BATCH):
+                sl = slice(k, k + VAL_BATCH)
+                f_a = self.model.arm.features(self.xv[a[sl]])
+                total += float(self._partner_loss(f_a, pred_val[a[sl]], self.yv[a[sl]],
+                                                  self.xv[b[sl]], self.yv[b[sl]], t[sl])
+                               ) * len(a[sl])
+        return total / max(len(a), 1)
+
+
 def make_task(cfg: TrainConfig, x, y, xv, yv, train, val, decoder=None):
     """The task of ``cfg.model`` on scaled tensors ``x, y`` (train) and ``xv, yv`` (val).
 
     ``decoder`` (``integrator.CurvatureDecoder``) ends the regressor for the curvature target;
-    ``cfg.temporal`` with more than one frame makes it a model of the recent past.
+    ``cfg.temporal`` with more than one frame makes it a model of the recent past (the
+    Siamese one: :class:`SiameseSequenceTask`).
     """
     if cfg.temporal.enabled:
-        return SequenceTask(cfg, x, y, xv, yv, train, val, decoder)
+        task = SiameseSequenceTask if cfg.model == 'siamese' else SequenceTask
+        return task(cfg, x, y, xv, yv, train, val, decoder)
     if cfg.model == 'siamese':
         return SiameseTask(cfg, x, y, xv, yv, train, val, decoder)
     return PlainTask(cfg, x, y, xv, yv, decoder)

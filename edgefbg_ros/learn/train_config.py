@@ -430,8 +430,6 @@ class TrainConfig:
         self.arch.validate()
         self.curvature.validate()
         self.temporal.validate()
-        if self.temporal.enabled and self.model != 'cnn':
-            raise ConfigError(f'temporal.frames > 1 trains model cnn only, not {self.model!r}')
         return self
 
     def to_dict(self) -> dict[str, Any]:

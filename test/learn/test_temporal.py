@@ -12,7 +12,7 @@ import onnxruntime as ort
 import pytest
 import torch
 from helpers_contract import assert_honours_contract
-from helpers_learn import twisted
+from helpers_learn import synthetic_dataset, twisted
 
 from edgefbg_ros.data.dataset.load import save_dataset
 from edgefbg_ros.data.dataset.splits import split_indices
@@ -205,9 +205,34 @@ def _calibrate_and_uncertainty_run_it_along_recordings(onnx_path, recordings, tm
     assert_honours_contract('model', tmp_path / 'sigma.onnx')
 
 
-def test_a_temporal_siamese_is_refused():
+@pytest.mark.parametrize('partner_grad', [True, False])
+def test_a_siamese_model_of_the_recent_past_trains_on_pairs_and_exports_its_state(
+        tmp_path, partner_grad):
+    """The Siamese arm on chunks: every frame paired (the pool's statistics in the run), the
+    similarity head learns, and the exported arm steps its state like the chunked torch
+    predictions (docs/design.md §4)."""
+    ds = synthetic_dataset(600, sessions=6, seed=4)
+    train, val = ds.subset(np.arange(400)), ds.subset(np.arange(400, 600))
     cfg = preset('tiny')
-    cfg.model = 'siamese'
-    cfg.temporal = dataclasses.replace(cfg.temporal, frames=3)
-    with pytest.raises(ValueError, match='temporal'):
-        cfg.validate()
+    cfg.model, cfg.epochs, cfg.batch_size = 'siamese', 2, 32
+    cfg.siamese.partner_grad = partner_grad
+    cfg.temporal = dataclasses.replace(cfg.temporal, frames=3, chunk=8)
+    res = fit(cfg, train, val, run_dir=tmp_path / 'run', progress=False)
+    arm = res.model.regressor
+    assert isinstance(arm, TemporalRegressor)
+    assert res.info['runs'] == {'train': 4, 'val': 2} and res.info['pairs']['genuine_per_sample']
+    assert all(np.isfinite(h['val_loss']) for h in res.history)
+    assert arm.temporal.weight[:, :-1].abs().max() > 0                     # it learned a past
+    onnx_path = export_onnx(res, tmp_path / 'siamese_temporal.onnx')
+    sess = ort.InferenceSession(str(onnx_path), providers=['CPUExecutionProvider'])
+    assert [i.name for i in sess.get_inputs()] == ['spectra', 'state_past']
+    want = predict_dataset(res.model, val)
+    state = np.zeros((1, *arm.state_shape), np.float32)
+    got = np.zeros_like(want)
+    for i in np.argsort(val.stamp_ns, kind='stable'):
+        if i in (0, 100):                                   # each session from a reset
+            state[:] = 0.0
+        y, state = sess.run(None, {'spectra': val.spectra[i:i + 1], 'state_past': state})
+        got[i] = y[0]
+    assert np.abs(got - want).max() * 1e3 < 1e-2
+    assert_honours_contract('model', onnx_path)
