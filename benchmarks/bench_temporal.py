@@ -136,29 +136,44 @@ def frame_cost_ms(path: Path, frames: int = 400) -> float:
     return 1e3 * float(np.median(times[20:]))
 
 
-def main() -> int:
-    args = parser().parse_args()
-    t0 = time.time()
-    val = validation_set(args)
-    files = {'shipped (3 spectra)': Path(args.base)}
-    files['3 spectra, continued'] = train_arm(args, 'plain', val)
-
-    def temporal(config):
-        config.temporal = dataclasses.replace(config.temporal, frames=args.frames)
-
-    files[f'{args.frames} frames, continued'] = train_arm(args, 'temporal', val, temporal)
-    smooth_name = f'3 spectra, continued, smoothing_ms {args.smooth_ms:g}'
+def column_errors(files: dict[str, Path], preset: str, quick: bool,
+                  smooth: tuple[str, str, float] | None = None
+                  ) -> dict[str, dict[str, np.ndarray]]:
+    """``{column: {name: tip errors [mm]}}`` of each file on the test recordings, run as
+    ``infer`` runs it; ``smooth`` = (file name, row name, tau ms): that file's predictions
+    through the node's low-pass as one more row."""
     errors: dict[str, dict[str, np.ndarray]] = {}
-    for col, d in test_sets(args.preset, args.quick).items():
+    for col, d in test_sets(preset, quick).items():
         ds = as_dataset(d, 'bench_temporal')
         errors[col] = {}
         for name, path in files.items():
             pred = predict(ShapeModel(path), ds.spectra, recordings=ds.recording_keys(),
                            stamps=ds.stamp_ns)
             errors[col][name] = tip_errors(pred, d['truth_points'])
-            if name == '3 spectra, continued':
-                smooth = smoothed(ds, pred, SmoothingConfig(tau_ms=args.smooth_ms))
-                errors[col][smooth_name] = tip_errors(smooth, d['truth_points'])
+            if smooth is not None and name == smooth[0]:
+                low = smoothed(ds, pred, SmoothingConfig(tau_ms=smooth[2]))
+                errors[col][smooth[1]] = tip_errors(low, d['truth_points'])
+    return errors
+
+
+def with_frames(frames: int):
+    """A `train_arm` edit: the network with a causal filter over ``frames`` frames."""
+    def edit(config):
+        config.temporal = dataclasses.replace(config.temporal, frames=frames)
+    return edit
+
+
+def main() -> int:
+    args = parser().parse_args()
+    t0 = time.time()
+    val = validation_set(args)
+    files = {'shipped (3 spectra)': Path(args.base)}
+    files['3 spectra, continued'] = train_arm(args, 'plain', val)
+    files[f'{args.frames} frames, continued'] = train_arm(args, 'temporal', val,
+                                                          with_frames(args.frames))
+    smooth_name = f'3 spectra, continued, smoothing_ms {args.smooth_ms:g}'
+    errors = column_errors(files, args.preset, args.quick,
+                           ('3 spectra, continued', smooth_name, args.smooth_ms))
     costs = {name: frame_cost_ms(path) for name, path in files.items()
              if name != 'shipped (3 spectra)'}
 
