@@ -29,26 +29,22 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_references as br  # noqa: E402
-from bench_tables import as_dataset, print_tukey, tip_errors  # noqa: E402
 from bench_temporal import (  # noqa: E402
     COLUMNS,
     add_arm_options,
-    test_sets,
+    cells,
+    column_errors,
+    print_tukeys,
+    run_summary,
     train_arm,
     validation_set,
 )
-
-from edgefbg_ros.evaluate.predictors import predict  # noqa: E402
-from edgefbg_ros.runtime.onnx_model import ShapeModel  # noqa: E402
 
 SHIPPED = 'shipped (spline)'
 
@@ -71,13 +67,7 @@ def main() -> int:
             config.curvature = dataclasses.replace(config.curvature, prior='pca', components=c)
         name = f'pca {c}, continued'
         files[name], runs[name] = train_arm(args, f'pca{c}', val, prior), f'pca{c}'
-    errors: dict[str, dict[str, np.ndarray]] = {}
-    for col, d in test_sets(args.preset, args.quick).items():
-        ds = as_dataset(d, 'bench_prior')
-        errors[col] = {name: tip_errors(predict(ShapeModel(path), ds.spectra,
-                                                recordings=ds.recording_keys(),
-                                                stamps=ds.stamp_ns), d['truth_points'])
-                       for name, path in files.items()}
+    errors = column_errors(files, args.preset, args.quick)
 
     print(f'*{br.stamp()}; `bench_prior.py --preset {args.preset} --epochs {args.epochs} '
           f'--minutes {args.minutes:g} --lr {args.lr:g} --components '
@@ -86,21 +76,16 @@ def main() -> int:
     print('| model | ' + ' | '.join(COLUMNS) + ' |')
     print('|---|' + '---:|' * len(COLUMNS))
     for name in files:
-        cells = [f'{np.median(errors[c][name]):.1f} ({np.mean(errors[c][name]):.1f})'
-                 for c in COLUMNS]
-        print(f'| {name} | ' + ' | '.join(cells) + ' |')
+        print(f'| {name} | ' + ' | '.join(cells(errors, name)) + ' |')
     print()
     for name, run in runs.items():
-        info = json.loads((out / run / 'result.json').read_text())
-        history = (out / run / 'history.csv').read_text().splitlines()
+        summary, info = run_summary(out, run)
         prior = info.get('shape_prior')
         kept = (f'; the prior keeps {100 * prior["explained"]:.3f} % of the training shapes\' '
                 f'variance (markers\' metric), fields fitted to {prior["field_fit_rms_mm"]:.2f} '
                 f'mm RMS on {prior["shapes"]} shapes' if prior else '')
-        print(f'- {name}: {info.get("wall_s", float("nan")):.0f} s, {len(history) - 1} epochs, '
-              f'best epoch {info.get("best_epoch")}{kept}')
-    for col in COLUMNS:
-        print_tukey({k: v for k, v in errors[col].items() if k != SHIPPED}, label=col)
+        print(f'- {name}: {summary}{kept}')
+    print_tukeys(errors, SHIPPED)
     return 0
 
 

@@ -22,17 +22,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_references as br  # noqa: E402
 import bench_temporal as bt  # noqa: E402
-from bench_tables import print_tukey  # noqa: E402
 
 from edgefbg_ros.learn.train_config import GENUINE_FROM  # noqa: E402
 
@@ -73,18 +69,11 @@ def main() -> int:
     print('| model | ' + ' | '.join(bt.COLUMNS) + ' |')
     print('|---|' + '---:|' * len(bt.COLUMNS))
     for name in files:
-        cells = [f'{np.median(errors[c][name]):.1f} ({np.mean(errors[c][name]):.1f})'
-                 for c in bt.COLUMNS]
-        print(f'| {name} | ' + ' | '.join(cells) + ' |')
+        print(f'| {name} | ' + ' | '.join(bt.cells(errors, name)) + ' |')
     print()
     for name in ('plain_temporal', 'siamese_temporal'):
-        info = json.loads((Path(args.out) / name / 'result.json').read_text())
-        history = (Path(args.out) / name / 'history.csv').read_text().splitlines()
-        print(f'- training {name}: {info.get("wall_s", float("nan")):.0f} s, '
-              f'{len(history) - 1} epochs, best epoch {info.get("best_epoch")}')
-    for col in bt.COLUMNS:
-        print_tukey({k: v for k, v in errors[col].items() if k != 'shipped (3 spectra)'},
-                    label=col)
+        print(f'- training {name}: {bt.run_summary(Path(args.out), name)[0]}')
+    bt.print_tukeys(errors, 'shipped (3 spectra)')
     return 0
 
 

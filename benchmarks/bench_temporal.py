@@ -156,6 +156,26 @@ def column_errors(files: dict[str, Path], preset: str, quick: bool,
     return errors
 
 
+def cells(errors: dict[str, dict[str, np.ndarray]], name: str) -> list[str]:
+    """The table cells of row ``name``: tip median (mean) per column of `COLUMNS`."""
+    return [f'{np.median(errors[c][name]):.1f} ({np.mean(errors[c][name]):.1f})'
+            for c in COLUMNS]
+
+
+def run_summary(out: Path, run: str) -> tuple[str, dict]:
+    """``'W s, E epochs, best epoch B'`` of the training run ``out/run``, and its result.json."""
+    info = json.loads((out / run / 'result.json').read_text())
+    history = (out / run / 'history.csv').read_text().splitlines()
+    return (f'{info.get("wall_s", float("nan")):.0f} s, {len(history) - 1} epochs, '
+            f'best epoch {info.get("best_epoch")}', info)
+
+
+def print_tukeys(errors: dict[str, dict[str, np.ndarray]], leave_out: str) -> None:
+    """Tukey's HSD per column between every row but ``leave_out`` (the file they continue)."""
+    for col in COLUMNS:
+        print_tukey({k: v for k, v in errors[col].items() if k != leave_out}, label=col)
+
+
 def with_frames(frames: int):
     """A `train_arm` edit: the network with a causal filter over ``frames`` frames."""
     def edit(config):
@@ -185,20 +205,14 @@ def main() -> int:
     print('| model | ' + ' | '.join(COLUMNS) + ' | ms per frame (batch 1, 1 thread) |')
     print('|---|' + '---:|' * (len(COLUMNS) + 1))
     for name in rows:
-        cells = [f'{np.median(errors[c][name]):.1f} ({np.mean(errors[c][name]):.1f})'
-                 for c in COLUMNS]
+        row = cells(errors, name)
         cost = costs.get(name.replace(f', smoothing_ms {args.smooth_ms:g}', ''))
-        cells.append(f'{cost:.2f}' if cost is not None and 'smoothing' not in name else '')
-        print(f'| {name} | ' + ' | '.join(cells) + ' |')
+        row.append(f'{cost:.2f}' if cost is not None and 'smoothing' not in name else '')
+        print(f'| {name} | ' + ' | '.join(row) + ' |')
     print()
     for name in ('plain', 'temporal'):
-        info = json.loads((Path(args.out) / name / 'result.json').read_text())
-        history = (Path(args.out) / name / 'history.csv').read_text().splitlines()
-        print(f'- training {name}: {info.get("wall_s", float("nan")):.0f} s, '
-              f'{len(history) - 1} epochs, best epoch {info.get("best_epoch")}')
-    for col in COLUMNS:
-        print_tukey({k: v for k, v in errors[col].items() if k != 'shipped (3 spectra)'},
-                    label=col)
+        print(f'- training {name}: {run_summary(Path(args.out), name)[0]}')
+    print_tukeys(errors, 'shipped (3 spectra)')
     return 0
 
 

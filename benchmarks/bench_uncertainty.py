@@ -99,13 +99,13 @@ def main() -> int:
               f"{100 * u['within_90_recording_p10']:.0f} %, {u['recordings_below_75']} of "
               f"{u['recordings']} |")
 
-    if ShapeModel(args.model).has_sigma:
-        meta = json.loads(ShapeModel(args.model).metadata['uncertainty'])
+    shipped = ShapeModel(args.model, intra_op_threads=args.threads)
+    if shipped.has_sigma:
+        meta = json.loads(shipped.metadata['uncertainty'])
         factor = '/'.join(f'{f:.2f}' for f in meta.get('group_factors', [meta['factor']]))
         for name in TESTS:
             ds = sets[name]
-            packed = ShapeModel(args.model, intra_op_threads=args.threads).predict_recordings(
-                ds.spectra, ds.recording_keys(), ds.stamp_ns)
+            packed = shipped.predict_recordings(ds.spectra, ds.recording_keys(), ds.stamp_ns)
             row("the file's own sigma", factor, name, packed[..., 3:])
     variants = [('per marker (steps 0)', UncertaintyConfig(steps=0))]
     variants += [(f'features, {k} components', UncertaintyConfig(inputs='features',

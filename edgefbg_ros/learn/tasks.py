@@ -113,13 +113,7 @@ class SiameseTask(Task):
     def __init__(self, cfg: TrainConfig, x, y, xv, yv, train, val, decoder=None):
         self.cfg, self.x, self.y, self.xv, self.yv = cfg, x, y, xv, yv
         self.pairs = Pairs(cfg, train, val, x.device)
-        self.val_pairs, self.kw = self.pairs.val, self.pairs.kw
         self.model = SiameseNet(cfg.arch, decoder)
-
-    @property
-    def pool(self) -> PairPool:
-        """The training pairs."""
-        return self.pairs.pool
 
     def regressor(self) -> ShapeRegressor:
         """The regression arm (what is exported)."""
@@ -127,7 +121,7 @@ class SiameseTask(Task):
 
     def stats(self) -> dict:
         """Pair statistics for ``result.json``."""
-        return {'pairs': self.pool.stats()}
+        return {'pairs': self.pairs.pool.stats()}
 
     def refresh(self, x, y, train, epoch: int) -> None:
         """Train on new samples from now on: their pairs, labelled with the first thresholds."""
@@ -138,7 +132,7 @@ class SiameseTask(Task):
         """(anchor, partner, label) batches of one epoch."""
         rng = np.random.default_rng([self.cfg.seed, 2, epoch])
         anchors = rng.permutation(len(self.x))
-        partners, labels = self.pool.sample(anchors, rng)
+        partners, labels = self.pairs.pool.sample(anchors, rng)
         dev = self.x.device
         a, b = torch.as_tensor(anchors, device=dev), torch.as_tensor(partners, device=dev)
         t = torch.as_tensor(labels, device=dev)
@@ -150,7 +144,7 @@ class SiameseTask(Task):
     def _pair_loss(self, x, y, a, b, t) -> torch.Tensor:
         grad = self.cfg.siamese.partner_grad or not torch.is_grad_enabled()
         ya, yb, s = (v.float() for v in self.model(x[a], x[b], grad))
-        return siamese_loss(s, t, ya, y[a], yb, y[b], **self.kw)
+        return siamese_loss(s, t, ya, y[a], yb, y[b], **self.pairs.kw)
 
     def loss(self, a, b, t) -> torch.Tensor:
         """Eq. 2 loss of one batch of pairs."""
@@ -158,7 +152,7 @@ class SiameseTask(Task):
 
     def val_loss(self, pred_val: torch.Tensor) -> float:
         """Eq. 2 loss over the fixed validation pairs."""
-        a, b, t = self.val_pairs
+        a, b, t = self.pairs.val
         total, n = 0.0, 0
         for k in range(0, len(a), 512):
             sl = slice(k, k + 512)

@@ -330,11 +330,6 @@ class UncertaintyResult:
         return s * self.factor
 
 
-def recording_ids(ds) -> np.ndarray:
-    """One integer per sample naming its recording (sensor, setup and session together)."""
-    return np.unique(ds.recording_keys(), axis=0, return_inverse=True)[1].ravel()
-
-
 def recording_folds(recording: np.ndarray, folds: int, seed: int,
                     groups: np.ndarray | None = None) -> np.ndarray:
     """``[N]`` fold of each sample: its recording's, recordings dealt to ``folds`` at random.
@@ -418,7 +413,7 @@ def fit_uncertainty(proto: onnx.ModelProto, ds, config: UncertaintyConfig | None
     if groups.shape != (len(ds),):
         raise DatasetError(f'groups: one per sample ({len(ds)}), got shape {groups.shape}')
     # two groups' files may reuse (sensor, setup, session): a recording is one of a group
-    recording = np.unique(np.stack([recording_ids(ds), groups], axis=1), axis=0,
+    recording = np.unique(np.column_stack([ds.recording_keys(), groups]), axis=0,
                           return_inverse=True)[1].ravel()
     fold = recording_folds(recording, cfg.folds, cfg.seed, groups)
     folds = int(fold.max()) + 1
