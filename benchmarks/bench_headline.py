@@ -1,16 +1,17 @@
 """Headline table (issue 35 item 4): what to expect on a real fiber, in one run.
 
-Rows: the shipped model (``contract.SHIPPED_MODEL``); the classical mode-field method fitted
-as a user would, on recordings with mocap of the known setups (``bench_transfer``'s known
-set: setups 0-23, 2 x 2 s, seed 31; the new setups after calibration: on the same seconds
-``edgefbg calibrate`` gets); and two references of ``bench_references`` (the spline plane
-oracle from the true planes; the prior-aware linear map from the planes an efficient
-estimator reads from 3 spectra, Cramér–Rao noise), which read the twin's truth and are no
-bounds. Columns, for each shape prior (the realistic ``shapes.REAL_LIKE``, the twin's default,
-preset ``paper``: the headline; the smooth ``shapes.SMOOTH``, preset ``smooth``, the default
-until 2026-12-24: continuity with the figures so far; the shipped model trained on the smooth
-one, and the classical method and the references' maps are fitted on recordings of the
-column's prior):
+Rows: the shipped model (``contract.SHIPPED_MODEL``; ``--models NAME=FILE ...`` for other or
+more model files, each a row, with Tukey's HSD between them per column); the classical
+mode-field method fitted as a user would, on recordings with mocap of the known setups
+(``bench_transfer``'s known set: setups 0-23, 2 x 2 s, seed 31; the new setups after
+calibration: on the same seconds ``edgefbg calibrate`` gets); and two references of
+``bench_references`` (the spline plane oracle from the true planes; the prior-aware linear map
+from the planes an efficient estimator reads from 3 spectra, Cramér–Rao noise), which read the
+twin's truth and are no bounds. Columns, for each shape prior (the realistic
+``shapes.REAL_LIKE``, the twin's default, preset ``paper``: the headline; the smooth
+``shapes.SMOOTH``, preset ``smooth``, the default until 2026-12-24: continuity with the figures
+so far; the shipped model trained on the smooth one, and the classical method and the
+references' maps are fitted on recordings of the column's prior):
 
 - never-seen recordings of the known setups 0-23 (2 x 0.55 s each, seed 7);
 - never-seen setups 24-35 (4 x 5 s, seed 4242), uncalibrated;
@@ -21,7 +22,10 @@ column's prior):
 - setup 0 driven by the shapes of both whole vendored real recordings (``sim/real_shapes``);
 - the first column's recordings at twice the read-out noise (``bench_noise``'s k = 2).
 
-Tip median [mm] (in brackets the interquartile range) against the twin's noise-free markers,
+A model of the recent past (docs/design.md §4, a state) runs each recording frame by frame
+in stamp order from zero states, as ``infer`` runs a stream (``evaluate.predictors.predict``);
+the calibrated column as ``bench_transfer`` runs it. Tip median [mm] (in brackets the
+interquartile range) against the twin's noise-free markers,
 except the calibrated column, which ``bench_transfer`` scores against the recorded markers
 (what a user has). The model and classical rows see only spectra (and, to be fitted, the
 recorded markers); the references' recordings are ``bench_references``' draws of the same
@@ -29,6 +33,7 @@ setups and seeds (every 10th frame after a 30-frame window; the 0.55-s recording
 Prints a stamped markdown table.
 
     .venv/bin/python benchmarks/bench_headline.py [--quick] [--calibrated-setups 1]
+        [--models "shipped model=models/edgefbg_siamese.onnx" temporal=FILE.onnx]
 """
 
 from __future__ import annotations
@@ -45,11 +50,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_noise  # noqa: E402
 import bench_references as br  # noqa: E402
 import bench_transfer  # noqa: E402
-from bench_tables import as_dataset  # noqa: E402
+from bench_tables import as_dataset, named_models, print_tukey  # noqa: E402
 
 from edgefbg_ros.baselines import fit_baseline  # noqa: E402
 from edgefbg_ros.contract import SHIPPED_MODEL  # noqa: E402
 from edgefbg_ros.evaluate import references as ref  # noqa: E402
+from edgefbg_ros.evaluate.predictors import predict  # noqa: E402
 from edgefbg_ros.runtime.onnx_model import ShapeModel  # noqa: E402
 from edgefbg_ros.sim import simulate_dataset  # noqa: E402
 from edgefbg_ros.sim.presets import get_preset  # noqa: E402
@@ -64,16 +70,16 @@ MODEL, CLASSICAL = 'shipped model', 'classical mode-field'
 REFS = (('spline plane oracle, true planes', br.ORACLES[0], br.TRUE),
         ('prior-aware linear, planes from 3 spectra (CRB noise)', br.ORACLES[1],
          br.SETTINGS[0][0]))
-ROWS = (MODEL, CLASSICAL) + tuple(r[0] for r in REFS)
+REF_ROWS = (CLASSICAL,) + tuple(r[0] for r in REFS)
 
 
-def scored_sets(preset: str, quick: bool,
-                cache: dict) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """(spectra samples, noise-free markers) of each column but the calibrated one; the
-    real-shape recordings once (the shapes, not the prior, drive them)."""
+def scored_sets(preset: str, quick: bool, cache: dict) -> dict[str, tuple[np.ndarray, ...]]:
+    """(spectra samples, noise-free markers, recording ids, stamps ns) of each column but the
+    calibrated one; the real-shape recordings once (the shapes, not the prior, drive them)."""
     def sim(**kw):
         d = simulate_dataset(preset, **kw)
-        return d['spectra'], d['truth_points']
+        keys = as_dataset(d, 'bench_headline').recording_keys()
+        return d['spectra'], d['truth_points'], keys, d['stamp_ns']
     real = [lab for name in br.REAL[:1 if quick else 2] for lab in load_real_labels(name)]
     sets = {
         'sessions': sim(sessions=1 if quick else 2, seconds=0.55, seed=7, setups=4 if quick
@@ -85,8 +91,12 @@ def scored_sets(preset: str, quick: bool,
     if 'real' not in cache:
         cache['real'] = sim(sessions=1, seconds=20.0 if quick else 1e4, seed=7, real_shapes=real)
     sets['real shapes'] = cache['real']
-    noisy = [(bench_noise.samples(e + 2.0 * (r - e)), t) for e, r, t in bench_noise.recordings(
-        preset, 4 if quick else 24, 1 if quick else 2, 0.55, 7)]
+    noisy = []
+    for k, (e, r, t) in enumerate(bench_noise.recordings(preset, 4 if quick else 24,
+                                                         1 if quick else 2, 0.55, 7)):
+        x = bench_noise.samples(e + 2.0 * (r - e))
+        period_ns = int(round(1e9 / bench_noise.RATE_HZ))
+        noisy.append((x, t, np.full(len(x), k), period_ns * np.arange(len(x), dtype=np.int64)))
     sets[NOISY] = tuple(np.concatenate(parts) for parts in zip(*noisy))
     return sets
 
@@ -96,25 +106,29 @@ def tip(pred: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return 1e3 * np.linalg.norm(pred[:, -1] - truth[:, -1], axis=-1)
 
 
-def user_rows(preset: str, model: ShapeModel, args,
+def user_rows(preset: str, models: dict[str, ShapeModel], args,
               cache: dict) -> dict[str, dict[str, np.ndarray]]:
-    """``{column: {row: tip errors}}`` of the shipped model and the classical method."""
+    """``{column: {row: tip errors}}`` of the model files and the classical method."""
     known = simulate_dataset(preset, sessions=2, seconds=2.0, seed=31,
                              setups=4 if args.quick else 24)
     classical = fit_baseline('modefield', as_dataset(known, 'bench_headline'))
     out = {}
-    for col, (x, truth) in scored_sets(preset, args.quick, cache).items():
-        out[col] = {MODEL: tip(model.predict(x), truth),
-                    CLASSICAL: tip(classical.predict(x), truth)}
+    for col, (x, truth, rec, stamps) in scored_sets(preset, args.quick, cache).items():
+        out[col] = {name: tip(predict(m, x, recordings=rec, stamps=stamps), truth)
+                    for name, m in models.items()}
+        out[col][CLASSICAL] = tip(classical.predict(x), truth)
+    names = {f'm{i}': name for i, name in enumerate(models)}
     targs = bench_transfer.parser().parse_args(
-        ['--models', f'shipped={model.path}', '--lengths', '30',
+        ['--models', *(f'{key}={models[name].path}' for key, name in names.items()),
+         '--lengths', '30',
          '--new-setups', *map(str, range(24, 24 + args.calibrated_setups)),
          '--test-seconds', str(args.test_seconds), '--known-setups', '1',
          '--known-sessions', '1', '--steps', str(args.steps), '--threads', '2',
          '--preset', preset])
     errs, rows = bench_transfer.transfer_errors(targs)
-    out[CALIBRATE] = {MODEL: np.concatenate(errs[rows['shipped'][0]][30.0]),
-                      CLASSICAL: np.concatenate(errs['classical (b)'][30.0])}
+    out[CALIBRATE] = {name: np.concatenate(errs[rows[key][0]][30.0])
+                      for key, name in names.items()}
+    out[CALIBRATE][CLASSICAL] = np.concatenate(errs['classical (b)'][30.0])
     return out
 
 
@@ -165,24 +179,29 @@ def main() -> int:
     ap.add_argument('--steps', type=int, default=None,
                     help='calibration steps (default bench_transfer\'s 200; 40 with --quick)')
     ap.add_argument('--seed', type=int, default=0, help='seed of the references\' noise draws')
+    ap.add_argument('--models', nargs='+', default=[f'{MODEL}={br.REPO / SHIPPED_MODEL}'],
+                    metavar='NAME=MODEL.onnx', help='the model rows (default: the shipped file)')
     args = ap.parse_args()
     args.calibrated_setups = args.calibrated_setups or 1
     args.test_seconds = args.test_seconds or (3.0 if args.quick else 10.0)
     args.steps = args.steps or (40 if args.quick else 200)
     t0 = time.perf_counter()
     start = br.stamp()
-    model = ShapeModel(br.REPO / SHIPPED_MODEL, intra_op_threads=2)
+    models = {name: ShapeModel(path, intra_op_threads=2)
+              for name, path in named_models(args.models).items()}
     table, cache, user_cache = {}, {}, {}
     for title, preset in PRIORS.items():
-        errs = user_rows(preset, model, args, user_cache)
+        errs = user_rows(preset, models, args, user_cache)
         for col, refs in reference_rows(preset, args, cache).items():
             errs[col] |= refs
         table[title] = errs
         print(f'{title}: done, {time.perf_counter() - t0:.0f} s', file=sys.stderr, flush=True)
-    n = {c: len(table[next(iter(PRIORS))][c][MODEL]) for c in COLUMNS}
+    first = next(iter(models))
+    n = {c: len(table[next(iter(PRIORS))][c][first]) for c in COLUMNS}
     print(f'\n*{start}; wall {time.perf_counter() - t0:.0f} s, load average at the end '
           f'{os.getloadavg()[0]:.1f}*\n')
-    print(f'Shipped model `{SHIPPED_MODEL}` (sha256 {model.sha256[:12]}); calibrated column: '
+    files = '; '.join(f'{name}: `{m.path}` (sha256 {m.sha256[:12]})' for name, m in models.items())
+    print(f'Models: {files}; calibrated column: '
           f'setups {", ".join(map(str, range(24, 24 + args.calibrated_setups)))}, '
           f'{args.test_seconds:g} s test recording '
           f'each, {args.steps} steps. Tip median [mm] (IQR); n = the model rows\' samples (the '
@@ -191,8 +210,14 @@ def main() -> int:
     print('|---|' + '---:|' * len(COLUMNS))
     for title, errs in table.items():
         print(f'| **{title}** |' + ' |' * len(COLUMNS))
-        for r in ROWS:
+        for r in (*models, *REF_ROWS):
             print(f'| {r} | ' + ' | '.join(cell(errs[c].get(r)) for c in COLUMNS) + ' |')
+    if len(models) > 1:
+        print('\nTukey HSD between the model rows, per column (consecutive samples are '
+              'correlated: the p-values are optimistic):\n')
+        for title, errs in table.items():
+            for c in COLUMNS:
+                print_tukey({name: errs[c][name] for name in models}, label=f'{title}, {c}')
     return 0
 
 

@@ -63,6 +63,9 @@ def add_arm_options(p: argparse.ArgumentParser, out: str, minutes: float,
     p.add_argument('--sim-sessions', type=int, default=10, help='recordings per setup, epoch')
     p.add_argument('--out', default=str(REPO / 'runs' / out))
     p.add_argument('--quick', action='store_true', help='a smoke run (minutes, few setups)')
+    p.add_argument('--reuse', action='store_true',
+                   help='an arm whose exported file is in --out already is not trained again '
+                        '(a sweep resumed with more arms)')
     return p
 
 
@@ -92,6 +95,10 @@ def train_arm(args, name: str, val: Path, edit=None) -> Path:
     ``args``: the options of `add_arm_options`.
     """
     out = Path(args.out)
+    onnx_path = out / f'{name}.onnx'
+    if args.reuse and onnx_path.is_file() and (out / name / 'result.json').is_file():
+        print(f'{name}: reusing {onnx_path}', file=sys.stderr)
+        return onnx_path
     config, _ = config_from_source(args.base)
     config.select_on = 'tip_median'
     config.optim.lr = args.lr
@@ -108,7 +115,6 @@ def train_arm(args, name: str, val: Path, edit=None) -> Path:
                     '--threads', str(args.threads), '--no-progress', '-o', str(run)])
     if code != 0:
         raise SystemExit(f'training {name} failed ({code})')
-    onnx_path = out / f'{name}.onnx'
     if edgefbg(['export', str(run), '-o', str(onnx_path)]) != 0:
         raise SystemExit(f'exporting {name} failed')
     return onnx_path
