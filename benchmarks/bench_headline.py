@@ -117,6 +117,8 @@ def user_rows(preset: str, models: dict[str, ShapeModel], args,
         out[col] = {name: tip(predict(m, x, recordings=rec, stamps=stamps), truth)
                     for name, m in models.items()}
         out[col][CLASSICAL] = tip(classical.predict(x), truth)
+    if not args.calibrated_setups:
+        return out
     names = {f'm{i}': name for i, name in enumerate(models)}
     targs = bench_transfer.parser().parse_args(
         ['--models', *(f'{key}={models[name].path}' for key, name in names.items()),
@@ -173,7 +175,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--quick', action='store_true', help='small columns (development)')
     ap.add_argument('--calibrated-setups', type=int, default=None,
-                    help='new setups calibrated, from 24 (default 1)')
+                    help='new setups calibrated, from 24 (default 1; 0: no calibrated '
+                         'column)')
     ap.add_argument('--test-seconds', type=float, default=None,
                     help='seconds of each calibrated setup\'s test recording (default 10)')
     ap.add_argument('--steps', type=int, default=None,
@@ -182,7 +185,7 @@ def main() -> int:
     ap.add_argument('--models', nargs='+', default=[f'{MODEL}={br.REPO / SHIPPED_MODEL}'],
                     metavar='NAME=MODEL.onnx', help='the model rows (default: the shipped file)')
     args = ap.parse_args()
-    args.calibrated_setups = args.calibrated_setups or 1
+    args.calibrated_setups = 1 if args.calibrated_setups is None else args.calibrated_setups
     args.test_seconds = args.test_seconds or (3.0 if args.quick else 10.0)
     args.steps = args.steps or (40 if args.quick else 200)
     t0 = time.perf_counter()
@@ -193,31 +196,34 @@ def main() -> int:
     for title, preset in PRIORS.items():
         errs = user_rows(preset, models, args, user_cache)
         for col, refs in reference_rows(preset, args, cache).items():
-            errs[col] |= refs
+            if col in errs:
+                errs[col] |= refs
         table[title] = errs
         print(f'{title}: done, {time.perf_counter() - t0:.0f} s', file=sys.stderr, flush=True)
     first = next(iter(models))
-    n = {c: len(table[next(iter(PRIORS))][c][first]) for c in COLUMNS}
+    n = {c: len(table[next(iter(PRIORS))].get(c, {}).get(first, ())) for c in COLUMNS}
     print(f'\n*{start}; wall {time.perf_counter() - t0:.0f} s, load average at the end '
           f'{os.getloadavg()[0]:.1f}*\n')
     files = '; '.join(f'{name}: `{m.path}` (sha256 {m.sha256[:12]})' for name, m in models.items())
-    print(f'Models: {files}; calibrated column: '
-          f'setups {", ".join(map(str, range(24, 24 + args.calibrated_setups)))}, '
-          f'{args.test_seconds:g} s test recording '
-          f'each, {args.steps} steps. Tip median [mm] (IQR); n = the model rows\' samples (the '
-          'references\' are fewer):\n')
+    calibrated = (f'setups {", ".join(map(str, range(24, 24 + args.calibrated_setups)))}, '
+                  f'{args.test_seconds:g} s test recording each, {args.steps} steps'
+                  if args.calibrated_setups else 'not run (--calibrated-setups 0)')
+    print(f'Models: {files}; calibrated column: {calibrated}. Tip median [mm] (IQR); n = the '
+          'model rows\' samples (the references\' are fewer):\n')
     print('| row | ' + ' | '.join(f'{c} (n={n[c]})' for c in COLUMNS) + ' |')
     print('|---|' + '---:|' * len(COLUMNS))
     for title, errs in table.items():
         print(f'| **{title}** |' + ' |' * len(COLUMNS))
         for r in (*models, *REF_ROWS):
-            print(f'| {r} | ' + ' | '.join(cell(errs[c].get(r)) for c in COLUMNS) + ' |')
+            print(f'| {r} | ' + ' | '.join(cell(errs.get(c, {}).get(r)) for c in COLUMNS)
+                  + ' |')
     if len(models) > 1:
         print('\nTukey HSD between the model rows, per column (consecutive samples are '
               'correlated: the p-values are optimistic):\n')
         for title, errs in table.items():
             for c in COLUMNS:
-                print_tukey({name: errs[c][name] for name in models}, label=f'{title}, {c}')
+                if all(name in errs.get(c, {}) for name in models):
+                    print_tukey({name: errs[c][name] for name in models}, label=f'{title}, {c}')
     return 0
 
 
