@@ -91,11 +91,10 @@ def scored_sets(preset: str, quick: bool, cache: dict) -> dict[str, tuple[np.nda
     if 'real' not in cache:
         cache['real'] = sim(sessions=1, seconds=20.0 if quick else 1e4, seed=7, real_shapes=real)
     sets['real shapes'] = cache['real']
-    noisy = []
+    noisy, period_ns = [], int(round(1e9 / bench_noise.RATE_HZ))
     for k, (e, r, t) in enumerate(bench_noise.recordings(preset, 4 if quick else 24,
                                                          1 if quick else 2, 0.55, 7)):
         x = bench_noise.samples(e + 2.0 * (r - e))
-        period_ns = int(round(1e9 / bench_noise.RATE_HZ))
         noisy.append((x, t, np.full(len(x), k), period_ns * np.arange(len(x), dtype=np.int64)))
     sets[NOISY] = tuple(np.concatenate(parts) for parts in zip(*noisy))
     return sets
