@@ -118,17 +118,14 @@ def user_rows(preset: str, models: dict[str, ShapeModel], args,
         out[col][CLASSICAL] = tip(classical.predict(x), truth)
     if not args.calibrated_setups:
         return out
-    names = {f'm{i}': name for i, name in enumerate(models)}
     targs = bench_transfer.parser().parse_args(
-        ['--models', *(f'{key}={models[name].path}' for key, name in names.items()),
-         '--lengths', '30',
+        ['--models', *(f'{name}={m.path}' for name, m in models.items()), '--lengths', '30',
          '--new-setups', *map(str, range(24, 24 + args.calibrated_setups)),
          '--test-seconds', str(args.test_seconds), '--known-setups', '1',
          '--known-sessions', '1', '--steps', str(args.steps), '--threads', '2',
          '--preset', preset])
     errs, rows = bench_transfer.transfer_errors(targs)
-    out[CALIBRATE] = {name: np.concatenate(errs[rows[key][0]][30.0])
-                      for key, name in names.items()}
+    out[CALIBRATE] = {name: np.concatenate(errs[rows[name][0]][30.0]) for name in models}
     out[CALIBRATE][CLASSICAL] = np.concatenate(errs['classical (b)'][30.0])
     return out
 

@@ -63,8 +63,14 @@ def stage2(spec: str) -> tuple[float, str, bool]:
 
 
 def arm_name(alpha: float, genuine_from: str, partner_grad: bool) -> str:
-    """The table row and run folder of one Siamese setting."""
+    """The table row of one Siamese setting."""
     return f'alpha {alpha:g}, {genuine_from}{", partner grad" if partner_grad else ""}'
+
+
+def run_name(alpha: float, genuine_from: str, partner_grad: bool) -> str:
+    """The run folder (under ``--out``) of one Siamese setting."""
+    grad = '_partner_grad' if partner_grad else ''
+    return f'siamese_temporal_alpha_{alpha:g}_{genuine_from}{grad}'
 
 
 def main() -> int:
@@ -87,8 +93,7 @@ def main() -> int:
     runs = {f'{args.frames} frames, plain': 'plain_temporal'}
     for setting in args.siamese:
         name = f'{args.frames} frames, Siamese, {arm_name(*setting)}'
-        runs[name] = 'siamese_temporal' + ''.join(
-            f'_{p}' for p in arm_name(*setting).replace(',', '').split())
+        runs[name] = run_name(*setting)
         files[name] = bt.train_arm(args, runs[name], val, siamese(*setting))
     errors = bt.column_errors(files, args.preset, args.quick)
     print(f'*{br.stamp()}; `bench_siamese_temporal.py --preset {args.preset} --minutes '
