@@ -126,6 +126,10 @@ def add_parser(subparsers) -> None:
                    help='with --sim-new-setups: also new recordings of setups 0..K-1 in every '
                    'epoch, so a continued model keeps the setups it knew (default '
                    f'{sim.known_setups})')
+    p.add_argument('--sim-mix', nargs='*', default=list(sim.mix), metavar='PRESET',
+                   help='with sim:PRESET: more presets whose recordings of the same setups and '
+                   'seeds join every epoch, e.g. smooth beside paper: both shape priors (none '
+                   'given: none)')
     add_sim_set(p, 'with sim:PRESET: override a simulator constant (as simulate --set)')
     p.set_defaults(func=run)
 
@@ -197,7 +201,8 @@ def epoch_recordings(args: argparse.Namespace, with_data=None) -> EpochRecording
                            setups=args.sim_setups, seconds=args.sim_seconds,
                            seed=args.sim_seed, first_setup=args.sim_first_setup,
                            new_setups=args.sim_new_setups, known_setups=args.sim_known_setups,
-                           overrides=tuple(args.sim_overrides), with_data=with_data)
+                           mix=tuple(args.sim_mix), overrides=tuple(args.sim_overrides),
+                           with_data=with_data)
 
 
 def _run_on_fresh_recordings(args, config, common: dict, kwargs: dict, test) -> int:

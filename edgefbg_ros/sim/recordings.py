@@ -19,6 +19,11 @@ setups ``0 .. known_setups - 1`` to every such epoch: a model continued from one
 those setups then learns new days without forgetting them (a continuation on new setups alone
 raised the error on the shipped model's own setups markedly: a5602fb, 2026-12-17;
 docs/experiments/). Those setups are shared like fixed ones.
+
+``mix`` names more presets whose recordings of the same draws (setups and session seeds) join
+every epoch: ``paper`` with ``mix=('smooth',)`` trains on both shape priors at once, so a model
+continued on one does not forget the other (a continuation on the realistic prior alone lost
+the smooth prior's figures: docs/experiments/2026-12-25-recent-past-on-realistic-motion.md).
 """
 
 from __future__ import annotations
@@ -62,12 +67,18 @@ class EpochRecordings:
     overrides: tuple[tuple[str, object], ...] = ()
     """``(section.field, value)`` settings on top of the preset (``simulate --set``), e.g. a
     heavier-tailed motion prior for training than the one held-out data are simulated with."""
+    mix: tuple[str, ...] = ()
+    """More presets (or fitted fibers) whose recordings of the same setups and seeds join every
+    epoch, with the same ``overrides`` (see the module docstring)."""
     with_data: Dataset | None = field(default=None, compare=False, repr=False)
     """Recorded samples that join every epoch's simulated ones: a user's own recordings beside
     the twin of their fiber (``train --data sim:FIBER.yaml DATA...``, docs/design.md §5a)."""
 
     def __post_init__(self):
-        source_config(self.preset, **dict(self.overrides))
+        for preset in self.presets:
+            source_config(preset, **dict(self.overrides))
+        if len(set(self.presets)) < len(self.presets):
+            raise ConfigError(f'mix {list(self.mix)} repeats a preset of {list(self.presets)}')
         if self.known_setups < 0:
             raise ConfigError(f'known_setups must be >= 0, got {self.known_setups}')
         if self.known_setups and not self.new_setups:
@@ -82,6 +93,11 @@ class EpochRecordings:
             raise ConfigError(f'the known setups 0..{self.known_setups - 1} overlap the new '
                               f'ones from first_setup {self.first_setup}: start the new ones at '
                               f'{self.known_setups} or above')
+
+    @property
+    def presets(self) -> tuple[str, ...]:
+        """The preset and those of ``mix``: each simulates every draw."""
+        return (self.preset, *self.mix)
 
     def max_epochs(self) -> int | None:
         """How many epochs can draw setups never drawn before; None when unbounded.
@@ -109,6 +125,7 @@ class EpochRecordings:
         """What epochs 1..``epochs`` trained on (``edgefbg.trained_on`` of an exported model)."""
         setups, seeds = self.setup_indices(epochs), self.seeds(epochs)
         return {'source': f'{SIM_PREFIX}{self.preset}', 'shape_prior': SHAPE_PRIOR_VERSION,
+                **({'mix': list(self.mix)} if self.mix else {}),
                 'sessions_per_setup': self.sessions,
                 'seconds': self.seconds, 'setups': [setups.start, setups.stop - 1],
                 'new_setups': self.new_setups, 'known_setups': self.known_setups,
@@ -140,7 +157,7 @@ class EpochRecordings:
                      setups=span // epochs if desc['new_setups'] else span,
                      seconds=desc['seconds'], seed=desc['seeds'][0] if seed is None else seed,
                      first_setup=desc['setups'][0], new_setups=desc['new_setups'],
-                     known_setups=desc.get('known_setups', 0),
+                     known_setups=desc.get('known_setups', 0), mix=tuple(desc.get('mix', ())),
                      overrides=tuple(desc.get('overrides', {}).items()))
         return stream, epochs
 
@@ -150,12 +167,12 @@ class EpochRecordings:
         draws = [(self.setups, self._first_setup(epoch))]
         if self.known_setups:
             draws.append((self.known_setups, 0))
-        parts = [dataset_from_arrays(simulate_dataset(self.preset, sessions=self.sessions,
+        parts = [dataset_from_arrays(simulate_dataset(preset, sessions=self.sessions,
                                                       seconds=self.seconds,
                                                       seed=self.seed + epoch - 1, setups=n,
                                                       first_setup=first, **dict(self.overrides)),
-                                     source=f'{SIM_PREFIX}{self.preset} epoch {epoch}')
-                 for n, first in draws]
+                                     source=f'{SIM_PREFIX}{preset} epoch {epoch}')
+                 for preset in self.presets for n, first in draws]
         return concat_datasets(parts + ([self.with_data] if self.with_data is not None else []))
 
     def check_held_out(self, held_out: Dataset, epochs: int, what: str = 'validation') -> None:

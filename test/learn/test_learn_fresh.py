@@ -154,6 +154,24 @@ def test_simulator_overrides_change_the_training_draws_only_and_bad_names_fail_a
         EpochRecordings(overrides=(('shape.nope', 1),))
 
 
+def test_a_mix_adds_each_presets_recordings_of_the_same_draws():
+    """``mix``: the smooth prior's recordings of the same setups and seeds beside the
+    realistic ones, so a continuation keeps both priors (docs/design.md §8)."""
+    one = EpochRecordings('paper', sessions=1, setups=2, seconds=0.2, seed=500)
+    both = EpochRecordings('paper', sessions=1, setups=2, seconds=0.2, seed=500,
+                           mix=('smooth',))
+    paper, mixed = one(1), both(1)
+    smooth = EpochRecordings('smooth', sessions=1, setups=2, seconds=0.2, seed=500)(1)
+    assert len(mixed) == len(paper) + len(smooth)
+    np.testing.assert_array_equal(mixed.spectra, np.concatenate([paper.spectra, smooth.spectra]))
+    assert not np.allclose(paper.points, smooth.points)      # another prior, other shapes
+    assert both.describe(1)['mix'] == ['smooth'] and 'mix' not in one.describe(1)
+    with pytest.raises(ValueError, match='repeats a preset'):
+        EpochRecordings('paper', mix=('paper',))
+    with pytest.raises(ValueError, match='nope'):
+        EpochRecordings('paper', mix=('nope',))
+
+
 def test_every_sim_option_of_train_reaches_the_epoch_source():
     from edgefbg_ros.cli import _build_parser
     from edgefbg_ros.cli.train import epoch_recordings
@@ -161,10 +179,12 @@ def test_every_sim_option_of_train_reaches_the_epoch_source():
         ['train', '--data', 'sim:harsh', '--val', 'v.npz', '--config', 'tiny', '-o', 'r',
          '--sim-sessions', '3', '--sim-setups', '5', '--sim-seconds', '0.4', '--sim-seed', '77',
          '--sim-new-setups', '--sim-first-setup', '40', '--sim-known-setups', '6',
-         '--sim-set', 'shape.curvature_rms=8', '--sim-set', 'shape.burn_in=2.5'])
+         '--sim-set', 'shape.curvature_rms=8', '--sim-set', 'shape.burn_in=2.5',
+         '--sim-mix', 'smooth', 'ideal'])
     assert epoch_recordings(args) == EpochRecordings(
         'harsh', sessions=3, setups=5, seconds=0.4, seed=77, first_setup=40, new_setups=True,
-        known_setups=6, overrides=(('shape.curvature_rms', 8), ('shape.burn_in', 2.5)))
+        known_setups=6, mix=('smooth', 'ideal'),
+        overrides=(('shape.curvature_rms', 8), ('shape.burn_in', 2.5)))
 
 
 def test_new_setups_end_the_run_where_the_sensor_runs_out_of_setups(tmp_path, capsys):
@@ -192,6 +212,8 @@ def test_new_setups_end_the_run_where_the_sensor_runs_out_of_setups(tmp_path, ca
 @pytest.mark.parametrize('stream', [
     EpochRecordings('paper', sessions=30, setups=8, seed=6100, first_setup=400, new_setups=True,
                     known_setups=24, overrides=(('shape.curvature_rms', 7.0),)),
+    EpochRecordings('paper', sessions=4, setups=2, seed=6200, first_setup=30, new_setups=True,
+                    known_setups=24, mix=('harsh',)),
     EpochRecordings('paper', sessions=5, setups=3, seconds=0.4, seed=7)])
 def test_a_described_stream_is_rebuilt_as_it_was(stream):
     """`describe` goes into an exported model's trained_on; `described` reads it back, so a
