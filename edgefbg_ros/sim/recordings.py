@@ -24,11 +24,16 @@ docs/experiments/). Those setups are shared like fixed ones.
 every epoch: ``paper`` with ``mix=('smooth',)`` trains on both shape priors at once, so a model
 continued on one does not forget the other (a continuation on the realistic prior alone lost
 the smooth prior's figures: docs/experiments/2026-12-25-recent-past-on-realistic-motion.md).
+The same setup and seed give the same session ids and stamps in every preset, so the ``m``-th
+mixed preset's session ids are offset by ``m x MIX_SESSION_OFFSET``: each recording stays its
+own, which a model of the recent past is run along (docs/design.md §4).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from edgefbg_ros.data.dataset.arrays import Dataset, concat_datasets, dataset_from_arrays
 from edgefbg_ros.errors import ConfigError, DatasetError
@@ -43,6 +48,8 @@ shape prior (2026-12-24); a description without it (1) was written while ``paper
 ``smooth``, and `EpochRecordings.described` reads it as that."""
 SETUPS_PER_SENSOR = 'sensor.setups_per_sensor'
 """The setting that bounds the setup indices of a ``new_setups`` stream (`max_epochs`)."""
+MIX_SESSION_OFFSET = 1 << 28
+"""Session-id offset of each ``mix`` preset (int32 session ids hold 7 of them)."""
 
 
 @dataclass(frozen=True)
@@ -167,13 +174,24 @@ class EpochRecordings:
         draws = [(self.setups, self._first_setup(epoch))]
         if self.known_setups:
             draws.append((self.known_setups, 0))
-        parts = [dataset_from_arrays(simulate_dataset(preset, sessions=self.sessions,
-                                                      seconds=self.seconds,
-                                                      seed=self.seed + epoch - 1, setups=n,
-                                                      first_setup=first, **dict(self.overrides)),
-                                     source=f'{SIM_PREFIX}{preset} epoch {epoch}')
-                 for preset in self.presets for n, first in draws]
+        parts = [self._draw(m, epoch, n, first)
+                 for m in range(len(self.presets)) for n, first in draws]
         return concat_datasets(parts + ([self.with_data] if self.with_data is not None else []))
+
+    def _draw(self, m: int, epoch: int, setups: int, first: int) -> Dataset:
+        """Epoch ``epoch``'s recordings of ``setups`` setups from ``first`` in preset ``m``."""
+        preset = self.presets[m]
+        arrays = simulate_dataset(preset, sessions=self.sessions, seconds=self.seconds,
+                                  seed=self.seed + epoch - 1, setups=setups, first_setup=first,
+                                  **dict(self.overrides))
+        if m:
+            session = np.asarray(arrays['session'], np.int64)
+            if session.max(initial=0) >= MIX_SESSION_OFFSET or m >= 7:
+                raise ConfigError(f'session ids up to {session.max()} of mix preset {preset} '
+                                  f'do not fit below the mix offset {MIX_SESSION_OFFSET} '
+                                  '(fewer setups or mixed presets)')
+            arrays = {**arrays, 'session': (session + m * MIX_SESSION_OFFSET).astype(np.int32)}
+        return dataset_from_arrays(arrays, source=f'{SIM_PREFIX}{preset} epoch {epoch}')
 
     def check_held_out(self, held_out: Dataset, epochs: int, what: str = 'validation') -> None:
         """DatasetError when ``held_out`` shares a session seed or a drawn setup with training.

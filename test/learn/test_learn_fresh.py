@@ -11,9 +11,10 @@ from edgefbg_ros.cli import main as edgefbg
 from edgefbg_ros.data.dataset.arrays import dataset_from_arrays
 from edgefbg_ros.data.dataset.load import load_dataset, save_dataset
 from edgefbg_ros.learn import fit, preset
+from edgefbg_ros.learn.sequences import dataset_runs
 from edgefbg_ros.runtime.onnx_model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
-from edgefbg_ros.sim.recordings import EpochRecordings
+from edgefbg_ros.sim.recordings import MIX_SESSION_OFFSET, EpochRecordings
 
 
 @pytest.mark.parametrize('config', ['tiny', 'tiny_siamese'])
@@ -164,6 +165,11 @@ def test_a_mix_adds_each_presets_recordings_of_the_same_draws():
     smooth = EpochRecordings('smooth', sessions=1, setups=2, seconds=0.2, seed=500)(1)
     assert len(mixed) == len(paper) + len(smooth)
     np.testing.assert_array_equal(mixed.spectra, np.concatenate([paper.spectra, smooth.spectra]))
+    # the same ids in both presets: the mixed one's sessions are offset, each recording its own
+    np.testing.assert_array_equal(smooth.session, paper.session)
+    assert len(np.unique(mixed.recording_keys(), axis=0)) == 2 * len(np.unique(paper.session))
+    np.testing.assert_array_equal(mixed.session[len(paper):], smooth.session + MIX_SESSION_OFFSET)
+    assert [len(r) for r in dataset_runs(mixed, 50.0)] == [20] * 4
     assert not np.allclose(paper.points, smooth.points)      # another prior, other shapes
     assert both.describe(1)['mix'] == ['smooth'] and 'mix' not in one.describe(1)
     with pytest.raises(ValueError, match='repeats a preset'):

@@ -63,6 +63,23 @@ def test_runs_cut_recordings_at_gaps_and_chunks_cover_every_sample_once():
         assert (np.diff(r) == 1).all() and (row[len(r):] == -1).all()
 
 
+def test_recordings_sharing_ids_and_stamps_are_refused_not_cut_into_single_frames():
+    """Two files simulated with the same seed and setups under two presets hold the same
+    recording ids and stamps: their runs would be one frame long (a stamp step of 0 is a
+    gap), so a model of the recent past would train with no past (docs/design.md §4)."""
+    from edgefbg_ros.data.dataset.arrays import concat_datasets, dataset_from_arrays
+    from edgefbg_ros.errors import DatasetError
+    from edgefbg_ros.learn.sequences import dataset_runs
+    paper, smooth = (dataset_from_arrays(simulate_dataset(p, sessions=1, seconds=0.2, seed=8,
+                                                          setups=2)) for p in ('paper', 'smooth'))
+    assert [len(r) for r in dataset_runs(paper, 50.0)] == [20, 20]
+    with pytest.raises(DatasetError, match='share a recording .* and a stamp'):
+        dataset_runs(concat_datasets([paper, smooth]), 50.0)
+    other = dataset_from_arrays(simulate_dataset('smooth', sessions=1, seconds=0.2, seed=9,
+                                                 setups=2))
+    assert [len(r) for r in dataset_runs(concat_datasets([paper, other]), 50.0)] == [20] * 4
+
+
 def test_predict_runs_in_segments_equals_the_runs_processed_whole():
     torch.manual_seed(1)
     filt = CausalFeatureFilter(3, 5)

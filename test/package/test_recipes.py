@@ -41,8 +41,18 @@ def commands(path: Path, env: dict[str, str]) -> list[list[str]]:
     return out
 
 
-def test_the_recipe_of_the_model_of_the_recent_past_is_there():
-    assert (REPO / 'models' / 'recipes' / 'edgefbg_temporal.sh').is_file()
+def test_every_shipped_model_file_has_its_recipe():
+    """One command per shipped file (issue 36 item 5): models/X.onnx comes from
+    models/recipes/X.sh, which writes a file of that name."""
+    shipped = sorted((REPO / 'models').glob('*.onnx'))
+    assert shipped
+    for model in shipped:
+        recipe = REPO / 'models' / 'recipes' / f'{model.stem}.sh'
+        assert recipe.is_file(), f'{model.name} has no recipe {recipe.relative_to(REPO)}'
+        written = [argv[argv.index('-o') + 1] for argv in commands(recipe, {'1': 'OUT'})
+                   if '-o' in argv]
+        assert any(Path(w).name == model.name for w in written), \
+            f'{recipe.name} writes no {model.name}'
 
 
 @pytest.mark.parametrize('path', RECIPES, ids=lambda p: p.name)
