@@ -8,6 +8,7 @@ that the repository files it names exist (docs/design.md §8).
 import os
 import re
 import shlex
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -60,6 +61,8 @@ def test_every_command_of_a_recipe_parses(path, tmp_path):
     lines = commands(path, {'1': str(tmp_path)})
     assert lines, f'{path.name} runs no edgefbg command'
     assert os.access(path, os.R_OK)
+    syntax = subprocess.run(['sh', '-n', str(path)], capture_output=True, text=True)
+    assert syntax.returncode == 0, f'{path.name}: {syntax.stderr}'
     for argv in lines:
         assert argv[0] in VERBS, f'{path.name}: unknown verb in {argv}'
         _build_parser(argv[0]).parse_args(argv)          # SystemExit(2) on a bad option
