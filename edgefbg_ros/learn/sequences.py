@@ -19,31 +19,14 @@ import numpy as np
 import torch
 
 from edgefbg_ros.contract import POINTS
-from edgefbg_ros.errors import DatasetError
 from edgefbg_ros.runtime.runs import recording_runs
 
 from .network import predict_points
 
 
 def dataset_runs(ds, reset_after_ms: float) -> list[np.ndarray]:
-    """The runs of a data set (``sensor``, ``setup``, ``session``, ``stamp_ns``).
-
-    DatasetError where two samples of one recording share a stamp: two recordings with the
-    same ids (e.g. two files simulated with the same seed and setups under other presets)
-    would otherwise cut each other into one-frame runs, and a model of the recent past would
-    train and validate with no past.
-    """
-    keys, stamps = ds.recording_keys(), np.asarray(ds.stamp_ns, np.int64)
-    rows = np.column_stack([keys, stamps])
-    unique, counts = np.unique(rows, axis=0, return_counts=True)
-    if len(unique) < len(rows):
-        k = unique[np.argmax(counts)]
-        raise DatasetError(f'{len(rows) - len(unique)} samples share a recording (sensor, '
-                           f'setup, session) and a stamp with another, e.g. recording '
-                           f'{tuple(int(v) for v in k[:3])} at {int(k[3])} ns: recordings from '
-                           'different files or presets need their own session ids (simulate '
-                           'them with another seed)')
-    return recording_runs(keys, stamps, reset_after_ms)
+    """The runs of a data set (``sensor``, ``setup``, ``session``, ``stamp_ns``)."""
+    return recording_runs(ds.recording_keys(), np.asarray(ds.stamp_ns), reset_after_ms)
 
 
 def chunk_index(runs: list[np.ndarray], length: int,

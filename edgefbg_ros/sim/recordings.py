@@ -49,7 +49,9 @@ shape prior (2026-12-24); a description without it (1) was written while ``paper
 SETUPS_PER_SENSOR = 'sensor.setups_per_sensor'
 """The setting that bounds the setup indices of a ``new_setups`` stream (`max_epochs`)."""
 MIX_SESSION_OFFSET = 1 << 28
-"""Session-id offset of each ``mix`` preset (int32 session ids hold 7 of them)."""
+"""Session-id offset of each ``mix`` preset."""
+MIX_PRESETS = 7
+"""The most ``mix`` presets whose offsets int32 session ids hold."""
 
 
 @dataclass(frozen=True)
@@ -86,6 +88,9 @@ class EpochRecordings:
             source_config(preset, **dict(self.overrides))
         if len(set(self.presets)) < len(self.presets):
             raise ConfigError(f'mix {list(self.mix)} repeats a preset of {list(self.presets)}')
+        if len(self.mix) > MIX_PRESETS:
+            raise ConfigError(f'mix takes at most {MIX_PRESETS} presets (their session-id '
+                              f'offsets fill int32), got {len(self.mix)}')
         if self.known_setups < 0:
             raise ConfigError(f'known_setups must be >= 0, got {self.known_setups}')
         if self.known_setups and not self.new_setups:
@@ -186,10 +191,10 @@ class EpochRecordings:
                                   **dict(self.overrides))
         if m:
             session = np.asarray(arrays['session'], np.int64)
-            if session.max(initial=0) >= MIX_SESSION_OFFSET or m >= 7:
+            if session.max(initial=0) >= MIX_SESSION_OFFSET:
                 raise ConfigError(f'session ids up to {session.max()} of mix preset {preset} '
                                   f'do not fit below the mix offset {MIX_SESSION_OFFSET} '
-                                  '(fewer setups or mixed presets)')
+                                  '(fewer setups)')
             arrays = {**arrays, 'session': (session + m * MIX_SESSION_OFFSET).astype(np.int32)}
         return dataset_from_arrays(arrays, source=f'{SIM_PREFIX}{preset} epoch {epoch}')
 

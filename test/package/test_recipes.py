@@ -24,16 +24,16 @@ def commands(path: Path, env: dict[str, str]) -> list[list[str]]:
     ``${VAR:-default}`` expanded from the recipe's own assignments and ``env``."""
     text = re.sub(r'\\\n\s*', ' ', path.read_text())
     values = dict(env)
+
+    def expand(s: str) -> str:
+        s = re.sub(r'\$\{(\w+):-([^}]*)\}', lambda m: values.get(m[1], m[2]), s)
+        return re.sub(r'\$\{?(\w+)\}?', lambda m: values.get(m[1], ''), s)
+
     out = []
     for line in text.splitlines():
         line = line.split(' #', 1)[0].strip()
         if not line or line.startswith('#'):
             continue
-
-        def expand(s: str) -> str:
-            s = re.sub(r'\$\{(\w+):-([^}]*)\}', lambda m: values.get(m[1], m[2]), s)
-            return re.sub(r'\$\{?(\w+)\}?', lambda m: values.get(m[1], ''), s)
-
         assignment = re.fullmatch(r'(\w+)=(.*)', line)
         if assignment:
             values[assignment[1]] = shlex.split(expand(assignment[2]) or "''")[0]
