@@ -14,12 +14,16 @@ reference without features: one sigma per marker, scaled out of fold alone (its 
 correlation is undefined). The variants are what the map reads (`UncertaintyConfig.inputs`):
 the network's features (``--components`` of them), the predicted tip's bend, and both. The
 reference row ranks the errors by the true tip's bend (it reads the twin's truth): how much of
-the error the shape's bend alone can rank. ``a factor per group`` takes the fit recordings as
+the error the shape's bend alone can rank. The row ``the tip's spread under read-out noise``
+ranks them by how far the predicted tip moves when each bin gets the noise the recordings
+themselves show (`runtime.noise.bin_noise_variance`, ``--noise-draws`` draws): a Monte-Carlo
+sigma of the input noise, which can rank only the part of the error that noise makes (its
+rank correlation alone; it is not fitted). ``a factor per group`` takes the fit recordings as
 two groups (known setups, new setups; what ``edgefbg uncertainty`` does with one ``--data`` per
 group) and writes the larger of the two groups' factors (both printed).
 
     .venv/bin/python benchmarks/bench_uncertainty.py [--model models/edgefbg_siamese.onnx]
-        [--components 4,8,16] [--fit-seconds 3] [--threads 2]
+        [--components 4,8,16] [--fit-seconds 3] [--noise-draws 4] [--threads 2]
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ from edgefbg_ros.learn.uncertainty import (
     features_and_points,
     fit_uncertainty,
 )
+from edgefbg_ros.runtime.noise import bin_noise_variance
 from edgefbg_ros.runtime.onnx_model import ShapeModel
 from edgefbg_ros.sim import simulate_dataset
 
@@ -68,6 +73,7 @@ def main() -> int:
     ap.add_argument('--preset', default='paper')
     ap.add_argument('--components', default='4,8,16')
     ap.add_argument('--fit-seconds', type=float, default=3.0)
+    ap.add_argument('--noise-draws', type=int, default=4)
     ap.add_argument('--threads', type=int, default=2)
     args = ap.parse_args()
     t0 = time.perf_counter()
@@ -120,6 +126,20 @@ def main() -> int:
         factor = '/'.join(f'{f:.2f}' for f in res.group_factors)
         for name in TESTS:
             row(label, factor, name, res.sigma(*outs[name])[..., None])
+    rng = np.random.default_rng(0)
+    for name in TESTS:
+        ds = sets[name]
+        std = np.sqrt(bin_noise_variance(ds.spectra)).astype(np.float32)
+        tip = outs[name][1][:, -1]
+        spread = np.mean([np.linalg.norm(shipped.predict_recordings(
+            ds.spectra + rng.standard_normal(ds.spectra.shape).astype(np.float32) * std,
+            ds.recording_keys(), ds.stamp_ns)[:, -1, :3] - tip, axis=-1)
+            for _ in range(args.noise_draws)], axis=0)
+        err = np.linalg.norm(tip - ds.points[:, -1], axis=-1)
+        ok = np.isfinite(err) & np.isfinite(spread)
+        rho = stats.spearmanr(spread[ok], err[ok]).statistic
+        print(f"| the tip's spread under read-out noise ({args.noise_draws} draws) | – | {name} | – "
+              f"| {rho:.2f} | – | {np.median(err[ok]) * 1e3:.1f} | |")
     for name in TESTS:
         truth = sets[name].points
         err = np.linalg.norm(outs[name][1][:, -1] - truth[:, -1], axis=-1)
