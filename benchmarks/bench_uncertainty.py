@@ -126,6 +126,14 @@ def main() -> int:
         factor = '/'.join(f'{f:.2f}' for f in res.group_factors)
         for name in TESTS:
             row(label, factor, name, res.sigma(*outs[name])[..., None])
+    def rank_row(label: str, name: str, ranker: np.ndarray) -> None:
+        """A row of the rank correlation alone: ``ranker`` [N] against the tip error."""
+        truth = sets[name].points[:, -1]
+        err = np.linalg.norm(outs[name][1][:, -1] - truth, axis=-1)
+        ok = np.isfinite(err) & np.isfinite(ranker)
+        rho = stats.spearmanr(ranker[ok], err[ok]).statistic
+        print(f'| {label} | – | {name} | – | {rho:.2f} | – | {np.median(err[ok]) * 1e3:.1f} | |')
+
     rng = np.random.default_rng(0)
     for name in TESTS:
         ds = sets[name]
@@ -135,18 +143,13 @@ def main() -> int:
             ds.spectra + rng.standard_normal(ds.spectra.shape).astype(np.float32) * std,
             ds.recording_keys(), ds.stamp_ns)[:, -1, :3] - tip, axis=-1)
             for _ in range(args.noise_draws)], axis=0)
-        err = np.linalg.norm(tip - ds.points[:, -1], axis=-1)
-        ok = np.isfinite(err) & np.isfinite(spread)
-        rho = stats.spearmanr(spread[ok], err[ok]).statistic
-        print(f"| the tip's spread under read-out noise ({args.noise_draws} draws) | – | {name} | – "
-              f"| {rho:.2f} | – | {np.median(err[ok]) * 1e3:.1f} | |")
+        rank_row(f"the tip's spread under read-out noise ({args.noise_draws} draws)", name, spread)
     for name in TESTS:
         truth = sets[name].points
-        err = np.linalg.norm(outs[name][1][:, -1] - truth[:, -1], axis=-1)
-        ok = np.isfinite(err) & np.isfinite(truth[:, -1]).all(axis=-1)
-        rho = stats.spearmanr(bend_input(truth[ok])[:, 0], err[ok]).statistic
-        print(f'| reference: the true tip\'s bend (reads the truth) | – | {name} | – | {rho:.2f} '
-              f'| – | {np.median(err[ok]) * 1e3:.1f} | |')
+        bend = np.full(len(truth), np.nan)
+        whole = np.isfinite(truth[:, -1]).all(axis=-1)
+        bend[whole] = bend_input(truth[whole])[:, 0]
+        rank_row("reference: the true tip's bend (reads the truth)", name, bend)
     print(f'\nwall {time.perf_counter() - t0:.0f} s')
     return 0
 
