@@ -126,6 +126,7 @@ def main() -> int:
         factor = '/'.join(f'{f:.2f}' for f in res.group_factors)
         for name in TESTS:
             row(label, factor, name, res.sigma(*outs[name])[..., None])
+
     def rank_row(label: str, name: str, ranker: np.ndarray) -> None:
         """A row of the rank correlation alone: ``ranker`` [N] against the tip error."""
         truth = sets[name].points[:, -1]
@@ -138,10 +139,10 @@ def main() -> int:
     for name in TESTS:
         ds = sets[name]
         std = np.sqrt(bin_noise_variance(ds.spectra)).astype(np.float32)
-        tip = outs[name][1][:, -1]
+        tip, keys = outs[name][1][:, -1], ds.recording_keys()
         spread = np.mean([np.linalg.norm(shipped.predict_recordings(
             ds.spectra + rng.standard_normal(ds.spectra.shape).astype(np.float32) * std,
-            ds.recording_keys(), ds.stamp_ns)[:, -1, :3] - tip, axis=-1)
+            keys, ds.stamp_ns)[:, -1, :3] - tip, axis=-1)
             for _ in range(args.noise_draws)], axis=0)
         rank_row(f"the tip's spread under read-out noise ({args.noise_draws} draws)", name, spread)
     for name in TESTS:
