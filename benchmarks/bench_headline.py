@@ -53,6 +53,7 @@ import bench_transfer  # noqa: E402
 from bench_tables import as_dataset, named_models, print_tukey  # noqa: E402
 
 from edgefbg_ros.baselines import fit_baseline  # noqa: E402
+from edgefbg_ros.cli.simulate import sim_override  # noqa: E402
 from edgefbg_ros.contract import SHIPPED_MODEL  # noqa: E402
 from edgefbg_ros.evaluate import references as ref  # noqa: E402
 from edgefbg_ros.evaluate.predictors import predict  # noqa: E402
@@ -73,11 +74,13 @@ REFS = (('spline plane oracle, true planes', br.ORACLES[0], br.TRUE),
 REF_ROWS = (CLASSICAL,) + tuple(r[0] for r in REFS)
 
 
-def scored_sets(preset: str, quick: bool, cache: dict) -> dict[str, tuple[np.ndarray, ...]]:
+def scored_sets(preset: str, quick: bool, cache: dict,
+                overrides: dict) -> dict[str, tuple[np.ndarray, ...]]:
     """(spectra samples, noise-free markers, recording ids, stamps ns) of each column but the
-    calibrated one; the real-shape recordings once (the shapes, not the prior, drive them)."""
+    calibrated one; the real-shape recordings once (the shapes, not the prior, drive them);
+    ``overrides``: twin settings (``--set``) of every recording."""
     def sim(**kw):
-        d = simulate_dataset(preset, **kw)
+        d = simulate_dataset(preset, **kw, **overrides)
         keys = as_dataset(d, 'bench_headline').recording_keys()
         return d['spectra'], d['truth_points'], keys, d['stamp_ns']
     real = [lab for name in br.REAL[:1 if quick else 2] for lab in load_real_labels(name)]
@@ -93,7 +96,8 @@ def scored_sets(preset: str, quick: bool, cache: dict) -> dict[str, tuple[np.nda
     sets['real shapes'] = cache['real']
     noisy, period_ns = [], int(round(1e9 / bench_noise.RATE_HZ))
     for k, (e, r, t) in enumerate(bench_noise.recordings(preset, 4 if quick else 24,
-                                                         1 if quick else 2, 0.55, 7)):
+                                                         1 if quick else 2, 0.55, 7,
+                                                         **overrides)):
         x = bench_noise.samples(e + 2.0 * (r - e))
         noisy.append((x, t, np.full(len(x), k), period_ns * np.arange(len(x), dtype=np.int64)))
     sets[NOISY] = tuple(np.concatenate(parts) for parts in zip(*noisy))
@@ -109,10 +113,11 @@ def user_rows(preset: str, models: dict[str, ShapeModel], args,
               cache: dict) -> dict[str, dict[str, np.ndarray]]:
     """``{column: {row: tip errors}}`` of the model files and the classical method."""
     known = simulate_dataset(preset, sessions=2, seconds=2.0, seed=31,
-                             setups=4 if args.quick else 24)
+                             setups=4 if args.quick else 24, **args.overrides)
     classical = fit_baseline('modefield', as_dataset(known, 'bench_headline'))
     out = {}
-    for col, (x, truth, rec, stamps) in scored_sets(preset, args.quick, cache).items():
+    for col, (x, truth, rec, stamps) in scored_sets(preset, args.quick, cache,
+                                                     args.overrides).items():
         out[col] = {name: tip(predict(m, x, recordings=rec, stamps=stamps), truth)
                     for name, m in models.items()}
         out[col][CLASSICAL] = tip(classical.predict(x), truth)
@@ -133,7 +138,7 @@ def user_rows(preset: str, models: dict[str, ShapeModel], args,
 def reference_rows(preset: str, args, cache: dict) -> dict[str, dict[str, np.ndarray]]:
     """``{column: {reference: tip errors}}`` from ``bench_references``' machinery; the real-shape
     column's planes are measured once (the shapes, not the prior, drive it)."""
-    twin = Twin(get_preset(preset))
+    twin = Twin(get_preset(preset, **args.overrides))
     rng = np.random.default_rng(args.seed)
     train = dict(recordings=3, seconds=4.0, setups=range(60, 72)) if args.quick else {}
     fields, rec = ref.training_fields(twin, **train)
@@ -180,7 +185,18 @@ def main() -> int:
     ap.add_argument('--seed', type=int, default=0, help='seed of the references\' noise draws')
     ap.add_argument('--models', nargs='+', default=[f'{MODEL}={br.REPO / SHIPPED_MODEL}'],
                     metavar='NAME=MODEL.onnx', help='the model rows (default: the shipped file)')
+    ap.add_argument('--set', dest='overrides', action='append', type=sim_override, default=[],
+                    metavar='SECTION.FIELD=VALUE',
+                    help='a twin setting of every recording and reference, repeatable (e.g. '
+                         'optics.bend_optics_scale=3, docs/physics.md §5); not with the '
+                         'calibrated column')
+    ap.add_argument('--priors', nargs='+', choices=sorted(PRIORS.values()),
+                    default=list(PRIORS.values()), help='the shape priors (default both)')
     args = ap.parse_args()
+    args.overrides = dict(args.overrides)
+    if args.overrides and args.calibrated_setups:
+        ap.error('--set needs --calibrated-setups 0 (bench_transfer simulates the twin\'s '
+                 'presets as they are)')
     args.calibrated_setups = 1 if args.calibrated_setups is None else args.calibrated_setups
     args.test_seconds = args.test_seconds or (3.0 if args.quick else 10.0)
     args.steps = args.steps or (40 if args.quick else 200)
@@ -189,7 +205,8 @@ def main() -> int:
     models = {name: ShapeModel(path, intra_op_threads=2)
               for name, path in named_models(args.models).items()}
     table, cache, user_cache = {}, {}, {}
-    for title, preset in PRIORS.items():
+    priors = {title: preset for title, preset in PRIORS.items() if preset in args.priors}
+    for title, preset in priors.items():
         errs = user_rows(preset, models, args, user_cache)
         for col, refs in reference_rows(preset, args, cache).items():
             if col in errs:
@@ -197,9 +214,10 @@ def main() -> int:
         table[title] = errs
         print(f'{title}: done, {time.perf_counter() - t0:.0f} s', file=sys.stderr, flush=True)
     first = next(iter(models))
-    n = {c: len(table[next(iter(PRIORS))].get(c, {}).get(first, ())) for c in COLUMNS}
+    n = {c: len(table[next(iter(priors))].get(c, {}).get(first, ())) for c in COLUMNS}
+    twin = ', '.join(f'`{k}={v}`' for k, v in args.overrides.items()) or 'as preset'
     print(f'\n*{start}; wall {time.perf_counter() - t0:.0f} s, load average at the end '
-          f'{os.getloadavg()[0]:.1f}*\n')
+          f'{os.getloadavg()[0]:.1f}; twin settings: {twin}*\n')
     files = '; '.join(f'{name}: `{m.path}` (sha256 {m.sha256[:12]})' for name, m in models.items())
     calibrated = (f'setups {", ".join(map(str, range(24, 24 + args.calibrated_setups)))}, '
                   f'{args.test_seconds:g} s test recording each, {args.steps} steps'

@@ -37,10 +37,12 @@ RATE_HZ = 100.0
 SPECTRA_PER_SAMPLE = 3
 
 
-def recordings(preset: str, setups: int, sessions: int, seconds: float, seed: int):
+def recordings(preset: str, setups: int, sessions: int, seconds: float, seed: int,
+               **overrides):
     """``(expected, read_out, truth markers)`` of each recording: noise-free counts ``[T, 125]``,
-    the read-out ``[T, 125]`` and the noise-free markers of each sample's newest frame."""
-    cfg = get_preset(preset)
+    the read-out ``[T, 125]`` and the noise-free markers of each sample's newest frame;
+    ``overrides``: ``section__field`` twin settings on top of the preset."""
+    cfg = get_preset(preset, **overrides)
     twin = Twin(cfg)
     n = int(round(seconds * RATE_HZ)) + SPECTRA_PER_SAMPLE - 1
     for setup in range(setups):
