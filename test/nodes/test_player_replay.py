@@ -6,7 +6,9 @@ derived from the shipped model's card (see :func:`tip_threshold_mm`; bags of ano
 than the card's test population, :func:`other_motion`, are held to the pooled mean shape);
 ``edgefbg evaluate``
 run offline on the same bag gives the same metrics; and a live bag recorded with the same
-model holds the shapes the replay reproduces.
+model holds the shapes the replay reproduces. The shipped model of the recent past replays the
+first calibration bag too: one shape per spectrum, the metrics ``edgefbg evaluate`` gets by
+stepping its state offline (its accuracy is held to no bag rule: bags/README.md).
 
 The node takes ``/fbg/spectra`` reliable (its default is best effort, sensor data) with a
 reader history and a pending queue that hold a whole bag (:data:`HOLD`), so that "one shape
@@ -143,13 +145,19 @@ def replays(model, request):
     """
     if not BAGS:
         pytest.fail('bags/ holds no bag')
+    return replay_bags(model, BAGS, request.param)
+
+
+def replay_bags(model, bags, inline: str) -> dict:
+    """``{bag: {topic: raw messages}, 'n': spectra}`` of ``bags`` played through one ``infer``
+    serving ``model`` (``inline``: its parameter, ``'true'`` or ``'false'``)."""
     out = {}
     topics = {TOPIC_SHAPE: TYPE_SHAPE, TOPIC_DIAGNOSTICS: TYPE_DIAGNOSTICS, TOPIC_TIP: TYPE_TIP}
     with ros_context() as ctx:
         col = Collector(ctx, topics, name='replay_collector')
         ex = make_executor(ctx, col)
         infer = start('infer', f'model_path:={model}', 'warmup:=true', f'max_pending:={HOLD}',
-                      f'inline:={request.param}',
+                      f'inline:={inline}',
                       'latency_budget_ms:=0', 'diagnostics_period:=0.2',
                       'qos_overrides./fbg/spectra.subscription.reliability:=reliable',
                       f'qos_overrides./fbg/spectra.subscription.depth:={HOLD}')
@@ -157,7 +165,7 @@ def replays(model, request):
             wait_for(lambda: col.subs[TOPIC_SHAPE].get_publisher_count() > 0
                      or infer.poll() is not None, 120,
                      lambda: f'the inference node\n{process_report({"infer": infer})}', ex)
-            for bag in BAGS:
+            for bag in bags:
                 out[bag] = _replay_one(bag, col, ex, infer)
         finally:
             rc_infer, err_infer = stop(infer, signal.SIGINT)
@@ -233,7 +241,12 @@ def test_every_spectrum_gives_exactly_one_shape_with_its_stamp(replays, bag):
 
 @pytest.mark.parametrize('bag', BAGS, ids=[p.relative_to(REPO / 'bags').as_posix() for p in BAGS])
 def test_offline_evaluate_agrees_with_the_live_replay(replays, bag, model, tmp_path):
-    stamps, pred, truth = _live_pairs(replays[bag])
+    _assert_offline_agrees(replays[bag], bag, model, tmp_path)
+
+
+def _assert_offline_agrees(rep, bag, model, tmp_path) -> None:
+    """``edgefbg evaluate`` of ``model`` on ``bag`` gives the metrics of the live replay."""
+    stamps, pred, truth = _live_pairs(rep)
     live = shape_metrics(pred, truth)
     assert cli(['evaluate', '--model', str(model), '--data', str(bag), '-o',
                 str(tmp_path / 'report')]) == 0
@@ -345,3 +358,29 @@ def test_replayed_calibration_bags_are_as_accurate_as_the_model_card(replays, mo
 @pytest.mark.parametrize('bag', BAGS, ids=[p.relative_to(REPO / 'bags').as_posix() for p in BAGS])
 def test_shipped_bags_honour_the_contract(bag):
     assert_honours_contract('bag', bag)
+
+
+STATE_MODEL = REPO / 'models' / 'edgefbg_temporal.onnx'
+"""The shipped model of the recent past (docs/design.md §4, a recurrent state)."""
+
+
+@pytest.fixture(scope='module')
+def state_replay():
+    """The first calibration bag through ``infer`` serving the state model, batch worker
+    (a backlog's frames are stepped one by one there); skipped in a checkout without it."""
+    if not STATE_MODEL.exists():
+        pytest.skip(f'no {STATE_MODEL.relative_to(REPO)} in this checkout')
+    bag = next(b for b in BAGS if b not in LIVE)
+    return bag, replay_bags(STATE_MODEL, [bag], 'false')[bag]
+
+
+def test_a_state_model_replays_one_shape_per_spectrum_as_offline_evaluate_steps_it(
+        state_replay, tmp_path):
+    """The node steps the state per stream in stamp order from zero states, as ``edgefbg
+    evaluate`` runs a recording (docs/design.md §4): the same shapes, to the metrics' 0.01 mm."""
+    bag, rep = state_replay
+    assert ShapeModel(STATE_MODEL).is_stateful
+    spectra = [m.cdr_to_spectra(r.rawdata)[1] for r in read_messages(bag, [TOPIC_SPECTRA])]
+    shapes = [m.posearray_cdr_to_points(r)[1] for r in rep[TOPIC_SHAPE]]
+    assert collections.Counter(shapes) == collections.Counter(spectra)
+    _assert_offline_agrees(rep, bag, STATE_MODEL, tmp_path)
