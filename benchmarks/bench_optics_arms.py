@@ -67,8 +67,8 @@ def paired(a: tuple, b: tuple) -> str:
     if len(d) < 6:
         return f'{np.nanmean(a[0] - b[0]):+.1f} mm ({len(d)} units: too few for a test)'
     p = wilcoxon(d).pvalue
-    return (f'{np.nanmean(a[0] - b[0]):+.1f} mm, {int(np.sum(d < 0))} of {len(d)} units lower, '
-            f'Wilcoxon p = {p:.2g}')
+    return (f'{np.nanmean(a[0] - b[0]):+.1f} mm, the first arm lower on {int(np.sum(d < 0))} of '
+            f'{len(d)} units, Wilcoxon p = {p:.2g}')
 
 
 def main() -> int:
