@@ -1,13 +1,12 @@
 """The one-command recipes of the shipped files (models/recipes/*.sh) still parse.
 
-A recipe runs for hours, so CI does not run one; it checks that every ``edgefbg`` command in
-each recipe parses with today's command line (an option renamed or removed fails here), and
-that the repository files it names exist (docs/design.md §8).
+A recipe runs for hours, so CI does not run one; it dry-runs each in ``sh`` with ``edgefbg``
+stubbed (:data:`STUBS`), so that the shell's own loops and expansions give the command lines,
+and checks that every ``edgefbg`` command parses with today's command line (an option renamed
+or removed fails here), and that the repository files it names exist (docs/design.md §8).
 """
 
 import os
-import re
-import shlex
 import subprocess
 from pathlib import Path
 
@@ -19,27 +18,27 @@ REPO = Path(__file__).resolve().parents[2]
 RECIPES = sorted((REPO / 'models' / 'recipes').glob('*.sh'))
 
 
+STUBS = r"""
+edgefbg() { for a in "$@"; do printf '%s\037' "$a"; done; printf '\036'; }
+mkdir() { :; }
+cp() { :; }
+"""
+"""What a dry run of a recipe replaces: every ``edgefbg`` command prints its argv (unit
+separator between arguments, record separator after each command); the file commands do
+nothing. ``PATH`` is empty, so any other external command fails the run by name."""
+
+
 def commands(path: Path, env: dict[str, str]) -> list[list[str]]:
-    """The ``edgefbg`` command lines of a shell recipe, continuations joined, ``$VAR`` and
-    ``${VAR:-default}`` expanded from the recipe's own assignments and ``env``."""
-    text = re.sub(r'\\\n\s*', ' ', path.read_text())
-    values = dict(env)
-
-    def expand(s: str) -> str:
-        s = re.sub(r'\$\{(\w+):-([^}]*)\}', lambda m: values.get(m[1], m[2]), s)
-        return re.sub(r'\$\{?(\w+)\}?', lambda m: values.get(m[1], ''), s)
-
-    out = []
-    for line in text.splitlines():
-        line = line.split(' #', 1)[0].strip()
-        if not line or line.startswith('#'):
-            continue
-        assignment = re.fullmatch(r'(\w+)=(.*)', line)
-        if assignment:
-            values[assignment[1]] = shlex.split(expand(assignment[2]) or "''")[0]
-        elif line.startswith('edgefbg '):
-            out.append(shlex.split(expand(line))[1:])
-    return out
+    """The ``edgefbg`` command lines of a shell recipe as ``sh`` runs it (a dry run: loops,
+    ``$VAR`` and ``${VAR:-default}`` are the shell's own), ``env['1']`` its first argument and
+    the other keys its environment."""
+    env = dict(env)
+    args = [env.pop('1')] if '1' in env else []
+    run = subprocess.run(['/bin/sh', '-c', STUBS + '. "$RECIPE"\n', 'sh', *args],
+                         env={'PATH': '', 'RECIPE': str(path), **env}, cwd=REPO,
+                         capture_output=True, text=True)
+    assert run.returncode == 0, f'{path.name} (dry run): {run.stderr}'
+    return [record.split('\037')[:-1] for record in run.stdout.split('\036')[:-1]]
 
 
 def test_every_shipped_model_file_has_its_recipe():
@@ -56,9 +55,16 @@ def test_every_shipped_model_file_has_its_recipe():
             f'{recipe.name} writes no {model.name}'
 
 
-@pytest.mark.parametrize('path', RECIPES, ids=lambda p: p.name)
-def test_every_command_of_a_recipe_parses(path, tmp_path):
-    lines = commands(path, {'1': str(tmp_path)})
+TEMPORAL = REPO / 'models' / 'recipes' / 'edgefbg_temporal.sh'
+VARIANTS = [(p, {}) for p in RECIPES] + [
+    (TEMPORAL, {'MIX': 'smooth', 'TWIN': 'optics.bend_optics_scale=3 spectrometer.read_noise_e=15',
+                'CONFIG': 'models/configs/frames1_paper.yaml'})]
+
+
+@pytest.mark.parametrize('path, env', VARIANTS,
+                         ids=[p.name + (' ' + ' '.join(e) if e else '') for p, e in VARIANTS])
+def test_every_command_of_a_recipe_parses(path, env, tmp_path):
+    lines = commands(path, {'1': str(tmp_path), **env})
     assert lines, f'{path.name} runs no edgefbg command'
     assert os.access(path, os.R_OK)
     syntax = subprocess.run(['sh', '-n', str(path)], capture_output=True, text=True)
@@ -79,3 +85,24 @@ def test_a_recipe_with_an_unknown_option_fails(tmp_path):
     assert argv == ['train', '--data', 'sim:paper', '--no-such-option', '-o', 'runs/x/run']
     with pytest.raises(SystemExit):
         _build_parser(argv[0]).parse_args(argv)
+
+
+def test_the_temporal_recipes_twin_settings_reach_every_recording_it_simulates(tmp_path):
+    """``TWIN`` (a list of twin settings) goes to every ``simulate`` as ``--set`` and to the
+    training stream as ``--sim-set``; without it no recording carries one (the 3x-optics arm,
+    benchmarks/README.md "A model trained on the 3x twin")."""
+    twin = ['optics.bend_optics_scale=3', 'spectrometer.read_noise_e=15']
+
+    def settings(argv, flag):
+        return [argv[i + 1] for i, a in enumerate(argv) if a == flag]
+
+    lines = commands(TEMPORAL, {'1': str(tmp_path), 'TWIN': ' '.join(twin)})
+    simulated = [argv for argv in lines if argv[0] == 'simulate']
+    (train,) = [argv for argv in lines if argv[0] == 'train']
+    assert len(simulated) == 6
+    for argv in simulated:
+        assert set(twin) <= set(settings(argv, '--set')), argv
+    assert set(twin) <= set(settings(train, '--sim-set'))
+    plain = commands(TEMPORAL, {'1': str(tmp_path)})
+    assert not any(set(twin) & set(settings(argv, '--set') + settings(argv, '--sim-set'))
+                   for argv in plain)
